@@ -1,0 +1,42 @@
+# Compile settings applied per target (never through global CMAKE_CXX_FLAGS edits).
+
+if(MAPKEEP_USE_LLD)
+  include(CheckLinkerFlag)
+  check_linker_flag(CXX "-fuse-ld=lld" MAPKEEP_HAVE_LLD)
+endif()
+
+# mapkeep_warnings: warnings on, errors for our own code.
+add_library(mapkeep_warnings INTERFACE)
+target_compile_options(mapkeep_warnings INTERFACE
+  -Wall -Wextra -Wpedantic -Wshadow=local -Wnon-virtual-dtor -Wcast-align -Wunused
+  -Woverloaded-virtual -Wnull-dereference -Wimplicit-fallthrough
+  $<$<BOOL:${MAPKEEP_WERROR}>:-Werror>)
+if(MAPKEEP_HAVE_LLD)
+  target_link_options(mapkeep_warnings INTERFACE -fuse-ld=lld)
+endif()
+if(MAPKEEP_SANITIZE_ADDRESS)
+  target_compile_options(mapkeep_warnings INTERFACE -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  target_link_options(mapkeep_warnings INTERFACE -fsanitize=address,undefined)
+endif()
+if(MAPKEEP_SANITIZE_THREAD)
+  target_compile_options(mapkeep_warnings INTERFACE -fsanitize=thread -fno-omit-frame-pointer)
+  target_link_options(mapkeep_warnings INTERFACE -fsanitize=thread)
+endif()
+
+# mapkeep_add_library(NAME SOURCES ... [DEPS ...]): a static library rooted at the repo so that
+# includes read "core/io/pcd.h".
+function(mapkeep_add_library name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
+  add_library(${name} STATIC ${ARG_SOURCES})
+  target_include_directories(${name} PUBLIC ${PROJECT_SOURCE_DIR})
+  target_link_libraries(${name} PUBLIC ${ARG_DEPS} PRIVATE mapkeep_warnings)
+  set_target_properties(${name} PROPERTIES POSITION_INDEPENDENT_CODE ON)
+endfunction()
+
+# mapkeep_add_executable(NAME SOURCES ... [DEPS ...])
+function(mapkeep_add_executable name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES})
+  target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
+  target_link_libraries(${name} PRIVATE ${ARG_DEPS} mapkeep_warnings)
+endfunction()

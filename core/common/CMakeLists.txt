@@ -1,0 +1,3 @@
+mapkeep_add_library(mapkeep_common
+  SOURCES status.cpp cloud.cpp transform.cpp semantic.cpp voxel_hash.cpp
+  DEPS Eigen3::Eigen Threads::Threads)

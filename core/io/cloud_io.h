@@ -1,0 +1,77 @@
+#pragma once
+// Point-cloud file readers and writers. Every reader validates sizes against the file before
+// allocating, returns a Status naming the file and what is wrong, and drops NaN/Inf points
+// (counted in ReadReport) instead of returning them.
+//
+// Field mapping (files -> PointCloud): x y z; intensity | reflectivity | scalar_intensity ->
+// intensity; label (uint32 SemanticKITTI: class = v & 0xFFFF, instance = v >> 16) or class /
+// classification -> label; instance; confidence | score -> confidence; t | time | timestamp |
+// gps_time -> timestamp (seconds; Ouster's uint64 ns are converted); change; first_seen;
+// last_seen; scan_index | ring is NOT mapped (ring is ignored). Unknown fields are skipped.
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "core/common/cloud.h"
+#include "core/common/status.h"
+#include "core/common/transform.h"
+
+namespace mapkeep::io {
+
+struct ReadReport {
+  size_t points_in_file = 0;
+  size_t dropped_non_finite = 0;
+  std::vector<std::string> fields_in_file;   // names as written in the file
+  std::vector<std::string> skipped_fields;   // present in the file, not mapped
+  std::vector<std::string> warnings;
+};
+
+enum class PcdEncoding { kAscii, kBinary, kBinaryCompressed };
+
+// ---- generic, dispatching on the extension (.pcd .ply .bin .las .laz) ----
+Result<PointCloud> ReadCloud(const std::string& path, ReadReport* report = nullptr);
+/// .pcd (binary), .ply (binary little endian), .bin (KITTI x y z intensity).
+Status WriteCloud(const std::string& path, const PointCloud& cloud);
+
+// ---- PCD (ascii, binary, binary_compressed) ----
+Result<PointCloud> ReadPcd(const std::string& path, ReadReport* report = nullptr);
+Status WritePcd(const std::string& path, const PointCloud& cloud,
+                PcdEncoding encoding = PcdEncoding::kBinary);
+/// Parses from memory (for fuzzing and network payloads); `name` is used in messages.
+Result<PointCloud> ParsePcd(const uint8_t* data, size_t size, const std::string& name,
+                            ReadReport* report = nullptr);
+
+// ---- PLY (ascii, binary_little_endian, binary_big_endian; any property order) ----
+Result<PointCloud> ReadPly(const std::string& path, ReadReport* report = nullptr);
+Status WritePly(const std::string& path, const PointCloud& cloud, bool binary = true);
+Result<PointCloud> ParsePly(const uint8_t* data, size_t size, const std::string& name,
+                            ReadReport* report = nullptr);
+
+// ---- KITTI ----
+/// float32 x y z intensity per point; size must be a multiple of 16.
+Result<PointCloud> ReadKittiBin(const std::string& path, ReadReport* report = nullptr);
+Status WriteKittiBin(const std::string& path, const PointCloud& cloud);
+/// SemanticKITTI .label: uint32 per point; `expected_count` (if nonzero) must match.
+Result<std::vector<uint32_t>> ReadLabelFile(const std::string& path, size_t expected_count = 0);
+Status WriteLabelFile(const std::string& path, const std::vector<uint32_t>& labels);
+/// KITTI poses: one 3x4 row-major matrix per line; rejects non-rigid matrices with the line.
+Result<std::vector<Isometry3d>> ReadKittiPoses(const std::string& path);
+Status WriteKittiPoses(const std::string& path, const std::vector<Isometry3d>& poses);
+
+// ---- LAS 1.2-1.4, point formats 0-10 (scale/offset applied, classification -> label) ----
+/// `origin_offset` (optional out): LAS coordinates are often georeferenced far from zero; the
+/// reader subtracts a local origin (the header's min, rounded to 1 m) so float32 keeps mm
+/// precision, and reports it here. .laz gives kUnsupported with a message saying why.
+Result<PointCloud> ReadLas(const std::string& path, ReadReport* report = nullptr,
+                           Eigen::Vector3d* origin_offset = nullptr);
+Result<PointCloud> ParseLas(const uint8_t* data, size_t size, const std::string& name,
+                            ReadReport* report = nullptr, Eigen::Vector3d* origin_offset = nullptr);
+
+/// Reads a whole file into memory with a size limit; clear errors for missing/unreadable.
+Result<std::vector<uint8_t>> ReadFileBytes(const std::string& path,
+                                           size_t max_bytes = size_t{64} << 30);
+/// Writes via temp file + fsync + rename (never leaves a half-written file at `path`).
+Status WriteFileAtomic(const std::string& path, const void* data, size_t size);
+
+}  // namespace mapkeep::io

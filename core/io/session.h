@@ -1,0 +1,66 @@
+#pragma once
+// The session format of docs/ARCHITECTURE.md: a directory (session.json, poses.txt, optional
+// times.txt, scans/NNNNNN.{bin,pcd,ply}, optional labels/NNNNNN.label and scores/NNNNNN.bin),
+// or a single map file (PCD/PLY/LAS with an optional label field).
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/common/cloud.h"
+#include "core/common/status.h"
+#include "core/common/transform.h"
+#include "core/io/cloud_io.h"
+
+namespace mapkeep::io {
+
+struct SessionMeta {
+  std::string format = "mapkeep-session/1";
+  std::string robot;
+  std::string started_at;                     // ISO-8601
+  std::optional<Isometry3d> initial_guess;    // T_map_session
+  std::string sensor_json;                    // the "sensor" object verbatim ("" if absent)
+  std::string extra_json;                     // other top-level keys verbatim, as an object
+};
+
+struct Session {
+  std::string path;          // the directory or the map file
+  bool single_map = false;   // true when the session is one map file
+  SessionMeta meta;
+  std::vector<Isometry3d> T_session_scan;  // one per scan (empty for single_map)
+  std::vector<double> scan_times_s;        // one per scan, or empty
+  std::vector<std::string> scan_files;     // absolute paths
+  std::vector<std::string> label_files;    // same length as scan_files, "" where absent
+  std::vector<std::string> score_files;    // same length as scan_files, "" where absent
+  size_t num_scans() const { return scan_files.size(); }
+};
+
+/// Opens and validates the structure (counts of scans, poses, labels, times); does not read
+/// the scans. Errors name the file and the problem ("poses.txt has 9 poses, scans/ has 10").
+Result<Session> OpenSession(const std::string& path);
+
+/// Scan i in its sensor frame with label/instance/confidence when present, timestamp set to
+/// the scan time when times.txt exists, scan_index = i. Label count mismatches are errors.
+Result<PointCloud> LoadScan(const Session& session, size_t i, ReadReport* report = nullptr);
+
+struct AccumulateOptions {
+  float voxel_size_m = 0.0f;  // 0 = keep every point
+  float min_range_m = 0.0f;   // drop returns closer than this to the sensor
+  float max_range_m = 0.0f;   // 0 = no limit
+};
+/// All scans transformed by T_session_scan into the session frame (for a single-map session:
+/// the map itself), with scan_index per point.
+Result<PointCloud> AccumulateSession(const Session& session, const AccumulateOptions& options = {},
+                                     ReadReport* report = nullptr);
+
+/// Writes a session directory (creates `dir`). labels/scores are written when the scans carry
+/// label / confidence fields. `times_s` may be empty.
+Status WriteSession(const std::string& dir, const SessionMeta& meta,
+                    const std::vector<PointCloud>& scans_sensor,
+                    const std::vector<Isometry3d>& T_session_scan,
+                    const std::vector<double>& times_s = {});
+
+Status WriteSessionJson(const std::string& path, const SessionMeta& meta);
+Result<SessionMeta> ParseSessionJson(const std::string& text, const std::string& name);
+
+}  // namespace mapkeep::io

@@ -1,0 +1,1 @@
+# proto: see docs/ARCHITECTURE.md. Owned by its issue; empty until it lands.

@@ -1,0 +1,36 @@
+#include "tests/common/test_support.h"
+
+#include <cstdlib>
+#include <filesystem>
+#include <random>
+#include <stdexcept>
+
+namespace mapkeep::testing {
+
+std::string DataPath(const std::string& relative) {
+  return std::string(MAPKEEP_TEST_DATA_DIR) + "/" + relative;
+}
+
+std::string BinaryDir() { return MAPKEEP_BINARY_DIR; }
+
+TempDir::TempDir() {
+  namespace fs = std::filesystem;
+  std::random_device rd;
+  const fs::path base = fs::temp_directory_path();
+  for (int attempt = 0; attempt < 100; ++attempt) {
+    fs::path p = base / ("mapkeep_test_" + std::to_string(rd()) + std::to_string(attempt));
+    std::error_code ec;
+    if (fs::create_directory(p, ec)) {
+      path_ = p.string();
+      return;
+    }
+  }
+  throw std::runtime_error("TempDir: could not create a temporary directory");
+}
+
+TempDir::~TempDir() {
+  std::error_code ec;
+  std::filesystem::remove_all(path_, ec);
+}
+
+}  // namespace mapkeep::testing

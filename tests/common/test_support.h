@@ -1,0 +1,28 @@
+#pragma once
+// Test helpers: a self-deleting temporary directory and paths into tests/data.
+
+#include <string>
+
+namespace mapkeep::testing {
+
+/// tests/data/<relative> (the copied real recordings, see tests/data/README.md).
+std::string DataPath(const std::string& relative);
+
+/// A fresh directory under $TMPDIR, removed (recursively) on destruction.
+class TempDir {
+ public:
+  TempDir();
+  ~TempDir();
+  TempDir(const TempDir&) = delete;
+  TempDir& operator=(const TempDir&) = delete;
+  const std::string& path() const { return path_; }
+  std::string File(const std::string& name) const { return path_ + "/" + name; }
+
+ private:
+  std::string path_;
+};
+
+/// The build directory (to find built executables such as bin `mapkeep`).
+std::string BinaryDir();
+
+}  // namespace mapkeep::testing

@@ -1,0 +1,59 @@
+#include "core/common/voxel_hash.h"
+
+#include <map>
+#include <random>
+#include <tuple>
+
+#include <gtest/gtest.h>
+
+namespace mapkeep {
+namespace {
+
+TEST(VoxelMap, MatchesStdMapOnRandomKeys) {
+  std::mt19937 rng(7);
+  std::uniform_int_distribution<int> d(-50, 50);
+  VoxelMap vm;
+  std::map<std::tuple<int, int, int>, uint32_t> ref;
+  for (uint32_t i = 0; i < 20000; ++i) {
+    VoxelKey k{d(rng), d(rng), d(rng)};
+    const uint32_t stored = vm.Insert(k, i);
+    auto [it, inserted] = ref.emplace(std::make_tuple(k.x, k.y, k.z), i);
+    EXPECT_EQ(stored, it->second);
+    (void)inserted;
+  }
+  EXPECT_EQ(vm.size(), ref.size());
+  for (const auto& [t, v] : ref) EXPECT_EQ(vm.Find({std::get<0>(t), std::get<1>(t), std::get<2>(t)}), v);
+  EXPECT_EQ(vm.Find({1000, 1000, 1000}), VoxelMap::kEmpty);
+}
+
+TEST(VoxelGrouping, EveryPointInItsVoxelOnce) {
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<float> u(-5.f, 5.f);
+  std::vector<Eigen::Vector3f> pts(5000);
+  for (auto& p : pts) p = Eigen::Vector3f(u(rng), u(rng), u(rng));
+  const float vs = 0.7f;
+  VoxelGrouping g = GroupByVoxel(pts, vs);
+  ASSERT_EQ(g.offsets.back(), pts.size());
+  std::vector<int> seen(pts.size(), 0);
+  for (size_t v = 0; v < g.num_voxels(); ++v)
+    for (uint32_t k = g.offsets[v]; k < g.offsets[v + 1]; ++k) {
+      const uint32_t i = g.order[k];
+      ++seen[i];
+      EXPECT_EQ(ToVoxelKey(pts[i], 1.0f / vs), g.keys[v]);
+    }
+  for (int s : seen) EXPECT_EQ(s, 1);
+}
+
+TEST(VoxelDownsample, CentroidPerVoxel) {
+  PointCloud c(4);
+  c.points = {{0.1f, 0.1f, 0.1f}, {0.3f, 0.3f, 0.3f}, {1.5f, 0.1f, 0.1f}, {-0.5f, 0.2f, 0.2f}};
+  PointCloud d = VoxelDownsample(c, 1.0f);
+  ASSERT_EQ(d.size(), 3u);
+  bool found = false;
+  for (const auto& p : d.points)
+    if ((p - Eigen::Vector3f(0.2f, 0.2f, 0.2f)).norm() < 1e-6f) found = true;
+  EXPECT_TRUE(found);
+}
+
+}  // namespace
+}  // namespace mapkeep
