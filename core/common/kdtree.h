@@ -1,0 +1,56 @@
+#pragma once
+// KdTree3f: a 3-D KD-tree over a borrowed array of points (nanoflann underneath, hidden from
+// callers). The points must outlive the tree and must not change while it is in use.
+// Queries are const and thread-safe; build once, query from many threads.
+
+#include <cstdint>
+#include <memory>
+#include <utility>
+#include <vector>
+
+#include <Eigen/Core>
+
+namespace mapkeep {
+
+class KdTree3f {
+ public:
+  KdTree3f();
+  explicit KdTree3f(const std::vector<Eigen::Vector3f>& points, int leaf_size = 16);
+  ~KdTree3f();
+  KdTree3f(KdTree3f&&) noexcept;
+  KdTree3f& operator=(KdTree3f&&) noexcept;
+
+  /// (Re)builds over `points` (borrowed).
+  void Build(const std::vector<Eigen::Vector3f>& points, int leaf_size = 16);
+  size_t size() const;
+
+  /// Nearest neighbour: returns false when the tree is empty. dist_sq is squared metres.
+  bool Nearest(const Eigen::Vector3f& q, uint32_t* index, float* dist_sq) const;
+  /// k nearest, ascending distance; returns how many were found (<= k).
+  size_t Knn(const Eigen::Vector3f& q, size_t k, uint32_t* indices, float* dists_sq) const;
+  /// All points within `radius_m`, appended as (index, squared distance), unsorted.
+  size_t Radius(const Eigen::Vector3f& q, float radius_m,
+                std::vector<std::pair<uint32_t, float>>& out) const;
+  /// True if any point lies within `radius_m` (early exit).
+  bool AnyWithin(const Eigen::Vector3f& q, float radius_m) const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+/// Nearest-neighbour distances (metres) from every query point to `reference`, in parallel
+/// (std::thread over `num_threads`, 0 = hardware concurrency). Distances beyond
+/// `max_distance_m` (if > 0) are reported as +inf.
+std::vector<float> NearestDistances(const std::vector<Eigen::Vector3f>& query,
+                                    const KdTree3f& reference, float max_distance_m = 0.0f,
+                                    int num_threads = 0);
+
+/// Runs fn(begin, end) over [0, n) split in contiguous chunks on `num_threads` threads
+/// (0 = hardware concurrency). Blocks until done. fn must be thread-safe across chunks.
+template <typename Fn>
+void ParallelFor(size_t n, Fn&& fn, int num_threads = 0);
+
+}  // namespace mapkeep
+
+#include "core/common/parallel.h"

@@ -1,0 +1,32 @@
+#pragma once
+// ParallelFor: contiguous chunks on std::threads (no OpenMP regions per call).
+
+#include <algorithm>
+#include <thread>
+#include <vector>
+
+namespace mapkeep {
+
+template <typename Fn>
+void ParallelFor(size_t n, Fn&& fn, int num_threads) {
+  if (n == 0) return;
+  size_t threads = num_threads > 0 ? static_cast<size_t>(num_threads)
+                                   : std::max(1u, std::thread::hardware_concurrency());
+  threads = std::min(threads, std::max<size_t>(1, n / 1024));  // tiny inputs: one thread
+  if (threads <= 1) {
+    fn(size_t{0}, n);
+    return;
+  }
+  std::vector<std::thread> pool;
+  pool.reserve(threads - 1);
+  const size_t chunk = (n + threads - 1) / threads;
+  for (size_t t = 1; t < threads; ++t) {
+    const size_t b = t * chunk, e = std::min(n, b + chunk);
+    if (b >= e) break;
+    pool.emplace_back([&fn, b, e] { fn(b, e); });
+  }
+  fn(size_t{0}, std::min(n, chunk));
+  for (auto& th : pool) th.join();
+}
+
+}  // namespace mapkeep
