@@ -1,0 +1,3 @@
+mapkeep_add_library(mapkeep_persistence
+  SOURCES dbscan.cpp factor_graph.cpp
+  DEPS mapkeep_common)
