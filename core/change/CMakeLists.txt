@@ -1,0 +1,3 @@
+mapkeep_add_library(mapkeep_change
+  SOURCES voxelize.cpp observation.cpp voxel_change.cpp
+  DEPS mapkeep_common)

@@ -1,0 +1,198 @@
+#include "core/change/observation.h"
+
+#include <algorithm>
+#include <thread>
+
+#include "core/common/parallel.h"
+
+namespace mapkeep::change {
+
+namespace {
+
+// One thread's partial grid: key -> index into bits.
+struct PartialGrid {
+  VoxelMap index;
+  std::vector<VoxelKey> keys;
+  std::vector<uint8_t> bits;
+  size_t rays = 0;
+  size_t traversed = 0;
+  void Mark(const VoxelKey& key, uint8_t b) {
+    const uint32_t next = static_cast<uint32_t>(keys.size());
+    const uint32_t i = index.Insert(key, next);
+    if (i == next) {
+      keys.push_back(key);
+      bits.push_back(b);
+    } else {
+      bits[i] |= b;
+    }
+  }
+};
+
+}  // namespace
+
+size_t ObservationGrid::num_free() const {
+  return static_cast<size_t>(std::count(state_.begin(), state_.end(), uint8_t{kObservedFree}));
+}
+size_t ObservationGrid::num_hit() const {
+  return static_cast<size_t>(std::count_if(state_.begin(), state_.end(),
+                                           [](uint8_t s) { return (s & kObservedHit) != 0; }));
+}
+
+Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_map,
+                                 const std::vector<uint32_t>& scan_index,
+                                 const std::vector<Eigen::Vector3f>& origins_map,
+                                 const RayCastParams& params) {
+  if (params.voxel_size_m <= 0.0f)
+    return Status::InvalidArgument("ray casting: voxel_size_m must be > 0");
+  if (scan_index.size() != endpoints_map.size())
+    return Status::InvalidArgument("ray casting: " + std::to_string(endpoints_map.size()) +
+                                   " endpoints but " + std::to_string(scan_index.size()) +
+                                   " scan indices");
+  const size_t num_scans = origins_map.size();
+  for (size_t i = 0; i < scan_index.size(); ++i)
+    if (scan_index[i] >= num_scans)
+      return Status::InvalidArgument("ray casting: point " + std::to_string(i) + " has scan index " +
+                                     std::to_string(scan_index[i]) + " but only " +
+                                     std::to_string(num_scans) + " scan origins are given");
+  // Counting sort of the returns by scan, so each worker takes whole scans.
+  std::vector<uint32_t> scan_offsets(num_scans + 1, 0);
+  for (uint32_t s : scan_index) ++scan_offsets[s + 1];
+  for (size_t s = 0; s < num_scans; ++s) scan_offsets[s + 1] += scan_offsets[s];
+  std::vector<uint32_t> order(endpoints_map.size());
+  {
+    std::vector<uint32_t> cursor(scan_offsets.begin(), scan_offsets.end() - 1);
+    for (size_t i = 0; i < scan_index.size(); ++i) order[cursor[scan_index[i]]++] = static_cast<uint32_t>(i);
+  }
+  const float inv = 1.0f / params.voxel_size_m;
+  const double min_r2 = double(params.min_range_m) * params.min_range_m;
+  const double max_r2 = params.max_range_m > 0 ? double(params.max_range_m) * params.max_range_m : 1e300;
+
+  size_t threads = params.num_threads > 0 ? static_cast<size_t>(params.num_threads)
+                                          : std::max(1u, std::thread::hardware_concurrency());
+  threads = std::max<size_t>(1, std::min(threads, num_scans));
+  std::vector<PartialGrid> parts(threads);
+  std::vector<std::thread> pool;
+  auto work = [&](size_t t) {
+    PartialGrid& g = parts[t];
+    g.index.Reserve(1 << 16);
+    VoxelMap seen;
+    for (size_t s = t; s < num_scans; s += threads) {  // interleaved: balances near/far scans
+      const uint32_t b = scan_offsets[s], e = scan_offsets[s + 1];
+      if (b == e) continue;
+      const Eigen::Vector3f o = origins_map[s];
+      if (params.dedupe_per_scan) {
+        seen.Clear();
+        seen.Reserve(e - b);
+      }
+      for (uint32_t k = b; k < e; ++k) {
+        const Eigen::Vector3f& p = endpoints_map[order[k]];
+        const double r2 = (p - o).cast<double>().squaredNorm();
+        if (r2 < min_r2 || r2 > max_r2) continue;
+        const VoxelKey end_key = ToVoxelKey(p, inv);
+        if (params.dedupe_per_scan) {
+          if (seen.Find(end_key) != VoxelMap::kEmpty) continue;
+          seen.Insert(end_key, 1);
+        }
+        const double len_vox = std::sqrt(r2) * inv;
+        const double t_stop = len_vox > 0 ? 1.0 - params.free_margin_voxels / len_vox : 0.0;
+        ++g.rays;
+        TraverseVoxels(o, p, inv, [&](const VoxelKey& key, double t_enter) {
+          ++g.traversed;
+          if (key == end_key) return;
+          if (t_enter < t_stop) g.Mark(key, kObservedFree);
+        });
+        g.Mark(end_key, kObservedHit);
+      }
+    }
+  };
+  for (size_t t = 1; t < threads; ++t) pool.emplace_back(work, t);
+  work(0);
+  for (auto& th : pool) th.join();
+
+  ObservationGrid grid;
+  grid.voxel_size_m_ = params.voxel_size_m;
+  size_t total = 0;
+  for (const auto& p : parts) total += p.keys.size();
+  grid.index_.Reserve(threads == 1 ? parts[0].keys.size() : total);
+  if (threads == 1) {
+    grid.index_ = std::move(parts[0].index);
+    grid.keys_ = std::move(parts[0].keys);
+    grid.state_ = std::move(parts[0].bits);
+    grid.rays_cast_ = parts[0].rays;
+    grid.voxels_traversed_ = parts[0].traversed;
+    return grid;
+  }
+  grid.keys_.reserve(total);
+  grid.state_.reserve(total);
+  for (const auto& p : parts) {
+    grid.rays_cast_ += p.rays;
+    grid.voxels_traversed_ += p.traversed;
+    for (size_t i = 0; i < p.keys.size(); ++i) {
+      const uint32_t next = static_cast<uint32_t>(grid.keys_.size());
+      const uint32_t j = grid.index_.Insert(p.keys[i], next);
+      if (j == next) {
+        grid.keys_.push_back(p.keys[i]);
+        grid.state_.push_back(p.bits[i]);
+      } else {
+        grid.state_[j] |= p.bits[i];
+      }
+    }
+  }
+  return grid;
+}
+
+Footprint2D::Footprint2D(const std::vector<Eigen::Vector3f>& points, float cell_size_m,
+                         int dilate_cells)
+    : cell_size_m_(cell_size_m) {
+  const float inv = 1.0f / cell_size_m;
+  VoxelMap base(points.size() / 8 + 16);
+  std::vector<VoxelKey> keys;
+  for (const auto& p : points) {
+    const VoxelKey k{static_cast<int32_t>(std::floor(p.x() * inv)),
+                     static_cast<int32_t>(std::floor(p.y() * inv)), 0};
+    if (base.Insert(k, 1) == 1 && base.size() > keys.size()) keys.push_back(k);
+  }
+  const int r = std::max(0, dilate_cells);
+  cells_.Reserve(keys.size() * (2 * r + 1) * (2 * r + 1) / 2 + 16);
+  for (const auto& k : keys)
+    for (int dx = -r; dx <= r; ++dx)
+      for (int dy = -r; dy <= r; ++dy) cells_.Insert(VoxelKey{k.x + dx, k.y + dy, 0}, 1);
+}
+
+bool Footprint2D::Contains(const Eigen::Vector3f& p) const {
+  const float inv = 1.0f / cell_size_m_;
+  return cells_.Find(VoxelKey{static_cast<int32_t>(std::floor(p.x() * inv)),
+                              static_cast<int32_t>(std::floor(p.y() * inv)), 0}) != VoxelMap::kEmpty;
+}
+
+ObservedRegion ObservedRegion::Everywhere() { return ObservedRegion(); }
+ObservedRegion ObservedRegion::FromRays(ObservationGrid grid) {
+  ObservedRegion r;
+  r.kind_ = Kind::kRays;
+  r.rays_ = std::move(grid);
+  return r;
+}
+ObservedRegion ObservedRegion::FromFootprint(Footprint2D footprint) {
+  ObservedRegion r;
+  r.kind_ = Kind::kFootprint;
+  r.footprint_ = std::move(footprint);
+  return r;
+}
+const char* ObservedRegion::KindName() const {
+  switch (kind_) {
+    case Kind::kEverywhere: return "everywhere";
+    case Kind::kRays: return "rays";
+    case Kind::kFootprint: return "footprint";
+  }
+  return "?";
+}
+bool ObservedRegion::Contains(const Eigen::Vector3f& p) const {
+  switch (kind_) {
+    case Kind::kEverywhere: return true;
+    case Kind::kRays: return rays_.StateAt(p) != 0;
+    case Kind::kFootprint: return footprint_.Contains(p);
+  }
+  return false;
+}
+
+}  // namespace mapkeep::change

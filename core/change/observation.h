@@ -1,0 +1,163 @@
+#pragma once
+// What a session could observe: the voxels its rays traversed (observed free) or ended in
+// (observed occupied), found by a 3-D DDA traversal (Amanatides & Woo) from each scan origin
+// to each return. The change detector only calls a prior voxel obsolete when the session
+// observed that voxel, so that what the session did not see is never erased.
+//
+// When a map has no rays (a single map file without scan origins) its observed region falls
+// back to a 2-D footprint: the xy columns that hold points, dilated by a few cells. That says
+// "this area was mapped" without line of sight; ObservedRegion documents which one it is.
+//
+// Thread safety: all queries are const and may run from many threads.
+
+#include <cmath>
+#include <cstdint>
+#include <cstdlib>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "core/common/status.h"
+#include "core/common/voxel_hash.h"
+
+namespace mapkeep::change {
+
+struct RayCastParams {
+  float voxel_size_m = 0.5f;   // use the change detector's voxel size
+  float min_range_m = 0.3f;    // shorter rays are skipped (self-hits, noise)
+  float max_range_m = 0.0f;    // longer rays are skipped; 0 = no limit
+  /// The voxels within this many voxel lengths before a return are not marked free: at
+  /// grazing incidence the discretised ray clips the surface's own voxels just before the hit.
+  float free_margin_voxels = 1.0f;
+  /// One ray per (scan, endpoint voxel): dense near-range returns add nothing but cost.
+  bool dedupe_per_scan = true;
+  int num_threads = 0;         // 0 = hardware concurrency
+};
+
+enum ObservationBits : uint8_t { kObservedFree = 1, kObservedHit = 2 };
+
+/// Voxel key -> ObservationBits of the voxels some ray traversed or ended in.
+class ObservationGrid {
+ public:
+  ObservationGrid() = default;
+  float voxel_size_m() const { return voxel_size_m_; }
+  size_t size() const { return state_.size(); }
+  /// ObservationBits (0 = never observed).
+  uint8_t State(const VoxelKey& key) const {
+    const uint32_t i = index_.Find(key);
+    return i == VoxelMap::kEmpty ? uint8_t{0} : state_[i];
+  }
+  uint8_t StateAt(const Eigen::Vector3f& p) const { return State(ToVoxelKey(p, 1.0f / voxel_size_m_)); }
+  size_t num_free() const;  // voxels with kObservedFree and not kObservedHit
+  size_t num_hit() const;   // voxels with kObservedHit
+  size_t rays_cast() const { return rays_cast_; }
+  size_t voxels_traversed() const { return voxels_traversed_; }
+  const std::vector<VoxelKey>& keys() const { return keys_; }
+  const std::vector<uint8_t>& states() const { return state_; }
+
+ private:
+  friend Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>&,
+                                          const std::vector<uint32_t>&,
+                                          const std::vector<Eigen::Vector3f>&,
+                                          const RayCastParams&);
+  float voxel_size_m_ = 0.5f;
+  VoxelMap index_;
+  std::vector<VoxelKey> keys_;
+  std::vector<uint8_t> state_;
+  size_t rays_cast_ = 0;
+  size_t voxels_traversed_ = 0;
+};
+
+/// Casts a ray from origins_map[scan_index[i]] to endpoints_map[i] for every return i (map
+/// frame). Fails when sizes disagree or a scan index has no origin.
+Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_map,
+                                 const std::vector<uint32_t>& scan_index,
+                                 const std::vector<Eigen::Vector3f>& origins_map,
+                                 const RayCastParams& params = {});
+
+/// Calls visit(key, t_enter) for each voxel the segment a -> b traverses, in order, including
+/// a's and b's voxels; t_enter in [0,1] is where the segment enters the voxel. Exposed for tests.
+template <typename Visit>
+void TraverseVoxels(const Eigen::Vector3f& a, const Eigen::Vector3f& b, float inv_voxel_size,
+                    Visit&& visit);
+
+/// xy columns (cell_size_m) holding points, dilated by `dilate_cells`.
+class Footprint2D {
+ public:
+  Footprint2D() = default;
+  Footprint2D(const std::vector<Eigen::Vector3f>& points, float cell_size_m, int dilate_cells);
+  bool Contains(const Eigen::Vector3f& p) const;
+  size_t num_cells() const { return cells_.size(); }
+  float cell_size_m() const { return cell_size_m_; }
+
+ private:
+  float cell_size_m_ = 1.0f;
+  VoxelMap cells_;
+};
+
+/// The region a map could have observed: rays when available, else a footprint, else
+/// everywhere (for tests and for callers that vouch for full coverage).
+class ObservedRegion {
+ public:
+  enum class Kind { kEverywhere, kRays, kFootprint };
+  static ObservedRegion Everywhere();
+  static ObservedRegion FromRays(ObservationGrid grid);
+  static ObservedRegion FromFootprint(Footprint2D footprint);
+  Kind kind() const { return kind_; }
+  const char* KindName() const;
+  bool Contains(const Eigen::Vector3f& p) const;
+  const ObservationGrid& rays() const { return rays_; }
+  const Footprint2D& footprint() const { return footprint_; }
+
+ private:
+  Kind kind_ = Kind::kEverywhere;
+  ObservationGrid rays_;
+  Footprint2D footprint_;
+};
+
+// ---------------------------------------------------------------------------------------------
+template <typename Visit>
+void TraverseVoxels(const Eigen::Vector3f& a, const Eigen::Vector3f& b, float inv_voxel_size,
+                    Visit&& visit) {
+  const Eigen::Vector3d pa = a.cast<double>() * inv_voxel_size;
+  const Eigen::Vector3d pb = b.cast<double>() * inv_voxel_size;
+  const Eigen::Vector3d d = pb - pa;
+  int32_t k[3] = {static_cast<int32_t>(std::floor(pa.x())), static_cast<int32_t>(std::floor(pa.y())),
+                  static_cast<int32_t>(std::floor(pa.z()))};
+  const int32_t kend[3] = {static_cast<int32_t>(std::floor(pb.x())),
+                           static_cast<int32_t>(std::floor(pb.y())),
+                           static_cast<int32_t>(std::floor(pb.z()))};
+  int step[3];
+  double t_max[3], t_delta[3];
+  constexpr double kInf = 1e300;
+  int64_t remaining = 1;
+  for (int i = 0; i < 3; ++i) {
+    remaining += std::abs(static_cast<int64_t>(kend[i]) - k[i]);
+    if (d[i] > 0) {
+      step[i] = 1;
+      t_delta[i] = 1.0 / d[i];
+      t_max[i] = (std::floor(pa[i]) + 1.0 - pa[i]) / d[i];
+    } else if (d[i] < 0) {
+      step[i] = -1;
+      t_delta[i] = -1.0 / d[i];
+      t_max[i] = (pa[i] - std::floor(pa[i])) / -d[i];
+    } else {
+      step[i] = 0;
+      t_delta[i] = kInf;
+      t_max[i] = kInf;
+    }
+  }
+  double t_enter = 0.0;
+  // `remaining` bounds the walk (|dx|+|dy|+|dz|+1 voxels) even under rounding.
+  for (; remaining > 0; --remaining) {
+    visit(VoxelKey{k[0], k[1], k[2]}, t_enter);
+    if (k[0] == kend[0] && k[1] == kend[1] && k[2] == kend[2]) break;
+    const int axis = (t_max[0] < t_max[1]) ? (t_max[0] < t_max[2] ? 0 : 2) : (t_max[1] < t_max[2] ? 1 : 2);
+    t_enter = t_max[axis];
+    k[axis] += step[axis];
+    t_max[axis] += t_delta[axis];
+  }
+}
+
+}  // namespace mapkeep::change

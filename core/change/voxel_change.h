@@ -1,0 +1,106 @@
+#pragma once
+// Voxel change detection and map update (ProbPer-LiLo section VI.B-VI.D, eq. 18-22).
+//
+// Inputs are the two STATIC maps in the map frame (after persistence): the prior M_{t-1}^S and
+// the session's \hat M_t^S, plus the regions each could have observed (observation.h).
+//
+//  1. Both maps are voxelized on the same lattice (voxelize.h).
+//  2. Overlap: V_{t-1}^o = prior voxels whose centroid lies in the session's observed region
+//     (a ray traversed or ended in that voxel); V_t^o = session voxels whose centroid lies in
+//     the prior's observed region.
+//  3. Two-way comparison (VI.B): each voxel of V_t^o looks up its nearest prior voxel centroid
+//     in a KD-tree, and each voxel of V_{t-1}^o its nearest session voxel centroid. With d the
+//     centroid distance:
+//       d <= tau_d                       -> unchanged;
+//       tau_d < d <= absent_distance_m   -> change candidate, confirmed when the normals'
+//                                          |cos| < tau_normal_cos or the labels differ (both
+//                                          labelled);
+//       d > absent_distance_m            -> changed (no structure within reach at all; the
+//                                          paper's candidate test cannot be "unconfirmed" by a
+//                                          surface metres away).
+//     The results are the boolean arrays A_{t-1} and A_t. The KD-trees hold all voxels of the
+//     other grid (a superset of V^o) so that voxels at the overlap's border are not falsely
+//     changed.
+//  4. Classes (eq. 18-22): prior voxels outside V_{t-1}^o are previously explored (18), session
+//     voxels outside V_t^o newly explored (19); overlap voxels with A false are co-existing
+//     (20); prior overlap voxels with A true are obsolete (21), session ones emerging (22).
+//
+// Update (VI.D): lifelong map M_t = points of all voxels except obsolete ones; delta map =
+// points of obsolete voxels (and, with delta_includes_emerging, those of emerging voxels, so a
+// delta log holds both what was removed and what was added). Every output point carries its
+// voxel's ChangeClass in `change`. Co-existing voxel keys held by BOTH maps keep the points of
+// one side, chosen by CoexistPolicy:
+//   kKeepPrior       the prior's points (the map's frame and annotations stay untouched);
+//   kKeepSession     the session's points (the freshest geometry);
+//   kMergeByDensity  (default) the denser side per voxel, so that a survey-grade prior is not
+//                    thinned by a sparse SLAM session and a sparse prior gains density.
+// Co-existing keys held by one side only keep that side's points under every policy.
+//
+// Thread safety: pure functions; they use num_threads worker threads.
+
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "core/change/observation.h"
+#include "core/change/voxelize.h"
+#include "core/common/cloud.h"
+#include "core/common/status.h"
+
+namespace mapkeep::change {
+
+enum class CoexistPolicy { kKeepPrior, kKeepSession, kMergeByDensity };
+const char* CoexistPolicyName(CoexistPolicy p);
+/// "keep_prior" | "keep_session" | "merge_by_density".
+Result<CoexistPolicy> ParseCoexistPolicy(const std::string& name);
+
+struct VoxelChangeParams {
+  float voxel_size_m = 0.5f;
+  int min_points_for_normal = 4;
+  float tau_d_m = 0.25f;            // centroid distance threshold tau_d (VI.B)
+  float absent_distance_m = 1.0f;   // beyond this the change needs no confirmation
+  float tau_normal_cos = 0.8f;      // tau_N: |cos| below confirms a change (~37 deg)
+  bool use_labels = true;           // a differing label confirms a change (0 = unlabelled)
+  CoexistPolicy coexist = CoexistPolicy::kMergeByDensity;
+  bool delta_includes_emerging = true;
+  int num_threads = 0;              // 0 = hardware concurrency
+};
+
+using ClassCounts = std::array<size_t, kNumChangeClasses>;  // indexed by ChangeClass
+
+struct VoxelChangeResult {
+  SemanticVoxelGrid prior_grid;     // V_{t-1}
+  SemanticVoxelGrid session_grid;   // V_t
+  std::vector<uint8_t> prior_in_overlap, session_in_overlap;  // membership of V^o
+  std::vector<uint8_t> A_prior, A_session;  // A_{t-1}, A_t (0 outside the overlap)
+  std::vector<uint8_t> prior_class, session_class;  // ChangeClass per voxel
+  ClassCounts prior_voxel_counts{}, session_voxel_counts{};
+};
+
+/// Steps 1-4 above. Fails on invalid clouds or parameters.
+Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
+                                             const PointCloud& session_static_map,
+                                             const ObservedRegion& session_observed,
+                                             const ObservedRegion& prior_observed,
+                                             const VoxelChangeParams& params = {});
+
+struct MapUpdate {
+  PointCloud lifelong_map;  // M_t, with `change`
+  PointCloud delta_map;     // obsolete (+ emerging) points, with `change`
+  ClassCounts lifelong_point_counts{};
+  ClassCounts delta_point_counts{};
+  size_t prior_points_dropped_coexisting = 0;    // replaced by denser/ chosen session points
+  size_t session_points_dropped_coexisting = 0;  // the prior's points were kept instead
+};
+
+/// The update of VI.D from a detection over the same two clouds.
+Result<MapUpdate> UpdateMap(const PointCloud& prior_static_map,
+                            const PointCloud& session_static_map,
+                            const VoxelChangeResult& changes, const VoxelChangeParams& params = {});
+
+/// Per-point class from per-voxel classes (points of voxel v get classes[v]).
+std::vector<uint8_t> PointClasses(const SemanticVoxelGrid& grid,
+                                  const std::vector<uint8_t>& voxel_classes, size_t num_points);
+
+}  // namespace mapkeep::change

@@ -1,0 +1,70 @@
+#include "core/change/voxelize.h"
+
+#include <algorithm>
+
+#include <Eigen/Eigenvalues>
+
+#include "core/common/parallel.h"
+
+namespace mapkeep::change {
+
+SemanticVoxelGrid Voxelize(const PointCloud& cloud, const VoxelizeParams& params) {
+  SemanticVoxelGrid grid;
+  grid.voxel_size_m = params.voxel_size_m;
+  if (cloud.empty() || params.voxel_size_m <= 0.0f) return grid;
+  grid.groups = GroupByVoxel(cloud.points, params.voxel_size_m);
+  const size_t n = grid.size();
+  grid.centroids.resize(n);
+  grid.normals.assign(n, Eigen::Vector3f::Zero());
+  grid.labels.assign(n, 0);
+  const bool labelled = cloud.has_label();
+  const auto& off = grid.groups.offsets;
+  const auto& order = grid.groups.order;
+  ParallelFor(
+      n,
+      [&](size_t b, size_t e) {
+        std::vector<std::pair<uint16_t, uint32_t>> votes;
+        for (size_t v = b; v < e; ++v) {
+          const uint32_t begin = off[v], end = off[v + 1];
+          const double cnt = static_cast<double>(end - begin);
+          // Centre on the first point for numerical stability of the covariance.
+          const Eigen::Vector3d p0 = cloud.points[order[begin]].cast<double>();
+          Eigen::Vector3d s = Eigen::Vector3d::Zero();
+          Eigen::Matrix3d ss = Eigen::Matrix3d::Zero();
+          for (uint32_t k = begin; k < end; ++k) {
+            const Eigen::Vector3d d = cloud.points[order[k]].cast<double>() - p0;
+            s += d;
+            ss.noalias() += d * d.transpose();
+          }
+          const Eigen::Vector3d mean = s / cnt;
+          grid.centroids[v] = (p0 + mean).cast<float>();
+          if (static_cast<int>(end - begin) >= params.min_points_for_normal) {
+            const Eigen::Matrix3d cov = ss / cnt - mean * mean.transpose();
+            Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es;
+            es.computeDirect(cov);
+            // Smallest eigenvalue's eigenvector; undefined when the points are (nearly) one
+            // point or a line (two small eigenvalues).
+            if (es.eigenvalues()(1) > 1e-10) grid.normals[v] = es.eigenvectors().col(0).cast<float>().normalized();
+          }
+          if (labelled) {
+            votes.clear();
+            for (uint32_t k = begin; k < end; ++k) {
+              const uint16_t l = cloud.label[order[k]];
+              auto it = std::find_if(votes.begin(), votes.end(), [l](auto& x) { return x.first == l; });
+              if (it == votes.end()) votes.emplace_back(l, 1u);
+              else ++it->second;
+            }
+            // Ties go to the smaller id, so the vote is deterministic.
+            uint16_t best = votes[0].first;
+            uint32_t best_n = votes[0].second;
+            for (const auto& [l, c] : votes)
+              if (c > best_n || (c == best_n && l < best)) best = l, best_n = c;
+            grid.labels[v] = best;
+          }
+        }
+      },
+      params.num_threads);
+  return grid;
+}
+
+}  // namespace mapkeep::change

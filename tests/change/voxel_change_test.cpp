@@ -1,0 +1,291 @@
+// Voxel change detection on ray-cast synthetic worlds: a box removed, a box added, a box that
+// stays, and a region behind a wall that the session never saw.
+#include <set>
+
+#include <gtest/gtest.h>
+
+#include "core/change/observation.h"
+#include "core/change/voxel_change.h"
+#include "core/change/voxelize.h"
+#include "core/common/kdtree.h"
+#include "tests/change/synthetic_world.h"
+
+namespace mapkeep::change {
+namespace {
+
+using testworld::Box;
+using testworld::InBox;
+using testworld::World;
+
+// ---- Voxelize ----
+TEST(VoxelizeTest, CentroidNormalAndLabelVote) {
+  PointCloud c;
+  c.AddFields(static_cast<FieldMask>(Field::kLabel));
+  // A tilted plane inside voxel (0,0,0) of size 1: z = 0.5 + 0.2 x, 5x5 samples; 16 of them
+  // labelled building, 9 vegetation.
+  int n = 0;
+  for (int i = 0; i < 5; ++i)
+    for (int j = 0; j < 5; ++j, ++n) {
+      const float x = 0.1f + 0.2f * i, y = 0.1f + 0.2f * j;
+      c.points.emplace_back(x, y, 0.4f + 0.2f * x);
+      c.label.push_back(n < 16 ? semantic::kBuilding : semantic::kVegetation);
+    }
+  c.points.emplace_back(1.5f, 0.5f, 0.5f);  // a second voxel with one point
+  c.label.push_back(semantic::kCar);
+  const SemanticVoxelGrid g = Voxelize(c, {.voxel_size_m = 1.0f});
+  ASSERT_EQ(g.size(), 2u);
+  const uint32_t v = g.groups.index.Find(VoxelKey{0, 0, 0});
+  ASSERT_NE(v, VoxelMap::kEmpty);
+  EXPECT_EQ(g.count(v), 25u);
+  EXPECT_NEAR(g.centroids[v].x(), 0.5f, 1e-5);
+  EXPECT_NEAR(g.centroids[v].y(), 0.5f, 1e-5);
+  EXPECT_NEAR(g.centroids[v].z(), 0.5f, 1e-5);
+  const Eigen::Vector3f expected = Eigen::Vector3f(-0.2f, 0.0f, 1.0f).normalized();
+  EXPECT_NEAR(std::abs(g.normals[v].dot(expected)), 1.0f, 1e-5);
+  EXPECT_EQ(g.labels[v], semantic::kBuilding);
+  const uint32_t w = g.groups.index.Find(VoxelKey{1, 0, 0});
+  ASSERT_NE(w, VoxelMap::kEmpty);
+  EXPECT_TRUE(g.normals[w].isZero()) << "one point has no normal";
+  EXPECT_EQ(g.labels[w], semantic::kCar);
+}
+
+// ---- DDA traversal ----
+TEST(TraverseVoxelsTest, VisitsEverySampledVoxelInOrderWithUnitSteps) {
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> u(-20.0f, 20.0f);
+  for (int trial = 0; trial < 200; ++trial) {
+    const Eigen::Vector3f a(u(rng), u(rng), u(rng) * 0.2f), b(u(rng), u(rng), u(rng) * 0.2f);
+    const float inv = 1.0f / 0.5f;
+    std::vector<VoxelKey> visited;
+    double last_t = -1;
+    TraverseVoxels(a, b, inv, [&](const VoxelKey& k, double t) {
+      visited.push_back(k);
+      EXPECT_GE(t, last_t);
+      last_t = t;
+    });
+    ASSERT_FALSE(visited.empty());
+    EXPECT_EQ(visited.front(), ToVoxelKey(a, inv));
+    EXPECT_EQ(visited.back(), ToVoxelKey(b, inv));
+    for (size_t i = 1; i < visited.size(); ++i) {
+      const int dist = std::abs(visited[i].x - visited[i - 1].x) + std::abs(visited[i].y - visited[i - 1].y) +
+                       std::abs(visited[i].z - visited[i - 1].z);
+      ASSERT_EQ(dist, 1) << "steps are to face neighbours";
+    }
+    auto less = [](const VoxelKey& p, const VoxelKey& q) {
+      return std::tie(p.x, p.y, p.z) < std::tie(q.x, q.y, q.z);
+    };
+    std::set<VoxelKey, decltype(less)> set(visited.begin(), visited.end(), less);
+    // Brute force: dense samples along the segment (away from voxel corners) are all visited.
+    for (int s = 0; s <= 4000; ++s) {
+      const Eigen::Vector3f p = a + (b - a) * (s / 4000.0f);
+      const Eigen::Vector3f q = p * inv;
+      const Eigen::Vector3f frac = q.array() - q.array().floor();
+      if ((frac.array() < 1e-3f).any() || (frac.array() > 1 - 1e-3f).any()) continue;
+      ASSERT_TRUE(set.count(ToVoxelKey(p, inv))) << "trial " << trial << " sample " << s;
+    }
+  }
+}
+
+TEST(CastRaysTest, RejectsBadScanIndexWithMessage) {
+  std::vector<Eigen::Vector3f> pts = {{1, 0, 0}, {2, 0, 0}};
+  std::vector<uint32_t> scans = {0, 3};
+  std::vector<Eigen::Vector3f> origins = {{0, 0, 0}};
+  auto r = CastRays(pts, scans, origins);
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("point 1 has scan index 3"), std::string::npos) << r.status().ToString();
+  auto r2 = CastRays(pts, {0}, origins);
+  ASSERT_FALSE(r2.ok());
+  EXPECT_NE(r2.status().message().find("2 endpoints but 1 scan indices"), std::string::npos);
+}
+
+TEST(CastRaysTest, FreeAlongTheRayHitAtTheEnd) {
+  std::vector<Eigen::Vector3f> pts = {{10.25f, 0.25f, 0.25f}};
+  auto r = CastRays(pts, {0}, {{0.25f, 0.25f, 0.25f}}, {.voxel_size_m = 0.5f, .free_margin_voxels = 2.0f, .num_threads = 1});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->State(VoxelKey{20, 0, 0}), kObservedHit);
+  // Voxel 19 is entered 0.75 m before the hit: inside the 1 m (2 voxel) margin, not free.
+  EXPECT_EQ(r->State(VoxelKey{19, 0, 0}), 0) << "inside the free margin";
+  for (int x = 0; x <= 18; ++x) EXPECT_EQ(r->State(VoxelKey{x, 0, 0}), kObservedFree) << x;
+  EXPECT_EQ(r->State(VoxelKey{21, 0, 0}), 0) << "behind the hit";
+  EXPECT_EQ(r->State(VoxelKey{5, 1, 0}), 0);
+}
+
+// ---- The synthetic scene ----
+struct Scene {
+  World prior_world, session_world;
+  Box removed, added, kept, hidden, wall;
+  PointCloud prior_map, session_map;
+  std::vector<Eigen::Vector3f> session_origins;
+};
+
+Scene MakeScene() {
+  Scene s;
+  s.removed = {{4, -1, 0}, {6, 1, 2.5f}, semantic::kOtherStructure, 1};
+  s.added = {{-1, 5, 0}, {1, 7, 2.0f}, semantic::kBuilding, 2};
+  s.kept = {{-6, -1, 0}, {-4, 1, 3.0f}, semantic::kBuilding, 3};
+  s.wall = {{14, -20, 0}, {14.5f, 20, 6.0f}, semantic::kBuilding, 4};
+  s.hidden = {{17, -1, 0}, {19, 1, 2.0f}, semantic::kOtherStructure, 5};  // behind the wall
+  s.prior_world.ground_half_extent_m = 24;
+  s.prior_world.boxes = {s.removed, s.kept, s.wall, s.hidden};
+  s.session_world.ground_half_extent_m = 24;
+  // The session world lost `removed` AND `hidden`, gained `added`; it never sees behind the wall.
+  s.session_world.boxes = {s.added, s.kept, s.wall};
+  testworld::Lidar dense;  // a survey-like prior: more beams, also scanned from behind the wall
+  dense.azimuth_steps = 1440;
+  dense.elevation_steps = 48;
+  dense.max_range_m = 30;
+  s.prior_map = testworld::ScanAll(
+      s.prior_world, {{0, -8, 1.5f}, {0, 8, 1.5f}, {-10, 0, 1.5f}, {10, -4, 1.5f}, {20, 0, 1.5f}, {20, 5, 1.5f}}, dense);
+  testworld::Lidar sparse;
+  sparse.max_range_m = 25;
+  for (int i = 0; i < 6; ++i) s.session_origins.emplace_back(-10.0f + 4.0f * i, -3.0f, 1.8f);
+  s.session_origins.emplace_back(0.0f, 10.0f, 1.8f);
+  s.session_map = testworld::ScanAll(s.session_world, s.session_origins, sparse);
+  return s;
+}
+
+const Scene& GetScene() {
+  static const Scene scene = MakeScene();
+  return scene;
+}
+
+struct Detection {
+  VoxelChangeResult changes;
+  MapUpdate update;
+};
+
+Detection RunDetection(const Scene& s, const VoxelChangeParams& params) {
+  auto rays = CastRays(s.session_map.points, s.session_map.scan_index, s.session_origins,
+                       {.voxel_size_m = params.voxel_size_m});
+  EXPECT_TRUE(rays.ok()) << rays.status().ToString();
+  const ObservedRegion session_observed = ObservedRegion::FromRays(std::move(rays).value());
+  const ObservedRegion prior_observed = ObservedRegion::FromFootprint(Footprint2D(s.prior_map.points, 2.0f, 1));
+  auto changes = DetectVoxelChanges(s.prior_map, s.session_map, session_observed, prior_observed, params);
+  EXPECT_TRUE(changes.ok()) << changes.status().ToString();
+  auto update = UpdateMap(s.prior_map, s.session_map, *changes, params);
+  EXPECT_TRUE(update.ok()) << update.status().ToString();
+  return {std::move(changes).value(), std::move(update).value()};
+}
+
+// Share of `cloud` points inside box b whose change class is c.
+double ShareInBox(const PointCloud& cloud, const std::vector<uint8_t>& cls, const Box& b, ChangeClass c,
+                  size_t* n_out = nullptr) {
+  size_t n = 0, k = 0;
+  for (size_t i = 0; i < cloud.size(); ++i)
+    if (cloud.instance[i] == static_cast<uint32_t>(b.id + 1)) {
+      ++n;
+      k += cls[i] == static_cast<uint8_t>(c);
+    }
+  if (n_out) *n_out = n;
+  return n ? double(k) / n : 0.0;
+}
+
+size_t CountInBox(const PointCloud& cloud, const Box& b) {
+  size_t n = 0;
+  for (const auto& p : cloud.points) n += InBox(p, b);
+  return n;
+}
+
+TEST(VoxelChangeTest, RemovedAddedKeptAndUnseenBoxes) {
+  const Scene& s = GetScene();
+  const Detection d = RunDetection(s, {});
+  const auto prior_cls = PointClasses(d.changes.prior_grid, d.changes.prior_class, s.prior_map.size());
+  const auto session_cls = PointClasses(d.changes.session_grid, d.changes.session_class, s.session_map.size());
+  size_t n = 0;
+  EXPECT_GE(ShareInBox(s.prior_map, prior_cls, s.removed, ChangeClass::kObsolete, &n), 0.9);
+  EXPECT_GT(n, 500u);
+  EXPECT_GE(ShareInBox(s.session_map, session_cls, s.added, ChangeClass::kEmerging, &n), 0.9);
+  EXPECT_GT(n, 200u);
+  EXPECT_GE(ShareInBox(s.prior_map, prior_cls, s.kept, ChangeClass::kCoExisting, &n), 0.9);
+  EXPECT_EQ(ShareInBox(s.prior_map, prior_cls, s.hidden, ChangeClass::kPreviouslyExplored, &n), 1.0)
+      << "the session never saw behind the wall: nothing there may be called obsolete";
+  EXPECT_GT(n, 200u);
+
+  // The lifelong map: the removed box is gone (only the ground-level band of its bottom voxels
+  // may remain), the added, kept and hidden boxes are there.
+  const PointCloud& m = d.update.lifelong_map;
+  ASSERT_EQ(m.change.size(), m.size());
+  Box removed_upper = s.removed;
+  removed_upper.lo.z() = 0.6f;
+  EXPECT_EQ(CountInBox(m, removed_upper), 0u);
+  EXPECT_GT(CountInBox(m, s.added), 200u);
+  EXPECT_GT(CountInBox(m, s.kept), 500u);
+  EXPECT_EQ(CountInBox(m, s.hidden), CountInBox(s.prior_map, s.hidden));
+  // Delta map: the removed box's points (obsolete) and the added box's points (emerging).
+  EXPECT_GT(CountInBox(d.update.delta_map, removed_upper), 300u);
+  EXPECT_GT(d.update.delta_point_counts[size_t(ChangeClass::kEmerging)], 200u);
+
+  // Ground is not changed: under 2% of prior ground points are obsolete.
+  size_t ground = 0, ground_obsolete = 0;
+  for (size_t i = 0; i < s.prior_map.size(); ++i)
+    if (s.prior_map.instance[i] == 0) {
+      ++ground;
+      ground_obsolete += prior_cls[i] == uint8_t(ChangeClass::kObsolete);
+    }
+  EXPECT_LT(double(ground_obsolete) / ground, 0.02) << ground_obsolete << " / " << ground;
+}
+
+TEST(VoxelChangeTest, CoexistPoliciesKeepTheDensePrior) {
+  const Scene& s = GetScene();
+  VoxelChangeParams p;
+  p.coexist = CoexistPolicy::kKeepPrior;
+  const Detection keep_prior = RunDetection(s, p);
+  p.coexist = CoexistPolicy::kKeepSession;
+  const Detection keep_session = RunDetection(s, p);
+  p.coexist = CoexistPolicy::kMergeByDensity;
+  const Detection merge = RunDetection(s, p);
+  const size_t kept_prior = CountInBox(s.prior_map, s.kept);
+  // keep_prior and merge (the prior is denser here) keep every prior point of the kept box.
+  EXPECT_GE(CountInBox(keep_prior.update.lifelong_map, s.kept), kept_prior);
+  EXPECT_GE(CountInBox(merge.update.lifelong_map, s.kept), kept_prior);
+  // keep_session replaces shared voxels by the sparser session's points.
+  EXPECT_LT(keep_session.update.lifelong_map.size(), keep_prior.update.lifelong_map.size());
+  EXPECT_GT(keep_session.update.prior_points_dropped_coexisting, 0u);
+  EXPECT_EQ(keep_prior.update.prior_points_dropped_coexisting, 0u);
+  // Whatever the policy, the dense prior's point count dominates the merged map's ground.
+  EXPECT_GE(merge.update.lifelong_map.size(), keep_session.update.lifelong_map.size());
+}
+
+TEST(VoxelChangeTest, NothingChangesWhenTheSessionSeesTheSameWorld) {
+  const Scene& s = GetScene();
+  testworld::Lidar sparse;
+  sparse.max_range_m = 25;
+  Scene same = s;
+  same.session_world = s.prior_world;
+  same.session_map = testworld::ScanAll(same.session_world, s.session_origins, sparse);
+  const Detection d = RunDetection(same, {});
+  const size_t obsolete = d.changes.prior_voxel_counts[size_t(ChangeClass::kObsolete)];
+  EXPECT_LT(obsolete, d.changes.prior_grid.size() / 100) << obsolete;
+  // Far ground falls between the prior's beam rings (its footprint says "mapped" but it holds
+  // no points there), so emerging ground is expected; structure must not emerge.
+  size_t emerging_structure = 0;
+  for (size_t v = 0; v < d.changes.session_grid.size(); ++v)
+    emerging_structure += d.changes.session_class[v] == uint8_t(ChangeClass::kEmerging) &&
+                          d.changes.session_grid.labels[v] != semantic::kRoad;
+  EXPECT_LT(emerging_structure, d.changes.session_grid.size() / 200) << emerging_structure;
+}
+
+TEST(VoxelChangeTest, RejectsBadParamsAndMismatchedUpdate) {
+  const Scene& s = GetScene();
+  VoxelChangeParams p;
+  p.voxel_size_m = 0;
+  auto r = DetectVoxelChanges(s.prior_map, s.session_map, ObservedRegion::Everywhere(),
+                              ObservedRegion::Everywhere(), p);
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("voxel_size_m"), std::string::npos);
+  PointCloud broken = s.session_map;
+  broken.label.pop_back();
+  auto r2 = DetectVoxelChanges(s.prior_map, broken, ObservedRegion::Everywhere(), ObservedRegion::Everywhere());
+  ASSERT_FALSE(r2.ok());
+  EXPECT_NE(r2.status().message().find("session map"), std::string::npos) << r2.status().ToString();
+  auto ok = DetectVoxelChanges(s.prior_map, s.session_map, ObservedRegion::Everywhere(), ObservedRegion::Everywhere());
+  ASSERT_TRUE(ok.ok());
+  auto u = UpdateMap(s.session_map, s.prior_map, *ok);
+  ASSERT_FALSE(u.ok());
+  EXPECT_NE(u.status().message().find("other clouds"), std::string::npos);
+  EXPECT_FALSE(ParseCoexistPolicy("densest").ok());
+  EXPECT_EQ(*ParseCoexistPolicy("keep_prior"), CoexistPolicy::kKeepPrior);
+}
+
+}  // namespace
+}  // namespace mapkeep::change
