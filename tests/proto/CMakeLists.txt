@@ -1,0 +1,3 @@
+mapkeep_add_test(proto_test
+  SOURCES wire_test.cpp
+  DEPS mapkeep_proto)
