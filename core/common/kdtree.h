@@ -46,11 +46,6 @@ std::vector<float> NearestDistances(const std::vector<Eigen::Vector3f>& query,
                                     const KdTree3f& reference, float max_distance_m = 0.0f,
                                     int num_threads = 0);
 
-/// Runs fn(begin, end) over [0, n) split in contiguous chunks on `num_threads` threads
-/// (0 = hardware concurrency). Blocks until done. fn must be thread-safe across chunks.
-template <typename Fn>
-void ParallelFor(size_t n, Fn&& fn, int num_threads = 0);
-
 }  // namespace mapkeep
 
-#include "core/common/parallel.h"
+#include "core/common/parallel.h"  // ParallelFor

@@ -7,8 +7,10 @@
 
 namespace mapkeep {
 
+/// Runs fn(begin, end) over [0, n) split in contiguous chunks on `num_threads` threads
+/// (0 = hardware concurrency). Blocks until done. fn must be thread-safe across chunks.
 template <typename Fn>
-void ParallelFor(size_t n, Fn&& fn, int num_threads) {
+void ParallelFor(size_t n, Fn&& fn, int num_threads = 0) {
   if (n == 0) return;
   size_t threads = num_threads > 0 ? static_cast<size_t>(num_threads)
                                    : std::max(1u, std::thread::hardware_concurrency());
