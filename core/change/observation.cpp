@@ -14,16 +14,28 @@ struct PartialGrid {
   VoxelMap index;
   std::vector<VoxelKey> keys;
   std::vector<uint8_t> bits;
+  std::vector<uint16_t> free_count, hit_count;
+  std::vector<uint32_t> last_free_scan, last_hit_scan;  // scan + 1 that last counted (0 none)
   size_t rays = 0;
   size_t traversed = 0;
-  void Mark(const VoxelKey& key, uint8_t b) {
+  void Mark(const VoxelKey& key, uint8_t b, uint32_t scan) {
     const uint32_t next = static_cast<uint32_t>(keys.size());
-    const uint32_t i = index.Insert(key, next);
+    uint32_t i = index.Insert(key, next);
     if (i == next) {
       keys.push_back(key);
-      bits.push_back(b);
+      bits.push_back(0);
+      free_count.push_back(0);
+      hit_count.push_back(0);
+      last_free_scan.push_back(0);
+      last_hit_scan.push_back(0);
+    }
+    bits[i] |= b;
+    if (b == kObservedFree) {
+      if (last_free_scan[i] != scan + 1 && free_count[i] < 65535) ++free_count[i];
+      last_free_scan[i] = scan + 1;
     } else {
-      bits[i] |= b;
+      if (last_hit_scan[i] != scan + 1 && hit_count[i] < 65535) ++hit_count[i];
+      last_hit_scan[i] = scan + 1;
     }
   }
 };
@@ -99,9 +111,9 @@ Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_m
         TraverseVoxels(o, p, inv, [&](const VoxelKey& key, double t_enter) {
           ++g.traversed;
           if (key == end_key) return;
-          if (t_enter < t_stop) g.Mark(key, kObservedFree);
+          if (t_enter < t_stop) g.Mark(key, kObservedFree, static_cast<uint32_t>(s));
         });
-        g.Mark(end_key, kObservedHit);
+        g.Mark(end_key, kObservedHit, static_cast<uint32_t>(s));
       }
     }
   };
@@ -118,12 +130,17 @@ Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_m
     grid.index_ = std::move(parts[0].index);
     grid.keys_ = std::move(parts[0].keys);
     grid.state_ = std::move(parts[0].bits);
+    grid.free_count_ = std::move(parts[0].free_count);
+    grid.hit_count_ = std::move(parts[0].hit_count);
     grid.rays_cast_ = parts[0].rays;
     grid.voxels_traversed_ = parts[0].traversed;
     return grid;
   }
   grid.keys_.reserve(total);
   grid.state_.reserve(total);
+  grid.free_count_.reserve(total);
+  grid.hit_count_.reserve(total);
+  auto sat = [](uint32_t a, uint32_t b) { return static_cast<uint16_t>(std::min<uint32_t>(65535, a + b)); };
   for (const auto& p : parts) {
     grid.rays_cast_ += p.rays;
     grid.voxels_traversed_ += p.traversed;
@@ -133,8 +150,12 @@ Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_m
       if (j == next) {
         grid.keys_.push_back(p.keys[i]);
         grid.state_.push_back(p.bits[i]);
+        grid.free_count_.push_back(p.free_count[i]);
+        grid.hit_count_.push_back(p.hit_count[i]);
       } else {
         grid.state_[j] |= p.bits[i];
+        grid.free_count_[j] = sat(grid.free_count_[j], p.free_count[i]);
+        grid.hit_count_[j] = sat(grid.hit_count_[j], p.hit_count[i]);
       }
     }
   }

@@ -37,7 +37,9 @@ struct RayCastParams {
 
 enum ObservationBits : uint8_t { kObservedFree = 1, kObservedHit = 2 };
 
-/// Voxel key -> ObservationBits of the voxels some ray traversed or ended in.
+/// Voxel key -> ObservationBits of the voxels some ray traversed or ended in, with per-voxel
+/// counts of the scans whose rays traversed it (free) and ended in it (hit), saturating at
+/// 65535. Each scan counts at most once per voxel, so the counts compare scans, not beams.
 class ObservationGrid {
  public:
   ObservationGrid() = default;
@@ -49,6 +51,15 @@ class ObservationGrid {
     return i == VoxelMap::kEmpty ? uint8_t{0} : state_[i];
   }
   uint8_t StateAt(const Eigen::Vector3f& p) const { return State(ToVoxelKey(p, 1.0f / voxel_size_m_)); }
+  /// Scans whose rays traversed / ended in the voxel of p (0 when never observed).
+  uint16_t FreeCountAt(const Eigen::Vector3f& p) const {
+    const uint32_t i = index_.Find(ToVoxelKey(p, 1.0f / voxel_size_m_));
+    return i == VoxelMap::kEmpty ? uint16_t{0} : free_count_[i];
+  }
+  uint16_t HitCountAt(const Eigen::Vector3f& p) const {
+    const uint32_t i = index_.Find(ToVoxelKey(p, 1.0f / voxel_size_m_));
+    return i == VoxelMap::kEmpty ? uint16_t{0} : hit_count_[i];
+  }
   size_t num_free() const;  // voxels with kObservedFree and not kObservedHit
   size_t num_hit() const;   // voxels with kObservedHit
   size_t rays_cast() const { return rays_cast_; }
@@ -65,6 +76,7 @@ class ObservationGrid {
   VoxelMap index_;
   std::vector<VoxelKey> keys_;
   std::vector<uint8_t> state_;
+  std::vector<uint16_t> free_count_, hit_count_;
   size_t rays_cast_ = 0;
   size_t voxels_traversed_ = 0;
 };

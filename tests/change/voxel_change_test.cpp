@@ -110,6 +110,21 @@ TEST(CastRaysTest, FreeAlongTheRayHitAtTheEnd) {
   EXPECT_EQ(r->State(VoxelKey{5, 1, 0}), 0);
 }
 
+TEST(CastRaysTest, CountsScansNotBeams) {
+  // Scan 0: three returns through voxel x=4 (different endpoint voxels); scan 1: one; scan 2
+  // ends in voxel x=4.
+  std::vector<Eigen::Vector3f> pts = {{8.1f, 0.2f, 0.2f}, {8.6f, 0.2f, 0.2f}, {9.1f, 0.2f, 0.2f},
+                                      {9.6f, 0.2f, 0.2f}, {2.2f, 0.2f, 0.2f}};
+  std::vector<uint32_t> scans = {0, 0, 0, 1, 2};
+  std::vector<Eigen::Vector3f> origins = {{0.2f, 0.2f, 0.2f}, {0.3f, 0.2f, 0.2f}, {0.2f, 0.2f, 0.2f}};
+  auto r = CastRays(pts, scans, origins, {.voxel_size_m = 0.5f, .min_range_m = 0.1f, .num_threads = 2});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->FreeCountAt({2.2f, 0.2f, 0.2f}), 2);
+  EXPECT_EQ(r->HitCountAt({2.2f, 0.2f, 0.2f}), 1);
+  EXPECT_EQ(r->StateAt({2.2f, 0.2f, 0.2f}), kObservedFree | kObservedHit);
+  EXPECT_EQ(r->rays_cast(), 5u);
+}
+
 // ---- The synthetic scene ----
 struct Scene {
   World prior_world, session_world;
