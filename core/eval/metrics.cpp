@@ -1,0 +1,542 @@
+#include "core/eval/metrics.h"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <mutex>
+#include <numbers>
+
+#include <Eigen/Eigenvalues>
+
+#include "core/common/kdtree.h"
+#include "core/common/transform.h"
+#include "core/common/voxel_hash.h"
+
+#ifdef MAPKEEP_EVAL_HAVE_GICP
+#include "core/align/gicp.h"
+#endif
+
+namespace mapkeep::eval {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double SecondsSince(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+std::vector<Eigen::Vector3f> Downsampled(const std::vector<Eigen::Vector3f>& points,
+                                         float voxel_m) {
+  if (voxel_m <= 0.0f) return points;
+  PointCloud cloud;
+  cloud.points = points;
+  return VoxelDownsample(cloud, voxel_m).points;
+}
+
+// Accumulates per-chunk partial sums under one lock per chunk (never per point).
+struct Sums {
+  std::mutex mutex;
+  double a = 0, b = 0;
+  size_t n = 0, m = 0;
+  void Add(double da, double db, size_t dn, size_t dm) {
+    std::lock_guard<std::mutex> lock(mutex);
+    a += da;
+    b += db;
+    n += dn;
+    m += dm;
+  }
+};
+
+double Ratio(size_t num, size_t den, double if_empty) {
+  return den == 0 ? if_empty : static_cast<double>(num) / static_cast<double>(den);
+}
+
+// Mean and sample covariance (n-1) of points[order[b..e)].
+void MeanCov(const std::vector<Eigen::Vector3f>& points, const uint32_t* idx, size_t n,
+             Eigen::Vector3d* mu, Eigen::Matrix3d* cov) {
+  Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+  for (size_t i = 0; i < n; ++i) sum += points[idx[i]].cast<double>();
+  *mu = sum / static_cast<double>(n);
+  Eigen::Matrix3d c = Eigen::Matrix3d::Zero();
+  for (size_t i = 0; i < n; ++i) {
+    const Eigen::Vector3d d = points[idx[i]].cast<double>() - *mu;
+    c.noalias() += d * d.transpose();
+  }
+  *cov = n > 1 ? Eigen::Matrix3d(c / static_cast<double>(n - 1)) : Eigen::Matrix3d::Zero();
+}
+
+Eigen::Matrix3d SqrtPsd(const Eigen::Matrix3d& S) {
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(0.5 * (S + S.transpose()));
+  const Eigen::Vector3d ev = es.eigenvalues().cwiseMax(0.0).cwiseSqrt();
+  return es.eigenvectors() * ev.asDiagonal() * es.eigenvectors().transpose();
+}
+
+}  // namespace
+
+bool RegistrationAvailable() {
+#ifdef MAPKEEP_EVAL_HAVE_GICP
+  return true;
+#else
+  return false;
+#endif
+}
+
+// ---------------------------------------------------------------------------------- MME --
+
+double MeanMapEntropy(const std::vector<Eigen::Vector3f>& points, float radius_m,
+                      int min_neighbors, size_t* used_points, size_t max_points,
+                      int num_threads) {
+  if (used_points) *used_points = 0;
+  if (points.empty() || radius_m <= 0.0f) return 0.0;
+  const KdTree3f tree(points);
+  const size_t stride =
+      (max_points > 0 && points.size() > max_points) ? (points.size() + max_points - 1) / max_points
+                                                     : 1;
+  const size_t queries = (points.size() + stride - 1) / stride;
+  const double k2PiE = 2.0 * std::numbers::pi * std::numbers::e;
+  Sums sums;
+  ParallelFor(
+      queries,
+      [&](size_t b, size_t e) {
+        std::vector<std::pair<uint32_t, float>> nbrs;
+        double sum = 0.0;
+        size_t used = 0;
+        for (size_t q = b; q < e; ++q) {
+          const size_t i = q * stride;
+          nbrs.clear();
+          tree.Radius(points[i], radius_m, nbrs);
+          size_t n = 0;
+          Eigen::Vector3d s = Eigen::Vector3d::Zero();
+          for (const auto& [j, d2] : nbrs)
+            if (j != i) {
+              s += points[j].cast<double>();
+              ++n;
+            }
+          if (n < static_cast<size_t>(std::max(min_neighbors, 2))) continue;
+          const Eigen::Vector3d mu = s / static_cast<double>(n);
+          Eigen::Matrix3d c = Eigen::Matrix3d::Zero();
+          for (const auto& [j, d2] : nbrs)
+            if (j != i) {
+              const Eigen::Vector3d d = points[j].cast<double>() - mu;
+              c.noalias() += d * d.transpose();
+            }
+          c /= static_cast<double>(n - 1);
+          const double det = c.determinant();
+          if (!(det > 0.0)) continue;
+          // MapEval's form: 0.5 ln(2 pi e det(Sigma)) (not (2 pi e)^3, see docs/metrics.md).
+          sum += 0.5 * std::log(k2PiE * det);
+          ++used;
+        }
+        sums.Add(sum, 0.0, used, 0);
+      },
+      num_threads);
+  if (used_points) *used_points = sums.n;
+  return sums.n ? sums.a / static_cast<double>(sums.n) : 0.0;
+}
+
+// ---------------------------------------------------------------------------- AWD / SCS --
+
+double GaussianW2(const Eigen::Vector3d& mu_a, const Eigen::Matrix3d& S_a,
+                  const Eigen::Vector3d& mu_b, const Eigen::Matrix3d& S_b) {
+  const Eigen::Matrix3d sb = SqrtPsd(S_b);
+  const Eigen::Matrix3d cross = SqrtPsd(sb * S_a * sb);
+  const double w2 = (mu_a - mu_b).squaredNorm() + (S_a + S_b - 2.0 * cross).trace();
+  return std::sqrt(std::max(0.0, w2));
+}
+
+AwdResult AverageWassersteinDistance(const std::vector<Eigen::Vector3f>& map,
+                                     const std::vector<Eigen::Vector3f>& gt, float voxel_m,
+                                     int min_points, int scs_window_voxels, int num_threads) {
+  AwdResult out;
+  if (map.empty() || gt.empty() || voxel_m <= 0.0f) return out;
+  const VoxelGrouping gm = GroupByVoxel(map, voxel_m);
+  const VoxelGrouping gg = GroupByVoxel(gt, voxel_m);
+  const size_t need = static_cast<size_t>(std::max(min_points, 2));
+  // Candidate voxels: enough points in both maps.
+  std::vector<std::pair<uint32_t, uint32_t>> pairs;
+  for (uint32_t v = 0; v < gm.num_voxels(); ++v) {
+    if (gm.offsets[v + 1] - gm.offsets[v] < need) continue;
+    const uint32_t w = gg.index.Find(gm.keys[v]);
+    if (w == VoxelMap::kEmpty || gg.offsets[w + 1] - gg.offsets[w] < need) continue;
+    pairs.emplace_back(v, w);
+  }
+  // Deterministic order (by key) so results do not depend on hash layout.
+  std::sort(pairs.begin(), pairs.end(), [&](const auto& a, const auto& b) {
+    const VoxelKey& ka = gm.keys[a.first];
+    const VoxelKey& kb = gm.keys[b.first];
+    return std::tie(ka.x, ka.y, ka.z) < std::tie(kb.x, kb.y, kb.z);
+  });
+  out.voxels = pairs.size();
+  out.voxel_w_m.assign(pairs.size(), 0.0);
+  out.voxel_keys.resize(pairs.size());
+  ParallelFor(
+      pairs.size(),
+      [&](size_t b, size_t e) {
+        for (size_t i = b; i < e; ++i) {
+          const auto [v, w] = pairs[i];
+          Eigen::Vector3d mu_e, mu_g;
+          Eigen::Matrix3d S_e, S_g;
+          MeanCov(map, gm.order.data() + gm.offsets[v], gm.offsets[v + 1] - gm.offsets[v], &mu_e,
+                  &S_e);
+          MeanCov(gt, gg.order.data() + gg.offsets[w], gg.offsets[w + 1] - gg.offsets[w], &mu_g,
+                  &S_g);
+          out.voxel_w_m[i] = GaussianW2(mu_e, S_e, mu_g, S_g);
+          const VoxelKey& k = gm.keys[v];
+          out.voxel_keys[i] = Eigen::Vector3i(k.x, k.y, k.z);
+        }
+      },
+      num_threads);
+  if (pairs.empty()) return out;
+  double sum = 0.0;
+  for (double w : out.voxel_w_m) sum += w;
+  out.awd_m = sum / static_cast<double>(pairs.size());
+
+  // SCS: for each valid voxel, std/mean (population std) of W over the valid voxels within
+  // +-window on each axis (itself included); mean over voxels whose window mean is > 0.
+  VoxelMap valid(pairs.size());
+  for (uint32_t i = 0; i < pairs.size(); ++i) {
+    const Eigen::Vector3i& k = out.voxel_keys[i];
+    valid.Insert(VoxelKey{k.x(), k.y(), k.z()}, i);
+  }
+  const int r = std::max(0, scs_window_voxels);
+  double scs_sum = 0.0;
+  size_t scs_n = 0;
+  for (size_t i = 0; i < pairs.size(); ++i) {
+    const Eigen::Vector3i& k = out.voxel_keys[i];
+    double s = 0.0, s2 = 0.0;
+    size_t n = 0;
+    for (int dx = -r; dx <= r; ++dx)
+      for (int dy = -r; dy <= r; ++dy)
+        for (int dz = -r; dz <= r; ++dz) {
+          const uint32_t j = valid.Find(VoxelKey{k.x() + dx, k.y() + dy, k.z() + dz});
+          if (j == VoxelMap::kEmpty) continue;
+          const double w = out.voxel_w_m[j];
+          s += w;
+          s2 += w * w;
+          ++n;
+        }
+    const double mean = s / static_cast<double>(n);
+    if (!(mean > 0.0)) continue;
+    const double var = std::max(0.0, s2 / static_cast<double>(n) - mean * mean);
+    scs_sum += std::sqrt(var) / mean;
+    ++scs_n;
+  }
+  out.scs = scs_n ? scs_sum / static_cast<double>(scs_n) : 0.0;
+  return out;
+}
+
+// -------------------------------------------------------------------------- map quality --
+
+Result<MapQualityResult> EvaluateMapQuality(const std::vector<Eigen::Vector3f>& map_in,
+                                            const std::vector<Eigen::Vector3f>& gt_in,
+                                            const MapQualityParams& params) {
+  if (map_in.empty()) return Status::InvalidArgument("evaluate: the map (E) has no points");
+  if (gt_in.empty()) return Status::InvalidArgument("evaluate: the ground truth (G) has no points");
+  if (params.taus_m.empty()) return Status::InvalidArgument("evaluate: no tau given");
+  for (float t : params.taus_m)
+    if (!(t > 0.0f)) return Status::InvalidArgument("evaluate: tau must be > 0, got " + std::to_string(t));
+  if (!(params.correspondence_max_m > 0.0f))
+    return Status::InvalidArgument("evaluate: correspondence_max_m must be > 0");
+  for (const auto* cloud : {&map_in, &gt_in})
+    for (const auto& p : *cloud)
+      if (!p.allFinite())
+        return Status::InvalidArgument(std::string("evaluate: ") +
+                                       (cloud == &map_in ? "the map" : "the ground truth") +
+                                       " has non-finite points");
+
+  MapQualityResult r;
+  r.map_points_input = map_in.size();
+  r.gt_points_input = gt_in.size();
+  auto t0 = Clock::now();
+  std::vector<Eigen::Vector3f> E = Downsampled(map_in, params.downsample_voxel_m);
+  const std::vector<Eigen::Vector3f> G = Downsampled(gt_in, params.downsample_voxel_m);
+  r.map_points = E.size();
+  r.gt_points = G.size();
+  r.seconds_prepare = SecondsSince(t0);
+
+  t0 = Clock::now();
+  if (params.register_to_gt) {
+#ifdef MAPKEEP_EVAL_HAVE_GICP
+    align::GicpParams gp;
+    gp.max_correspondence_m = params.gicp_max_correspondence_m;
+    gp.num_threads = params.num_threads;
+    auto reg = align::RunGicp(E, G, params.T_gt_map_guess, gp);
+    if (!reg.ok()) return reg.status().WithContext("evaluate: registering E to G");
+    r.registered = true;
+    r.registration_converged = reg->converged;
+    r.registration_fitness = reg->fitness;
+    r.T_gt_map = reg->T_target_source;
+#else
+    return Status::Unsupported(
+        "evaluate: registration needs mapkeep_align (GICP), which this build lacks; "
+        "use --no-register");
+#endif
+  } else {
+    r.T_gt_map = params.T_gt_map_guess;
+  }
+  if (!r.T_gt_map.isApprox(Eigen::Isometry3d::Identity())) {
+    const Eigen::Isometry3f T = r.T_gt_map.cast<float>();
+    for (auto& p : E) p = T * p;
+  }
+  r.seconds_register = SecondsSince(t0);
+
+  // Nearest distances both ways (unbounded: CD needs every distance).
+  t0 = Clock::now();
+  std::vector<float> d_eg, d_ge;
+  {
+    const KdTree3f tree_g(G);
+    d_eg = NearestDistances(E, tree_g, 0.0f, params.num_threads);
+  }
+  {
+    const KdTree3f tree_e(E);
+    d_ge = NearestDistances(G, tree_e, 0.0f, params.num_threads);
+  }
+  r.seconds_distances = SecondsSince(t0);
+
+  const size_t nt = params.taus_m.size();
+  std::vector<double> sq_in(nt, 0.0);
+  std::vector<size_t> cnt_in_c(nt, 0), cnt_in(nt, 0), cov_in(nt, 0);
+  double sum_eg = 0.0, sum_ge = 0.0;
+  size_t corr = 0;
+  const float cmax = params.correspondence_max_m;
+  for (float d : d_eg) {
+    sum_eg += d;
+    const bool in_c = d <= cmax;
+    corr += in_c;
+    for (size_t t = 0; t < nt; ++t)
+      if (d <= params.taus_m[t]) {
+        sq_in[t] += static_cast<double>(d) * d;
+        ++cnt_in[t];
+        cnt_in_c[t] += in_c;
+      }
+  }
+  for (float d : d_ge) {
+    sum_ge += d;
+    for (size_t t = 0; t < nt; ++t) cov_in[t] += d <= params.taus_m[t];
+  }
+  r.correspondences = corr;
+  r.mean_map_to_gt_m = sum_eg / static_cast<double>(E.size());
+  r.mean_gt_to_map_m = sum_ge / static_cast<double>(G.size());
+  r.chamfer_m = r.mean_map_to_gt_m + r.mean_gt_to_map_m;
+  for (size_t t = 0; t < nt; ++t) {
+    TauMetrics m;
+    m.tau_m = params.taus_m[t];
+    // sq_in counts d <= tau; with tau <= correspondence_max those are all in C. For a tau above
+    // correspondence_max, MapEval's AC only sums over C: recompute below.
+    double sq_c = sq_in[t];
+    if (m.tau_m > cmax) {
+      sq_c = 0.0;
+      for (float d : d_eg)
+        if (d <= m.tau_m && d <= cmax) sq_c += static_cast<double>(d) * d;
+    }
+    m.ac_m = corr ? std::sqrt(sq_c / static_cast<double>(corr)) : 0.0;
+    m.com = Ratio(cnt_in_c[t], E.size(), 0.0);
+    m.coverage = Ratio(cov_in[t], G.size(), 0.0);
+    m.inliers = cnt_in[t];
+    m.ghost_ratio = 1.0 - Ratio(cnt_in[t], E.size(), 0.0);
+    m.rmse_m = cnt_in[t] ? std::sqrt(sq_in[t] / static_cast<double>(cnt_in[t])) : 0.0;
+    r.per_tau.push_back(m);
+  }
+
+  t0 = Clock::now();
+  if (params.compute_mme)
+    r.mme = MeanMapEntropy(E, params.mme_radius_m, params.mme_min_neighbors, &r.mme_points,
+                           params.mme_max_points, params.num_threads);
+  r.seconds_mme = SecondsSince(t0);
+  t0 = Clock::now();
+  if (params.compute_awd)
+    r.awd = AverageWassersteinDistance(E, G, params.awd_voxel_m, params.awd_min_points,
+                                       params.scs_window_voxels, params.num_threads);
+  r.seconds_awd = SecondsSince(t0);
+  if (params.keep_distances) {
+    r.map_points_evaluated = std::move(E);
+    r.map_to_gt_m = std::move(d_eg);
+  }
+  return r;
+}
+
+Result<MapQualityResult> EvaluateMapQuality(const PointCloud& map, const PointCloud& gt,
+                                            const MapQualityParams& params) {
+  return EvaluateMapQuality(map.points, gt.points, params);
+}
+
+// ------------------------------------------------------------------------------- states --
+
+Result<StatesResult> EvaluateStates(const std::vector<Eigen::Vector3f>& input_points,
+                                    const std::vector<uint8_t>& states,
+                                    const std::vector<Eigen::Vector3f>& output_map,
+                                    const StatesParams& params) {
+  if (input_points.size() != states.size())
+    return Status::InvalidArgument("states: " + std::to_string(states.size()) + " states for " +
+                                   std::to_string(input_points.size()) + " input points");
+  if (!(params.r_keep_m > 0.0f)) return Status::InvalidArgument("states: r_keep must be > 0");
+  const KdTree3f tree(output_map);
+  std::atomic<size_t> totals[3] = {0, 0, 0}, kept[3] = {0, 0, 0};
+  std::atomic<size_t> ignored{0};
+  ParallelFor(
+      input_points.size(),
+      [&](size_t b, size_t e) {
+        size_t t[3] = {0, 0, 0}, k[3] = {0, 0, 0}, ign = 0;
+        for (size_t i = b; i < e; ++i) {
+          const uint8_t s = states[i];
+          if (s > 2) {
+            ++ign;
+            continue;
+          }
+          ++t[s];
+          if (!output_map.empty() && tree.AnyWithin(input_points[i], params.r_keep_m)) ++k[s];
+        }
+        for (int s = 0; s < 3; ++s) {
+          totals[s] += t[s];
+          kept[s] += k[s];
+        }
+        ignored += ign;
+      },
+      params.num_threads);
+  StatesResult r;
+  r.static_total = totals[0];
+  r.static_kept = kept[0];
+  r.quasi_total = totals[1];
+  r.quasi_removed = totals[1] - kept[1];
+  r.dynamic_total = totals[2];
+  r.dynamic_removed = totals[2] - kept[2];
+  r.ignored = ignored;
+  r.sa = Ratio(r.static_kept, r.static_total, 1.0);
+  r.qa = Ratio(r.quasi_removed, r.quasi_total, 1.0);
+  r.da = Ratio(r.dynamic_removed, r.dynamic_total, 1.0);
+  r.da_all = Ratio(r.quasi_removed + r.dynamic_removed, r.quasi_total + r.dynamic_total, 1.0);
+  r.aa = std::sqrt(r.sa * r.da_all);
+  r.ha = (r.sa + r.da_all) > 0.0 ? 2.0 * r.sa * r.da_all / (r.sa + r.da_all) : 0.0;
+  return r;
+}
+
+// ------------------------------------------------------------------------------ changes --
+
+std::vector<uint8_t> ChangeTruthClasses(const std::vector<Eigen::Vector3f>& map,
+                                        const ChangeTruth& truth, const ChangeParams& params) {
+  std::vector<uint8_t> out(map.size(), static_cast<uint8_t>(ChangeClass::kUnknown));
+  const float r = params.truth_radius_m;
+  const KdTree3f t_removed(truth.removed_surface), t_added(truth.added_surface),
+      t_static(truth.static_surface);
+  const bool have_s = truth.observed_by_session.size() == truth.static_surface.size();
+  const bool have_p = truth.observed_by_prior.size() == truth.static_surface.size();
+  constexpr float kInf = std::numeric_limits<float>::infinity();
+  ParallelFor(
+      map.size(),
+      [&](size_t b, size_t e) {
+        for (size_t i = b; i < e; ++i) {
+          uint32_t ir = 0, ia = 0, is = 0;
+          float dr = kInf, da = kInf, ds = kInf;
+          if (t_removed.size() && !t_removed.Nearest(map[i], &ir, &dr)) dr = kInf;
+          if (t_added.size() && !t_added.Nearest(map[i], &ia, &da)) da = kInf;
+          if (t_static.size() && !t_static.Nearest(map[i], &is, &ds)) ds = kInf;
+          const float best = std::min({dr, da, ds});
+          if (!(best <= r * r)) continue;
+          ChangeClass c = ChangeClass::kUnknown;
+          if (dr == best) {
+            c = ChangeClass::kObsolete;
+          } else if (da == best) {
+            c = ChangeClass::kEmerging;
+          } else if (have_s) {
+            if (!truth.observed_by_session[is]) c = ChangeClass::kPreviouslyExplored;
+            else if (have_p) c = truth.observed_by_prior[is] ? ChangeClass::kCoExisting
+                                                               : ChangeClass::kNewlyExplored;
+          }
+          out[i] = static_cast<uint8_t>(c);
+        }
+      },
+      params.num_threads);
+  return out;
+}
+
+Result<ChangeResult> EvaluateChanges(const PointCloud& map, const ChangeTruth& truth,
+                                     const ChangeParams& params) {
+  if (!(params.tau_m > 0.0f)) return Status::InvalidArgument("changes: tau must be > 0");
+  const std::string why = map.Validate();
+  if (!why.empty()) return Status::InvalidArgument("changes: map: " + why);
+  if (!truth.observed_by_session.empty() &&
+      truth.observed_by_session.size() != truth.static_surface.size())
+    return Status::InvalidArgument("changes: observed_by_session has " +
+                                   std::to_string(truth.observed_by_session.size()) +
+                                   " flags for " + std::to_string(truth.static_surface.size()) +
+                                   " static samples");
+  if (!truth.observed_by_prior.empty() &&
+      truth.observed_by_prior.size() != truth.static_surface.size())
+    return Status::InvalidArgument("changes: observed_by_prior has " +
+                                   std::to_string(truth.observed_by_prior.size()) +
+                                   " flags for " + std::to_string(truth.static_surface.size()) +
+                                   " static samples");
+  // Points "still in the map": all but those the map itself marks obsolete.
+  std::vector<Eigen::Vector3f> kept;
+  if (map.has_change()) {
+    kept.reserve(map.size());
+    for (size_t i = 0; i < map.size(); ++i)
+      if (map.change[i] != static_cast<uint8_t>(ChangeClass::kObsolete)) kept.push_back(map.points[i]);
+  }
+  const std::vector<Eigen::Vector3f>& present = map.has_change() ? kept : map.points;
+  const KdTree3f tree(present);
+  auto share_within = [&](const std::vector<Eigen::Vector3f>& q, double if_empty) {
+    std::atomic<size_t> hit{0};
+    if (!present.empty())
+      ParallelFor(
+          q.size(),
+          [&](size_t b, size_t e) {
+            size_t h = 0;
+            for (size_t i = b; i < e; ++i) h += tree.AnyWithin(q[i], params.tau_m);
+            hit += h;
+          },
+          params.num_threads);
+    return Ratio(hit, q.size(), if_empty);
+  };
+  ChangeResult r;
+  r.removed_samples = truth.removed_surface.size();
+  r.added_samples = truth.added_surface.size();
+  r.unobserved_samples = truth.prior_unobserved.size();
+  r.removed_residue = share_within(truth.removed_surface, 0.0);
+  r.added_coverage = share_within(truth.added_surface, 1.0);
+  r.unobserved_kept = share_within(truth.prior_unobserved, 1.0);
+
+  if (map.has_change()) {
+    r.has_confusion = true;
+    const std::vector<uint8_t> t = ChangeTruthClasses(map.points, truth, params);
+    size_t total = 0, diag = 0;
+    for (size_t i = 0; i < map.size(); ++i) {
+      if (t[i] == 0) {
+        ++r.points_without_truth;
+        continue;
+      }
+      const uint8_t p = map.change[i] < kNumChangeClasses ? map.change[i] : 0;
+      ++r.confusion[t[i]][p];
+      ++total;
+      diag += t[i] == p;
+    }
+    for (int c = 1; c < kNumChangeClasses; ++c) {
+      size_t row = 0, col = 0;
+      for (int o = 0; o < kNumChangeClasses; ++o) {
+        row += r.confusion[c][o];
+        col += r.confusion[o][c];
+      }
+      r.recall[c] = Ratio(r.confusion[c][c], row, 0.0);
+      r.precision[c] = Ratio(r.confusion[c][c], col, 0.0);
+    }
+    r.accuracy = Ratio(diag, total, 0.0);
+  }
+  return r;
+}
+
+// ---------------------------------------------------------------------------- alignment --
+
+AlignResult EvaluateAlignment(const Eigen::Isometry3d& T_est, const Eigen::Isometry3d& T_gt,
+                              const AlignParams& params) {
+  AlignResult r;
+  r.translation_error_m = TranslationError(T_est, T_gt);
+  r.rotation_error_deg = RotationErrorDeg(T_est, T_gt);
+  r.success = r.translation_error_m < params.success_translation_m &&
+              r.rotation_error_deg < params.success_rotation_deg;
+  r.tight_success = r.translation_error_m < params.tight_translation_m &&
+                    r.rotation_error_deg < params.tight_rotation_deg;
+  return r;
+}
+
+}  // namespace mapkeep::eval

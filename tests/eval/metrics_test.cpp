@@ -1,0 +1,469 @@
+#include "core/eval/metrics.h"
+
+#include <cmath>
+#include <numbers>
+#include <random>
+
+#include <gtest/gtest.h>
+
+#include "core/common/transform.h"
+
+namespace mapkeep::eval {
+namespace {
+
+using Points = std::vector<Eigen::Vector3f>;
+
+Points RandomPoints(size_t n, uint32_t seed, float lo = 0.f, float hi = 5.f) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(lo, hi);
+  Points p(n);
+  for (auto& x : p) x = Eigen::Vector3f(u(rng), u(rng), u(rng));
+  return p;
+}
+
+Points Grid(int nx, int ny, float spacing, float z = 0.f) {
+  Points p;
+  for (int i = 0; i < nx; ++i)
+    for (int j = 0; j < ny; ++j) p.emplace_back(i * spacing, j * spacing, z);
+  return p;
+}
+
+MapQualityParams PlainParams(std::vector<float> taus = {0.2f, 0.1f, 0.05f}) {
+  MapQualityParams p;
+  p.downsample_voxel_m = 0.0f;
+  p.register_to_gt = false;
+  p.compute_mme = false;
+  p.compute_awd = false;
+  p.taus_m = std::move(taus);
+  return p;
+}
+
+float BruteNearest(const Eigen::Vector3f& q, const Points& ref) {
+  float best = std::numeric_limits<float>::infinity();
+  for (const auto& r : ref) best = std::min(best, (r - q).norm());
+  return best;
+}
+
+// ------------------------------------------------------------------------ map quality --
+
+TEST(MapQuality, IdenticalCloudsArePerfect) {
+  const Points g = RandomPoints(2000, 1);
+  auto r = EvaluateMapQuality(g, g, PlainParams());
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_DOUBLE_EQ(r->chamfer_m, 0.0);
+  for (const auto& t : r->per_tau) {
+    EXPECT_DOUBLE_EQ(t.com, 1.0);
+    EXPECT_DOUBLE_EQ(t.coverage, 1.0);
+    EXPECT_DOUBLE_EQ(t.ac_m, 0.0);
+    EXPECT_DOUBLE_EQ(t.ghost_ratio, 0.0);
+    EXPECT_DOUBLE_EQ(t.rmse_m, 0.0);
+  }
+  EXPECT_EQ(r->correspondences, g.size());
+}
+
+TEST(MapQuality, ShiftedGridByFifteenCentimetres) {
+  // Grid spacing 1 m: every point's nearest neighbour is its own shifted copy at 0.15 m.
+  const Points g = Grid(20, 20, 1.0f);
+  Points e = g;
+  for (auto& p : e) p.x() += 0.15f;
+  auto r = EvaluateMapQuality(e, g, PlainParams({0.2f, 0.1f}));
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  const auto& t2 = r->per_tau[0];
+  const auto& t1 = r->per_tau[1];
+  EXPECT_NEAR(t2.ac_m, 0.15, 1e-5);
+  EXPECT_NEAR(t2.com, 1.0, 1e-12);
+  EXPECT_NEAR(t2.coverage, 1.0, 1e-12);
+  EXPECT_NEAR(t2.rmse_m, 0.15, 1e-5);
+  EXPECT_NEAR(t1.com, 0.0, 1e-12);
+  EXPECT_NEAR(t1.ac_m, 0.0, 1e-12);
+  EXPECT_NEAR(t1.coverage, 0.0, 1e-12);
+  EXPECT_NEAR(t1.ghost_ratio, 1.0, 1e-12);
+  EXPECT_NEAR(r->chamfer_m, 0.30, 1e-5);
+}
+
+TEST(MapQuality, ThreePointCloudsComputedByHand) {
+  // E = (0,0,0) (1,0,0) (5,0,0); G = (0,0,0.1) (1.3,0,0) (2,0,0).
+  // nn(E->G) = 0.1, 0.3, 3.0 (3.0 > 1 m: not a correspondence); nn(G->E) = 0.1, 0.3, 1.0.
+  const Points e = {{0, 0, 0}, {1, 0, 0}, {5, 0, 0}};
+  const Points g = {{0, 0, 0.1f}, {1.3f, 0, 0}, {2, 0, 0}};
+  auto r = EvaluateMapQuality(e, g, PlainParams({0.2f, 0.5f}));
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->correspondences, 2u);
+  EXPECT_NEAR(r->per_tau[0].ac_m, std::sqrt(0.01 / 2), 1e-6);  // 0.0707
+  EXPECT_NEAR(r->per_tau[0].com, 1.0 / 3, 1e-9);
+  EXPECT_NEAR(r->per_tau[1].ac_m, std::sqrt(0.10 / 2), 1e-6);  // 0.2236
+  EXPECT_NEAR(r->per_tau[1].com, 2.0 / 3, 1e-9);
+  EXPECT_NEAR(r->mean_map_to_gt_m, 3.4 / 3, 1e-6);
+  EXPECT_NEAR(r->mean_gt_to_map_m, 1.4 / 3, 1e-6);
+  EXPECT_NEAR(r->chamfer_m, 1.6, 1e-6);
+  EXPECT_NEAR(r->per_tau[0].coverage, 1.0 / 3, 1e-9);
+  EXPECT_NEAR(r->per_tau[1].coverage, 2.0 / 3, 1e-9);
+  EXPECT_NEAR(r->per_tau[0].ghost_ratio, 2.0 / 3, 1e-9);
+  EXPECT_NEAR(r->per_tau[0].rmse_m, 0.1, 1e-6);
+  EXPECT_NEAR(r->per_tau[1].rmse_m, std::sqrt(0.10 / 2), 1e-6);
+}
+
+TEST(MapQuality, MatchesBruteForceOnRandomClouds) {
+  const Points g = RandomPoints(1500, 3);
+  Points e = RandomPoints(1200, 4);
+  e.push_back({20, 20, 20});  // far outlier: in E, not in C
+  MapQualityParams params = PlainParams({0.05f, 0.2f, 0.5f});
+  params.correspondence_max_m = 0.3f;  // so tau 0.5 exercises the "only C" rule
+  auto r = EvaluateMapQuality(e, g, params);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+
+  std::vector<double> deg, dge;
+  for (const auto& p : e) deg.push_back(BruteNearest(p, g));
+  for (const auto& p : g) dge.push_back(BruteNearest(p, e));
+  size_t c = 0;
+  double sum_eg = 0, sum_ge = 0;
+  for (double d : deg) c += d <= 0.3, sum_eg += d;
+  for (double d : dge) sum_ge += d;
+  EXPECT_EQ(r->correspondences, c);
+  EXPECT_NEAR(r->chamfer_m, sum_eg / e.size() + sum_ge / g.size(), 1e-5);
+  for (const auto& t : r->per_tau) {
+    double sq = 0, sq_all = 0;
+    size_t in_c = 0, in = 0, cov = 0;
+    for (double d : deg) {
+      if (d <= t.tau_m && d <= 0.3) sq += d * d, ++in_c;
+      if (d <= t.tau_m) sq_all += d * d, ++in;
+    }
+    for (double d : dge) cov += d <= t.tau_m;
+    EXPECT_NEAR(t.ac_m, std::sqrt(sq / c), 1e-6) << "tau " << t.tau_m;
+    EXPECT_NEAR(t.com, double(in_c) / e.size(), 1e-9) << "tau " << t.tau_m;
+    EXPECT_NEAR(t.coverage, double(cov) / g.size(), 1e-9) << "tau " << t.tau_m;
+    EXPECT_NEAR(t.ghost_ratio, 1.0 - double(in) / e.size(), 1e-9) << "tau " << t.tau_m;
+    EXPECT_NEAR(t.rmse_m, in ? std::sqrt(sq_all / in) : 0.0, 1e-6) << "tau " << t.tau_m;
+  }
+}
+
+TEST(MapQuality, DownsamplingMergesDuplicates) {
+  // Every point twice: after 0.01 m downsampling the metrics equal those of the single copy.
+  const Points g = Grid(30, 30, 0.5f);
+  Points e = g;
+  for (auto& p : e) p.y() += 0.12f;
+  Points e2 = e;
+  e2.insert(e2.end(), e.begin(), e.end());
+  MapQualityParams params = PlainParams();
+  params.downsample_voxel_m = 0.01f;
+  auto a = EvaluateMapQuality(e, g, params);
+  auto b = EvaluateMapQuality(e2, g, params);
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_EQ(b->map_points, e.size());
+  EXPECT_NEAR(a->per_tau[0].ac_m, b->per_tau[0].ac_m, 1e-6);
+  EXPECT_NEAR(a->chamfer_m, b->chamfer_m, 1e-6);
+}
+
+TEST(MapQuality, RejectsBadInputWithAMessage) {
+  const Points g = RandomPoints(100, 5);
+  auto r = EvaluateMapQuality(Points{}, g, PlainParams());
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("map (E) has no points"), std::string::npos);
+  Points bad = g;
+  bad[3].x() = std::numeric_limits<float>::quiet_NaN();
+  r = EvaluateMapQuality(bad, g, PlainParams());
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("non-finite"), std::string::npos);
+  r = EvaluateMapQuality(g, g, PlainParams({-1.0f}));
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("tau"), std::string::npos);
+}
+
+// Three orthogonal planes: enough structure to pin down all six degrees of freedom.
+Points Corner(size_t n_per_plane, uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(0.f, 6.f);
+  Points p;
+  for (size_t i = 0; i < n_per_plane; ++i) {
+    p.emplace_back(u(rng), u(rng), 0.f);
+    p.emplace_back(u(rng), 0.f, u(rng) * 0.5f);
+    p.emplace_back(0.f, u(rng), u(rng) * 0.5f);
+    p.emplace_back(3.f + u(rng) * 0.1f, 3.f, u(rng) * 0.3f);  // a post
+  }
+  return p;
+}
+
+TEST(MapQuality, RegistrationRemovesAKnownMisalignment) {
+  if (!RegistrationAvailable()) GTEST_SKIP() << "built without mapkeep_align (GICP)";
+  const Points g = Corner(3000, 6);
+  const Isometry3d T_map_gt = MakeTransform(0.25, -0.15, 0.1, 3.0 * std::numbers::pi / 180);
+  Points e = Corner(3000, 7);  // a different sampling of the same surfaces
+  for (auto& p : e) p = (T_map_gt.cast<float>() * p).eval();
+  MapQualityParams params = PlainParams({0.05f});
+  params.register_to_gt = true;
+  auto r = EvaluateMapQuality(e, g, params);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_TRUE(r->registered);
+  EXPECT_LT(TranslationError(r->T_gt_map, T_map_gt.inverse()), 0.03);
+  EXPECT_LT(RotationErrorDeg(r->T_gt_map, T_map_gt.inverse()), 0.5);
+  auto unregistered = EvaluateMapQuality(e, g, PlainParams({0.05f}));
+  ASSERT_TRUE(unregistered.ok());
+  EXPECT_GT(r->per_tau[0].com, unregistered->per_tau[0].com + 0.3);
+}
+
+// -------------------------------------------------------------------------------- MME --
+
+TEST(MeanMapEntropy, MatchesBruteForce) {
+  const Points p = RandomPoints(1500, 8, 0.f, 0.5f);  // dense: ~20 neighbours in 0.1 m
+  size_t used = 0;
+  const double mme = MeanMapEntropy(p, 0.1f, 10, &used);
+  double sum = 0;
+  size_t n_used = 0;
+  for (size_t i = 0; i < p.size(); ++i) {
+    std::vector<Eigen::Vector3d> nb;
+    for (size_t j = 0; j < p.size(); ++j)
+      if (j != i && (p[j] - p[i]).norm() <= 0.1f) nb.push_back(p[j].cast<double>());
+    if (nb.size() < 10) continue;
+    Eigen::Vector3d mu = Eigen::Vector3d::Zero();
+    for (const auto& q : nb) mu += q;
+    mu /= nb.size();
+    Eigen::Matrix3d c = Eigen::Matrix3d::Zero();
+    for (const auto& q : nb) c += (q - mu) * (q - mu).transpose();
+    c /= double(nb.size() - 1);
+    sum += 0.5 * std::log(2 * std::numbers::pi * std::numbers::e * c.determinant());
+    ++n_used;
+  }
+  ASSERT_GT(n_used, 100u);
+  EXPECT_EQ(used, n_used);
+  EXPECT_NEAR(mme, sum / n_used, 1e-6);
+}
+
+TEST(MeanMapEntropy, CrisperMapHasLowerEntropyAndFlatOneIsSkipped) {
+  std::mt19937 rng(9);
+  std::uniform_real_distribution<float> u(0.f, 2.f);
+  std::normal_distribution<float> thin(0.f, 0.005f), thick(0.f, 0.03f);
+  Points crisp, blurry, flat;
+  for (int i = 0; i < 20000; ++i) {
+    const float x = u(rng), y = u(rng);
+    crisp.emplace_back(x, y, thin(rng));
+    blurry.emplace_back(x, y, thick(rng));
+    flat.emplace_back(x, y, 0.f);
+  }
+  size_t used_flat = 1;
+  EXPECT_LT(MeanMapEntropy(crisp), MeanMapEntropy(blurry));
+  EXPECT_EQ(MeanMapEntropy(flat, 0.1f, 10, &used_flat), 0.0);
+  EXPECT_EQ(used_flat, 0u);  // det = 0 on a perfect plane: skipped, not -inf
+}
+
+// -------------------------------------------------------------------------- AWD / SCS --
+
+TEST(GaussianW2, KnownClosedForms) {
+  const Eigen::Vector3d a(1, 2, 3), b(1.3, 2.4, 3);
+  const Eigen::Matrix3d S = Eigen::Vector3d(0.2, 0.5, 0.1).asDiagonal();
+  EXPECT_NEAR(GaussianW2(a, S, b, S), 0.5, 1e-9);  // equal covariances: |mu_a - mu_b|
+  // Diagonal (commuting) covariances: W^2 = |dmu|^2 + sum (sqrt(a_i) - sqrt(b_i))^2.
+  const Eigen::Vector3d da(0.04, 0.09, 0.25), db(0.01, 0.16, 0.25);
+  const double expect = std::sqrt(0.25 + 0.01 + 0.01 + 0.0);
+  EXPECT_NEAR(GaussianW2(a, da.asDiagonal(), b, db.asDiagonal()), expect, 1e-9);
+  // Symmetric in its arguments for general (non-commuting) SPD matrices.
+  std::mt19937 rng(10);
+  std::normal_distribution<double> n01;
+  for (int k = 0; k < 20; ++k) {
+    Eigen::Matrix3d A, B;
+    for (int i = 0; i < 9; ++i) A(i / 3, i % 3) = n01(rng), B(i / 3, i % 3) = n01(rng);
+    const Eigen::Matrix3d SA = A * A.transpose() + 0.01 * Eigen::Matrix3d::Identity();
+    const Eigen::Matrix3d SB = B * B.transpose() + 0.01 * Eigen::Matrix3d::Identity();
+    EXPECT_NEAR(GaussianW2(a, SA, b, SB), GaussianW2(b, SB, a, SA), 1e-6);
+    EXPECT_NEAR(GaussianW2(a, SA, a, SA), 0.0, 1e-6);
+  }
+}
+
+TEST(AverageWassersteinDistance, TwoGaussiansGiveTheirW2) {
+  // One big voxel (100 m) around mean (50,50,50): E ~ N(mu_e, S_e), G ~ N(mu_g, S_g).
+  std::mt19937 rng(11);
+  std::normal_distribution<float> n01;
+  const Eigen::Vector3d mu_e(50.2, 50, 50), mu_g(50, 50.1, 50);
+  const Eigen::Vector3d sd_e(0.5, 0.3, 0.1), sd_g(0.3, 0.3, 0.2);
+  Points e, g;
+  for (int i = 0; i < 60000; ++i) {
+    e.emplace_back((mu_e + sd_e.cwiseProduct(Eigen::Vector3d(n01(rng), n01(rng), n01(rng)))).cast<float>());
+    g.emplace_back((mu_g + sd_g.cwiseProduct(Eigen::Vector3d(n01(rng), n01(rng), n01(rng)))).cast<float>());
+  }
+  const double truth = std::sqrt(0.04 + 0.01 + (sd_e - sd_g).squaredNorm());
+  const AwdResult r = AverageWassersteinDistance(e, g, 100.0f, 100, 5);
+  ASSERT_EQ(r.voxels, 1u);
+  EXPECT_NEAR(r.awd_m, truth, 0.01);
+  EXPECT_NEAR(r.scs, 0.0, 1e-12);  // a single voxel: no spread
+}
+
+TEST(AverageWassersteinDistance, ConstantOffsetGivesThatOffsetAndZeroScs) {
+  // 4x4x4 voxels of 3 m, 300 points in each, kept 0.5 m away from the faces so that a 5 cm
+  // offset moves no point into another voxel: then W = 0.05 m in every voxel and SCS = 0.
+  std::mt19937 rng(12);
+  std::uniform_real_distribution<float> u(0.5f, 2.5f);
+  Points g;
+  for (int x = 0; x < 4; ++x)
+    for (int y = 0; y < 4; ++y)
+      for (int z = 0; z < 4; ++z)
+        for (int i = 0; i < 300; ++i) g.emplace_back(3.f * x + u(rng), 3.f * y + u(rng), 3.f * z + u(rng));
+  Points e = g;
+  for (auto& p : e) p += Eigen::Vector3f(0.03f, 0.04f, 0.f);
+  const AwdResult r = AverageWassersteinDistance(e, g, 3.0f, 100, 5);
+  ASSERT_EQ(r.voxels, 64u);
+  EXPECT_NEAR(r.awd_m, 0.05, 1e-4);
+  for (double w : r.voxel_w_m) EXPECT_NEAR(w, 0.05, 1e-4);
+  EXPECT_LT(r.scs, 1e-3);
+  // One voxel off by 0.5 m instead: SCS becomes clearly positive.
+  for (auto& p : e)
+    if (p.x() < 3.f && p.y() < 3.f && p.z() < 3.f) p.z() += 0.45f;
+  const AwdResult spread = AverageWassersteinDistance(e, g, 3.0f, 100, 5);
+  EXPECT_GT(spread.scs, 0.1);
+  // Identical maps: W = 0 in every voxel.
+  const AwdResult same = AverageWassersteinDistance(g, g, 3.0f, 100, 5);
+  EXPECT_NEAR(same.awd_m, 0.0, 1e-4);
+}
+
+TEST(AverageWassersteinDistance, VoxelsWithFewPointsAreIgnored) {
+  const Points g = RandomPoints(50, 13, 0.f, 2.f);
+  const AwdResult r = AverageWassersteinDistance(g, g, 3.0f, 100, 5);
+  EXPECT_EQ(r.voxels, 0u);
+  EXPECT_EQ(r.awd_m, 0.0);
+}
+
+// ----------------------------------------------------------------------------- states --
+
+TEST(States, HandMadeExample) {
+  // 4 static (3 kept), 2 quasi-static (1 removed), 4 dynamic (3 removed), 1 unknown byte.
+  Points in;
+  std::vector<uint8_t> st;
+  auto add = [&](float x, uint8_t s) { in.emplace_back(x, 0, 0), st.push_back(s); };
+  for (int i = 0; i < 4; ++i) add(float(i), 0);
+  add(10, 1), add(11, 1);
+  for (int i = 0; i < 4; ++i) add(20.f + i, 2);
+  add(30, 7);
+  const Points out = {{0.05f, 0, 0}, {1, 0.05f, 0}, {2, 0, 0}, {3.5f, 0, 0},  // static 3 kept
+                      {10, 0, 0.08f},                                         // quasi kept
+                      {20, 0, 0}};                                            // dynamic kept
+  auto r = EvaluateStates(in, st, out);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->static_total, 4u);
+  EXPECT_EQ(r->static_kept, 3u);
+  EXPECT_EQ(r->quasi_removed, 1u);
+  EXPECT_EQ(r->dynamic_removed, 3u);
+  EXPECT_EQ(r->ignored, 1u);
+  EXPECT_DOUBLE_EQ(r->sa, 0.75);
+  EXPECT_DOUBLE_EQ(r->qa, 0.5);
+  EXPECT_DOUBLE_EQ(r->da, 0.75);
+  EXPECT_DOUBLE_EQ(r->da_all, 4.0 / 6);
+  EXPECT_NEAR(r->aa, std::sqrt(0.75 * 4.0 / 6), 1e-12);
+  EXPECT_NEAR(r->ha, 2 * 0.75 * (4.0 / 6) / (0.75 + 4.0 / 6), 1e-12);
+}
+
+TEST(States, RejectsMismatchedCounts) {
+  auto r = EvaluateStates(Points(5), std::vector<uint8_t>(4), Points(1));
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("4 states for 5 input points"), std::string::npos);
+}
+
+// ---------------------------------------------------------------------------- changes --
+
+TEST(Changes, SyntheticRemovedAndAddedCase) {
+  // Ground 20x20 m (static, observed by the session for x < 10, by the prior everywhere);
+  // a wall at x = 5 was removed, a box at x = 15 was added.
+  ChangeTruth truth;
+  for (int i = 0; i < 100; ++i)
+    for (int j = 0; j < 100; ++j) {
+      truth.static_surface.emplace_back(i * 0.2f, j * 0.2f, 0.f);
+      truth.observed_by_session.push_back(i * 0.2f < 10.f);
+      truth.observed_by_prior.push_back(1);
+    }
+  for (int j = 0; j < 50; ++j)
+    for (int k = 1; k <= 10; ++k) truth.removed_surface.emplace_back(5.f, j * 0.2f, k * 0.2f);
+  for (int j = 0; j < 10; ++j)
+    for (int k = 1; k <= 10; ++k) truth.added_surface.emplace_back(15.f, j * 0.2f, k * 0.2f);
+  for (size_t i = 0; i < truth.static_surface.size(); ++i)
+    if (!truth.observed_by_session[i]) truth.prior_unobserved.push_back(truth.static_surface[i]);
+
+  // The lifelong map: all ground, 10% of the wall left over (residue), half of the box.
+  PointCloud map;
+  map.points = truth.static_surface;
+  for (size_t i = 0; i < truth.removed_surface.size(); i += 10) map.points.push_back(truth.removed_surface[i]);
+  for (size_t i = 0; i < truth.added_surface.size(); ++i)
+    if (truth.added_surface[i].y() < 0.95f) map.points.push_back(truth.added_surface[i]);
+  auto r = EvaluateChanges(map, truth, {.tau_m = 0.05f});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_NEAR(r->removed_residue, 0.1, 1e-9);
+  EXPECT_NEAR(r->added_coverage, 0.5, 1e-9);
+  EXPECT_NEAR(r->unobserved_kept, 1.0, 1e-12);
+  EXPECT_FALSE(r->has_confusion);
+
+  // Remove half of the unobserved ground: unobserved_kept drops to about 0.5.
+  PointCloud eroded;
+  for (const auto& p : map.points)
+    if (!(p.x() >= 10.f && p.y() < 10.f)) eroded.points.push_back(p);
+  auto e = EvaluateChanges(eroded, truth, {.tau_m = 0.05f});
+  ASSERT_TRUE(e.ok());
+  EXPECT_NEAR(e->unobserved_kept, 0.5, 1e-9);
+}
+
+TEST(Changes, ConfusionOfTheFiveClasses) {
+  ChangeTruth truth;
+  truth.static_surface = {{0, 0, 0}, {1, 0, 0}, {2, 0, 0}};
+  truth.observed_by_session = {1, 1, 0};  // co-existing, newly explored, previously explored
+  truth.observed_by_prior = {1, 0, 1};
+  truth.removed_surface = {{3, 0, 0}};
+  truth.added_surface = {{4, 0, 0}};
+  PointCloud map;
+  map.points = {{0, 0, 0.01f}, {1, 0, 0.01f}, {2, 0, 0.01f}, {3, 0, 0.01f}, {4, 0, 0.01f},
+                {0.02f, 0, 0}, {9, 9, 9}};
+  using C = ChangeClass;
+  map.change = {uint8_t(C::kCoExisting),  uint8_t(C::kNewlyExplored), uint8_t(C::kPreviouslyExplored),
+                uint8_t(C::kObsolete),    uint8_t(C::kEmerging),      uint8_t(C::kObsolete),
+                uint8_t(C::kCoExisting)};
+  const auto t = ChangeTruthClasses(map.points, truth, {});
+  EXPECT_EQ(t, (std::vector<uint8_t>{3, 2, 1, 4, 5, 3, 0}));
+  auto r = EvaluateChanges(map, truth, {});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  ASSERT_TRUE(r->has_confusion);
+  EXPECT_EQ(r->points_without_truth, 1u);
+  EXPECT_EQ(r->confusion[3][3], 1u);
+  EXPECT_EQ(r->confusion[3][4], 1u);  // a co-existing point wrongly called obsolete
+  EXPECT_EQ(r->confusion[2][2], 1u);
+  EXPECT_EQ(r->confusion[1][1], 1u);
+  EXPECT_EQ(r->confusion[4][4], 1u);
+  EXPECT_EQ(r->confusion[5][5], 1u);
+  EXPECT_NEAR(r->accuracy, 5.0 / 6, 1e-12);
+  EXPECT_NEAR(r->recall[3], 0.5, 1e-12);
+  EXPECT_NEAR(r->precision[4], 0.5, 1e-12);
+  // Points the map marks obsolete are not "still in the map": the removed sample is gone.
+  EXPECT_NEAR(r->removed_residue, 0.0, 1e-12);
+  EXPECT_NEAR(r->added_coverage, 1.0, 1e-12);
+}
+
+TEST(Changes, RejectsFlagCountMismatch) {
+  ChangeTruth truth;
+  truth.static_surface = Points(3);
+  truth.observed_by_session = {1, 0};
+  PointCloud map;
+  map.points = Points(2);
+  auto r = EvaluateChanges(map, truth, {});
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("2 flags for 3 static samples"), std::string::npos);
+}
+
+// -------------------------------------------------------------------------- alignment --
+
+TEST(Alignment, KnownPerturbations) {
+  const Isometry3d T_gt = MakeTransform(10, -4, 0.5, 0.7);
+  const double deg = std::numbers::pi / 180;
+  const AlignResult tight = EvaluateAlignment(T_gt * MakeTransform(0.03, 0, 0, 0.1 * deg), T_gt);
+  EXPECT_NEAR(tight.translation_error_m, 0.03, 1e-9);
+  EXPECT_NEAR(tight.rotation_error_deg, 0.1, 1e-6);
+  EXPECT_TRUE(tight.success);
+  EXPECT_TRUE(tight.tight_success);
+  const AlignResult loose = EvaluateAlignment(T_gt * MakeTransform(0, 0.1, 0, 0.5 * deg), T_gt);
+  EXPECT_TRUE(loose.success);
+  EXPECT_FALSE(loose.tight_success);
+  const AlignResult bad = EvaluateAlignment(MakeTransform(0, 0, 0, 2 * deg) * T_gt, T_gt);
+  EXPECT_NEAR(bad.rotation_error_deg, 2.0, 1e-6);
+  EXPECT_FALSE(bad.success);
+  // A pure translation error of 0.3 m fails whatever the rotation.
+  Isometry3d shifted = T_gt;
+  shifted.translation() += Eigen::Vector3d(0.18, 0.24, 0);
+  const AlignResult far = EvaluateAlignment(shifted, T_gt);
+  EXPECT_NEAR(far.translation_error_m, 0.3, 1e-9);
+  EXPECT_FALSE(far.success);
+}
+
+}  // namespace
+}  // namespace mapkeep::eval
