@@ -1,0 +1,3 @@
+mapkeep_add_test(sim_test
+  SOURCES simulator_test.cpp
+  DEPS mapkeep_sim)
