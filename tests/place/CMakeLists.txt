@@ -1,3 +1,3 @@
 mapkeep_add_test(place_test
-  SOURCES dom_test.cpp descriptor_test.cpp place_db_test.cpp
+  SOURCES dom_test.cpp descriptor_test.cpp place_db_test.cpp learned_encoder_test.cpp
   DEPS mapkeep_place)
