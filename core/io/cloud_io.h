@@ -7,7 +7,13 @@
 // intensity; label (uint32 SemanticKITTI: class = v & 0xFFFF, instance = v >> 16) or class /
 // classification -> label; instance; confidence | score -> confidence; t | time | timestamp |
 // gps_time -> timestamp (seconds; Ouster's uint64 ns are converted); change; first_seen;
-// last_seen; scan_index | ring is NOT mapped (ring is ignored). Unknown fields are skipped.
+// last_seen; scan_index (written by our writers). ring is NOT mapped (ignored). Unknown fields
+// are skipped (listed in ReadReport::skipped_fields); when two file fields map to one cloud
+// field (e.g. intensity and reflectivity) the first wins. Names are matched case-insensitively.
+// 64-bit integer time fields are nanoseconds; float ones seconds. A uint32 `label` without an
+// `instance` field also yields instance = v >> 16 (kept only when some instance is nonzero).
+// x y z may be float or double (CloudCompare, Open3D). COUNT > 1 fields and PCD `_` padding
+// are skipped.
 
 #include <cstdint>
 #include <string>
@@ -65,6 +71,15 @@ Status WriteKittiPoses(const std::string& path, const std::vector<Isometry3d>& p
 /// precision, and reports it here. .laz gives kUnsupported with a message saying why.
 Result<PointCloud> ReadLas(const std::string& path, ReadReport* report = nullptr,
                            Eigen::Vector3d* origin_offset = nullptr);
+/// ASPRS class -> SemanticKITTI: 2 ground -> terrain 72; 3/4/5 low/medium/high vegetation ->
+/// vegetation 70; 6 building -> 50; 7 low noise and 18 high noise -> outlier 1; 9 water,
+/// 10 rail, 20 ignored ground, 21 snow -> other-ground 49; 11 road surface -> road 40;
+/// 13/14/16 wires, 17 bridge deck, 19 overhead structure -> other-structure 52;
+/// 15 transmission tower -> pole 80; everything else (0, 1, 8, 12, 22+) -> unlabeled 0.
+/// The local origin is subtracted only when the header bounds lie farther than 10 km from zero
+/// (else origin_offset = 0). Intensity is the raw uint16; gps_time (formats 1, 3-10) ->
+/// timestamp. Records longer than the format's size (extra bytes) are read by record length.
+uint16_t AsprsToSemanticKitti(uint8_t asprs_class);
 Result<PointCloud> ParseLas(const uint8_t* data, size_t size, const std::string& name,
                             ReadReport* report = nullptr, Eigen::Vector3d* origin_offset = nullptr);
 

@@ -1,0 +1,3 @@
+mapkeep_add_test(io_test
+  SOURCES cloud_io_test.cpp
+  DEPS mapkeep_io)
