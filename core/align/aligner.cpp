@@ -1,0 +1,411 @@
+#include "core/align/aligner.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <string>
+
+#include <opencv2/core.hpp>
+#include <opencv2/features2d.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "core/align/projection.h"
+#include "core/align/ransac.h"
+#include "core/common/voxel_hash.h"
+
+namespace mapkeep::align {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double Seconds(Clock::time_point a) {
+  return std::chrono::duration<double>(Clock::now() - a).count();
+}
+
+std::string Pct(double v) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.0f%%", 100.0 * v);
+  return b;
+}
+std::string Num(double v, const char* fmt = "%.2f") {
+  char b[32];
+  std::snprintf(b, sizeof b, fmt, v);
+  return b;
+}
+
+int64_t CellKey(float x, float y, float inv) {
+  const int64_t ix = static_cast<int64_t>(std::floor(x * inv));
+  const int64_t iy = static_cast<int64_t>(std::floor(y * inv));
+  return (ix << 32) ^ (iy & 0xffffffffLL);
+}
+
+PointCloud Prefilter(const PointCloud& in, float voxel_m) {
+  PointCloud c;
+  c.points = in.points;
+  if (voxel_m > 0) c = VoxelDownsample(c, voxel_m);
+  return c;
+}
+
+/// Map points inside the session's footprint (after T_map_session) grown by `margin_m`.
+std::vector<Eigen::Vector3f> CropToSession(const std::vector<Eigen::Vector3f>& map,
+                                           const Eigen::AlignedBox3f& session_box,
+                                           const Isometry3d& T_map_session, float margin_m) {
+  Eigen::AlignedBox3f box;
+  for (int k = 0; k < 8; ++k) {
+    const Eigen::Vector3f corner = session_box.corner(static_cast<Eigen::AlignedBox3f::CornerType>(k));
+    box.extend((T_map_session.cast<float>() * corner));
+  }
+  box.min().array() -= margin_m;
+  box.max().array() += margin_m;
+  std::vector<Eigen::Vector3f> out;
+  out.reserve(map.size());
+  for (const auto& p : map)
+    if (box.contains(p)) out.push_back(p);
+  return out;
+}
+
+std::string CheckCloud(const PointCloud& c, const char* what) {
+  if (c.size() < 30)
+    return std::string(what) + " has " + std::to_string(c.size()) +
+           " points, at least 30 are needed";
+  for (const auto& p : c.points)
+    if (!p.allFinite()) return std::string(what) + " contains NaN/Inf coordinates";
+  return "";
+}
+
+struct Coarse {
+  std::vector<Isometry3d> hypotheses;
+  std::vector<int> inliers;
+  std::vector<bool> tilted;
+  int matches = 0;
+};
+
+/// z offset and (optionally) roll/pitch from the lowest heights of the BEV cells both clouds
+/// occupy: dz(x, y) = map_min_z - session_min_z ~= a x + b y + c (least squares on the cells
+/// within 0.5 m of the median). pitch = -a, roll = b (small angles).
+Isometry3d LiftToThreeD(const Eigen::Isometry2d& T2, const Projection& map_bev,
+                        const Projection& ses_bev, const CoarseParams& p, bool* tilted) {
+  std::vector<Eigen::Vector3d> samples;  // (x_map, y_map, dz)
+  const ProjectionGrid& sg = ses_bev.grid;
+  const ProjectionGrid& mg = map_bev.grid;
+  for (int r = 0; r < sg.height_px; ++r)
+    for (int c = 0; c < sg.width_px; ++c) {
+      const float zs = ses_bev.min_w.at<float>(r, c);
+      if (std::isnan(zs)) continue;
+      const Eigen::Vector3d centre = sg.CellCenter(c, r);
+      const Eigen::Vector2d xy = T2 * centre.head<2>();
+      const Eigen::Vector2d im = mg.ToImage(xy);
+      const int mc = static_cast<int>(std::lround(im.x())), mr = static_cast<int>(std::lround(im.y()));
+      if (!mg.Contains(mc, mr)) continue;
+      const float zm = map_bev.min_w.at<float>(mr, mc);
+      if (std::isnan(zm)) continue;
+      samples.emplace_back(xy.x(), xy.y(), static_cast<double>(zm) - zs);
+    }
+  Isometry3d T = Isometry3d::Identity();
+  T.linear().topLeftCorner<2, 2>() = T2.linear();
+  T.translation().head<2>() = T2.translation();
+  *tilted = false;
+  if (samples.empty()) return T;
+  std::vector<double> dz(samples.size());
+  for (size_t i = 0; i < samples.size(); ++i) dz[i] = samples[i].z();
+  std::nth_element(dz.begin(), dz.begin() + static_cast<long>(dz.size() / 2), dz.end());
+  const double median = dz[dz.size() / 2];
+  T.translation().z() = median;
+  if (!p.estimate_tilt || samples.size() < 50) return T;
+  Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
+  Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
+  Eigen::Vector2d mean = Eigen::Vector2d::Zero();
+  int n = 0;
+  for (const auto& s : samples)
+    if (std::abs(s.z() - median) < 0.5) {
+      mean += s.head<2>();
+      ++n;
+    }
+  if (n < 50) return T;
+  mean /= n;
+  for (const auto& s : samples) {
+    if (std::abs(s.z() - median) >= 0.5) continue;
+    const Eigen::Vector3d row(s.x() - mean.x(), s.y() - mean.y(), 1.0);
+    A += row * row.transpose();
+    rhs += row * s.z();
+  }
+  const Eigen::Vector3d abc = A.ldlt().solve(rhs);
+  if (!abc.allFinite()) return T;
+  const double pitch = -std::atan(abc.x()), roll = std::atan(abc.y());
+  const double min_tilt = p.min_tilt_deg * M_PI / 180.0;
+  if (std::abs(pitch) < min_tilt && std::abs(roll) < min_tilt) return T;
+  if (std::abs(pitch) > 0.35 || std::abs(roll) > 0.35) return T;  // > 20 deg: not a tilt
+  // Rotate about the centroid of the samples so the plane's offset stays where it was measured.
+  Isometry3d R = Isometry3d::Identity();
+  R.linear() = (Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX()) *
+                Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY())).toRotationMatrix();
+  const Eigen::Vector3d pivot(mean.x(), mean.y(), 0.0);
+  Isometry3d T_tilt = Isometry3d::Identity();
+  T_tilt.linear() = R.linear();
+  T_tilt.translation() = pivot - R.linear() * pivot + Eigen::Vector3d(0, 0, abc.z() - median);
+  *tilted = true;
+  return T_tilt * T;
+}
+
+Result<Coarse> CoarseAlign(const PointCloud& map, const PointCloud& ses, const CoarseParams& p) {
+  Coarse out;
+  const Eigen::AlignedBox3f mb = map.Bounds(), sb = ses.Bounds();
+  const double extent = std::max({mb.sizes().x(), mb.sizes().y(), sb.sizes().x(), sb.sizes().y()});
+  const double res = std::max(p.bev_resolution_m, extent / std::max(16, p.max_image_px));
+  ProjectionParams pp;
+  pp.view = ProjectionView::kBev;
+  pp.resolution_m = res;
+  pp.keep_point_indices = false;
+  MAPKEEP_ASSIGN_OR_RETURN(Projection map_bev, Project(map, pp));
+  MAPKEEP_ASSIGN_OR_RETURN(Projection ses_bev, Project(ses, pp));
+  const cv::Mat map_img =
+      BevFeatureImage(map_bev, PercentileZ(map, p.ground_percentile), p.feature_height_range_m);
+  const cv::Mat ses_img =
+      BevFeatureImage(ses_bev, PercentileZ(ses, p.ground_percentile), p.feature_height_range_m);
+  std::vector<cv::KeyPoint> kp_m, kp_s;
+  cv::Mat d_m, d_s;
+  try {
+    cv::Ptr<cv::ORB> orb = cv::ORB::create(p.orb_features, 1.2f, 8, 15, 0, 2,
+                                           cv::ORB::HARRIS_SCORE, 31, p.orb_fast_threshold);
+    orb->detectAndCompute(map_img, cv::noArray(), kp_m, d_m);
+    orb->detectAndCompute(ses_img, cv::noArray(), kp_s, d_s);
+    if (kp_m.size() < 2 || kp_s.size() < 2) return out;
+    cv::BFMatcher matcher(cv::NORM_HAMMING);
+    std::vector<std::vector<cv::DMatch>> knn;
+    matcher.knnMatch(d_s, d_m, knn, 2);
+    std::vector<Correspondence2d> corr;
+    for (const auto& m : knn) {
+      if (m.size() < 2) continue;
+      if (m[0].distance >= p.nndr_ratio * m[1].distance) continue;  // NNDR ratio test
+      Correspondence2d c;
+      const cv::Point2f& ps = kp_s[static_cast<size_t>(m[0].queryIdx)].pt;
+      const cv::Point2f& pm = kp_m[static_cast<size_t>(m[0].trainIdx)].pt;
+      c.source = ses_bev.grid.FromImage({ps.x, ps.y});
+      c.target = map_bev.grid.FromImage({pm.x, pm.y});
+      corr.push_back(c);
+    }
+    out.matches = static_cast<int>(corr.size());
+    if (corr.size() < 2) return out;
+    Rigid2dRansacParams rp;
+    rp.max_iterations = p.ransac_iterations;
+    rp.inlier_threshold_m = std::max(p.ransac_inlier_m, 2.0 * res);
+    rp.min_inliers = p.min_inliers;
+    rp.top_k = p.top_k;
+    rp.seed = p.seed;
+    MAPKEEP_ASSIGN_OR_RETURN(Rigid2dRansacResult rr, EstimateRigid2dRansac(corr, rp));
+    for (const auto& h : rr.hypotheses) {
+      bool tilted = false;
+      out.hypotheses.push_back(LiftToThreeD(h.T_target_source, map_bev, ses_bev, p, &tilted));
+      out.inliers.push_back(static_cast<int>(h.inliers.size()));
+      out.tilted.push_back(tilted);
+    }
+  } catch (const cv::Exception& e) {
+    return Status::Internal(std::string("coarse alignment (OpenCV) failed: ") + e.what());
+  }
+  return out;
+}
+
+struct Evaluator {
+  const std::vector<Eigen::Vector3f>& map;
+  const std::vector<Eigen::Vector3f>& ses;
+  Eigen::AlignedBox3f ses_box;
+  const OverlapIndex& overlap;
+  const AlignParams& params;
+
+  Result<AlignResult> Run(const Isometry3d& T_start, const std::string& path) const {
+    AlignResult r;
+    r.path = path;
+    r.T_map_session_coarse = T_start;
+    const float margin = static_cast<float>(
+        2.0 * std::max(params.fine.max_correspondence_m,
+                       3.0 * (params.fine.voxel_schedule_m.empty()
+                                  ? 0.0
+                                  : params.fine.voxel_schedule_m.front())));
+    const std::vector<Eigen::Vector3f> target = CropToSession(map, ses_box, T_start, margin);
+    if (target.size() < 30) {
+      r.rejection_reason = "the map has " + std::to_string(target.size()) +
+                           " points where the session would lie (no overlap)";
+      return r;
+    }
+    GicpParams gp = params.fine;
+    gp.num_threads = params.num_threads;
+    auto g = RunGicp(ses, target, T_start, gp);
+    if (!g.ok()) {
+      if (g.status().code() == StatusCode::kInvalidArgument) {
+        r.rejection_reason = g.status().message();
+        return r;
+      }
+      return g.status();
+    }
+    r.T_map_session = g->T_target_source;
+    r.fitness = g->fitness;
+    r.inlier_ratio = g->inlier_ratio;
+    r.rmse_m = g->rmse_m;
+    r.iterations = g->iterations;
+    r.converged = g->converged;
+    r.overlap = overlap.Overlap(ses, r.T_map_session);
+    r.coarse_fine_translation_m = TranslationError(T_start, r.T_map_session);
+    r.coarse_fine_rotation_deg = RotationErrorDeg(T_start, r.T_map_session);
+    const QualityGate& q = params.gate;
+    std::vector<std::string> why;
+    if (r.overlap < q.min_overlap) why.push_back("overlap " + Pct(r.overlap) + " below " + Pct(q.min_overlap));
+    if (r.inlier_ratio < q.min_inlier_ratio)
+      why.push_back("inlier ratio " + Pct(r.inlier_ratio) + " below " + Pct(q.min_inlier_ratio));
+    if (r.rmse_m > q.max_rmse_m)
+      why.push_back("RMSE " + Num(r.rmse_m, "%.3f") + " m above " + Num(q.max_rmse_m, "%.3f") + " m");
+    if (r.coarse_fine_translation_m > q.max_disagreement_m ||
+        r.coarse_fine_rotation_deg > q.max_disagreement_deg)
+      why.push_back("coarse and fine disagree by " + Num(r.coarse_fine_translation_m) + " m / " +
+                    Num(r.coarse_fine_rotation_deg, "%.1f") + " deg (limit " +
+                    Num(q.max_disagreement_m) + " m / " + Num(q.max_disagreement_deg, "%.1f") + " deg)");
+    r.accepted = why.empty();
+    for (size_t i = 0; i < why.size(); ++i) r.rejection_reason += (i ? "; " : "") + why[i];
+    return r;
+  }
+};
+
+// Candidate order: accepted first, then higher inlier ratio.
+bool Better(const AlignResult& a, const AlignResult& b) {
+  if (a.accepted != b.accepted) return a.accepted;
+  return a.inlier_ratio * std::min(1.0, a.overlap + 0.5) > b.inlier_ratio * std::min(1.0, b.overlap + 0.5);
+}
+
+}  // namespace
+
+OverlapIndex::OverlapIndex(const std::vector<Eigen::Vector3f>& map_points, float cell_m)
+    : cell_m_(cell_m > 0 ? cell_m : 1.0f) {
+  const float inv = 1.0f / cell_m_;
+  cells_.reserve(map_points.size());
+  for (const auto& p : map_points) cells_.push_back(CellKey(p.x(), p.y(), inv));
+  std::sort(cells_.begin(), cells_.end());
+  cells_.erase(std::unique(cells_.begin(), cells_.end()), cells_.end());
+}
+
+double OverlapIndex::Overlap(const std::vector<Eigen::Vector3f>& session_points,
+                             const Isometry3d& T_map_session) const {
+  const float inv = 1.0f / cell_m_;
+  const Eigen::Isometry3f T = T_map_session.cast<float>();
+  std::vector<int64_t> s;
+  s.reserve(session_points.size());
+  for (const auto& p : session_points) {
+    const Eigen::Vector3f q = T * p;
+    s.push_back(CellKey(q.x(), q.y(), inv));
+  }
+  std::sort(s.begin(), s.end());
+  s.erase(std::unique(s.begin(), s.end()), s.end());
+  if (s.empty()) return 0.0;
+  size_t hit = 0;
+  for (int64_t k : s)
+    if (std::binary_search(cells_.begin(), cells_.end(), k)) ++hit;
+  return static_cast<double>(hit) / s.size();
+}
+
+Status GateStatus(const AlignResult& r) {
+  if (r.accepted) return Status::Ok();
+  return Status::FailedPrecondition("alignment rejected: " + r.rejection_reason);
+}
+
+Result<AlignResult> AlignSession(const PointCloud& map_region, const PointCloud& session_map,
+                                 const AlignParams& params, std::optional<Isometry3d> guess) {
+  if (auto e = CheckCloud(map_region, "map region"); !e.empty()) return Status::InvalidArgument(e);
+  if (auto e = CheckCloud(session_map, "session map"); !e.empty()) return Status::InvalidArgument(e);
+  if (guess && !guess->matrix().allFinite())
+    return Status::InvalidArgument("initial guess is not finite");
+  const PointCloud map = Prefilter(map_region, params.prefilter_voxel_m);
+  const PointCloud ses = Prefilter(session_map, params.prefilter_voxel_m);
+  const OverlapIndex overlap(map.points, params.overlap_cell_m);
+  const Evaluator eval{map.points, ses.points, ses.Bounds(), overlap, params};
+
+  AlignResult best;
+  bool have_best = false;
+  int tried = 0;
+  double fine_s = 0.0;
+  auto consider = [&](AlignResult r) {
+    if (!have_best || Better(r, best)) {
+      best = std::move(r);
+      have_best = true;
+    }
+  };
+
+  if (guess && params.use_guess) {
+    const auto t0 = Clock::now();
+    MAPKEEP_ASSIGN_OR_RETURN(AlignResult r, eval.Run(*guess, "guess"));
+    fine_s += Seconds(t0);
+    ++tried;
+    const bool ok = r.accepted;
+    consider(std::move(r));
+    if (ok || !params.coarse_if_guess_fails) {
+      best.hypotheses_tried = tried;
+      best.fine_time_s = fine_s;
+      return best;
+    }
+  }
+
+  const auto tc = Clock::now();
+  MAPKEEP_ASSIGN_OR_RETURN(Coarse coarse, CoarseAlign(map, ses, params.coarse));
+  const double coarse_s = Seconds(tc);
+  for (size_t h = 0; h < coarse.hypotheses.size(); ++h) {
+    const auto t0 = Clock::now();
+    MAPKEEP_ASSIGN_OR_RETURN(AlignResult r,
+                             eval.Run(coarse.hypotheses[h], coarse.tilted[h] ? "coarse+tilt" : "coarse"));
+    fine_s += Seconds(t0);
+    ++tried;
+    r.coarse_matches = coarse.matches;
+    r.coarse_inliers = coarse.inliers[h];
+    const bool ok = r.accepted;
+    consider(std::move(r));
+    // Unambiguous winner: accepted and clearly more RANSAC support than the next hypothesis.
+    if (ok && (h + 1 >= coarse.hypotheses.size() ||
+               coarse.inliers[h] >= 2 * coarse.inliers[h + 1]))
+      break;
+  }
+  if (!have_best) {
+    best = AlignResult{};
+    best.coarse_matches = coarse.matches;
+    best.rejection_reason =
+        "coarse alignment found no consistent BEV feature matches (" +
+        std::to_string(coarse.matches) + " matches after the ratio test)";
+  }
+  best.hypotheses_tried = tried;
+  best.coarse_time_s = coarse_s;
+  best.fine_time_s = fine_s;
+  if (best.coarse_matches == 0) best.coarse_matches = coarse.matches;
+  return best;
+}
+
+std::vector<Isometry3d> ComposeScanPoses(const Isometry3d& T_map_session,
+                                         const std::vector<Isometry3d>& T_session_scan) {
+  std::vector<Isometry3d> out;
+  out.reserve(T_session_scan.size());
+  for (const auto& T : T_session_scan) out.push_back(T_map_session * T);
+  return out;
+}
+
+Result<ScanSessionAlignment> AlignScanSession(const PointCloud& map_region,
+                                              const std::vector<PointCloud>& scans_sensor,
+                                              const std::vector<Isometry3d>& T_session_scan,
+                                              const AlignParams& params,
+                                              std::optional<Isometry3d> guess,
+                                              float accumulate_voxel_m) {
+  if (scans_sensor.size() != T_session_scan.size())
+    return Status::InvalidArgument("session has " + std::to_string(scans_sensor.size()) +
+                                   " scans but " + std::to_string(T_session_scan.size()) + " poses");
+  if (scans_sensor.empty()) return Status::InvalidArgument("session has no scans");
+  PointCloud accumulated;
+  size_t total = 0;
+  for (const auto& s : scans_sensor) total += s.size();
+  accumulated.points.reserve(total);
+  for (size_t i = 0; i < scans_sensor.size(); ++i) {
+    const Eigen::Isometry3f T = T_session_scan[i].cast<float>();
+    for (const auto& p : scans_sensor[i].points)
+      if (p.allFinite()) accumulated.points.push_back(T * p);
+  }
+  if (accumulate_voxel_m > 0) accumulated = VoxelDownsample(accumulated, accumulate_voxel_m);
+  ScanSessionAlignment out;
+  out.session_map_points = accumulated.size();
+  MAPKEEP_ASSIGN_OR_RETURN(out.alignment, AlignSession(map_region, accumulated, params, guess));
+  out.T_map_scan = ComposeScanPoses(out.alignment.T_map_session, T_session_scan);
+  return out;
+}
+
+}  // namespace mapkeep::align

@@ -1,0 +1,142 @@
+#pragma once
+// Session alignment (issue 5): places a session in the map's frame without ever moving the map
+// (LLMF, seed 001: annotated operational points of the prior stay valid). Only T_map_session is
+// estimated; the caller applies it.
+//
+//   1. guess: when a guess is given (session.json "initial_guess" or the caller), GICP from it;
+//      if the result passes the quality gate the coarse search is skipped (path "guess").
+//   2. coarse (LLMF multi-view projection): BEV images of both clouds at the same resolution,
+//      ORB features, NNDR ratio test, RANSAC over a rigid 2-D motion at known scale (x, y, yaw;
+//      core/align/ransac.h) -> top-K hypotheses; z (and roll/pitch when they differ) from the
+//      ground heights of the overlapping BEV cells (path "coarse").
+//   3. fine: GICP (core/align/gicp.h) from each hypothesis; the best one that passes the gate
+//      is taken.
+//   4. quality gate: explicit thresholds (overlap, inlier ratio, RMSE, coarse/fine agreement);
+//      a rejected session has accepted = false and a reason such as "overlap 12% below 30%".
+//
+// Frames: map_region in the map frame, session_map in the session frame; T_map_session maps
+// session points into the map frame. Thread safety: a pure function of its inputs.
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/align/gicp.h"
+#include "core/common/cloud.h"
+#include "core/common/status.h"
+#include "core/common/transform.h"
+
+namespace mapkeep::align {
+
+/// Quality gate thresholds. A result is accepted only when all hold.
+struct QualityGate {
+  double min_overlap = 0.30;          // share of the session's occupied BEV cells (overlap_cell_m)
+                                      // that the map also occupies, after alignment
+  double min_inlier_ratio = 0.40;     // GICP inlier ratio (points within fine.inlier_distance_m)
+  double max_rmse_m = 0.20;           // GICP RMSE over inliers
+  double max_disagreement_m = 2.0;    // |coarse - fine| translation
+  double max_disagreement_deg = 5.0;  // |coarse - fine| rotation
+};
+
+/// Coarse (LLMF projection) parameters.
+struct CoarseParams {
+  double bev_resolution_m = 0.25;     // BEV pixel size; raised automatically to fit max_image_px
+  int max_image_px = 2500;            // longer image side limit
+  double feature_height_range_m = 6.0;  // height above ground mapped to 0..255 for ORB
+  double ground_percentile = 5.0;     // percentile of z taken as each cloud's ground
+  int orb_features = 5000;
+  int orb_fast_threshold = 10;
+  double nndr_ratio = 0.8;            // Lowe's ratio test (nearest / second nearest)
+  bool cross_check = false;           // also require the reverse match to agree
+  int ransac_iterations = 5000;
+  double ransac_inlier_m = 0.75;
+  int min_inliers = 8;
+  int top_k = 4;                      // hypotheses refined through GICP when ambiguous
+  uint64_t seed = 42;
+  bool estimate_tilt = true;          // roll/pitch from the ground-height differences
+  double min_tilt_deg = 0.2;          // below this, roll/pitch are left at zero
+};
+
+struct AlignParams {
+  CoarseParams coarse;
+  GicpParams fine;
+  QualityGate gate;
+  float prefilter_voxel_m = 0.2f;     // both clouds are voxel-filtered before anything (0 = off)
+  float overlap_cell_m = 1.0f;        // BEV cell size of the overlap measure
+  bool use_guess = true;              // try GICP from the guess first when one is given
+  bool coarse_if_guess_fails = true;  // fall back to the coarse search
+  int num_threads = 0;                // 0 = hardware concurrency
+};
+
+struct AlignResult {
+  Isometry3d T_map_session = Isometry3d::Identity();
+  // fine (GICP) quality of T_map_session
+  double fitness = 0.0;
+  double inlier_ratio = 0.0;
+  double rmse_m = 0.0;
+  double overlap = 0.0;
+  int iterations = 0;
+  bool converged = false;
+  /// Which path produced T_map_session: "guess" (GICP from the given guess), "coarse" (LLMF
+  /// BEV ORB + RANSAC, then GICP), "coarse+tilt" (coarse with roll/pitch from the ground),
+  /// "none" (nothing usable).
+  std::string path = "none";
+  // coarse stage
+  Isometry3d T_map_session_coarse = Isometry3d::Identity();  // the start of the accepted GICP
+  double coarse_fine_translation_m = 0.0;  // |coarse - fine|
+  double coarse_fine_rotation_deg = 0.0;
+  int coarse_matches = 0;      // after the ratio test
+  int coarse_inliers = 0;      // RANSAC inliers of the chosen hypothesis
+  int hypotheses_tried = 0;    // GICP runs (guess included)
+  double coarse_time_s = 0.0;
+  double fine_time_s = 0.0;
+  // gate
+  bool accepted = false;
+  std::string rejection_reason;  // "" when accepted, e.g. "overlap 12% below 30%"
+};
+
+/// Aligns `session_map` (session frame) onto `map_region` (map frame). Returns a non-OK Status
+/// only for unusable input (too few points, non-finite values); a session that cannot be
+/// placed is an OK Result with accepted == false and a reason.
+Result<AlignResult> AlignSession(const PointCloud& map_region, const PointCloud& session_map,
+                                 const AlignParams& params = {},
+                                 std::optional<Isometry3d> guess = std::nullopt);
+
+/// FailedPrecondition carrying the rejection reason when !result.accepted, else OK.
+Status GateStatus(const AlignResult& result);
+
+/// BEV occupancy of the map at `cell_m` (the overlap measure of the quality gate).
+class OverlapIndex {
+ public:
+  OverlapIndex(const std::vector<Eigen::Vector3f>& map_points, float cell_m);
+  /// Share of the session's occupied cells (after T_map_session) occupied by the map.
+  double Overlap(const std::vector<Eigen::Vector3f>& session_points,
+                 const Isometry3d& T_map_session) const;
+
+ private:
+  float cell_m_;
+  std::vector<int64_t> cells_;  // sorted keys
+};
+
+/// A session made of scans + poses (T_session_scan), aligned as its accumulated session map.
+struct ScanSessionAlignment {
+  AlignResult alignment;
+  std::vector<Isometry3d> T_map_scan;  // T_map_session * T_session_scan, per scan (the given
+                                       // poses are kept; only the session frame moves)
+  size_t session_map_points = 0;       // after voxel filtering
+};
+
+/// Accumulates the scans (sensor frame) through T_session_scan into one voxel-filtered
+/// (`accumulate_voxel_m`) session map and aligns that.
+Result<ScanSessionAlignment> AlignScanSession(const PointCloud& map_region,
+                                              const std::vector<PointCloud>& scans_sensor,
+                                              const std::vector<Isometry3d>& T_session_scan,
+                                              const AlignParams& params = {},
+                                              std::optional<Isometry3d> guess = std::nullopt,
+                                              float accumulate_voxel_m = 0.1f);
+
+/// T_map_scan[i] = T_map_session * T_session_scan[i].
+std::vector<Isometry3d> ComposeScanPoses(const Isometry3d& T_map_session,
+                                         const std::vector<Isometry3d>& T_session_scan);
+
+}  // namespace mapkeep::align
