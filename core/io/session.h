@@ -3,6 +3,7 @@
 // times.txt, scans/NNNNNN.{bin,pcd,ply}, optional labels/NNNNNN.label and scores/NNNNNN.bin),
 // or a single map file (PCD/PLY/LAS with an optional label field).
 
+#include <map>
 #include <optional>
 #include <string>
 #include <vector>
@@ -61,6 +62,26 @@ Status WriteSession(const std::string& dir, const SessionMeta& meta,
                     const std::vector<double>& times_s = {});
 
 Status WriteSessionJson(const std::string& path, const SessionMeta& meta);
+/// The session.json text WriteSessionJson writes (format, robot, started_at, initial_guess,
+/// sensor, then the extra keys).
+std::string SessionJsonText(const SessionMeta& meta);
+
+/// What `mapkeep info` shows about a session: reads every scan once (one scan in memory at a
+/// time) for its count and bounds; the session bounds are the union of the per-scan boxes
+/// mapped by T_session_scan (a cheap, slightly conservative box).
+struct SessionSummary {
+  size_t num_scans = 0;
+  size_t total_points = 0;          // after dropping non-finite points
+  size_t dropped_non_finite = 0;
+  double duration_s = 0.0;          // last - first of times.txt (0 without it)
+  bool has_times = false;
+  bool has_labels = false;          // any scan has a label file (or the map a label field)
+  bool has_scores = false;
+  FieldMask fields = 0;             // union over scans
+  Eigen::AlignedBox3d bounds_session;
+  std::map<uint16_t, size_t> class_counts;  // SemanticKITTI class -> points (empty w/o labels)
+};
+Result<SessionSummary> SummarizeSession(const Session& session);
 Result<SessionMeta> ParseSessionJson(const std::string& text, const std::string& name);
 
 }  // namespace mapkeep::io
