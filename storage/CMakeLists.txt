@@ -1,1 +1,5 @@
-# storage: see docs/ARCHITECTURE.md. Owned by its issue; empty until it lands.
+# storage: the versioned map store (docs/storage_format.md). Links SQLite and zstd; no zmq,
+# no spdlog, no json.
+mapkeep_add_library(mapkeep_storage
+  SOURCES hash.cpp env.cpp blob_format.cpp sqlite_metadata.cpp map_store.cpp
+  DEPS mapkeep_common SQLite::SQLite3 PkgConfig::ZSTD Threads::Threads)
