@@ -41,19 +41,22 @@ double SurvivalPosterior(std::span<const Observation> obs, double appear_time_s,
   if (L > 0) appear_time_s = std::min(appear_time_s, obs.front().time_s);
   if (L > 0) query_time_s = std::max(query_time_s, obs.back().time_s);
   if (L == 0) return SurvivalFunction(query_time_s - appear_time_s, m);
-  const double l1_hit = LogP(1.0 - m.p_miss), l1_miss = LogP(m.p_miss);   // P(z | X=1)
-  const double l0_hit = LogP(m.p_false), l0_miss = LogP(1.0 - m.p_false); // P(z | X=0)
+  // log P(z_i | X=1) and log P(z_i | X=0), with the per-observation overrides.
+  auto log_alive = [&](const Observation& o) {
+    const double pm = o.p_miss >= 0 ? o.p_miss : m.p_miss;
+    return o.z ? LogP(1.0 - pm) : LogP(pm);
+  };
+  auto log_dead = [&](const Observation& o) {
+    const double pf = o.p_false >= 0 ? o.p_false : m.p_false;
+    return o.z ? LogP(pf) : LogP(1.0 - pf);
+  };
   // log L_k for k = 0..L: prefix of alive terms, suffix of dead terms.
-  std::vector<double> log_l(L + 1, 0.0);
-  double suffix = 0.0;
-  for (size_t i = 0; i < L; ++i) suffix += obs[i].z ? l0_hit : l0_miss;
+  std::vector<double> log_l(L + 1, 0.0);  // suffix sums first, then add the prefixes
+  for (size_t k = L; k-- > 0;) log_l[k] = log_l[k + 1] + log_dead(obs[k]);
   double prefix = 0.0;
-  log_l[0] = suffix;
   for (size_t k = 1; k <= L; ++k) {
-    const uint8_t z = obs[k - 1].z;
-    prefix += z ? l1_hit : l1_miss;
-    suffix -= z ? l0_hit : l0_miss;
-    log_l[k] = prefix + suffix;
+    prefix += log_alive(obs[k - 1]);
+    log_l[k] += prefix;
   }
   const double tq = query_time_s - appear_time_s;
   const double comp_w[2] = {m.permanent_prior, 1.0 - m.permanent_prior};
@@ -78,8 +81,10 @@ double CollapsedPosterior(std::span<const Observation> obs, double appear_time_s
   if (!obs.empty()) appear_time_s = std::min(appear_time_s, obs.front().time_s);
   double l1 = 0, l0 = 0;
   for (const Observation& o : obs) {  // eq. 8
-    l1 += o.z ? LogP(1.0 - m.p_miss) : LogP(m.p_miss);
-    l0 += o.z ? LogP(m.p_false) : LogP(1.0 - m.p_false);
+    const double pm = o.p_miss >= 0 ? o.p_miss : m.p_miss;
+    const double pf = o.p_false >= 0 ? o.p_false : m.p_false;
+    l1 += o.z ? LogP(1.0 - pm) : LogP(pm);
+    l0 += o.z ? LogP(pf) : LogP(1.0 - pf);
   }
   const double s = SurvivalFunction(query_time_s - appear_time_s, m);  // eq. 10
   const double a = l1 + LogP(s), b = l0 + LogP(1.0 - s);

@@ -40,6 +40,11 @@ struct ClassPersistence {
 struct Observation {
   double time_s = 0.0;  // on the caller's timeline (seconds); sorted ascending in a sequence
   uint8_t z = 0;        // 1 = the feature was observed, 0 = its space was seen empty
+  /// Per-observation overrides of P_M / P_F (< 0: the model's). A whole past session collapsed
+  /// into one observation is more reliable than one scan, and "a car in this slot" is a false
+  /// detection of the previous car more often than one scan's label noise.
+  double p_miss = -1.0;
+  double p_false = -1.0;
 };
 
 /// P(X_tq = 1 | Z) under the survival model above. The feature's appearance (time 0) is taken

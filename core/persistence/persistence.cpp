@@ -1,0 +1,469 @@
+#include "core/persistence/persistence.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <map>
+#include <mutex>
+#include <tuple>
+#include <numeric>
+#include <string>
+
+#include "core/common/kdtree.h"
+#include "core/common/semantic.h"
+#include "core/common/voxel_hash.h"
+
+namespace mapkeep::persistence {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double Seconds(Clock::time_point a) { return std::chrono::duration<double>(Clock::now() - a).count(); }
+
+// Amanatides-Woo 3-D DDA: calls fn(key) for every voxel the segment a->b passes through
+// (including the voxels of a and b).
+template <typename Fn>
+void TraverseVoxels(const Eigen::Vector3f& a, const Eigen::Vector3f& b, float inv_voxel, Fn&& fn) {
+  const Eigen::Vector3f pa = a * inv_voxel, pb = b * inv_voxel;
+  const Eigen::Vector3f d = pb - pa;
+  int32_t k[3] = {static_cast<int32_t>(std::floor(pa.x())), static_cast<int32_t>(std::floor(pa.y())),
+                  static_cast<int32_t>(std::floor(pa.z()))};
+  const int32_t kend[3] = {static_cast<int32_t>(std::floor(pb.x())), static_cast<int32_t>(std::floor(pb.y())),
+                           static_cast<int32_t>(std::floor(pb.z()))};
+  int step[3];
+  float t_max[3], t_delta[3];
+  for (int i = 0; i < 3; ++i) {
+    if (d[i] > 0) {
+      step[i] = 1;
+      t_delta[i] = 1.0f / d[i];
+      t_max[i] = (static_cast<float>(k[i]) + 1.0f - pa[i]) * t_delta[i];
+    } else if (d[i] < 0) {
+      step[i] = -1;
+      t_delta[i] = -1.0f / d[i];
+      t_max[i] = (pa[i] - static_cast<float>(k[i])) * t_delta[i];
+    } else {
+      step[i] = 0;
+      t_delta[i] = std::numeric_limits<float>::infinity();
+      t_max[i] = std::numeric_limits<float>::infinity();
+    }
+  }
+  const int max_steps = std::abs(kend[0] - k[0]) + std::abs(kend[1] - k[1]) + std::abs(kend[2] - k[2]) + 1;
+  for (int s = 0; s < max_steps; ++s) {
+    fn(VoxelKey{k[0], k[1], k[2]});
+    if (k[0] == kend[0] && k[1] == kend[1] && k[2] == kend[2]) break;
+    const int i = t_max[0] < t_max[1] ? (t_max[0] < t_max[2] ? 0 : 2) : (t_max[1] < t_max[2] ? 1 : 2);
+    if (t_max[i] > 1.0f) break;
+    k[i] += step[i];
+    t_max[i] += t_delta[i];
+  }
+}
+
+// Calls fn(scan, point_index, origin) for the rays of the session (stride applied), in parallel
+// over scans: fn(thread_slot, scan, ray_begin, ray_end) receives the segment to traverse.
+struct RaySet {
+  std::vector<std::vector<uint32_t>> points_of_scan;
+};
+
+bool IsCandidateClass(uint16_t c, const PersistenceParams& p) {
+  if (p.candidate_classes.empty()) return semantic::IsMovableClass(c);
+  return std::find(p.candidate_classes.begin(), p.candidate_classes.end(), c) != p.candidate_classes.end();
+}
+
+struct Cluster {
+  bool in_prior = false;
+  std::vector<uint32_t> points;
+  uint16_t semantic_class = 0;
+  Eigen::Vector3f centroid = Eigen::Vector3f::Zero();
+};
+
+// Clusters the candidate points `cand` of `cloud` (labels in `labels`), appending to `out`.
+// Returns cluster id per point of the cloud (-1 where none).
+Result<std::vector<int32_t>> ClusterCandidates(const PointCloud& cloud, const std::vector<uint16_t>& labels,
+                                               const std::vector<uint32_t>& cand, bool in_prior,
+                                               const PersistenceParams& p, std::vector<Cluster>& out) {
+  std::vector<int32_t> per_point(cloud.size(), -1);
+  std::vector<Eigen::Vector3f> pts(cand.size());
+  for (size_t i = 0; i < cand.size(); ++i) pts[i] = cloud.points[cand[i]];
+  MAPKEEP_ASSIGN_OR_RETURN(DbscanResult db, Dbscan(pts, p.dbscan));
+  std::vector<std::vector<uint32_t>> members(db.num_clusters);
+  for (size_t i = 0; i < cand.size(); ++i)
+    if (db.labels[i] >= 0) members[db.labels[i]].push_back(cand[i]);
+  for (auto& m : members) {
+    if (m.size() < p.min_cluster_points) continue;
+    Cluster c;
+    c.in_prior = in_prior;
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    std::map<uint16_t, size_t> votes;
+    for (uint32_t i : m) {
+      sum += cloud.points[i].cast<double>();
+      if (!labels.empty()) ++votes[labels[i]];
+    }
+    c.centroid = (sum / static_cast<double>(m.size())).cast<float>();
+    size_t best = 0;
+    for (const auto& [cls, n] : votes)
+      if (n > best) { best = n; c.semantic_class = cls; }
+    const int32_t id = static_cast<int32_t>(out.size());
+    for (uint32_t i : m) per_point[i] = id;
+    c.points = std::move(m);
+    out.push_back(std::move(c));
+  }
+  return per_point;
+}
+
+}  // namespace
+
+const char* RemovalReasonName(RemovalReason r) {
+  switch (r) {
+    case RemovalReason::kKept: return "kept";
+    case RemovalReason::kDynamicFreeSpace: return "dynamic-free-space";
+    case RemovalReason::kMovingClass: return "moving-class";
+    case RemovalReason::kQuasiStatic: return "quasi-static";
+  }
+  return "unknown";
+}
+
+Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const PersistenceParams& p) {
+  if (in.prior_map == nullptr || in.session_map == nullptr)
+    return Status::InvalidArgument("persistence: prior_map and session_map are required");
+  const PointCloud& prior = *in.prior_map;
+  const PointCloud& session = *in.session_map;
+  if (std::string e = prior.Validate(); !e.empty()) return Status::InvalidArgument("persistence: prior map: " + e);
+  if (std::string e = session.Validate(); !e.empty()) return Status::InvalidArgument("persistence: session map: " + e);
+  for (size_t i = 0; i < prior.size(); ++i)
+    if (!prior.points[i].allFinite()) return Status::InvalidArgument("persistence: prior point " + std::to_string(i) + " is not finite");
+  for (size_t i = 0; i < session.size(); ++i)
+    if (!session.points[i].allFinite()) return Status::InvalidArgument("persistence: session point " + std::to_string(i) + " is not finite");
+  const size_t num_scans = in.T_map_scan.size();
+  const bool has_scans = num_scans > 0;
+  if (has_scans) {
+    if (session.scan_index.size() != session.size())
+      return Status::InvalidArgument("persistence: the session has " + std::to_string(num_scans) +
+                                     " scan poses but its points carry no scan_index");
+    for (size_t i = 0; i < session.size(); ++i)
+      if (session.scan_index[i] >= num_scans)
+        return Status::InvalidArgument("persistence: session point " + std::to_string(i) + " has scan_index " +
+                                       std::to_string(session.scan_index[i]) + ", only " + std::to_string(num_scans) + " scans");
+    if (!in.scan_times_s.empty() && in.scan_times_s.size() != num_scans)
+      return Status::InvalidArgument("persistence: " + std::to_string(in.scan_times_s.size()) + " scan times for " +
+                                     std::to_string(num_scans) + " scans");
+  }
+  if (!(p.voxel_m > 0)) return Status::InvalidArgument("persistence: voxel_m must be > 0");
+
+  PersistenceResult r;
+  r.prior_keep.assign(prior.size(), 1);
+  r.session_keep.assign(session.size(), 1);
+  r.prior_reason.assign(prior.size(), 0);
+  r.session_reason.assign(session.size(), 0);
+  const float inv_voxel = 1.0f / p.voxel_m;
+  auto scan_time = [&](size_t s) {
+    return in.session_start_s + (in.scan_times_s.empty() ? 0.1 * static_cast<double>(s) : in.scan_times_s[s]);
+  };
+  const double session_end_s = has_scans ? scan_time(num_scans - 1) : in.session_start_s;
+
+  // ---- 1. label transfer ----
+  r.prior_labels = prior.label;
+  if (!prior.has_label() && session.has_label() && !session.empty()) {
+    KdTree3f tree(session.points);
+    r.prior_labels.assign(prior.size(), semantic::kUnlabeled);
+    const float r2 = p.label_transfer_radius_m * p.label_transfer_radius_m;
+    ParallelFor(prior.size(), [&](size_t b, size_t e) {
+      for (size_t i = b; i < e; ++i) {
+        uint32_t j;
+        float d2;
+        if (tree.Nearest(prior.points[i], &j, &d2) && d2 <= r2) r.prior_labels[i] = session.label[j];
+      }
+    }, p.num_threads);
+  }
+
+  // ---- 2. in-session dynamic removal (free space + moving classes) ----
+  auto t0 = Clock::now();
+  std::vector<std::vector<uint32_t>> points_of_scan(num_scans);
+  for (size_t i = 0; has_scans && i < session.size(); ++i) points_of_scan[session.scan_index[i]].push_back(static_cast<uint32_t>(i));
+  const int stride = std::max(1, p.ray_stride);
+  // Calls visit(thread, scan, key) for every voxel passed by the scan's rays (stride applied),
+  // excluding the last ray_end_margin_m and the first min_range_m.
+  auto traverse_all = [&](auto&& visit) {
+    ParallelFor(num_scans, [&](size_t b, size_t e) {
+      for (size_t s = b; s < e; ++s) {
+        const Eigen::Vector3f o = in.T_map_scan[s].translation().cast<float>();
+        const auto& pts = points_of_scan[s];
+        for (size_t k = 0; k < pts.size(); k += stride) {
+          const Eigen::Vector3f q = session.points[pts[k]];
+          const Eigen::Vector3f d = q - o;
+          const float len = d.norm();
+          if (len <= p.min_range_m + p.ray_end_margin_m) continue;
+          const Eigen::Vector3f u = d / len;
+          TraverseVoxels(o + u * p.min_range_m, q - u * p.ray_end_margin_m, inv_voxel,
+                         [&](const VoxelKey& key) { visit(s, key); });
+        }
+      }
+    }, std::min<int>(p.num_threads > 0 ? p.num_threads : 64, static_cast<int>(std::max<size_t>(1, num_scans))));
+  };
+  std::vector<uint8_t> dynamic(session.size(), 0);
+  if (has_scans && p.remove_dynamic) {
+    const VoxelGrouping g = GroupByVoxel(session.points, p.voxel_m);
+    const size_t nv = g.num_voxels();
+    std::vector<uint32_t> hit_scans(nv, 0);
+    for (size_t v = 0; v < nv; ++v) {
+      std::vector<uint32_t> s;
+      for (uint32_t k = g.offsets[v]; k < g.offsets[v + 1]; ++k) s.push_back(session.scan_index[g.order[k]]);
+      std::sort(s.begin(), s.end());
+      hit_scans[v] = static_cast<uint32_t>(std::unique(s.begin(), s.end()) - s.begin());
+    }
+    // pass_scans[v]: distinct scans whose rays pass through v. Scans are processed by one
+    // thread each, so a per-voxel "last scan" mark per thread chunk suffices; counts are atomic
+    // free because each chunk writes its own array.
+    std::vector<std::vector<uint32_t>> pass_parts;
+    std::mutex mu;
+    ParallelFor(num_scans, [&](size_t b, size_t e) {
+      std::vector<uint32_t> pass(nv, 0), mark(nv, std::numeric_limits<uint32_t>::max());
+      for (size_t s = b; s < e; ++s) {
+        const Eigen::Vector3f o = in.T_map_scan[s].translation().cast<float>();
+        const auto& pts = points_of_scan[s];
+        for (size_t k = 0; k < pts.size(); k += stride) {
+          const Eigen::Vector3f q = session.points[pts[k]];
+          const Eigen::Vector3f d = q - o;
+          const float len = d.norm();
+          if (len <= p.min_range_m + p.ray_end_margin_m) continue;
+          const Eigen::Vector3f u = d / len;
+          TraverseVoxels(o + u * p.min_range_m, q - u * p.ray_end_margin_m, inv_voxel, [&](const VoxelKey& key) {
+            const uint32_t v = g.index.Find(key);
+            if (v != VoxelMap::kEmpty && mark[v] != s) {
+              mark[v] = static_cast<uint32_t>(s);
+              ++pass[v];
+            }
+          });
+        }
+      }
+      std::lock_guard<std::mutex> lock(mu);
+      pass_parts.push_back(std::move(pass));
+    }, p.num_threads);
+    // Lowest occupied z layer per xy column.
+    std::map<std::pair<int32_t, int32_t>, int32_t> column_min;
+    for (size_t v = 0; v < nv; ++v) {
+      auto [it, fresh] = column_min.emplace(std::make_pair(g.keys[v].x, g.keys[v].y), g.keys[v].z);
+      if (!fresh) it->second = std::min(it->second, g.keys[v].z);
+    }
+    for (size_t v = 0; v < nv; ++v) {
+      if (g.keys[v].z - column_min.at({g.keys[v].x, g.keys[v].y}) <= p.ground_layers) continue;
+      uint32_t pass = 0;
+      for (const auto& part : pass_parts) pass += part[v];
+      if (static_cast<int>(pass) >= p.dynamic_min_pass_scans && pass > p.dynamic_pass_ratio * hit_scans[v])
+        for (uint32_t k = g.offsets[v]; k < g.offsets[v + 1]; ++k) dynamic[g.order[k]] = 1;
+    }
+  }
+  for (size_t i = 0; i < session.size(); ++i) {
+    if (dynamic[i]) {
+      r.session_keep[i] = 0;
+      r.session_reason[i] = static_cast<uint8_t>(RemovalReason::kDynamicFreeSpace);
+      ++r.num_dynamic_free_space;
+    } else if (has_scans && p.remove_moving_classes && session.has_label() && semantic::IsMovingClass(session.label[i])) {
+      r.session_keep[i] = 0;
+      r.session_reason[i] = static_cast<uint8_t>(RemovalReason::kMovingClass);
+      ++r.num_moving_class;
+    }
+  }
+  r.time_dynamic_s = Seconds(t0);
+
+  // ---- 3. candidates and clustering ----
+  t0 = Clock::now();
+  auto is_candidate = [&](const std::vector<uint16_t>& labels, const std::vector<float>& conf, size_t i) {
+    if (!conf.empty() && conf[i] < p.low_confidence) return true;
+    if (labels.empty()) return false;
+    return IsCandidateClass(labels[i], p);
+  };
+  std::vector<uint32_t> prior_cand, session_cand;
+  for (size_t i = 0; i < prior.size(); ++i)
+    if (is_candidate(r.prior_labels, prior.confidence, i)) prior_cand.push_back(static_cast<uint32_t>(i));
+  for (size_t i = 0; i < session.size(); ++i)
+    if (r.session_keep[i] && is_candidate(session.label, session.confidence, i)) session_cand.push_back(static_cast<uint32_t>(i));
+  std::vector<Cluster> clusters;
+  MAPKEEP_ASSIGN_OR_RETURN(r.prior_cluster, ClusterCandidates(prior, r.prior_labels, prior_cand, true, p, clusters));
+  const size_t num_prior_clusters = clusters.size();
+  MAPKEEP_ASSIGN_OR_RETURN(r.session_cluster, ClusterCandidates(session, session.label, session_cand, false, p, clusters));
+  const size_t nc = clusters.size();
+  r.clusters.resize(nc);
+  for (size_t c = 0; c < nc; ++c) {
+    ClusterReport& rep = r.clusters[c];
+    rep.id = static_cast<int>(c);
+    rep.in_prior = clusters[c].in_prior;
+    rep.semantic_class = clusters[c].semantic_class;
+    rep.num_points = clusters[c].points.size();
+    rep.centroid_m = clusters[c].centroid;
+  }
+  // ---- 4. association: greedy one-to-one on sorted centroid distances within the gate ----
+  {
+    std::vector<std::tuple<float, uint32_t, uint32_t>> pairs;
+    for (size_t a = 0; a < num_prior_clusters; ++a)
+      for (size_t b = num_prior_clusters; b < nc; ++b) {
+        const float d = (clusters[a].centroid - clusters[b].centroid).norm();
+        if (d <= p.association_gate_m) pairs.emplace_back(d, static_cast<uint32_t>(a), static_cast<uint32_t>(b));
+      }
+    std::sort(pairs.begin(), pairs.end());
+    for (const auto& [d, a, b] : pairs) {
+      if (r.clusters[a].associated >= 0 || r.clusters[b].associated >= 0) continue;
+      r.clusters[a].associated = static_cast<int>(b);
+      r.clusters[b].associated = static_cast<int>(a);
+      r.clusters[a].association_distance_m = r.clusters[b].association_distance_m = d;
+    }
+  }
+  for (size_t a = 0; a < num_prior_clusters; ++a) {
+    const int b = r.clusters[a].associated;
+    if (b < 0) continue;
+    std::vector<Eigen::Vector3f> pa;
+    for (uint32_t i : clusters[a].points) pa.push_back(prior.points[i]);
+    KdTree3f tree(pa);
+    size_t close = 0;
+    for (uint32_t i : clusters[b].points) close += tree.AnyWithin(session.points[i], p.overlap_distance_m);
+    r.clusters[a].overlap = r.clusters[b].overlap =
+        static_cast<float>(close) / static_cast<float>(std::max<size_t>(1, clusters[b].points.size()));
+  }
+  r.time_clustering_s = Seconds(t0);
+
+  // ---- 5. observations per cluster over the session's scans ----
+  t0 = Clock::now();
+  std::vector<std::vector<int>> hits(nc, std::vector<int>(num_scans, 0)), passes(nc, std::vector<int>(num_scans, 0));
+  if (has_scans && nc > 0) {
+    // Voxel -> the (prior, session) clusters occupying it.
+    VoxelMap cell_index;
+    std::vector<std::pair<int32_t, int32_t>> cells;
+    for (size_t c = 0; c < nc; ++c) {
+      const PointCloud& cloud = clusters[c].in_prior ? prior : session;
+      for (uint32_t i : clusters[c].points) {
+        const VoxelKey k = ToVoxelKey(cloud.points[i], inv_voxel);
+        const uint32_t id = cell_index.Insert(k, static_cast<uint32_t>(cells.size()));
+        if (id == cells.size()) cells.emplace_back(-1, -1);
+        (clusters[c].in_prior ? cells[id].first : cells[id].second) = static_cast<int32_t>(c);
+      }
+    }
+    for (size_t s = 0; s < num_scans; ++s)
+      for (uint32_t i : points_of_scan[s]) {
+        const uint32_t id = cell_index.Find(ToVoxelKey(session.points[i], inv_voxel));
+        if (id == VoxelMap::kEmpty) continue;
+        if (cells[id].first >= 0) ++hits[cells[id].first][s];
+        if (cells[id].second >= 0) ++hits[cells[id].second][s];
+      }
+    // Each scan is handled by exactly one thread, so hits/passes[.][s] are written by one thread.
+    traverse_all([&](size_t s, const VoxelKey& key) {
+      const uint32_t id = cell_index.Find(key);
+      if (id == VoxelMap::kEmpty) return;
+      if (cells[id].first >= 0) ++passes[cells[id].first][s];
+      if (cells[id].second >= 0) ++passes[cells[id].second][s];
+    });
+  }
+  const double horizon_s = p.horizon_s >= 0 ? p.horizon_s : std::max(0.0, in.session_start_s - in.prior_time_s);
+  const double query_s = session_end_s + horizon_s;
+  for (size_t c = 0; c < nc; ++c) {
+    ClusterReport& rep = r.clusters[c];
+    std::vector<Observation> obs;
+    const bool same_object = rep.associated >= 0 && rep.overlap >= p.same_object_overlap;
+    auto session_level = [&](double t, uint8_t z, bool cross = false) {
+      Observation o;
+      o.time_s = t;
+      o.z = z;
+      o.p_miss = p.session_p_miss;
+      o.p_false = cross && same_object ? p.same_object_p_false : p.session_p_false;
+      return o;
+    };
+    const double own_time = rep.in_prior ? in.prior_time_s : in.session_start_s;
+    if (p.use_history && in.history != nullptr) {
+      for (const HistoryEntry& e : in.history->Lookup(rep.centroid_m, p.history_radius_m, own_time - 1.0)) {
+        obs.push_back(session_level(e.time_s, e.present));
+        ++rep.history_entries;
+      }
+    }
+    const bool prior_in_history = !obs.empty() && std::abs(obs.back().time_s - in.prior_time_s) < 1.0;
+    if (rep.in_prior) {
+      obs.push_back(session_level(in.prior_time_s, 1));  // the prior map holds it
+    } else if (rep.associated >= 0) {
+      // The prior held it at the same place (replaces the history's verdict of that session).
+      if (prior_in_history) obs.pop_back();
+      obs.push_back(session_level(in.prior_time_s, 1));
+    }
+    // This session's scans: per-scan verdicts, collapsed into one session-level verdict.
+    int last_hit = -1;
+    std::vector<int> verdict(num_scans, -1);
+    for (size_t s = 0; s < num_scans; ++s) {
+      const int h = hits[c][s], ps = passes[c][s];
+      if (h >= p.min_hits && h >= p.hit_ratio * (h + ps)) {
+        verdict[s] = 1;
+        last_hit = static_cast<int>(s);
+        ++rep.scan_hits;
+      } else if (ps >= p.min_passes && h < p.hit_ratio * (h + ps)) {
+        verdict[s] = 0;
+        ++rep.scan_passes;
+      } else {
+        ++rep.scan_none;
+      }
+    }
+    if (rep.scan_hits + rep.scan_passes > 0)
+      obs.push_back(session_level(in.session_start_s, rep.scan_hits >= rep.scan_passes ? 1 : 0, true));
+    int trailing = 0;
+    for (size_t s = static_cast<size_t>(last_hit + 1); last_hit >= 0 && s < num_scans; ++s) trailing += verdict[s] == 0;
+    for (size_t s = static_cast<size_t>(last_hit + 1); trailing >= p.min_trailing_passes && s < num_scans; ++s)
+      if (verdict[s] == 0) obs.push_back({scan_time(s), 0});
+    // Single-file session: no scans to observe with; its map holds the session clusters and, at
+    // the associated place, the prior cluster.
+    if (!has_scans && (!rep.in_prior || rep.associated >= 0)) obs.push_back(session_level(in.session_start_s, 1, true));
+    std::stable_sort(obs.begin(), obs.end(), [](const Observation& a, const Observation& b) { return a.time_s < b.time_s; });
+    // The object appears at its first sighting; earlier "empty" evidence is about before it.
+    size_t first = 0;
+    while (first < obs.size() && obs[first].z == 0) ++first;
+    obs.erase(obs.begin(), obs.begin() + static_cast<std::ptrdiff_t>(first));
+    const ClassPersistence model = p.class_model(rep.semantic_class);
+    const double appear = obs.empty() ? own_time : obs.front().time_s;
+    rep.posterior = SurvivalPosterior(obs, appear, query_s, model);
+    rep.observations = std::move(obs);
+  }
+  r.time_observations_s = Seconds(t0);
+
+  // ---- 6. factor graph (eq. 15-17) and MPE ----
+  t0 = Clock::now();
+  FactorGraph graph;
+  for (size_t c = 0; c < nc; ++c) {
+    graph.AddVariable(2);
+    const double q = std::clamp(r.clusters[c].posterior, 1e-9, 1.0 - 1e-9);
+    MAPKEEP_RETURN_IF_ERROR(graph.AddFactor({static_cast<int>(c)}, {1.0 - q, q}).status());
+  }
+  for (size_t c = 0; c < num_prior_clusters; ++c) {
+    const int b = r.clusters[c].associated;
+    if (b >= 0) MAPKEEP_RETURN_IF_ERROR(graph.AddFactor({static_cast<int>(c), b}, {p.beta, p.gamma, p.gamma, p.beta}).status());
+  }
+  MAPKEEP_ASSIGN_OR_RETURN(MaxProductResult mpe, RunMaxProduct(graph, p.inference));
+  r.inference_exact = mpe.exact;
+  for (size_t c = 0; c < nc; ++c) {
+    r.clusters[c].mpe_state = mpe.assignment[c];
+    if (mpe.assignment[c] == 1) continue;
+    auto& keep = clusters[c].in_prior ? r.prior_keep : r.session_keep;
+    auto& reason = clusters[c].in_prior ? r.prior_reason : r.session_reason;
+    for (uint32_t i : clusters[c].points) {
+      keep[i] = 0;
+      reason[i] = static_cast<uint8_t>(RemovalReason::kQuasiStatic);
+    }
+    (clusters[c].in_prior ? r.prior_quasi_static_points : r.session_quasi_static_points) += clusters[c].points.size();
+  }
+  r.time_inference_s = Seconds(t0);
+  r.static_prior = prior.Filter(r.prior_keep);
+  r.static_session = session.Filter(r.session_keep);
+  if (!prior.has_label() && !r.prior_labels.empty()) r.static_prior.label.clear();
+  return r;
+}
+
+void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, PersistenceHistory& history) {
+  for (const ClusterReport& c : r.clusters) {
+    HistoryEntry e;
+    e.centroid_m = c.centroid_m;
+    e.semantic_class = c.semantic_class;
+    if (!c.in_prior) {
+      e.time_s = in.session_start_s;
+      e.present = 1;
+      history.Add(e);
+    } else if (c.associated < 0 && c.scan_passes > c.scan_hits) {
+      e.time_s = in.session_start_s;  // the session saw its space empty
+      e.present = 0;
+      history.Add(e);
+    }
+  }
+}
+
+}  // namespace mapkeep::persistence

@@ -1,0 +1,156 @@
+#pragma once
+// The persistence stage of ProbPer-LiLo (V.A-V.C) plus mapkeep's per-location history.
+//
+// Given the prior map and a new session aligned to it (both in the map frame), RunPersistence
+//  1. transfers labels to an unlabelled prior (nearest session point within a radius);
+//  2. removes in-session dynamic points: a point is dynamic when rays of other scans of the
+//     session pass through its voxel (3-D DDA over a voxel hash of the session's hits) in more
+//     scans than hit it, or when its label is a moving class (252+). Skipped for single-file
+//     sessions (no scans);
+//  3. selects candidates (quasi-static-capable classes, default semantic::IsMovableClass, and
+//     points with label confidence below a threshold) and clusters them with DBSCAN in the prior
+//     and in the session (V.C.1);
+//  4. associates prior and session clusters one-to-one by centroid distance with a gate (greedy
+//     on sorted distances);
+//  5. builds each cluster's observations: per session scan, Z = 1 when the scan hits the
+//     cluster's voxels, 0 when its rays pass through them, none when out of range/occluded; the
+//     prior's observation (one, at prior_time_s); for session clusters also the observation of
+//     the associated prior cluster and every past session in the history at its location;
+//  6. computes survival posteriors (survival.h, eq. 1-10) at the query time, builds the factor
+//     graph of eq. 15-17 (unary factors from the posteriors, eta(beta, gamma) between associated
+//     clusters) and decodes the MPE with max-product (factor_graph.h);
+//  7. returns the static prior map, the static session map, per-point removal reasons and a
+//     per-cluster report.
+// State convention: 1 = static (kept), 0 = quasi-static (removed).
+// Frames: everything in the map frame; T_map_scan per session scan. Times: absolute seconds on
+// the map's timeline (session scan time = session_start_s + scan_times_s[i]).
+// Thread safety: pure function of its inputs (threads used internally, see num_threads).
+
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "core/common/cloud.h"
+#include "core/common/status.h"
+#include "core/common/transform.h"
+#include "core/persistence/dbscan.h"
+#include "core/persistence/factor_graph.h"
+#include "core/persistence/history.h"
+#include "core/persistence/survival.h"
+
+namespace mapkeep::persistence {
+
+enum class RemovalReason : uint8_t {
+  kKept = 0,
+  kDynamicFreeSpace = 1,  // rays of the session passed through its space
+  kMovingClass = 2,       // labelled moving-* (252+)
+  kQuasiStatic = 3,       // in a cluster whose MPE state is 0
+};
+const char* RemovalReasonName(RemovalReason r);
+
+struct PersistenceInput {
+  const PointCloud* prior_map = nullptr;    // map frame; label/confidence optional
+  double prior_time_s = 0.0;                // when the prior was observed
+  /// The session map: all scans' points in the map frame with scan_index (required when
+  /// T_map_scan is given); label/confidence optional.
+  const PointCloud* session_map = nullptr;
+  std::vector<Isometry3d> T_map_scan;       // per scan (sensor origin); empty = single-file
+  std::vector<double> scan_times_s;         // per scan, since session_start_s (empty: 0.1 s each)
+  double session_start_s = 0.0;
+  const PersistenceHistory* history = nullptr;  // optional evidence of past sessions
+};
+
+struct PersistenceParams {
+  // ---- label transfer ----
+  float label_transfer_radius_m = 0.5f;   // beyond it a prior point stays unlabelled (0)
+  // ---- in-session dynamic removal ----
+  bool remove_dynamic = true;
+  bool remove_moving_classes = true;
+  float voxel_m = 0.2f;                   // free-space and observation voxels
+  float ray_end_margin_m = 0.3f;          // stop traversal this short of the hit
+  float min_range_m = 0.5f;               // start traversal this far from the sensor
+  int ray_stride = 1;                     // use every n-th ray of a scan (speed)
+  int dynamic_min_pass_scans = 2;         // dynamic when pass scans >= this ...
+  double dynamic_pass_ratio = 1.0;        // ... and pass scans > ratio * hit scans
+  /// Voxels at most this many layers above the lowest occupied voxel of their xy column are
+  /// never declared dynamic by free space: rays graze the ground on their way to farther ground
+  /// returns (moving objects' lowest part is left to the cluster stage).
+  int ground_layers = 2;
+  // ---- candidates and clustering ----
+  std::vector<uint16_t> candidate_classes;  // empty: semantic::IsMovableClass
+  float low_confidence = 0.5f;            // points with confidence below are candidates
+  bool labels_required = false;           // false: unlabelled points are never candidates
+  DbscanParams dbscan{0.5f, 8};
+  size_t min_cluster_points = 10;         // smaller clusters are left as they are (kept)
+  float association_gate_m = 1.0f;        // centroid distance gate (one-to-one)
+  // ---- observations ----
+  int min_hits = 3;        // a scan observes a cluster (Z=1) with >= min_hits rays ending in it
+  int min_passes = 3;      // Z=0 needs >= min_passes rays passing through it ...
+  double hit_ratio = 0.5;  // ... and hits < hit_ratio * (hits + passes); Z=1 needs hits >= that
+  int min_trailing_passes = 3;  // scans after the last hit that saw it empty: "left in-session"
+  // Session-level observations (the prior, the history, this session's verdict): P_M, P_F of a
+  // whole session's verdict. The scans of one session are not independent evidence about
+  // identity across sessions (another car parked in the same slot produces every hit), so the
+  // session's scan sequence enters the cross-session survival model as ONE verdict (hits in more
+  // scans than passes -> 1, else 0), plus every scan after the last hit that saw the space empty
+  // (the object left during the session) at scan level.
+  double session_p_miss = 0.05;
+  double session_p_false = 0.15;
+  /// An associated pair whose surfaces agree (share of session cluster points within
+  /// overlap_distance_m of the prior cluster >= same_object_overlap) is likely the same object:
+  /// this session's verdict (the later sighting) uses same_object_p_false instead.
+  float overlap_distance_m = 0.15f;
+  double same_object_overlap = 0.5;
+  double same_object_p_false = 0.02;
+  // ---- model and inference ----
+  std::function<ClassPersistence(uint16_t)> class_model = DefaultClassPersistence;
+  double horizon_s = -1.0;       // query time = session end + horizon; < 0: the prior's age
+  double beta = 0.8, gamma = 0.2;  // eta of eq. 16
+  MaxProductParams inference;
+  bool use_history = true;
+  float history_radius_m = 1.0f;
+  int num_threads = 0;
+};
+
+struct ClusterReport {
+  int id = 0;                      // index in PersistenceResult::clusters
+  bool in_prior = false;           // prior cluster (else session cluster)
+  uint16_t semantic_class = 0;     // majority label
+  size_t num_points = 0;
+  Eigen::Vector3f centroid_m = Eigen::Vector3f::Zero();
+  std::vector<Observation> observations;  // the sequence used for the posterior
+  int scan_hits = 0, scan_passes = 0, scan_none = 0;  // per-scan verdict counts (session scans)
+  int history_entries = 0;
+  double posterior = 0.0;          // P(S = 1 | Z), unary factor
+  int mpe_state = 1;               // after inference
+  int associated = -1;             // the other map's cluster id, or -1
+  float association_distance_m = 0.0f;
+  float overlap = 0.0f;            // surface agreement with the associated cluster (0..1)
+};
+
+struct PersistenceResult {
+  std::vector<uint8_t> prior_keep, session_keep;        // 1 = static
+  std::vector<uint8_t> prior_reason, session_reason;    // RemovalReason per point
+  PointCloud static_prior, static_session;
+  std::vector<uint16_t> prior_labels;                   // transferred labels (if prior had none)
+  std::vector<int32_t> prior_cluster, session_cluster;  // cluster id per point or -1
+  std::vector<ClusterReport> clusters;
+  size_t num_dynamic_free_space = 0, num_moving_class = 0;
+  size_t prior_quasi_static_points = 0, session_quasi_static_points = 0;
+  bool inference_exact = false;
+  double time_dynamic_s = 0, time_clustering_s = 0, time_observations_s = 0, time_inference_s = 0;
+};
+
+/// Errors: missing clouds, scan_index missing or out of range, sizes of T_map_scan/scan_times
+/// inconsistent, non-finite points.
+Result<PersistenceResult> RunPersistence(const PersistenceInput& input, const PersistenceParams& params);
+
+/// Adds this session's evidence to `history`: every session cluster (present, at its centroid)
+/// and every prior cluster that the session saw empty (absent). Time = the session's time.
+void UpdateHistory(const PersistenceInput& input, const PersistenceResult& result,
+                   PersistenceHistory& history);
+
+}  // namespace mapkeep::persistence

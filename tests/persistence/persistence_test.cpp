@@ -1,0 +1,289 @@
+#include "core/persistence/persistence.h"
+
+#include <cmath>
+#include <optional>
+
+#include <gtest/gtest.h>
+
+#include "core/common/semantic.h"
+
+namespace mapkeep::persistence {
+namespace {
+
+constexpr double kDay = 86400.0;
+namespace sem = semantic;
+
+// A tiny ray-cast world: ground plane z = 0, axis-aligned boxes. state: 0 static, 1 quasi, 2 dyn.
+struct Box {
+  Eigen::Vector3f lo, hi;
+  uint16_t cls;
+  uint8_t state;
+  Eigen::Vector3f velocity = Eigen::Vector3f::Zero();  // m/s (dynamic boxes)
+};
+
+std::optional<float> HitBox(const Eigen::Vector3f& o, const Eigen::Vector3f& d, const Box& b, float t_s) {
+  const Eigen::Vector3f shift = b.velocity * t_s;
+  float t0 = 0, t1 = 1e9f;
+  for (int i = 0; i < 3; ++i) {
+    const float lo = b.lo[i] + shift[i], hi = b.hi[i] + shift[i];
+    if (std::abs(d[i]) < 1e-9f) {
+      if (o[i] < lo || o[i] > hi) return std::nullopt;
+      continue;
+    }
+    float a = (lo - o[i]) / d[i], c = (hi - o[i]) / d[i];
+    if (a > c) std::swap(a, c);
+    t0 = std::max(t0, a);
+    t1 = std::min(t1, c);
+    if (t0 > t1) return std::nullopt;
+  }
+  return t0 > 0 ? std::optional<float>(t0) : std::nullopt;
+}
+
+struct Scans {
+  PointCloud map;  // all points, map frame, label, scan_index
+  std::vector<uint8_t> state;
+  std::vector<Isometry3d> T_map_scan;
+  std::vector<double> times_s;
+};
+
+// A 16-beam LiDAR at 1.8 m driving along x.
+Scans Simulate(const std::vector<Box>& boxes, int num_scans, float x0, float x1) {
+  Scans out;
+  out.map.AddFields(Field::kLabel | Field::kScanIndex);
+  for (int s = 0; s < num_scans; ++s) {
+    const float x = x0 + (x1 - x0) * s / std::max(1, num_scans - 1);
+    const Eigen::Vector3f o(x, -4.0f, 1.8f);
+    const float t = static_cast<float>(s);  // 1 s between scans
+    out.T_map_scan.push_back(MakeTransform(o.x(), o.y(), o.z(), 0.0));
+    out.times_s.push_back(t);
+    for (int beam = 0; beam < 16; ++beam) {
+      const float el = (-15.0f + 25.0f * beam / 15.0f) * static_cast<float>(M_PI) / 180.0f;
+      for (int col = 0; col < 360; ++col) {
+        const float az = col * static_cast<float>(M_PI) / 180.0f;
+        const Eigen::Vector3f d(std::cos(el) * std::cos(az), std::cos(el) * std::sin(az), std::sin(el));
+        float best = 40.0f;
+        uint16_t cls = 0;
+        uint8_t st = 0;
+        if (d.z() < 0) {
+          best = std::min(best, -o.z() / d.z());
+          cls = sem::kRoad;
+        }
+        for (const Box& b : boxes)
+          if (auto h = HitBox(o, d, b, t); h && *h < best) {
+            best = *h;
+            cls = b.cls;
+            st = b.state;
+          }
+        if (best >= 40.0f) continue;
+        out.map.points.push_back(o + d * best);
+        out.map.label.push_back(cls);
+        out.map.scan_index.push_back(static_cast<uint32_t>(s));
+        out.state.push_back(st);
+      }
+    }
+  }
+  return out;
+}
+
+const Box kWall{{-20, 3, 0}, {20, 3.5f, 4}, sem::kBuilding, 0};
+const Box kPermanentCar{{-6, -1, 0}, {-1.5f, 0.8f, 1.5f}, sem::kCar, 0};
+const Box kGoneCar{{2, -1, 0}, {6.5f, 0.8f, 1.5f}, sem::kCar, 1};     // prior only
+const Box kNewCar{{9, -1, 0}, {13.5f, 0.8f, 1.5f}, sem::kCar, 1};     // session only
+const Box kWalker{{-12, -8, 0}, {-11.5f, -7.5f, 1.8f}, sem::kPerson, 2, {1.5f, 0.0f, 0.0f}};
+
+struct Outcome {
+  double sa = 0, qa = 0, da = 0;
+};
+Outcome Score(const std::vector<uint8_t>& state, const std::vector<uint8_t>& keep) {
+  size_t n[3] = {0, 0, 0}, good[3] = {0, 0, 0};
+  for (size_t i = 0; i < state.size(); ++i) {
+    ++n[state[i]];
+    good[state[i]] += state[i] == 0 ? keep[i] : !keep[i];
+  }
+  auto ratio = [&](int s) { return n[s] ? static_cast<double>(good[s]) / n[s] : 1.0; };
+  return {ratio(0), ratio(1), ratio(2)};
+}
+
+class PersistenceWorld : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    prior_ = Simulate({kWall, kPermanentCar, kGoneCar}, 10, -15, 15);
+    session_ = Simulate({kWall, kPermanentCar, kNewCar, kWalker}, 12, -15, 15);
+    input_.prior_map = &prior_.map;
+    input_.prior_time_s = 0.0;
+    input_.session_map = &session_.map;
+    input_.T_map_scan = session_.T_map_scan;
+    input_.scan_times_s = session_.times_s;
+    input_.session_start_s = 90 * kDay;
+  }
+  Scans prior_, session_;
+  PersistenceInput input_;
+};
+
+const ClusterReport* ClusterNear(const PersistenceResult& r, bool in_prior, float x) {
+  for (const ClusterReport& c : r.clusters)
+    if (c.in_prior == in_prior && std::abs(c.centroid_m.x() - x) < 1.5f) return &c;
+  return nullptr;
+}
+
+TEST_F(PersistenceWorld, SeparatesStaticQuasiStaticAndDynamic) {
+  auto r = RunPersistence(input_, PersistenceParams{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_TRUE(r->inference_exact);
+  const Outcome ps = Score(prior_.state, r->prior_keep), ss = Score(session_.state, r->session_keep);
+  EXPECT_GE(ps.sa, 0.99);
+  EXPECT_GE(ps.qa, 0.95);   // the car that left
+  EXPECT_GE(ss.sa, 0.98);   // incl. the permanent car
+  EXPECT_GE(ss.qa, 0.95);   // the car that arrived
+  EXPECT_GE(ss.da, 0.95);   // the walker
+  EXPECT_GT(r->num_dynamic_free_space, 0u);
+  // The report: permanent car associated across maps and static; the gone car seen empty.
+  const ClusterReport* perm_prior = ClusterNear(*r, true, -3.75f);
+  const ClusterReport* perm_session = ClusterNear(*r, false, -3.75f);
+  const ClusterReport* gone = ClusterNear(*r, true, 4.25f);
+  const ClusterReport* fresh = ClusterNear(*r, false, 11.25f);
+  ASSERT_TRUE(perm_prior && perm_session && gone && fresh);
+  EXPECT_EQ(perm_prior->associated, perm_session->id);
+  EXPECT_EQ(perm_prior->semantic_class, sem::kCar);
+  EXPECT_EQ(perm_prior->mpe_state, 1);
+  EXPECT_EQ(perm_session->mpe_state, 1);
+  EXPECT_GT(gone->scan_passes, gone->scan_hits);
+  EXPECT_EQ(gone->mpe_state, 0);
+  EXPECT_EQ(fresh->associated, -1);
+  EXPECT_EQ(fresh->mpe_state, 0);
+  EXPECT_GT(fresh->scan_hits, 3);
+  EXPECT_EQ(r->static_session.size(), static_cast<size_t>(std::count(r->session_keep.begin(), r->session_keep.end(), 1)));
+}
+
+TEST_F(PersistenceWorld, UnlabelledPriorGetsTransferredLabels) {
+  PointCloud unlabelled = prior_.map;
+  unlabelled.RemoveFields(static_cast<FieldMask>(Field::kLabel));
+  input_.prior_map = &unlabelled;
+  auto r = RunPersistence(input_, PersistenceParams{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  ASSERT_EQ(r->prior_labels.size(), prior_.map.size());
+  // Points near session points carry the session's label; the gone car (no session points
+  // within the radius) stays unlabelled and is therefore not a candidate.
+  size_t agree = 0, labelled = 0;
+  for (size_t i = 0; i < prior_.map.size(); ++i) {
+    if (r->prior_labels[i] == sem::kUnlabeled) continue;
+    ++labelled;
+    agree += r->prior_labels[i] == prior_.map.label[i];
+  }
+  EXPECT_GT(labelled, prior_.map.size() / 2);
+  EXPECT_GT(static_cast<double>(agree) / labelled, 0.95);
+  const ClusterReport* perm_prior = ClusterNear(*r, true, -3.75f);
+  ASSERT_NE(perm_prior, nullptr);
+  EXPECT_EQ(perm_prior->semantic_class, sem::kCar);
+  EXPECT_EQ(perm_prior->mpe_state, 1);
+  EXPECT_FALSE(r->static_prior.has_label());
+}
+
+TEST_F(PersistenceWorld, SingleFileSessionSkipsFreeSpace) {
+  PointCloud map = session_.map;
+  map.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
+  input_.session_map = &map;
+  input_.T_map_scan.clear();
+  input_.scan_times_s.clear();
+  auto r = RunPersistence(input_, PersistenceParams{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->num_dynamic_free_space, 0u);
+  const ClusterReport* perm_session = ClusterNear(*r, false, -3.75f);
+  ASSERT_NE(perm_session, nullptr);
+  EXPECT_EQ(perm_session->mpe_state, 1);  // still kept: the prior held it
+}
+
+TEST_F(PersistenceWorld, RejectsInconsistentInput) {
+  PointCloud bad = session_.map;
+  bad.scan_index[5] = 1000;
+  input_.session_map = &bad;
+  auto r = RunPersistence(input_, PersistenceParams{});
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("scan_index 1000"), std::string::npos);
+  input_.session_map = &session_.map;
+  input_.scan_times_s.pop_back();
+  auto r2 = RunPersistence(input_, PersistenceParams{});
+  ASSERT_FALSE(r2.ok());
+  EXPECT_NE(r2.status().message().find("scan times"), std::string::npos);
+  input_.prior_map = nullptr;
+  EXPECT_FALSE(RunPersistence(input_, PersistenceParams{}).ok());
+}
+
+// History: epochs 0..3, 30 days apart. Each epoch's prior is the previous epoch's STATIC session
+// map (so cars removed as "seen once" are gone from it). The permanent car is seen in every
+// epoch; a different car appears at another spot each epoch. Without history the permanent car
+// is removed every time (as far as each pair of maps knows it was seen once); with it, it is
+// kept once seen in three sessions (epochs 2 and 3), while every transient car is removed.
+TEST(PersistenceHistoryTest, HistoryKeepsTheCarSeenEveryEpoch) {
+  const Box transient[4] = {{{2, -1, 0}, {6.5f, 0.8f, 1.5f}, sem::kCar, 1},
+                            {{9, -1, 0}, {13.5f, 0.8f, 1.5f}, sem::kCar, 1},
+                            {{-14, -1, 0}, {-9.5f, 0.8f, 1.5f}, sem::kCar, 1},
+                            {{2, -1, 0}, {6.5f, 0.8f, 1.5f}, sem::kCar, 1}};
+  for (bool use_history : {false, true}) {
+    PersistenceHistory history;
+    PointCloud prior;  // epoch 0: no prior
+    prior.AddFields(static_cast<FieldMask>(Field::kLabel));
+    int kept_permanent = 0, removed_transient = 0;
+    for (int e = 0; e < 4; ++e) {
+      Scans s = Simulate({kWall, kPermanentCar, transient[e]}, 8, -15, 15);
+      PersistenceInput in;
+      in.prior_map = &prior;
+      in.prior_time_s = (e - 1) * 30 * kDay;
+      in.session_map = &s.map;
+      in.T_map_scan = s.T_map_scan;
+      in.scan_times_s = s.times_s;
+      in.session_start_s = e * 30 * kDay;
+      in.history = use_history ? &history : nullptr;
+      auto r = RunPersistence(in, PersistenceParams{});
+      ASSERT_TRUE(r.ok()) << r.status().ToString();
+      const ClusterReport* perm = ClusterNear(*r, false, -3.75f);
+      const ClusterReport* tr = ClusterNear(*r, false, (transient[e].lo.x() + transient[e].hi.x()) / 2);
+      ASSERT_TRUE(perm && tr);
+      if (e >= 2) kept_permanent += perm->mpe_state == 1;
+      removed_transient += tr->mpe_state == 0;
+      if (use_history) UpdateHistory(in, *r, history);
+      prior = r->static_session;
+      prior.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
+    }
+    if (use_history) {
+      EXPECT_EQ(kept_permanent, 2);
+      EXPECT_EQ(removed_transient, 4);
+      EXPECT_GT(history.num_entries(), 0u);
+    } else {
+      EXPECT_EQ(kept_permanent, 0);
+      EXPECT_EQ(removed_transient, 4);
+    }
+  }
+}
+
+TEST(PersistenceHistoryTest, SerialisationRoundTripsAndRejectsCorruption) {
+  PersistenceHistory h(1.5f);
+  for (int i = 0; i < 50; ++i) {
+    HistoryEntry e;
+    e.time_s = i * 1000.0;
+    e.centroid_m = Eigen::Vector3f(i * 0.7f - 10, -i * 0.3f, 0.5f);
+    e.semantic_class = i % 2 ? sem::kCar : sem::kBicycle;
+    e.present = i % 3 != 0;
+    h.Add(e);
+  }
+  const std::vector<uint8_t> bytes = h.Serialize();
+  auto back = PersistenceHistory::Deserialize(bytes);
+  ASSERT_TRUE(back.ok()) << back.status().ToString();
+  EXPECT_TRUE(*back == h);
+  EXPECT_EQ(back->num_entries(), 50u);
+  EXPECT_EQ(back->Lookup({-10, 0, 0.5f}, 0.5f, 1e9).size(), 1u);
+  for (size_t at : {size_t{0}, size_t{9}, bytes.size() / 2, bytes.size() - 1}) {
+    std::vector<uint8_t> flipped = bytes;
+    flipped[at] ^= 0x40;
+    auto r = PersistenceHistory::Deserialize(flipped);
+    ASSERT_FALSE(r.ok()) << "flip at " << at;
+    EXPECT_EQ(r.status().code(), StatusCode::kCorruption);
+  }
+  for (size_t len : {size_t{3}, size_t{20}, bytes.size() - 9}) {
+    auto r = PersistenceHistory::Deserialize(std::vector<uint8_t>(bytes.begin(), bytes.begin() + len));
+    ASSERT_FALSE(r.ok()) << "truncated to " << len;
+  }
+}
+
+}  // namespace
+}  // namespace mapkeep::persistence
