@@ -3,3 +3,8 @@
 mapkeep_add_library(mapkeep_storage
   SOURCES hash.cpp env.cpp blob_format.cpp sqlite_metadata.cpp map_store.cpp
   DEPS mapkeep_common SQLite::SQLite3 PkgConfig::ZSTD Threads::Threads)
+
+# The verbs as JSON documents (protocol reply schemas), for the CLI and the daemon.
+mapkeep_add_library(mapkeep_storage_json
+  SOURCES store_json.cpp
+  DEPS mapkeep_storage nlohmann_json::nlohmann_json)

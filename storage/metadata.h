@@ -122,7 +122,7 @@ struct SessionRecord {
   std::string robot;
 };
 
-enum class JobState { kQueued, kRunning, kDone, kFailed, kCancelled };
+enum class JobState { kQueued, kRunning, kSucceeded, kFailed, kCancelled };
 const char* JobStateName(JobState s);
 std::optional<JobState> ParseJobState(const std::string& s);
 

@@ -18,7 +18,7 @@ const char* JobStateName(JobState s) {
   switch (s) {
     case JobState::kQueued: return "queued";
     case JobState::kRunning: return "running";
-    case JobState::kDone: return "done";
+    case JobState::kSucceeded: return "succeeded";
     case JobState::kFailed: return "failed";
     case JobState::kCancelled: return "cancelled";
   }
@@ -26,7 +26,7 @@ const char* JobStateName(JobState s) {
 }
 
 std::optional<JobState> ParseJobState(const std::string& s) {
-  for (JobState j : {JobState::kQueued, JobState::kRunning, JobState::kDone, JobState::kFailed,
+  for (JobState j : {JobState::kQueued, JobState::kRunning, JobState::kSucceeded, JobState::kFailed,
                      JobState::kCancelled}) {
     if (s == JobStateName(j)) return j;
   }
