@@ -1,0 +1,25 @@
+#include "daemon/backend_factory.h"
+
+#include "daemon/dir_backend.h"
+
+namespace mapkeep::daemon {
+
+#ifndef MAPKEEP_DAEMON_HAVE_STORE
+bool HaveStoreBackend() { return false; }
+Result<std::unique_ptr<Backend>> OpenStoreBackend(const std::string&, const nlohmann::json&) {
+  return Status::Unsupported("this mapkeepd was built without the map store (storage/)");
+}
+#endif
+
+Result<std::unique_ptr<Backend>> OpenBackend(const ServerConfig& config, const std::shared_ptr<spdlog::logger>& log) {
+  std::string kind = config.backend;
+  if (kind == "auto") {
+    kind = HaveStoreBackend() ? "store" : "dir";
+    if (kind == "dir") log->warn("map store not built in: using the file backend (jobs and versions without point data)");
+  }
+  if (kind == "store") return OpenStoreBackend(config.store, config.pipeline);
+  MAPKEEP_ASSIGN_OR_RETURN(auto b, DirBackend::Open(config.store));
+  return std::unique_ptr<Backend>(std::move(b));
+}
+
+}  // namespace mapkeep::daemon

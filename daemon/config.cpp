@@ -1,0 +1,156 @@
+#include "daemon/config.h"
+
+#include <fstream>
+#include <set>
+#include <sstream>
+
+#include "proto/keys.h"
+
+namespace mapkeep::daemon {
+using nlohmann::json;
+
+const char* RoleName(Role r) {
+  switch (r) {
+    case Role::kRobot: return "robot";
+    case Role::kOperator: return "operator";
+    case Role::kAdmin: return "admin";
+  }
+  return "robot";
+}
+
+bool ParseRole(const std::string& s, Role* out) {
+  if (s == "robot") *out = Role::kRobot;
+  else if (s == "operator") *out = Role::kOperator;
+  else if (s == "admin") *out = Role::kAdmin;
+  else return false;
+  return true;
+}
+
+namespace {
+
+Status CheckKeys(const json& j, const std::set<std::string>& allowed, const std::string& where) {
+  for (auto it = j.begin(); it != j.end(); ++it)
+    if (!allowed.count(it.key())) return Status::InvalidArgument("config: unknown key '" + where + it.key() + "'");
+  return Status::Ok();
+}
+
+template <typename T>
+Status Read(const json& j, const char* key, T* out, const std::string& where) {
+  if (!j.contains(key)) return Status::Ok();
+  const json& v = j.at(key);
+  if constexpr (std::is_same_v<T, std::string>) {
+    if (!v.is_string()) return Status::InvalidArgument("config: '" + where + key + "' must be a string");
+    *out = v.get<std::string>();
+  } else if constexpr (std::is_same_v<T, uint64_t>) {
+    if (!v.is_number_integer() || v.get<int64_t>() < 0) return Status::InvalidArgument("config: '" + where + key + "' must be a non-negative integer");
+    *out = v.get<uint64_t>();
+  } else if constexpr (std::is_same_v<T, int>) {
+    if (!v.is_number_integer()) return Status::InvalidArgument("config: '" + where + key + "' must be an integer");
+    *out = v.get<int>();
+  }
+  return Status::Ok();
+}
+
+}  // namespace
+
+Result<ServerConfig> ParseConfig(const json& j) {
+  if (!j.is_object()) return Status::InvalidArgument("config: not a JSON object");
+  MAPKEEP_RETURN_IF_ERROR(CheckKeys(j, {"store", "backend", "endpoints", "workers", "limits", "pipeline", "auth", "log"}, ""));
+  ServerConfig c;
+  MAPKEEP_RETURN_IF_ERROR(Read(j, "store", &c.store, ""));
+  if (c.store.empty()) return Status::InvalidArgument("config: 'store' (the store directory) is required");
+  MAPKEEP_RETURN_IF_ERROR(Read(j, "backend", &c.backend, ""));
+  if (c.backend != "auto" && c.backend != "store" && c.backend != "dir")
+    return Status::InvalidArgument("config: 'backend' must be auto, store or dir");
+  if (j.contains("endpoints")) {
+    const json& e = j["endpoints"];
+    if (!e.is_object()) return Status::InvalidArgument("config: 'endpoints' must be an object");
+    MAPKEEP_RETURN_IF_ERROR(CheckKeys(e, {"frontend", "events"}, "endpoints."));
+    MAPKEEP_RETURN_IF_ERROR(Read(e, "frontend", &c.frontend_endpoint, "endpoints."));
+    MAPKEEP_RETURN_IF_ERROR(Read(e, "events", &c.events_endpoint, "endpoints."));
+  }
+  MAPKEEP_RETURN_IF_ERROR(Read(j, "workers", &c.workers, ""));
+  if (c.workers < 1 || c.workers > 64) return Status::InvalidArgument("config: 'workers' must be 1..64");
+  if (j.contains("limits")) {
+    const json& l = j["limits"];
+    if (!l.is_object()) return Status::InvalidArgument("config: 'limits' must be an object");
+    MAPKEEP_RETURN_IF_ERROR(CheckKeys(l, {"max_upload_bytes", "max_queued_jobs", "min_free_disk_bytes", "max_open_uploads",
+                                          "chunk_bytes", "reply_cache_entries"}, "limits."));
+    MAPKEEP_RETURN_IF_ERROR(Read(l, "max_upload_bytes", &c.limits.max_upload_bytes, "limits."));
+    MAPKEEP_RETURN_IF_ERROR(Read(l, "max_queued_jobs", &c.limits.max_queued_jobs, "limits."));
+    MAPKEEP_RETURN_IF_ERROR(Read(l, "min_free_disk_bytes", &c.limits.min_free_disk_bytes, "limits."));
+    MAPKEEP_RETURN_IF_ERROR(Read(l, "max_open_uploads", &c.limits.max_open_uploads, "limits."));
+    MAPKEEP_RETURN_IF_ERROR(Read(l, "chunk_bytes", &c.limits.chunk_bytes, "limits."));
+    MAPKEEP_RETURN_IF_ERROR(Read(l, "reply_cache_entries", &c.limits.reply_cache_entries, "limits."));
+    if (c.limits.chunk_bytes < 4096 || c.limits.chunk_bytes > (uint64_t{8} << 20))
+      return Status::InvalidArgument("config: 'limits.chunk_bytes' must be 4 KiB .. 8 MiB");
+  }
+  if (j.contains("pipeline")) {
+    if (!j["pipeline"].is_object()) return Status::InvalidArgument("config: 'pipeline' must be an object");
+    c.pipeline = j["pipeline"];
+  }
+  if (j.contains("auth")) {
+    const json& a = j["auth"];
+    if (!a.is_object()) return Status::InvalidArgument("config: 'auth' must be an object");
+    MAPKEEP_RETURN_IF_ERROR(CheckKeys(a, {"server_key_file", "clients"}, "auth."));
+    MAPKEEP_RETURN_IF_ERROR(Read(a, "server_key_file", &c.server_key_file, "auth."));
+    if (a.contains("clients")) {
+      if (!a["clients"].is_array()) return Status::InvalidArgument("config: 'auth.clients' must be an array");
+      for (const auto& cl : a["clients"]) {
+        if (!cl.is_object()) return Status::InvalidArgument("config: 'auth.clients' entries must be objects");
+        AllowedClient ac;
+        std::string role = "robot";
+        MAPKEEP_RETURN_IF_ERROR(Read(cl, "name", &ac.name, "auth.clients[]."));
+        MAPKEEP_RETURN_IF_ERROR(Read(cl, "public_key", &ac.public_key, "auth.clients[]."));
+        MAPKEEP_RETURN_IF_ERROR(Read(cl, "role", &role, "auth.clients[]."));
+        if (ac.name.empty()) return Status::InvalidArgument("config: auth client without a name");
+        if (!proto::IsValidZ85Key(ac.public_key))
+          return Status::InvalidArgument("config: auth client '" + ac.name + "' has no valid 40-char Z85 public_key");
+        if (!ParseRole(role, &ac.role))
+          return Status::InvalidArgument("config: auth client '" + ac.name + "' has role '" + role + "' (robot, operator or admin)");
+        c.clients.push_back(ac);
+      }
+    }
+    if (!c.clients.empty() && c.server_key_file.empty())
+      return Status::InvalidArgument("config: 'auth.clients' needs 'auth.server_key_file'");
+  }
+  if (j.contains("log")) {
+    const json& l = j["log"];
+    if (!l.is_object()) return Status::InvalidArgument("config: 'log' must be an object");
+    MAPKEEP_RETURN_IF_ERROR(CheckKeys(l, {"file", "level", "max_bytes", "max_files"}, "log."));
+    MAPKEEP_RETURN_IF_ERROR(Read(l, "file", &c.log_file, "log."));
+    MAPKEEP_RETURN_IF_ERROR(Read(l, "level", &c.log_level, "log."));
+    MAPKEEP_RETURN_IF_ERROR(Read(l, "max_bytes", &c.log_max_bytes, "log."));
+    MAPKEEP_RETURN_IF_ERROR(Read(l, "max_files", &c.log_max_files, "log."));
+  }
+  return c;
+}
+
+Result<ServerConfig> LoadConfig(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) return Status::NotFound(path + ": cannot open config");
+  std::stringstream ss;
+  ss << in.rdbuf();
+  json j = json::parse(ss.str(), nullptr, false);
+  if (j.is_discarded()) return Status::InvalidArgument(path + ": not valid JSON");
+  auto c = ParseConfig(j);
+  if (!c.ok()) return c.status().WithContext(path);
+  return c;
+}
+
+bool IsLoopbackEndpoint(const std::string& ep) {
+  if (ep.rfind("tcp://", 0) != 0) return ep.rfind("ipc://", 0) == 0 || ep.rfind("inproc://", 0) == 0;
+  std::string host = ep.substr(6, ep.rfind(':') - 6);
+  return host == "127.0.0.1" || host == "localhost" || host == "[::1]" || host == "::1";
+}
+
+std::string ForceLoopback(const std::string& ep, bool* changed) {
+  *changed = false;
+  if (IsLoopbackEndpoint(ep)) return ep;
+  size_t colon = ep.rfind(':');
+  if (ep.rfind("tcp://", 0) != 0 || colon == std::string::npos || colon < 6) return ep;
+  *changed = true;
+  return "tcp://127.0.0.1" + ep.substr(colon);
+}
+
+}  // namespace mapkeep::daemon

@@ -1,0 +1,59 @@
+#pragma once
+// mapkeepd configuration (JSON file, `mapkeepd --config FILE`; deploy/mapkeepd.json is the
+// documented default). Unknown keys are rejected so that typos do not silently fall back to
+// defaults.
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "core/common/status.h"
+
+namespace mapkeep::daemon {
+
+enum class Role { kRobot = 0, kOperator = 1, kAdmin = 2 };
+const char* RoleName(Role r);
+bool ParseRole(const std::string& s, Role* out);
+
+struct AllowedClient {
+  std::string name;        // shown in logs and as job owner
+  std::string public_key;  // Z85
+  Role role = Role::kRobot;
+};
+
+struct Limits {
+  uint64_t max_upload_bytes = uint64_t{8} << 30;
+  uint64_t max_queued_jobs = 100;
+  uint64_t min_free_disk_bytes = uint64_t{1} << 30;
+  uint64_t max_open_uploads = 64;
+  uint64_t chunk_bytes = uint64_t{1} << 20;  // server-preferred chunk size (<= 8 MiB)
+  uint64_t reply_cache_entries = 4096;
+};
+
+struct ServerConfig {
+  std::string store;                                   // store directory (required)
+  std::string backend = "auto";                        // "store", "dir" or "auto"
+  std::string frontend_endpoint = "tcp://127.0.0.1:7450";
+  std::string events_endpoint = "tcp://127.0.0.1:7451";
+  int workers = 2;
+  Limits limits;
+  nlohmann::json pipeline = nlohmann::json::object();  // {"runner": "pipeline"|"synthetic"|"as_is", ...}
+  std::string server_key_file;                         // empty = no CURVE (loopback only)
+  std::vector<AllowedClient> clients;                  // CURVE allow-list
+  std::string log_file;                                // empty = console only
+  std::string log_level = "info";
+  uint64_t log_max_bytes = uint64_t{10} << 20;
+  int log_max_files = 5;
+};
+
+Result<ServerConfig> ParseConfig(const nlohmann::json& j);
+Result<ServerConfig> LoadConfig(const std::string& path);
+
+/// "tcp://0.0.0.0:7450" -> "tcp://127.0.0.1:7450" (and reports whether it changed): without
+/// CURVE the server binds loopback only.
+std::string ForceLoopback(const std::string& endpoint, bool* changed);
+bool IsLoopbackEndpoint(const std::string& endpoint);
+
+}  // namespace mapkeep::daemon

@@ -1,0 +1,219 @@
+// kill -9 of the real mapkeepd binary in the middle of a job and in the middle of an upload:
+// after a restart the job completes exactly once (no duplicate version), the upload resumes,
+// and the store is consistent.
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <thread>
+
+#include <gtest/gtest.h>
+
+#include "daemon/dir_backend.h"
+#include "proto/checksum.h"
+#include "proto/client.h"
+#include "proto/session_archive.h"
+#include "tests/common/test_support.h"
+#include "tests/daemon/daemon_test_util.h"
+
+namespace mapkeep::daemon {
+namespace {
+
+using nlohmann::json;
+
+class Daemon {
+ public:
+  Daemon(const std::string& config_path) {
+    int out[2];
+    EXPECT_EQ(pipe(out), 0);
+    pid_ = fork();
+    if (pid_ == 0) {
+      dup2(out[1], 1);
+      close(out[0]);
+      close(out[1]);
+      std::string bin = testing::BinaryDir() + "/daemon/mapkeepd";
+      execl(bin.c_str(), bin.c_str(), "--config", config_path.c_str(), static_cast<char*>(nullptr));
+      _exit(127);
+    }
+    close(out[1]);
+    FILE* f = fdopen(out[0], "r");
+    char line[512] = {0};
+    // The daemon prints one "mapkeepd ready frontend=... events=..." line when serving.
+    if (fgets(line, sizeof line, f)) {
+      std::string s(line);
+      auto a = s.find("frontend="), b = s.find(" events=");
+      if (a != std::string::npos && b != std::string::npos) {
+        frontend_ = s.substr(a + 9, b - a - 9);
+        events_ = s.substr(b + 8);
+        while (!events_.empty() && (events_.back() == '\n' || events_.back() == '\r')) events_.pop_back();
+      }
+    }
+    out_ = f;
+  }
+  ~Daemon() {
+    if (pid_ > 0) Kill(SIGKILL);
+    if (out_) fclose(out_);
+  }
+  void Kill(int sig) {
+    if (pid_ <= 0) return;
+    kill(pid_, sig);
+    int status = 0;
+    waitpid(pid_, &status, 0);
+    exit_status_ = status;
+    pid_ = -1;
+  }
+  const std::string& frontend() const { return frontend_; }
+  int exit_status() const { return exit_status_; }
+
+ private:
+  pid_t pid_ = -1;
+  FILE* out_ = nullptr;
+  std::string frontend_, events_;
+  int exit_status_ = 0;
+};
+
+struct CrashSetup {
+  testing::TempDir tmp;
+  std::string store, config;
+  CrashSetup(int stage_ms, uint64_t chunk_bytes) {
+    store = tmp.path() + "/store";
+    config = tmp.path() + "/mapkeepd.json";
+    json c = {{"store", store},
+              {"backend", "dir"},
+              {"endpoints", {{"frontend", "tcp://127.0.0.1:0"}, {"events", "tcp://127.0.0.1:0"}}},
+              {"workers", 2},
+              {"limits", {{"chunk_bytes", chunk_bytes}, {"min_free_disk_bytes", 0}}},
+              {"pipeline", {{"runner", "synthetic"}, {"stage_ms", stage_ms}}},
+              {"log", {{"file", tmp.path() + "/mapkeepd.log"}, {"level", "warn"}}}};
+    std::ofstream(config) << c.dump(2);
+  }
+  std::unique_ptr<proto::Client> Connect(const Daemon& d) {
+    proto::ClientOptions o;
+    o.endpoint = d.frontend();
+    o.client_id = "crash-test";
+    o.timeout_ms = 3000;
+    return std::move(proto::Client::Connect(o).value());
+  }
+};
+
+TEST(DaemonCrash, KillDuringJobCompletesExactlyOnce) {
+  CrashSetup s(/*stage_ms=*/200, 64 * 1024);
+  int64_t job_id = 0;
+  std::string arch = proto::PackSessionDirectory(testutil::MakeSessionDir(s.tmp.path(), "sess", 2, 1000, 1)).value();
+  {
+    Daemon d(s.config);
+    ASSERT_FALSE(d.frontend().empty());
+    auto c = s.Connect(d);
+    ASSERT_TRUE(c->Call("create_map", {{"name", "site"}}).ok());
+    auto up = testutil::Upload(*c, "site", arch, 64 * 1024);
+    ASSERT_TRUE(up.ok()) << up.status().ToString();
+    job_id = up->job_id;
+    // Wait until the job is in the middle of its stages.
+    bool mid = false;
+    for (int i = 0; i < 300 && !mid; ++i) {
+      auto st = c->Call("job_status", {{"job_id", job_id}});
+      mid = st.ok() && st->result["state"] == "running" && st->result["stage"] == "persistence";
+      if (!mid) std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+    ASSERT_TRUE(mid);
+    c.reset();
+    d.Kill(SIGKILL);
+  }
+  {
+    Daemon d(s.config);
+    auto c = s.Connect(d);
+    auto j = testutil::WaitJob(*c, job_id, 30000);
+    ASSERT_TRUE(j.ok());
+    EXPECT_EQ((*j)["state"], "succeeded") << j->dump();
+    EXPECT_EQ((*j)["attempts"], 2);
+    // The same upload again: the committed job, not a new one.
+    auto again = testutil::Upload(*c, "site", arch, 64 * 1024);
+    ASSERT_TRUE(again.ok());
+    EXPECT_EQ(again->job_id, job_id);
+    EXPECT_EQ(c->Call("list_versions", {{"map", "site"}})->result["versions"].size(), 1u);
+    c.reset();
+    d.Kill(SIGTERM);
+    EXPECT_TRUE(WIFEXITED(d.exit_status()) && WEXITSTATUS(d.exit_status()) == 0) << d.exit_status();
+  }
+  auto b = DirBackend::Open(s.store);
+  ASSERT_TRUE(b.ok());
+  EXPECT_TRUE((*b)->Check().empty());
+}
+
+TEST(DaemonCrash, KillAtRandomMomentsNeverDuplicatesAVersion) {
+  // Jobs are short (commit happens soon after the start): kills land before, during and after
+  // the commit of different jobs.
+  CrashSetup s(/*stage_ms=*/40, 64 * 1024);
+  std::vector<int64_t> jobs;
+  std::vector<std::string> archives;
+  for (int i = 0; i < 4; ++i)
+    archives.push_back(proto::PackSessionDirectory(
+        testutil::MakeSessionDir(s.tmp.path(), "sess" + std::to_string(i), 1, 800, 10 + static_cast<uint32_t>(i))).value());
+  for (int round = 0; round < 4; ++round) {
+    Daemon d(s.config);
+    ASSERT_FALSE(d.frontend().empty());
+    auto c = s.Connect(d);
+    if (round == 0) {
+      ASSERT_TRUE(c->Call("create_map", {{"name", "site"}}).ok());
+    }
+    auto up = testutil::Upload(*c, "site", archives[static_cast<size_t>(round)], 64 * 1024);
+    ASSERT_TRUE(up.ok()) << up.status().ToString();
+    jobs.push_back(up->job_id);
+    std::this_thread::sleep_for(std::chrono::milliseconds(60 + 70 * round));  // the moment of the kill
+    c.reset();
+    d.Kill(SIGKILL);
+  }
+  Daemon d(s.config);
+  auto c = s.Connect(d);
+  for (int64_t id : jobs) {
+    auto j = testutil::WaitJob(*c, id, 30000);
+    ASSERT_TRUE(j.ok());
+    EXPECT_EQ((*j)["state"], "succeeded") << j->dump();
+  }
+  auto versions = c->Call("list_versions", {{"map", "site"}});
+  ASSERT_TRUE(versions.ok());
+  EXPECT_EQ(versions->result["versions"].size(), jobs.size());
+  c.reset();
+  d.Kill(SIGKILL);
+  auto b = DirBackend::Open(s.store);
+  ASSERT_TRUE(b.ok());
+  auto problems = (*b)->Check();
+  EXPECT_TRUE(problems.empty()) << problems.front();
+}
+
+TEST(DaemonCrash, KillDuringUploadResumes) {
+  const uint64_t chunk = 8 * 1024;
+  CrashSetup s(/*stage_ms=*/10, chunk);
+  std::string arch = proto::PackSessionDirectory(testutil::MakeSessionDir(s.tmp.path(), "sess", 4, 4000, 7)).value();
+  ASSERT_GT(arch.size(), 20 * chunk);
+  std::string upload_id;
+  {
+    Daemon d(s.config);
+    auto c = s.Connect(d);
+    ASSERT_TRUE(c->Call("create_map", {{"name", "site"}}).ok());
+    auto part = testutil::Upload(*c, "site", arch, chunk, /*stop_after_chunks=*/10);
+    ASSERT_TRUE(part.ok());
+    upload_id = part->upload_id;
+    c.reset();
+    d.Kill(SIGKILL);
+  }
+  Daemon d(s.config);
+  auto c = s.Connect(d);
+  json begin = {{"map", "site"}, {"total_bytes", arch.size()}, {"checksum", proto::Fnv1a64Hex(arch)},
+                {"format", std::string(proto::kArchiveFormat)}};
+  auto r = c->Call("upload_begin", begin);
+  ASSERT_TRUE(r.ok());
+  EXPECT_EQ(r->result["upload_id"], upload_id);
+  EXPECT_EQ(r->result["received_bytes"], 10 * chunk);  // every acknowledged chunk survived
+  auto done = testutil::Upload(*c, "site", arch, chunk);
+  ASSERT_TRUE(done.ok()) << done.status().ToString();
+  auto j = testutil::WaitJob(*c, done->job_id, 20000);
+  EXPECT_EQ((*j)["state"], "succeeded");
+}
+
+}  // namespace
+}  // namespace mapkeep::daemon
