@@ -1,1 +1,7 @@
-mapkeep_add_test(eval_test SOURCES metrics_test.cpp DEPS mapkeep_eval)
+set(_eval_test_sources metrics_test.cpp)
+set(_eval_test_deps mapkeep_eval)
+if(TARGET mapkeep_io)
+  list(APPEND _eval_test_sources real_data_test.cpp)
+  list(APPEND _eval_test_deps mapkeep_io)
+endif()
+mapkeep_add_test(eval_test SOURCES ${_eval_test_sources} DEPS ${_eval_test_deps})
