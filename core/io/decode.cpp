@@ -158,16 +158,16 @@ Target TargetForName(std::string_view raw) {
 void EnsureTarget(Target target, PointCloud* c) {
   const size_t n = c->size();
   switch (target) {
-    case Target::kIntensity: if (c->intensity.empty()) c->intensity.assign(n, 0.0f); break;
+    case Target::kIntensity: if (c->intensity.empty()) AllocateFilled(&c->intensity, n, decltype(c->intensity)::value_type(0.0f)); break;
     case Target::kLabel:
-    case Target::kClass: if (c->label.empty()) c->label.assign(n, 0); break;
-    case Target::kInstance: if (c->instance.empty()) c->instance.assign(n, 0); break;
-    case Target::kConfidence: if (c->confidence.empty()) c->confidence.assign(n, 1.0f); break;
-    case Target::kTimestamp: if (c->timestamp.empty()) c->timestamp.assign(n, 0.0); break;
-    case Target::kChange: if (c->change.empty()) c->change.assign(n, 0); break;
-    case Target::kFirstSeen: if (c->first_seen.empty()) c->first_seen.assign(n, 0); break;
-    case Target::kLastSeen: if (c->last_seen.empty()) c->last_seen.assign(n, 0); break;
-    case Target::kScanIndex: if (c->scan_index.empty()) c->scan_index.assign(n, 0); break;
+    case Target::kClass: if (c->label.empty()) AllocateFilled(&c->label, n, uint16_t{0}); break;
+    case Target::kInstance: if (c->instance.empty()) AllocateFilled(&c->instance, n, decltype(c->instance)::value_type(0)); break;
+    case Target::kConfidence: if (c->confidence.empty()) AllocateFilled(&c->confidence, n, decltype(c->confidence)::value_type(1.0f)); break;
+    case Target::kTimestamp: if (c->timestamp.empty()) AllocateFilled(&c->timestamp, n, decltype(c->timestamp)::value_type(0.0)); break;
+    case Target::kChange: if (c->change.empty()) AllocateFilled(&c->change, n, decltype(c->change)::value_type(0)); break;
+    case Target::kFirstSeen: if (c->first_seen.empty()) AllocateFilled(&c->first_seen, n, decltype(c->first_seen)::value_type(0)); break;
+    case Target::kLastSeen: if (c->last_seen.empty()) AllocateFilled(&c->last_seen, n, decltype(c->last_seen)::value_type(0)); break;
+    case Target::kScanIndex: if (c->scan_index.empty()) AllocateFilled(&c->scan_index, n, decltype(c->scan_index)::value_type(0)); break;
     default: break;
   }
 }

@@ -97,6 +97,15 @@ Result<MappedFile> MapFile(const std::string& path) {
   return f;
 }
 
+void AdviseHugePages(const void* p, size_t bytes) {
+  constexpr uintptr_t kHuge = uintptr_t{2} << 20;
+  if (p == nullptr || bytes < (size_t{4} << 20)) return;
+  const uintptr_t b = reinterpret_cast<uintptr_t>(p);
+  const uintptr_t begin = (b + kHuge - 1) & ~(kHuge - 1);
+  const uintptr_t end = (b + bytes) & ~(kHuge - 1);
+  if (end > begin) ::madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
+}
+
 std::string BaseName(const std::string& path) {
   const size_t slash = path.find_last_of('/');
   return slash == std::string::npos ? path : path.substr(slash + 1);
@@ -111,6 +120,13 @@ std::string Lower(std::string_view s) {
 
 std::vector<std::string_view> SplitWs(std::string_view s) {
   std::vector<std::string_view> out;
+  SplitWsInto(s, &out);
+  return out;
+}
+
+void SplitWsInto(std::string_view s, std::vector<std::string_view>* out_ptr) {
+  auto& out = *out_ptr;
+  out.clear();
   size_t i = 0;
   while (i < s.size()) {
     while (i < s.size() && (s[i] == ' ' || s[i] == '\t' || s[i] == '\r')) ++i;
@@ -119,7 +135,6 @@ std::vector<std::string_view> SplitWs(std::string_view s) {
     if (j > i) out.push_back(s.substr(i, j - i));
     i = j;
   }
-  return out;
 }
 
 bool ParseDouble(std::string_view s, double* v) {

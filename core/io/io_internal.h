@@ -91,6 +91,8 @@ void FinishCloud(PointCloud* cloud, ReadReport* report, const DecodeOptions& opt
 
 /// Splits on spaces/tabs.
 std::vector<std::string_view> SplitWs(std::string_view s);
+/// Same, into a reused vector (no allocation once it has grown).
+void SplitWsInto(std::string_view s, std::vector<std::string_view>* out);
 /// Parses a double (accepts nan/inf, a leading '+'); false on garbage.
 bool ParseDouble(std::string_view s, double* v);
 bool ParseInt64(std::string_view s, int64_t* v);
@@ -107,6 +109,29 @@ inline T LoadLe(const uint8_t* p) {
 template <typename T>
 inline void StoreLe(uint8_t* p, T v) {
   std::memcpy(p, &v, sizeof(T));
+}
+
+/// Asks for transparent huge pages on the untouched interior of a large fresh buffer: first touch
+/// of 4 KB pages costs ~15-50 us each on the target VMs, 2 MB pages make it ~20x cheaper.
+/// No-op for buffers below 4 MiB. Must be called before the memory is first written.
+void AdviseHugePages(const void* p, size_t bytes);
+
+/// v = n copies of `value`, allocated with AdviseHugePages.
+template <typename T>
+void AllocateFilled(std::vector<T>* v, size_t n, T value) {
+  std::vector<T>().swap(*v);
+  v->reserve(n);
+  AdviseHugePages(v->data(), n * sizeof(T));
+  v->assign(n, value);
+}
+/// v sized to n without initialising trivially-constructible element storage more than needed
+/// (Eigen vectors are left uninitialised by resize).
+template <typename T>
+void AllocateUninit(std::vector<T>* v, size_t n) {
+  std::vector<T>().swap(*v);
+  v->reserve(n);
+  AdviseHugePages(v->data(), n * sizeof(T));
+  v->resize(n);
 }
 
 /// A growable byte buffer for writers.

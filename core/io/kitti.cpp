@@ -22,8 +22,9 @@ Result<PointCloud> ParseKittiBinImpl(const uint8_t* data, size_t size, const std
   ReadReport* rep = report ? report : &local;
   *rep = ReadReport{};
   rep->fields_in_file = {"x", "y", "z", "intensity"};
-  PointCloud cloud(n);
-  cloud.intensity.resize(n);
+  PointCloud cloud;
+  AllocateUninit(&cloud.points, n);
+  AllocateUninit(&cloud.intensity, n);
   for (size_t i = 0; i < n; ++i) {
     std::memcpy(cloud.points[i].data(), data + 16 * i, 12);
     std::memcpy(&cloud.intensity[i], data + 16 * i + 12, 4);
@@ -43,7 +44,8 @@ Status WriteKittiBin(const std::string& path, const PointCloud& cloud) {
   const std::string problem = cloud.Validate();
   if (!problem.empty()) return Status::InvalidArgument(path + ": cloud is inconsistent: " + problem);
   const size_t n = cloud.size();
-  std::vector<uint8_t> out(16 * n);
+  std::vector<uint8_t> out;
+  internal::AllocateUninit(&out, 16 * n);
   for (size_t i = 0; i < n; ++i) {
     std::memcpy(out.data() + 16 * i, cloud.points[i].data(), 12);
     const float v = cloud.has_intensity() ? cloud.intensity[i] : 0.0f;
@@ -61,7 +63,8 @@ Result<std::vector<uint32_t>> ReadLabelFile(const std::string& path, size_t expe
   if (expected_count != 0 && n != expected_count)
     return Status::InvalidArgument(path + ": has " + std::to_string(n) + " labels, expected " +
                                    std::to_string(expected_count));
-  std::vector<uint32_t> labels(n);
+  std::vector<uint32_t> labels;
+  internal::AllocateUninit(&labels, n);
   if (n) std::memcpy(labels.data(), file.data(), 4 * n);
   return labels;
 }

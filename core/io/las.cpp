@@ -127,10 +127,11 @@ Result<PointCloud> ParseLasImpl(const uint8_t* d, size_t size, const std::string
   rep->fields_in_file = {"x", "y", "z", "intensity", "classification"};
   if (has_gps) rep->fields_in_file.push_back("gps_time");
   if (record_length > kMinRecordLength[format]) rep->skipped_fields.push_back("extra_bytes");
-  PointCloud cloud(static_cast<size_t>(n));
-  cloud.intensity.resize(n);
-  cloud.label.resize(n);
-  if (has_gps) cloud.timestamp.resize(n);
+  PointCloud cloud;
+  AllocateUninit(&cloud.points, static_cast<size_t>(n));
+  AllocateUninit(&cloud.intensity, static_cast<size_t>(n));
+  AllocateUninit(&cloud.label, static_cast<size_t>(n));
+  if (has_gps) AllocateUninit(&cloud.timestamp, static_cast<size_t>(n));
   const uint8_t* p = d + data_offset;
   const double bx = offset[0] - origin[0], by = offset[1] - origin[1], bz = offset[2] - origin[2];
   for (size_t i = 0; i < n; ++i, p += record_length) {

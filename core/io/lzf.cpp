@@ -1,6 +1,9 @@
 #include "core/io/lzf.h"
 
+#include <algorithm>
 #include <cstring>
+
+#include "core/io/io_internal.h"
 
 namespace mapkeep::io {
 namespace {
@@ -18,15 +21,18 @@ inline uint32_t Hash3(const uint8_t* p) {
 }  // namespace
 
 std::vector<uint8_t> LzfCompress(const uint8_t* data, size_t size) {
-  std::vector<uint8_t> out;
-  out.reserve(size + size / kMaxLiteral + 16);
+  std::vector<uint8_t> out_vec;
+  internal::AllocateUninit(&out_vec, size + size / kMaxLiteral + 16);
+  uint8_t* out = out_vec.data();
+  size_t op = 0;
   std::vector<uint32_t> table(size_t{1} << kHashLog, UINT32_MAX);
   size_t lit_start = 0;  // first byte of the pending literal run
   auto flush_literals = [&](size_t end) {
     while (lit_start < end) {
       const size_t n = std::min(kMaxLiteral, end - lit_start);
-      out.push_back(static_cast<uint8_t>(n - 1));
-      out.insert(out.end(), data + lit_start, data + lit_start + n);
+      out[op++] = static_cast<uint8_t>(n - 1);
+      std::memcpy(out + op, data + lit_start, n);
+      op += n;
       lit_start += n;
     }
   };
@@ -35,8 +41,8 @@ std::vector<uint8_t> LzfCompress(const uint8_t* data, size_t size) {
     const uint32_t h = Hash3(data + ip);
     const uint32_t ref = table[h];
     table[h] = static_cast<uint32_t>(ip);
-    if (ref != UINT32_MAX && ref < ip && ip - ref - 1 < kMaxOffset &&
-        std::memcmp(data + ref, data + ip, 3) == 0) {
+    if (ref != UINT32_MAX && ref < ip && ip - ref - 1 < kMaxOffset && data[ref] == data[ip] &&
+        data[ref + 1] == data[ip + 1] && data[ref + 2] == data[ip + 2]) {
       size_t len = 3;
       const size_t max_len = std::min(kMaxMatch, size - ip);
       while (len < max_len && data[ref + len] == data[ip + len]) ++len;
@@ -44,14 +50,14 @@ std::vector<uint8_t> LzfCompress(const uint8_t* data, size_t size) {
       const size_t off = ip - ref - 1;
       const size_t l = len - 2;
       if (l < 7) {
-        out.push_back(static_cast<uint8_t>((off >> 8) + (l << 5)));
+        out[op++] = static_cast<uint8_t>((off >> 8) + (l << 5));
       } else {
-        out.push_back(static_cast<uint8_t>((off >> 8) + (7 << 5)));
-        out.push_back(static_cast<uint8_t>(l - 7));
+        out[op++] = static_cast<uint8_t>((off >> 8) + (7 << 5));
+        out[op++] = static_cast<uint8_t>(l - 7);
       }
-      out.push_back(static_cast<uint8_t>(off & 0xFF));
-      // Index the positions inside the match sparsely (the first two) for better ratios.
-      for (size_t k = 1; k < 3 && ip + k + 2 < size && k < len; ++k)
+      out[op++] = static_cast<uint8_t>(off & 0xFF);
+      // Index the first positions inside the match for better ratios.
+      for (size_t k = 1; k < 3 && k < len && ip + k + 2 < size; ++k)
         table[Hash3(data + ip + k)] = static_cast<uint32_t>(ip + k);
       ip += len;
       lit_start = ip;
@@ -60,7 +66,8 @@ std::vector<uint8_t> LzfCompress(const uint8_t* data, size_t size) {
     }
   }
   flush_literals(size);
-  return out;
+  out_vec.resize(op);
+  return out_vec;
 }
 
 Status LzfDecompress(const uint8_t* in, size_t in_size, uint8_t* out, size_t out_size,

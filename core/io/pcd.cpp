@@ -243,7 +243,7 @@ Result<PointCloud> ParseAscii(const uint8_t* data, size_t size, const PcdHeader&
     std::string_view line(reinterpret_cast<const char*>(data + pos), end - pos);
     pos = end < size ? end + 1 : end;
     ++line_no;
-    toks = internal::SplitWs(line);
+    internal::SplitWsInto(line, &toks);
     if (toks.empty()) continue;
     if (toks.size() != tokens_per_line)
       return Bad(name, "data line " + std::to_string(line_no) + " has " +
@@ -315,7 +315,7 @@ Result<PointCloud> ParsePcdImpl(const uint8_t* data, size_t size, const std::str
       if (csize > remaining - 8)
         return Bad(name, "truncated: compressed size is " + std::to_string(csize) +
                              " bytes, only " + std::to_string(remaining - 8) + " follow");
-      decompressed.resize(needed);
+      AllocateUninit(&decompressed, needed);
       if (needed > 0 || csize > 0)
         MAPKEEP_RETURN_IF_ERROR(LzfDecompress(base + 8, csize, decompressed.data(), needed, name));
       base = decompressed.data();
@@ -323,7 +323,7 @@ Result<PointCloud> ParsePcdImpl(const uint8_t* data, size_t size, const std::str
         columns.push_back({t, h.fields[k].scalar, n * h.fields[k].offset,
                            h.fields[k].size * h.fields[k].count, false});
     }
-    cloud.points.resize(n);
+    AllocateUninit(&cloud.points, n);
     DecodeColumns(base, n, columns, &cloud);
   }
   if (h.height > 1 && h.width > 0) rep->warnings.push_back("organised cloud " +
@@ -386,16 +386,17 @@ Status WritePcd(const std::string& path, const PointCloud& cloud, PcdEncoding en
   }
   const size_t rs = internal::RecordSize(fields);
   if (encoding == PcdEncoding::kBinary) {
-    out.resize(header.size() + n * rs);
+    internal::AllocateUninit(&out, header.size() + n * rs);
     std::memcpy(out.data(), header.data(), header.size());
     internal::PackRecords(cloud, fields, out.data() + header.size(), false);
   } else {
-    std::vector<uint8_t> cols(n * rs);
+    std::vector<uint8_t> cols;
+    internal::AllocateUninit(&cols, n * rs);
     internal::PackColumnMajor(cloud, fields, cols.data());
     const std::vector<uint8_t> z = LzfCompress(cols.data(), cols.size());
     if (z.size() > UINT32_MAX || cols.size() > UINT32_MAX)
       return Status::ResourceExhausted(path + ": too large for binary_compressed (4 GiB limit)");
-    out.resize(header.size() + 8 + z.size());
+    internal::AllocateUninit(&out, header.size() + 8 + z.size());
     std::memcpy(out.data(), header.data(), header.size());
     StoreLe<uint32_t>(out.data() + header.size(), static_cast<uint32_t>(z.size()));
     StoreLe<uint32_t>(out.data() + header.size() + 4, static_cast<uint32_t>(cols.size()));

@@ -246,7 +246,7 @@ Result<PointCloud> ParsePlyImpl(const uint8_t* data, size_t size, const std::str
     std::vector<Column> columns;
     for (auto& [k, t] : mapped)
       columns.push_back({t, ve.props[k].type, ve.props[k].offset, ve.record_size, big});
-    cloud.points.resize(n);
+    AllocateUninit(&cloud.points, n);
     DecodeColumns(data + pos, n, columns, &cloud);
     pos += needed;
     // Later elements are skipped; check they fit so a truncated file is not silently accepted.
@@ -269,7 +269,8 @@ Result<PointCloud> ParsePlyImpl(const uint8_t* data, size_t size, const std::str
         *line = std::string_view(reinterpret_cast<const char*>(data + pos), end - pos);
         pos = end < size ? end + 1 : end;
         ++line_no;
-        if (!internal::SplitWs(*line).empty()) return true;
+        for (const char ch : *line)
+          if (ch != ' ' && ch != '\t' && ch != '\r') return true;
       }
       return false;
     };
@@ -281,7 +282,7 @@ Result<PointCloud> ParsePlyImpl(const uint8_t* data, size_t size, const std::str
     if (n > (size - pos) / 2 + 1)
       return Bad(name, "header says " + std::to_string(n) + " vertices but only " +
                            std::to_string(size - pos) + " bytes follow (truncated?)");
-    cloud.points.resize(n);
+    AllocateUninit(&cloud.points, n);
     bool split = false;
     for (auto& [k, t] : mapped) {
       EnsureTarget(t, &cloud);
@@ -291,11 +292,12 @@ Result<PointCloud> ParsePlyImpl(const uint8_t* data, size_t size, const std::str
         split = true;
       }
     }
+    std::vector<std::string_view> toks;
     for (size_t i = 0; i < n; ++i) {
       if (!next_line(&line))
         return Bad(name, "truncated: " + std::to_string(i) + " of " + std::to_string(n) +
                              " vertices present");
-      const auto toks = internal::SplitWs(line);
+      internal::SplitWsInto(line, &toks);
       if (toks.size() != ve.props.size())
         return Bad(name, "line " + std::to_string(line_no) + " has " + std::to_string(toks.size()) +
                              " values, vertex has " + std::to_string(ve.props.size()) +
@@ -353,7 +355,8 @@ Status WritePly(const std::string& path, const PointCloud& cloud, bool binary) {
     return WriteFileAtomic(path, text.data(), text.size());
   }
   const size_t rs = internal::RecordSize(fields);
-  std::vector<uint8_t> out(header.size() + n * rs);
+  std::vector<uint8_t> out;
+  internal::AllocateUninit(&out, header.size() + n * rs);
   std::memcpy(out.data(), header.data(), header.size());
   internal::PackRecords(cloud, fields, out.data() + header.size(), false);
   return WriteFileAtomic(path, out.data(), out.size());
