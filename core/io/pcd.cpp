@@ -287,7 +287,10 @@ Result<PointCloud> ParsePcdImpl(const uint8_t* data, size_t size, const std::str
     MAPKEEP_ASSIGN_OR_RETURN(cloud, ParseAscii(data, size, h, mapped, name));
   } else {
     const size_t remaining = size - h.data_offset;
-    const size_t needed = n * h.record_size;  // n <= 2^40 and record_size small: no overflow
+    if (h.record_size != 0 && n > SIZE_MAX / h.record_size)
+      return Bad(name, "header size " + std::to_string(n) + " points x " +
+                           std::to_string(h.record_size) + " bytes overflows");
+    const size_t needed = n * h.record_size;
     std::vector<Column> columns;
     const uint8_t* base = data + h.data_offset;
     std::vector<uint8_t> decompressed;

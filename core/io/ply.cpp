@@ -167,6 +167,8 @@ size_t ListCount(const uint8_t* p, Scalar t, bool big) {
 Result<size_t> SkipBinaryElement(const uint8_t* data, size_t size, size_t pos, const PlyElement& e,
                                  bool big, const std::string& name) {
   if (!e.has_list) {
+    if (e.record_size != 0 && e.count > SIZE_MAX / e.record_size)
+      return Bad(name, "element " + e.name + " size overflows");
     const size_t bytes = e.count * e.record_size;
     if (bytes > size - pos)
       return Bad(name, "truncated: element " + e.name + " needs " + std::to_string(bytes) +
@@ -238,6 +240,8 @@ Result<PointCloud> ParsePlyImpl(const uint8_t* data, size_t size, const std::str
     for (size_t k = 0; k < vi; ++k) {
       MAPKEEP_ASSIGN_OR_RETURN(pos, SkipBinaryElement(data, size, pos, h.elements[k], big, name));
     }
+    if (ve.record_size != 0 && n > SIZE_MAX / ve.record_size)
+      return Bad(name, "vertex element size overflows");
     const size_t needed = n * ve.record_size;
     if (needed > size - pos)
       return Bad(name, "truncated: vertex data needs " + std::to_string(needed) + " bytes (" +
