@@ -13,9 +13,7 @@
 #include "core/common/semantic.h"
 #include "core/sim/sim_internal.h"
 #include "core/sim/simulator.h"
-#ifdef MAPKEEP_SIM_USE_IO_SESSION
 #include "core/io/session.h"
-#endif
 
 namespace mapkeep::sim {
 
@@ -55,9 +53,16 @@ void ComputeObservability(const World& world, int epoch, const SurfaceParams& pa
   ParallelFor(
       samples.size(),
       [&](size_t b, size_t e) {
+        std::vector<std::pair<double, uint32_t>> order(pos.size());
         for (size_t i = b; i < e; ++i) {
           const Eigen::Vector3d& x = samples[i];
-          for (const Pos& q : pos) {
+          // Nearest positions first: they are the likeliest to see the sample.
+          for (size_t k = 0; k < pos.size(); ++k)
+            order[k] = {(x - pos[k].p).squaredNorm(), static_cast<uint32_t>(k)};
+          std::sort(order.begin(), order.end());
+          for (const auto& [d2, k] : order) {
+            const Pos& q = pos[k];
+            if (d2 > q.max_r * q.max_r) break;
             const Eigen::Vector3d v = x - q.p;
             const double d = v.norm();
             if (d < q.min_r || d > q.max_r) continue;
@@ -81,48 +86,114 @@ void ComputeObservability(const World& world, int epoch, const SurfaceParams& pa
 
 }  // namespace
 
-SurfaceSamples StaticSurface(const World& world, int epoch, const SurfaceParams& params,
-                             const std::vector<const SimSession*>& sessions) {
+namespace {
+
+// Samples of the static surface of `epoch`; when `regions` is non-null only primitives whose
+// footprint meets a region and ground samples inside a region (the same samples as without
+// regions: the grid is global).
+SurfaceSamples SampleStatic(const World& world, int epoch, const SurfaceParams& params,
+                            const std::vector<Eigen::AlignedBox2d>* regions) {
   SurfaceSamples out;
   if (epoch < 0 || epoch >= world.num_epochs || params.spacing_m <= 0.0) return out;
   const double s = params.spacing_m;
   const EpochScene statics(world, epoch, /*static_state_only=*/true);
   const auto& prims = SceneAccess::Prims(statics);
-  std::vector<Eigen::Vector3d> pts;
-  std::vector<uint16_t> labels;
-  std::vector<uint32_t> inst;
-  // Objects: every primitive's faces, minus what is inside another solid or under the ground.
-  std::vector<Eigen::Vector3d> buf;
-  for (size_t k = 0; k < prims.size(); ++k) {
-    buf.clear();
-    internal::SamplePrimSurface(prims[k], s, buf);
-    for (const auto& p : buf) {
-      if (p.z() < world.GroundHeight(p.x(), p.y()) - 1e-3) continue;
-      if (SceneAccess::Inside(statics, p, static_cast<int>(k), 1e-3)) continue;
-      pts.push_back(p);
-      labels.push_back(prims[k].semantic_class);
-      inst.push_back(prims[k].instance);
-    }
-  }
-  // Ground: a grid over the heightfield, minus what is inside a static solid.
+  auto in_regions = [&](const Eigen::AlignedBox2d& b) {
+    if (!regions) return true;
+    for (const auto& r : *regions)
+      if (r.intersects(b)) return true;
+    return false;
+  };
+  // Work items: one per primitive, then one per ground row; results concatenated in order.
   const Heightfield& g = world.ground;
   const double x0 = g.origin_m.x(), y0 = g.origin_m.y();
   const double x1 = x0 + (g.nx - 1) * g.cell_m, y1 = y0 + (g.ny - 1) * g.cell_m;
-  const int nx = static_cast<int>(std::floor((x1 - x0) / s)), ny = static_cast<int>(std::floor((y1 - y0) / s));
-  for (int iy = 0; iy < ny; ++iy)
-    for (int ix = 0; ix < nx; ++ix) {
-      const double x = x0 + (ix + 0.5) * s, y = y0 + (iy + 0.5) * s;
-      const Eigen::Vector3d p(x, y, world.GroundHeight(x, y));
-      if (SceneAccess::Inside(statics, p, -1, 1e-3)) continue;
-      pts.push_back(p);
-      labels.push_back(world.GroundClass(x, y));
-      inst.push_back(0);
+  const int nx = std::max(0, static_cast<int>(std::floor((x1 - x0) / s)));
+  const int ny = std::max(0, static_cast<int>(std::floor((y1 - y0) / s)));
+  struct Chunk {
+    std::vector<Eigen::Vector3f> pts;
+    std::vector<uint16_t> labels;
+    std::vector<uint32_t> inst;
+  };
+  std::vector<Chunk> chunks(prims.size() + static_cast<size_t>(ny));
+  const size_t num_items = chunks.size();
+  // ParallelFor gives one thread per 1024 items; split finer by hand.
+  const size_t num_blocks = std::min<size_t>(num_items, 4096);
+  std::vector<size_t> block_begin(num_blocks + 1);
+  for (size_t b = 0; b <= num_blocks; ++b) block_begin[b] = b * num_items / std::max<size_t>(1, num_blocks);
+  auto work = [&](size_t item) {
+    Chunk& c = chunks[item];
+    if (item < prims.size()) {
+      const auto& pr = prims[item];
+      if (!in_regions(Eigen::AlignedBox2d(pr.aabb_min.head<2>(), pr.aabb_max.head<2>()))) return;
+      std::vector<Eigen::Vector3d> buf;
+      internal::SamplePrimSurface(pr, s, buf);
+      for (const auto& p : buf) {
+        if (p.z() < world.GroundHeight(p.x(), p.y()) - 1e-3) continue;
+        if (SceneAccess::Inside(statics, p, static_cast<int>(item), 1e-3)) continue;
+        c.pts.push_back(p.cast<float>());
+        c.labels.push_back(pr.semantic_class);
+        c.inst.push_back(pr.instance);
+      }
+      return;
     }
-  out.cloud.Resize(0);
-  out.cloud.points.reserve(pts.size());
-  for (const auto& p : pts) out.cloud.points.push_back(p.cast<float>());
-  out.cloud.label = std::move(labels);
-  out.cloud.instance = std::move(inst);
+    const int iy = static_cast<int>(item - prims.size());
+    const double y = y0 + (iy + 0.5) * s;
+    int ix0 = 0, ix1 = nx;  // whole row, or the parts inside regions
+    std::vector<std::pair<int, int>> spans;
+    if (regions) {
+      for (const auto& r : *regions) {
+        if (y < r.min().y() || y > r.max().y()) continue;
+        const int a = std::max(0, static_cast<int>(std::floor((r.min().x() - x0) / s)));
+        const int b = std::min(nx, static_cast<int>(std::ceil((r.max().x() - x0) / s)));
+        if (a < b) spans.emplace_back(a, b);
+      }
+      std::sort(spans.begin(), spans.end());
+    } else {
+      spans.emplace_back(ix0, ix1);
+    }
+    int done = 0;  // merge overlapping spans so that no sample is emitted twice
+    for (auto [a, b] : spans) {
+      a = std::max(a, done);
+      for (int ix = a; ix < b; ++ix) {
+        const double x = x0 + (ix + 0.5) * s;
+        const Eigen::Vector3d p(x, y, world.GroundHeight(x, y));
+        if (SceneAccess::Inside(statics, p, -1, 1e-3)) continue;
+        c.pts.push_back(p.cast<float>());
+        c.labels.push_back(world.GroundClass(x, y));
+        c.inst.push_back(0);
+      }
+      done = std::max(done, b);
+    }
+  };
+  ParallelFor(
+      num_blocks * 1024,
+      [&](size_t b, size_t e) {
+        // Block blk is owned by the range holding index blk * 1024.
+        for (size_t blk = (b + 1023) / 1024; blk * 1024 < e && blk < num_blocks; ++blk)
+          for (size_t it = block_begin[blk]; it < block_begin[blk + 1]; ++it) work(it);
+      },
+      params.num_threads);
+  size_t n = 0;
+  for (const auto& c : chunks) n += c.pts.size();
+  out.cloud.points.reserve(n);
+  out.cloud.label.reserve(n);
+  out.cloud.instance.reserve(n);
+  for (auto& c : chunks) {
+    out.cloud.points.insert(out.cloud.points.end(), c.pts.begin(), c.pts.end());
+    out.cloud.label.insert(out.cloud.label.end(), c.labels.begin(), c.labels.end());
+    out.cloud.instance.insert(out.cloud.instance.end(), c.inst.begin(), c.inst.end());
+  }
+  return out;
+}
+
+}  // namespace
+
+SurfaceSamples StaticSurface(const World& world, int epoch, const SurfaceParams& params,
+                             const std::vector<const SimSession*>& sessions) {
+  SurfaceSamples out = SampleStatic(world, epoch, params, nullptr);
+  std::vector<Eigen::Vector3d> pts(out.cloud.size());
+  for (size_t i = 0; i < pts.size(); ++i) pts[i] = out.cloud.points[i].cast<double>();
   ComputeObservability(world, epoch, params, sessions, pts, out.observable);
   return out;
 }
@@ -130,19 +201,40 @@ SurfaceSamples StaticSurface(const World& world, int epoch, const SurfaceParams&
 SurfaceChange ChangedSurface(const World& world, int epoch_before, int epoch_after,
                              const SurfaceParams& params, double tolerance_m) {
   SurfaceChange out;
+  if (epoch_before < 0 || epoch_after < 0 || epoch_before >= world.num_epochs ||
+      epoch_after >= world.num_epochs)
+    return out;
   const double tol = tolerance_m > 0.0 ? tolerance_m : 2.0 * params.spacing_m;
-  SurfaceParams p = params;
-  const SurfaceSamples a = StaticSurface(world, epoch_before, p);
-  const SurfaceSamples b = StaticSurface(world, epoch_after, p);
-  if (a.cloud.empty() || b.cloud.empty()) return out;
-  const KdTree3f ta(a.cloud.points), tb(b.cloud.points);
-  const auto da = NearestDistances(a.cloud.points, tb, static_cast<float>(4 * tol), params.num_threads);
-  const auto db = NearestDistances(b.cloud.points, ta, static_cast<float>(4 * tol), params.num_threads);
-  std::vector<uint8_t> ka(da.size()), kb(db.size());
-  for (size_t i = 0; i < da.size(); ++i) ka[i] = da[i] > tol;
-  for (size_t i = 0; i < db.size(); ++i) kb[i] = db[i] > tol;
-  out.removed = a.cloud.Filter(ka);
-  out.added = b.cloud.Filter(kb);
+  // Only where the static scene differs can the surface differ: the footprints (plus a margin)
+  // of objects static in one epoch and not (or elsewhere) in the other. Sampling is
+  // deterministic, so everywhere else the two epochs give identical samples.
+  std::vector<Eigen::AlignedBox2d> regions;
+  const double margin = 1.0 + tol;
+  for (const Object& o : world.objects) {
+    const bool a = o.ExistsIn(epoch_before) && o.state[epoch_before] == State::kStatic;
+    const bool b = o.ExistsIn(epoch_after) && o.state[epoch_after] == State::kStatic;
+    if (!a && !b) continue;
+    if (a && b && o.T_map_object[epoch_before].isApprox(o.T_map_object[epoch_after], 1e-12)) continue;
+    std::vector<WorldPrim> prims;
+    if (a) internal::AppendPrims(o, o.T_map_object[epoch_before], prims);
+    if (b) internal::AppendPrims(o, o.T_map_object[epoch_after], prims);
+    for (const auto& p : prims)
+      regions.emplace_back(p.aabb_min.head<2>() - Eigen::Vector2d::Constant(margin),
+                           p.aabb_max.head<2>() + Eigen::Vector2d::Constant(margin));
+  }
+  if (regions.empty()) return out;
+  const SurfaceSamples a = SampleStatic(world, epoch_before, params, &regions);
+  const SurfaceSamples b = SampleStatic(world, epoch_after, params, &regions);
+  auto diff = [&](const PointCloud& from, const PointCloud& to) {
+    if (to.empty()) return from;
+    const KdTree3f tree(to.points);
+    const auto d = NearestDistances(from.points, tree, static_cast<float>(4 * tol), params.num_threads);
+    std::vector<uint8_t> keep(d.size());
+    for (size_t i = 0; i < d.size(); ++i) keep[i] = d[i] > tol;
+    return from.Filter(keep);
+  };
+  out.removed = diff(a.cloud, b.cloud);
+  out.added = diff(b.cloud, a.cloud);
   return out;
 }
 
@@ -274,13 +366,6 @@ Status WriteGtPly(const fs::path& path, const PointCloud& c, const std::vector<u
   return WriteBytes(path, buf.data(), buf.size());
 }
 
-[[maybe_unused]] std::string Matrix16Json(const Isometry3d& T) {
-  const auto m = ToRowMajor16(T);
-  std::string s = "[";
-  for (int i = 0; i < 16; ++i) s += (i ? ", " : "") + Num(m[i]);
-  return s + "]";
-}
-
 std::string SensorJson(const LidarParams& l) {
   return "{\"type\": \"simulated-lidar\", \"beams\": " + std::to_string(l.beams) +
          ", \"fov_up_deg\": " + Num(l.FovUpDeg()) + ", \"fov_down_deg\": " + Num(l.FovDownDeg()) +
@@ -289,36 +374,6 @@ std::string SensorJson(const LidarParams& l) {
          Num(l.range_noise_sigma_m) + "}";
 }
 
-#ifndef MAPKEEP_SIM_USE_IO_SESSION
-// Fallback writer of the session directory format (used until core/io's WriteSession exists).
-Status WriteSessionDir(const fs::path& dir, const SimSession& s) {
-  std::string j = "{\n  \"format\": \"mapkeep-session/1\",\n  \"robot\": " + JsonString(s.robot) +
-                  ",\n  \"started_at\": " + JsonString(s.started_at);
-  if (s.initial_guess) j += ",\n  \"initial_guess\": {\"T_map_session\": " + Matrix16Json(*s.initial_guess) + "}";
-  j += ",\n  \"sensor\": " + SensorJson(s.lidar) + "\n}\n";
-  MAPKEEP_RETURN_IF_ERROR(WriteText(dir / "session.json", j));
-  std::string poses, times;
-  for (size_t i = 0; i < s.scans.size(); ++i) {
-    poses += KittiLine(s.T_session_scan[i]);
-    times += Num(s.times_s[i]) + "\n";
-    const PointCloud& c = s.scans[i];
-    std::vector<float> xyzi(c.size() * 4);
-    std::vector<uint32_t> lab(c.size());
-    for (size_t k = 0; k < c.size(); ++k) {
-      xyzi[4 * k] = c.points[k].x();
-      xyzi[4 * k + 1] = c.points[k].y();
-      xyzi[4 * k + 2] = c.points[k].z();
-      xyzi[4 * k + 3] = c.intensity[k];
-      lab[k] = c.label[k];
-    }
-    MAPKEEP_RETURN_IF_ERROR(WriteBytes(dir / "scans" / ScanName(i, ".bin"), xyzi.data(), xyzi.size() * 4));
-    MAPKEEP_RETURN_IF_ERROR(WriteBytes(dir / "labels" / ScanName(i, ".label"), lab.data(), lab.size() * 4));
-    MAPKEEP_RETURN_IF_ERROR(WriteBytes(dir / "scores" / ScanName(i, ".bin"), c.confidence.data(), c.size() * 4));
-  }
-  MAPKEEP_RETURN_IF_ERROR(WriteText(dir / "poses.txt", poses));
-  return WriteText(dir / "times.txt", times);
-}
-#endif
 
 }  // namespace
 
@@ -328,19 +383,19 @@ Status WriteSimulatedSession(const std::string& dir_str, const World& world,
   std::error_code ec;
   fs::create_directories(dir, ec);
   if (ec) return Status::IoError(dir_str + ": cannot create directory: " + ec.message());
-#ifdef MAPKEEP_SIM_USE_IO_SESSION
   {
     io::SessionMeta meta;
     meta.robot = session.robot;
     meta.started_at = session.started_at;
     meta.initial_guess = session.initial_guess;
     meta.sensor_json = SensorJson(session.lidar);
-    MAPKEEP_RETURN_IF_ERROR(io::WriteSession(dir_str, meta, session.scans, session.T_session_scan,
-                                             session.times_s));
+    // What a robot uploads: no true instance ids (a segmentation network gives none); they go
+    // to gt/instances.
+    std::vector<PointCloud> scans = session.scans;
+    for (PointCloud& c : scans) c.RemoveFields(static_cast<FieldMask>(Field::kInstance));
+    MAPKEEP_RETURN_IF_ERROR(
+        io::WriteSession(dir_str, meta, scans, session.T_session_scan, session.times_s));
   }
-#else
-  MAPKEEP_RETURN_IF_ERROR(WriteSessionDir(dir, session));
-#endif
   const fs::path gt = dir / "gt";
   for (size_t i = 0; i < session.scans.size(); ++i) {
     const auto& st = session.states[i];

@@ -279,7 +279,7 @@ struct SurfaceParams {
   /// Observability: a sample is observable when it is within [min, max] range and the vertical
   /// FOV of some sensor position of the sessions and the segment to it is free (ray cast in the
   /// epoch's scene including quasi-static objects; beams are treated as continuous).
-  int max_positions = 24;          // scan positions used (evenly subsampled)
+  int max_positions = 16;          // scan positions used (evenly subsampled)
   double los_tolerance_m = 0.05;   // a hit this close before the sample still sees it
   int num_threads = 0;
 };

@@ -91,28 +91,29 @@ std::vector<double> RoadLines(const World& w) {
   return lines;
 }
 
-double DistanceToNearestLine(const std::vector<double>& lines, double v) {
-  double d = 1e18;
-  for (double l : lines) d = std::min(d, std::abs(v - l));
-  return d;
-}
 
 }  // namespace
 
 uint16_t World::GroundClass(double x, double y) const {
-  const auto lines = RoadLines(*this);
   const Eigen::Vector2d c = params.origin_xy_m;
   const double lx = x - c.x(), ly = y - c.y();
   const double half = 0.5 * lots_per_side * lot_size_m;
+  // Distance to the nearest interior road line (-half + k * lot, k = 1 .. n-1), no allocation.
+  auto line_dist = [&](double v) {
+    if (lots_per_side < 2) return 1e18;
+    const double k = std::clamp(std::round((v + half) / lot_size_m), 1.0,
+                                static_cast<double>(lots_per_side - 1));
+    return std::abs(v - (-half + k * lot_size_m));
+  };
+  const double dx = line_dist(lx), dy = line_dist(ly);
   // Roads span the whole site (both axes).
   double d = 1e18;
-  if (std::abs(ly) <= half) d = std::min(d, DistanceToNearestLine(lines, lx));
-  if (std::abs(lx) <= half) d = std::min(d, DistanceToNearestLine(lines, ly));
+  if (std::abs(ly) <= half) d = std::min(d, dx);
+  if (std::abs(lx) <= half) d = std::min(d, dy);
   const double hw = 0.5 * road_width_m;
   if (d < hw - 2.2) return sem::kRoad;
   if (d < hw) {
     // Parking lanes, except across intersections (there: road).
-    const double dx = DistanceToNearestLine(lines, lx), dy = DistanceToNearestLine(lines, ly);
     if (dx < hw && dy < hw + sidewalk_width_m) return sem::kRoad;
     if (dy < hw && dx < hw + sidewalk_width_m) return sem::kRoad;
     return sem::kParking;

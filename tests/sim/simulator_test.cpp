@@ -17,9 +17,7 @@
 #include "core/sim/sim_internal.h"
 #include "core/sim/simulator.h"
 #include "tests/common/test_support.h"
-#ifdef MAPKEEP_SIM_TEST_HAVE_IO_SESSION
 #include "core/io/session.h"
-#endif
 
 namespace mapkeep::sim {
 namespace {
@@ -138,6 +136,26 @@ TEST(SimDeterminism, SameSeedSameBytesDifferentSeedDifferent) {
   EXPECT_FALSE(SameScans(a, c));
   const SimSession d = MakeSession(w3, 1, {});
   EXPECT_FALSE(SameScans(a, d));
+}
+
+TEST(SimDeterminism, SurfacesIndependentOfThreadCount) {
+  const World w = MakeWorld(5);
+  const SimSession s = MakeSession(w, 1, {});
+  SurfaceParams sp;
+  sp.spacing_m = 0.5;
+  sp.num_threads = 1;
+  const SurfaceSamples a = StaticSurface(w, 1, sp, {&s});
+  const SurfaceChange ca = ChangedSurface(w, 0, 1, sp);
+  sp.num_threads = 2;
+  const SurfaceSamples b = StaticSurface(w, 1, sp, {&s});
+  const SurfaceChange cb = ChangedSurface(w, 0, 1, sp);
+  ASSERT_EQ(a.cloud.size(), b.cloud.size());
+  EXPECT_EQ(0, std::memcmp(a.cloud.points.data(), b.cloud.points.data(),
+                           a.cloud.size() * sizeof(Eigen::Vector3f)));
+  EXPECT_EQ(a.cloud.label, b.cloud.label);
+  EXPECT_EQ(a.observable, b.observable);
+  EXPECT_EQ(ca.removed.size(), cb.removed.size());
+  EXPECT_EQ(ca.added.size(), cb.added.size());
 }
 
 TEST(SimGroundTruth, StaticSurfaceLiesOnStaticObjectsOrGround) {
@@ -464,7 +482,6 @@ TEST(SimWrite, SessionDirectoryWithGroundTruth) {
     std::fclose(fp);
   }
   EXPECT_NE(text.find("property uchar observable"), std::string::npos);
-#ifdef MAPKEEP_SIM_TEST_HAVE_IO_SESSION
   auto opened = io::OpenSession(dir);
   ASSERT_TRUE(opened.ok()) << opened.status().ToString();
   ASSERT_EQ(opened->num_scans(), s.scans.size());
@@ -475,7 +492,9 @@ TEST(SimWrite, SessionDirectoryWithGroundTruth) {
   EXPECT_EQ(scan->size(), s.scans[2].size());
   EXPECT_EQ(scan->label, s.scans[2].label);
   EXPECT_LT(TranslationError(opened->T_session_scan[3], s.T_session_scan[3]), 1e-5);
-#endif
+  EXPECT_FALSE(scan->has_instance() && std::any_of(scan->instance.begin(), scan->instance.end(),
+                                                   [](uint32_t v) { return v != 0; }))
+      << "uploaded labels must not carry true instance ids";
 }
 
 }  // namespace

@@ -1,0 +1,55 @@
+#pragma once
+// The simulate step, shared by `mapkeep simulate` and `mapkeep demo`.
+
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "client/cli.h"
+#include "core/sim/simulator.h"
+
+namespace mapkeep::cli {
+
+struct SimulateOptions {
+  std::string preset = "block";
+  uint64_t seed = 1;
+  int epochs = 3;
+  std::string out;              // writes out/epoch_00, out/epoch_01, ...
+  int scans = 30;
+  int beams = 32;
+  double label_noise = 0.02;
+  double azimuth_resolution_deg = 0.4;
+  double scan_spacing_m = 2.0;
+  double surface_spacing_m = 0.1;  // gt/static_map.ply sample spacing
+};
+
+struct EpochSummary {
+  int epoch = 0;
+  std::string dir;
+  size_t scans = 0, points = 0;
+  size_t points_by_state[3] = {0, 0, 0};
+  std::vector<std::string> changes;  // "demolished building 12", ...
+  double simulate_s = 0.0, write_s = 0.0;
+};
+
+struct SimulateSummary {
+  std::string preset;
+  uint64_t seed = 0;
+  int epochs = 0;
+  std::string out;
+  size_t objects = 0;
+  double extent_m[4] = {0, 0, 0, 0};
+  double generate_s = 0.0, total_s = 0.0;
+  // (kind, class name) -> per epoch {static, quasi-static, dynamic} object counts
+  nlohmann::json objects_json;
+  std::vector<EpochSummary> per_epoch;
+};
+
+/// Generates the site and writes one session directory with gt/ per epoch.
+Result<SimulateSummary> SimulateSite(const SimulateOptions& o, const Globals& g);
+/// Human table (or JSON with g.json) on stdout.
+void PrintSimulateSummary(const SimulateSummary& s, const Globals& g);
+nlohmann::json SimulateSummaryJson(const SimulateSummary& s);
+
+}  // namespace mapkeep::cli
