@@ -6,3 +6,10 @@ mapkeep_add_test(storage_crash_test
   SOURCES crash_test.cpp
   DEPS mapkeep_storage
   TIMEOUT 120)
+# CLI smoke test: runs the built mapkeep binary on a local store.
+if(TARGET mapkeep AND TARGET mapkeep_io AND TARGET mapkeep_storage_json)
+  mapkeep_add_test(storage_cli_test
+    SOURCES cli_test.cpp
+    DEPS mapkeep_io nlohmann_json::nlohmann_json)
+  add_dependencies(storage_cli_test mapkeep)
+endif()
