@@ -1,3 +1,3 @@
 mapkeep_add_library(mapkeep_place
-  SOURCES dom.cpp descriptor.cpp place_db.cpp learned_encoder.cpp
-  DEPS mapkeep_common mapkeep_opencv)
+  SOURCES dom.cpp descriptor.cpp place_db.cpp learned_encoder.cpp locate.cpp
+  DEPS mapkeep_common mapkeep_align mapkeep_opencv)

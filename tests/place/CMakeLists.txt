@@ -1,3 +1,6 @@
 mapkeep_add_test(place_test
   SOURCES dom_test.cpp descriptor_test.cpp place_db_test.cpp learned_encoder_test.cpp
   DEPS mapkeep_place)
+mapkeep_add_test(place_sim_test
+  SOURCES locate_sim_test.cpp
+  DEPS mapkeep_place mapkeep_sim)

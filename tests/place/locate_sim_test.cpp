@@ -1,0 +1,119 @@
+// End to end on the simulator: sessions that start anywhere on a block site, with the session
+// frame turned by any yaw and no initial guess, are located by place recognition and verified
+// by the alignment's gate; a session of another site is refused.
+
+#include <gtest/gtest.h>
+
+#include "core/common/transform.h"
+#include "core/common/voxel_hash.h"
+#include "core/place/locate.h"
+#include "core/sim/simulator.h"
+
+namespace mapkeep::place {
+namespace {
+
+struct Site {
+  sim::World world;
+  PointCloud map;
+  PlaceDatabase db;
+};
+
+Site MakeSite(uint64_t seed) {
+  sim::WorldParams wp;
+  wp.preset = sim::SitePreset::kBlock;
+  wp.seed = seed;
+  wp.num_epochs = 2;
+  auto world = sim::GenerateWorld(wp);
+  EXPECT_TRUE(world.ok()) << world.status().ToString();
+  Site s{std::move(*world), {}, {}};
+  // The prior map: a whole loop of epoch 0.
+  sim::SessionParams sp;
+  sp.epoch = 0;
+  sp.seed = seed * 7 + 1;
+  sp.route_start_m = 0;
+  sp.scan_spacing_m = 3.0;
+  double route = 0;
+  for (size_t i = 0; i < s.world.route_xy_m.size(); ++i)
+    route += (s.world.route_xy_m[(i + 1) % s.world.route_xy_m.size()] - s.world.route_xy_m[i]).norm();
+  sp.num_scans = static_cast<int>(route / sp.scan_spacing_m) + 1;
+  sim::LidarParams lidar;
+  lidar.beams = 32;
+  lidar.azimuth_resolution_deg = 0.8;
+  auto prior = sim::SimulateSession(s.world, sp, lidar);
+  EXPECT_TRUE(prior.ok());
+  // A lifelong map holds the static world only (what mapkeep keeps): drop the prior session's
+  // dynamic and quasi-static points by their ground-truth state.
+  std::vector<uint8_t> states;
+  const PointCloud all = sim::SessionCloudMap(*prior, &states);
+  for (auto& st : states) st = st == 0 ? 1 : 0;
+  s.map = VoxelDownsample(all.Filter(states), 0.1f);
+  s.db = PlaceDatabase::Build(s.map, PlaceDbParams{});
+  return s;
+}
+
+TEST(LocateSim, SessionsStartingAnywhereAreLocatedWithoutGuess) {
+  const Site site = MakeSite(3);
+  ASSERT_GT(site.db.places().size(), 20u);
+  int ok = 0, accepted_wrong = 0;
+  const int trials = 4;
+  for (int t = 0; t < trials; ++t) {
+    sim::SessionParams sp;
+    sp.epoch = 1;
+    sp.seed = 100 + t;
+    sp.route_start_m = 7.0 + 37.0 * t;
+    sp.reverse = (t % 2) == 1;
+    sp.num_scans = 14;
+    sp.scan_spacing_m = 1.5;
+    sp.session_yaw_max_deg = 180.0;
+    sp.session_shift_max_m = 20.0;
+    sp.write_initial_guess = false;
+    sim::LidarParams lidar;
+    lidar.azimuth_resolution_deg = 0.8;
+    auto session = sim::SimulateSession(site.world, sp, lidar);
+    ASSERT_TRUE(session.ok());
+    auto r = LocateAndVerify(site.map, site.db, session->scans, session->T_session_scan);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    for (const auto& c : r->candidates) {
+      if (!c.tried) continue;
+      std::printf("trial %d cand score %.3f kf %d: acc %d inl %.3f rmse %.3f ovl %.3f | cand err %.2f m %.1f deg | fine err %.2f m %.1f deg %s\n", t,
+                  c.candidate.score, c.candidate.matched_keyframes, c.alignment.accepted, c.alignment.inlier_ratio, c.alignment.rmse_m,
+                  c.alignment.overlap, TranslationError(c.candidate.T_map_session, session->T_map_session),
+                  RotationErrorDeg(c.candidate.T_map_session, session->T_map_session),
+                  TranslationError(c.alignment.T_map_session, session->T_map_session),
+                  RotationErrorDeg(c.alignment.T_map_session, session->T_map_session), c.alignment.rejection_reason.c_str());
+    }
+    if (!r->accepted()) continue;
+    const auto& a = *r->alignment();
+    const double dt = TranslationError(a.T_map_session, session->T_map_session);
+    const double dr = RotationErrorDeg(a.T_map_session, session->T_map_session);
+    if (dt < 0.2 && dr < 1.0) ++ok;
+    else ++accepted_wrong;
+  }
+  EXPECT_EQ(accepted_wrong, 0);
+  EXPECT_GE(ok, trials - 1);
+}
+
+TEST(LocateSim, SessionOfAnotherSiteIsRefused) {
+  const Site site = MakeSite(5);
+  auto other = sim::GenerateWorld(sim::DifferentSiteParams(site.world.params));
+  ASSERT_TRUE(other.ok());
+  sim::SessionParams sp;
+  sp.epoch = 0;
+  sp.num_scans = 12;
+  sp.scan_spacing_m = 1.5;
+  sp.session_frame_at_start = true;
+  sim::LidarParams lidar;
+  lidar.azimuth_resolution_deg = 0.8;
+  auto session = sim::SimulateSession(*other, sp, lidar);
+  ASSERT_TRUE(session.ok());
+  auto r = LocateAndVerify(site.map, site.db, session->scans, session->T_session_scan);
+  ASSERT_TRUE(r.ok());
+  EXPECT_FALSE(r->accepted());
+  for (const auto& c : r->candidates)
+    if (c.tried) {
+      EXPECT_FALSE(c.alignment.rejection_reason.empty());
+    }
+}
+
+}  // namespace
+}  // namespace mapkeep::place
