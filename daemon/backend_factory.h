@@ -8,6 +8,7 @@
 
 #include "daemon/backend.h"
 #include "daemon/config.h"
+#include "daemon/runner.h"
 
 namespace mapkeep::daemon {
 
@@ -16,5 +17,13 @@ Result<std::unique_ptr<Backend>> OpenBackend(const ServerConfig& config, const s
 bool HaveStoreBackend();
 /// StoreBackend over storage::MapStore (store_backend.cpp); Unsupported when not built.
 Result<std::unique_ptr<Backend>> OpenStoreBackend(const std::string& dir, const nlohmann::json& pipeline);
+
+/// True when this build has core/pipeline (and the store): runner "pipeline" is available.
+bool HavePipelineRunner();
+/// The job runner of the config's pipeline object: "pipeline" (core/pipeline against the map
+/// store's head: ingest, align, session map, persistence, change, update, commit; head moved
+/// -> change/update redone on the new head), "auto" (pipeline when available, else as_is),
+/// or the ones of MakeRunner (as_is, synthetic). `backend` must outlive the runner.
+Result<JobRunner> MakeJobRunner(const nlohmann::json& pipeline, Backend* backend);
 
 }  // namespace mapkeep::daemon

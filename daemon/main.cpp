@@ -50,7 +50,7 @@ int main(int argc, char** argv) {
     log->critical("cannot open the store {}: {}", config->store, backend.status().ToString());
     return 1;
   }
-  auto runner = mapkeep::daemon::MakeRunner(config->pipeline);
+  auto runner = mapkeep::daemon::MakeJobRunner(config->pipeline, backend->get());
   if (!runner.ok()) {
     log->critical("{}", runner.status().ToString());
     return 2;

@@ -1,0 +1,299 @@
+// StoreBackend: the daemon's Backend over storage::MapStore (jobs table, sessions, versions)
+// with the JSON documents of storage/store_json.h, so remote replies equal LocalMapService's.
+#include <filesystem>
+#include <span>
+
+#include "core/io/cloud_io.h"
+#include "core/io/session.h"
+#include "daemon/backend_factory.h"
+#include "daemon/fs_util.h"
+#include "storage/map_store.h"
+#include "storage/store_json.h"
+#ifdef MAPKEEP_DAEMON_HAVE_PIPELINE
+#include "core/pipeline/process.h"
+#include "proto/session_archive.h"
+#endif
+
+namespace mapkeep::daemon {
+namespace {
+
+namespace api = storage::json_api;
+using nlohmann::json;
+
+storage::JobState ToState(const std::string& s) {
+  return storage::ParseJobState(s).value_or(storage::JobState::kFailed);
+}
+
+Job FromRecord(const storage::JobRecord& r) {
+  Job j;
+  j.id = r.id;
+  j.map = r.map;
+  j.session_id = r.session_id;
+  j.state = storage::JobStateName(r.state);
+  j.stage = r.stage;
+  j.progress = r.progress;
+  j.attempts = r.attempts;
+  j.error = r.error;
+  j.params = json::parse(r.params_json.empty() ? "{}" : r.params_json, nullptr, false);
+  if (j.params.is_discarded()) j.params = json::object();
+  j.result = json::parse(r.result_json.empty() ? "{}" : r.result_json, nullptr, false);
+  if (j.result.is_discarded()) j.result = json::object();
+  j.version = r.version;
+  j.created_us = r.created_us;
+  j.updated_us = r.updated_us;
+  return j;
+}
+
+storage::BBox2d ToBox(const BBox& b) { return {b[0], b[1], b[2], b[3]}; }
+
+class StoreBackend final : public Backend {
+ public:
+  explicit StoreBackend(std::unique_ptr<storage::MapStore> s) : store_(std::move(s)), dir_(store_->dir()) {}
+
+  Result<int64_t> EnqueueJob(const Job& job) override {
+    storage::JobRecord r;
+    r.kind = "process-session";
+    r.map = job.map;
+    r.session_id = job.session_id;
+    r.params_json = job.params.dump();
+    r.state = storage::JobState::kQueued;
+    return store_->EnqueueJob(r);
+  }
+  Result<std::optional<Job>> ClaimNextJob() override {
+    MAPKEEP_ASSIGN_OR_RETURN(auto r, store_->ClaimNextJob());
+    if (!r) return std::optional<Job>();
+    return std::optional<Job>(FromRecord(*r));
+  }
+  Status UpdateJob(int64_t id, const JobPatch& p) override {
+    storage::JobUpdate u;
+    if (p.state) u.state = ToState(*p.state);
+    u.stage = p.stage;
+    u.progress = p.progress;
+    u.error = p.error;
+    if (p.result) u.result_json = p.result->dump();
+    u.version = p.version;
+    return store_->UpdateJob(id, u);
+  }
+  Result<Job> GetJob(int64_t id) override {
+    MAPKEEP_ASSIGN_OR_RETURN(auto r, store_->GetJob(id));
+    return FromRecord(r);
+  }
+  Result<std::vector<Job>> ListJobs(const JobQuery& q) override {
+    storage::JobFilter f;
+    if (q.state) {
+      auto s = storage::ParseJobState(*q.state);
+      if (!s) return Status::InvalidArgument("unknown job state '" + *q.state + "'");
+      f.state = *s;
+    }
+    f.map = q.map;
+    f.limit = q.owner ? 100000 : q.limit;
+    MAPKEEP_ASSIGN_OR_RETURN(auto rs, store_->ListJobs(f));
+    std::vector<Job> out;
+    for (const auto& r : rs) {
+      Job j = FromRecord(r);
+      if (q.owner && j.params.value("owner", "") != *q.owner) continue;
+      out.push_back(std::move(j));
+      if (out.size() >= q.limit) break;
+    }
+    return out;
+  }
+  Result<int> RequeueRunningJobs() override { return store_->RequeueRunningJobs(); }
+
+  Result<std::string> PutSession(const std::string& archive_path, const std::string& robot) override {
+    MAPKEEP_ASSIGN_OR_RETURN(auto bytes, ReadWholeFile(archive_path));
+    std::span<const uint8_t> span(reinterpret_cast<const uint8_t*>(bytes.data()), bytes.size());
+    MAPKEEP_ASSIGN_OR_RETURN(auto rec, store_->PutSession(span, 0, robot));
+    return rec.id;
+  }
+  Result<std::string> SessionPath(const std::string& id) override { return store_->SessionPath(id); }
+
+  Result<json> CreateMap(const std::string& name, double tile, const json& meta) override {
+    return api::CreateMap(*store_, name, tile, meta);
+  }
+  Result<json> ListMaps() override { return api::ListMaps(*store_); }
+  Result<bool> MapExists(const std::string& name) override {
+    auto m = store_->GetMap(name);
+    if (m.ok()) return true;
+    if (m.status().code() == StatusCode::kNotFound) return false;
+    return m.status();
+  }
+  Result<json> ListVersions(const std::string& map) override { return api::ListVersions(*store_, map); }
+  Result<json> ShowVersion(const std::string& map, std::optional<uint32_t> v) override {
+    return api::ShowVersion(*store_, map, v);
+  }
+  Result<json> History(const std::string& map, std::optional<BBox> bbox) override {
+    std::optional<storage::BBox2d> b;
+    if (bbox) b = ToBox(*bbox);
+    return api::History(*store_, map, b);
+  }
+  Result<json> Diff(const std::string& map, uint32_t a, uint32_t b, const std::string& out_added,
+                    const std::string& out_removed) override {
+    const bool want = !out_added.empty() || !out_removed.empty();
+    storage::DiffResult points;
+    MAPKEEP_ASSIGN_OR_RETURN(json j, api::Diff(*store_, map, a, b, want ? &points : nullptr));
+    if (!out_added.empty()) MAPKEEP_RETURN_IF_ERROR(io::WriteCloud(out_added, points.added));
+    if (!out_removed.empty()) MAPKEEP_RETURN_IF_ERROR(io::WriteCloud(out_removed, points.removed));
+    return j;
+  }
+  Result<json> Export(const std::string& map, std::optional<uint32_t> version, std::optional<BBox> bbox,
+                      const std::string& out_path) override {
+    MAPKEEP_ASSIGN_OR_RETURN(storage::VersionRecord v, store_->GetVersion(map, version.value_or(0)));
+    std::optional<storage::BBox2d> b;
+    if (bbox) b = ToBox(*bbox);
+    MAPKEEP_ASSIGN_OR_RETURN(PointCloud cloud, store_->ReadVersion(map, v.version, b));
+    MAPKEEP_RETURN_IF_ERROR(io::WriteCloud(out_path, cloud));
+    json j = {{"map", map}, {"version", v.version}, {"points", cloud.size()}};
+    if (bbox) j["bbox"] = {(*bbox)[0], (*bbox)[1], (*bbox)[2], (*bbox)[3]};
+    else j["bbox"] = nullptr;
+    return j;
+  }
+  Result<json> Rollback(const std::string& map, uint32_t to, const std::string& message,
+                        const std::string& author) override {
+    return api::Rollback(*store_, map, to, message, author);
+  }
+  Result<json> Tag(const std::string& map, uint32_t version, const std::string& label) override {
+    return api::Tag(*store_, map, version, label);
+  }
+  Result<json> Stats() override {
+    MAPKEEP_ASSIGN_OR_RETURN(auto maps, store_->ListMaps());
+    uint64_t versions = 0;
+    for (const auto& m : maps) {
+      auto h = store_->Head(m.name);
+      if (h.ok()) versions += *h;
+    }
+    return json{{"backend", "store"}, {"maps", maps.size()}, {"versions", versions}, {"dir", dir_}};
+  }
+  Result<uint32_t> VersionOfJob(const std::string& map, int64_t job_id) override {
+    MAPKEEP_ASSIGN_OR_RETURN(auto vs, store_->ListVersions(map));
+    for (const auto& v : vs)
+      if (v.job_id == job_id) return v.version;
+    return 0u;
+  }
+  Result<uint32_t> CommitSessionAsIs(const std::string& map, int64_t job_id, const std::string& session_dir,
+                                     const std::string& author) override {
+    MAPKEEP_ASSIGN_OR_RETURN(auto existing, VersionOfJob(map, job_id));
+    if (existing) return existing;
+    MAPKEEP_ASSIGN_OR_RETURN(io::Session s, io::OpenSession(session_dir));
+    MAPKEEP_ASSIGN_OR_RETURN(PointCloud cloud, io::AccumulateSession(s));
+    Isometry3d T_map_session = s.meta.initial_guess.value_or(Isometry3d::Identity());
+    TransformInPlace(cloud, T_map_session);
+    storage::VersionMeta meta;
+    meta.author = author;
+    meta.message = "session committed as is by job " + std::to_string(job_id);
+    meta.job_id = job_id;
+    meta.T_map_session = T_map_session;
+    MAPKEEP_ASSIGN_OR_RETURN(uint32_t head, store_->Head(map));
+    MAPKEEP_ASSIGN_OR_RETURN(auto c, store_->CommitCloud(map, head, cloud, meta, {}, cloud));
+    return c.version;
+  }
+  const std::string& dir() const override { return dir_; }
+  storage::MapStore& store() { return *store_; }
+
+ private:
+  std::unique_ptr<storage::MapStore> store_;
+  std::string dir_;
+};
+
+#ifdef MAPKEEP_DAEMON_HAVE_PIPELINE
+// The job runner over core/pipeline (ARCHITECTURE.md "One upload, end to end").
+Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessParams& base) {
+  storage::MapStore& store = b.store();
+  ctx.Progress("ingest", 0.0);
+  MAPKEEP_ASSIGN_OR_RETURN(uint32_t existing, b.VersionOfJob(ctx.job.map, ctx.job.id));
+  if (existing) {  // committed before a crash: exactly once
+    ctx.version = existing;
+    ctx.result["recovered_commit"] = true;
+    return Status::Ok();
+  }
+  const std::string dir = ctx.work_dir + "/session";
+  MAPKEEP_RETURN_IF_ERROR(proto::UnpackArchiveFile(ctx.session_archive, dir));
+  MAPKEEP_ASSIGN_OR_RETURN(pipeline::MapInput session, pipeline::LoadMapInput(dir, base.ingest));
+  ctx.result["session_points"] = session.points_read;
+  ctx.result["dropped_invalid"] = session.dropped_invalid;
+  ctx.Progress("ingest", 1.0);
+  pipeline::ProcessParams params = base;
+  for (int attempt = 0; attempt < 5; ++attempt) {
+    if (ctx.Cancelled()) return Status::Cancelled("job cancelled");
+    MAPKEEP_ASSIGN_OR_RETURN(uint32_t head, store.Head(ctx.job.map));
+    if (head == 0) {
+      // The first session of a map becomes its version 1 (in the session's guessed frame).
+      ctx.Progress("commit", 0.0);
+      MAPKEEP_ASSIGN_OR_RETURN(ctx.version, b.CommitSessionAsIs(ctx.job.map, ctx.job.id, dir, ctx.job.params.value("owner", "")));
+      ctx.result["version"] = ctx.version;
+      ctx.result["first_version"] = true;
+      ctx.Progress("commit", 1.0);
+      return Status::Ok();
+    }
+    MAPKEEP_ASSIGN_OR_RETURN(PointCloud prior_cloud, store.ReadVersion(ctx.job.map, head));
+    pipeline::MapInput prior = pipeline::MapInputFromCloud(std::move(prior_cloud), "store");
+    bool cancelled = false;
+    auto progress = [&](double f, const char* stage) {
+      ctx.Progress(stage ? stage : "", f);
+      if (ctx.Cancelled()) cancelled = true;
+    };
+    MAPKEEP_ASSIGN_OR_RETURN(pipeline::ProcessOutput out, pipeline::RunProcess(prior, session, params, progress));
+    if (cancelled || ctx.Cancelled()) return Status::Cancelled("job cancelled");
+    ctx.Progress("commit", 0.0);
+    storage::VersionMeta meta;
+    meta.author = ctx.job.params.value("owner", "");
+    meta.message = "session " + ctx.job.session_id + " (job " + std::to_string(ctx.job.id) + ")";
+    meta.session_id = ctx.job.session_id;
+    meta.job_id = ctx.job.id;
+    meta.T_map_session = out.report.T_map_session;
+    std::vector<uint8_t> removed_mask(out.delta_map.size(), 1), added_mask(out.lifelong_map.size(), 0);
+    if (out.delta_map.has_change())
+      for (size_t i = 0; i < out.delta_map.size(); ++i)
+        removed_mask[i] = out.delta_map.change[i] == static_cast<uint8_t>(ChangeClass::kObsolete) ||
+                          out.delta_map.change[i] == static_cast<uint8_t>(ChangeClass::kUnknown);
+    if (out.lifelong_map.has_change())
+      for (size_t i = 0; i < out.lifelong_map.size(); ++i)
+        added_mask[i] = out.lifelong_map.change[i] == static_cast<uint8_t>(ChangeClass::kEmerging) ||
+                        out.lifelong_map.change[i] == static_cast<uint8_t>(ChangeClass::kNewlyExplored);
+    auto commit = store.CommitCloud(ctx.job.map, head, out.lifelong_map, meta, out.delta_map.Filter(removed_mask),
+                                    out.lifelong_map.Filter(added_mask));
+    if (!commit.ok() && commit.status().code() == StatusCode::kFailedPrecondition) {
+      // The head moved while we ran: keep the alignment, redo persistence/change/update on the
+      // new head.
+      params.T_map_session = out.report.T_map_session;
+      ctx.result["redone_on_new_head"] = ctx.result.value("redone_on_new_head", 0) + 1;
+      continue;
+    }
+    if (!commit.ok()) return commit.status();
+    ctx.version = commit->version;
+    ctx.result["version"] = ctx.version;
+    ctx.result["lifelong_points"] = out.report.lifelong_points;
+    ctx.result["delta_points"] = out.report.delta_points;
+    ctx.result["tiles_changed"] = commit->tiles_changed;
+    ctx.result["seconds"] = out.report.total_seconds;
+    ctx.result["alignment_path"] = out.report.alignment.path;
+    ctx.Progress("commit", 1.0);
+    return Status::Ok();
+  }
+  return Status::FailedPrecondition("the map's head kept moving: gave up after 5 attempts");
+}
+#endif
+
+}  // namespace
+
+bool HaveStoreBackend() { return true; }
+
+#ifdef MAPKEEP_DAEMON_HAVE_PIPELINE
+bool HavePipelineRunner() { return true; }
+Result<JobRunner> MakePipelineRunner(const nlohmann::json& cfg, Backend* backend) {
+  auto* sb = dynamic_cast<StoreBackend*>(backend);
+  if (!sb) return Status::Unsupported("pipeline runner needs the map store backend");
+  pipeline::ProcessParams params;
+  if (cfg.contains("detector") && cfg["detector"].is_string()) {
+    MAPKEEP_ASSIGN_OR_RETURN(params.detector, pipeline::ParseDetector(cfg["detector"].get<std::string>()));
+  }
+  if (cfg.contains("num_threads") && cfg["num_threads"].is_number_integer()) params.num_threads = cfg["num_threads"].get<int>();
+  return JobRunner([sb, params](JobContext& ctx) { return RunPipelineJob(ctx, *sb, params); });
+}
+#endif
+
+Result<std::unique_ptr<Backend>> OpenStoreBackend(const std::string& dir, const nlohmann::json&) {
+  MAPKEEP_ASSIGN_OR_RETURN(auto store, storage::MapStore::Open(dir));
+  return std::unique_ptr<Backend>(new StoreBackend(std::move(store)));
+}
+
+}  // namespace mapkeep::daemon
