@@ -1,0 +1,3 @@
+# mapkeep locate (core/place).
+list(APPEND MAPKEEP_CLIENT_SOURCES cmd_locate.cpp)
+list(APPEND MAPKEEP_CLIENT_DEPS mapkeep_place mapkeep_io mapkeep_storage)
