@@ -1,0 +1,31 @@
+#pragma once
+// Scan Context (Kim & Kim, IROS 2018), the place-recognition baseline of issue 9: a polar grid
+// (rings x sectors) holding the maximum point height per bin; ring keys (mean occupancy per
+// ring) retrieve candidates, and the distance is the minimum over column shifts of the mean
+// column cosine distance. Implemented from the paper for the benchmark only.
+
+#include <vector>
+
+#include <Eigen/Core>
+
+namespace mapkeep::bench {
+
+struct ScanContextParams {
+  int rings = 20;
+  int sectors = 60;
+  float max_radius_m = 25.0f;
+  float z_offset_m = 2.0f;  // heights are z + offset (so the ground band is positive)
+};
+
+struct ScanContext {
+  std::vector<float> grid;  // rings x sectors, max height (0 = empty)
+  std::vector<float> ring_key;
+  int rings = 0, sectors = 0;
+};
+
+/// points in the sensor frame (x forward, z up).
+ScanContext MakeScanContext(const std::vector<Eigen::Vector3f>& points, const ScanContextParams& p = {});
+/// Minimum over sector shifts of the mean column cosine distance (0 = same), and the shift.
+float ScanContextDistance(const ScanContext& a, const ScanContext& b, int* best_shift = nullptr);
+
+}  // namespace mapkeep::bench
