@@ -433,6 +433,46 @@ TEST(SimGroundTruth, ObservableSurfaceIsWhatTheScansSee) {
   EXPECT_GT(static_cast<double>(near) / d.size(), 0.97);
 }
 
+TEST(SimSessions, EpochsRevisitPartOfThePreviousAreaAndLeavePartUnseen) {
+  const World w = MakeWorld();
+  SessionParams sp;
+  sp.num_scans = 20;
+  LidarParams lp;
+  lp.beams = 16;
+  lp.azimuth_resolution_deg = 2.0;
+  const SimSession a = MakeSession(w, 0, sp, lp), b = MakeSession(w, 1, sp, lp);
+  const auto pa = a.SensorPositionsMap(), pb = b.SensorPositionsMap();
+  auto nearest = [](const Eigen::Vector3d& p, const std::vector<Eigen::Vector3d>& set) {
+    double d = 1e18;
+    for (const auto& q : set) d = std::min(d, (p - q).norm());
+    return d;
+  };
+  size_t revisited = 0, unseen = 0;
+  for (const auto& p : pa) {
+    const double d = nearest(p, pb);
+    revisited += d <= sp.scan_spacing_m;  // on the same stretch of road
+    unseen += d > 5.0;
+  }
+  EXPECT_GE(revisited, pa.size() / 3);
+  EXPECT_GE(unseen, pa.size() / 4);
+  // The session frame is offset from the map frame; the initial guess is near the truth.
+  EXPECT_GT(TranslationError(a.T_map_session, b.T_map_session), 1.0);
+  ASSERT_TRUE(a.initial_guess.has_value());
+  EXPECT_LT(TranslationError(*a.initial_guess, a.T_map_session), 5.0);
+  EXPECT_LT(RotationErrorDeg(*a.initial_guess, a.T_map_session), 15.0);
+  // Reverse driving covers the same road in the other direction.
+  sp.reverse = true;
+  const SimSession r = MakeSession(w, 0, sp, lp);
+  const auto pr = r.SensorPositionsMap();
+  size_t on_route = 0;
+  for (const auto& p : pr) {
+    const Eigen::Vector2d q = p.head<2>() - w.params.origin_xy_m;
+    const double ring = w.route_xy_m[0].x() - w.params.origin_xy_m.x();
+    on_route += std::abs(std::max(std::abs(q.x()), std::abs(q.y())) - std::abs(ring)) < 1e-6;
+  }
+  EXPECT_EQ(on_route, pr.size());
+}
+
 TEST(SimSites, DifferentSiteIsFarAway) {
   WorldParams wp;
   const World a = MakeWorld(7);
