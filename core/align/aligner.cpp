@@ -12,6 +12,7 @@
 
 #include "core/align/projection.h"
 #include "core/align/ransac.h"
+#include "core/common/kdtree.h"
 #include "core/common/voxel_hash.h"
 
 namespace mapkeep::align {
@@ -205,22 +206,64 @@ Result<Coarse> CoarseAlign(const PointCloud& map, const PointCloud& ses, const C
   return out;
 }
 
+/// Structure points of a cloud (see QualityGate::min_structure_inlier_ratio).
+std::vector<Eigen::Vector3f> StructurePoints(const std::vector<Eigen::Vector3f>& pts) {
+  VoxelMap cells(pts.size() / 4 + 16);
+  std::vector<float> lo, hi;
+  std::vector<uint32_t> cell_of(pts.size());
+  for (size_t i = 0; i < pts.size(); ++i) {
+    const VoxelKey k{static_cast<int32_t>(std::floor(pts[i].x())),
+                     static_cast<int32_t>(std::floor(pts[i].y())), 0};
+    const uint32_t id = cells.Insert(k, static_cast<uint32_t>(lo.size()));
+    if (id == lo.size()) {
+      lo.push_back(pts[i].z());
+      hi.push_back(pts[i].z());
+    }
+    lo[id] = std::min(lo[id], pts[i].z());
+    hi[id] = std::max(hi[id], pts[i].z());
+    cell_of[i] = id;
+  }
+  std::vector<Eigen::Vector3f> out;
+  for (size_t i = 0; i < pts.size(); ++i) {
+    const uint32_t id = cell_of[i];
+    if (hi[id] - lo[id] > 1.0f && pts[i].z() > lo[id] + 0.5f) out.push_back(pts[i]);
+  }
+  return out;
+}
+
 struct Evaluator {
   const std::vector<Eigen::Vector3f>& map;
   const std::vector<Eigen::Vector3f>& ses;
   Eigen::AlignedBox3f ses_box;
   const OverlapIndex& overlap;
   const AlignParams& params;
+  std::vector<Eigen::Vector3f> ses_structure;
 
-  Result<AlignResult> Run(const Isometry3d& T_start, const std::string& path) const {
+  double StructureInlierRatio(const std::vector<Eigen::Vector3f>& target,
+                              const Isometry3d& T) const {
+    if (ses_structure.empty()) return 1.0;  // nothing but ground: the gate cannot use it
+    KdTree3f tree(target);
+    std::vector<Eigen::Vector3f> moved(ses_structure.size());
+    const Eigen::Isometry3f Tf = T.cast<float>();
+    for (size_t i = 0; i < moved.size(); ++i) moved[i] = Tf * ses_structure[i];
+    const float d_max = static_cast<float>(params.fine.inlier_distance_m);
+    const auto d = NearestDistances(moved, tree, d_max, params.num_threads);
+    size_t n = 0;
+    for (float v : d) n += (std::isfinite(v) && v <= d_max) ? 1 : 0;
+    return static_cast<double>(n) / moved.size();
+  }
+
+  /// GICP from T_start with the stages of `schedule`; quality and gate measured against the
+  /// coarse estimate T_coarse.
+  Result<AlignResult> Run(const Isometry3d& T_coarse, const Isometry3d& T_start,
+                          const std::vector<float>& schedule, const std::string& path) const {
     AlignResult r;
     r.path = path;
-    r.T_map_session_coarse = T_start;
+    r.T_map_session = T_start;
+    r.T_map_session_coarse = T_coarse;
     const float margin = static_cast<float>(
         2.0 * std::max(params.fine.max_correspondence_m,
-                       3.0 * (params.fine.voxel_schedule_m.empty()
-                                  ? 0.0
-                                  : params.fine.voxel_schedule_m.front())));
+                       3.0 * (schedule.empty() ? 0.0 : schedule.front())));
     const std::vector<Eigen::Vector3f> target = CropToSession(map, ses_box, T_start, margin);
     if (target.size() < 30) {
       r.rejection_reason = "the map has " + std::to_string(target.size()) +
@@ -228,6 +271,7 @@ struct Evaluator {
       return r;
     }
     GicpParams gp = params.fine;
+    gp.voxel_schedule_m = schedule;
     gp.num_threads = params.num_threads;
     auto g = RunGicp(ses, target, T_start, gp);
     if (!g.ok()) {
@@ -244,18 +288,23 @@ struct Evaluator {
     r.iterations = g->iterations;
     r.converged = g->converged;
     r.overlap = overlap.Overlap(ses, r.T_map_session);
-    r.coarse_fine_translation_m = TranslationError(T_start, r.T_map_session);
-    r.coarse_fine_rotation_deg = RotationErrorDeg(T_start, r.T_map_session);
+    r.structure_inlier_ratio = StructureInlierRatio(target, r.T_map_session);
+    r.coarse_fine_translation_m = TranslationError(T_coarse, r.T_map_session);
+    r.coarse_fine_rotation_deg = RotationErrorDeg(T_coarse, r.T_map_session);
     const QualityGate& q = params.gate;
     std::vector<std::string> why;
     if (r.overlap < q.min_overlap) why.push_back("overlap " + Pct(r.overlap) + " below " + Pct(q.min_overlap));
     if (r.inlier_ratio < q.min_inlier_ratio)
       why.push_back("inlier ratio " + Pct(r.inlier_ratio) + " below " + Pct(q.min_inlier_ratio));
+    if (r.structure_inlier_ratio < q.min_structure_inlier_ratio)
+      why.push_back("structure inlier ratio " + Pct(r.structure_inlier_ratio) + " below " +
+                    Pct(q.min_structure_inlier_ratio));
     if (r.rmse_m > q.max_rmse_m)
       why.push_back("RMSE " + Num(r.rmse_m, "%.3f") + " m above " + Num(q.max_rmse_m, "%.3f") + " m");
     if (r.coarse_fine_translation_m > q.max_disagreement_m ||
         r.coarse_fine_rotation_deg > q.max_disagreement_deg)
-      why.push_back("coarse and fine disagree by " + Num(r.coarse_fine_translation_m) + " m / " +
+      why.push_back(std::string(path == "guess" ? "guess" : "coarse") + " and fine disagree by " +
+                    Num(r.coarse_fine_translation_m) + " m / " +
                     Num(r.coarse_fine_rotation_deg, "%.1f") + " deg (limit " +
                     Num(q.max_disagreement_m) + " m / " + Num(q.max_disagreement_deg, "%.1f") + " deg)");
     r.accepted = why.empty();
@@ -267,7 +316,8 @@ struct Evaluator {
 // Candidate order: accepted first, then higher inlier ratio.
 bool Better(const AlignResult& a, const AlignResult& b) {
   if (a.accepted != b.accepted) return a.accepted;
-  return a.inlier_ratio * std::min(1.0, a.overlap + 0.5) > b.inlier_ratio * std::min(1.0, b.overlap + 0.5);
+  return a.structure_inlier_ratio * a.inlier_ratio * std::min(1.0, a.overlap + 0.5) >
+         b.structure_inlier_ratio * b.inlier_ratio * std::min(1.0, b.overlap + 0.5);
 }
 
 }  // namespace
@@ -314,7 +364,13 @@ Result<AlignResult> AlignSession(const PointCloud& map_region, const PointCloud&
   const PointCloud map = Prefilter(map_region, params.prefilter_voxel_m);
   const PointCloud ses = Prefilter(session_map, params.prefilter_voxel_m);
   const OverlapIndex overlap(map.points, params.overlap_cell_m);
-  const Evaluator eval{map.points, ses.points, ses.Bounds(), overlap, params};
+  const Evaluator eval{map.points, ses.points, ses.Bounds(), overlap, params,
+                       StructurePoints(ses.points)};
+
+  const std::vector<float>& full = params.fine.voxel_schedule_m;
+  std::vector<float> screen, rest;
+  for (float v : full) (v >= params.screen_voxel_m ? screen : rest).push_back(v);
+  if (screen.empty()) std::swap(screen, rest);
 
   AlignResult best;
   bool have_best = false;
@@ -326,51 +382,83 @@ Result<AlignResult> AlignSession(const PointCloud& map_region, const PointCloud&
       have_best = true;
     }
   };
+  auto finish = [&](double coarse_s) {
+    best.hypotheses_tried = tried;
+    best.fine_time_s = fine_s;
+    best.coarse_time_s = coarse_s;
+    return best;
+  };
 
   if (guess && params.use_guess) {
+    // Screen from the guess with the cheap stages; refine only when it stayed near the guess on
+    // structure that matches, else go to the coarse search.
     const auto t0 = Clock::now();
-    MAPKEEP_ASSIGN_OR_RETURN(AlignResult r, eval.Run(*guess, "guess"));
-    fine_s += Seconds(t0);
+    MAPKEEP_ASSIGN_OR_RETURN(AlignResult r, eval.Run(*guess, *guess, screen, "guess"));
     ++tried;
+    const bool promising =
+        r.coarse_fine_translation_m <= params.gate.max_disagreement_m &&
+        r.coarse_fine_rotation_deg <= params.gate.max_disagreement_deg &&
+        r.structure_inlier_ratio >= 0.5 * params.gate.min_structure_inlier_ratio;
+    if ((promising || !params.coarse_if_guess_fails) && !rest.empty()) {
+      const int screen_iterations = r.iterations;
+      MAPKEEP_ASSIGN_OR_RETURN(r, eval.Run(*guess, r.T_map_session, rest, "guess"));
+      r.iterations += screen_iterations;
+    }
+    fine_s += Seconds(t0);
     const bool ok = r.accepted;
     consider(std::move(r));
-    if (ok || !params.coarse_if_guess_fails) {
-      best.hypotheses_tried = tried;
-      best.fine_time_s = fine_s;
-      return best;
-    }
+    if (ok || !params.coarse_if_guess_fails) return finish(0.0);
   }
 
   const auto tc = Clock::now();
   MAPKEEP_ASSIGN_OR_RETURN(Coarse coarse, CoarseAlign(map, ses, params.coarse));
   const double coarse_s = Seconds(tc);
+  if (coarse.hypotheses.empty()) {
+    if (!have_best) best = AlignResult{};
+    best.coarse_matches = coarse.matches;
+    best.rejection_reason =
+        (have_best ? best.rejection_reason + "; " : std::string()) +
+        "coarse alignment found no consistent BEV feature matches (" +
+        std::to_string(coarse.matches) + " matches after the ratio test)";
+    best.accepted = false;
+    return finish(coarse_s);
+  }
+  // Screen every hypothesis with the cheap stages, then refine the best ones.
+  struct Screened {
+    AlignResult r;
+    size_t h;
+  };
+  std::vector<Screened> screened;
+  const auto ts = Clock::now();
   for (size_t h = 0; h < coarse.hypotheses.size(); ++h) {
-    const auto t0 = Clock::now();
+    const std::string path = coarse.tilted[h] ? "coarse+tilt" : "coarse";
     MAPKEEP_ASSIGN_OR_RETURN(AlignResult r,
-                             eval.Run(coarse.hypotheses[h], coarse.tilted[h] ? "coarse+tilt" : "coarse"));
-    fine_s += Seconds(t0);
+                             eval.Run(coarse.hypotheses[h], coarse.hypotheses[h], screen, path));
+    screened.push_back({std::move(r), h});
     ++tried;
+  }
+  fine_s += Seconds(ts);
+  std::stable_sort(screened.begin(), screened.end(),
+                   [](const Screened& a, const Screened& b) { return Better(a.r, b.r); });
+  for (size_t k = 0; k < screened.size() && static_cast<int>(k) < std::max(1, params.max_refined); ++k) {
+    const size_t h = screened[k].h;
+    const auto t0 = Clock::now();
+    AlignResult r;
+    if (rest.empty()) {
+      r = screened[k].r;
+    } else {
+      MAPKEEP_ASSIGN_OR_RETURN(r, eval.Run(coarse.hypotheses[h], screened[k].r.T_map_session, rest,
+                                           screened[k].r.path));
+      r.iterations += screened[k].r.iterations;
+    }
+    fine_s += Seconds(t0);
     r.coarse_matches = coarse.matches;
     r.coarse_inliers = coarse.inliers[h];
     const bool ok = r.accepted;
     consider(std::move(r));
-    // Unambiguous winner: accepted and clearly more RANSAC support than the next hypothesis.
-    if (ok && (h + 1 >= coarse.hypotheses.size() ||
-               coarse.inliers[h] >= 2 * coarse.inliers[h + 1]))
-      break;
+    if (ok) break;
   }
-  if (!have_best) {
-    best = AlignResult{};
-    best.coarse_matches = coarse.matches;
-    best.rejection_reason =
-        "coarse alignment found no consistent BEV feature matches (" +
-        std::to_string(coarse.matches) + " matches after the ratio test)";
-  }
-  best.hypotheses_tried = tried;
-  best.coarse_time_s = coarse_s;
-  best.fine_time_s = fine_s;
-  if (best.coarse_matches == 0) best.coarse_matches = coarse.matches;
-  return best;
+  return finish(coarse_s);
 }
 
 std::vector<Isometry3d> ComposeScanPoses(const Isometry3d& T_map_session,

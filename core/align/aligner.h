@@ -33,6 +33,10 @@ struct QualityGate {
   double min_overlap = 0.30;          // share of the session's occupied BEV cells (overlap_cell_m)
                                       // that the map also occupies, after alignment
   double min_inlier_ratio = 0.40;     // GICP inlier ratio (points within fine.inlier_distance_m)
+  /// Inlier ratio of the session's structure points only (points more than 0.5 m above the
+  /// lowest point of a 1 m cell spanning more than 1 m of height: walls, poles, trees). Flat
+  /// ground matches anywhere; structure does not, so this is what rejects another site.
+  double min_structure_inlier_ratio = 0.50;
   double max_rmse_m = 0.20;           // GICP RMSE over inliers
   double max_disagreement_m = 2.0;    // |coarse - fine| translation
   double max_disagreement_deg = 5.0;  // |coarse - fine| rotation
@@ -63,6 +67,10 @@ struct AlignParams {
   QualityGate gate;
   float prefilter_voxel_m = 0.2f;     // both clouds are voxel-filtered before anything (0 = off)
   float overlap_cell_m = 1.0f;        // BEV cell size of the overlap measure
+  /// Hypotheses are first screened with the GICP stages whose voxel is >= this (cheap); only
+  /// the best screened ones are refined through the whole schedule.
+  float screen_voxel_m = 0.5f;
+  int max_refined = 2;                // screened hypotheses refined (best first) until accepted
   bool use_guess = true;              // try GICP from the guess first when one is given
   bool coarse_if_guess_fails = true;  // fall back to the coarse search
   int num_threads = 0;                // 0 = hardware concurrency
@@ -73,6 +81,7 @@ struct AlignResult {
   // fine (GICP) quality of T_map_session
   double fitness = 0.0;
   double inlier_ratio = 0.0;
+  double structure_inlier_ratio = 0.0;  // see QualityGate::min_structure_inlier_ratio
   double rmse_m = 0.0;
   double overlap = 0.0;
   int iterations = 0;

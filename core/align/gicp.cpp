@@ -92,6 +92,8 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
           std::max(params.max_correspondence_m, 3.0 * static_cast<double>(voxel)));
       gicp.setMaximumIterations(params.max_iterations);
       gicp.setTransformationEpsilon(params.transformation_epsilon);
+      gicp.setRotationEpsilon(params.rotation_epsilon);
+      gicp.setMaximumOptimizerIterations(20);
       gicp.setCorrespondenceRandomness(std::max(5, params.k_correspondences));
       pcl::PointCloud<pcl::PointXYZ> aligned;
       gicp.align(aligned, T);

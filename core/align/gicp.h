@@ -13,13 +13,17 @@
 namespace mapkeep::align {
 
 struct GicpParams {
-  double max_correspondence_m = 1.0;   // final stage correspondence distance
+  double max_correspondence_m = 0.5;   // final stage correspondence distance
   int max_iterations = 50;             // per resolution stage
   double transformation_epsilon = 1e-6;
+  /// Convergence on the rotation change (PCL's GICP default, 2e-3 rad = 0.11 deg, stops early
+  /// enough to leave ~0.5 deg errors on real scans).
+  double rotation_epsilon = 1e-5;
   /// Multi-resolution schedule: voxel sizes (m) from coarse to fine; each stage's
   /// correspondence distance is max(max_correspondence_m, 3 * voxel). Empty = single stage on
   /// the input as given.
-  std::vector<float> voxel_schedule_m = {1.0f, 0.5f, 0.25f};
+  /// Measured on the real Velodyne pair: ending at 0.25 m leaves ~0.5 deg, at 0.1 m ~0.16 deg.
+  std::vector<float> voxel_schedule_m = {1.0f, 0.5f, 0.25f, 0.1f};
   int k_correspondences = 20;          // neighbours for the covariances
   double inlier_distance_m = 0.3;      // for inlier_ratio / rmse in the result
   int num_threads = 0;                 // 0 = hardware concurrency
