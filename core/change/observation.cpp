@@ -17,6 +17,7 @@ struct PartialGrid {
   std::vector<uint16_t> free_count, hit_count;
   std::vector<uint32_t> last_free_scan, last_hit_scan;  // scan + 1 that last counted (0 none)
   size_t rays = 0;
+  size_t no_return_rays = 0;
   size_t traversed = 0;
   void Mark(const VoxelKey& key, uint8_t b, uint32_t scan) {
     const uint32_t next = static_cast<uint32_t>(keys.size());
@@ -88,6 +89,7 @@ Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_m
     PartialGrid& g = parts[t];
     g.index.Reserve(1 << 16);
     VoxelMap seen;
+    std::vector<uint8_t> occupied;
     for (size_t s = t; s < num_scans; s += threads) {  // interleaved: balances near/far scans
       const uint32_t b = scan_offsets[s], e = scan_offsets[s + 1];
       if (b == e) continue;
@@ -115,6 +117,48 @@ Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_m
         });
         g.Mark(end_key, kObservedHit, static_cast<uint32_t>(s));
       }
+      if (params.cast_no_return_rays && params.no_return_bin_deg > 0 && params.no_return_range_m > 0) {
+        // Direction bins of this scan's returns (map frame, about the origin).
+        const double bin = params.no_return_bin_deg * M_PI / 180.0;
+        const int n_az = std::max(1, static_cast<int>(std::ceil(2 * M_PI / bin)));
+        const int n_el = std::max(1, static_cast<int>(std::ceil(M_PI / bin)));
+        occupied.assign(static_cast<size_t>(n_az) * n_el, 0);
+        int el_lo = n_el, el_hi = -1;
+        double r_max = 0.0;
+        for (uint32_t k = b; k < e; ++k) {
+          const Eigen::Vector3d d = (endpoints_map[order[k]] - o).cast<double>();
+          const double r = d.norm();
+          if (r < 1e-6) continue;
+          r_max = std::max(r_max, r);
+          const int ia = std::clamp(static_cast<int>((std::atan2(d.y(), d.x()) + M_PI) / bin), 0, n_az - 1);
+          const int ie = std::clamp(static_cast<int>((std::asin(std::clamp(d.z() / r, -1.0, 1.0)) + M_PI / 2) / bin), 0, n_el - 1);
+          occupied[static_cast<size_t>(ie) * n_az + ia] = 1;
+          el_lo = std::min(el_lo, ie);
+          el_hi = std::max(el_hi, ie);
+        }
+        // Never longer than this scan's longest return (beyond it "no return" may mean "out of
+        // range").
+        float range = std::min(params.no_return_range_m, static_cast<float>(0.95 * r_max));
+        if (params.max_range_m > 0) range = std::min(range, params.max_range_m);
+        // Bins strictly inside the returns' elevation span (the edge bins are partly outside
+        // the field of view) and wholly above the horizon: a downward beam without a return
+        // more likely left the sensor's range or met an absorbing surface than open space.
+        const int el_first_up = static_cast<int>(std::ceil((M_PI / 2) / bin));
+        for (int ie = std::max(el_lo + 1, el_first_up); ie < el_hi; ++ie)
+          for (int ia = 0; ia < n_az; ++ia) {
+            if (occupied[static_cast<size_t>(ie) * n_az + ia]) continue;
+            const double az = (ia + 0.5) * bin - M_PI, el = (ie + 0.5) * bin - M_PI / 2;
+            const Eigen::Vector3f dir(static_cast<float>(std::cos(el) * std::cos(az)),
+                                      static_cast<float>(std::cos(el) * std::sin(az)),
+                                      static_cast<float>(std::sin(el)));
+            ++g.rays;
+            ++g.no_return_rays;
+            TraverseVoxels(o, Eigen::Vector3f(o + range * dir), inv, [&](const VoxelKey& key, double) {
+              ++g.traversed;
+              g.Mark(key, kObservedFree, static_cast<uint32_t>(s));
+            });
+          }
+      }
     }
   };
   for (size_t t = 1; t < threads; ++t) pool.emplace_back(work, t);
@@ -133,6 +177,7 @@ Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_m
     grid.free_count_ = std::move(parts[0].free_count);
     grid.hit_count_ = std::move(parts[0].hit_count);
     grid.rays_cast_ = parts[0].rays;
+    grid.no_return_rays_ = parts[0].no_return_rays;
     grid.voxels_traversed_ = parts[0].traversed;
     return grid;
   }
@@ -143,6 +188,7 @@ Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_m
   auto sat = [](uint32_t a, uint32_t b) { return static_cast<uint16_t>(std::min<uint32_t>(65535, a + b)); };
   for (const auto& p : parts) {
     grid.rays_cast_ += p.rays;
+    grid.no_return_rays_ += p.no_return_rays;
     grid.voxels_traversed_ += p.traversed;
     for (size_t i = 0; i < p.keys.size(); ++i) {
       const uint32_t next = static_cast<uint32_t>(grid.keys_.size());

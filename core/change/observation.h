@@ -24,14 +24,24 @@
 namespace mapkeep::change {
 
 struct RayCastParams {
-  float voxel_size_m = 0.5f;   // use the change detector's voxel size
+  float voxel_size_m = 0.25f;  // observation voxel (finer than the change voxels)
   float min_range_m = 0.3f;    // shorter rays are skipped (self-hits, noise)
   float max_range_m = 0.0f;    // longer rays are skipped; 0 = no limit
   /// The voxels within this many voxel lengths before a return are not marked free: at
   /// grazing incidence the discretised ray clips the surface's own voxels just before the hit.
-  float free_margin_voxels = 1.0f;
+  float free_margin_voxels = 1.2f;
   /// One ray per (scan, endpoint voxel): dense near-range returns add nothing but cost.
   bool dedupe_per_scan = true;
+  /// No-return rays: a LiDAR reports nothing where a beam found no surface (sky, open space),
+  /// yet that beam saw the space free. Per scan, the upward directions (map-frame azimuth x
+  /// elevation bins of no_return_bin_deg, wholly above the horizon) below the scan's highest
+  /// return elevation that hold no return are cast as free rays of min(no_return_range_m,
+  /// 0.95 x the scan's longest return) without a hit. Bins are coarse so
+  /// that random dropout never empties one; absorbing surfaces can still make a bin empty,
+  /// which is why the range is kept short of the sensor's reach.
+  bool cast_no_return_rays = true;
+  float no_return_range_m = 30.0f;
+  float no_return_bin_deg = 2.0f;
   int num_threads = 0;         // 0 = hardware concurrency
 };
 
@@ -63,6 +73,7 @@ class ObservationGrid {
   size_t num_free() const;  // voxels with kObservedFree and not kObservedHit
   size_t num_hit() const;   // voxels with kObservedHit
   size_t rays_cast() const { return rays_cast_; }
+  size_t no_return_rays() const { return no_return_rays_; }
   size_t voxels_traversed() const { return voxels_traversed_; }
   const std::vector<VoxelKey>& keys() const { return keys_; }
   const std::vector<uint8_t>& states() const { return state_; }
@@ -78,6 +89,7 @@ class ObservationGrid {
   std::vector<uint8_t> state_;
   std::vector<uint16_t> free_count_, hit_count_;
   size_t rays_cast_ = 0;
+  size_t no_return_rays_ = 0;
   size_t voxels_traversed_ = 0;
 };
 

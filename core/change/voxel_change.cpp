@@ -33,6 +33,8 @@ Status CheckParams(const VoxelChangeParams& p) {
     return Status::InvalidArgument("change: absent_distance_m must be >= tau_d_m");
   if (!(p.tau_normal_cos >= 0.0f && p.tau_normal_cos <= 1.0f))
     return Status::InvalidArgument("change: tau_normal_cos must lie in [0, 1]");
+  if (!(p.min_observed_fraction >= 0.0f && p.min_observed_fraction <= 1.0f))
+    return Status::InvalidArgument("change: min_observed_fraction must lie in [0, 1]");
   return Status::Ok();
 }
 
@@ -107,12 +109,23 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
   // Overlap membership (step 2).
   r.prior_in_overlap.assign(r.prior_grid.size(), 0);
   r.session_in_overlap.assign(r.session_grid.size(), 0);
-  ParallelFor(r.prior_grid.size(), [&](size_t b, size_t e) {
-    for (size_t v = b; v < e; ++v) r.prior_in_overlap[v] = session_observed.Contains(r.prior_grid.centroids[v]);
-  }, params.num_threads);
-  ParallelFor(r.session_grid.size(), [&](size_t b, size_t e) {
-    for (size_t v = b; v < e; ++v) r.session_in_overlap[v] = prior_observed.Contains(r.session_grid.centroids[v]);
-  }, params.num_threads);
+  auto overlap = [&](const SemanticVoxelGrid& g, const PointCloud& c, const ObservedRegion& region,
+                     std::vector<uint8_t>& in) {
+    if (region.kind() == ObservedRegion::Kind::kEverywhere) {
+      std::fill(in.begin(), in.end(), 1);
+      return;
+    }
+    ParallelFor(g.size(), [&](size_t b, size_t e) {
+      for (size_t v = b; v < e; ++v) {
+        uint32_t seen = 0;
+        for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1]; ++k)
+          seen += region.Contains(c.points[g.groups.order[k]]);
+        in[v] = seen >= params.min_observed_fraction * g.count(v) && seen > 0;
+      }
+    }, params.num_threads);
+  };
+  overlap(r.prior_grid, prior_static_map, session_observed, r.prior_in_overlap);
+  overlap(r.session_grid, session_static_map, prior_observed, r.session_in_overlap);
 
   // Two-way comparison (step 3) and classes (step 4).
   CompareGrids(r.prior_grid, r.prior_in_overlap, r.session_grid, params, r.A_prior);

@@ -5,9 +5,10 @@
 // the session's \hat M_t^S, plus the regions each could have observed (observation.h).
 //
 //  1. Both maps are voxelized on the same lattice (voxelize.h).
-//  2. Overlap: V_{t-1}^o = prior voxels whose centroid lies in the session's observed region
-//     (a ray traversed or ended in that voxel); V_t^o = session voxels whose centroid lies in
-//     the prior's observed region.
+//  2. Overlap: V_{t-1}^o = prior voxels of which at least min_observed_fraction of the points
+//     lie in the session's observed region (a ray traversed or ended in their observation
+//     voxel; a finer observation grid than the change voxels keeps rays that graze a wall from
+//     "observing" it); V_t^o likewise for session voxels in the prior's observed region.
 //  3. Two-way comparison (VI.B): each voxel of V_t^o looks up its nearest prior voxel centroid
 //     in a KD-tree, and each voxel of V_{t-1}^o its nearest session voxel centroid. With d the
 //     centroid distance:
@@ -61,6 +62,7 @@ struct VoxelChangeParams {
   float tau_d_m = 0.25f;            // centroid distance threshold tau_d (VI.B)
   float absent_distance_m = 1.0f;   // beyond this the change needs no confirmation
   float tau_normal_cos = 0.8f;      // tau_N: |cos| below confirms a change (~37 deg)
+  float min_observed_fraction = 0.5f;  // share of a voxel's points the other map must observe
   bool use_labels = true;           // a differing label confirms a change (0 = unlabelled)
   CoexistPolicy coexist = CoexistPolicy::kMergeByDensity;
   bool delta_includes_emerging = true;

@@ -47,7 +47,7 @@ const Scene& GetScene() {
 }
 
 ObservedRegion Rays(const PointCloud& session, const std::vector<Eigen::Vector3f>& origins) {
-  auto r = CastRays(session.points, session.scan_index, origins, {.voxel_size_m = 0.5f});
+  auto r = CastRays(session.points, session.scan_index, origins, {.voxel_size_m = 0.25f});
   EXPECT_TRUE(r.ok());
   return ObservedRegion::FromRays(std::move(r).value());
 }

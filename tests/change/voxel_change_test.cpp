@@ -171,7 +171,7 @@ struct Detection {
 
 Detection RunDetection(const Scene& s, const VoxelChangeParams& params) {
   auto rays = CastRays(s.session_map.points, s.session_map.scan_index, s.session_origins,
-                       {.voxel_size_m = params.voxel_size_m});
+                       {.voxel_size_m = 0.25f});
   EXPECT_TRUE(rays.ok()) << rays.status().ToString();
   const ObservedRegion session_observed = ObservedRegion::FromRays(std::move(rays).value());
   const ObservedRegion prior_observed = ObservedRegion::FromFootprint(Footprint2D(s.prior_map.points, 2.0f, 1));
