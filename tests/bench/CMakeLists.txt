@@ -14,7 +14,7 @@ mapkeep_add_library(mapkeep_bench_baselines
 
 set(MAPKEEP_BENCH_DEPS mapkeep_eval mapkeep_bench_baselines)
 set(MAPKEEP_BENCH_DEFS "")
-foreach(module io sim storage pipeline)
+foreach(module io sim)  # the modules mapkeep_bench calls today
   if(TARGET mapkeep_${module})
     list(APPEND MAPKEEP_BENCH_DEPS mapkeep_${module})
     string(TOUPPER ${module} _up)

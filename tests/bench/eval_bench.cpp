@@ -41,6 +41,13 @@ double Now() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
 }
 
+// CPU seconds of this process (user + system, all threads): independent of machine load.
+double CpuSeconds() {
+  rusage ru{};
+  getrusage(RUSAGE_SELF, &ru);
+  return ru.ru_utime.tv_sec + ru.ru_utime.tv_usec * 1e-6 + ru.ru_stime.tv_sec + ru.ru_stime.tv_usec * 1e-6;
+}
+
 double PeakRssMb() {
   rusage ru{};
   getrusage(RUSAGE_SELF, &ru);
@@ -132,8 +139,10 @@ void BenchEvalSpeed(bool quick, std::ostream& out) {
   p.downsample_voxel_m = 0.01f;
   p.mme_max_points = o.quick ? 200'000 : 1'000'000;
   t0 = Now();
+  const double cpu0 = CpuSeconds();
   auto r = eval::EvaluateMapQuality(E, G, p);
   const double total = Now() - t0;
+  const double total_cpu = CpuSeconds() - cpu0;
   if (!r.ok()) {
     out << "failed: " << r.status().ToString() << "\n\n";
     return;
@@ -146,6 +155,8 @@ void BenchEvalSpeed(bool quick, std::ostream& out) {
       << F(r->seconds_mme, 2) << " | " << Mps(double(std::min(r->map_points, p.mme_max_points)), r->seconds_mme) << " |\n";
   out << "| AWD + SCS (3 m voxels) | " << F(r->seconds_awd, 2) << " | " << Mps(2.0 * n, r->seconds_awd) << " |\n";
   out << "| **total** (no registration) | **" << F(total, 2) << "** | " << Mps(2.0 * n, total) << " |\n\n";
+  out << "CPU time of the whole evaluation (user + system, both threads): " << F(total_cpu, 1)
+      << " s (wall " << F(total, 1) << " s; wall > CPU/2 means other processes took the cores).\n\n";
   out << "Peak RSS so far: " << F(PeakRssMb(), 0) << " MB. Quality of the synthetic pair: AC_0.2 "
       << F(r->per_tau[0].ac_m, 4) << " m, COM_0.2 " << F(r->per_tau[0].com) << ", CD " << F(r->chamfer_m, 4)
       << " m, AWD " << F(r->awd.awd_m, 4) << " m over " << r->awd.voxels << " voxels.\n\n";
@@ -344,16 +355,23 @@ void BenchSimulated(bool quick, std::ostream& out, const std::string& preset_nam
       << " prior points outside the session's observed region.\n\n";
 
   std::vector<BaselineOutput> outs;
-  outs.push_back(UnionBaseline(c.prior, c.session));
-  outs.push_back(ReplaceBaseline(c.prior, c.session));
-  outs.push_back(SetDifferenceBaseline(c.prior, c.session, c.region));
-  outs.push_back(OctreeChangeBaseline(c.prior, c.session, c.region, 0.2f));
+  std::vector<double> cpu;
+  auto run = [&](const std::function<BaselineOutput()>& fn) {
+    const double c0 = CpuSeconds();
+    outs.push_back(fn());
+    cpu.push_back(CpuSeconds() - c0);
+  };
+  run([&] { return UnionBaseline(c.prior, c.session); });
+  run([&] { return ReplaceBaseline(c.prior, c.session); });
+  run([&] { return SetDifferenceBaseline(c.prior, c.session, c.region); });
+  run([&] { return OctreeChangeBaseline(c.prior, c.session, c.region, 0.2f); });
 
-  out << "| method | seconds | points/s | map points | coverage_0.2 | ghost_ratio_0.2 | removed_residue | "
-         "added_coverage | unobserved_kept | SA | QA | DA |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
-  out << "| mapkeep (pipeline) | skipped: not built | | | | | | | | | | |\n";
+  out << "| method | seconds | CPU s | points/s | map points | coverage_0.2 | ghost_ratio_0.2 | removed_residue | "
+         "added_coverage | unobserved_kept | SA | QA | DA |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+  out << "| mapkeep (pipeline) | skipped: not built | | | | | | | | | | | |\n";
   std::vector<eval::MapQualityResult> quality;
-  for (const auto& b : outs) {
+  for (size_t bi = 0; bi < outs.size(); ++bi) {
+    const BaselineOutput& b = outs[bi];
     eval::MapQualityParams qp;
     qp.register_to_gt = false;
     qp.downsample_voxel_m = 0.0f;
@@ -362,10 +380,10 @@ void BenchSimulated(bool quick, std::ostream& out, const std::string& preset_nam
     auto ch = eval::EvaluateChanges(b.map, c.truth, {.tau_m = 0.2f});
     auto st = eval::EvaluateStates(c.session_raw.points, c.session_states_raw, b.map.points, {});
     if (!q.ok() || !ch.ok() || !st.ok()) {
-      out << "| " << b.name << " | evaluation failed | | | | | | | | | | |\n";
+      out << "| " << b.name << " | evaluation failed | | | | | | | | | | | |\n";
       continue;
     }
-    out << "| " << b.name << " | " << F(b.seconds, 2) << " | " << Mps(double(c.prior.size() + c.session.size()), b.seconds)
+    out << "| " << b.name << " | " << F(b.seconds, 2) << " | " << F(cpu[bi], 2) << " | " << Mps(double(c.prior.size() + c.session.size()), b.seconds)
         << " | " << Count(b.map.size()) << " | " << F(q->per_tau[0].coverage) << " | " << F(q->per_tau[0].ghost_ratio)
         << " | " << F(ch->removed_residue) << " | " << F(ch->added_coverage) << " | " << F(ch->unobserved_kept)
         << " | " << F(st->sa) << " | " << F(st->qa) << " | " << F(st->da) << " |\n";
