@@ -66,25 +66,42 @@ const uint8_t* FieldDataConst(const PointCloud& c, Field f) {
   return nullptr;
 }
 
-// Byte shuffle of n elements of `elem` bytes: out[b*n + i] = in[i*elem + b].
-void Shuffle(const uint8_t* in, size_t n, size_t elem, uint8_t* out) {
-  if (elem == 1) {
-    std::memcpy(out, in, n);
-    return;
+// Byte shuffle of n elements of `elem` bytes: out[b*n + i] = in[i*elem + b]. Loops run over i
+// with all byte planes at once so both sides stream sequentially.
+template <size_t E>
+void ShuffleT(const uint8_t* in, size_t n, uint8_t* out) {
+  for (size_t i = 0; i < n; ++i) {
+    for (size_t b = 0; b < E; ++b) out[b * n + i] = in[i * E + b];
   }
-  for (size_t b = 0; b < elem; ++b) {
-    uint8_t* o = out + b * n;
-    for (size_t i = 0; i < n; ++i) o[i] = in[i * elem + b];
+}
+template <size_t E>
+void UnshuffleT(const uint8_t* in, size_t n, uint8_t* out) {
+  for (size_t i = 0; i < n; ++i) {
+    for (size_t b = 0; b < E; ++b) out[i * E + b] = in[b * n + i];
+  }
+}
+void Shuffle(const uint8_t* in, size_t n, size_t elem, uint8_t* out) {
+  switch (elem) {
+    case 1: std::memcpy(out, in, n); return;
+    case 2: ShuffleT<2>(in, n, out); return;
+    case 4: ShuffleT<4>(in, n, out); return;
+    case 8: ShuffleT<8>(in, n, out); return;
+    default:
+      for (size_t b = 0; b < elem; ++b) {
+        for (size_t i = 0; i < n; ++i) out[b * n + i] = in[i * elem + b];
+      }
   }
 }
 void Unshuffle(const uint8_t* in, size_t n, size_t elem, uint8_t* out) {
-  if (elem == 1) {
-    std::memcpy(out, in, n);
-    return;
-  }
-  for (size_t b = 0; b < elem; ++b) {
-    const uint8_t* s = in + b * n;
-    for (size_t i = 0; i < n; ++i) out[i * elem + b] = s[i];
+  switch (elem) {
+    case 1: std::memcpy(out, in, n); return;
+    case 2: UnshuffleT<2>(in, n, out); return;
+    case 4: UnshuffleT<4>(in, n, out); return;
+    case 8: UnshuffleT<8>(in, n, out); return;
+    default:
+      for (size_t b = 0; b < elem; ++b) {
+        for (size_t i = 0; i < n; ++i) out[i * elem + b] = in[b * n + i];
+      }
   }
 }
 
@@ -127,17 +144,15 @@ Result<std::vector<uint8_t>> Finish(BlobHeader h, std::vector<uint8_t> raw,
   return out;
 }
 
-// Validated payload, decompressed.
-Result<std::vector<uint8_t>> Payload(const uint8_t* data, size_t size, const BlobHeader& h) {
+// Validated payload, decompressed into `raw` (resized; capacity re-used across calls).
+Status Payload(const uint8_t* data, const BlobHeader& h, std::vector<uint8_t>& raw) {
   const uint8_t* payload = data + kBlobHeaderSize;
   if (Hash64(payload, h.payload_size) != h.payload_checksum) {
     return Status::Corruption("blob payload checksum mismatch");
   }
-  (void)size;
-  std::vector<uint8_t> raw;
   if (h.codec == BlobCodec::kNone) {
     raw.assign(payload, payload + h.payload_size);
-    return raw;
+    return Status::Ok();
   }
   const unsigned long long content = ZSTD_getFrameContentSize(payload, h.payload_size);
   if (content == ZSTD_CONTENTSIZE_ERROR || content == ZSTD_CONTENTSIZE_UNKNOWN) {
@@ -157,7 +172,23 @@ Result<std::vector<uint8_t>> Payload(const uint8_t* data, size_t size, const Blo
     return Status::Corruption("blob decompressed to " + std::to_string(n) + " bytes, expected " +
                               std::to_string(h.uncompressed_size));
   }
-  return raw;
+  return Status::Ok();
+}
+
+uint8_t* FieldPtr(PointCloud& c, Field f) { return const_cast<uint8_t*>(FieldDataConst(c, f)); }
+size_t FieldSize(const PointCloud& c, Field f) {
+  switch (f) {
+    case Field::kIntensity: return c.intensity.size();
+    case Field::kLabel: return c.label.size();
+    case Field::kInstance: return c.instance.size();
+    case Field::kConfidence: return c.confidence.size();
+    case Field::kTimestamp: return c.timestamp.size();
+    case Field::kChange: return c.change.size();
+    case Field::kFirstSeen: return c.first_seen.size();
+    case Field::kLastSeen: return c.last_seen.size();
+    case Field::kScanIndex: return c.scan_index.size();
+  }
+  return 0;
 }
 
 }  // namespace
@@ -274,28 +305,50 @@ Status VerifyBlob(const uint8_t* data, size_t size, const DecodeLimits& limits) 
   return Status::Ok();
 }
 
-Result<PointCloud> DecodePointBlob(const uint8_t* data, size_t size, const DecodeLimits& limits) {
+Status DecodePointBlobInto(const uint8_t* data, size_t size, const DecodeLimits& limits,
+                           PointCloud* out, size_t offset) {
   MAPKEEP_ASSIGN_OR_RETURN(BlobHeader h, ParseBlobHeader(data, size, limits));
   if (h.kind != BlobKind::kPoints) return Status::InvalidArgument("blob holds bytes, not points");
-  MAPKEEP_ASSIGN_OR_RETURN(std::vector<uint8_t> raw, Payload(data, size, h));
   const size_t n = h.point_count;
-  PointCloud cloud(n);
-  std::vector<float> tmp(n);
+  if (out->size() < offset || out->size() - offset < n) {
+    return Status::InvalidArgument("decode target too small");
+  }
+  for (Field f : AllFields()) {
+    if (HasField(h.field_mask, f) && FieldSize(*out, f) != out->size()) {
+      return Status::InvalidArgument(std::string("decode target lacks field ") + FieldName(f));
+    }
+  }
+  thread_local std::vector<uint8_t> raw;  // re-used: no fresh pages per tile
+  MAPKEEP_RETURN_IF_ERROR(Payload(data, h, raw));
   size_t off = 0;
   for (int axis = 0; axis < 3; ++axis) {
-    Unshuffle(raw.data() + off, n, sizeof(float), reinterpret_cast<uint8_t*>(tmp.data()));
-    off += n * sizeof(float);
+    const uint8_t* planes = raw.data() + off;
     const double o = h.origin[axis];
     for (size_t i = 0; i < n; ++i) {
-      cloud.points[i][axis] = static_cast<float>(o + static_cast<double>(tmp[i]));
+      const uint8_t b[4] = {planes[i], planes[n + i], planes[2 * n + i], planes[3 * n + i]};
+      float d;
+      std::memcpy(&d, b, 4);
+      out->points[offset + i][axis] = static_cast<float>(o + static_cast<double>(d));
     }
+    off += n * sizeof(float);
   }
   for (Field f : AllFields()) {
     if (!HasField(h.field_mask, f)) continue;
     const size_t e = FieldElementSize(f);
-    Unshuffle(raw.data() + off, n, e, FieldData(cloud, f, n));
+    Unshuffle(raw.data() + off, n, e, FieldPtr(*out, f) + offset * e);
     off += n * e;
   }
+  return Status::Ok();
+}
+
+Result<PointCloud> DecodePointBlob(const uint8_t* data, size_t size, const DecodeLimits& limits) {
+  MAPKEEP_ASSIGN_OR_RETURN(BlobHeader h, ParseBlobHeader(data, size, limits));
+  if (h.kind != BlobKind::kPoints) return Status::InvalidArgument("blob holds bytes, not points");
+  PointCloud cloud(h.point_count);
+  for (Field f : AllFields()) {
+    if (HasField(h.field_mask, f)) FieldData(cloud, f, h.point_count);
+  }
+  MAPKEEP_RETURN_IF_ERROR(DecodePointBlobInto(data, size, limits, &cloud, 0));
   return cloud;
 }
 
@@ -303,7 +356,9 @@ Result<std::vector<uint8_t>> DecodeBytesBlob(const uint8_t* data, size_t size,
                                              const DecodeLimits& limits) {
   MAPKEEP_ASSIGN_OR_RETURN(BlobHeader h, ParseBlobHeader(data, size, limits));
   if (h.kind != BlobKind::kBytes) return Status::InvalidArgument("blob holds points, not bytes");
-  return Payload(data, size, h);
+  std::vector<uint8_t> out;
+  MAPKEEP_RETURN_IF_ERROR(Payload(data, h, out));
+  return out;
 }
 
 }  // namespace mapkeep::storage

@@ -79,6 +79,10 @@ Status VerifyBlob(const uint8_t* data, size_t size, const DecodeLimits& limits =
 /// which holds for tile origins at multiples of the tile size).
 Result<PointCloud> DecodePointBlob(const uint8_t* data, size_t size,
                                    const DecodeLimits& limits = {});
+/// Decodes a kPoints blob into points [offset, offset + point_count) of `out`, which must
+/// already have that many points and every field of the blob (other fields are untouched).
+Status DecodePointBlobInto(const uint8_t* data, size_t size, const DecodeLimits& limits,
+                           PointCloud* out, size_t offset);
 Result<std::vector<uint8_t>> DecodeBytesBlob(const uint8_t* data, size_t size,
                                              const DecodeLimits& limits = {});
 

@@ -354,6 +354,47 @@ Result<PointCloud> MapStore::ReadVersion(const std::string& map, uint32_t versio
   std::optional<TileRange> range;
   if (bbox) range = RangeOf(*bbox, m.tile_size_m);
   MAPKEEP_ASSIGN_OR_RETURN(auto entries, meta_->GetManifest(m.id, v, range));
+  if (!bbox) {
+    // Whole version: read + verify every blob, then decode each straight into its slice of one
+    // pre-sized cloud (no per-tile clouds, no concatenation copy).
+    std::vector<std::vector<uint8_t>> files(entries.size());
+    std::vector<FieldMask> masks(entries.size(), 0);
+    const std::string prefix = "map " + map + " v" + std::to_string(v) + " tile ";
+    MAPKEEP_RETURN_IF_ERROR(ParallelTasks(entries.size(), options_.read_threads, [&](size_t i) {
+      const ManifestEntry& e = entries[i];
+      const std::string what = prefix + TileName(e.key);
+      auto bytes = ReadBlobFile(e.blob, what);
+      if (!bytes.ok()) return bytes.status();
+      auto h = ParseBlobHeader(bytes->data(), bytes->size(), options_.limits);
+      if (!h.ok()) return h.status().WithContext(what + ": blob " + e.blob);
+      if (h->kind != BlobKind::kPoints || h->point_count != e.points) {
+        return Status::Corruption(what + ": blob " + e.blob + " has " +
+                                  std::to_string(h->point_count) + " points, manifest says " +
+                                  std::to_string(e.points));
+      }
+      masks[i] = h->field_mask;
+      files[i] = std::move(bytes).value();
+      return Status::Ok();
+    }));
+    FieldMask mask = 0;
+    size_t total = 0;
+    std::vector<size_t> offsets(entries.size());
+    for (size_t i = 0; i < entries.size(); ++i) {
+      mask |= masks[i];
+      offsets[i] = total;
+      total += entries[i].points;
+    }
+    PointCloud out(total);
+    out.AddFields(mask);
+    MAPKEEP_RETURN_IF_ERROR(ParallelTasks(entries.size(), options_.read_threads, [&](size_t i) {
+      Status st = DecodePointBlobInto(files[i].data(), files[i].size(), options_.limits, &out,
+                                      offsets[i]);
+      std::vector<uint8_t>().swap(files[i]);
+      if (!st.ok()) return st.WithContext(prefix + TileName(entries[i].key) + ": blob " + entries[i].blob);
+      return Status::Ok();
+    }));
+    return out;
+  }
   MAPKEEP_ASSIGN_OR_RETURN(auto tiles, ReadEntries(m, v, entries));
   // Concatenate (fields: union; tiles of one map normally share their field set).
   PointCloud out;
@@ -675,7 +716,14 @@ Result<CommitResult> MapStore::ImportMap(const std::string& name, const PointClo
                                          double tile_size_m, const VersionMeta& meta,
                                          const std::string& frame,
                                          const std::string& metadata_json) {
-  MAPKEEP_ASSIGN_OR_RETURN(MapRecord m, CreateMap(name, tile_size_m, frame, metadata_json));
+  auto created = CreateMap(name, tile_size_m, frame, metadata_json);
+  if (!created.ok()) {
+    // An earlier import that failed after creating the map left it empty: re-use it.
+    if (created.status().code() != StatusCode::kAlreadyExists) return created.status();
+    MAPKEEP_ASSIGN_OR_RETURN(MapRecord existing, meta_->GetMap(name));
+    MAPKEEP_ASSIGN_OR_RETURN(uint32_t head, meta_->Head(existing.id));
+    if (head != 0) return created.status();
+  }
   PointCloud added = cloud_map;
   if (!added.has_change()) {
     added.AddFields(static_cast<FieldMask>(Field::kChange));
@@ -946,15 +994,26 @@ Result<GcReport> MapStore::Gc(int64_t grace_s) {
   if (grace_s < 0) grace_s = options_.gc_grace_s;
   std::unique_lock gc_lock(gc_mu_);
   GcReport rep;
-  MAPKEEP_ASSIGN_OR_RETURN(FsckReport f, Fsck(/*verify_payloads=*/false));
-  // Re-read references right before deleting: blobs referenced now are never removed.
+  // References read under the gc lock (no commit of this process runs); blobs of other
+  // processes' in-flight commits are young (written or touched just now) and kept by the grace.
   MAPKEEP_ASSIGN_OR_RETURN(auto refs, meta_->AllBlobReferences());
   std::unordered_set<std::string> referenced;
   for (const auto& r : refs) referenced.insert(r.blob);
   const int64_t now_s = env_->NowMicros() / 1000000;
   std::set<std::string> dirs;
-  for (const auto& blob : f.orphan_blobs) {
-    if (referenced.count(blob)) continue;
+  const std::string blobs_dir = dir_ + "/blobs";
+  MAPKEEP_ASSIGN_OR_RETURN(auto shards, env_->ListDir(blobs_dir));
+  std::vector<std::string> candidates;
+  for (const auto& shard : shards) {
+    auto names = env_->ListDir(blobs_dir + "/" + shard);
+    if (!names.ok()) continue;
+    for (const auto& n : *names) {
+      if (n.size() != 16 + 5 || n.compare(16, 5, kBlobSuffix) != 0) continue;
+      const std::string id = n.substr(0, 16);
+      if (!referenced.count(id)) candidates.push_back(id);
+    }
+  }
+  for (const auto& blob : candidates) {
     const std::string path = BlobPath(blob);
     auto mtime = env_->FileModTime(path);
     if (!mtime.ok()) continue;

@@ -200,7 +200,9 @@ class MapStore {
                                    const PointCloud& cloud_map, const VersionMeta& meta,
                                    const PointCloud& delta_removed = {},
                                    const PointCloud& delta_added = {});
-  /// Creates map `name` and commits `cloud_map` as version 1 (delta added = the cloud).
+  /// Creates map `name` and commits `cloud_map` as version 1 (delta added = the cloud, change
+  /// class newly_explored unless it has a change field). An existing map without versions (a
+  /// failed earlier import) is re-used; AlreadyExists when the map has versions.
   Result<CommitResult> ImportMap(const std::string& name, const PointCloud& cloud_map,
                                  double tile_size_m, const VersionMeta& meta,
                                  const std::string& frame = "map",

@@ -86,6 +86,10 @@ TEST(MapStore, CreateListAndValidateMaps) {
   EXPECT_EQ(*store->Head("site-a"), 0u);
   EXPECT_EQ(store->GetMap("nope").status().code(), StatusCode::kNotFound);
   EXPECT_EQ(store->ReadVersion("site-a", 0).status().code(), StatusCode::kNotFound);
+  // Import into an existing map without versions re-uses it; with versions it is refused.
+  EXPECT_TRUE(store->ImportMap("b", GridCloud(1, 1, 1), kTile, Meta("i")).ok());
+  EXPECT_EQ(store->ImportMap("b", GridCloud(1, 1, 1), kTile, Meta("i")).status().code(),
+            StatusCode::kAlreadyExists);
 }
 
 TEST(MapStore, ImportReadBackAndRegionRead) {
