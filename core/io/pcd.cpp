@@ -176,7 +176,6 @@ std::vector<std::pair<size_t, Target>> MapFields(const PcdHeader& h, ReadReport*
     const PcdField& f = h.fields[k];
     if (report) report->fields_in_file.push_back(f.name);
     Target t = f.name == "_" ? Target::kNone : internal::TargetForName(f.name);
-    if (t == Target::kClass) t = Target::kClass;
     const size_t slot = t == Target::kClass ? static_cast<size_t>(Target::kLabel)
                                             : static_cast<size_t>(t);
     if (t != Target::kNone && f.count > 1) {

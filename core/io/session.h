@@ -41,7 +41,10 @@ struct Session {
 Result<Session> OpenSession(const std::string& path);
 
 /// Scan i in its sensor frame with label/instance/confidence when present, timestamp set to
-/// the scan time when times.txt exists, scan_index = i. Label count mismatches are errors.
+/// the scan time when times.txt exists (replacing per-point times of the file), scan_index = i.
+/// Label/score count mismatches are errors; their counts refer to the points in the file, and
+/// NaN/Inf points are dropped after they are attached (report->dropped_non_finite).
+/// For a single-map session, i must be 0 and the map is returned.
 Result<PointCloud> LoadScan(const Session& session, size_t i, ReadReport* report = nullptr);
 
 struct AccumulateOptions {
@@ -55,7 +58,9 @@ Result<PointCloud> AccumulateSession(const Session& session, const AccumulateOpt
                                      ReadReport* report = nullptr);
 
 /// Writes a session directory (creates `dir`). labels/scores are written when the scans carry
-/// label / confidence fields. `times_s` may be empty.
+/// label / confidence fields (label file value = label | instance << 16). `times_s` may be
+/// empty. Scans are KITTI .bin (x y z intensity): other per-point fields (timestamp, change,
+/// first/last seen) are not kept. Every file is written atomically.
 Status WriteSession(const std::string& dir, const SessionMeta& meta,
                     const std::vector<PointCloud>& scans_sensor,
                     const std::vector<Isometry3d>& T_session_scan,

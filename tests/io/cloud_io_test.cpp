@@ -6,6 +6,7 @@
 
 #include <cmath>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <limits>
 #include <random>
@@ -500,6 +501,43 @@ TEST(CloudIo, LzfRoundTripRandomAndRepetitive) {
       }
     }
   }
+}
+
+
+TEST(CloudIo, PcdDoubleCoordinatesAnyKeyOrderAndClassField) {
+  TempDir dir;
+  // Keys in unusual order (TYPE before SIZE, POINTS before WIDTH), double x y z, uint8 class.
+  std::string s = "# written by some tool\nVERSION .7\nFIELDS x y z classification\nTYPE F F F U\n"
+                  "SIZE 8 8 8 1\nPOINTS 2\nWIDTH 2\nHEIGHT 1\nDATA binary\n";
+  for (int i = 0; i < 2; ++i) {
+    Put<double>(&s, 1.5 * i); Put<double>(&s, 2.0); Put<double>(&s, -1.0);
+    s.push_back(static_cast<char>(i ? 50 : 40));
+  }
+  WriteBytes(dir.File("d.pcd"), s);
+  auto r = ReadPcd(dir.File("d.pcd"));
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->points[1], Eigen::Vector3f(1.5f, 2.f, -1.f));
+  EXPECT_EQ(r->label, (std::vector<uint16_t>{40, 50}));
+}
+
+TEST(CloudIo, WriteFileAtomicReplacesAndLeavesNoTemporaries) {
+  TempDir dir;
+  const std::string path = dir.File("f.bin");
+  ASSERT_TRUE(WriteFileAtomic(path, "first", 5).ok());
+  ASSERT_TRUE(WriteFileAtomic(path, "second!", 7).ok());
+  auto bytes = ReadFileBytes(path);
+  ASSERT_TRUE(bytes.ok());
+  EXPECT_EQ(std::string(bytes->begin(), bytes->end()), "second!");
+  size_t files = 0;
+  for (const auto& e : std::filesystem::directory_iterator(dir.path())) {
+    (void)e;
+    ++files;
+  }
+  EXPECT_EQ(files, 1u);
+  ExpectError(WriteFileAtomic(dir.File("no/such/dir/f.bin"), "x", 1), {"no/such/dir/f.bin"});
+  auto limited = ReadFileBytes(path, 3);
+  ExpectError(limited.status(), {"f.bin", "limit is 3"});
+  ExpectError(ReadFileBytes(dir.path()).status(), {"is a directory"});
 }
 
 }  // namespace
