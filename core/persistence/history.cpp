@@ -96,6 +96,13 @@ std::vector<uint8_t> PersistenceHistory::Serialize() const {
       Put(out, e.semantic_class);
       Put(out, e.present);
       Put(out, uint8_t{0});
+      const size_t ns = std::min(e.shape_m.size(), HistoryEntry::kMaxShapePoints);
+      Put(out, static_cast<uint16_t>(ns));
+      for (size_t k = 0; k < ns; ++k) {
+        Put(out, e.shape_m[k].x());
+        Put(out, e.shape_m[k].y());
+        Put(out, e.shape_m[k].z());
+      }
     }
   }
   Put(out, Fnv1a(out.data(), out.size()));
@@ -120,7 +127,7 @@ Result<PersistenceHistory> PersistenceHistory::Deserialize(const std::vector<uin
   if (version != kVersion)
     return Status::Unsupported(what + "format version " + std::to_string(version));
   if (!(cell_m > 0) || !std::isfinite(cell_m)) return Status::Corruption(what + "bad cell size");
-  constexpr size_t kEntryBytes = 8 + 12 + 2 + 1 + 1;
+  constexpr size_t kEntryBytes = 8 + 12 + 2 + 1 + 1 + 2;
   if (num_cells > r.remaining() / 12) return Status::Corruption(what + "cell count exceeds the data");
   PersistenceHistory h(cell_m);
   for (uint64_t c = 0; c < num_cells; ++c) {
@@ -131,8 +138,8 @@ Result<PersistenceHistory> PersistenceHistory::Deserialize(const std::vector<uin
     auto& entries = h.cells_[{cx, cy}];
     for (uint32_t i = 0; i < n; ++i) {
       HistoryEntry e;
-      float x, y, z;
-      uint8_t reserved;
+      float x = 0, y = 0, z = 0;
+      uint8_t reserved = 0;
       r.Get(&e.time_s);
       r.Get(&x);
       r.Get(&y);
@@ -140,6 +147,18 @@ Result<PersistenceHistory> PersistenceHistory::Deserialize(const std::vector<uin
       r.Get(&e.semantic_class);
       r.Get(&e.present);
       r.Get(&reserved);
+      uint16_t ns = 0;
+      r.Get(&ns);
+      if (ns > HistoryEntry::kMaxShapePoints || ns > r.remaining() / 12)
+        return Status::Corruption(what + "shape of an entry in cell " + std::to_string(c) + " exceeds the data");
+      e.shape_m.resize(ns);
+      for (uint16_t k = 0; k < ns; ++k) {
+        float sx = 0, sy = 0, sz = 0;
+        r.Get(&sx);
+        r.Get(&sy);
+        r.Get(&sz);
+        e.shape_m[k] = {sx, sy, sz};
+      }
       e.centroid_m = {x, y, z};
       entries.push_back(e);
     }
@@ -157,7 +176,7 @@ bool PersistenceHistory::operator==(const PersistenceHistory& o) const {
     for (size_t i = 0; i < a->second.size(); ++i) {
       const HistoryEntry &x = a->second[i], &y = b->second[i];
       if (x.time_s != y.time_s || x.centroid_m != y.centroid_m || x.semantic_class != y.semantic_class ||
-          x.present != y.present)
+          x.present != y.present || x.shape_m != y.shape_m)
         return false;
     }
   }

@@ -9,7 +9,7 @@
 // store it as a version attachment in the map store:
 //   "MKPH" | u32 version=1 | f32 cell_m | u64 num_cells |
 //   per cell: i32 cx, i32 cy | u32 num_entries | entries: f64 time_s, f32 x, f32 y, f32 z,
-//             u16 class, u8 present, u8 reserved |
+//             u16 class, u8 present, u8 reserved, u16 num_shape, num_shape x (f32 x, y, z) |
 //   u64 FNV-1a 64 of everything before it.
 // Thread safety: none for writes; const methods may be called concurrently.
 
@@ -30,6 +30,10 @@ struct HistoryEntry {
   Eigen::Vector3f centroid_m = Eigen::Vector3f::Zero();  // where it was seen (or looked at)
   uint16_t semantic_class = 0;
   uint8_t present = 0;        // 1 = an object was there, 0 = the space was seen empty
+  /// A sample of the object's surface (map frame, <= kMaxShapePoints): lets a later session tell
+  /// "the same object, unmoved" from "another object in the same spot" (surface overlap).
+  std::vector<Eigen::Vector3f> shape_m;
+  static constexpr size_t kMaxShapePoints = 512;
 };
 
 class PersistenceHistory {

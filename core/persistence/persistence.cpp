@@ -69,6 +69,36 @@ bool IsCandidateClass(uint16_t c, const PersistenceParams& p) {
   return std::find(p.candidate_classes.begin(), p.candidate_classes.end(), c) != p.candidate_classes.end();
 }
 
+// Low-confidence points take the majority label of the confident points within radius_m (label
+// noise of a segmentation network is mostly isolated points). Points without confident
+// neighbours keep their label. Returns the smoothed labels (empty when there are no labels).
+std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<uint16_t>& labels,
+                                   float low_confidence, float radius_m, int num_threads) {
+  if (labels.empty() || cloud.confidence.empty() || radius_m <= 0) return labels;
+  std::vector<uint16_t> out = labels;
+  KdTree3f tree(cloud.points);
+  ParallelFor(cloud.size(), [&](size_t b, size_t e) {
+    std::vector<std::pair<uint32_t, float>> nb;
+    std::vector<std::pair<uint16_t, int>> votes;
+    for (size_t i = b; i < e; ++i) {
+      if (cloud.confidence[i] >= low_confidence) continue;
+      nb.clear();
+      tree.Radius(cloud.points[i], radius_m, nb);
+      votes.clear();
+      for (const auto& [j, d2] : nb) {
+        if (cloud.confidence[j] < low_confidence) continue;
+        auto it = std::find_if(votes.begin(), votes.end(), [&](const auto& v) { return v.first == labels[j]; });
+        if (it == votes.end()) votes.emplace_back(labels[j], 1);
+        else ++it->second;
+      }
+      int best = 0;
+      for (const auto& [cls, n] : votes)
+        if (n > best) { best = n; out[i] = cls; }
+    }
+  }, num_threads);
+  return out;
+}
+
 struct Cluster {
   bool in_prior = false;
   std::vector<uint32_t> points;
@@ -215,6 +245,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     // free because each chunk writes its own array.
     std::vector<std::vector<uint32_t>> pass_parts;
     std::mutex mu;
+    const float clear_sq = p.ray_clearance_m * p.ray_clearance_m;
     ParallelFor(num_scans, [&](size_t b, size_t e) {
       std::vector<uint32_t> pass(nv, 0), mark(nv, std::numeric_limits<uint32_t>::max());
       for (size_t s = b; s < e; ++s) {
@@ -226,11 +257,19 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
           const float len = d.norm();
           if (len <= p.min_range_m + p.ray_end_margin_m) continue;
           const Eigen::Vector3f u = d / len;
+          const float t_end = len - p.ray_end_margin_m;
           TraverseVoxels(o + u * p.min_range_m, q - u * p.ray_end_margin_m, inv_voxel, [&](const VoxelKey& key) {
             const uint32_t v = g.index.Find(key);
-            if (v != VoxelMap::kEmpty && mark[v] != s) {
-              mark[v] = static_cast<uint32_t>(s);
-              ++pass[v];
+            if (v == VoxelMap::kEmpty || mark[v] == s) return;
+            // The ray must pass where a point of the voxel was, not merely through its cube.
+            for (uint32_t k2 = g.offsets[v]; k2 < g.offsets[v + 1]; ++k2) {
+              const Eigen::Vector3f w = session.points[g.order[k2]] - o;
+              const float t = w.dot(u);
+              if (t < t_end && (w - t * u).squaredNorm() <= clear_sq) {
+                mark[v] = static_cast<uint32_t>(s);
+                ++pass[v];
+                break;
+              }
             }
           });
         }
@@ -267,20 +306,24 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
 
   // ---- 3. candidates and clustering ----
   t0 = Clock::now();
-  auto is_candidate = [&](const std::vector<uint16_t>& labels, const std::vector<float>& conf, size_t i) {
-    if (!conf.empty() && conf[i] < p.low_confidence) return true;
-    if (labels.empty()) return false;
-    return IsCandidateClass(labels[i], p);
+  // Labels after smoothing; a low-confidence point is a candidate when its smoothed label is a
+  // candidate class or when no confident neighbour vouches for another label.
+  const std::vector<uint16_t> prior_smooth = SmoothLabels(prior, r.prior_labels, p.low_confidence, p.label_smoothing_radius_m, p.num_threads);
+  const std::vector<uint16_t> session_smooth = SmoothLabels(session, session.label, p.low_confidence, p.label_smoothing_radius_m, p.num_threads);
+  auto is_candidate = [&](const std::vector<uint16_t>& raw, const std::vector<uint16_t>& labels,
+                          const std::vector<float>& conf, size_t i) {
+    if (!labels.empty() && IsCandidateClass(labels[i], p)) return true;
+    return !conf.empty() && conf[i] < p.low_confidence && (labels.empty() || labels[i] == raw[i]);
   };
   std::vector<uint32_t> prior_cand, session_cand;
   for (size_t i = 0; i < prior.size(); ++i)
-    if (is_candidate(r.prior_labels, prior.confidence, i)) prior_cand.push_back(static_cast<uint32_t>(i));
+    if (is_candidate(r.prior_labels, prior_smooth, prior.confidence, i)) prior_cand.push_back(static_cast<uint32_t>(i));
   for (size_t i = 0; i < session.size(); ++i)
-    if (r.session_keep[i] && is_candidate(session.label, session.confidence, i)) session_cand.push_back(static_cast<uint32_t>(i));
+    if (r.session_keep[i] && is_candidate(session.label, session_smooth, session.confidence, i)) session_cand.push_back(static_cast<uint32_t>(i));
   std::vector<Cluster> clusters;
-  MAPKEEP_ASSIGN_OR_RETURN(r.prior_cluster, ClusterCandidates(prior, r.prior_labels, prior_cand, true, p, clusters));
+  MAPKEEP_ASSIGN_OR_RETURN(r.prior_cluster, ClusterCandidates(prior, prior_smooth, prior_cand, true, p, clusters));
   const size_t num_prior_clusters = clusters.size();
-  MAPKEEP_ASSIGN_OR_RETURN(r.session_cluster, ClusterCandidates(session, session.label, session_cand, false, p, clusters));
+  MAPKEEP_ASSIGN_OR_RETURN(r.session_cluster, ClusterCandidates(session, session_smooth, session_cand, false, p, clusters));
   const size_t nc = clusters.size();
   r.clusters.resize(nc);
   for (size_t c = 0; c < nc; ++c) {
@@ -367,8 +410,20 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     };
     const double own_time = rep.in_prior ? in.prior_time_s : in.session_start_s;
     if (p.use_history && in.history != nullptr) {
+      const PointCloud& cloud = rep.in_prior ? prior : session;
+      std::vector<Eigen::Vector3f> mine;
+      for (uint32_t i : clusters[c].points) mine.push_back(cloud.points[i]);
+      KdTree3f tree(mine);
       for (const HistoryEntry& e : in.history->Lookup(rep.centroid_m, p.history_radius_m, own_time - 1.0)) {
-        obs.push_back(session_level(e.time_s, e.present));
+        Observation o = session_level(e.time_s, e.present);
+        if (e.present && !e.shape_m.empty()) {
+          // Surface overlap of the remembered shape with this cluster: the same object unmoved.
+          size_t close = 0;
+          for (const Eigen::Vector3f& q : e.shape_m) close += tree.AnyWithin(q, p.overlap_distance_m);
+          if (static_cast<double>(close) >= p.same_object_overlap * static_cast<double>(e.shape_m.size()))
+            o.p_false = p.same_object_p_false;
+        }
+        obs.push_back(o);
         ++rep.history_entries;
       }
     }
@@ -410,7 +465,10 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     size_t first = 0;
     while (first < obs.size() && obs[first].z == 0) ++first;
     obs.erase(obs.begin(), obs.begin() + static_cast<std::ptrdiff_t>(first));
-    const ClassPersistence model = p.class_model(rep.semantic_class);
+    // A cluster whose majority class is not a candidate class was selected for its uncertain
+    // labels: its class says little, use the model for uncertain clusters.
+    const ClassPersistence model = IsCandidateClass(rep.semantic_class, p) || rep.semantic_class == semantic::kUnlabeled
+                                       ? p.class_model(rep.semantic_class) : p.uncertain_model;
     const double appear = obs.empty() ? own_time : obs.front().time_s;
     rep.posterior = SurvivalPosterior(obs, appear, query_s, model);
     rep.observations = std::move(obs);
@@ -450,6 +508,9 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
 }
 
 void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, PersistenceHistory& history) {
+  std::vector<std::vector<Eigen::Vector3f>> members(r.clusters.size());
+  for (size_t i = 0; i < r.session_cluster.size(); ++i)
+    if (r.session_cluster[i] >= 0) members[r.session_cluster[i]].push_back(in.session_map->points[i]);
   for (const ClusterReport& c : r.clusters) {
     HistoryEntry e;
     e.centroid_m = c.centroid_m;
@@ -457,6 +518,12 @@ void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, Persi
     if (!c.in_prior) {
       e.time_s = in.session_start_s;
       e.present = 1;
+      // Shape: the cluster's points on 0.1 m voxels, evenly thinned to the cap.
+      PointCloud cloud;
+      cloud.points = std::move(members[c.id]);
+      const PointCloud down = VoxelDownsample(cloud, 0.1f);
+      const size_t n = down.size(), cap = HistoryEntry::kMaxShapePoints;
+      for (size_t k = 0; k < std::min(n, cap); ++k) e.shape_m.push_back(down.points[n <= cap ? k : k * n / cap]);
       history.Add(e);
     } else if (c.associated < 0 && c.scan_passes > c.scan_hits) {
       e.time_s = in.session_start_s;  // the session saw its space empty

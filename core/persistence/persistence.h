@@ -73,6 +73,7 @@ struct PersistenceParams {
   float ray_end_margin_m = 0.3f;          // stop traversal this short of the hit
   float min_range_m = 0.5f;               // start traversal this far from the sensor
   int ray_stride = 1;                     // use every n-th ray of a scan (speed)
+  float ray_clearance_m = 0.05f;          // a ray passes a voxel's point when this close to it
   int dynamic_min_pass_scans = 2;         // dynamic when pass scans >= this ...
   double dynamic_pass_ratio = 1.0;        // ... and pass scans > ratio * hit scans
   /// Voxels at most this many layers above the lowest occupied voxel of their xy column are
@@ -82,6 +83,12 @@ struct PersistenceParams {
   // ---- candidates and clustering ----
   std::vector<uint16_t> candidate_classes;  // empty: semantic::IsMovableClass
   float low_confidence = 0.5f;            // points with confidence below are candidates
+  /// Low-confidence points first take the majority label of confident points within this radius
+  /// (0 = off); they stay candidates when no confident neighbour vouches for a label.
+  float label_smoothing_radius_m = 0.3f;
+  /// Model for clusters whose majority class is not a candidate class (selected for uncertain
+  /// labels, e.g. a car confused as building): a generic movable object.
+  ClassPersistence uncertain_model = DefaultClassPersistence(99);
   bool labels_required = false;           // false: unlabelled points are never candidates
   DbscanParams dbscan{0.5f, 8};
   size_t min_cluster_points = 10;         // smaller clusters are left as they are (kept)
@@ -148,8 +155,10 @@ struct PersistenceResult {
 /// inconsistent, non-finite points.
 Result<PersistenceResult> RunPersistence(const PersistenceInput& input, const PersistenceParams& params);
 
-/// Adds this session's evidence to `history`: every session cluster (present, at its centroid)
-/// and every prior cluster that the session saw empty (absent). Time = the session's time.
+/// Adds this session's evidence to `history`: every session cluster (present, at its centroid,
+/// with a <= 512-point sample of its surface) and every prior cluster that the session saw empty
+/// (absent). Time = the session's start. A remembered surface that overlaps a later cluster
+/// (same_object_overlap) makes that sighting count as the same object (same_object_p_false).
 void UpdateHistory(const PersistenceInput& input, const PersistenceResult& result,
                    PersistenceHistory& history);
 

@@ -1,0 +1,235 @@
+// persistence_bench [--quick] [--preset block|campus] [--epochs K] [--scans N] [--seed S]
+//
+// Runs the persistence stage (core/persistence) epoch after epoch on a simulated site (core/sim)
+// as the pipeline would: the prior of epoch e is the lifelong map so far (static prior + static
+// session maps, 0.1 m voxels, labels kept) and the history holds the evidence of every earlier
+// session. Alignment is taken as perfect (true T_map_session), so the figures isolate persistence.
+// For each label-noise setting it prints, per epoch: points, clusters, SA / QA / DA on the
+// session's points (METRICS.md §3, exact per-point masks, and eval::EvaluateStates with
+// r_keep = 0.1 m against the static session map), the share of persistent vehicle-class objects
+// (static by truth) kept, next to the baselines (naive "delete every vehicle-class point",
+// geometry-only = in-session free space without labels, ours without history), and the stage
+// times (clustering + observations + inference).
+//
+// Recipe: cmake -S . -B build-bench -G Ninja -DCMAKE_BUILD_TYPE=Release -DMAPKEEP_BUILD_BENCH=ON
+//         cmake --build build-bench --target persistence_bench
+//         build-bench/tests/bench/persistence_bench            (campus, 4 epochs)
+//         build-bench/tests/bench/persistence_bench --quick    (block, 4 epochs)
+
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "core/common/semantic.h"
+#include "core/common/voxel_hash.h"
+#include "core/eval/metrics.h"
+#include "core/persistence/persistence.h"
+#include "core/sim/simulator.h"
+
+namespace {
+
+using namespace mapkeep;
+namespace sem = semantic;
+namespace per = persistence;
+
+constexpr double kDay = 86400.0;
+
+bool IsVehicle(uint16_t c) {
+  return c == sem::kCar || c == sem::kTruck || c == sem::kBus || c == sem::kOtherVehicle || c == sem::kMotorcycle ||
+         c == sem::kBicycle;
+}
+
+struct Score {
+  size_t n[3] = {0, 0, 0}, good[3] = {0, 0, 0};
+  size_t veh_total = 0, veh_kept = 0;  // persistent vehicle-class objects
+  void Add(const Score& o) {
+    for (int i = 0; i < 3; ++i) { n[i] += o.n[i]; good[i] += o.good[i]; }
+    veh_total += o.veh_total;
+    veh_kept += o.veh_kept;
+  }
+  double R(int s) const { return n[s] ? static_cast<double>(good[s]) / n[s] : 1.0; }
+  double Veh() const { return veh_total ? static_cast<double>(veh_kept) / veh_total : 1.0; }
+};
+
+// Exact per-point scoring plus persistent vehicles (>= 30 session points, kept when >= half kept).
+Score ScoreMask(const std::vector<uint8_t>& state, const std::vector<uint32_t>& instance,
+                const std::vector<uint8_t>& keep, const sim::World& world, int epoch) {
+  Score s;
+  std::map<uint32_t, std::pair<size_t, size_t>> per_obj;
+  for (size_t i = 0; i < state.size(); ++i) {
+    if (state[i] > 2) continue;
+    ++s.n[state[i]];
+    s.good[state[i]] += state[i] == 0 ? keep[i] : !keep[i];
+    if (state[i] == 0 && instance[i] != 0) {
+      auto& po = per_obj[instance[i]];
+      ++po.first;
+      po.second += keep[i];
+    }
+  }
+  for (const auto& [id, cnt] : per_obj) {
+    const sim::Object* o = world.FindObject(id);
+    if (!o || !IsVehicle(o->semantic_class) || o->state[epoch] != sim::State::kStatic || cnt.first < 30) continue;
+    ++s.veh_total;
+    s.veh_kept += 2 * cnt.second >= cnt.first;
+  }
+  return s;
+}
+
+struct Config {
+  const char* name;
+  double label_noise, object_confusion;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  sim::SitePreset preset = sim::SitePreset::kCampus;
+  int epochs = 4, scans = -1;
+  uint64_t seed = 1;
+  for (int i = 1; i < argc; ++i) {
+    if (!std::strcmp(argv[i], "--quick")) preset = sim::SitePreset::kBlock;
+    else if (!std::strcmp(argv[i], "--preset") && i + 1 < argc) {
+      auto p = sim::ParseSitePreset(argv[++i]);
+      if (!p.ok()) { std::fprintf(stderr, "%s\n", p.status().ToString().c_str()); return 2; }
+      preset = *p;
+    } else if (!std::strcmp(argv[i], "--epochs") && i + 1 < argc) epochs = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--scans") && i + 1 < argc) scans = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--seed") && i + 1 < argc) seed = std::strtoull(argv[++i], nullptr, 10);
+  }
+  if (scans < 0) scans = preset == sim::SitePreset::kBlock ? 30 : 60;
+
+  sim::WorldParams wp;
+  wp.preset = preset;
+  wp.seed = seed;
+  wp.num_epochs = epochs;
+  auto world_r = sim::GenerateWorld(wp);
+  if (!world_r.ok()) { std::fprintf(stderr, "%s\n", world_r.status().ToString().c_str()); return 1; }
+  const sim::World& world = *world_r;
+  sim::LidarParams lidar;
+
+  std::printf("## persistence (core/persistence)\n\n");
+  std::printf("Site `%s`, seed %llu, %d epochs %.0f days apart, %d scans per session, %d-beam LiDAR; "
+              "alignment = truth. Prior of epoch e = lifelong map of epochs < e; history = every earlier "
+              "session. SA/QA/DA: exact per-point masks on the session's points; `SA@0.1` etc.: "
+              "eval::EvaluateStates (r_keep 0.1 m vs the static session map). `veh`: persistent "
+              "vehicle-class objects (static by truth, >= 30 points) kept.\n\n",
+              sim::SitePresetName(preset), static_cast<unsigned long long>(seed), epochs,
+              wp.days_between_epochs, scans, lidar.beams);
+
+  const Config configs[] = {{"5% label noise", 0.05, 0.0}, {"15% label noise + 15% objects confused", 0.15, 0.15}};
+  for (const Config& cfg : configs) {
+    std::printf("### %s\n\n", cfg.name);
+    std::printf("| epoch | points | clusters P/S | SA | QA | DA | SA@0.1 | QA@0.1 | DA@0.1 | veh ours | veh no-history | veh naive | veh geometry | geometry SA/QA/DA | naive SA/QA/DA | cluster+obs+infer s | dynamic s |\n");
+    std::printf("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    per::PersistenceHistory history;
+    PointCloud lifelong, lifelong_nohist;
+    lifelong.AddFields(Field::kLabel | Field::kConfidence);
+    lifelong_nohist = lifelong;
+    Score total, total_nohist, total_naive, total_geo;
+    for (int e = 0; e < epochs; ++e) {
+      sim::SessionParams sp;
+      sp.epoch = e;
+      sp.seed = 1000 + 17 * e + static_cast<uint64_t>(cfg.label_noise * 100);
+      sp.num_scans = scans;
+      sp.label_noise = cfg.label_noise;
+      sp.object_confusion = cfg.object_confusion;
+      auto ses_r = sim::SimulateSession(world, sp, lidar);
+      if (!ses_r.ok()) { std::fprintf(stderr, "%s\n", ses_r.status().ToString().c_str()); return 1; }
+      const sim::SimSession& ses = *ses_r;
+      std::vector<uint8_t> states;
+      PointCloud map = sim::SessionCloudMap(ses, &states);
+      map.scan_index.clear();
+      for (size_t s = 0; s < ses.scans.size(); ++s) map.scan_index.insert(map.scan_index.end(), ses.scans[s].size(), static_cast<uint32_t>(s));
+      std::vector<Isometry3d> T_map_scan;
+      for (const auto& T : ses.T_session_scan_true) T_map_scan.push_back(ses.T_map_session * T);
+      const double t_session = e * wp.days_between_epochs * kDay;
+
+      per::PersistenceInput in;
+      in.prior_map = &lifelong;
+      in.prior_time_s = (e - 1) * wp.days_between_epochs * kDay;
+      in.session_map = &map;
+      in.T_map_scan = T_map_scan;
+      in.scan_times_s = ses.times_s;
+      in.session_start_s = t_session;
+      in.history = &history;
+      per::PersistenceParams params;
+      auto r = per::RunPersistence(in, params);
+      if (!r.ok()) { std::fprintf(stderr, "%s\n", r.status().ToString().c_str()); return 1; }
+      // Ours without history (its own lifelong map).
+      per::PersistenceInput in_nh = in;
+      in_nh.prior_map = &lifelong_nohist;
+      in_nh.history = nullptr;
+      auto rn = per::RunPersistence(in_nh, params);
+      if (!rn.ok()) { std::fprintf(stderr, "%s\n", rn.status().ToString().c_str()); return 1; }
+      // Geometry-only: no labels, no confidences -> in-session free space only.
+      PointCloud geo_map = map;
+      geo_map.RemoveFields(Field::kLabel | Field::kConfidence);
+      PointCloud empty_prior;
+      per::PersistenceInput in_geo = in;
+      in_geo.session_map = &geo_map;
+      in_geo.prior_map = &empty_prior;
+      in_geo.history = nullptr;
+      auto rg = per::RunPersistence(in_geo, params);
+      if (!rg.ok()) { std::fprintf(stderr, "%s\n", rg.status().ToString().c_str()); return 1; }
+      // Naive: delete every vehicle-class (and every movable-class) point.
+      std::vector<uint8_t> naive(map.size());
+      for (size_t i = 0; i < map.size(); ++i) naive[i] = !sem::IsMovableClass(map.label[i]);
+
+      if (std::getenv("PERSISTENCE_BENCH_DEBUG")) {
+        // Static points removed, by reason and true class; quasi/dynamic points kept, by class.
+        std::vector<uint16_t> truth;
+        for (const auto& t : ses.true_labels) truth.insert(truth.end(), t.begin(), t.end());
+        std::map<std::pair<int, int>, size_t> lost, missed;
+        for (size_t i = 0; i < map.size(); ++i) {
+          if (states[i] == 0 && !r->session_keep[i]) ++lost[{r->session_reason[i], truth[i]}];
+          if (states[i] != 0 && r->session_keep[i]) ++missed[{states[i], truth[i]}];
+        }
+        for (const auto& [k, n] : lost) std::fprintf(stderr, "  static lost: reason %s class %s: %zu\n", per::RemovalReasonName(static_cast<per::RemovalReason>(k.first)), sem::ClassName(k.second), n);
+        for (const auto& [k, n] : missed) std::fprintf(stderr, "  kept state %d class %s: %zu\n", k.first, sem::ClassName(k.second), n);
+      }
+      const Score s = ScoreMask(states, map.instance, r->session_keep, world, e);
+      const Score sn = ScoreMask(states, map.instance, rn->session_keep, world, e);
+      const Score sg = ScoreMask(states, map.instance, rg->session_keep, world, e);
+      const Score sv = ScoreMask(states, map.instance, naive, world, e);
+      auto ev = eval::EvaluateStates(map.points, states, r->static_session.points, {});
+      size_t prior_clusters = 0;
+      for (const auto& c : r->clusters) prior_clusters += c.in_prior;
+      std::printf("| %d | %zu | %zu/%zu | %.4f | %.4f | %.4f | %.4f | %.4f | %.4f | %zu/%zu | %zu/%zu | %zu/%zu | %zu/%zu | %.3f/%.3f/%.3f | %.3f/%.3f/%.3f | %.2f+%.2f+%.3f | %.2f |\n",
+                  e, map.size(), prior_clusters, r->clusters.size() - prior_clusters, s.R(0), s.R(1), s.R(2),
+                  ev.ok() ? ev->sa : -1.0, ev.ok() ? ev->qa : -1.0, ev.ok() ? ev->da : -1.0, s.veh_kept, s.veh_total,
+                  sn.veh_kept, sn.veh_total, sv.veh_kept, sv.veh_total, sg.veh_kept, sg.veh_total, sg.R(0), sg.R(1),
+                  sg.R(2), sv.R(0), sv.R(1), sv.R(2), r->time_clustering_s, r->time_observations_s,
+                  r->time_inference_s, r->time_dynamic_s);
+      std::fflush(stdout);
+      if (e >= 1) {
+        total.Add(s);
+        total_nohist.Add(sn);
+        total_naive.Add(sv);
+        total_geo.Add(sg);
+      }
+      // Next epoch's prior: the lifelong map (static prior + static session), and the history.
+      per::UpdateHistory(in, *r, history);
+      auto next = [](const PointCloud& a, PointCloud b) {
+        b.RemoveFields(static_cast<FieldMask>(Field::kScanIndex) | Field::kInstance | Field::kIntensity);
+        PointCloud all = a;
+        all.Append(b);
+        return VoxelDownsample(all, 0.1f);
+      };
+      lifelong = next(r->static_prior, r->static_session);
+      lifelong_nohist = next(rn->static_prior, rn->static_session);
+    }
+    std::printf("\nEpochs 1..%d (with a prior): ours SA %.4f QA %.4f DA %.4f, persistent vehicles kept %zu/%zu = %.3f; "
+                "without history %zu/%zu = %.3f (SA %.4f QA %.4f); naive %zu/%zu = %.3f (SA %.4f QA %.4f DA %.4f); "
+                "geometry-only %zu/%zu = %.3f (SA %.4f QA %.4f DA %.4f).\n\n",
+                epochs - 1, total.R(0), total.R(1), total.R(2), total.veh_kept, total.veh_total, total.Veh(),
+                total_nohist.veh_kept, total_nohist.veh_total, total_nohist.Veh(), total_nohist.R(0), total_nohist.R(1),
+                total_naive.veh_kept, total_naive.veh_total, total_naive.Veh(), total_naive.R(0), total_naive.R(1),
+                total_naive.R(2), total_geo.veh_kept, total_geo.veh_total, total_geo.Veh(), total_geo.R(0), total_geo.R(1),
+                total_geo.R(2));
+  }
+  return 0;
+}
