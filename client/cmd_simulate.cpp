@@ -99,13 +99,16 @@ Result<SimulateSummary> SimulateSite(const SimulateOptions& o, const Globals& g)
     for (const auto& c : world.changes)
       if (c.epoch == e) {
         const sim::Object* ob = world.FindObject(c.object_id);
-        es.changes.push_back(c.what + " " + (ob ? sim::ObjectKindName(ob->kind) : "?") + " " +
-                             std::to_string(c.object_id));
+        es.changes.push_back(c.what + " (" + (ob ? sim::ObjectKindName(ob->kind) : "?") + " " +
+                             std::to_string(c.object_id) + ")");
       }
     bar.Update((e + 0.5) / o.epochs, std::string(name) + ": writing");
     t0 = std::chrono::steady_clock::now();
     sim::WriteParams wrp;
-    wrp.surface.spacing_m = o.surface_spacing_m;
+    wrp.surface.spacing_m = o.surface_spacing_m > 0.0 ? o.surface_spacing_m
+                            : preset == sim::SitePreset::kBlock  ? 0.1
+                            : preset == sim::SitePreset::kCampus ? 0.2
+                                                                 : 0.5;
     MAPKEEP_RETURN_IF_ERROR(sim::WriteSimulatedSession(es.dir, world, s, wrp).WithContext(es.dir));
     es.write_s = Since(t0);
     sum.per_epoch.push_back(std::move(es));
@@ -200,7 +203,7 @@ void Setup(CLI::App& app, Globals& g) {
       ->capture_default_str();
   cmd->add_option("--scan-spacing", o->scan_spacing_m, "metres between scans")->capture_default_str();
   cmd->add_option("--surface-spacing", o->surface_spacing_m,
-                  "sample spacing of gt/static_map.ply (m)")
+                  "sample spacing of gt/static_map.ply (m; 0 = 0.1 block, 0.2 campus, 0.5 district)")
       ->capture_default_str();
   cmd->add_flag("--json", g.json, "machine-readable output");
   cmd->callback([o, &g] {

@@ -21,7 +21,8 @@ struct SimulateOptions {
   double label_noise = 0.02;
   double azimuth_resolution_deg = 0.4;
   double scan_spacing_m = 2.0;
-  double surface_spacing_m = 0.1;  // gt/static_map.ply sample spacing
+  double surface_spacing_m = 0.0;  // gt/static_map.ply sample spacing; 0 = by preset
+                                   // (block 0.1, campus 0.2, district 0.5 m)
 };
 
 struct EpochSummary {

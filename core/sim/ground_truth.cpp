@@ -380,6 +380,15 @@ std::string SensorJson(const LidarParams& l) {
 Status WriteSimulatedSession(const std::string& dir_str, const World& world,
                              const SimSession& session, const WriteParams& params) {
   const fs::path dir(dir_str);
+  if (params.write_static_map || params.write_changed_surfaces) {
+    const double area = world.extent_m.volume();
+    const double s = params.surface.spacing_m;
+    if (!(s > 0.0) || area / (s * s) > 2e8)
+      return Status::InvalidArgument(
+          "surface spacing " + std::to_string(s) + " m would sample the " +
+          std::to_string(static_cast<int>(std::sqrt(area))) +
+          " m site into more than 200 M ground points: use a larger spacing");
+  }
   std::error_code ec;
   fs::create_directories(dir, ec);
   if (ec) return Status::IoError(dir_str + ": cannot create directory: " + ec.message());

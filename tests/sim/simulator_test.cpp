@@ -492,6 +492,11 @@ TEST(SimWrite, SessionDirectoryWithGroundTruth) {
   const std::string dir = tmp.File("epoch_01");
   WriteParams wp;
   wp.surface.spacing_m = 0.5;
+  WriteParams too_fine = wp;
+  too_fine.surface.spacing_m = 0.001;
+  const Status refused = WriteSimulatedSession(tmp.File("too_fine"), w, s, too_fine);
+  ASSERT_FALSE(refused.ok());
+  EXPECT_NE(refused.message().find("spacing"), std::string::npos);
   ASSERT_TRUE(WriteSimulatedSession(dir, w, s, wp).ok());
   namespace fs = std::filesystem;
   for (const char* f : {"session.json", "poses.txt", "times.txt", "gt/T_map_session.txt",
