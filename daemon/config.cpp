@@ -75,13 +75,14 @@ Result<ServerConfig> ParseConfig(const json& j) {
     const json& l = j["limits"];
     if (!l.is_object()) return Status::InvalidArgument("config: 'limits' must be an object");
     MAPKEEP_RETURN_IF_ERROR(CheckKeys(l, {"max_upload_bytes", "max_queued_jobs", "min_free_disk_bytes", "max_open_uploads",
-                                          "chunk_bytes", "reply_cache_entries"}, "limits."));
+                                          "chunk_bytes", "reply_cache_entries", "upload_sync_bytes"}, "limits."));
     MAPKEEP_RETURN_IF_ERROR(Read(l, "max_upload_bytes", &c.limits.max_upload_bytes, "limits."));
     MAPKEEP_RETURN_IF_ERROR(Read(l, "max_queued_jobs", &c.limits.max_queued_jobs, "limits."));
     MAPKEEP_RETURN_IF_ERROR(Read(l, "min_free_disk_bytes", &c.limits.min_free_disk_bytes, "limits."));
     MAPKEEP_RETURN_IF_ERROR(Read(l, "max_open_uploads", &c.limits.max_open_uploads, "limits."));
     MAPKEEP_RETURN_IF_ERROR(Read(l, "chunk_bytes", &c.limits.chunk_bytes, "limits."));
     MAPKEEP_RETURN_IF_ERROR(Read(l, "reply_cache_entries", &c.limits.reply_cache_entries, "limits."));
+    MAPKEEP_RETURN_IF_ERROR(Read(l, "upload_sync_bytes", &c.limits.upload_sync_bytes, "limits."));
     if (c.limits.chunk_bytes < 4096 || c.limits.chunk_bytes > (uint64_t{8} << 20))
       return Status::InvalidArgument("config: 'limits.chunk_bytes' must be 4 KiB .. 8 MiB");
   }

@@ -30,6 +30,7 @@ struct Limits {
   uint64_t max_open_uploads = 64;
   uint64_t chunk_bytes = uint64_t{1} << 20;  // server-preferred chunk size (<= 8 MiB)
   uint64_t reply_cache_entries = 4096;
+  uint64_t upload_sync_bytes = uint64_t{8} << 20;  // upload state made durable every N bytes (0 = every chunk)
 };
 
 struct ServerConfig {

@@ -842,7 +842,7 @@ Result<std::unique_ptr<Server>> Server::Start(const ServerConfig& config, Backen
   im.backend = backend;
   im.runner = std::move(runner);
   im.log = log ? log : spdlog::default_logger();
-  MAPKEEP_ASSIGN_OR_RETURN(auto up, UploadManager::Open(backend->dir()));
+  MAPKEEP_ASSIGN_OR_RETURN(auto up, UploadManager::Open(backend->dir(), config.limits.upload_sync_bytes));
   im.uploads.emplace(std::move(up));
   {
     std::error_code ec;

@@ -98,8 +98,9 @@ std::string UploadManager::UploadId(const std::string& map, const std::string& c
   return id;
 }
 
-Result<UploadManager> UploadManager::Open(const std::string& store_dir) {
+Result<UploadManager> UploadManager::Open(const std::string& store_dir, uint64_t sync_every_bytes) {
   UploadManager m;
+  m.sync_every_bytes_ = sync_every_bytes;
   m.dir_ = store_dir + "/uploads";
   std::error_code ec;
   fs::create_directories(m.dir_, ec);
@@ -180,14 +181,23 @@ Result<Upload> UploadManager::Chunk(const std::string& id, uint64_t offset, cons
     }
     done += static_cast<size_t>(n);
   }
+  ::close(fd);
+  AddRange(&u.ranges, offset, offset + bytes.size());
+  uint64_t& unsynced = unsynced_bytes_[id];
+  unsynced += bytes.size();
+  if (unsynced >= sync_every_bytes_ || u.Complete()) MAPKEEP_RETURN_IF_ERROR(SyncAndSave(u));
+  return u;
+}
+
+Status UploadManager::SyncAndSave(Upload& u) {
+  int fd = ::open((dir_ + "/" + u.id + "/data").c_str(), O_WRONLY | O_CLOEXEC);
+  if (fd < 0) return Status::IoError(u.id + "/data: " + std::strerror(errno));
   int rc = ::fdatasync(fd);
   ::close(fd);
-  if (rc != 0) return Status::IoError(id + "/data: fdatasync: " + std::strerror(errno));
-  Upload n = u;
-  AddRange(&n.ranges, offset, offset + bytes.size());
-  MAPKEEP_RETURN_IF_ERROR(Save(n));
-  u = n;
-  return u;
+  if (rc != 0) return Status::IoError(u.id + "/data: fdatasync: " + std::strerror(errno));
+  MAPKEEP_RETURN_IF_ERROR(Save(u));  // only ranges whose bytes are synced reach meta.json
+  unsynced_bytes_[u.id] = 0;
+  return Status::Ok();
 }
 
 Result<std::string> UploadManager::VerifiedDataPath(const std::string& id) {

@@ -2,8 +2,10 @@
 // UploadManager: resumable, checksummed session uploads (docs/protocol.md "Uploads").
 // State per upload under <store>/uploads/<id>/: `data` (the archive being received, written at
 // chunk offsets) and `meta.json` (map, size, checksum, received ranges, commit state). A range
-// is recorded in meta.json only after its bytes are fdatasync'ed, so after kill -9 the
-// recorded ranges are exactly what is on disk and the client re-sends the rest.
+// is recorded in meta.json only after its bytes are fdatasync'ed (every `sync_every_bytes` of
+// new data, and when the upload is complete), so after kill -9 the recorded ranges are on disk
+// and the client re-sends the rest (at most sync_every_bytes). sync_every_bytes = 0: every
+// chunk is durable before its reply.
 // The upload id is derived from (map, checksum, total size): beginning the same upload again
 // finds it (resume) or, once committed, returns its job.
 //
@@ -42,7 +44,7 @@ struct Upload {
 class UploadManager {
  public:
   /// Loads the persisted uploads of `dir`/uploads.
-  static Result<UploadManager> Open(const std::string& store_dir);
+  static Result<UploadManager> Open(const std::string& store_dir, uint64_t sync_every_bytes = 0);
 
   /// Finds (resume) or creates the upload of (map, checksum, total).
   Result<Upload> Begin(const std::string& map, const nlohmann::json& session, uint64_t total_bytes,
@@ -61,8 +63,11 @@ class UploadManager {
 
  private:
   Status Save(const Upload& u);
+  Status SyncAndSave(Upload& u);
   std::string dir_;
+  uint64_t sync_every_bytes_ = 0;
   std::map<std::string, Upload> uploads_;
+  std::map<std::string, uint64_t> unsynced_bytes_;
 };
 
 nlohmann::json UploadToJson(const Upload& u, uint64_t chunk_bytes);

@@ -86,7 +86,7 @@ struct CrashSetup {
               {"backend", "dir"},
               {"endpoints", {{"frontend", "tcp://127.0.0.1:0"}, {"events", "tcp://127.0.0.1:0"}}},
               {"workers", 2},
-              {"limits", {{"chunk_bytes", chunk_bytes}, {"min_free_disk_bytes", 0}}},
+              {"limits", {{"chunk_bytes", chunk_bytes}, {"min_free_disk_bytes", 0}, {"upload_sync_bytes", 0}}},
               {"pipeline", {{"runner", "synthetic"}, {"stage_ms", stage_ms}}},
               {"log", {{"file", tmp.path() + "/mapkeepd.log"}, {"level", "warn"}}}};
     std::ofstream(config) << c.dump(2);

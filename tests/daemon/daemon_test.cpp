@@ -53,6 +53,7 @@ struct Fixture {
     config.workers = workers;
     config.limits.chunk_bytes = 16 * 1024;
     config.limits.min_free_disk_bytes = 0;
+    config.limits.upload_sync_bytes = 0;  // every acknowledged chunk durable (resume tests)
     config.pipeline = {{"runner", "synthetic"}, {"stage_ms", stage_ms}};
   }
   void Start() {
