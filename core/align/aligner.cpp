@@ -194,7 +194,9 @@ Result<Coarse> CoarseAlign(const PointCloud& map, const PointCloud& ses, const C
     rp.top_k = p.top_k;
     rp.seed = p.seed;
     MAPKEEP_ASSIGN_OR_RETURN(Rigid2dRansacResult rr, EstimateRigid2dRansac(corr, rp));
+    const size_t best_inliers = rr.hypotheses.empty() ? 0 : rr.hypotheses.front().inliers.size();
     for (const auto& h : rr.hypotheses) {
+      if (static_cast<double>(h.inliers.size()) < p.min_relative_inliers * best_inliers) continue;
       bool tilted = false;
       out.hypotheses.push_back(LiftToThreeD(h.T_target_source, map_bev, ses_bev, p, &tilted));
       out.inliers.push_back(static_cast<int>(h.inliers.size()));
@@ -256,7 +258,8 @@ struct Evaluator {
   /// GICP from T_start with the stages of `schedule`; quality and gate measured against the
   /// coarse estimate T_coarse.
   Result<AlignResult> Run(const Isometry3d& T_coarse, const Isometry3d& T_start,
-                          const std::vector<float>& schedule, const std::string& path) const {
+                          const std::vector<float>& schedule, const std::string& path,
+                          int max_iterations = 0) const {
     AlignResult r;
     r.path = path;
     r.T_map_session = T_start;
@@ -273,6 +276,7 @@ struct Evaluator {
     GicpParams gp = params.fine;
     gp.voxel_schedule_m = schedule;
     gp.num_threads = params.num_threads;
+    if (max_iterations > 0) gp.max_iterations = max_iterations;
     auto g = RunGicp(ses, target, T_start, gp);
     if (!g.ok()) {
       if (g.status().code() == StatusCode::kInvalidArgument) {
@@ -393,7 +397,8 @@ Result<AlignResult> AlignSession(const PointCloud& map_region, const PointCloud&
     // Screen from the guess with the cheap stages; refine only when it stayed near the guess on
     // structure that matches, else go to the coarse search.
     const auto t0 = Clock::now();
-    MAPKEEP_ASSIGN_OR_RETURN(AlignResult r, eval.Run(*guess, *guess, screen, "guess"));
+    MAPKEEP_ASSIGN_OR_RETURN(AlignResult r, eval.Run(*guess, *guess, screen, "guess",
+                                                      params.screen_max_iterations));
     ++tried;
     const bool promising =
         r.coarse_fine_translation_m <= params.gate.max_disagreement_m &&
@@ -433,7 +438,8 @@ Result<AlignResult> AlignSession(const PointCloud& map_region, const PointCloud&
   for (size_t h = 0; h < coarse.hypotheses.size(); ++h) {
     const std::string path = coarse.tilted[h] ? "coarse+tilt" : "coarse";
     MAPKEEP_ASSIGN_OR_RETURN(AlignResult r,
-                             eval.Run(coarse.hypotheses[h], coarse.hypotheses[h], screen, path));
+                             eval.Run(coarse.hypotheses[h], coarse.hypotheses[h], screen, path,
+                                      params.screen_max_iterations));
     screened.push_back({std::move(r), h});
     ++tried;
   }

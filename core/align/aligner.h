@@ -56,6 +56,8 @@ struct CoarseParams {
   double ransac_inlier_m = 0.75;
   int min_inliers = 8;
   int top_k = 4;                      // hypotheses refined through GICP when ambiguous
+  double min_relative_inliers = 0.3;  // hypotheses with fewer RANSAC inliers than this share
+                                      // of the best one's are not tried
   uint64_t seed = 42;
   bool estimate_tilt = true;          // roll/pitch from the ground-height differences
   double min_tilt_deg = 0.2;          // below this, roll/pitch are left at zero
@@ -70,6 +72,7 @@ struct AlignParams {
   /// Hypotheses are first screened with the GICP stages whose voxel is >= this (cheap); only
   /// the best screened ones are refined through the whole schedule.
   float screen_voxel_m = 0.5f;
+  int screen_max_iterations = 15;     // GICP iterations per screening stage
   int max_refined = 2;                // screened hypotheses refined (best first) until accepted
   bool use_guess = true;              // try GICP from the guess first when one is given
   bool coarse_if_guess_fails = true;  // fall back to the coarse search
