@@ -79,6 +79,13 @@ class PosixEnv : public Env {
     return std::unique_ptr<WritableFile>(new PosixWritableFile(path, fd));
   }
   Result<std::vector<uint8_t>> ReadFile(const std::string& path, uint64_t max_bytes) override {
+    std::vector<uint8_t> out;
+    MAPKEEP_RETURN_IF_ERROR(ReadFileInto(path, max_bytes, &out));
+    return out;
+  }
+  Status ReadFileInto(const std::string& path, uint64_t max_bytes,
+                      std::vector<uint8_t>* out_buf) override {
+    std::vector<uint8_t>& out = *out_buf;
     const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
     if (fd < 0) return ErrnoStatus("open", path, errno);
     struct stat st;
@@ -94,7 +101,7 @@ class PosixEnv : public Env {
                                        " bytes exceeds the limit of " +
                                        std::to_string(max_bytes));
     }
-    std::vector<uint8_t> out(size);
+    out.resize(size);
     size_t done = 0;
     while (done < size) {
       const ssize_t n = ::read(fd, out.data() + done, size - done);
@@ -109,7 +116,7 @@ class PosixEnv : public Env {
     }
     ::close(fd);
     out.resize(done);
-    return out;
+    return Status::Ok();
   }
   Status RenameFile(const std::string& from, const std::string& to) override {
     if (::rename(from.c_str(), to.c_str()) != 0) return ErrnoStatus("rename to " + to, from, errno);

@@ -41,6 +41,12 @@ class Env {
   /// Reads the whole file; ResourceExhausted when larger than max_bytes (checked before
   /// allocating).
   virtual Result<std::vector<uint8_t>> ReadFile(const std::string& path, uint64_t max_bytes) = 0;
+  /// Like ReadFile, into `out` (its capacity is re-used: no fresh pages for repeated reads).
+  [[nodiscard]] virtual Status ReadFileInto(const std::string& path, uint64_t max_bytes,
+                                            std::vector<uint8_t>* out) {
+    MAPKEEP_ASSIGN_OR_RETURN(*out, ReadFile(path, max_bytes));
+    return Status::Ok();
+  }
   /// Atomic rename (same file system); replaces `to`.
   [[nodiscard]] virtual Status RenameFile(const std::string& from, const std::string& to) = 0;
   [[nodiscard]] virtual Status RemoveFile(const std::string& path) = 0;
@@ -100,6 +106,10 @@ class FaultInjectionEnv : public Env {
   Result<std::unique_ptr<WritableFile>> NewWritableFile(const std::string& path) override;
   Result<std::vector<uint8_t>> ReadFile(const std::string& path, uint64_t max_bytes) override {
     return base_->ReadFile(path, max_bytes);
+  }
+  Status ReadFileInto(const std::string& path, uint64_t max_bytes,
+                      std::vector<uint8_t>* out) override {
+    return base_->ReadFileInto(path, max_bytes, out);
   }
   Status RenameFile(const std::string& from, const std::string& to) override;
   Status RemoveFile(const std::string& path) override;

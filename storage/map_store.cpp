@@ -297,26 +297,34 @@ Result<std::vector<ManifestEntry>> MapStore::GetManifest(const std::string& map,
 
 Result<std::vector<uint8_t>> MapStore::ReadBlobFile(const std::string& blob_id,
                                                     const std::string& what) {
+  std::vector<uint8_t> bytes;
+  MAPKEEP_RETURN_IF_ERROR(ReadBlobInto(blob_id, what, /*verify_name=*/true, &bytes));
+  return bytes;
+}
+
+Status MapStore::ReadBlobInto(const std::string& blob_id, const std::string& what,
+                              bool verify_name, std::vector<uint8_t>* bytes) {
   uint64_t h;
   if (!HexToHash(blob_id, &h)) {
     return Status::Corruption(what + ": blob id '" + blob_id + "' is malformed");
   }
   const std::string path = BlobPath(blob_id);
-  auto bytes = env_->ReadFile(path, options_.limits.max_uncompressed_bytes + kBlobHeaderSize);
-  if (!bytes.ok()) {
-    if (bytes.status().code() == StatusCode::kNotFound) {
+  Status st =
+      env_->ReadFileInto(path, options_.limits.max_uncompressed_bytes + kBlobHeaderSize, bytes);
+  if (!st.ok()) {
+    if (st.code() == StatusCode::kNotFound) {
       return Status::Corruption(what + ": blob " + blob_id + " is missing (" + path + ")");
     }
-    return bytes.status().WithContext(what + ": blob " + blob_id);
+    return st.WithContext(what + ": blob " + blob_id);
   }
-  if (Hash64(bytes->data(), bytes->size()) != h) {
+  if (verify_name && Hash64(bytes->data(), bytes->size()) != h) {
     // Distinguish the likely cause for the message.
     Status v = VerifyBlob(bytes->data(), bytes->size(), options_.limits);
     return Status::Corruption(what + ": blob " + blob_id + " is corrupt: " +
                               (v.ok() ? std::string("content does not match its name")
                                       : v.message()));
   }
-  return bytes;
+  return Status::Ok();
 }
 
 Result<PointCloud> MapStore::ReadPointBlob(const std::string& blob_id, const std::string& what) {
@@ -355,17 +363,19 @@ Result<PointCloud> MapStore::ReadVersion(const std::string& map, uint32_t versio
   if (bbox) range = RangeOf(*bbox, m.tile_size_m);
   MAPKEEP_ASSIGN_OR_RETURN(auto entries, meta_->GetManifest(m.id, v, range));
   if (!bbox) {
-    // Whole version: read + verify every blob, then decode each straight into its slice of one
-    // pre-sized cloud (no per-tile clouds, no concatenation copy).
-    std::vector<std::vector<uint8_t>> files(entries.size());
+    // Whole version: pass 1 reads each blob's header (field mask, point count); pass 2 reads
+    // it again into a re-used per-thread buffer, verifies it fully and decodes it straight into
+    // its slice of one pre-sized cloud (no per-tile clouds, no concatenation copy, no fresh
+    // pages per tile; first touch of memory is expensive on VMs).
     std::vector<FieldMask> masks(entries.size(), 0);
     const std::string prefix = "map " + map + " v" + std::to_string(v) + " tile ";
     MAPKEEP_RETURN_IF_ERROR(ParallelTasks(entries.size(), options_.read_threads, [&](size_t i) {
+      thread_local std::vector<uint8_t> buf;
       const ManifestEntry& e = entries[i];
       const std::string what = prefix + TileName(e.key);
-      auto bytes = ReadBlobFile(e.blob, what);
-      if (!bytes.ok()) return bytes.status();
-      auto h = ParseBlobHeader(bytes->data(), bytes->size(), options_.limits);
+      Status rs = ReadBlobInto(e.blob, what, /*verify_name=*/false, &buf);
+      if (!rs.ok()) return rs;
+      auto h = ParseBlobHeader(buf.data(), buf.size(), options_.limits);
       if (!h.ok()) return h.status().WithContext(what + ": blob " + e.blob);
       if (h->kind != BlobKind::kPoints || h->point_count != e.points) {
         return Status::Corruption(what + ": blob " + e.blob + " has " +
@@ -373,7 +383,6 @@ Result<PointCloud> MapStore::ReadVersion(const std::string& map, uint32_t versio
                                   std::to_string(e.points));
       }
       masks[i] = h->field_mask;
-      files[i] = std::move(bytes).value();
       return Status::Ok();
     }));
     FieldMask mask = 0;
@@ -387,10 +396,16 @@ Result<PointCloud> MapStore::ReadVersion(const std::string& map, uint32_t versio
     PointCloud out(total);
     out.AddFields(mask);
     MAPKEEP_RETURN_IF_ERROR(ParallelTasks(entries.size(), options_.read_threads, [&](size_t i) {
-      Status st = DecodePointBlobInto(files[i].data(), files[i].size(), options_.limits, &out,
-                                      offsets[i]);
-      std::vector<uint8_t>().swap(files[i]);
-      if (!st.ok()) return st.WithContext(prefix + TileName(entries[i].key) + ": blob " + entries[i].blob);
+      thread_local std::vector<uint8_t> buf;
+      const std::string what = prefix + TileName(entries[i].key);
+      Status rs = ReadBlobInto(entries[i].blob, what, /*verify_name=*/true, &buf);
+      if (!rs.ok()) return rs;
+      auto h = ParseBlobHeader(buf.data(), buf.size(), options_.limits);
+      if (!h.ok() || h->point_count != entries[i].points || h->field_mask != masks[i]) {
+        return Status::Corruption(what + ": blob " + entries[i].blob + " changed while reading");
+      }
+      Status st = DecodePointBlobInto(buf.data(), buf.size(), options_.limits, &out, offsets[i]);
+      if (!st.ok()) return st.WithContext(what + ": blob " + entries[i].blob);
       return Status::Ok();
     }));
     return out;

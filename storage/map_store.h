@@ -282,6 +282,9 @@ class MapStore {
   /// syncs the shard directories listed in `dirs` before committing metadata.
   Result<WrittenBlob> WriteBlob(const std::vector<uint8_t>& encoded, std::vector<std::string>* dirs);
   Result<std::vector<uint8_t>> ReadBlobFile(const std::string& blob_id, const std::string& what);
+  /// Reads a blob file into *bytes; verify_name: check XXH64(file) == id (Corruption if not).
+  Status ReadBlobInto(const std::string& blob_id, const std::string& what, bool verify_name,
+                      std::vector<uint8_t>* bytes);
   Result<PointCloud> ReadPointBlob(const std::string& blob_id, const std::string& what);
   Result<std::vector<TileContent>> ReadEntries(const MapRecord& map, uint32_t version,
                                                const std::vector<ManifestEntry>& entries);
