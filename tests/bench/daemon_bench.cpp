@@ -136,6 +136,7 @@ int main(int argc, char** argv) {
       return 1;
     }
   }
+  double chunks_s = std::chrono::duration<double>(Clock::now() - u0).count();
   auto commit = admin->Call("upload_commit", {{"upload_id", bid}});
   double upload_s = std::chrono::duration<double>(Clock::now() - u0).count();
   if (!commit.ok()) std::fprintf(stderr, "commit: %s\n", commit.status().ToString().c_str());
@@ -196,7 +197,8 @@ int main(int argc, char** argv) {
               pct(0.99), all.back(), static_cast<double>(all.size()) / wall_s, state_after.c_str());
   std::printf("### Upload throughput, %.1f MB in %llu KiB chunks\n\n", mb, static_cast<unsigned long long>(chunk / 1024));
   std::printf("| transfer | seconds | MB/s |\n|---|---|---|\n");
-  std::printf("| mapkeep upload (checksums, pwrite + fdatasync + state record per chunk, commit) | %.2f | %.1f |\n", upload_s, mb / upload_s);
+  std::printf("| mapkeep upload, chunks only (checksum, pwrite, fdatasync + state record every 8 MiB) | %.2f | %.1f |\n", chunks_s, mb / chunks_s);
+  std::printf("| mapkeep upload incl. commit (verify checksum, parse archive, session stored + fsynced, job) | %.2f | %.1f |\n", upload_s, mb / upload_s);
   std::printf("| raw ZeroMQ lock-step (1 reply per chunk, checksum on the server) | %.2f | %.1f |\n", raw_lockstep_s, mb / raw_lockstep_s);
   std::printf("| raw ZeroMQ pipelined (no per-chunk reply) | %.2f | %.1f |\n\n", raw_pipe_s, mb / raw_pipe_s);
   std::error_code ec;
