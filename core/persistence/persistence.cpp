@@ -422,6 +422,8 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
           for (const Eigen::Vector3f& q : e.shape_m) close += tree.AnyWithin(q, p.overlap_distance_m);
           if (static_cast<double>(close) >= p.same_object_overlap * static_cast<double>(e.shape_m.size()))
             o.p_false = p.same_object_p_false;
+          else if (static_cast<double>(close) < p.different_object_overlap * static_cast<double>(e.shape_m.size()))
+            o.p_false = p.different_object_p_false;
         }
         obs.push_back(o);
         ++rep.history_entries;

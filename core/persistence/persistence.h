@@ -112,6 +112,10 @@ struct PersistenceParams {
   float overlap_distance_m = 0.15f;
   double same_object_overlap = 0.5;
   double same_object_p_false = 0.02;
+  /// A remembered surface (history) that barely overlaps the cluster (< different_object_overlap)
+  /// was probably another object in the same spot: that sighting uses different_object_p_false.
+  double different_object_overlap = 0.2;
+  double different_object_p_false = 0.5;
   // ---- model and inference ----
   std::function<ClassPersistence(uint16_t)> class_model = DefaultClassPersistence;
   double horizon_s = -1.0;       // query time = session end + horizon; < 0: the prior's age

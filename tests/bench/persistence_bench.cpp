@@ -1,4 +1,4 @@
-// persistence_bench [--quick] [--preset block|campus] [--epochs K] [--scans N] [--seed S]
+// persistence_bench [--quick] [--preset block|campus] [--epochs K] [--scans N] [--seed S] [--config 0|1]
 //
 // Runs the persistence stage (core/persistence) epoch after epoch on a simulated site (core/sim)
 // as the pipeline would: the prior of epoch e is the lifelong map so far (static prior + static
@@ -90,7 +90,9 @@ int main(int argc, char** argv) {
   sim::SitePreset preset = sim::SitePreset::kCampus;
   int epochs = 4, scans = -1;
   uint64_t seed = 1;
+  int only_config = -1;
   for (int i = 1; i < argc; ++i) {
+    if (!std::strcmp(argv[i], "--config") && i + 1 < argc) { only_config = std::atoi(argv[++i]); continue; }
     if (!std::strcmp(argv[i], "--quick")) preset = sim::SitePreset::kBlock;
     else if (!std::strcmp(argv[i], "--preset") && i + 1 < argc) {
       auto p = sim::ParseSitePreset(argv[++i]);
@@ -122,6 +124,7 @@ int main(int argc, char** argv) {
 
   const Config configs[] = {{"5% label noise", 0.05, 0.0}, {"15% label noise + 15% objects confused", 0.15, 0.15}};
   for (const Config& cfg : configs) {
+    if (only_config >= 0 && &cfg - configs != only_config) continue;
     std::printf("### %s\n\n", cfg.name);
     std::printf("| epoch | points | clusters P/S | SA | QA | DA | SA@0.1 | QA@0.1 | DA@0.1 | veh ours | veh no-history | veh naive | veh geometry | geometry SA/QA/DA | naive SA/QA/DA | cluster+obs+infer s | dynamic s |\n");
     std::printf("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
