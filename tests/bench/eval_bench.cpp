@@ -5,6 +5,7 @@
 
 #include <sys/resource.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -292,11 +293,39 @@ void BenchSimulated(bool quick, std::ostream& out, const std::string& preset_nam
   out << "| generate world | " << F(Now() - t0, 2) << " | " << c.world.objects.size() << " objects | - |\n";
   sim::LidarParams lidar;
   lidar.beams = 32;
+  // On the larger presets the automatic route placement rarely passes the structures that
+  // change between epochs 0 and 1: centre both sessions on the route point nearest to the first
+  // such change instead (session 0 a quarter length before it, session 1 a quarter after).
+  const int num_scans = *preset == sim::SitePreset::kBlock ? 30 : (o.quick ? 40 : 80);
+  double change_s = -1.0;
+  if (*preset != sim::SitePreset::kBlock) {
+    for (const auto& ch : c.world.changes) {
+      const sim::Object* obj = c.world.FindObject(ch.object_id);
+      if (ch.epoch != 1 || !obj) continue;
+      const int e = obj->ExistsIn(0) ? 0 : 1;
+      const Eigen::Vector2d xy = c.world.ObjectPose(*obj, e, 0.0).translation().head<2>();
+      double best = 1e300, acc = 0.0;
+      const auto& r = c.world.route_xy_m;
+      for (size_t i = 0; i + 1 < r.size(); ++i) {
+        const Eigen::Vector2d d = r[i + 1] - r[i];
+        const double len = d.norm();
+        const double t = len > 0 ? std::clamp((xy - r[i]).dot(d) / (len * len), 0.0, 1.0) : 0.0;
+        const double dist = (r[i] + t * d - xy).norm();
+        if (dist < best) best = dist, change_s = acc + t * len;
+        acc += len;
+      }
+      break;
+    }
+  }
   for (int epoch = 0; epoch < 2; ++epoch) {
     sim::SessionParams sp;
     sp.epoch = epoch;
     sp.seed = 11 + epoch;
-    sp.num_scans = *preset == sim::SitePreset::kBlock ? 30 : (o.quick ? 40 : 80);
+    sp.num_scans = num_scans;
+    if (change_s >= 0.0) {
+      const double length = num_scans * sp.scan_spacing_m;
+      sp.route_start_m = std::max(0.0, change_s - length / 2 + (epoch == 0 ? -0.25 : 0.25) * length);
+    }
     t0 = Now();
     auto s = sim::SimulateSession(c.world, sp, lidar);
     if (!s.ok()) {
