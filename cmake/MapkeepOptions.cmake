@@ -8,7 +8,7 @@ endif()
 # mapkeep_warnings: warnings on, errors for our own code.
 add_library(mapkeep_warnings INTERFACE)
 target_compile_options(mapkeep_warnings INTERFACE
-  -Wall -Wextra -Wpedantic -Wshadow=local -Wnon-virtual-dtor -Wcast-align -Wunused
+  -Wall -Wextra -Wpedantic $<$<CXX_COMPILER_ID:GNU>:-Wshadow=local> -Wnon-virtual-dtor -Wcast-align -Wunused
   -Woverloaded-virtual -Wnull-dereference -Wimplicit-fallthrough
   $<$<BOOL:${MAPKEEP_WERROR}>:-Werror>)
 if(MAPKEEP_HAVE_LLD)
@@ -16,6 +16,14 @@ if(MAPKEEP_HAVE_LLD)
 endif()
 if(MAPKEEP_SANITIZE_ADDRESS)
   target_compile_options(mapkeep_warnings INTERFACE -fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  target_link_options(mapkeep_warnings INTERFACE -fsanitize=address,undefined)
+endif()
+if(MAPKEEP_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "MAPKEEP_FUZZ needs clang (libFuzzer): configure with CXX=clang++ CC=clang")
+  endif()
+  target_compile_options(mapkeep_warnings INTERFACE
+    -fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
   target_link_options(mapkeep_warnings INTERFACE -fsanitize=address,undefined)
 endif()
 if(MAPKEEP_SANITIZE_THREAD)

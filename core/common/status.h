@@ -84,15 +84,18 @@ class [[nodiscard]] Result {
 
 }  // namespace mapkeep
 
-// Propagates a non-OK Status from an expression returning Status.
-#define MAPKEEP_RETURN_IF_ERROR(expr)            \
-  do {                                           \
-    ::mapkeep::Status mapkeep_status_ = (expr);  \
-    if (!mapkeep_status_.ok()) return mapkeep_status_; \
-  } while (false)
-
 #define MAPKEEP_CONCAT_INNER(a, b) a##b
 #define MAPKEEP_CONCAT(a, b) MAPKEEP_CONCAT_INNER(a, b)
+
+// Propagates a non-OK Status from an expression returning Status. The temporary's name is
+// unique per line so that nested uses (a lambda inside the expression) never shadow.
+#define MAPKEEP_RETURN_IF_ERROR(expr) \
+  MAPKEEP_RETURN_IF_ERROR_IMPL(MAPKEEP_CONCAT(mapkeep_status_, __LINE__), expr)
+#define MAPKEEP_RETURN_IF_ERROR_IMPL(tmp, expr) \
+  do {                                          \
+    ::mapkeep::Status tmp = (expr);             \
+    if (!tmp.ok()) return tmp;                  \
+  } while (false)
 // MAPKEEP_ASSIGN_OR_RETURN(auto cloud, ReadPcd(path));
 #define MAPKEEP_ASSIGN_OR_RETURN(lhs, expr) \
   MAPKEEP_ASSIGN_OR_RETURN_IMPL(MAPKEEP_CONCAT(mapkeep_result_, __LINE__), lhs, expr)
