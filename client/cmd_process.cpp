@@ -1,0 +1,306 @@
+// mapkeep process --prior PRIOR --session SESSION --out DIR [--config FILE] [--json]
+// Runs core/pipeline (ingest -> align -> session map -> persistence -> change -> update) and
+// writes lifelong_map.pcd, delta_map.pcd, static_prior.pcd, static_session.pcd, report.json.
+// The JSON config is parsed here (core never sees JSON); unknown keys are errors.
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <sstream>
+
+#include "client/cli.h"
+#include "core/io/cloud_io.h"
+#include "core/pipeline/process.h"
+
+namespace mapkeep::cli {
+namespace {
+
+using nlohmann::json;
+namespace fs = std::filesystem;
+
+constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key optional, unknown keys are errors):
+  {"ingest": {"min_range_m", "max_range_m", "voxel_size_m"},
+   "align": {"prefilter_voxel_m", "min_overlap", "min_inlier_ratio", "max_rmse_m",
+             "use_guess", "coarse_if_guess_fails"},
+   "persistence": {"remove_dynamic", "remove_moving_classes", "voxel_m", "beta", "gamma",
+                   "label_transfer_radius_m"},
+   "change": {"detector": "voxel"|"image", "voxel_size_m", "tau_d_m", "absent_distance_m",
+              "tau_normal_cos", "use_labels", "coexist": "keep_prior"|"keep_session"|
+              "merge_by_density", "min_observed_fraction", "delta_includes_emerging"},
+   "rays": {"voxel_size_m", "min_range_m", "max_range_m", "free_margin_voxels",
+            "cast_no_return_rays", "no_return_range_m", "no_return_bin_deg"},
+   "image": {"resolution_m", "min_height_change_m", "adaptive_k", "neighbourhood_px",
+             "ground_window_px", "morph_kernel_px", "open_kernel_px", "min_area_px",
+             "point_height_margin_m", "kind": "classical"|"learned", "onnx_model_path",
+             "learned_threshold"},
+   "num_threads": 0}
+Outputs in --out: lifelong_map.pcd (x y z label change), delta_map.pcd (obsolete + emerging
+points, x y z label change), static_prior.pcd, static_session.pcd (map frame), report.json.)";
+
+struct ProcessOpts {
+  std::string prior, session, out, config, detector;
+};
+
+// Reads `obj` into a params struct: fn(key, value) returns false for unknown keys.
+Status Section(const json& root, const char* name,
+               const std::function<bool(const std::string&, const json&)>& fn) {
+  if (!root.contains(name)) return Status::Ok();
+  const json& obj = root.at(name);
+  if (!obj.is_object()) return Status::InvalidArgument(std::string("config: \"") + name + "\" must be an object");
+  for (auto it = obj.begin(); it != obj.end(); ++it) {
+    try {
+      if (!fn(it.key(), it.value()))
+        return Status::InvalidArgument(std::string("config: unknown key \"") + name + "." + it.key() + "\"");
+    } catch (const json::exception& e) {
+      return Status::InvalidArgument(std::string("config: \"") + name + "." + it.key() + "\": " + e.what());
+    }
+  }
+  return Status::Ok();
+}
+
+template <typename T>
+bool Set(const std::string& key, const char* want, const json& v, T& dst) {
+  if (key != want) return false;
+  dst = v.get<T>();
+  return true;
+}
+
+Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
+  std::ifstream f(path);
+  if (!f) return Status::NotFound(path + ": cannot open config");
+  json root;
+  try {
+    f >> root;
+  } catch (const json::exception& e) {
+    return Status::InvalidArgument(path + ": not valid JSON (" + e.what() + ")");
+  }
+  if (!root.is_object()) return Status::InvalidArgument(path + ": the config must be a JSON object");
+  static const std::vector<std::string> kTop = {"ingest", "align", "persistence", "change", "rays", "image", "num_threads"};
+  for (auto it = root.begin(); it != root.end(); ++it)
+    if (std::find(kTop.begin(), kTop.end(), it.key()) == kTop.end())
+      return Status::InvalidArgument(path + ": unknown key \"" + it.key() + "\"");
+  if (root.contains("num_threads")) p.num_threads = root["num_threads"].get<int>();
+  auto ctx = [&](Status s) { return s.ok() ? s : s.WithContext(path); };
+  MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "ingest", [&](const std::string& k, const json& v) {
+    return Set(k, "min_range_m", v, p.ingest.min_range_m) || Set(k, "max_range_m", v, p.ingest.max_range_m) ||
+           Set(k, "voxel_size_m", v, p.ingest.voxel_size_m);
+  })));
+  MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "align", [&](const std::string& k, const json& v) {
+    return Set(k, "prefilter_voxel_m", v, p.align.prefilter_voxel_m) ||
+           Set(k, "min_overlap", v, p.align.gate.min_overlap) ||
+           Set(k, "min_inlier_ratio", v, p.align.gate.min_inlier_ratio) ||
+           Set(k, "max_rmse_m", v, p.align.gate.max_rmse_m) || Set(k, "use_guess", v, p.align.use_guess) ||
+           Set(k, "coarse_if_guess_fails", v, p.align.coarse_if_guess_fails);
+  })));
+  MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "persistence", [&](const std::string& k, const json& v) {
+    return Set(k, "remove_dynamic", v, p.persistence.remove_dynamic) ||
+           Set(k, "remove_moving_classes", v, p.persistence.remove_moving_classes) ||
+           Set(k, "voxel_m", v, p.persistence.voxel_m) || Set(k, "beta", v, p.persistence.beta) ||
+           Set(k, "gamma", v, p.persistence.gamma) ||
+           Set(k, "label_transfer_radius_m", v, p.persistence.label_transfer_radius_m);
+  })));
+  Status inner = Status::Ok();
+  MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "change", [&](const std::string& k, const json& v) {
+    if (k == "detector") {
+      auto d = pipeline::ParseDetector(v.get<std::string>());
+      if (!d.ok()) inner = d.status(); else p.detector = *d;
+      return true;
+    }
+    if (k == "coexist") {
+      auto c = change::ParseCoexistPolicy(v.get<std::string>());
+      if (!c.ok()) inner = c.status(); else p.voxel.coexist = *c;
+      return true;
+    }
+    auto& c = p.voxel;
+    return Set(k, "voxel_size_m", v, c.voxel_size_m) || Set(k, "tau_d_m", v, c.tau_d_m) ||
+           Set(k, "absent_distance_m", v, c.absent_distance_m) || Set(k, "tau_normal_cos", v, c.tau_normal_cos) ||
+           Set(k, "use_labels", v, c.use_labels) || Set(k, "min_observed_fraction", v, c.min_observed_fraction) ||
+           Set(k, "delta_includes_emerging", v, c.delta_includes_emerging);
+  })));
+  MAPKEEP_RETURN_IF_ERROR(ctx(inner));
+  MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "rays", [&](const std::string& k, const json& v) {
+    auto& r = p.rays;
+    return Set(k, "voxel_size_m", v, r.voxel_size_m) || Set(k, "min_range_m", v, r.min_range_m) ||
+           Set(k, "max_range_m", v, r.max_range_m) || Set(k, "free_margin_voxels", v, r.free_margin_voxels) ||
+           Set(k, "cast_no_return_rays", v, r.cast_no_return_rays) ||
+           Set(k, "no_return_range_m", v, r.no_return_range_m) || Set(k, "no_return_bin_deg", v, r.no_return_bin_deg);
+  })));
+  MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "image", [&](const std::string& k, const json& v) {
+    auto& im = p.image;
+    if (k == "kind") {
+      const std::string s = v.get<std::string>();
+      if (s == "classical") im.kind = change::ImageDetectorKind::kClassical;
+      else if (s == "learned") im.kind = change::ImageDetectorKind::kLearned;
+      else inner = Status::InvalidArgument("image.kind \"" + s + "\": expected classical or learned");
+      return true;
+    }
+    return Set(k, "resolution_m", v, im.resolution_m) || Set(k, "min_height_change_m", v, im.min_height_change_m) ||
+           Set(k, "adaptive_k", v, im.adaptive_k) || Set(k, "neighbourhood_px", v, im.neighbourhood_px) ||
+           Set(k, "ground_window_px", v, im.ground_window_px) || Set(k, "morph_kernel_px", v, im.morph_kernel_px) ||
+           Set(k, "open_kernel_px", v, im.open_kernel_px) || Set(k, "min_area_px", v, im.min_area_px) ||
+           Set(k, "point_height_margin_m", v, im.point_height_margin_m) ||
+           Set(k, "onnx_model_path", v, im.onnx_model_path) || Set(k, "learned_threshold", v, im.learned_threshold);
+  })));
+  return ctx(inner);
+}
+
+json CountsJson(const change::ClassCounts& c) {
+  json j = json::object();
+  for (int k = 1; k < kNumChangeClasses; ++k) j[ChangeClassName(static_cast<ChangeClass>(k))] = c[k];
+  return j;
+}
+
+json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams& p) {
+  const auto m = ToRowMajor16(r.T_map_session);
+  json j;
+  j["format"] = "mapkeep-process-report/1";
+  j["T_map_session"] = std::vector<double>(m.begin(), m.end());
+  const auto& a = r.alignment;
+  j["alignment"] = {{"accepted", a.accepted}, {"path", a.path}, {"rejection_reason", a.rejection_reason},
+                    {"fitness", a.fitness}, {"inlier_ratio", a.inlier_ratio}, {"rmse_m", a.rmse_m},
+                    {"overlap", a.overlap}, {"iterations", a.iterations}, {"converged", a.converged}};
+  json clusters = json::array();
+  for (const auto& c : r.clusters)
+    clusters.push_back({{"id", c.id}, {"map", c.in_prior ? "prior" : "session"}, {"class", c.semantic_class},
+                        {"points", c.num_points}, {"centroid_m", {c.centroid_m.x(), c.centroid_m.y(), c.centroid_m.z()}},
+                        {"posterior_static", c.posterior}, {"decision", c.mpe_state ? "static" : "quasi_static"},
+                        {"associated", c.associated}});
+  j["persistence"] = {{"clusters", clusters}, {"dynamic_removed", r.dynamic_removed},
+                      {"moving_class_removed", r.moving_class_removed},
+                      {"prior_quasi_static_removed", r.prior_quasi_static_removed},
+                      {"session_quasi_static_removed", r.session_quasi_static_removed}};
+  j["change"] = {{"detector", r.detector},
+                 {"session_observed_region", r.session_observed_region},
+                 {r.detector == "voxel" ? "prior_voxels" : "prior_points", CountsJson(r.prior_voxel_counts)},
+                 {r.detector == "voxel" ? "session_voxels" : "session_points", CountsJson(r.session_voxel_counts)},
+                 {"lifelong_points", CountsJson(r.lifelong_point_counts)},
+                 {"delta_points", CountsJson(r.delta_point_counts)},
+                 {"change_area_ratio", r.change_area_ratio},
+                 {"voxel_size_m", p.voxel.voxel_size_m},
+                 {"coexist_policy", change::CoexistPolicyName(p.voxel.coexist)}};
+  j["points"] = {{"prior", r.prior_points}, {"session", r.session_points},
+                 {"static_prior", r.static_prior_points}, {"static_session", r.static_session_points},
+                 {"lifelong", r.lifelong_points}, {"delta", r.delta_points}};
+  json stages = json::array();
+  for (const auto& t : r.timings)
+    stages.push_back({{"stage", t.stage}, {"seconds", t.seconds}, {"points", t.points}, {"points_per_s", t.points_per_s}});
+  j["timings"] = {{"stages", stages}, {"total_seconds", r.total_seconds}, {"points_per_s", r.points_per_s}};
+  j["peak_rss_bytes"] = r.peak_rss_bytes;
+  return j;
+}
+
+// Keeps only x y z label change (the lifelong/delta file contract).
+PointCloud XyzLabelChange(PointCloud c) {
+  c.RemoveFields(kAllFields & ~(static_cast<FieldMask>(Field::kLabel) | static_cast<FieldMask>(Field::kChange)));
+  c.AddFields(Field::kLabel | Field::kChange);
+  return c;
+}
+
+int RunProcessCmd(const ProcessOpts& o, const Globals& g) {
+  pipeline::ProcessParams params;
+  if (!o.config.empty()) {
+    const Status st = ParseConfig(o.config, params);
+    if (!st.ok()) return PrintError(g, st);
+  }
+  if (!o.detector.empty()) {
+    auto d = pipeline::ParseDetector(o.detector);
+    if (!d.ok()) return PrintError(g, d.status());
+    params.detector = *d;
+  }
+  std::error_code ec;
+  fs::create_directories(o.out, ec);
+  if (ec) return PrintError(g, Status::IoError(o.out + ": cannot create (" + ec.message() + ")"));
+  ProgressBar bar(g, "process");
+  const auto t0 = std::chrono::steady_clock::now();
+  bar.Update(0.0, "ingest prior");
+  auto prior = pipeline::LoadMapInput(o.prior, params.ingest);
+  if (!prior.ok()) return PrintError(g, prior.status().WithContext("prior"));
+  bar.Update(0.01, "ingest session");
+  auto session = pipeline::LoadMapInput(o.session, params.ingest);
+  if (!session.ok()) return PrintError(g, session.status().WithContext("session"));
+  const double ingest_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  auto out = pipeline::RunProcess(*prior, *session, params,
+                                  [&bar](double f, const char* stage) { bar.Update(0.02 + 0.9 * f, stage); });
+  if (!out.ok()) {
+    bar.Finish();
+    return PrintError(g, out.status());
+  }
+  auto& rep = out->report;
+  const size_t ingested = prior->points_read + session->points_read;
+  rep.timings.insert(rep.timings.begin(), {"ingest", ingest_s, ingested, ingest_s > 0 ? ingested / ingest_s : 0.0});
+  bar.Update(0.93, "write");
+  const auto tw = std::chrono::steady_clock::now();
+  struct Out {
+    const char* name;
+    PointCloud cloud;
+  };
+  const std::vector<std::pair<std::string, const PointCloud*>> files = {
+      {"static_prior.pcd", &out->static_prior}, {"static_session.pcd", &out->static_session}};
+  for (const auto& [name, cloud] : files) {
+    const Status st = io::WritePcd((fs::path(o.out) / name).string(), *cloud);
+    if (!st.ok()) return PrintError(g, st);
+  }
+  for (const auto& [name, cloud] : {std::pair<const char*, PointCloud*>{"lifelong_map.pcd", &out->lifelong_map},
+                                    {"delta_map.pcd", &out->delta_map}}) {
+    const Status st = io::WritePcd((fs::path(o.out) / name).string(), XyzLabelChange(std::move(*cloud)));
+    if (!st.ok()) return PrintError(g, st);
+  }
+  const double write_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - tw).count();
+  const size_t written = rep.lifelong_points + rep.delta_points + rep.static_prior_points + rep.static_session_points;
+  rep.timings.push_back({"write", write_s, written, write_s > 0 ? written / write_s : 0.0});
+  rep.total_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  rep.peak_rss_bytes = pipeline::PeakRssBytes();
+  json j = ReportJson(rep, params);
+  j["inputs"] = {{"prior", o.prior}, {"session", o.session},
+                 {"prior_dropped_invalid", prior->dropped_invalid}, {"session_dropped_invalid", session->dropped_invalid}};
+  const std::string text = j.dump(2) + "\n";
+  const Status st = io::WriteFileAtomic((fs::path(o.out) / "report.json").string(), text.data(), text.size());
+  if (!st.ok()) return PrintError(g, st);
+  bar.Finish();
+  if (g.json) {
+    PrintJson(j);
+    return 0;
+  }
+  const auto m = ToRowMajor16(rep.T_map_session);
+  std::printf("aligned (%s): T_map_session\n", rep.alignment.path.c_str());
+  for (int i = 0; i < 4; ++i)
+    std::printf("  %12.6f %12.6f %12.6f %12.6f\n", m[4 * i], m[4 * i + 1], m[4 * i + 2], m[4 * i + 3]);
+  Table t({"change class", rep.detector == "voxel" ? "prior voxels" : "prior points",
+           rep.detector == "voxel" ? "session voxels" : "session points", "lifelong points", "delta points"});
+  for (int k = 1; k < kNumChangeClasses; ++k)
+    t.Row({ChangeClassName(static_cast<ChangeClass>(k)), std::to_string(rep.prior_voxel_counts[k]),
+           std::to_string(rep.session_voxel_counts[k]), std::to_string(rep.lifelong_point_counts[k]),
+           std::to_string(rep.delta_point_counts[k])});
+  t.Print();
+  Table ts({"stage", "seconds", "points/s"});
+  for (const auto& s : rep.timings) {
+    char a[32], b[32];
+    std::snprintf(a, sizeof a, "%.2f", s.seconds);
+    std::snprintf(b, sizeof b, "%s", HumanCount(s.points_per_s).c_str());
+    ts.Row({s.stage, a, b});
+  }
+  ts.Print();
+  std::printf("CAR %.4f, %zu clusters, lifelong %s points, delta %s points, peak RSS %s\n", rep.change_area_ratio,
+              rep.clusters.size(), HumanCount(double(rep.lifelong_points)).c_str(),
+              HumanCount(double(rep.delta_points)).c_str(), HumanBytes(double(rep.peak_rss_bytes)).c_str());
+  std::printf("wrote %s/{lifelong_map,delta_map,static_prior,static_session}.pcd and report.json\n", o.out.c_str());
+  return 0;
+}
+
+void Setup(CLI::App& app, Globals& g) {
+  auto* cmd = app.add_subcommand("process", "prior + session -> lifelong map, delta map and report (offline pipeline)");
+  auto o = std::make_shared<ProcessOpts>();
+  cmd->add_option("--prior", o->prior, "prior: map file (PCD/PLY/LAS) or session directory (its frame is the map frame)")->required();
+  cmd->add_option("--session", o->session, "session directory or session map file")->required();
+  cmd->add_option("--out", o->out, "output directory (created)")->required();
+  cmd->add_option("--config", o->config, "JSON config (see below)");
+  cmd->add_option("--detector", o->detector, "voxel | image (overrides change.detector)");
+  cmd->add_flag("--json", g.json, "print report.json on stdout, no progress bar");
+  cmd->footer(kConfigHelp);
+  cmd->callback([o, &g] { Exit(RunProcessCmd(*o, g)); });
+}
+
+const Registration kReg("process", Setup);
+
+}  // namespace
+}  // namespace mapkeep::cli

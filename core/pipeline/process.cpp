@@ -1,0 +1,290 @@
+#include "core/pipeline/process.h"
+
+#include <chrono>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+
+#include "core/common/voxel_hash.h"
+#include "core/io/cloud_io.h"
+#include "core/io/session.h"
+
+namespace mapkeep::pipeline {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double Since(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+void AddTiming(ProcessReport& rep, const char* stage, double s, size_t points) {
+  rep.timings.push_back({stage, s, points, s > 0 ? points / s : 0.0});
+}
+
+// Drops non-finite points and points outside the range limits (range from `origin`).
+size_t FilterRange(PointCloud& c, const Eigen::Vector3f& origin, const IngestParams& p) {
+  const float min2 = p.min_range_m * p.min_range_m;
+  const float max2 = p.max_range_m > 0 ? p.max_range_m * p.max_range_m : std::numeric_limits<float>::infinity();
+  std::vector<uint8_t> keep(c.size());
+  size_t dropped = 0;
+  for (size_t i = 0; i < c.size(); ++i) {
+    const Eigen::Vector3f& q = c.points[i];
+    const float r2 = (q - origin).squaredNorm();
+    keep[i] = q.allFinite() && r2 >= min2 && r2 <= max2;
+    dropped += !keep[i];
+  }
+  if (dropped) c = c.Filter(keep);
+  return dropped;
+}
+
+Eigen::AlignedBox3f TransformedBox(const Eigen::AlignedBox3f& b, const Isometry3d& T) {
+  Eigen::AlignedBox3f out;
+  for (int k = 0; k < 8; ++k) {
+    const Eigen::Vector3f corner = b.corner(static_cast<Eigen::AlignedBox3f::CornerType>(k));
+    out.extend((T * corner.cast<double>()).cast<float>());
+  }
+  return out;
+}
+
+}  // namespace
+
+const char* DetectorName(Detector d) { return d == Detector::kImage ? "image" : "voxel"; }
+Result<Detector> ParseDetector(const std::string& name) {
+  if (name == "voxel") return Detector::kVoxel;
+  if (name == "image") return Detector::kImage;
+  return Status::InvalidArgument("unknown change detector '" + name + "' (expected voxel or image)");
+}
+
+size_t PeakRssBytes() {
+  std::FILE* f = std::fopen("/proc/self/status", "r");
+  if (!f) return 0;
+  char line[256];
+  size_t kb = 0;
+  while (std::fgets(line, sizeof line, f))
+    if (std::strncmp(line, "VmHWM:", 6) == 0) {
+      kb = std::strtoull(line + 6, nullptr, 10);
+      break;
+    }
+  std::fclose(f);
+  return kb * 1024;
+}
+
+MapInput MapInputFromCloud(PointCloud cloud, std::string source, std::vector<Isometry3d> T_frame_scan) {
+  MapInput in;
+  in.source = std::move(source);
+  in.points_read = cloud.size();
+  in.dropped_invalid = cloud.RemoveNonFinite();
+  in.cloud = std::move(cloud);
+  in.single_map = T_frame_scan.empty();
+  in.T_frame_scan = std::move(T_frame_scan);
+  return in;
+}
+
+Result<MapInput> LoadMapInput(const std::string& path, const IngestParams& params) {
+  std::error_code ec;
+  if (!std::filesystem::exists(path, ec)) return Status::NotFound(path + ": no such file or directory");
+  MapInput in;
+  in.source = path;
+  if (!std::filesystem::is_directory(path, ec)) {
+    io::ReadReport rep;
+    MAPKEEP_ASSIGN_OR_RETURN(in.cloud, io::ReadCloud(path, &rep));
+    in.points_read = rep.points_in_file;
+    in.dropped_invalid = rep.dropped_non_finite;
+    in.single_map = true;
+    return in;
+  }
+  MAPKEEP_ASSIGN_OR_RETURN(io::Session session, io::OpenSession(path));
+  in.initial_guess = session.meta.initial_guess;
+  if (session.single_map) {
+    io::ReadReport rep;
+    MAPKEEP_ASSIGN_OR_RETURN(in.cloud, io::ReadCloud(session.path, &rep));
+    in.points_read = rep.points_in_file;
+    in.dropped_invalid = rep.dropped_non_finite;
+    return in;
+  }
+  in.single_map = false;
+  in.T_frame_scan = session.T_session_scan;
+  in.scan_times_s = session.scan_times_s;
+  for (size_t i = 0; i < session.num_scans(); ++i) {
+    io::ReadReport rep;
+    MAPKEEP_ASSIGN_OR_RETURN(PointCloud scan, io::LoadScan(session, i, &rep));
+    in.points_read += rep.points_in_file;
+    in.dropped_invalid += rep.dropped_non_finite;
+    in.dropped_invalid += FilterRange(scan, Eigen::Vector3f::Zero(), params);
+    if (params.voxel_size_m > 0) scan = VoxelDownsample(scan, params.voxel_size_m);
+    scan.scan_index.assign(scan.size(), static_cast<uint32_t>(i));
+    TransformInPlace(scan, session.T_session_scan[i]);
+    in.cloud.Append(scan);
+  }
+  return in;
+}
+
+Result<align::AlignResult> AlignStage(const MapInput& prior, const MapInput& session,
+                                      const ProcessParams& params) {
+  if (params.T_map_session) {
+    align::AlignResult r;
+    r.T_map_session = *params.T_map_session;
+    r.accepted = true;
+    r.path = "given";
+    return r;
+  }
+  std::optional<Isometry3d> guess = session.initial_guess ? session.initial_guess : params.guess;
+  align::AlignParams ap = params.align;
+  if (ap.num_threads == 0) ap.num_threads = params.num_threads;
+  if (guess && params.align_prior_crop_margin_m > 0) {
+    // Only the prior around the guessed session footprint (the daemon loads tiles likewise).
+    Eigen::AlignedBox3f box = TransformedBox(session.cloud.Bounds(), *guess);
+    const Eigen::Vector3f m = Eigen::Vector3f::Constant(params.align_prior_crop_margin_m);
+    box.min() -= m;
+    box.max() += m;
+    std::vector<uint8_t> keep(prior.cloud.size());
+    for (size_t i = 0; i < keep.size(); ++i) keep[i] = box.contains(prior.cloud.points[i]);
+    const PointCloud region = prior.cloud.Filter(keep);
+    if (region.size() >= 100) return align::AlignSession(region, session.cloud, ap, guess);
+  }
+  return align::AlignSession(prior.cloud, session.cloud, ap, guess);
+}
+
+Result<SessionMap> BuildSessionMap(const MapInput& session, const Isometry3d& T_map_session,
+                                   const ProcessParams& params) {
+  SessionMap sm;
+  sm.cloud_map = Transformed(session.cloud, T_map_session);
+  sm.scan_times_s = session.scan_times_s;
+  if (session.single_map || session.T_frame_scan.empty()) {
+    sm.observed = change::ObservedRegion::FromFootprint(
+        change::Footprint2D(sm.cloud_map.points, params.prior_footprint_cell_m, params.prior_footprint_dilate_cells));
+    return sm;
+  }
+  sm.T_map_scan = align::ComposeScanPoses(T_map_session, session.T_frame_scan);
+  if (sm.cloud_map.scan_index.size() != sm.cloud_map.size())
+    return Status::InvalidArgument(session.source + ": session points carry no scan index");
+  std::vector<Eigen::Vector3f> origins(sm.T_map_scan.size());
+  for (size_t i = 0; i < origins.size(); ++i) origins[i] = sm.T_map_scan[i].translation().cast<float>();
+  change::RayCastParams rp = params.rays;
+  if (rp.num_threads == 0) rp.num_threads = params.num_threads;
+  MAPKEEP_ASSIGN_OR_RETURN(change::ObservationGrid grid,
+                           change::CastRays(sm.cloud_map.points, sm.cloud_map.scan_index, origins, rp));
+  sm.observed = change::ObservedRegion::FromRays(std::move(grid));
+  return sm;
+}
+
+Result<persistence::PersistenceResult> PersistenceStage(const PointCloud& prior_map,
+                                                        const SessionMap& session,
+                                                        const ProcessParams& params) {
+  persistence::PersistenceInput in;
+  in.prior_map = &prior_map;
+  in.prior_time_s = params.prior_time_s;
+  in.session_map = &session.cloud_map;
+  in.T_map_scan = session.T_map_scan;
+  in.scan_times_s = session.scan_times_s;
+  in.session_start_s = params.session_start_s;
+  in.history = params.history;
+  persistence::PersistenceParams pp = params.persistence;
+  if (pp.num_threads == 0) pp.num_threads = params.num_threads;
+  return persistence::RunPersistence(in, pp);
+}
+
+Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
+                                          const PointCloud& static_session,
+                                          const SessionMap& session, const ProcessParams& params) {
+  const change::ObservedRegion prior_observed = change::ObservedRegion::FromFootprint(
+      change::Footprint2D(static_prior.points, params.prior_footprint_cell_m, params.prior_footprint_dilate_cells));
+  ChangeOutput out;
+  change::MapUpdate update;
+  if (params.detector == Detector::kVoxel) {
+    change::VoxelChangeParams vp = params.voxel;
+    if (vp.num_threads == 0) vp.num_threads = params.num_threads;
+    MAPKEEP_ASSIGN_OR_RETURN(change::VoxelChangeResult ch,
+                             change::DetectVoxelChanges(static_prior, static_session, session.observed,
+                                                        prior_observed, vp));
+    out.prior_voxel_counts = ch.prior_voxel_counts;
+    out.session_voxel_counts = ch.session_voxel_counts;
+    // CAR for the voxel detector: changed voxels / overlap voxels.
+    const auto ob = static_cast<size_t>(ChangeClass::kObsolete), em = static_cast<size_t>(ChangeClass::kEmerging),
+               co = static_cast<size_t>(ChangeClass::kCoExisting);
+    const double changed = double(ch.prior_voxel_counts[ob] + ch.session_voxel_counts[em]);
+    const double overlap = changed + ch.prior_voxel_counts[co] + ch.session_voxel_counts[co];
+    out.change_area_ratio = overlap > 0 ? changed / overlap : 0.0;
+    MAPKEEP_ASSIGN_OR_RETURN(update, change::UpdateMap(static_prior, static_session, ch, vp));
+  } else {
+    MAPKEEP_ASSIGN_OR_RETURN(change::ImageChangeResult ch,
+                             change::DetectImageChanges(static_prior, static_session, session.observed,
+                                                        prior_observed, params.image));
+    out.change_area_ratio = ch.change_area_ratio;
+    for (uint8_t c : ch.prior_class) ++out.prior_voxel_counts[c];     // per point for images
+    for (uint8_t c : ch.session_class) ++out.session_voxel_counts[c];
+    MAPKEEP_ASSIGN_OR_RETURN(update, change::UpdateMapFromImage(static_prior, static_session, ch));
+  }
+  out.lifelong_map = std::move(update.lifelong_map);
+  out.delta_map = std::move(update.delta_map);
+  out.lifelong_point_counts = update.lifelong_point_counts;
+  out.delta_point_counts = update.delta_point_counts;
+  return out;
+}
+
+Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,
+                                 const ProcessParams& params, const ProgressFn& progress) {
+  auto tick = [&](double f, const char* stage) {
+    if (progress) progress(f, stage);
+  };
+  const auto t_all = Clock::now();
+  ProcessOutput out;
+  ProcessReport& rep = out.report;
+  rep.detector = DetectorName(params.detector);
+  rep.prior_points = prior.cloud.size();
+  rep.session_points = session.cloud.size();
+  if (prior.cloud.empty()) return Status::InvalidArgument("process: the prior " + prior.source + " has no points");
+  if (session.cloud.empty()) return Status::InvalidArgument("process: the session " + session.source + " has no points");
+  if (std::string e = prior.cloud.Validate(); !e.empty()) return Status::InvalidArgument("process: prior: " + e);
+  if (std::string e = session.cloud.Validate(); !e.empty()) return Status::InvalidArgument("process: session: " + e);
+
+  tick(0.02, "align");
+  auto t = Clock::now();
+  MAPKEEP_ASSIGN_OR_RETURN(rep.alignment, AlignStage(prior, session, params));
+  AddTiming(rep, "align", Since(t), prior.cloud.size() + session.cloud.size());
+  MAPKEEP_RETURN_IF_ERROR(align::GateStatus(rep.alignment));
+  rep.T_map_session = rep.alignment.T_map_session;
+
+  tick(0.35, "session map");
+  t = Clock::now();
+  MAPKEEP_ASSIGN_OR_RETURN(SessionMap sm, BuildSessionMap(session, rep.T_map_session, params));
+  AddTiming(rep, "session map", Since(t), session.cloud.size());
+  rep.session_observed_region = sm.observed.KindName();
+
+  tick(0.5, "persistence");
+  t = Clock::now();
+  MAPKEEP_ASSIGN_OR_RETURN(persistence::PersistenceResult pr, PersistenceStage(prior.cloud, sm, params));
+  AddTiming(rep, "persistence", Since(t), prior.cloud.size() + session.cloud.size());
+  rep.clusters = pr.clusters;
+  rep.dynamic_removed = pr.num_dynamic_free_space;
+  rep.moving_class_removed = pr.num_moving_class;
+  rep.prior_quasi_static_removed = pr.prior_quasi_static_points;
+  rep.session_quasi_static_removed = pr.session_quasi_static_points;
+  out.static_prior = std::move(pr.static_prior);
+  out.static_session = std::move(pr.static_session);
+  rep.static_prior_points = out.static_prior.size();
+  rep.static_session_points = out.static_session.size();
+
+  tick(0.75, "change");
+  t = Clock::now();
+  MAPKEEP_ASSIGN_OR_RETURN(ChangeOutput ch, ChangeAndUpdateStage(out.static_prior, out.static_session, sm, params));
+  AddTiming(rep, "change+update", Since(t), out.static_prior.size() + out.static_session.size());
+  rep.prior_voxel_counts = ch.prior_voxel_counts;
+  rep.session_voxel_counts = ch.session_voxel_counts;
+  rep.lifelong_point_counts = ch.lifelong_point_counts;
+  rep.delta_point_counts = ch.delta_point_counts;
+  rep.change_area_ratio = ch.change_area_ratio;
+  out.lifelong_map = std::move(ch.lifelong_map);
+  out.delta_map = std::move(ch.delta_map);
+  rep.lifelong_points = out.lifelong_map.size();
+  rep.delta_points = out.delta_map.size();
+
+  rep.total_seconds = Since(t_all);
+  rep.points_per_s = rep.total_seconds > 0 ? (rep.prior_points + rep.session_points) / rep.total_seconds : 0.0;
+  rep.peak_rss_bytes = PeakRssBytes();
+  tick(1.0, "done");
+  return out;
+}
+
+}  // namespace mapkeep::pipeline

@@ -1,0 +1,166 @@
+#pragma once
+// The offline pipeline (issue 7): prior + session -> next lifelong map, as ARCHITECTURE.md's
+// "one upload, end to end" without the store:
+//
+//   ingest -> align -> session map -> persistence -> change -> update
+//
+// RunProcess runs them all; each stage is also callable on its own so the daemon can run the
+// same code (and redo change + update on a new head: call PersistenceStage, ChangeStage and
+// UpdateStage again with the new prior and the kept SessionMap). The prior is a MapInput: read
+// from a map file or a session directory (LoadMapInput), or built from store tiles
+// (MapInputFromCloud: a PointCloud in the map frame, optional per-scan data).
+//
+// Frames: the prior's frame IS the map frame and never moves (LLMF); only T_map_session is
+// estimated. Errors: Status from every stage; an alignment rejected by the quality gate is
+// FailedPrecondition with the gate's reason, and the map is left untouched.
+// Thread safety: pure functions of their inputs (threads used inside, see num_threads).
+
+#include <array>
+#include <cstdint>
+#include <functional>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/align/aligner.h"
+#include "core/change/image_change.h"
+#include "core/change/observation.h"
+#include "core/change/voxel_change.h"
+#include "core/common/cloud.h"
+#include "core/common/status.h"
+#include "core/common/transform.h"
+#include "core/persistence/persistence.h"
+
+namespace mapkeep::pipeline {
+
+/// A prior or a session, as read.
+struct MapInput {
+  std::string source;        // file or directory ("" for in-memory)
+  bool single_map = true;    // false: scans with poses
+  /// All valid points in the input's own frame (prior: the map frame; session: the session
+  /// frame). With scans: scan_index per point.
+  PointCloud cloud;
+  std::vector<Isometry3d> T_frame_scan;  // per scan (empty for a single map)
+  std::vector<double> scan_times_s;      // per scan, or empty
+  std::optional<Isometry3d> initial_guess;  // T_map_session from session.json (sessions only)
+  size_t points_read = 0;
+  size_t dropped_invalid = 0;  // non-finite or outside the range limits
+};
+
+struct IngestParams {
+  float min_range_m = 0.5f;    // scan points closer to the sensor are dropped (self-hits)
+  float max_range_m = 0.0f;    // 0 = no limit
+  float voxel_size_m = 0.0f;   // accumulation voxel filter; 0 = keep every point
+};
+
+/// Reads a map file (.pcd .ply .las .bin) or a session directory.
+Result<MapInput> LoadMapInput(const std::string& path, const IngestParams& params = {});
+/// An in-memory map (e.g. store tiles in the map frame), optionally with scans.
+MapInput MapInputFromCloud(PointCloud cloud, std::string source = "",
+                           std::vector<Isometry3d> T_frame_scan = {});
+
+enum class Detector { kVoxel, kImage };
+const char* DetectorName(Detector d);
+Result<Detector> ParseDetector(const std::string& name);  // "voxel" | "image"
+
+struct ProcessParams {
+  IngestParams ingest;
+  // ---- align ----
+  align::AlignParams align;
+  /// When set, alignment is skipped and this T_map_session is used (tests, re-processing).
+  std::optional<Isometry3d> T_map_session;
+  /// The guess when the session carries none (else session.json's initial_guess).
+  std::optional<Isometry3d> guess;
+  float align_prior_crop_margin_m = 40.0f;  // prior cropped to the guessed session box + margin
+  // ---- persistence ----
+  persistence::PersistenceParams persistence;
+  double prior_time_s = 0.0;
+  double session_start_s = 0.0;
+  const persistence::PersistenceHistory* history = nullptr;
+  // ---- change ----
+  Detector detector = Detector::kVoxel;
+  change::VoxelChangeParams voxel;
+  change::RayCastParams rays;            // the session's observed region (finer voxels)
+  change::ImageChangeParams image;
+  float prior_footprint_cell_m = 2.0f;   // the prior's observed region when it has no scans
+  int prior_footprint_dilate_cells = 1;
+  int num_threads = 0;                   // 0 = hardware concurrency (passed to every stage)
+};
+
+struct StageTiming {
+  std::string stage;
+  double seconds = 0.0;
+  size_t points = 0;            // points the stage consumed
+  double points_per_s = 0.0;
+};
+
+struct ProcessReport {
+  Isometry3d T_map_session = Isometry3d::Identity();
+  align::AlignResult alignment;             // path "given" when ProcessParams::T_map_session
+  std::vector<persistence::ClusterReport> clusters;  // cluster decisions (mpe_state 1 = static)
+  size_t dynamic_removed = 0, moving_class_removed = 0;
+  size_t prior_quasi_static_removed = 0, session_quasi_static_removed = 0;
+  std::string detector = "voxel";
+  std::string session_observed_region;      // "rays" | "footprint"
+  change::ClassCounts prior_voxel_counts{}, session_voxel_counts{};
+  change::ClassCounts lifelong_point_counts{}, delta_point_counts{};
+  double change_area_ratio = 0.0;           // CAR (image detector; voxel: changed / overlap voxels)
+  size_t prior_points = 0, session_points = 0;
+  size_t static_prior_points = 0, static_session_points = 0;
+  size_t lifelong_points = 0, delta_points = 0;
+  std::vector<StageTiming> timings;
+  double total_seconds = 0.0;
+  double points_per_s = 0.0;                // (prior + session points) / total_seconds
+  size_t peak_rss_bytes = 0;                // of the process, at the end (VmHWM)
+};
+
+struct ProcessOutput {
+  PointCloud lifelong_map;    // x y z label change (+ other fields present in both inputs)
+  PointCloud delta_map;
+  PointCloud static_prior;
+  PointCloud static_session;  // map frame
+  ProcessReport report;
+};
+
+/// fraction in [0,1] and the current stage name ("ingest", "align", ...). May be empty.
+using ProgressFn = std::function<void(double fraction, const char* stage)>;
+
+// ---- stages ----
+/// Align: returns the alignment (accepted or not; GateStatus tells).
+Result<align::AlignResult> AlignStage(const MapInput& prior, const MapInput& session,
+                                      const ProcessParams& params);
+
+/// The session in the map frame with what the change detector needs to know what it saw.
+struct SessionMap {
+  PointCloud cloud_map;                  // all session points, map frame, scan_index when scans
+  std::vector<Isometry3d> T_map_scan;    // per scan
+  std::vector<double> scan_times_s;
+  change::ObservedRegion observed;       // rays (scans) or footprint (single map)
+};
+Result<SessionMap> BuildSessionMap(const MapInput& session, const Isometry3d& T_map_session,
+                                   const ProcessParams& params);
+
+/// Persistence (core/persistence): static prior and static session maps + cluster decisions.
+Result<persistence::PersistenceResult> PersistenceStage(const PointCloud& prior_map,
+                                                        const SessionMap& session,
+                                                        const ProcessParams& params);
+
+/// Change detection + update on the static maps.
+struct ChangeOutput {
+  PointCloud lifelong_map, delta_map;
+  change::ClassCounts prior_voxel_counts{}, session_voxel_counts{};
+  change::ClassCounts lifelong_point_counts{}, delta_point_counts{};
+  double change_area_ratio = 0.0;
+};
+Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
+                                          const PointCloud& static_session,
+                                          const SessionMap& session, const ProcessParams& params);
+
+/// All stages. `progress` may be empty.
+Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,
+                                 const ProcessParams& params, const ProgressFn& progress = {});
+
+/// Peak resident set size of this process (bytes, from /proc/self/status VmHWM; 0 if unknown).
+size_t PeakRssBytes();
+
+}  // namespace mapkeep::pipeline
