@@ -17,6 +17,7 @@ option(MAPKEEP_USE_LLD "Link with lld when available (GNU ld is slow here)" ON)
 option(MAPKEEP_WERROR "Treat warnings in mapkeep code as errors" ON)
 option(MAPKEEP_SANITIZE_ADDRESS "Build with AddressSanitizer + UBSan" OFF)
 option(MAPKEEP_SANITIZE_THREAD "Build with ThreadSanitizer" OFF)
+option(MAPKEEP_FUZZ "Build the libFuzzer targets in tests/fuzz (clang; instruments every library)" OFF)
 
 list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
 include(MapkeepOptions)

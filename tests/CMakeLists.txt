@@ -33,6 +33,10 @@ foreach(module common io sim eval storage align persistence change pipeline prot
   endif()
 endforeach()
 
+if(MAPKEEP_FUZZ)
+  add_subdirectory(fuzz)
+endif()
+
 if(MAPKEEP_BUILD_BENCH AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/CMakeLists.txt)
   add_subdirectory(bench)
 endif()

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# run_fuzzer.sh BINARY SEED_KIND SECONDS CORPUS_DIR
+# Builds the seed corpus (make_seeds.sh), runs the libFuzzer binary for SECONDS, and fails when
+# it finds a crash, a leak, a timeout or an out-of-memory (the reproducer is left in
+# CORPUS_DIR/../artifacts and its path printed). Regression inputs in tests/fuzz/regressions/
+# are replayed first.
+set -euo pipefail
+bin=$1 kind=$2 seconds=$3 corpus=$4
+here=$(cd "$(dirname "$0")" && pwd)
+mkdir -p "$corpus" "$corpus/../artifacts"
+"$here/make_seeds.sh" "$kind" "$corpus"
+if [ -d "$here/regressions/$kind" ] && [ -n "$(ls -A "$here/regressions/$kind" 2>/dev/null)" ]; then
+  "$bin" -runs=0 "$here/regressions/$kind"/*
+fi
+exec "$bin" -max_total_time="$seconds" -rss_limit_mb=3072 -timeout=20 -max_len=65536 \
+  -print_final_stats=1 -artifact_prefix="$corpus/../artifacts/$(basename "$bin")-" "$corpus"
