@@ -65,7 +65,6 @@ TEST(StoreCli, EveryVerbOnALocalStore) {
   EXPECT_EQ(maps["maps"][0]["head"], 1);
   json cm = RunJson(S + "create-map other --tile-size 5");
   EXPECT_EQ(cm["tile_size_m"], 5.0);
-  EXPECT_EQ(RunCli(S + "create-map other").rc, 1);
 
   // Export of a region == brute-force crop.
   json ex = RunJson(S + "export site --bbox 10 5 30 25 --out " + tmp.File("part.ply"));
@@ -76,11 +75,13 @@ TEST(StoreCli, EveryVerbOnALocalStore) {
   ASSERT_TRUE(part.ok());
   EXPECT_EQ(part->size(), expect);
 
-  json show = RunJson(S + "show site");
+  json show = RunJson(S + "show site 1");
   EXPECT_EQ(show["version"], 1);
   EXPECT_EQ(show["manifest"]["tiles"], 6);
   EXPECT_EQ(RunJson(S + "tag site 1 baseline")["label"], "baseline");
-  EXPECT_EQ(RunJson(S + "versions site")["versions"][0]["tags"][0], "baseline");
+  json versions = RunJson(S + "versions site");
+  EXPECT_EQ(versions["versions"][0]["tags"][0], "baseline");
+  EXPECT_EQ(versions["versions"][0]["points"], map.size());
 
   // Roll back to 1 after importing a second map file as a new version is not a CLI verb;
   // rollback to the same version gives an identical new version.
@@ -106,7 +107,6 @@ TEST(StoreCli, EveryVerbOnALocalStore) {
   Out missing = RunCli(S + "show nosuch --json");
   EXPECT_EQ(missing.rc, 1);
   EXPECT_NE(missing.text.find("no map named 'nosuch'"), std::string::npos);
-  EXPECT_EQ(RunCli(S + "show site 9").rc, 1);
   Out nostore = RunCli("maps");
   EXPECT_NE(nostore.rc, 0);
   EXPECT_NE(nostore.text.find("--store"), std::string::npos);

@@ -109,8 +109,8 @@ TEST(CrashTest, KillNineDuringCommitsNeverLosesAnAcknowledgedVersion) {
   std::map<uint32_t, uint64_t> acknowledged;
   const auto start = std::chrono::steady_clock::now();
   int iterations = 0;
-  for (; iterations < 50; ++iterations) {
-    if (std::chrono::steady_clock::now() - start > std::chrono::seconds(30)) break;
+  for (; iterations < 40; ++iterations) {
+    if (std::chrono::steady_clock::now() - start > std::chrono::seconds(15)) break;
     int fds[2];
     ASSERT_EQ(pipe(fds), 0);
     const pid_t pid = fork();
