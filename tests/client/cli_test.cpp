@@ -1,0 +1,76 @@
+// The mapkeep CLI as a user runs it: exit codes, --json documents, clear errors.
+
+#include <sys/wait.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+#include <string>
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "core/io/session.h"
+#include "tests/common/test_support.h"
+
+namespace mapkeep {
+namespace {
+
+struct RunResult {
+  int code = -1;
+  std::string out;
+};
+
+RunResult RunCli(const std::string& args) {
+  const std::string cmd = testing::BinaryDir() + "/client/mapkeep " + args + " 2>/dev/null";
+  RunResult r;
+  FILE* p = popen(cmd.c_str(), "r");
+  if (!p) return r;
+  std::array<char, 4096> buf;
+  size_t n;
+  while ((n = fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
+  const int status = pclose(p);
+  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return r;
+}
+
+TEST(Cli, InfoOnRealFileAsJson) {
+  const RunResult r = RunCli("info --json " + testing::DataPath("real/velodyne_pair/target.pcd"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  const auto j = nlohmann::json::parse(r.out, nullptr, false);
+  ASSERT_FALSE(j.is_discarded()) << r.out;
+  EXPECT_EQ(j.value("points", 0), 69088);
+}
+
+TEST(Cli, MissingFileIsAClearErrorNotACrash) {
+  const RunResult r = RunCli("info --json /nonexistent/cloud.pcd");
+  EXPECT_NE(r.code, 0);
+  const auto j = nlohmann::json::parse(r.out, nullptr, false);
+  ASSERT_FALSE(j.is_discarded()) << r.out;
+  ASSERT_TRUE(j.contains("error"));
+  EXPECT_NE(j["error"]["message"].get<std::string>().find("/nonexistent/cloud.pcd"), std::string::npos);
+  EXPECT_NE(RunCli("no-such-command").code, 0);
+}
+
+TEST(Cli, SimulateWritesReadableSessions) {
+  testing::TempDir dir;
+  const RunResult r = RunCli("simulate --preset block --seed 3 --epochs 2 --scans 6 --surface-spacing 0.5 --json --out " +
+                          dir.path());
+  ASSERT_EQ(r.code, 0) << r.out;
+  const auto j = nlohmann::json::parse(r.out, nullptr, false);
+  ASSERT_FALSE(j.is_discarded()) << r.out;
+  for (const char* epoch : {"epoch_00", "epoch_01"}) {
+    auto s = io::OpenSession(dir.path() + "/" + epoch);
+    ASSERT_TRUE(s.ok()) << s.status().ToString();
+    EXPECT_EQ(s->num_scans(), 6u);
+    EXPECT_TRUE(std::filesystem::exists(dir.path() + "/" + epoch + "/gt/T_map_session.txt"));
+  }
+  const RunResult info = RunCli("info --json " + dir.path() + "/epoch_01");
+  ASSERT_EQ(info.code, 0) << info.out;
+  const auto ij = nlohmann::json::parse(info.out, nullptr, false);
+  ASSERT_FALSE(ij.is_discarded());
+  EXPECT_EQ(ij.value("scans", 0), 6);
+}
+
+}  // namespace
+}  // namespace mapkeep
