@@ -1,7 +1,7 @@
 # daemon: mapkeepd — ZeroMQ front end, event publisher, persistent job queue, workers
 # (docs/protocol.md). The map-store backend (store_backend.cpp) is built when storage/ and
 # core/io exist; without them mapkeepd runs the file backend (DirBackend).
-option(MAPKEEP_DAEMON_PIPELINE "mapkeepd runs core/pipeline jobs (runner \"pipeline\")" OFF)
+option(MAPKEEP_DAEMON_PIPELINE "mapkeepd runs core/pipeline jobs (runner \"pipeline\")" ON)
 set(MAPKEEP_DAEMON_SOURCES config.cpp fs_util.cpp dir_backend.cpp uploads.cpp runner.cpp server.cpp backend_factory.cpp)
 set(MAPKEEP_DAEMON_DEPS mapkeep_proto spdlog::spdlog Threads::Threads)
 if(TARGET mapkeep_storage_json AND TARGET mapkeep_io AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/store_backend.cpp)

@@ -40,8 +40,8 @@ struct JobContext {
 
 using JobRunner = std::function<Status(JobContext&)>;
 
-/// From the config's "pipeline" object: {"runner": "as_is"} (default until core/pipeline is
-/// wired: ingest = unpack + validate, then commit the session as the new version) or
+/// From the config's "pipeline" object: {"runner": "as_is"} (ingest = unpack + validate, then
+/// commit the session as the new version; "pipeline"/"auto" are in backend_factory.h) or
 /// {"runner": "synthetic", "stage_ms": N} (every stage takes N ms of simulated work; for tests
 /// and benchmarks). Unknown runner names are an InvalidArgument.
 Result<JobRunner> MakeRunner(const nlohmann::json& pipeline);
