@@ -275,6 +275,7 @@ int Speed(size_t n) {
 }  // namespace mapkeep
 
 int main(int argc, char** argv) {
+  std::setvbuf(stdout, nullptr, _IOLBF, 0);  // partial sections survive a crash or a timeout
   bool quick = false, speed = true, quality = true;
   size_t n = 10'000'000;
   mapkeep::sim::SitePreset preset = mapkeep::sim::SitePreset::kCampus;
