@@ -239,7 +239,7 @@ Result<PlaceDatabase> PlaceDatabase::Deserialize(const std::vector<uint8_t>& byt
       !Get(bytes, off, db.params_.dom.z_min_m) || !Get(bytes, off, db.params_.dom.z_max_m) ||
       !Get(bytes, off, image) || !Get(bytes, off, n))
     return Status::Corruption("place database: truncated header");
-  if (!(db.params_.grid_spacing_m > 0) || image <= 0 || image > 4096)
+  if (!(db.params_.grid_spacing_m > 0.01f) || !(db.params_.grid_spacing_m < 1e4f) || image <= 0 || image > 4096)
     return Status::Corruption("place database: invalid parameters in header");
   db.params_.dom.image_size_px = image;
   // Each place takes at least 32 + 10 bytes: bound n by the bytes left before allocating.
@@ -250,6 +250,22 @@ Result<PlaceDatabase> PlaceDatabase::Deserialize(const std::vector<uint8_t>& byt
         !Get(bytes, off, p.position_map.z()) || !Get(bytes, off, p.ground_z) ||
         !ParseDescriptorBytes(bytes.data(), bytes.size(), off, p.descriptor))
       return Status::Corruption("place database: truncated or malformed place record");
+    if (!p.position_map.allFinite() || !std::isfinite(p.ground_z) || p.position_map.cwiseAbs().maxCoeff() > 1e7)
+      return Status::Corruption("place database: place position is not finite or beyond 10,000 km");
+  }
+  // The grid index must stay small: bound the extent in cells before building it.
+  if (!db.places_.empty()) {
+    double xmin = 1e300, ymin = 1e300, xmax = -1e300, ymax = -1e300;
+    for (const auto& p : db.places_) {
+      xmin = std::min(xmin, p.position_map.x());
+      xmax = std::max(xmax, p.position_map.x());
+      ymin = std::min(ymin, p.position_map.y());
+      ymax = std::max(ymax, p.position_map.y());
+    }
+    const double cells = ((xmax - xmin) / db.params_.grid_spacing_m + 2) * ((ymax - ymin) / db.params_.grid_spacing_m + 2);
+    if (!(cells < 16e6))  // 16 km x 16 km at 4 m spacing
+      return Status::Corruption("place database: places span " + std::to_string(cells) +
+                                " grid cells (corrupt positions or spacing)");
   }
   db.Index();
   return db;

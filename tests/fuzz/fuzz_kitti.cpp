@@ -19,12 +19,6 @@ std::string TempPath(const char* name) {
   }();
   return dir + "/" + name;
 }
-void Write(const std::string& path, const std::string& bytes) {
-  FILE* f = std::fopen(path.c_str(), "wb");
-  if (!f) return;
-  std::fwrite(bytes.data(), 1, bytes.size(), f);
-  std::fclose(f);
-}
 }  // namespace
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
@@ -37,13 +31,13 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   }
   if (parts.size() > 1) {
     const std::string p = TempPath("f.label");
-    Write(p, parts[1]);
+    mapkeep::fuzz::WriteFile(p, parts[1]);
     auto labels = mapkeep::io::ReadLabelFile(p, 0);
     (void)labels;
   }
   if (parts.size() > 2) {
     const std::string p = TempPath("poses.txt");
-    Write(p, parts[2]);
+    mapkeep::fuzz::WriteFile(p, parts[2]);
     auto poses = mapkeep::io::ReadKittiPoses(p);
     if (poses.ok())
       for (const auto& T : *poses)

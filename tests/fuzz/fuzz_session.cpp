@@ -11,15 +11,6 @@
 #include "core/io/session.h"
 #include "tests/fuzz/fuzz_util.h"
 
-namespace {
-void Write(const std::string& path, const std::string& bytes) {
-  FILE* f = std::fopen(path.c_str(), "wb");
-  if (!f) return;
-  std::fwrite(bytes.data(), 1, bytes.size(), f);
-  std::fclose(f);
-}
-}  // namespace
-
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const auto parts = mapkeep::fuzz::SplitParts(data, size, 5);
   if (parts.empty()) return 0;
@@ -36,11 +27,11 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   fs::remove_all(dir, ec);
   fs::create_directories(dir + "/scans", ec);
   fs::create_directories(dir + "/labels", ec);
-  Write(dir + "/session.json", parts[0]);
-  Write(dir + "/poses.txt", parts.size() > 1 ? parts[1] : "");
-  if (parts.size() > 2) Write(dir + "/times.txt", parts[2]);
-  Write(dir + "/scans/000000.bin", parts.size() > 3 ? parts[3] : "");
-  if (parts.size() > 4) Write(dir + "/labels/000000.label", parts[4]);
+  mapkeep::fuzz::WriteFile(dir + "/session.json", parts[0]);
+  mapkeep::fuzz::WriteFile(dir + "/poses.txt", parts.size() > 1 ? parts[1] : "");
+  if (parts.size() > 2) mapkeep::fuzz::WriteFile(dir + "/times.txt", parts[2]);
+  mapkeep::fuzz::WriteFile(dir + "/scans/000000.bin", parts.size() > 3 ? parts[3] : "");
+  if (parts.size() > 4) mapkeep::fuzz::WriteFile(dir + "/labels/000000.label", parts[4]);
   auto session = mapkeep::io::OpenSession(dir);
   if (session.ok()) {
     for (size_t i = 0; i < session->num_scans(); ++i) {

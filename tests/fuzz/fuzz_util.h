@@ -3,6 +3,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <cstdio>
 #include <string>
 #include <vector>
 
@@ -25,6 +26,14 @@ inline std::vector<std::string> SplitParts(const uint8_t* data, size_t size, siz
     off += take;
   }
   return parts;
+}
+
+/// Writes bytes to a file (best effort: the fuzzed reader then reports what it finds).
+inline void WriteFile(const std::string& path, const std::string& bytes) {
+  FILE* f = std::fopen(path.c_str(), "wb");
+  if (!f) return;
+  std::fwrite(bytes.data(), 1, bytes.size(), f);
+  std::fclose(f);
 }
 
 }  // namespace mapkeep::fuzz

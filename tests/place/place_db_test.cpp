@@ -1,5 +1,8 @@
 #include "core/place/place_db.h"
 
+#include <cstring>
+#include <limits>
+
 #include <gtest/gtest.h>
 
 #include "core/common/transform.h"
@@ -25,6 +28,20 @@ TEST(PlaceDatabase, SerializeRoundTripAndCorruption) {
   garbage[0] ^= 0x5A;
   EXPECT_FALSE(PlaceDatabase::Deserialize(garbage).ok());
   EXPECT_FALSE(PlaceDatabase::Deserialize({}).ok());
+  // Found by fuzz_place_db: a place at +inf made the grid index overflow (UB). The header is
+  // 44 bytes, then each place starts with its x (double).
+  auto inf_place = bytes;
+  const double inf = std::numeric_limits<double>::infinity();
+  std::memcpy(inf_place.data() + 44, &inf, sizeof(inf));
+  auto r = PlaceDatabase::Deserialize(inf_place);
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("not finite"), std::string::npos);
+  // A far-away (but finite) place makes the grid huge: refused too.
+  auto far_place = bytes;
+  const double far = 5e6;
+  std::memcpy(far_place.data() + 44, &far, sizeof(far));      // x
+  std::memcpy(far_place.data() + 52, &far, sizeof(far));      // y
+  EXPECT_FALSE(PlaceDatabase::Deserialize(far_place).ok());
 }
 
 TEST(PlaceDatabase, PlacesAvoidBuildings) {
