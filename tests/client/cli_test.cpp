@@ -74,3 +74,34 @@ TEST(Cli, SimulateWritesReadableSessions) {
 
 }  // namespace
 }  // namespace mapkeep
+
+namespace mapkeep {
+namespace {
+
+// The README's demo end to end: mapkeepd on an embedded store, three simulated epochs uploaded
+// through the protocol, the pipeline runner committing one version per epoch, evaluation
+// against ground truth. Properties checked: every job succeeded, three versions, a session
+// never erases what it did not see (unobserved_kept close to 1), removed structure mostly gone.
+TEST(Cli, DemoRunsTheWholeSystem) {
+  testing::TempDir dir;
+  const RunResult r = RunCli("demo --json --keep " + dir.path() + "/demo");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const auto j = nlohmann::json::parse(r.out, nullptr, false);
+  ASSERT_FALSE(j.is_discarded()) << r.out;
+  EXPECT_TRUE(j.value("ok", false));
+  ASSERT_TRUE(j.contains("jobs"));
+  ASSERT_EQ(j["jobs"].size(), 3u);
+  for (const auto& job : j["jobs"]) EXPECT_EQ(job.value("state", std::string()), "succeeded") << job.dump();
+  ASSERT_TRUE(j.contains("evaluation"));
+  ASSERT_EQ(j["evaluation"].size(), 3u);
+  for (size_t k = 1; k < 3; ++k) {
+    const auto& c = j["evaluation"][k]["changes"];
+    ASSERT_TRUE(c.contains("unobserved_kept")) << c.dump();
+    EXPECT_GT(c["unobserved_kept"].get<double>(), 0.9);
+    EXPECT_LT(c["removed_residue"].get<double>(), 0.2);
+  }
+  EXPECT_TRUE(std::filesystem::exists(dir.path() + "/demo/renders"));
+}
+
+}  // namespace
+}  // namespace mapkeep
