@@ -81,6 +81,14 @@ Handled Ok(json r, std::vector<std::string> payload = {}) {
   return h;
 }
 
+// `limit`: keep the newest N entries of a version list (oldest first), and say how many there are.
+void KeepNewest(json& doc, const std::optional<uint64_t>& limit) {
+  if (!limit || !doc.contains("versions") || !doc["versions"].is_array()) return;
+  json& v = doc["versions"];
+  doc["total"] = v.size();
+  if (v.size() > *limit) v.erase(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(v.size() - *limit));
+}
+
 #define MK_TRY_ASSIGN(lhs, expr)                        \
   auto MAPKEEP_CONCAT(h_, __LINE__) = (expr);           \
   if (!MAPKEEP_CONCAT(h_, __LINE__).ok())               \
@@ -336,10 +344,12 @@ void Server::Impl::OnRequest(const std::string& identity, const proto::Frames& f
     ++errors;
     log->debug("error reply: {}", reply.header.dump());
   }
-  auto enc = proto::Encode(reply);
+  auto enc = proto::Encode(reply, proto::kMaxReplyHeaderBytes);
   if (!enc.ok()) {
     log->error("cannot encode reply: {}", enc.status().ToString());
-    enc = proto::Encode(proto::ErrorReply(d.seq, ErrorCode::kInternal, "reply too large"));
+    enc = proto::Encode(proto::ErrorReply(d.seq, ErrorCode::kResourceExhausted,
+                                          "reply too large: " + enc.status().message() +
+                                              " (list_versions and history take 'limit': the newest N versions)"));
   }
   if (!cache_key.empty()) {
     reply_cache[cache_key] = *enc;
@@ -382,7 +392,9 @@ Handled Server::Impl::Dispatch(const proto::Message& m, const Peer& peer) {
   if (t == "cancel_job") return HandleCancel(h);
   if (t == "list_versions") {
     MK_TRY_ASSIGN(auto map, proto::GetString(h, "map", 128));
+    MK_TRY_ASSIGN(auto limit, proto::GetOptUint(h, "limit"));
     MK_TRY_ASSIGN(auto r, backend->ListVersions(map));
+    KeepNewest(r, limit);
     return Ok(r);
   }
   if (t == "show_version") {
@@ -397,7 +409,9 @@ Handled Server::Impl::Dispatch(const proto::Message& m, const Peer& peer) {
   if (t == "history") {
     MK_TRY_ASSIGN(auto map, proto::GetString(h, "map", 128));
     MK_TRY_ASSIGN(auto bbox, proto::GetOptBBox(h, "bbox"));
+    MK_TRY_ASSIGN(auto limit, proto::GetOptUint(h, "limit"));
     MK_TRY_ASSIGN(auto r, backend->History(map, bbox));
+    KeepNewest(r, limit);
     return Ok(r);
   }
   if (t == "diff") return HandleDiff(h);

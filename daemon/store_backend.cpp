@@ -182,9 +182,15 @@ class StoreBackend final : public Backend {
     meta.message = "session committed as is by job " + std::to_string(job_id);
     meta.job_id = job_id;
     meta.T_map_session = T_map_session;
-    MAPKEEP_ASSIGN_OR_RETURN(uint32_t head, store_->Head(map));
-    MAPKEEP_ASSIGN_OR_RETURN(auto c, store_->CommitCloud(map, head, cloud, meta, {}, cloud));
-    return c.version;
+    // The session replaces the map, so a head moved by a concurrent job (another worker on the
+    // same map) is not a conflict: commit on the new head (found by the soak test: jobs failed
+    // with "the head moved" when two workers committed to one map).
+    for (int attempt = 0;; ++attempt) {
+      MAPKEEP_ASSIGN_OR_RETURN(uint32_t head, store_->Head(map));
+      auto c = store_->CommitCloud(map, head, cloud, meta, {}, cloud);
+      if (c.ok()) return c->version;
+      if (c.status().code() != StatusCode::kFailedPrecondition || attempt >= 16) return c.status();
+    }
   }
   const std::string& dir() const override { return dir_; }
   storage::MapStore& store() { return *store_; }

@@ -122,7 +122,7 @@ Result<Reply> Client::Call(const std::string& type, nlohmann::json args, std::ve
       Frames in;
       bool too_many = false;
       if (!RecvFrames(*socket_, &in, 3 + kMaxPayloadFrames, &too_many) || too_many) continue;
-      DecodeResult d = Decode(in);
+      DecodeResult d = Decode(in, kMaxReplyHeaderBytes);
       if (!d.ok() || d.seq != seq) continue;  // stale reply of an earlier attempt, or junk
       const Message& r = *d.message;
       if (r.type == "ok") {

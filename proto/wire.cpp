@@ -93,7 +93,7 @@ bool IsValidMapName(std::string_view name) {
   return true;
 }
 
-DecodeResult Decode(const Frames& frames) {
+DecodeResult Decode(const Frames& frames, size_t max_header_bytes) {
   DecodeResult r;
   auto fail = [&r](ErrorCode c, std::string m) {
     r.error = {c, std::move(m)};
@@ -111,9 +111,9 @@ DecodeResult Decode(const Frames& frames) {
   const std::string& type = frames[1];
   if (!IsValidType(type)) return fail(ErrorCode::kBadMessage, "message type frame is not [a-z_]{1,32}");
   const std::string& hdr = frames[2];
-  if (hdr.size() > kMaxHeaderBytes)
+  if (hdr.size() > max_header_bytes)
     return fail(ErrorCode::kBadMessage, "header is " + std::to_string(hdr.size()) + " bytes, limit " +
-                                            std::to_string(kMaxHeaderBytes));
+                                            std::to_string(max_header_bytes));
   nlohmann::json j = nlohmann::json::parse(hdr.begin(), hdr.end(), nullptr, /*allow_exceptions=*/false);
   if (j.is_discarded()) return fail(ErrorCode::kBadMessage, "header is not valid JSON");
   if (!j.is_object()) return fail(ErrorCode::kBadMessage, "header is not a JSON object");
@@ -133,7 +133,7 @@ DecodeResult Decode(const Frames& frames) {
   return r;
 }
 
-Result<Frames> Encode(const Message& m) {
+Result<Frames> Encode(const Message& m, size_t max_header_bytes) {
   if (!IsValidType(m.type)) return Status::Internal("invalid message type '" + m.type + "'");
   if (m.payload.size() > kMaxPayloadFrames) return Status::Internal("too many payload frames");
   Frames f;
@@ -142,7 +142,9 @@ Result<Frames> Encode(const Message& m) {
   f.push_back(m.type);
   // dump with replace: invalid UTF-8 in strings never throws.
   f.push_back(m.header.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace));
-  if (f.back().size() > kMaxHeaderBytes) return Status::Internal("header exceeds 64 KiB");
+  if (f.back().size() > max_header_bytes)
+    return Status::ResourceExhausted("header of " + std::to_string(f.back().size()) + " bytes exceeds the limit of " +
+                                     std::to_string(max_header_bytes));
   for (const auto& p : m.payload) {
     if (p.size() > kMaxPayloadBytes) return Status::Internal("payload frame exceeds 8 MiB");
     f.push_back(p);

@@ -23,7 +23,10 @@ namespace mapkeep::proto {
 inline constexpr std::string_view kProtocolId = "MAPKEEP1";
 inline constexpr int kProtocolVersion = 1;
 inline constexpr size_t kMaxTypeBytes = 32;
-inline constexpr size_t kMaxHeaderBytes = 64 * 1024;
+inline constexpr size_t kMaxHeaderBytes = 64 * 1024;  // requests and events
+/// Replies carry whole documents (a map's version list grows with its history): their header
+/// may be larger. Only a client decodes replies, from the server it connected to.
+inline constexpr size_t kMaxReplyHeaderBytes = 4u * 1024 * 1024;
 inline constexpr size_t kMaxPayloadFrames = 4;
 inline constexpr size_t kMaxPayloadBytes = 8u * 1024 * 1024;
 inline constexpr size_t kMaxClientIdBytes = 64;
@@ -77,11 +80,11 @@ struct DecodeResult {
   uint64_t seq = 0;
   bool ok() const { return message.has_value(); }
 };
-DecodeResult Decode(const Frames& frames);
+DecodeResult Decode(const Frames& frames, size_t max_header_bytes = kMaxHeaderBytes);
 
 /// Encodes a message. Precondition: type valid and payload within limits (checked; violations
 /// are a programming error and return an Internal status).
-Result<Frames> Encode(const Message& m);
+Result<Frames> Encode(const Message& m, size_t max_header_bytes = kMaxHeaderBytes);
 
 /// Validates a request's common fields (client, seq). Returns an error message or empty.
 std::string ValidateRequestHeader(const nlohmann::json& header);

@@ -27,7 +27,7 @@ function(mapkeep_add_test name)
     PROPERTIES LABELS "${labels}" TIMEOUT ${ARG_TIMEOUT})
 endfunction()
 
-foreach(module common io sim eval storage align persistence change pipeline proto daemon place client)
+foreach(module common io sim eval storage align persistence change pipeline proto daemon place client soak)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${module}/CMakeLists.txt)
     add_subdirectory(${module})
   endif()

@@ -591,5 +591,38 @@ TEST(Daemon, ConfigRejectsTyposAndBadValues) {
   EXPECT_EQ(ok->limits.max_upload_bytes, 10u);
 }
 
+// A map's version list outgrows the 64 KiB request-header limit after ~100 versions (found by
+// the soak test: list_versions and history failed with "reply too large"); replies may be larger,
+// and `limit` returns the newest N with the total.
+TEST(Daemon, LongVersionListsAreServedAndLimitKeepsTheNewest) {
+  Fixture f;
+  f.Start();
+  auto c = f.Connect("admin");
+  ASSERT_TRUE(c->Call("create_map", {{"name", "site"}}).ok());
+  std::string arch = proto::PackSessionDirectory(MakeSessionDir(f.tmp.path(), "s", 1, 200, 5)).value();
+  auto up = Upload(*c, "site", arch, 16 * 1024);
+  ASSERT_TRUE(up.ok()) << up.status().ToString();
+  ASSERT_EQ((*WaitJob(*c, up->job_id, 20000))["state"], "succeeded");
+  const size_t n = 160;
+  for (size_t i = 1; i < n; ++i) {
+    auto r = c->Call("rollback", {{"map", "site"}, {"to_version", 1}, {"message", "r" + std::to_string(i) + std::string(500, 'm')}, {"author", "t"}});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+  }
+  auto all = c->Call("list_versions", {{"map", "site"}});
+  ASSERT_TRUE(all.ok()) << all.status().ToString();
+  ASSERT_EQ(all->result["versions"].size(), n);
+  EXPECT_GT(all->result.dump().size(), proto::kMaxHeaderBytes);
+  auto hist = c->Call("history", {{"map", "site"}});
+  ASSERT_TRUE(hist.ok()) << hist.status().ToString();
+  EXPECT_EQ(hist->result["versions"].size(), n);
+  auto few = c->Call("list_versions", {{"map", "site"}, {"limit", 5}});
+  ASSERT_TRUE(few.ok());
+  ASSERT_EQ(few->result["versions"].size(), 5u);
+  EXPECT_EQ(few->result["total"], n);
+  EXPECT_EQ(few->result["versions"].back()["version"], n);
+  EXPECT_EQ(few->result["versions"].front()["version"], n - 4);
+  EXPECT_FALSE(c->Call("list_versions", {{"map", "site"}, {"limit", -1}}).ok());
+}
+
 }  // namespace
 }  // namespace mapkeep::daemon
