@@ -81,6 +81,20 @@ Handled Ok(json r, std::vector<std::string> payload = {}) {
   return h;
 }
 
+// Requests that change nothing: their replies are not kept for idempotent retries.
+bool IsReadOnly(const std::string& t) {
+  return t == "hello" || t == "ping" || t == "list_maps" || t == "upload_status" || t == "job_status" ||
+         t == "list_jobs" || t == "list_versions" || t == "show_version" || t == "history" || t == "stats" ||
+         t == "export_chunk";
+}
+// The reply cache holds at most this many bytes (besides limits.reply_cache_entries).
+constexpr size_t kReplyCacheMaxBytes = 32u << 20;
+size_t FramesBytes(const proto::Frames& f) {
+  size_t n = 0;
+  for (const auto& x : f) n += x.size() + 64;
+  return n;
+}
+
 // `limit`: keep the newest N entries of a version list (oldest first), and say how many there are.
 void KeepNewest(json& doc, const std::optional<uint64_t>& limit) {
   if (!limit || !doc.contains("versions") || !doc["versions"].is_array()) return;
@@ -115,6 +129,7 @@ struct Server::Impl {
   std::optional<UploadManager> uploads;
   std::unordered_map<std::string, proto::Frames> reply_cache;
   std::deque<std::string> reply_order;
+  size_t reply_cache_bytes = 0;
   struct ExportFile {
     std::string path;
     uint64_t bytes = 0;
@@ -338,7 +353,9 @@ void Server::Impl::OnRequest(const std::string& identity, const proto::Frames& f
     } else {
       reply = proto::OkReply(d.seq, std::move(r.result), std::move(r.payload));
     }
-    if (d.message->type == "export_chunk") cache_key.clear();  // large and re-readable
+    // Reads are answered afresh on a retry: caching them would only hold (possibly large) version
+    // lists in memory — the soak test saw RSS grow with the map's history.
+    if (IsReadOnly(d.message->type)) cache_key.clear();
   }
   if (reply.type == "error") {
     ++errors;
@@ -352,10 +369,16 @@ void Server::Impl::OnRequest(const std::string& identity, const proto::Frames& f
                                               " (list_versions and history take 'limit': the newest N versions)"));
   }
   if (!cache_key.empty()) {
+    reply_cache_bytes += FramesBytes(*enc);
     reply_cache[cache_key] = *enc;
     reply_order.push_back(cache_key);
-    while (reply_order.size() > config.limits.reply_cache_entries) {
-      reply_cache.erase(reply_order.front());
+    while (!reply_order.empty() &&
+           (reply_order.size() > config.limits.reply_cache_entries || reply_cache_bytes > kReplyCacheMaxBytes)) {
+      auto it = reply_cache.find(reply_order.front());
+      if (it != reply_cache.end()) {
+        reply_cache_bytes -= FramesBytes(it->second);
+        reply_cache.erase(it);
+      }
       reply_order.pop_front();
     }
   }
