@@ -23,7 +23,10 @@ struct Opts {
   bool follow = false;
 };
 
-Result<json> UploadOnce(proto::Client& c, const Opts& o, const std::string& archive, const json& session_json,
+// One begin -> missing chunks -> commit pass. A server restart between an acknowledged chunk and
+// its sync (limits.upload_sync_bytes) loses that chunk: the commit then says the upload is
+// incomplete, and the next pass's upload_begin lists what is missing again.
+Result<json> UploadPass(proto::Client& c, const Opts& o, const std::string& archive, const json& session_json,
                         ProgressBar& bar) {
   json begin = {{"map", o.map}, {"session", session_json}, {"total_bytes", archive.size()},
                 {"checksum", proto::Fnv1a64Hex(archive)}, {"format", std::string(proto::kArchiveFormat)}};
@@ -45,6 +48,16 @@ Result<json> UploadOnce(proto::Client& c, const Opts& o, const std::string& arch
   bar.Update(1.0, "committing");
   MAPKEEP_ASSIGN_OR_RETURN(auto cm, c.Call("upload_commit", {{"upload_id", id}}));
   return cm.result;
+}
+
+Result<json> UploadOnce(proto::Client& c, const Opts& o, const std::string& archive, const json& session_json,
+                        ProgressBar& bar) {
+  for (int pass = 0;; ++pass) {
+    auto r = UploadPass(c, o, archive, session_json, bar);
+    if (r.ok() || pass >= 3 || c.last_error_code() != proto::ErrorCode::kFailedPrecondition ||
+        r.status().message().find("incomplete") == std::string::npos)
+      return r;
+  }
 }
 
 int Run(const Opts& o, const Globals& g) {

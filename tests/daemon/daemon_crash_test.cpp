@@ -79,14 +79,14 @@ class Daemon {
 struct CrashSetup {
   testing::TempDir tmp;
   std::string store, config;
-  CrashSetup(int stage_ms, uint64_t chunk_bytes) {
+  CrashSetup(int stage_ms, uint64_t chunk_bytes, uint64_t upload_sync_bytes = 0) {
     store = tmp.path() + "/store";
     config = tmp.path() + "/mapkeepd.json";
     json c = {{"store", store},
               {"backend", "dir"},
               {"endpoints", {{"frontend", "tcp://127.0.0.1:0"}, {"events", "tcp://127.0.0.1:0"}}},
               {"workers", 2},
-              {"limits", {{"chunk_bytes", chunk_bytes}, {"min_free_disk_bytes", 0}, {"upload_sync_bytes", 0}}},
+              {"limits", {{"chunk_bytes", chunk_bytes}, {"min_free_disk_bytes", 0}, {"upload_sync_bytes", upload_sync_bytes}}},
               {"pipeline", {{"runner", "synthetic"}, {"stage_ms", stage_ms}}},
               {"log", {{"file", tmp.path() + "/mapkeepd.log"}, {"level", "warn"}}}};
     std::ofstream(config) << c.dump(2);
@@ -213,6 +213,51 @@ TEST(DaemonCrash, KillDuringUploadResumes) {
   ASSERT_TRUE(done.ok()) << done.status().ToString();
   auto j = testutil::WaitJob(*c, done->job_id, 20000);
   EXPECT_EQ((*j)["state"], "succeeded");
+}
+
+// Chunks acknowledged but not yet synced (upload_sync_bytes) are lost by a kill -9; a client
+// that goes on sending the rest finds the upload incomplete at commit and begins again (found
+// by the soak test, where uploads failed with "incomplete").
+TEST(DaemonCrash, UnsyncedChunksLostByAKillAreSentAgain) {
+  const uint64_t chunk = 8 * 1024;
+  CrashSetup s(/*stage_ms=*/10, chunk, /*upload_sync_bytes=*/1 << 20);
+  std::string arch = proto::PackSessionDirectory(testutil::MakeSessionDir(s.tmp.path(), "sess", 4, 4000, 9)).value();
+  ASSERT_GT(arch.size(), 20 * chunk);
+  std::string upload_id;
+  {
+    Daemon d(s.config);
+    auto c = s.Connect(d);
+    ASSERT_TRUE(c->Call("create_map", {{"name", "site"}}).ok());
+    auto part = testutil::Upload(*c, "site", arch, chunk, /*stop_after_chunks=*/10);
+    ASSERT_TRUE(part.ok());
+    upload_id = part->upload_id;
+    c.reset();
+    d.Kill(SIGKILL);
+  }
+  Daemon d(s.config);
+  auto c = s.Connect(d);
+  // The old client goes on where it was: chunks 10.. then commit.
+  for (uint64_t at = 10 * chunk; at < arch.size(); at += chunk) {
+    std::string bytes = arch.substr(at, chunk);
+    ASSERT_TRUE(c->Call("upload_chunk", {{"upload_id", upload_id}, {"offset", at}, {"checksum", proto::Fnv1a64Hex(bytes)}},
+                        {bytes}).ok());
+  }
+  auto raw = c->Call("upload_commit", {{"upload_id", upload_id}});
+  ASSERT_FALSE(raw.ok());
+  EXPECT_EQ(c->last_error_code(), proto::ErrorCode::kFailedPrecondition);
+  EXPECT_NE(raw.status().message().find("incomplete"), std::string::npos) << raw.status().ToString();
+  // The client's upload (as the CLI's) begins again and sends only the lost range.
+  auto done = testutil::Upload(*c, "site", arch, chunk);
+  ASSERT_TRUE(done.ok()) << done.status().ToString();
+  EXPECT_EQ(done->upload_id, upload_id);
+  auto j = testutil::WaitJob(*c, done->job_id, 20000);
+  ASSERT_TRUE(j.ok());
+  EXPECT_EQ((*j)["state"], "succeeded");
+  c.reset();
+  d.Kill(SIGTERM);
+  auto b = DirBackend::Open(s.store);
+  ASSERT_TRUE(b.ok());
+  EXPECT_TRUE((*b)->Check().empty());
 }
 
 }  // namespace

@@ -34,8 +34,9 @@ std::string MakeSessionDir(const std::string& parent, const std::string& name, i
   return dir.string();
 }
 
-Result<UploadOutcome> Upload(proto::Client& c, const std::string& map, const std::string& archive,
-                             uint64_t chunk_bytes, int stop_after_chunks) {
+namespace {
+Result<UploadOutcome> UploadPass(proto::Client& c, const std::string& map, const std::string& archive,
+                                 uint64_t chunk_bytes, int stop_after_chunks) {
   json begin = {{"map", map}, {"session", {{"robot", "test"}}}, {"total_bytes", archive.size()},
                 {"checksum", proto::Fnv1a64Hex(archive)}, {"format", std::string(proto::kArchiveFormat)}};
   MAPKEEP_ASSIGN_OR_RETURN(auto r, c.Call("upload_begin", begin));
@@ -60,6 +61,19 @@ Result<UploadOutcome> Upload(proto::Client& c, const std::string& map, const std
   MAPKEEP_ASSIGN_OR_RETURN(auto cm, c.Call("upload_commit", {{"upload_id", out.upload_id}}));
   out.job_id = cm.result["job_id"].get<int64_t>();
   return out;
+}
+}  // namespace
+
+Result<UploadOutcome> Upload(proto::Client& c, const std::string& map, const std::string& archive,
+                             uint64_t chunk_bytes, int stop_after_chunks) {
+  // As the CLI does: a commit that finds the upload incomplete (chunks acknowledged by a server
+  // that died before syncing them) begins again and sends what is missing.
+  for (int pass = 0;; ++pass) {
+    auto r = UploadPass(c, map, archive, chunk_bytes, stop_after_chunks);
+    if (r.ok() || pass >= 3 || c.last_error_code() != proto::ErrorCode::kFailedPrecondition ||
+        r.status().message().find("incomplete") == std::string::npos)
+      return r;
+  }
 }
 
 Result<json> WaitJob(proto::Client& c, int64_t job_id, int timeout_ms) {
