@@ -9,6 +9,9 @@ target_compile_definitions(mapkeep_test_support PUBLIC
   MAPKEEP_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/tests/data"
   MAPKEEP_BINARY_DIR="${PROJECT_BINARY_DIR}")
 
+# Sanitizer builds run several times slower: scripts/sanitize scales every test's timeout.
+set(MAPKEEP_TEST_TIMEOUT_SCALE 1 CACHE STRING "factor applied to every test's TIMEOUT")
+
 # mapkeep_add_test(NAME SOURCES ... DEPS ... [LABELS ...] [TIMEOUT s])
 # One binary per module; each TEST() becomes its own ctest entry (discovered before running).
 function(mapkeep_add_test name)
@@ -21,6 +24,7 @@ function(mapkeep_add_test name)
   if(NOT ARG_TIMEOUT)
     set(ARG_TIMEOUT 300)
   endif()
+  math(EXPR ARG_TIMEOUT "${ARG_TIMEOUT} * ${MAPKEEP_TEST_TIMEOUT_SCALE}")
   set(labels unit ${ARG_LABELS})
   gtest_discover_tests(${name}
     DISCOVERY_MODE PRE_TEST
