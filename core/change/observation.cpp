@@ -1,6 +1,7 @@
 #include "core/change/observation.h"
 
 #include <algorithm>
+#include <limits>
 #include <thread>
 
 #include "core/common/parallel.h"
@@ -206,6 +207,114 @@ Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_m
     }
   }
   return grid;
+}
+
+namespace {
+inline int AzPixel(double az, double inv_pix, int n_az) {
+  int i = static_cast<int>(std::floor((az + M_PI) * inv_pix));
+  if (i >= n_az) i -= n_az;
+  return std::clamp(i, 0, n_az - 1);
+}
+inline int ElPixel(double el, double inv_pix) { return static_cast<int>(std::floor((el + M_PI / 2) * inv_pix)); }
+}  // namespace
+
+Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>& endpoints_map,
+                                 const std::vector<uint32_t>& scan_index,
+                                 const std::vector<Eigen::Vector3f>& origins_map,
+                                 const ScanViewParams& params) {
+  if (!(params.pixel_deg > 0.0f && params.pixel_deg <= 10.0f))
+    return Status::InvalidArgument("scan views: pixel_deg must lie in (0, 10]");
+  if (scan_index.size() != endpoints_map.size())
+    return Status::InvalidArgument("scan views: " + std::to_string(endpoints_map.size()) + " endpoints but " +
+                                   std::to_string(scan_index.size()) + " scan indices");
+  const size_t num_scans = origins_map.size();
+  for (size_t i = 0; i < scan_index.size(); ++i)
+    if (scan_index[i] >= num_scans)
+      return Status::InvalidArgument("scan views: point " + std::to_string(i) + " has scan index " +
+                                     std::to_string(scan_index[i]) + " but only " + std::to_string(num_scans) +
+                                     " scan origins are given");
+  ScanViews sv;
+  sv.params_ = params;
+  const double pix = params.pixel_deg * M_PI / 180.0;
+  sv.inv_pixel_rad_ = static_cast<float>(1.0 / pix);
+  sv.n_az_ = std::max(1, static_cast<int>(std::ceil(2 * M_PI / pix)));
+  sv.views_.resize(num_scans);
+  std::vector<uint32_t> offsets(num_scans + 1, 0), order(endpoints_map.size());
+  for (uint32_t s : scan_index) ++offsets[s + 1];
+  for (size_t s = 0; s < num_scans; ++s) offsets[s + 1] += offsets[s];
+  {
+    std::vector<uint32_t> cursor(offsets.begin(), offsets.end() - 1);
+    for (size_t i = 0; i < scan_index.size(); ++i) order[cursor[scan_index[i]]++] = static_cast<uint32_t>(i);
+  }
+  const double min_r = params.min_range_m, max_r = params.max_range_m > 0 ? params.max_range_m : 1e30;
+  const double inv_pix = 1.0 / pix;
+  ParallelFor(num_scans, [&](size_t b, size_t e) {
+    for (size_t s = b; s < e; ++s) {
+      ScanViews::View& v = sv.views_[s];
+      v.origin = origins_map[s];
+      int lo = std::numeric_limits<int>::max(), hi = std::numeric_limits<int>::min();
+      for (uint32_t k = offsets[s]; k < offsets[s + 1]; ++k) {
+        const Eigen::Vector3d d = (endpoints_map[order[k]] - v.origin).cast<double>();
+        const double r = d.norm();
+        if (r < min_r || r > max_r) continue;
+        const int ie = ElPixel(std::asin(std::clamp(d.z() / r, -1.0, 1.0)), inv_pix);
+        lo = std::min(lo, ie), hi = std::max(hi, ie);
+      }
+      if (hi < lo) continue;
+      v.el_lo = lo;
+      v.n_el = hi - lo + 1;
+      v.range.assign(static_cast<size_t>(v.n_el) * sv.n_az_, 0.0f);
+      for (uint32_t k = offsets[s]; k < offsets[s + 1]; ++k) {
+        const Eigen::Vector3d d = (endpoints_map[order[k]] - v.origin).cast<double>();
+        const double r = d.norm();
+        if (r < min_r || r > max_r) continue;
+        const int ie = ElPixel(std::asin(std::clamp(d.z() / r, -1.0, 1.0)), inv_pix) - lo;
+        const int ia = AzPixel(std::atan2(d.y(), d.x()), inv_pix, sv.n_az_);
+        float& cell = v.range[static_cast<size_t>(ie) * sv.n_az_ + ia];
+        if (cell == 0.0f || r < cell) cell = static_cast<float>(r);
+        v.max_range = std::max(v.max_range, static_cast<float>(r));
+      }
+    }
+  }, params.num_threads);
+  return sv;
+}
+
+SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n) const {
+  SightTally t;
+  const double pix_rad = 1.0 / inv_pixel_rad_;
+  const double sin_min = std::sin(params_.min_incidence_deg * M_PI / 180.0);
+  const bool has_n = !n.isZero();
+  for (const View& v : views_) {
+    if (v.n_el == 0) continue;
+    const Eigen::Vector3d d = (p - v.origin).cast<double>();
+    const double r = d.norm();
+    if (r < params_.min_range_m || r > v.max_range) continue;
+    const int ie = ElPixel(std::asin(std::clamp(d.z() / r, -1.0, 1.0)), inv_pixel_rad_) - v.el_lo;
+    if (ie < 0 || ie >= v.n_el) continue;
+    const float R = v.range[static_cast<size_t>(ie) * n_az_ + AzPixel(std::atan2(d.y(), d.x()), inv_pixel_rad_, n_az_)];
+    if (R == 0.0f) continue;
+    double spread = pix_rad / 0.3;
+    if (has_n) {
+      const double sin_a = std::abs(d.dot(n.cast<double>())) / r;
+      if (sin_a < sin_min) continue;  // grazing: no evidence either way
+      spread = pix_rad * std::sqrt(std::max(0.0, 1.0 - sin_a * sin_a)) / sin_a;
+    }
+    const double margin = params_.range_margin_m + r * spread;
+    if (R > r + margin) {
+      if (t.through < 65535) ++t.through;
+    } else if (R >= r - margin) {
+      if (t.hit < 65535) ++t.hit;
+    } else if (t.occluded < 65535) {
+      ++t.occluded;
+    }
+  }
+  return t;
+}
+
+size_t ScanViews::memory_bytes() const {
+  size_t b = 0;
+  for (const View& v : views_) b += v.range.size() * sizeof(float) + sizeof(View);
+  return b;
 }
 
 Footprint2D::Footprint2D(const std::vector<Eigen::Vector3f>& points, float cell_size_m,

@@ -140,6 +140,63 @@ class ObservedRegion {
   Footprint2D footprint_;
 };
 
+/// Line of sight per scan: each scan's returns as a range image about its origin (map-frame
+/// azimuth x elevation pixels of pixel_deg, the nearest return per pixel). Look(p, n) asks every
+/// scan whether its beam through p's pixel
+///   went on past p   (range > |p - o| + margin)  -> `through`: the space at p was seen empty;
+///   stopped at p     (|range - |p - o|| <= margin) -> `hit`: a surface is there;
+///   stopped before p (range < |p - o| - margin)  -> `occluded`: no evidence about p;
+/// and counts nothing for a pixel without a return, for p outside the scan's elevation span or
+/// beyond its longest return, and for grazing sight lines (angle between the line and the plane
+/// of normal n below min_incidence_deg): along a grazing line one pixel spans metres of range, so
+/// neither "through" nor "hit" can be told (a far ground return seen past near ground). The
+/// margin grows with the range spread one pixel covers on a plane of normal n:
+///   margin = range_margin_m + |p - o| * pixel_rad / tan(incidence)   (pixel_rad / 0.3 without n).
+/// This is the evidence that makes a prior point obsolete (voxel_change.h): a session only
+/// erases what one of its beams saw through.
+struct ScanViewParams {
+  float pixel_deg = 0.4f;
+  float min_range_m = 0.3f;
+  float max_range_m = 0.0f;        // 0 = no limit
+  float range_margin_m = 0.25f;
+  float min_incidence_deg = 12.0f;
+  int num_threads = 0;             // 0 = hardware concurrency
+};
+
+struct SightTally {
+  uint16_t through = 0, hit = 0, occluded = 0;  // scans
+};
+
+class ScanViews {
+ public:
+  ScanViews() = default;
+  size_t num_scans() const { return views_.size(); }
+  bool empty() const { return views_.empty(); }
+  /// Tally over all scans for point p with surface normal n (zero = unknown).
+  SightTally Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n) const;
+  size_t memory_bytes() const;
+
+ private:
+  friend Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>&, const std::vector<uint32_t>&,
+                                          const std::vector<Eigen::Vector3f>&, const ScanViewParams&);
+  struct View {
+    Eigen::Vector3f origin = Eigen::Vector3f::Zero();
+    int el_lo = 0, n_el = 0;       // elevation pixels held: [el_lo, el_lo + n_el)
+    float max_range = 0.0f;        // longest return
+    std::vector<float> range;      // n_el x n_az, 0 = no return
+  };
+  ScanViewParams params_;
+  float inv_pixel_rad_ = 1.0f;
+  int n_az_ = 1;
+  std::vector<View> views_;
+};
+
+/// Range images of every scan (same arguments as CastRays). Fails when sizes disagree.
+Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>& endpoints_map,
+                                 const std::vector<uint32_t>& scan_index,
+                                 const std::vector<Eigen::Vector3f>& origins_map,
+                                 const ScanViewParams& params = {});
+
 // ---------------------------------------------------------------------------------------------
 template <typename Visit>
 void TraverseVoxels(const Eigen::Vector3f& a, const Eigen::Vector3f& b, float inv_voxel_size,

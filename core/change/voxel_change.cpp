@@ -1,9 +1,12 @@
 #include "core/change/voxel_change.h"
 
+#include <algorithm>
+#include <bitset>
 #include <cmath>
 
 #include "core/common/kdtree.h"
 #include "core/common/parallel.h"
+#include "core/common/semantic.h"
 
 namespace mapkeep::change {
 
@@ -33,6 +36,10 @@ Status CheckParams(const VoxelChangeParams& p) {
     return Status::InvalidArgument("change: absent_distance_m must be >= tau_d_m");
   if (!(p.tau_normal_cos >= 0.0f && p.tau_normal_cos <= 1.0f))
     return Status::InvalidArgument("change: tau_normal_cos must lie in [0, 1]");
+  if (p.merge_subdivisions < 1 || p.merge_subdivisions > 8)
+    return Status::InvalidArgument("change: merge_subdivisions must lie in [1, 8]");
+  if (p.min_through < 1) return Status::InvalidArgument("change: min_through must be >= 1");
+  if (!(p.through_over_hit >= 0.0f)) return Status::InvalidArgument("change: through_over_hit must be >= 0");
   if (!(p.min_observed_fraction >= 0.0f && p.min_observed_fraction <= 1.0f))
     return Status::InvalidArgument("change: min_observed_fraction must lie in [0, 1]");
   return Status::Ok();
@@ -40,13 +47,14 @@ Status CheckParams(const VoxelChangeParams& p) {
 
 // One direction of VI.B: A[v] for the voxels of `query` that are in the overlap, against all
 // voxels of `reference`.
+// With all_voxels, A is computed for every voxel of `query` (the overlap only gates classes).
 void CompareGrids(const SemanticVoxelGrid& query, const std::vector<uint8_t>& in_overlap,
                   const SemanticVoxelGrid& reference, const VoxelChangeParams& p,
-                  std::vector<uint8_t>& A) {
+                  std::vector<uint8_t>& A, bool all_voxels = false) {
   A.assign(query.size(), 0);
   if (query.size() == 0) return;
   if (reference.size() == 0) {
-    for (size_t v = 0; v < query.size(); ++v) A[v] = in_overlap[v];
+    for (size_t v = 0; v < query.size(); ++v) A[v] = all_voxels ? 1 : in_overlap[v];
     return;
   }
   KdTree3f tree(reference.centroids);
@@ -56,7 +64,7 @@ void CompareGrids(const SemanticVoxelGrid& query, const std::vector<uint8_t>& in
       query.size(),
       [&](size_t b, size_t e) {
         for (size_t v = b; v < e; ++v) {
-          if (!in_overlap[v]) continue;
+          if (!all_voxels && !in_overlap[v]) continue;
           uint32_t r = 0;
           float d2 = 0;
           tree.Nearest(query.centroids[v], &r, &d2);
@@ -70,7 +78,8 @@ void CompareGrids(const SemanticVoxelGrid& query, const std::vector<uint8_t>& in
           const bool normals_defined = !nq.isZero() && !nr.isZero();
           const bool normal_change = normals_defined && std::abs(nq.dot(nr)) < p.tau_normal_cos;
           const uint16_t lq = query.labels[v], lr = reference.labels[r];
-          const bool label_change = p.use_labels && lq != 0 && lr != 0 && lq != lr;
+          const bool same_ground = p.ground_labels_equal && semantic::IsGroundClass(lq) && semantic::IsGroundClass(lr);
+          const bool label_change = p.use_labels && lq != 0 && lr != 0 && lq != lr && !same_ground;
           if (normal_change || label_change) A[v] = 1;
         }
       },
@@ -95,7 +104,8 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
                                              const PointCloud& session_static_map,
                                              const ObservedRegion& session_observed,
                                              const ObservedRegion& prior_observed,
-                                             const VoxelChangeParams& params) {
+                                             const VoxelChangeParams& params,
+                                             const ScanViews* session_views) {
   MAPKEEP_RETURN_IF_ERROR(CheckParams(params));
   if (std::string err = prior_static_map.Validate(); !err.empty())
     return Status::InvalidArgument("change: prior map: " + err);
@@ -128,10 +138,57 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
   overlap(r.session_grid, session_static_map, prior_observed, r.session_in_overlap);
 
   // Two-way comparison (step 3) and classes (step 4).
-  CompareGrids(r.prior_grid, r.prior_in_overlap, r.session_grid, params, r.A_prior);
+  const bool sight = session_views != nullptr && !session_views->empty();
+  CompareGrids(r.prior_grid, r.prior_in_overlap, r.session_grid, params, r.A_prior, sight);
   CompareGrids(r.session_grid, r.session_in_overlap, r.prior_grid, params, r.A_session);
-  Classify(r.prior_in_overlap, r.A_prior, ChangeClass::kPreviouslyExplored, ChangeClass::kObsolete,
-           r.prior_class, r.prior_voxel_counts);
+  if (sight) {
+    // Step 5: changed prior voxels need sight lines through them.
+    const SemanticVoxelGrid& g = r.prior_grid;
+    r.prior_point_removed.assign(prior_static_map.size(), 0);
+    std::vector<uint8_t> no_sight(g.size(), 0);
+    ParallelFor(g.size(), [&](size_t b, size_t e) {
+      std::vector<SightTally> tallies;
+      for (size_t v = b; v < e; ++v) {
+        if (!r.A_prior[v]) continue;
+        const uint32_t k0 = g.groups.offsets[v], k1 = g.groups.offsets[v + 1];
+        tallies.resize(k1 - k0);
+        size_t through = 0, hit = 0;
+        for (uint32_t k = k0; k < k1; ++k) {
+          tallies[k - k0] = session_views->Look(prior_static_map.points[g.groups.order[k]], g.normals[v]);
+          through += tallies[k - k0].through;
+          hit += tallies[k - k0].hit;
+        }
+        if (through < static_cast<size_t>(params.min_through) || through < params.through_over_hit * hit) {
+          r.A_prior[v] = 0;
+          no_sight[v] = 1;
+          continue;
+        }
+        r.prior_in_overlap[v] = 1;  // seen through: observed
+        for (uint32_t k = k0; k < k1; ++k) {
+          const SightTally& t = tallies[k - k0];
+          const bool looked = t.through + t.hit + t.occluded > 0;
+          r.prior_point_removed[g.groups.order[k]] = t.through > t.hit || !looked;
+        }
+      }
+    }, params.num_threads);
+    r.prior_sight.assign(g.size(), 0);
+    for (size_t v = 0; v < g.size(); ++v) {
+      r.candidates_without_sight += no_sight[v];
+      r.prior_sight[v] = no_sight[v] ? 1 : r.A_prior[v] ? 2 : 0;
+    }
+    Classify(r.prior_in_overlap, r.A_prior, ChangeClass::kPreviouslyExplored, ChangeClass::kObsolete,
+             r.prior_class, r.prior_voxel_counts);
+    // Changed without sight: the session could not tell, as if unobserved.
+    for (size_t v = 0; v < g.size(); ++v)
+      if (no_sight[v] && r.prior_class[v] == static_cast<uint8_t>(ChangeClass::kCoExisting)) {
+        r.prior_class[v] = static_cast<uint8_t>(ChangeClass::kPreviouslyExplored);
+        --r.prior_voxel_counts[static_cast<size_t>(ChangeClass::kCoExisting)];
+        ++r.prior_voxel_counts[static_cast<size_t>(ChangeClass::kPreviouslyExplored)];
+      }
+  } else {
+    Classify(r.prior_in_overlap, r.A_prior, ChangeClass::kPreviouslyExplored, ChangeClass::kObsolete,
+             r.prior_class, r.prior_voxel_counts);
+  }
   Classify(r.session_in_overlap, r.A_session, ChangeClass::kNewlyExplored, ChangeClass::kEmerging,
            r.session_class, r.session_voxel_counts);
   return r;
@@ -149,21 +206,43 @@ std::vector<uint8_t> PointClasses(const SemanticVoxelGrid& grid,
 Result<MapUpdate> UpdateMap(const PointCloud& prior_static_map,
                             const PointCloud& session_static_map,
                             const VoxelChangeResult& changes, const VoxelChangeParams& params) {
+  MAPKEEP_RETURN_IF_ERROR(CheckParams(params));
   if (changes.prior_grid.groups.order.size() != prior_static_map.size() ||
-      changes.session_grid.groups.order.size() != session_static_map.size())
+      changes.session_grid.groups.order.size() != session_static_map.size() ||
+      (!changes.prior_point_removed.empty() && changes.prior_point_removed.size() != prior_static_map.size()))
     return Status::InvalidArgument("map update: the change result was computed on other clouds (" +
                                    std::to_string(changes.prior_grid.groups.order.size()) + "/" +
                                    std::to_string(changes.session_grid.groups.order.size()) +
                                    " points, given " + std::to_string(prior_static_map.size()) +
                                    "/" + std::to_string(session_static_map.size()) + ")");
   const auto kCo = static_cast<uint8_t>(ChangeClass::kCoExisting);
+  const auto kOb = static_cast<uint8_t>(ChangeClass::kObsolete);
   const auto& pg = changes.prior_grid;
   const auto& sg = changes.session_grid;
-  // keep flags per voxel: which side keeps a co-existing key held by both.
-  std::vector<uint8_t> keep_prior_voxel(pg.size(), 1), keep_session_voxel(sg.size(), 1);
-  for (size_t v = 0; v < pg.size(); ++v)
-    if (changes.prior_class[v] == static_cast<uint8_t>(ChangeClass::kObsolete)) keep_prior_voxel[v] = 0;
+  std::vector<uint8_t> prior_pt_class = PointClasses(pg, changes.prior_class, prior_static_map.size());
+  const std::vector<uint8_t> session_pt_class = PointClasses(sg, changes.session_class, session_static_map.size());
+  // Per point keep flags: obsolete points out (per point with line of sight, else per voxel).
+  std::vector<uint8_t> prior_keep(prior_static_map.size(), 1), session_keep(session_static_map.size(), 1);
+  std::vector<uint8_t> prior_delta(prior_static_map.size(), 0);
+  for (size_t i = 0; i < prior_keep.size(); ++i) {
+    if (prior_pt_class[i] != kOb) continue;
+    if (changes.prior_point_removed.empty() || changes.prior_point_removed[i]) {
+      prior_keep[i] = 0;
+      prior_delta[i] = 1;
+    } else {
+      prior_pt_class[i] = static_cast<uint8_t>(ChangeClass::kPreviouslyExplored);  // not seen through
+    }
+  }
   MapUpdate out;
+  // Co-existing keys held by both: the policy's side, and for merge the other side's points in
+  // sub-cells the winner leaves empty.
+  const int sub = params.coexist == CoexistPolicy::kMergeByDensity ? params.merge_subdivisions : 1;
+  const float vs = pg.voxel_size_m > 0 ? pg.voxel_size_m : params.voxel_size_m;
+  auto sub_cell = [&](const Eigen::Vector3f& p, const VoxelKey& key) {
+    auto c = [&](float x, int32_t k) { return std::clamp(static_cast<int>((x / vs - k) * sub), 0, sub - 1); };
+    return (c(p.x(), key.x) * sub + c(p.y(), key.y)) * sub + c(p.z(), key.z);
+  };
+  std::bitset<512> winner_cells;
   for (size_t v = 0; v < pg.size(); ++v) {
     if (changes.prior_class[v] != kCo) continue;
     const uint32_t s = sg.groups.index.Find(pg.key(v));
@@ -174,30 +253,34 @@ Result<MapUpdate> UpdateMap(const PointCloud& prior_static_map,
       case CoexistPolicy::kKeepSession: prior_wins = false; break;
       case CoexistPolicy::kMergeByDensity: prior_wins = pg.count(v) >= sg.count(s); break;
     }
-    if (prior_wins) {
-      keep_session_voxel[s] = 0;
-      out.session_points_dropped_coexisting += sg.count(s);
-    } else {
-      keep_prior_voxel[v] = 0;
-      out.prior_points_dropped_coexisting += pg.count(v);
+    const SemanticVoxelGrid& wg = prior_wins ? pg : sg;
+    const SemanticVoxelGrid& lg = prior_wins ? sg : pg;
+    const PointCloud& wc = prior_wins ? prior_static_map : session_static_map;
+    const PointCloud& lc = prior_wins ? session_static_map : prior_static_map;
+    const uint32_t wv = prior_wins ? static_cast<uint32_t>(v) : s, lv = prior_wins ? s : static_cast<uint32_t>(v);
+    std::vector<uint8_t>& lkeep = prior_wins ? session_keep : prior_keep;
+    size_t& dropped = prior_wins ? out.session_points_dropped_coexisting : out.prior_points_dropped_coexisting;
+    const VoxelKey& key = pg.key(v);
+    winner_cells.reset();
+    if (sub > 1)
+      for (uint32_t k = wg.groups.offsets[wv]; k < wg.groups.offsets[wv + 1]; ++k)
+        winner_cells.set(sub_cell(wc.points[wg.groups.order[k]], key));
+    for (uint32_t k = lg.groups.offsets[lv]; k < lg.groups.offsets[lv + 1]; ++k) {
+      const uint32_t i = lg.groups.order[k];
+      if (sub > 1 && !winner_cells.test(sub_cell(lc.points[i], key))) continue;  // fills a hole
+      lkeep[i] = 0;
+      ++dropped;
     }
   }
-  const std::vector<uint8_t> prior_pt_class = PointClasses(pg, changes.prior_class, prior_static_map.size());
-  const std::vector<uint8_t> session_pt_class = PointClasses(sg, changes.session_class, session_static_map.size());
-  std::vector<uint8_t> prior_keep = PointClasses(pg, keep_prior_voxel, prior_static_map.size());
-  std::vector<uint8_t> session_keep = PointClasses(sg, keep_session_voxel, session_static_map.size());
-
   auto with_change = [](PointCloud c, const std::vector<uint8_t>& cls, const std::vector<uint8_t>& keep) {
     c.change = cls;
     return c.Filter(keep);
   };
-  // Lifelong map: prior (minus obsolete and ceded co-existing voxels) + session (minus ceded).
+  // Lifelong map: prior (minus obsolete and ceded co-existing points) + session (minus ceded).
   out.lifelong_map = with_change(prior_static_map, prior_pt_class, prior_keep);
   out.lifelong_map.Append(with_change(session_static_map, session_pt_class, session_keep));
-  // Delta map: obsolete prior points (+ emerging session points).
-  std::vector<uint8_t> prior_delta(prior_static_map.size()), session_delta(session_static_map.size(), 0);
-  for (size_t i = 0; i < prior_delta.size(); ++i)
-    prior_delta[i] = prior_pt_class[i] == static_cast<uint8_t>(ChangeClass::kObsolete);
+  // Delta map: removed obsolete prior points (+ emerging session points).
+  std::vector<uint8_t> session_delta(session_static_map.size(), 0);
   if (params.delta_includes_emerging)
     for (size_t i = 0; i < session_delta.size(); ++i)
       session_delta[i] = session_pt_class[i] == static_cast<uint8_t>(ChangeClass::kEmerging);

@@ -25,6 +25,17 @@
 //  4. Classes (eq. 18-22): prior voxels outside V_{t-1}^o are previously explored (18), session
 //     voxels outside V_t^o newly explored (19); overlap voxels with A false are co-existing
 //     (20); prior overlap voxels with A true are obsolete (21), session ones emerging (22).
+//  5. Line of sight (when the session's ScanViews are given, i.e. it has scans): "observed" is
+//     not enough to erase. A prior voxel whose comparison says changed (A computed for every
+//     prior voxel, not only V^o) is obsolete only when the session's beams saw through it: over
+//     its points and the session's scans, >= min_through sight lines went on past the point
+//     and they outnumber the sight lines that stopped at it by through_over_hit (ScanViews::Look,
+//     which ignores grazing lines, e.g. along the ground). Inside an obsolete voxel a point is
+//     removed when its own lines saw through it more than they hit it, or when no line looked at
+//     it (between two beams of the scans that saw through its neighbours); a point that every
+//     looking line found occluded, or that was hit, stays (class previously explored: the session
+//     could not tell). A changed voxel without that evidence stays as previously explored.
+//     Without views (a session given as one map file) step 4's rule applies.
 //
 // Update (VI.D): lifelong map M_t = points of all voxels except obsolete ones; delta map =
 // points of obsolete voxels (and, with delta_includes_emerging, those of emerging voxels, so a
@@ -34,7 +45,9 @@
 //   kKeepPrior       the prior's points (the map's frame and annotations stay untouched);
 //   kKeepSession     the session's points (the freshest geometry);
 //   kMergeByDensity  (default) the denser side per voxel, so that a survey-grade prior is not
-//                    thinned by a sparse SLAM session and a sparse prior gains density.
+//                    thinned by a sparse SLAM session and a sparse prior gains density; plus the
+//                    sparser side's points in the voxel's sub-cells the denser side leaves empty
+//                    (a partial view of a voxel never erases the rest of it).
 // Co-existing keys held by one side only keep that side's points under every policy.
 //
 // Thread safety: pure functions; they use num_threads worker threads.
@@ -64,7 +77,16 @@ struct VoxelChangeParams {
   float tau_normal_cos = 0.8f;      // tau_N: |cos| below confirms a change (~37 deg)
   float min_observed_fraction = 0.5f;  // share of a voxel's points the other map must observe
   bool use_labels = true;           // a differing label confirms a change (0 = unlabelled)
+  /// Ground classes (road, parking, sidewalk, terrain, ...) count as one label: their borders
+  /// move with label noise, not with the world.
+  bool ground_labels_equal = true;
+  // ---- line-of-sight evidence for obsolete (with ScanViews; see DetectVoxelChanges) ----
+  int min_through = 3;              // point x scan sight lines that passed through the voxel
+  float through_over_hit = 2.0f;    // ... and at least this many times its "hit" sight lines
   CoexistPolicy coexist = CoexistPolicy::kMergeByDensity;
+  /// kMergeByDensity: the sparser side's points also stay where the denser side has no point in
+  /// the same sub-cell (voxel_size_m / merge_subdivisions; 1..8; 1 = denser side only).
+  int merge_subdivisions = 5;
   bool delta_includes_emerging = true;
   int num_threads = 0;              // 0 = hardware concurrency
 };
@@ -77,7 +99,13 @@ struct VoxelChangeResult {
   std::vector<uint8_t> prior_in_overlap, session_in_overlap;  // membership of V^o
   std::vector<uint8_t> A_prior, A_session;  // A_{t-1}, A_t (0 outside the overlap)
   std::vector<uint8_t> prior_class, session_class;  // ChangeClass per voxel
+  /// Per prior point, with line of sight (step 5): 1 = removed (obsolete). Empty without views:
+  /// every point of an obsolete voxel is removed.
+  std::vector<uint8_t> prior_point_removed;
   ClassCounts prior_voxel_counts{}, session_voxel_counts{};
+  size_t candidates_without_sight = 0;  // changed prior voxels kept for want of line of sight
+  /// Per prior voxel with line of sight: 0 unchanged, 1 changed but not seen through, 2 obsolete.
+  std::vector<uint8_t> prior_sight;
 };
 
 /// Steps 1-4 above. Fails on invalid clouds or parameters.
@@ -85,7 +113,8 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
                                              const PointCloud& session_static_map,
                                              const ObservedRegion& session_observed,
                                              const ObservedRegion& prior_observed,
-                                             const VoxelChangeParams& params = {});
+                                             const VoxelChangeParams& params = {},
+                                             const ScanViews* session_views = nullptr);
 
 struct MapUpdate {
   PointCloud lifelong_map;  // M_t, with `change`

@@ -166,6 +166,9 @@ Result<SessionMap> BuildSessionMap(const MapInput& session, const Isometry3d& T_
   MAPKEEP_ASSIGN_OR_RETURN(change::ObservationGrid grid,
                            change::CastRays(sm.cloud_map.points, sm.cloud_map.scan_index, origins, rp));
   sm.observed = change::ObservedRegion::FromRays(std::move(grid));
+  change::ScanViewParams vp = params.views;
+  if (vp.num_threads == 0) vp.num_threads = params.num_threads;
+  MAPKEEP_ASSIGN_OR_RETURN(sm.views, change::BuildScanViews(sm.cloud_map.points, sm.cloud_map.scan_index, origins, vp));
   return sm;
 }
 
@@ -197,7 +200,7 @@ Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
     if (vp.num_threads == 0) vp.num_threads = params.num_threads;
     MAPKEEP_ASSIGN_OR_RETURN(change::VoxelChangeResult ch,
                              change::DetectVoxelChanges(static_prior, static_session, session.observed,
-                                                        prior_observed, vp));
+                                                        prior_observed, vp, &session.views));
     out.prior_voxel_counts = ch.prior_voxel_counts;
     out.session_voxel_counts = ch.session_voxel_counts;
     // CAR for the voxel detector: changed voxels / overlap voxels.

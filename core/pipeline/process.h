@@ -81,6 +81,7 @@ struct ProcessParams {
   Detector detector = Detector::kVoxel;
   change::VoxelChangeParams voxel;
   change::RayCastParams rays;            // the session's observed region (finer voxels)
+  change::ScanViewParams views;          // the session's line of sight (obsolete evidence)
   change::ImageChangeParams image;
   float prior_footprint_cell_m = 2.0f;   // the prior's observed region when it has no scans
   int prior_footprint_dilate_cells = 1;
@@ -136,6 +137,7 @@ struct SessionMap {
   std::vector<Isometry3d> T_map_scan;    // per scan
   std::vector<double> scan_times_s;
   change::ObservedRegion observed;       // rays (scans) or footprint (single map)
+  change::ScanViews views;               // per-scan range images (empty for a single map)
 };
 Result<SessionMap> BuildSessionMap(const MapInput& session, const Isometry3d& T_map_session,
                                    const ProcessParams& params);

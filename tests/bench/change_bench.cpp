@@ -1,10 +1,13 @@
 // change_bench: see tests/bench/change.cmake. Usage:
 //   change_bench [--quick] [--preset block|campus|district] [--speed-points N] [--no-speed]
-//                [--no-quality]
+//                [--no-quality] [--seed S]... [--diagnose] [--no-image]
+// --seed (repeatable; default 7) picks the world; the sessions' seeds follow it.
 // Prints a markdown section on stdout (figures quoted in the issue-7 report).
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <map>
 #include <random>
 #include <string>
 
@@ -26,11 +29,12 @@ struct Row {
   std::string name;
   size_t points = 0;
   double coverage = 0, ghost = 0, residue = 0, added = 0, unobserved = 0;
+  double residue_e1 = 0, unobserved_e1 = 0;  // truths with epoch 1's line of sight
   double ac = 0, com = 0, cd = 0, mme = 0, awd = 0;
 };
 
 Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& gt, const eval::ChangeTruth& truth,
-             bool mapeval) {
+             const eval::ChangeTruth& truth_e1, bool mapeval) {
   Row r;
   r.name = name;
   r.points = map.size();
@@ -60,25 +64,191 @@ Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& g
     r.added = c->added_coverage;
     r.unobserved = c->unobserved_kept;
   }
+  auto c1 = eval::EvaluateChanges(plain, truth_e1);
+  if (c1.ok()) {
+    r.residue_e1 = c1->removed_residue;
+    r.unobserved_e1 = c1->unobserved_kept;
+  }
   return r;
 }
 
-int Quality(sim::SitePreset preset, bool quick) {
+// --diagnose: where the voxel lifelong map loses against the union, by stage (persistence on
+// the prior / session, change: obsolete / co-existing ceded) and by true class.
+struct Loss {
+  std::map<std::string, size_t> by_cause;
+  std::map<std::string, size_t> by_label;
+  size_t total = 0;
+};
+void PrintLoss(const char* what, const Loss& l) {
+  std::printf("%s: %zu samples\n", what, l.total);
+  for (const auto& [k, v] : l.by_cause) std::printf("    cause %-28s %zu\n", k.c_str(), v);
+  for (const auto& [k, v] : l.by_label) std::printf("    label %-28s %zu\n", k.c_str(), v);
+}
+std::string LabelGroup(uint16_t l) {
+  if (l >= 40 && l < 50) return "ground(" + std::to_string(l) + ")";
+  return std::to_string(l);
+}
+void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, const PointCloud& session_map,
+              const PointCloud& gt1, const eval::ChangeTruth& truth, const pipeline::MapInput& session_in,
+              const pipeline::ProcessParams& pp) {
+  const float tau = 0.2f;
+  KdTree3f t_life(out.lifelong_map.points), t_prior(prior_raw.points), t_sess(session_map.points),
+      t_sprior(out.static_prior.points), t_ssess(out.static_session.points), t_delta(out.delta_map.points);
+  // Which lifelong points come from the prior: exact copies of static_prior points.
+  auto cause_of = [&](const Eigen::Vector3f& g) -> std::string {
+    if (t_life.AnyWithin(g, tau)) return "";
+    const bool in_p = t_prior.AnyWithin(g, tau), in_s = t_sess.AnyWithin(g, tau);
+    if (!in_p && !in_s) return "in neither input";
+    std::string c;
+    if (in_p) c += t_sprior.AnyWithin(g, tau) ? (t_delta.AnyWithin(g, tau) ? "prior:obsolete" : "prior:ceded")
+                                              : "prior:persistence";
+    if (in_s) c += std::string(c.empty() ? "" : "+") + (t_ssess.AnyWithin(g, tau) ? "session:change" : "session:persistence");
+    return c;
+  };
+  // Change class of the nearest static prior point (for "prior:change").
+  Loss cov, unobs, added;
+  for (size_t i = 0; i < gt1.size(); ++i) {
+    const std::string c = cause_of(gt1.points[i]);
+    if (c.empty()) continue;
+    ++cov.total;
+    ++cov.by_cause[c];
+    ++cov.by_label[LabelGroup(gt1.label.empty() ? 0 : gt1.label[i])];
+  }
+  for (const auto& p : truth.prior_unobserved) {
+    const std::string c = cause_of(p);
+    if (c.empty()) continue;
+    ++unobs.total;
+    ++unobs.by_cause[c];
+  }
+  for (const auto& p : truth.added_surface) {
+    const std::string c = cause_of(p);
+    if (c.empty()) continue;
+    ++added.total;
+    ++added.by_cause[c];
+  }
+  std::printf("\n### diagnosis (voxel detector)\n\n```\n");
+  PrintLoss("coverage: GT samples not covered", cov);
+  PrintLoss("unobserved prior samples lost", unobs);
+  PrintLoss("added samples not covered", added);
+  // Residue: which lifelong points keep the removed surface.
+  Loss res;
+  for (const auto& p : truth.removed_surface) {
+    uint32_t j;
+    float d2;
+    if (!t_life.Nearest(p, &j, &d2) || d2 > tau * tau) continue;
+    ++res.total;
+    uint32_t k;
+    float e2;
+    const bool from_prior = t_sprior.Nearest(out.lifelong_map.points[j], &k, &e2) && e2 == 0.0f;
+    ++res.by_cause[std::string(from_prior ? "prior " : "session ") +
+                   ChangeClassName(static_cast<ChangeClass>(out.lifelong_map.change[j]))];
+  }
+  PrintLoss("removed samples still in the map", res);
+  // The detector's view of the residue: re-run change on the static maps.
+  auto sm = pipeline::BuildSessionMap(session_in, out.report.T_map_session, pp);
+  if (sm.ok()) {
+    const auto prior_obs = change::ObservedRegion::FromFootprint(change::Footprint2D(out.static_prior.points, 2.0f, 1));
+    auto ch = change::DetectVoxelChanges(out.static_prior, out.static_session, sm->observed, prior_obs, pp.voxel, &sm->views);
+    if (ch.ok() && !ch->prior_sight.empty()) {
+      Loss r2;
+      for (const auto& p : truth.removed_surface) {
+        uint32_t j;
+        float d2;
+        if (!t_life.Nearest(p, &j, &d2) || d2 > tau * tau) continue;
+        uint32_t k;
+        float e2;
+        if (!t_sprior.Nearest(out.lifelong_map.points[j], &k, &e2) || e2 != 0.0f) continue;
+        const uint32_t v = ch->prior_grid.groups.index.Find(ToVoxelKey(out.static_prior.points[k], 1.0f / ch->prior_grid.voxel_size_m));
+        if (v == VoxelMap::kEmpty) continue;
+        ++r2.total;
+        const change::SightTally t = sm->views.Look(out.static_prior.points[k], ch->prior_grid.normals[v]);
+        const char* sight[] = {"unchanged", "no sight", "obsolete"};
+        ++r2.by_cause[std::string(sight[ch->prior_sight[v]]) + (ch->prior_in_overlap[v] ? " in-overlap" : " outside") +
+                      " t" + std::to_string(std::min<int>(t.through, 3)) + " h" + std::to_string(std::min<int>(t.hit, 3)) +
+                      " o" + std::to_string(std::min<int>(t.occluded, 3))];
+        ++r2.by_label[LabelGroup(out.static_prior.label.empty() ? 0 : out.static_prior.label[k])];
+      }
+      PrintLoss("residue by detector state (prior point: voxel state, own sight lines capped at 3)", r2);
+      Loss u2;
+      for (const auto& p : truth.prior_unobserved) {
+        if (t_life.AnyWithin(p, tau)) continue;
+        uint32_t k;
+        float e2;
+        if (!t_sprior.Nearest(p, &k, &e2) || e2 > tau * tau) continue;
+        const uint32_t v = ch->prior_grid.groups.index.Find(ToVoxelKey(out.static_prior.points[k], 1.0f / ch->prior_grid.voxel_size_m));
+        if (v == VoxelMap::kEmpty) continue;
+        ++u2.total;
+        const change::SightTally t = sm->views.Look(out.static_prior.points[k], ch->prior_grid.normals[v]);
+        ++u2.by_cause[" t" + std::to_string(std::min<int>(t.through, 3)) + " h" + std::to_string(std::min<int>(t.hit, 3)) +
+                      " o" + std::to_string(std::min<int>(t.occluded, 3))];
+        ++u2.by_label[LabelGroup(out.static_prior.label.empty() ? 0 : out.static_prior.label[k])];
+      }
+      PrintLoss("unobserved lost by sight lines of the nearest prior point", u2);
+      int shown = 0;
+      for (const auto& p : truth.removed_surface) {
+        if (shown >= 6 || !t_life.AnyWithin(p, tau)) continue;
+        const uint32_t v = ch->prior_grid.groups.index.Find(ToVoxelKey(p, 1.0f / ch->prior_grid.voxel_size_m));
+        if (v == VoxelMap::kEmpty || ch->prior_sight[v] != 1) continue;
+        ++shown;
+        const Eigen::Vector3f n = ch->prior_grid.normals[v];
+        std::printf("residue sample (%.1f %.1f %.1f) normal (%.2f %.2f %.2f) label %u\n", p.x(), p.y(), p.z(), n.x(), n.y(), n.z(),
+                    out.static_prior.label.empty() ? 0u : unsigned(ch->prior_grid.labels[v]));
+        for (size_t sc = 0; sc < sm->T_map_scan.size(); ++sc) {
+          const Eigen::Vector3f o = sm->T_map_scan[sc].translation().cast<float>();
+          const Eigen::Vector3f d = (p - o).normalized();
+          const float r = (p - o).norm();
+          float best = 1e9f, best_ang = 1e9f;
+          for (size_t i = 0; i < sm->cloud_map.size(); ++i) {
+            if (sm->cloud_map.scan_index[i] != sc) continue;
+            const Eigen::Vector3f q = sm->cloud_map.points[i] - o;
+            const float ang = std::acos(std::clamp(q.normalized().dot(d), -1.0f, 1.0f)) * 180.0f / float(M_PI);
+            if (ang < best_ang) best_ang = ang, best = q.norm();
+          }
+          if (best_ang < 0.5f) std::printf("   scan %zu r %.2f nearest-dir return %.2f at %.2f deg, sin_inc %.2f\n", sc, r, best, best_ang, std::abs(d.dot(n)));
+        }
+      }
+    }
+  }
+  // Ghosts: lifelong points far from the truth, by origin, class and map label.
+  KdTree3f t_gt(gt1.points);
+  Loss ghost;
+  for (size_t j = 0; j < out.lifelong_map.size(); ++j) {
+    if (t_gt.AnyWithin(out.lifelong_map.points[j], tau)) continue;
+    ++ghost.total;
+    uint32_t k;
+    float e2;
+    const bool from_prior = t_sprior.Nearest(out.lifelong_map.points[j], &k, &e2) && e2 == 0.0f;
+    ++ghost.by_cause[std::string(from_prior ? "prior " : "session ") +
+                     ChangeClassName(static_cast<ChangeClass>(out.lifelong_map.change[j]))];
+    ++ghost.by_label[LabelGroup(out.lifelong_map.label.empty() ? 0 : out.lifelong_map.label[j])];
+  }
+  PrintLoss("ghost points", ghost);
+  std::printf("lifelong point classes:");
+  for (int c = 0; c < kNumChangeClasses; ++c)
+    std::printf(" %s %zu", ChangeClassName(static_cast<ChangeClass>(c)), out.report.lifelong_point_counts[c]);
+  std::printf("\ndelta point classes:");
+  for (int c = 0; c < kNumChangeClasses; ++c)
+    std::printf(" %s %zu", ChangeClassName(static_cast<ChangeClass>(c)), out.report.delta_point_counts[c]);
+  std::printf("\nstatic prior %zu of %zu, static session %zu of %zu\n```\n", out.static_prior.size(), prior_raw.size(),
+              out.static_session.size(), session_map.size());
+}
+
+int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bool image) {
   const auto t0 = Clock::now();
   sim::WorldParams wp;
   wp.preset = preset;
-  wp.seed = 7;
+  wp.seed = seed;
   wp.num_epochs = 2;
   auto world = sim::GenerateWorld(wp);
   if (!world.ok()) return std::fprintf(stderr, "%s\n", world.status().ToString().c_str()), 1;
   sim::SessionParams sp;
   sp.num_scans = quick ? 16 : (preset == sim::SitePreset::kBlock ? 30 : 60);
   sp.scan_spacing_m = preset == sim::SitePreset::kBlock ? 2.0 : 4.0;
-  sp.seed = 21;
+  sp.seed = 21 + 1000 * (seed - 7);
   sp.epoch = 0;
   auto s0 = sim::SimulateSession(*world, sp);
   sp.epoch = 1;
-  sp.seed = 22;
+  sp.seed = 22 + 1000 * (seed - 7);
   auto s1 = sim::SimulateSession(*world, sp);
   if (!s0.ok() || !s1.ok()) return std::fprintf(stderr, "simulation failed\n"), 1;
   sim::SurfaceParams surf;
@@ -88,7 +258,7 @@ int Quality(sim::SitePreset preset, bool quick) {
   const PointCloud prior = g0.cloud.Filter(g0.observable);
   const sim::SurfaceSamples g1 = sim::StaticSurface(*world, 1, surf, {&*s0, &*s1});
   const PointCloud gt1 = g1.cloud.Filter(g1.observable);
-  eval::ChangeTruth truth;
+  eval::ChangeTruth truth, truth_e1;
   {
     const sim::SurfaceChange ch = sim::ChangedSurface(*world, 0, 1, surf);
     const sim::SurfaceSamples g1s = sim::StaticSurface(*world, 1, surf, {&*s1});
@@ -101,6 +271,47 @@ int Quality(sim::SitePreset preset, bool quick) {
       if (t0s.AnyWithin(p, 0.2f)) truth.removed_surface.push_back(p);
     for (size_t i = 0; i < g0s.cloud.size(); ++i)
       if (!g0s.observable[i] && g0.observable[i]) truth.prior_unobserved.push_back(g0s.cloud.points[i]);
+    // The same two truths with the session's line of sight in ITS epoch's scene (epoch 1): the
+    // flags above come from epoch 0's scene, where a demolished building still hides its own
+    // back wall and an extension does not yet hide the wall it covers. removed_visible: removed
+    // samples some session position could see through in epoch 1; prior_unobserved_e1: prior
+    // samples no session position could see in epoch 1 (evaluated for the flags above and for
+    // samples within 10 m of a change, where epoch 1's visibility can differ).
+    const sim::EpochScene scene1(*world, 1);
+    const sim::LidarParams lidar;
+    const double up = lidar.FovUpDeg() * M_PI / 180.0, down = lidar.FovDownDeg() * M_PI / 180.0;
+    std::vector<Eigen::Vector3d> pos = s1->SensorPositionsMap();
+    if (pos.size() > 16) {
+      std::vector<Eigen::Vector3d> sub;
+      for (int k = 0; k < 16; ++k) sub.push_back(pos[k * (pos.size() - 1) / 15]);
+      pos = sub;
+    }
+    auto visible1 = [&](const Eigen::Vector3f& pf) {
+      const Eigen::Vector3d p = pf.cast<double>();
+      for (const auto& o : pos) {
+        const Eigen::Vector3d d = p - o;
+        const double r = d.norm();
+        if (r < lidar.min_range_m || r > lidar.max_range_m) continue;
+        const double el = std::asin(d.z() / r);
+        if (el > std::abs(up) || el < -std::abs(down)) continue;
+        const auto hit = scene1.Cast(o, d / r, r);
+        if (!hit || hit->range_m >= r - surf.los_tolerance_m) return true;
+      }
+      return false;
+    };
+    for (const auto& p : truth.removed_surface)
+      if (visible1(p)) truth_e1.removed_surface.push_back(p);
+    truth_e1.added_surface = truth.added_surface;
+    PointCloud changed = ch.removed;
+    changed.Append(ch.added);
+    KdTree3f t_removed(ch.removed.points), t_changed(changed.points);
+    for (size_t i = 0; i < g0s.cloud.size(); ++i) {
+      if (!g0.observable[i]) continue;
+      const Eigen::Vector3f& p = g0s.cloud.points[i];
+      if (t_removed.AnyWithin(p, 0.05f)) continue;  // judged by removed_residue
+      if (g0s.observable[i] && !t_changed.AnyWithin(p, 10.0f)) continue;
+      if (!visible1(p)) truth_e1.prior_unobserved.push_back(p);
+    }
   }
   const double setup_s = Since(t0);
 
@@ -119,16 +330,21 @@ int Quality(sim::SitePreset preset, bool quick) {
   session.points_read = session.cloud.size();
   const pipeline::MapInput prior_in = pipeline::MapInputFromCloud(prior, "epoch0-survey");
 
-  std::printf("\n## change (issue 7): %s epoch 0 -> 1\n\n", sim::SitePresetName(preset));
+  std::printf("\n## change (issue 7): %s epoch 0 -> 1, world seed %llu\n\n", sim::SitePresetName(preset),
+              static_cast<unsigned long long>(seed));
   std::printf("Prior: epoch 0's static surface observable by its session (survey-grade, 0.2 m samples, %zu points); "
               "session: epoch 1, %zu scans, %zu points, noisy guess; truth setup %.1f s.\n\n",
               prior.size(), s1->scans.size(), session.cloud.size(), setup_s);
   std::vector<Row> rows;
   pipeline::ProcessOutput voxel_out;
   for (auto det : {pipeline::Detector::kVoxel, pipeline::Detector::kImage}) {
+    if (det == pipeline::Detector::kImage && !image) continue;
     pipeline::ProcessParams pp;
     pp.detector = det;
     pp.align.prefilter_voxel_m = 0.3f;
+    // The map's timeline: the prior is epoch 0's survey, the session starts an epoch later.
+    pp.prior_time_s = 0.0;
+    pp.session_start_s = wp.days_between_epochs * 86400.0;
     const auto t = Clock::now();
     auto out = pipeline::RunProcess(prior_in, session, pp);
     if (!out.ok()) {
@@ -144,7 +360,7 @@ int Quality(sim::SitePreset preset, bool quick) {
     for (const auto& st : rep.timings) std::printf("| %s | %.2f | %.3g |\n", st.stage.c_str(), st.seconds, st.points_per_s);
     std::printf("\nCAR %.4f; lifelong %zu points, delta %zu points\n\n", rep.change_area_ratio, rep.lifelong_points,
                 rep.delta_points);
-    rows.push_back(Evaluate(std::string("mapkeep (") + pipeline::DetectorName(det) + ")", out->lifelong_map, gt1, truth, true));
+    rows.push_back(Evaluate(std::string("mapkeep (") + pipeline::DetectorName(det) + ")", out->lifelong_map, gt1, truth, truth_e1, true));
     if (det == pipeline::Detector::kVoxel) voxel_out = std::move(out).value();
   }
   // Baselines on the same inputs: the session map in the map frame (true-aligned by mapkeep's
@@ -153,15 +369,25 @@ int Quality(sim::SitePreset preset, bool quick) {
   bench::ObservedRegion region;
   for (const auto& p : s1->SensorPositionsMap()) region.sensor_positions.push_back(p.cast<float>());
   region.range_m = 30.0f;
+  if (diagnose) {
+    pipeline::ProcessParams pp;
+    Diagnose(voxel_out, prior, session_map, gt1, truth_e1, session, pp);
+  }
   for (const auto& b : {bench::UnionBaseline(prior, session_map), bench::ReplaceBaseline(prior, session_map),
                         bench::SetDifferenceBaseline(prior, session_map, region),
                         bench::OctreeChangeBaseline(prior, session_map, region, 0.2f)})
-    rows.push_back(Evaluate(b.name + " (" + std::to_string(b.seconds).substr(0, 5) + " s)", b.map, gt1, truth, true));
+    rows.push_back(Evaluate(b.name + " (" + std::to_string(b.seconds).substr(0, 5) + " s)", b.map, gt1, truth, truth_e1, true));
   std::printf("Plain metrics (METRICS.md 2, 4; tau 0.2 m; G = epoch 1 static surface observable by either session):\n\n");
-  std::printf("| map | points | coverage | ghost_ratio | removed_residue | added_coverage | unobserved_kept |\n|---|---|---|---|---|---|---|\n");
+  std::printf("| map | points | coverage | ghost_ratio | removed_residue | added_coverage | unobserved_kept | "
+              "removed_residue (e1 sight) | unobserved_kept (e1 sight) |\n|---|---|---|---|---|---|---|---|---|\n");
   for (const auto& r : rows)
-    std::printf("| %s | %zu | %.4f | %.4f | %.4f | %.4f | %.4f |\n", r.name.c_str(), r.points, r.coverage, r.ghost,
-                r.residue, r.added, r.unobserved);
+    std::printf("| %s | %zu | %.4f | %.4f | %.4f | %.4f | %.4f | %.4f | %.4f |\n", r.name.c_str(), r.points, r.coverage,
+                r.ghost, r.residue, r.added, r.unobserved, r.residue_e1, r.unobserved_e1);
+  std::printf("\nTruth samples: removed %zu (e1 sight %zu), added %zu, prior unobserved %zu (e1 sight %zu). "
+              "\"e1 sight\": visibility from the session's positions in epoch 1's scene (the session's own epoch) "
+              "instead of epoch 0's.\n\n",
+              truth.removed_surface.size(), truth_e1.removed_surface.size(), truth.added_surface.size(),
+              truth.prior_unobserved.size(), truth_e1.prior_unobserved.size());
   std::printf("\nMapEval-compatible (METRICS.md 1; 0.05 m downsampling, no registration, tau 0.2 m):\n\n");
   std::printf("| map | AC (m) | COM | CD (m) | MME | AWD (m) |\n|---|---|---|---|---|---|\n");
   for (const auto& r : rows)
@@ -276,7 +502,8 @@ int Speed(size_t n) {
 
 int main(int argc, char** argv) {
   std::setvbuf(stdout, nullptr, _IOLBF, 0);  // partial sections survive a crash or a timeout
-  bool quick = false, speed = true, quality = true;
+  bool quick = false, speed = true, quality = true, diagnose = false, image = true;
+  std::vector<uint64_t> seeds;
   size_t n = 10'000'000;
   mapkeep::sim::SitePreset preset = mapkeep::sim::SitePreset::kCampus;
   for (int i = 1; i < argc; ++i) {
@@ -284,6 +511,9 @@ int main(int argc, char** argv) {
     if (a == "--quick") quick = true;
     else if (a == "--no-speed") speed = false;
     else if (a == "--no-quality") quality = false;
+    else if (a == "--diagnose") diagnose = true;
+    else if (a == "--no-image") image = false;
+    else if (a == "--seed" && i + 1 < argc) seeds.push_back(std::stoull(argv[++i]));
     else if (a == "--speed-points" && i + 1 < argc) n = std::stoull(argv[++i]);
     else if (a == "--preset" && i + 1 < argc) {
       auto p = mapkeep::sim::ParseSitePreset(argv[++i]);
@@ -291,7 +521,7 @@ int main(int argc, char** argv) {
       preset = *p;
     } else {
       std::fprintf(stderr, "usage: change_bench [--quick] [--preset block|campus|district] [--speed-points N] "
-                           "[--no-speed] [--no-quality]\n");
+                           "[--no-speed] [--no-quality] [--seed S]... [--diagnose] [--no-image]\n");
       return 2;
     }
   }
@@ -300,7 +530,9 @@ int main(int argc, char** argv) {
     n = std::min<size_t>(n, 1'000'000);
   }
   int rc = 0;
-  if (quality) rc |= mapkeep::Quality(preset, quick);
+  if (seeds.empty()) seeds.push_back(7);
+  if (quality)
+    for (uint64_t seed : seeds) rc |= mapkeep::Quality(preset, quick, seed, diagnose, image);
   if (speed) rc |= mapkeep::Speed(n);
   return rc;
 }

@@ -169,13 +169,16 @@ struct Detection {
   MapUpdate update;
 };
 
-Detection RunDetection(const Scene& s, const VoxelChangeParams& params) {
+Detection RunDetection(const Scene& s, const VoxelChangeParams& params, bool sight = false) {
   auto rays = CastRays(s.session_map.points, s.session_map.scan_index, s.session_origins,
                        {.voxel_size_m = 0.25f});
   EXPECT_TRUE(rays.ok()) << rays.status().ToString();
   const ObservedRegion session_observed = ObservedRegion::FromRays(std::move(rays).value());
   const ObservedRegion prior_observed = ObservedRegion::FromFootprint(Footprint2D(s.prior_map.points, 2.0f, 1));
-  auto changes = DetectVoxelChanges(s.prior_map, s.session_map, session_observed, prior_observed, params);
+  auto views = BuildScanViews(s.session_map.points, s.session_map.scan_index, s.session_origins);
+  EXPECT_TRUE(views.ok()) << views.status().ToString();
+  auto changes = DetectVoxelChanges(s.prior_map, s.session_map, session_observed, prior_observed, params,
+                                    sight ? &*views : nullptr);
   EXPECT_TRUE(changes.ok()) << changes.status().ToString();
   auto update = UpdateMap(s.prior_map, s.session_map, *changes, params);
   EXPECT_TRUE(update.ok()) << update.status().ToString();
@@ -201,9 +204,13 @@ size_t CountInBox(const PointCloud& cloud, const Box& b) {
   return n;
 }
 
-TEST(VoxelChangeTest, RemovedAddedKeptAndUnseenBoxes) {
+class VoxelChangeBothWays : public ::testing::TestWithParam<bool> {};
+INSTANTIATE_TEST_SUITE_P(Sight, VoxelChangeBothWays, ::testing::Bool(),
+                         [](const ::testing::TestParamInfo<bool>& param_info) { return param_info.param ? "LineOfSight" : "ObservedRegion"; });
+
+TEST_P(VoxelChangeBothWays, RemovedAddedKeptAndUnseenBoxes) {
   const Scene& s = GetScene();
-  const Detection d = RunDetection(s, {});
+  const Detection d = RunDetection(s, {}, GetParam());
   const auto prior_cls = PointClasses(d.changes.prior_grid, d.changes.prior_class, s.prior_map.size());
   const auto session_cls = PointClasses(d.changes.session_grid, d.changes.session_class, s.session_map.size());
   size_t n = 0;
@@ -222,7 +229,10 @@ TEST(VoxelChangeTest, RemovedAddedKeptAndUnseenBoxes) {
   ASSERT_EQ(m.change.size(), m.size());
   Box removed_upper = s.removed;
   removed_upper.lo.z() = 0.6f;
-  EXPECT_EQ(CountInBox(m, removed_upper), 0u);
+  if (GetParam())  // line of sight keeps the few points no beam saw through (checked below)
+    EXPECT_LE(CountInBox(m, removed_upper), CountInBox(s.prior_map, removed_upper) / 30);
+  else
+    EXPECT_EQ(CountInBox(m, removed_upper), 0u);
   EXPECT_GT(CountInBox(m, s.added), 200u);
   EXPECT_GT(CountInBox(m, s.kept), 500u);
   EXPECT_EQ(CountInBox(m, s.hidden), CountInBox(s.prior_map, s.hidden));
@@ -261,14 +271,14 @@ TEST(VoxelChangeTest, CoexistPoliciesKeepTheDensePrior) {
   EXPECT_GE(merge.update.lifelong_map.size(), keep_session.update.lifelong_map.size());
 }
 
-TEST(VoxelChangeTest, NothingChangesWhenTheSessionSeesTheSameWorld) {
+TEST_P(VoxelChangeBothWays, NothingChangesWhenTheSessionSeesTheSameWorld) {
   const Scene& s = GetScene();
   testworld::Lidar sparse;
   sparse.max_range_m = 25;
   Scene same = s;
   same.session_world = s.prior_world;
   same.session_map = testworld::ScanAll(same.session_world, s.session_origins, sparse);
-  const Detection d = RunDetection(same, {});
+  const Detection d = RunDetection(same, {}, GetParam());
   const size_t obsolete = d.changes.prior_voxel_counts[size_t(ChangeClass::kObsolete)];
   EXPECT_LT(obsolete, d.changes.prior_grid.size() / 100) << obsolete;
   // Far ground falls between the prior's beam rings (its footprint says "mapped" but it holds
@@ -278,6 +288,111 @@ TEST(VoxelChangeTest, NothingChangesWhenTheSessionSeesTheSameWorld) {
     emerging_structure += d.changes.session_class[v] == uint8_t(ChangeClass::kEmerging) &&
                           d.changes.session_grid.labels[v] != semantic::kRoad;
   EXPECT_LT(emerging_structure, d.changes.session_grid.size() / 200) << emerging_structure;
+}
+
+// ScanViews: one scan before a wall at x = 10 (ideal LiDAR, ground z = 0).
+TEST(ScanViewsTest, ThroughHitOccludedAndGrazing) {
+  World w;
+  w.ground_half_extent_m = 30;
+  w.boxes = {{{10, -10, 0}, {11, 10, 5}, semantic::kBuilding, 0}};
+  testworld::Lidar l;
+  l.azimuth_steps = 1800;
+  l.elevation_steps = 64;
+  const std::vector<Eigen::Vector3f> origins = {{0, 0, 1.5f}};
+  const PointCloud scan = testworld::ScanAll(w, origins, l);
+  auto v = BuildScanViews(scan.points, scan.scan_index, origins, {.pixel_deg = 0.4f});
+  ASSERT_TRUE(v.ok()) << v.status().ToString();
+  const Eigen::Vector3f wall_n(1, 0, 0), up(0, 0, 1), o = origins[0];
+  // Test points on the lines of actual returns (so that their pixel holds a beam): a wall
+  // return near (10, 0.3, 2) and ground returns near 3 m and 9 m.
+  auto nearest_return = [&](const Eigen::Vector3f& q) {
+    Eigen::Vector3f best = scan.points[0];
+    for (const auto& p : scan.points)
+      if ((p - q).squaredNorm() < (best - q).squaredNorm()) best = p;
+    return best;
+  };
+  const Eigen::Vector3f wall = nearest_return({10, 0.3f, 2.0f});
+  ASSERT_NEAR(wall.x(), 10.0f, 1e-3f);
+  // In front of the wall, in the open: the beam went on to the wall.
+  SightTally t = v->Look(o + 0.6f * (wall - o), wall_n);
+  EXPECT_EQ(t.through, 1);
+  EXPECT_EQ(t.hit + t.occluded, 0);
+  // On the wall: hit. Behind it: occluded.
+  t = v->Look(wall, wall_n);
+  EXPECT_EQ(t.hit, 1);
+  EXPECT_EQ(t.through + t.occluded, 0);
+  t = v->Look(o + 1.4f * (wall - o), wall_n);
+  EXPECT_EQ(t.occluded, 1);
+  EXPECT_EQ(t.through + t.hit, 0);
+  // Ground at ~9 m: ~9.5 deg incidence, below min_incidence_deg -> no evidence either way,
+  // although a point 1 m short of that return lies "in front" of it.
+  const Eigen::Vector3f g9 = nearest_return({9.0f, 0.3f, 0.0f});
+  ASSERT_NEAR(g9.z(), 0.0f, 1e-3f);
+  t = v->Look(g9 - (g9 - o).normalized(), up);
+  EXPECT_EQ(t.through + t.hit + t.occluded, 0);
+  // Ground at ~3 m (~27 deg): hit.
+  t = v->Look(nearest_return({3.0f, 0.3f, 0.0f}), up);
+  EXPECT_EQ(t.hit, 1);
+  // Out of the scan's reach: nothing.
+  t = v->Look({-80, 0, 1.6f}, wall_n);
+  EXPECT_EQ(t.through + t.hit + t.occluded, 0);
+  EXPECT_FALSE(BuildScanViews(scan.points, std::vector<uint32_t>(scan.size(), 3), origins).ok());
+}
+
+// Line of sight: a box the session cannot see past (behind the wall) stays even when the
+// comparison calls it changed, and kept points of an obsolete voxel are never occluded ones.
+TEST(VoxelChangeTest, LineOfSightKeepsWhatNoBeamSawThrough) {
+  const Scene& s = GetScene();
+  const Detection d = RunDetection(s, {}, true);
+  ASSERT_EQ(d.changes.prior_point_removed.size(), s.prior_map.size());
+  ASSERT_EQ(d.changes.prior_sight.size(), d.changes.prior_grid.size());
+  size_t hidden_removed = 0, removed_removed = 0, removed_n = 0;
+  for (size_t i = 0; i < s.prior_map.size(); ++i) {
+    if (s.prior_map.instance[i] == uint32_t(s.hidden.id + 1)) hidden_removed += d.changes.prior_point_removed[i];
+    if (s.prior_map.instance[i] == uint32_t(s.removed.id + 1) && s.prior_map.points[i].z() > 0.6f) {
+      ++removed_n;
+      removed_removed += d.changes.prior_point_removed[i];
+    }
+  }
+  EXPECT_EQ(hidden_removed, 0u);
+  EXPECT_GE(double(removed_removed) / removed_n, 0.95) << removed_removed << " / " << removed_n;
+  // The hidden box is a change candidate (no session structure near it) without sight.
+  EXPECT_GT(d.changes.candidates_without_sight, 0u);
+}
+
+// Merge by density fills the denser side's empty sub-cells with the sparser side's points.
+TEST(VoxelChangeTest, MergeByDensityKeepsTheSparserSideWhereTheDenserIsEmpty) {
+  PointCloud prior, session;
+  std::mt19937 rng(4);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  // One flat 0.5 m voxel at z = 0.25: the prior covers x < 0.25 (sub-cells 0-2 of 5 along x),
+  // the denser session a 0.05 m grid over the whole voxel.
+  for (int i = 0; i < 30; ++i) prior.points.emplace_back(0.25f * u(rng), 0.5f * u(rng), 0.25f);
+  for (int i = 0; i < 10; ++i)
+    for (int j = 0; j < 10; ++j) session.points.emplace_back(0.025f + 0.05f * i, 0.025f + 0.05f * j, 0.25f);
+  const auto every = ObservedRegion::Everywhere();
+  VoxelChangeParams p;
+  auto ch = DetectVoxelChanges(prior, session, every, every, p);
+  ASSERT_TRUE(ch.ok()) << ch.status().ToString();
+  ASSERT_EQ(ch->prior_class[0], uint8_t(ChangeClass::kCoExisting));
+  auto merged = UpdateMap(prior, session, *ch, p);
+  ASSERT_TRUE(merged.ok());
+  EXPECT_EQ(merged->lifelong_map.size(), 100u) << "session wins; the prior's points sharing its sub-cells go";
+  EXPECT_EQ(merged->prior_points_dropped_coexisting, 30u);
+  // A session that saw only x >= 0.3 (sub-cells 3-4), still denser: the prior's half stays.
+  PointCloud session_half;
+  for (const auto& q : session.points)
+    if (q.x() >= 0.3f) session_half.points.push_back(q);
+  ASSERT_EQ(session_half.size(), 40u);
+  auto ch2 = DetectVoxelChanges(prior, session_half, every, every, p);
+  ASSERT_TRUE(ch2.ok());
+  auto m2 = UpdateMap(prior, session_half, *ch2, p);
+  ASSERT_TRUE(m2.ok());
+  EXPECT_EQ(m2->lifelong_map.size(), 70u) << "the prior's points fill the session's empty sub-cells";
+  p.merge_subdivisions = 1;
+  auto m3 = UpdateMap(prior, session_half, *ch2, p);
+  ASSERT_TRUE(m3.ok());
+  EXPECT_EQ(m3->lifelong_map.size(), 40u);
 }
 
 TEST(VoxelChangeTest, RejectsBadParamsAndMismatchedUpdate) {
