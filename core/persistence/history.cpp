@@ -55,6 +55,22 @@ std::pair<int32_t, int32_t> PersistenceHistory::CellOf(const Eigen::Vector3f& p)
 
 void PersistenceHistory::Add(const HistoryEntry& e) { cells_[CellOf(e.centroid_m)].push_back(e); }
 
+std::vector<HistoryEntry> PersistenceHistory::Entries(const Eigen::Vector3f& p, float radius_m,
+                                                      double before_s) const {
+  std::vector<HistoryEntry> found;
+  const auto [cx, cy] = CellOf(p);
+  const int r = static_cast<int>(std::ceil(radius_m / cell_m_));
+  for (int dx = -r; dx <= r; ++dx)
+    for (int dy = -r; dy <= r; ++dy) {
+      auto it = cells_.find({cx + dx, cy + dy});
+      if (it == cells_.end()) continue;
+      for (const HistoryEntry& e : it->second)
+        if (e.time_s < before_s && (e.centroid_m - p).head<2>().norm() <= radius_m) found.push_back(e);
+    }
+  std::stable_sort(found.begin(), found.end(), [](const HistoryEntry& a, const HistoryEntry& b) { return a.time_s < b.time_s; });
+  return found;
+}
+
 std::vector<HistoryEntry> PersistenceHistory::Lookup(const Eigen::Vector3f& p, float radius_m,
                                                      double before_s) const {
   std::vector<HistoryEntry> found;

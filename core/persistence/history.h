@@ -48,6 +48,9 @@ class PersistenceHistory {
   /// Entries whose centroid lies within `radius_m` (xy) of `p` and whose time is < before_s,
   /// collapsed per session time (present if any entry of that time is present), ascending.
   std::vector<HistoryEntry> Lookup(const Eigen::Vector3f& p, float radius_m, double before_s) const;
+  /// Every entry (not collapsed) whose centroid lies within `radius_m` (xy) of `p` and whose time
+  /// is < before_s, ascending by time.
+  std::vector<HistoryEntry> Entries(const Eigen::Vector3f& p, float radius_m, double before_s) const;
 
   std::vector<uint8_t> Serialize() const;
   static Result<PersistenceHistory> Deserialize(const std::vector<uint8_t>& bytes);

@@ -58,11 +58,48 @@ void TraverseVoxels(const Eigen::Vector3f& a, const Eigen::Vector3f& b, float in
   }
 }
 
-// Calls fn(scan, point_index, origin) for the rays of the session (stride applied), in parallel
-// over scans: fn(thread_slot, scan, ray_begin, ray_end) receives the segment to traverse.
-struct RaySet {
-  std::vector<std::vector<uint32_t>> points_of_scan;
-};
+// As TraverseVoxels, with the segment's parameter range [ta, tb] (0..1 along a->b) in each voxel.
+template <typename Fn>
+void TraverseVoxelSegments(const Eigen::Vector3f& a, const Eigen::Vector3f& b, float inv_voxel, Fn&& fn) {
+  const Eigen::Vector3f pa = a * inv_voxel, pb = b * inv_voxel;
+  const Eigen::Vector3f d = pb - pa;
+  int32_t k[3] = {static_cast<int32_t>(std::floor(pa.x())), static_cast<int32_t>(std::floor(pa.y())),
+                  static_cast<int32_t>(std::floor(pa.z()))};
+  const int32_t kend[3] = {static_cast<int32_t>(std::floor(pb.x())), static_cast<int32_t>(std::floor(pb.y())),
+                           static_cast<int32_t>(std::floor(pb.z()))};
+  int step[3];
+  float t_max[3], t_delta[3];
+  for (int i = 0; i < 3; ++i) {
+    if (d[i] > 0) {
+      step[i] = 1;
+      t_delta[i] = 1.0f / d[i];
+      t_max[i] = (static_cast<float>(k[i]) + 1.0f - pa[i]) * t_delta[i];
+    } else if (d[i] < 0) {
+      step[i] = -1;
+      t_delta[i] = -1.0f / d[i];
+      t_max[i] = (pa[i] - static_cast<float>(k[i])) * t_delta[i];
+    } else {
+      step[i] = 0;
+      t_delta[i] = std::numeric_limits<float>::infinity();
+      t_max[i] = std::numeric_limits<float>::infinity();
+    }
+  }
+  const int max_steps = std::abs(kend[0] - k[0]) + std::abs(kend[1] - k[1]) + std::abs(kend[2] - k[2]) + 1;
+  float t_in = 0.0f;
+  for (int s = 0; s < max_steps; ++s) {
+    const int i = t_max[0] < t_max[1] ? (t_max[0] < t_max[2] ? 0 : 2) : (t_max[1] < t_max[2] ? 1 : 2);
+    const bool last = (k[0] == kend[0] && k[1] == kend[1] && k[2] == kend[2]) || t_max[i] > 1.0f;
+    const float t_out = last ? 1.0f : t_max[i];
+    fn(VoxelKey{k[0], k[1], k[2]}, t_in, t_out);
+    if (last) break;
+    t_in = t_out;
+    k[i] += step[i];
+    t_max[i] += t_delta[i];
+  }
+}
+
+// Remembered shapes and compared surfaces are thinned to one point per kShapeVoxel voxel.
+constexpr float kShapeVoxel = 0.1f;
 
 bool IsCandidateClass(uint16_t c, const PersistenceParams& p) {
   if (p.candidate_classes.empty()) return semantic::IsMovableClass(c);
@@ -118,6 +155,28 @@ Result<std::vector<int32_t>> ClusterCandidates(const PointCloud& cloud, const st
   std::vector<std::vector<uint32_t>> members(db.num_clusters);
   for (size_t i = 0; i < cand.size(); ++i)
     if (db.labels[i] >= 0) members[db.labels[i]].push_back(cand[i]);
+  // Sparse fringes (DBSCAN noise, clusters too small to stand alone) join the nearest point of a
+  // cluster within attach_radius_m: the far side of a car, a walker's scattered returns.
+  if (p.attach_radius_m > 0) {
+    std::vector<Eigen::Vector3f> core_pts;
+    std::vector<int32_t> core_cluster;
+    for (size_t c = 0; c < members.size(); ++c)
+      if (members[c].size() >= p.min_cluster_points)
+        for (uint32_t i : members[c]) {
+          core_pts.push_back(cloud.points[i]);
+          core_cluster.push_back(static_cast<int32_t>(c));
+        }
+    if (!core_pts.empty()) {
+      const KdTree3f tree(core_pts);
+      const float r2 = p.attach_radius_m * p.attach_radius_m;
+      for (size_t i = 0; i < cand.size(); ++i) {
+        if (db.labels[i] >= 0 && members[db.labels[i]].size() >= p.min_cluster_points) continue;
+        uint32_t j;
+        float d2;
+        if (tree.Nearest(pts[i], &j, &d2) && d2 <= r2) members[core_cluster[j]].push_back(cand[i]);
+      }
+    }
+  }
   for (auto& m : members) {
     if (m.size() < p.min_cluster_points) continue;
     Cluster c;
@@ -210,25 +269,6 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   std::vector<std::vector<uint32_t>> points_of_scan(num_scans);
   for (size_t i = 0; has_scans && i < session.size(); ++i) points_of_scan[session.scan_index[i]].push_back(static_cast<uint32_t>(i));
   const int stride = std::max(1, p.ray_stride);
-  // Calls visit(thread, scan, key) for every voxel passed by the scan's rays (stride applied),
-  // excluding the last ray_end_margin_m and the first min_range_m.
-  auto traverse_all = [&](auto&& visit) {
-    ParallelFor(num_scans, [&](size_t b, size_t e) {
-      for (size_t s = b; s < e; ++s) {
-        const Eigen::Vector3f o = in.T_map_scan[s].translation().cast<float>();
-        const auto& pts = points_of_scan[s];
-        for (size_t k = 0; k < pts.size(); k += stride) {
-          const Eigen::Vector3f q = session.points[pts[k]];
-          const Eigen::Vector3f d = q - o;
-          const float len = d.norm();
-          if (len <= p.min_range_m + p.ray_end_margin_m) continue;
-          const Eigen::Vector3f u = d / len;
-          TraverseVoxels(o + u * p.min_range_m, q - u * p.ray_end_margin_m, inv_voxel,
-                         [&](const VoxelKey& key) { visit(s, key); });
-        }
-      }
-    }, std::min<int>(p.num_threads > 0 ? p.num_threads : 64, static_cast<int>(std::max<size_t>(1, num_scans))));
-  };
   std::vector<uint8_t> dynamic(session.size(), 0);
   if (has_scans && p.remove_dynamic) {
     const VoxelGrouping g = GroupByVoxel(session.points, p.voxel_m);
@@ -350,16 +390,48 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       r.clusters[a].association_distance_m = r.clusters[b].association_distance_m = d;
     }
   }
+  // Surfaces on kShapeVoxel voxels (the density of the history's remembered shapes).
+  std::vector<std::vector<Eigen::Vector3f>> surface(nc);
+  for (size_t c = 0; c < nc; ++c) {
+    const PointCloud& cloud = clusters[c].in_prior ? prior : session;
+    PointCloud pts;
+    for (uint32_t i : clusters[c].points) pts.points.push_back(cloud.points[i]);
+    surface[c] = VoxelDownsample(pts, kShapeVoxel).points;
+  }
+  // Surface agreement of two point sets: the larger of the two one-sided shares of points within
+  // overlap_distance_m of the other set (two sightings from different viewpoints see different
+  // parts of one object; one view's surface lies on the other's where they overlap).
+  auto agreement = [&](const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
+                       const std::vector<Eigen::Vector3f>& other) {
+    if (mine.empty() || other.empty()) return 0.0;
+    size_t close = 0;
+    for (const Eigen::Vector3f& q : other) close += mine_tree.AnyWithin(q, p.overlap_distance_m);
+    const double share_other = static_cast<double>(close) / static_cast<double>(other.size());
+    const KdTree3f other_tree(other);
+    close = 0;
+    for (const Eigen::Vector3f& q : mine) close += other_tree.AnyWithin(q, p.overlap_distance_m);
+    return std::max(share_other, static_cast<double>(close) / static_cast<double>(mine.size()));
+  };
+  // The same object unmoved: the surfaces agree and neither has to move to lie on the other
+  // (the smaller of the two ICP displacements: a partial view can drag one direction).
+  auto same_object = [&](const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
+                         const std::vector<Eigen::Vector3f>& other, float* overlap, float* shift) {
+    const double a = agreement(mine_tree, mine, other);
+    if (overlap) *overlap = static_cast<float>(a);
+    if (a < p.same_object_overlap) return false;
+    const double d = std::min(SurfaceDisplacement(other, mine), SurfaceDisplacement(mine, other));
+    if (shift) *shift = static_cast<float>(d);
+    return d < p.max_object_shift_m;
+  };
+  std::vector<uint8_t> same_as_associated(nc, 0);
   for (size_t a = 0; a < num_prior_clusters; ++a) {
     const int b = r.clusters[a].associated;
     if (b < 0) continue;
-    std::vector<Eigen::Vector3f> pa;
-    for (uint32_t i : clusters[a].points) pa.push_back(prior.points[i]);
-    KdTree3f tree(pa);
-    size_t close = 0;
-    for (uint32_t i : clusters[b].points) close += tree.AnyWithin(session.points[i], p.overlap_distance_m);
-    r.clusters[a].overlap = r.clusters[b].overlap =
-        static_cast<float>(close) / static_cast<float>(std::max<size_t>(1, clusters[b].points.size()));
+    const KdTree3f ta(surface[a]);
+    float overlap = 0, shift = -1;
+    same_as_associated[a] = same_as_associated[b] = same_object(ta, surface[a], surface[b], &overlap, &shift);
+    r.clusters[a].overlap = r.clusters[b].overlap = overlap;
+    r.clusters[a].shift_m = r.clusters[b].shift_m = shift;
   }
   r.time_clustering_s = Seconds(t0);
 
@@ -367,77 +439,153 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   t0 = Clock::now();
   std::vector<std::vector<int>> hits(nc, std::vector<int>(num_scans, 0)), passes(nc, std::vector<int>(num_scans, 0));
   if (has_scans && nc > 0) {
-    // Voxel -> the (prior, session) clusters occupying it.
+    // Voxel -> the (prior, session) cluster occupying it and its points there.
+    struct Cell {
+      int32_t cluster[2] = {-1, -1};     // [0] prior, [1] session
+      std::vector<Eigen::Vector3f> pts[2];
+    };
     VoxelMap cell_index;
-    std::vector<std::pair<int32_t, int32_t>> cells;
+    std::vector<Cell> cells;
     for (size_t c = 0; c < nc; ++c) {
-      const PointCloud& cloud = clusters[c].in_prior ? prior : session;
+      const int side = clusters[c].in_prior ? 0 : 1;
+      const PointCloud& cloud = side == 0 ? prior : session;
       for (uint32_t i : clusters[c].points) {
         const VoxelKey k = ToVoxelKey(cloud.points[i], inv_voxel);
         const uint32_t id = cell_index.Insert(k, static_cast<uint32_t>(cells.size()));
-        if (id == cells.size()) cells.emplace_back(-1, -1);
-        (clusters[c].in_prior ? cells[id].first : cells[id].second) = static_cast<int32_t>(c);
+        if (id == cells.size()) cells.emplace_back();
+        if (cells[id].cluster[side] != static_cast<int32_t>(c)) cells[id].pts[side].clear();
+        cells[id].cluster[side] = static_cast<int32_t>(c);
+        cells[id].pts[side].push_back(cloud.points[i]);
       }
     }
     for (size_t s = 0; s < num_scans; ++s)
       for (uint32_t i : points_of_scan[s]) {
         const uint32_t id = cell_index.Find(ToVoxelKey(session.points[i], inv_voxel));
         if (id == VoxelMap::kEmpty) continue;
-        if (cells[id].first >= 0) ++hits[cells[id].first][s];
-        if (cells[id].second >= 0) ++hits[cells[id].second][s];
+        for (int side = 0; side < 2; ++side)
+          if (cells[id].cluster[side] >= 0) ++hits[cells[id].cluster[side]][s];
       }
-    // Each scan is handled by exactly one thread, so hits/passes[.][s] are written by one thread.
-    traverse_all([&](size_t s, const VoxelKey& key) {
-      const uint32_t id = cell_index.Find(key);
-      if (id == VoxelMap::kEmpty) return;
-      if (cells[id].first >= 0) ++passes[cells[id].first][s];
-      if (cells[id].second >= 0) ++passes[cells[id].second][s];
-    });
+    // Coarse occupancy (4 voxels a side) so that rays far from every cluster skip the fine DDA.
+    constexpr int kCoarse = 4;
+    const float inv_coarse = inv_voxel / kCoarse;
+    VoxelMap coarse;
+    for (size_t c = 0; c < nc; ++c) {
+      const PointCloud& cloud = clusters[c].in_prior ? prior : session;
+      for (uint32_t i : clusters[c].points) coarse.Insert(ToVoxelKey(cloud.points[i], inv_coarse), 1);
+    }
+    // A ray passes a cluster when it goes within ray_clearance_m of one of its points before
+    // its own end (per ray and cluster once): grazing rays through a surface voxel do not count.
+    const float clear_sq = p.ray_clearance_m * p.ray_clearance_m;
+    ParallelFor(num_scans, [&](size_t b, size_t e) {
+      std::vector<uint32_t> mark(nc, std::numeric_limits<uint32_t>::max());
+      for (size_t s = b; s < e; ++s) {
+        const Eigen::Vector3f o = in.T_map_scan[s].translation().cast<float>();
+        const auto& pts = points_of_scan[s];
+        for (size_t k = 0; k < pts.size(); k += stride) {
+          const Eigen::Vector3f q = session.points[pts[k]];
+          const Eigen::Vector3f d = q - o;
+          const float len = d.norm();
+          if (len <= p.min_range_m + p.ray_end_margin_m) continue;
+          const Eigen::Vector3f u = d / len;
+          const float t_end = len - p.ray_end_margin_m;
+          const Eigen::Vector3f a = o + u * p.min_range_m, z = q - u * p.ray_end_margin_m;
+          const uint32_t ray = pts[k];
+          auto fine = [&](const VoxelKey& key) {
+            const uint32_t id = cell_index.Find(key);
+            if (id == VoxelMap::kEmpty) return;
+            for (int side = 0; side < 2; ++side) {
+              const int32_t c = cells[id].cluster[side];
+              if (c < 0 || mark[c] == ray) continue;
+              for (const Eigen::Vector3f& x : cells[id].pts[side]) {
+                const Eigen::Vector3f w = x - o;
+                const float t = w.dot(u);
+                if (t < t_end && (w - t * u).squaredNorm() <= clear_sq) {
+                  mark[c] = ray;
+                  ++passes[c][s];
+                  break;
+                }
+              }
+            }
+          };
+          TraverseVoxelSegments(a, z, inv_coarse, [&](const VoxelKey& ck, float ta, float tb) {
+            if (coarse.Find(ck) == VoxelMap::kEmpty) return;
+            TraverseVoxels(a + (z - a) * ta, a + (z - a) * tb, inv_voxel, fine);
+          });
+        }
+      }
+    }, std::min<int>(p.num_threads > 0 ? p.num_threads : 64, static_cast<int>(std::max<size_t>(1, num_scans))));
   }
   const double horizon_s = p.horizon_s >= 0 ? p.horizon_s : std::max(0.0, in.session_start_s - in.prior_time_s);
   const double query_s = session_end_s + horizon_s;
   for (size_t c = 0; c < nc; ++c) {
     ClusterReport& rep = r.clusters[c];
-    std::vector<Observation> obs;
-    const bool same_object = rep.associated >= 0 && rep.overlap >= p.same_object_overlap;
-    auto session_level = [&](double t, uint8_t z, bool cross = false) {
+    // The feature is this cluster's surface at its place. Every earlier sighting at the place is
+    // an observation of it: the same surface (z = 1, a false detection only if another object
+    // took exactly its pose: same_object_p_false), another surface there (z = 0: the feature was
+    // not there then), space seen empty (z = 0).
+    auto session_level = [&](double t, uint8_t z) {
       Observation o;
       o.time_s = t;
       o.z = z;
       o.p_miss = p.session_p_miss;
-      o.p_false = cross && same_object ? p.same_object_p_false : p.session_p_false;
+      o.p_false = p.session_p_false;
       return o;
     };
-    const double own_time = rep.in_prior ? in.prior_time_s : in.session_start_s;
+    auto sighting = [&](double t, bool same) {
+      if (!same) {
+        Observation o = session_level(t, 0);
+        o.p_miss = p.different_object_p_miss;
+        return o;
+      }
+      Observation o = session_level(t, 1);
+      o.p_false = p.same_object_p_false;
+      return o;
+    };
+    std::vector<Observation> obs;
+    KdTree3f tree(surface[c]);
     if (p.use_history && in.history != nullptr) {
-      const PointCloud& cloud = rep.in_prior ? prior : session;
-      std::vector<Eigen::Vector3f> mine;
-      for (uint32_t i : clusters[c].points) mine.push_back(cloud.points[i]);
-      KdTree3f tree(mine);
-      for (const HistoryEntry& e : in.history->Lookup(rep.centroid_m, p.history_radius_m, own_time - 1.0)) {
-        Observation o = session_level(e.time_s, e.present);
-        if (e.present && !e.shape_m.empty()) {
-          // Surface overlap of the remembered shape with this cluster: the same object unmoved.
-          size_t close = 0;
-          for (const Eigen::Vector3f& q : e.shape_m) close += tree.AnyWithin(q, p.overlap_distance_m);
-          if (static_cast<double>(close) >= p.same_object_overlap * static_cast<double>(e.shape_m.size()))
-            o.p_false = p.same_object_p_false;
-          else if (static_cast<double>(close) < p.different_object_overlap * static_cast<double>(e.shape_m.size()))
-            o.p_false = p.different_object_p_false;
+      // Earlier sightings of this object have their centroid inside its footprint (a partial
+      // view's centroid is off the object's), others within history_radius_m of its centroid.
+      Eigen::Vector2f lo = surface[c].front().head<2>(), hi = lo;
+      for (const Eigen::Vector3f& x : surface[c]) {
+        lo = lo.cwiseMin(x.head<2>());
+        hi = hi.cwiseMax(x.head<2>());
+      }
+      const float reach = std::max(p.history_radius_m, 0.5f * (hi - lo).norm());
+      auto near = [&](const HistoryEntry& e) {
+        const Eigen::Vector2f q = e.centroid_m.head<2>();
+        return (q - rep.centroid_m.head<2>()).norm() <= p.history_radius_m ||
+               ((q.array() >= lo.array()).all() && (q.array() <= hi.array()).all());
+      };
+      // Per past session one observation: the same surface if any sighting of it agrees, else
+      // "not there" (another object, or the space seen empty).
+      const std::vector<HistoryEntry> entries = in.history->Entries(rep.centroid_m, reach, in.session_start_s - 1.0);
+      for (size_t i = 0; i < entries.size();) {
+        size_t j = i;
+        int z = -1;
+        bool shapeless = false;
+        for (; j < entries.size() && entries[j].time_s == entries[i].time_s; ++j) {
+          const HistoryEntry& e = entries[j];
+          if (!near(e)) continue;
+          if (!e.present) { z = std::max(z, 0); continue; }
+          if (e.shape_m.empty()) { shapeless = true; continue; }
+          z = std::max(z, same_object(tree, surface[c], e.shape_m, nullptr, nullptr) ? 1 : 0);
         }
-        obs.push_back(o);
-        ++rep.history_entries;
+        // Without a remembered surface a sighting says only "an object was here".
+        if (z == 1) obs.push_back(sighting(entries[i].time_s, true));
+        else if (shapeless) obs.push_back(session_level(entries[i].time_s, 1));
+        else if (z == 0) obs.push_back(sighting(entries[i].time_s, false));
+        if (z >= 0 || shapeless) ++rep.history_entries;
+        i = j;
       }
     }
-    const bool prior_in_history = !obs.empty() && std::abs(obs.back().time_s - in.prior_time_s) < 1.0;
-    if (rep.in_prior) {
-      obs.push_back(session_level(in.prior_time_s, 1));  // the prior map holds it
-    } else if (rep.associated >= 0) {
-      // The prior held it at the same place (replaces the history's verdict of that session).
-      if (prior_in_history) obs.pop_back();
-      obs.push_back(session_level(in.prior_time_s, 1));
+    const int other = rep.associated;
+    if (rep.history_entries == 0) {
+      // No history: what the prior map holds at the place (prior_time_s) is the only past.
+      if (rep.in_prior) obs.push_back(session_level(in.prior_time_s, 1));
+      else if (other >= 0) obs.push_back(sighting(in.prior_time_s, same_as_associated[c]));
     }
-    // This session's scans: per-scan verdicts, collapsed into one session-level verdict.
+    // This session's scans: per-scan verdicts (hit / seen through / none).
     int last_hit = -1;
     std::vector<int> verdict(num_scans, -1);
     for (size_t s = 0; s < num_scans; ++s) {
@@ -453,17 +601,30 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         ++rep.scan_none;
       }
     }
-    if (rep.scan_hits + rep.scan_passes > 0)
-      obs.push_back(session_level(in.session_start_s, rep.scan_hits >= rep.scan_passes ? 1 : 0, true));
+    // This session's verdict on the feature. A session cluster is there now; a prior cluster
+    // whose place holds a session cluster is there when the surfaces agree (else another object
+    // took its place); otherwise the scans decide (hits in more scans than passes).
+    std::stable_sort(obs.begin(), obs.end(), [](const Observation& a, const Observation& b) { return a.time_s < b.time_s; });
+    const bool seen_before = std::any_of(obs.begin(), obs.end(), [](const Observation& o) { return o.z == 1; });
+    if (rep.in_prior && other >= 0) {
+      obs.push_back(sighting(in.session_start_s, same_as_associated[c]));
+    } else if (has_scans && rep.scan_hits + rep.scan_passes > 0) {
+      Observation o = session_level(in.session_start_s, rep.scan_hits >= rep.scan_passes ? 1 : 0);
+      if (o.z && seen_before) o.p_false = p.same_object_p_false;  // the surface matched earlier sightings
+      obs.push_back(o);
+    } else if (!has_scans && !rep.in_prior) {
+      // Single-file session: no scans to observe with; its map holds the cluster.
+      Observation o = session_level(in.session_start_s, 1);
+      if (seen_before) o.p_false = p.same_object_p_false;
+      obs.push_back(o);
+    }
+    // Left during the session: every scan after the last hit that saw its space empty.
     int trailing = 0;
     for (size_t s = static_cast<size_t>(last_hit + 1); last_hit >= 0 && s < num_scans; ++s) trailing += verdict[s] == 0;
     for (size_t s = static_cast<size_t>(last_hit + 1); trailing >= p.min_trailing_passes && s < num_scans; ++s)
       if (verdict[s] == 0) obs.push_back({scan_time(s), 0});
-    // Single-file session: no scans to observe with; its map holds the session clusters and, at
-    // the associated place, the prior cluster.
-    if (!has_scans && (!rep.in_prior || rep.associated >= 0)) obs.push_back(session_level(in.session_start_s, 1, true));
     std::stable_sort(obs.begin(), obs.end(), [](const Observation& a, const Observation& b) { return a.time_s < b.time_s; });
-    // The object appears at its first sighting; earlier "empty" evidence is about before it.
+    // The feature appears at its first sighting; earlier "not there" evidence is about before it.
     size_t first = 0;
     while (first < obs.size() && obs[first].z == 0) ++first;
     obs.erase(obs.begin(), obs.begin() + static_cast<std::ptrdiff_t>(first));
@@ -471,6 +632,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     // labels: its class says little, use the model for uncertain clusters.
     const ClassPersistence model = IsCandidateClass(rep.semantic_class, p) || rep.semantic_class == semantic::kUnlabeled
                                        ? p.class_model(rep.semantic_class) : p.uncertain_model;
+    const double own_time = rep.in_prior ? in.prior_time_s : in.session_start_s;
     const double appear = obs.empty() ? own_time : obs.front().time_s;
     rep.posterior = SurvivalPosterior(obs, appear, query_s, model);
     rep.observations = std::move(obs);
@@ -509,6 +671,56 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   return r;
 }
 
+double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
+                           float max_correspondence_m, int iterations) {
+  if (moved.empty() || fixed.empty()) return 0.0;
+  constexpr size_t kMaxPoints = 256;  // evenly thinned: the motion needs no more
+  std::vector<Eigen::Vector3f> thin;
+  if (moved.size() > kMaxPoints)
+    for (size_t k = 0; k < kMaxPoints; ++k) thin.push_back(moved[k * moved.size() / kMaxPoints]);
+  const std::vector<Eigen::Vector3f>& pts = thin.empty() ? moved : thin;
+  const KdTree3f tree(fixed);
+  const float max_sq = max_correspondence_m * max_correspondence_m;
+  Eigen::Matrix2d R = Eigen::Matrix2d::Identity();
+  Eigen::Vector2d t = Eigen::Vector2d::Zero();
+  std::vector<std::pair<Eigen::Vector2d, Eigen::Vector2d>> pairs;
+  for (int it = 0; it < iterations; ++it) {
+    pairs.clear();
+    for (const Eigen::Vector3f& q : pts) {
+      const Eigen::Vector2d xy = R * q.head<2>().cast<double>() + t;
+      const Eigen::Vector3f cur(static_cast<float>(xy.x()), static_cast<float>(xy.y()), q.z());
+      uint32_t j;
+      float d2;
+      if (tree.Nearest(cur, &j, &d2) && d2 <= max_sq) pairs.emplace_back(q.head<2>().cast<double>(), fixed[j].head<2>().cast<double>());
+    }
+    if (pairs.size() < 3) break;
+    Eigen::Vector2d ma = Eigen::Vector2d::Zero(), mb = Eigen::Vector2d::Zero();
+    for (const auto& [a, b] : pairs) { ma += a; mb += b; }
+    ma /= static_cast<double>(pairs.size());
+    mb /= static_cast<double>(pairs.size());
+    double sxx = 0, sxy = 0;  // 2-D Procrustes: yaw = atan2(sum cross, sum dot)
+    for (const auto& [a, b] : pairs) {
+      const Eigen::Vector2d da = a - ma, db = b - mb;
+      sxx += da.dot(db);
+      sxy += da.x() * db.y() - da.y() * db.x();
+    }
+    const double yaw = std::atan2(sxy, sxx);
+    Eigen::Matrix2d Rn;
+    Rn << std::cos(yaw), -std::sin(yaw), std::sin(yaw), std::cos(yaw);
+    const Eigen::Vector2d tn = mb - Rn * ma;
+    const bool done = (tn - t).norm() < 1e-4 && (Rn - R).norm() < 1e-5;
+    R = Rn;
+    t = tn;
+    if (done) break;
+  }
+  double sum = 0;
+  for (const Eigen::Vector3f& q : pts) {
+    const Eigen::Vector2d a = q.head<2>().cast<double>();
+    sum += (R * a + t - a).squaredNorm();
+  }
+  return std::sqrt(sum / static_cast<double>(pts.size()));
+}
+
 void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, PersistenceHistory& history) {
   std::vector<std::vector<Eigen::Vector3f>> members(r.clusters.size());
   for (size_t i = 0; i < r.session_cluster.size(); ++i)
@@ -523,7 +735,7 @@ void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, Persi
       // Shape: the cluster's points on 0.1 m voxels, evenly thinned to the cap.
       PointCloud cloud;
       cloud.points = std::move(members[c.id]);
-      const PointCloud down = VoxelDownsample(cloud, 0.1f);
+      const PointCloud down = VoxelDownsample(cloud, kShapeVoxel);
       const size_t n = down.size(), cap = HistoryEntry::kMaxShapePoints;
       for (size_t k = 0; k < std::min(n, cap); ++k) e.shape_m.push_back(down.points[n <= cap ? k : k * n / cap]);
       history.Add(e);

@@ -91,7 +91,8 @@ struct PersistenceParams {
   ClassPersistence uncertain_model = DefaultClassPersistence(99);
   bool labels_required = false;           // false: unlabelled points are never candidates
   DbscanParams dbscan{0.5f, 8};
-  size_t min_cluster_points = 10;         // smaller clusters are left as they are (kept)
+  size_t min_cluster_points = 10;         // smaller clusters are left as they are (kept) ...
+  float attach_radius_m = 1.0f;           // ... unless within this of a cluster: they join it
   float association_gate_m = 1.0f;        // centroid distance gate (one-to-one)
   // ---- observations ----
   int min_hits = 3;        // a scan observes a cluster (Z=1) with >= min_hits rays ending in it
@@ -106,16 +107,25 @@ struct PersistenceParams {
   // (the object left during the session) at scan level.
   double session_p_miss = 0.05;
   double session_p_false = 0.15;
-  /// An associated pair whose surfaces agree (share of session cluster points within
-  /// overlap_distance_m of the prior cluster >= same_object_overlap) is likely the same object:
-  /// this session's verdict (the later sighting) uses same_object_p_false instead.
-  float overlap_distance_m = 0.15f;
-  double same_object_overlap = 0.5;
-  double same_object_p_false = 0.02;
-  /// A remembered surface (history) that barely overlaps the cluster (< different_object_overlap)
-  /// was probably another object in the same spot: that sighting uses different_object_p_false.
-  double different_object_overlap = 0.2;
-  double different_object_p_false = 0.5;
+  /// Identity across sessions. A cluster's feature is its surface at its place; an earlier
+  /// sighting at the place (history entry, associated prior/session cluster) is compared with it
+  /// by surface agreement = the larger of the two one-sided shares of points within
+  /// overlap_distance_m of the other surface (views from different sides share part of the
+  /// surface). Agreement >= same_object_overlap: the same object unmoved (z = 1, P_F =
+  /// same_object_p_false: another object in exactly its pose); below: another object, or this one
+  /// moved (z = 0 for the feature, P_M = different_object_p_miss: one object whose views share
+  /// too little surface). overlap_distance_m sits at the sensor's noise level: a car moved or
+  /// replaced by another shifts most of its surface by more (measured on core/sim sites,
+  /// persistence_bench with PERSISTENCE_BENCH_SHAPES: at 0.05 m / 0.12, 91% of same-object
+  /// pairs agree, 5% of moved and 9% of other-object pairs do).
+  float overlap_distance_m = 0.05f;
+  double same_object_overlap = 0.12;
+  /// ... and neither surface has to move more than this (SurfaceDisplacement, RMS xy) to lie on
+  /// the other. With both tests: 88% of same-object pairs (97% of their points), 3% of moved
+  /// and 0% of other-object pairs count as the same object (block site, seed 1).
+  double max_object_shift_m = 0.1;
+  double same_object_p_false = 0.05;
+  double different_object_p_miss = 0.1;
   // ---- model and inference ----
   std::function<ClassPersistence(uint16_t)> class_model = DefaultClassPersistence;
   double horizon_s = -1.0;       // query time = session end + horizon; < 0: the prior's age
@@ -140,6 +150,7 @@ struct ClusterReport {
   int associated = -1;             // the other map's cluster id, or -1
   float association_distance_m = 0.0f;
   float overlap = 0.0f;            // surface agreement with the associated cluster (0..1)
+  float shift_m = -1.0f;           // SurfaceDisplacement to it (-1: not computed, overlap too low)
 };
 
 struct PersistenceResult {
@@ -159,10 +170,18 @@ struct PersistenceResult {
 /// inconsistent, non-finite points.
 Result<PersistenceResult> RunPersistence(const PersistenceInput& input, const PersistenceParams& params);
 
+/// How far `moved` has to move to lie on `fixed`: point-to-point ICP in the xy plane (rotation
+/// about z and translation: parked objects move on the ground), correspondences within
+/// max_correspondence_m, from the identity. Returns the RMS xy displacement of `moved`'s points
+/// under the estimated motion (0 when either set is empty). An object seen twice unmoved gives
+/// ~0; another object in nearly the same place, or the object moved, its offset.
+double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
+                           float max_correspondence_m = 0.5f, int iterations = 20);
+
 /// Adds this session's evidence to `history`: every session cluster (present, at its centroid,
 /// with a <= 512-point sample of its surface) and every prior cluster that the session saw empty
 /// (absent). Time = the session's start. A remembered surface that overlaps a later cluster
-/// (same_object_overlap) makes that sighting count as the same object (same_object_p_false).
+/// (same_object_overlap) makes that sighting count as the same object (see PersistenceParams).
 void UpdateHistory(const PersistenceInput& input, const PersistenceResult& result,
                    PersistenceHistory& history);
 

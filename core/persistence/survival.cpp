@@ -97,7 +97,10 @@ ClassPersistence DefaultClassPersistence(uint16_t c) {
   // object seconds; structure (everything else, e.g. low-confidence points of other classes)
   // years. pi: the share of objects of the class that never move in a site's life (cars
   // parked for good, bike racks, planters...). P_M 0.2 covers occlusion and sparse returns;
-  // P_F 0.05 covers label noise and neighbouring surfaces.
+  // P_F 0.05 covers label noise and neighbouring surfaces. pi < 0.5 makes an object seen once
+  // not static (posterior ~ pi at a horizon of months); pi > the same-object P_F (0.05,
+  // PersistenceParams) makes one seen unmoved in two sessions static: posterior ~
+  // pi (1-P_M) / (pi (1-P_M) + (1-pi) P_F) = 0.66 for vehicles (pi 0.1).
   constexpr double kDay = 86400.0;
   namespace s = semantic;
   ClassPersistence m;
@@ -110,10 +113,10 @@ ClassPersistence DefaultClassPersistence(uint16_t c) {
   } else if (c == s::kCar || c == s::kTruck || c == s::kBus || c == s::kOtherVehicle ||
              c == s::kMotorcycle || c == s::kOnRails) {
     m.lambda_per_s = 1.0 / (3.0 * kDay);
-    m.permanent_prior = 0.05;
+    m.permanent_prior = 0.1;
   } else if (c == s::kBicycle) {
     m.lambda_per_s = 1.0 / (1.0 * kDay);
-    m.permanent_prior = 0.05;
+    m.permanent_prior = 0.1;
   } else if (c == s::kOtherObject) {
     m.lambda_per_s = 1.0 / (7.0 * kDay);
     m.permanent_prior = 0.2;

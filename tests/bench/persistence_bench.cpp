@@ -24,6 +24,7 @@
 #include <string>
 #include <vector>
 
+#include "core/common/kdtree.h"
 #include "core/common/semantic.h"
 #include "core/common/voxel_hash.h"
 #include "core/eval/metrics.h"
@@ -133,6 +134,9 @@ int main(int argc, char** argv) {
     lifelong.AddFields(Field::kLabel | Field::kConfidence);
     lifelong_nohist = lifelong;
     Score total, total_nohist, total_naive, total_geo;
+    std::map<uint32_t, int> seen_before;
+    struct PastShape { uint32_t id; int epoch; Eigen::Vector3f centroid; std::vector<Eigen::Vector3f> pts; };
+    std::vector<PastShape> shapes;  // instance -> earlier sessions with >= 30 points of it
     for (int e = 0; e < epochs; ++e) {
       sim::SessionParams sp;
       sp.epoch = e;
@@ -193,6 +197,91 @@ int main(int argc, char** argv) {
         }
         for (const auto& [k, n] : lost) std::fprintf(stderr, "  static lost: reason %s class %s: %zu\n", per::RemovalReasonName(static_cast<per::RemovalReason>(k.first)), sem::ClassName(k.second), n);
         for (const auto& [k, n] : missed) std::fprintf(stderr, "  kept state %d class %s: %zu\n", k.first, sem::ClassName(k.second), n);
+      }
+      if (std::getenv("PERSISTENCE_BENCH_DIAG")) {
+        // Per object of a movable class with >= 30 points: state, sessions it was seen in before
+        // (>= 30 points), kept share, and the session cluster's evidence.
+        std::map<uint32_t, std::vector<uint32_t>> pts_of;
+        for (size_t i = 0; i < map.size(); ++i)
+          if (map.instance[i] != 0) pts_of[map.instance[i]].push_back(static_cast<uint32_t>(i));
+        std::map<std::string, std::pair<size_t, size_t>> cat;  // category -> (objects, objects right)
+        for (const auto& [id, idx] : pts_of) {
+          const sim::Object* o = world.FindObject(id);
+          if (!o || !sem::IsMovableClass(o->semantic_class) || idx.size() < 30) continue;
+          size_t kept = 0;
+          std::map<int, size_t> cl;
+          size_t kept_unclustered = 0, dyn_removed = 0;
+          for (uint32_t i : idx) {
+            kept += r->session_keep[i];
+            ++cl[r->session_cluster[i]];
+            kept_unclustered += r->session_keep[i] && r->session_cluster[i] < 0;
+            dyn_removed += r->session_reason[i] == 1;
+          }
+          const int st = static_cast<int>(o->state[e]);
+          const int seen = seen_before[id];
+          const bool right = st == 0 ? 2 * kept >= idx.size() : 2 * kept < idx.size();
+          std::string key = std::string(st == 0 ? "static " : st == 1 ? "quasi " : "dynamic ") +
+                            (IsVehicle(o->semantic_class) ? "vehicle" : sem::ClassName(o->semantic_class)) +
+                            (st == 1 ? (o->note.rfind("moved", 0) == 0 ? " moved" : " other") : "") +
+                            " seen_before=" + std::to_string(std::min(seen, 2));
+          auto& c = cat[key];
+          ++c.first;
+          c.second += right;
+          if (!right && std::getenv("PERSISTENCE_BENCH_DIAG")[0] == '2') {
+            int best = -1;
+            size_t bn = 0;
+            for (const auto& [k, n] : cl) if (k >= 0 && n > bn) { bn = n; best = k; }
+            std::fprintf(stderr, "    wrong: obj %u %s %s state %d seen %d pts %zu kept %zu (unclustered %zu, free-space removed %zu) cluster %d", id, sem::ClassName(o->semantic_class), o->note.c_str(), st, seen, idx.size(), kept, kept_unclustered, dyn_removed, best);
+            if (best >= 0) {
+              const auto& rc = r->clusters[best];
+              std::fprintf(stderr, " [cls %s n %zu post %.3f assoc %d ov %.2f hist %d hits %d pass %d none %d obs:", sem::ClassName(rc.semantic_class), rc.num_points, rc.posterior, rc.associated, rc.overlap, rc.history_entries, rc.scan_hits, rc.scan_passes, rc.scan_none);
+              for (const auto& ob : rc.observations) std::fprintf(stderr, " %.0fd:%d/%.2f", ob.time_s / kDay, ob.z, ob.p_false);
+              std::fprintf(stderr, "]");
+            }
+            std::fprintf(stderr, "\n");
+          }
+        }
+        for (const auto& [k, c] : cat) std::fprintf(stderr, "  epoch %d %-40s objects %3zu right %3zu\n", e, k.c_str(), c.first, c.second);
+        if (std::getenv("PERSISTENCE_BENCH_SHAPES")) {
+          // Surface agreement between an object's points now and every earlier sighting within
+          // 1 m (xy): same object unmoved, same object moved, another object.
+          for (const auto& [id, idx] : pts_of) {
+            const sim::Object* o = world.FindObject(id);
+            if (!o || !sem::IsMovableClass(o->semantic_class) || idx.size() < 30 || o->moving()) continue;
+            PointCloud cur;
+            for (uint32_t i : idx) cur.points.push_back(map.points[i]);
+            cur = VoxelDownsample(cur, 0.1f);
+            Eigen::Vector3f cen = Eigen::Vector3f::Zero();
+            for (const auto& q : cur.points) cen += q;
+            cen /= static_cast<float>(cur.size());
+            KdTree3f tc(cur.points);
+            for (const auto& past : shapes) {
+              if ((past.centroid - cen).head<2>().norm() > 1.0f) continue;
+              KdTree3f tp(past.pts);
+              auto share = [](const KdTree3f& t, const std::vector<Eigen::Vector3f>& q, float d) {
+                size_t n = 0;
+                for (const auto& x : q) n += t.AnyWithin(x, d);
+                return static_cast<double>(n) / std::max<size_t>(1, q.size());
+              };
+              const char* kind = past.id != id ? "other" : (o->T_map_object[past.epoch].translation() - o->T_map_object[e].translation()).norm() > 1e-3 || (o->T_map_object[past.epoch].linear() - o->T_map_object[e].linear()).norm() > 1e-6 ? "moved" : "same";
+              std::fprintf(stderr, "SHAPE %s e%d<-e%d n %zu/%zu a15 %.3f b15 %.3f a05 %.3f b05 %.3f a08 %.3f b08 %.3f icp %.3f icp2 %.3f\n", kind, e, past.epoch, cur.size(), past.pts.size(),
+                           share(tc, past.pts, 0.15f), share(tp, cur.points, 0.15f), share(tc, past.pts, 0.05f), share(tp, cur.points, 0.05f), share(tc, past.pts, 0.08f), share(tp, cur.points, 0.08f),
+                           per::SurfaceDisplacement(past.pts, cur.points), per::SurfaceDisplacement(cur.points, past.pts));
+            }
+          }
+          for (const auto& [id, idx] : pts_of) {
+            const sim::Object* o = world.FindObject(id);
+            if (!o || !sem::IsMovableClass(o->semantic_class) || idx.size() < 30 || o->moving()) continue;
+            PointCloud cur;
+            for (uint32_t i : idx) cur.points.push_back(map.points[i]);
+            cur = VoxelDownsample(cur, 0.1f);
+            Eigen::Vector3f cen = Eigen::Vector3f::Zero();
+            for (const auto& q : cur.points) cen += q;
+            cen /= static_cast<float>(cur.size());
+            shapes.push_back({id, e, cen, cur.points});
+          }
+        }
+        for (const auto& [id, idx] : pts_of) if (idx.size() >= 30) ++seen_before[id];
       }
       const Score s = ScoreMask(states, map.instance, r->session_keep, world, e);
       const Score sn = ScoreMask(states, map.instance, rn->session_keep, world, e);

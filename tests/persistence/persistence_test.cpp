@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <optional>
+#include <sstream>
 
 #include <gtest/gtest.h>
 
@@ -211,14 +212,16 @@ TEST_F(PersistenceWorld, RejectsInconsistentInput) {
 
 // History: epochs 0..3, 30 days apart. Each epoch's prior is the previous epoch's STATIC session
 // map (so cars removed as "seen once" are gone from it). The permanent car is seen in every
-// epoch; a different car appears at another spot each epoch. Without history the permanent car
-// is removed every time (as far as each pair of maps knows it was seen once); with it, it is
-// kept once seen in three sessions (epochs 2 and 3), while every transient car is removed.
+// epoch; a different car appears at another spot each epoch, in epoch 3 another car (shorter,
+// 0.4 m off) in the slot of epoch 0's. Without history the permanent car is removed every time
+// (as far as each pair of maps knows it was seen once); with it, it is kept from its second
+// sighting on (epochs 1-3: the same surface unmoved), while every transient car is removed,
+// including the one whose slot held a car before (another surface: not the same object).
 TEST(PersistenceHistoryTest, HistoryKeepsTheCarSeenEveryEpoch) {
   const Box transient[4] = {{{2, -1, 0}, {6.5f, 0.8f, 1.5f}, sem::kCar, 1},
                             {{9, -1, 0}, {13.5f, 0.8f, 1.5f}, sem::kCar, 1},
                             {{-14, -1, 0}, {-9.5f, 0.8f, 1.5f}, sem::kCar, 1},
-                            {{2, -1, 0}, {6.5f, 0.8f, 1.5f}, sem::kCar, 1}};
+                            {{2.4f, -0.9f, 0}, {6.4f, 0.9f, 1.3f}, sem::kCar, 1}};
   for (bool use_history : {false, true}) {
     PersistenceHistory history;
     PointCloud prior;  // epoch 0: no prior
@@ -239,14 +242,20 @@ TEST(PersistenceHistoryTest, HistoryKeepsTheCarSeenEveryEpoch) {
       const ClusterReport* perm = ClusterNear(*r, false, -3.75f);
       const ClusterReport* tr = ClusterNear(*r, false, (transient[e].lo.x() + transient[e].hi.x()) / 2);
       ASSERT_TRUE(perm && tr);
-      if (e >= 2) kept_permanent += perm->mpe_state == 1;
+      if (e >= 1) kept_permanent += perm->mpe_state == 1;
       removed_transient += tr->mpe_state == 0;
+      if (tr->mpe_state != 0) {
+        std::ostringstream o;
+        for (const Observation& x : tr->observations) o << " " << x.time_s / kDay << ":" << int{x.z} << "/" << x.p_false;
+        ADD_FAILURE() << "transient car of epoch " << e << " kept: posterior " << tr->posterior << " history entries "
+                      << tr->history_entries << " observations" << o.str();
+      }
       if (use_history) UpdateHistory(in, *r, history);
       prior = r->static_session;
       prior.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
     }
     if (use_history) {
-      EXPECT_EQ(kept_permanent, 2);
+      EXPECT_EQ(kept_permanent, 3);
       EXPECT_EQ(removed_transient, 4);
       EXPECT_GT(history.num_entries(), 0u);
     } else {
