@@ -143,6 +143,10 @@ int RunLocate(const LocateOpts& o, const Globals& g) {
                            {"score", c.candidate.score},
                            {"matched_keyframes", c.candidate.matched_keyframes},
                            {"verified", c.tried}};
+      if (c.tried) {
+        cj["screen_share"] = c.screen_score;
+        cj["refined"] = c.refined;
+      }
       if (c.tried)
         cj["alignment"] = {{"accepted", c.alignment.accepted},
                            {"T_map_session", Matrix(c.alignment.T_map_session)},
@@ -160,13 +164,14 @@ int RunLocate(const LocateOpts& o, const Globals& g) {
   std::cout << "place database: " << db.places().size() << " places (" << db_source << ", " << Fmt(db_time, 2)
             << " s)\nkeyframes: " << r->keyframes << "  matching " << Fmt(r->place_time_s, 2) << " s, verification "
             << Fmt(r->verify_time_s, 2) << " s\n\n";
-  Table t({"#", "x", "y", "yaw_deg", "score", "verified", "inliers", "rmse_m", "result"});
+  Table t({"#", "x", "y", "yaw_deg", "score", "screen", "refined", "inliers", "rmse_m", "result"});
   for (size_t i = 0; i < r->candidates.size(); ++i) {
     const auto& c = r->candidates[i];
     const Isometry3d& T = c.tried ? c.alignment.T_map_session : c.candidate.T_map_session;
     t.Row({std::to_string(i + 1), Fmt(T.translation().x(), 2), Fmt(T.translation().y(), 2),
-           Fmt(YawOf(T) * 180.0 / M_PI, 1), Fmt(c.candidate.score), c.tried ? "yes" : "no",
-           c.tried ? Fmt(c.alignment.inlier_ratio, 2) : "-", c.tried ? Fmt(c.alignment.rmse_m, 3) : "-",
+           Fmt(YawOf(T) * 180.0 / M_PI, 1), Fmt(c.candidate.score), c.tried ? Fmt(c.screen_score, 2) : "-",
+           c.refined ? "yes" : "no", c.refined ? Fmt(c.alignment.inlier_ratio, 2) : "-",
+           c.refined ? Fmt(c.alignment.rmse_m, 3) : "-",
            !c.tried ? "" : (c.alignment.accepted ? "ACCEPTED" : c.alignment.rejection_reason)});
   }
   t.Print();

@@ -15,7 +15,10 @@ namespace mapkeep::place {
 
 struct LocateVerifyParams {
   LocateVerifyParams() {
-    locate.max_results = 8;
+    // Screening is cheap: many candidates, so that the right one is among them even when the
+    // descriptor ranks a similar-looking place first.
+    locate.max_results = 32;
+    locate.candidates_per_keyframe = 16;
     // Without any guess a wrong place that happens to fit (flat ground everywhere, repeated
     // building layouts) must not pass: the gate is stricter than for a session with a guess.
     // Measured on simulated sites: right places give inlier ratios 0.8-0.9, wrong ones <= 0.5.
@@ -26,18 +29,41 @@ struct LocateVerifyParams {
   LocateParams locate;
   align::AlignParams align;     // its gate decides; coarse search is not used here
   float session_voxel_m = 0.2f; // accumulated session map for the verification
-  int max_verified = 8;         // candidates tried through GICP + gate, best score first
+  // Verification in two steps. Screening: every candidate (up to max_verified, best
+  // place-recognition score first) is corrected by a correlative search of the session's
+  // structure cells (BEV cells with points 0.7-3 m above the local ground) over the map's, within
+  // a grid place (screen_range_m) and a few degrees; its score is the share of the session's
+  // structure cells that land on map structure. Refinement: the plausible candidates (share >=
+  // screen_min_share), best share first, at most max_refined, go through GICP (the whole fine
+  // schedule) from their screened pose and the alignment's gate; the first that passes is
+  // accepted.
+  int max_verified = 32;        // candidates screened (cheap)
+  int max_refined = 2;          // screened candidates refined through GICP + gate
+  float screen_cell_m = 0.5f;
+  int screen_max_cells = 4000;  // session structure cells used (evenly subsampled)
+  double screen_range_m = 3.5;  // +- in x and y (a candidate is within a grid place of the truth)
+  double screen_step_m = 0.5;
+  double screen_yaw_range_deg = 6.0;
+  double screen_yaw_step_deg = 1.5;
+  double screen_min_share = 0.4;
+  /// GICP schedule of the refinement (from a screened pose, within ~0.5 m and ~1 deg). Ends at
+  /// 0.25 m: the start pose has to be good to decimetres and a degree, not better (the
+  /// session's alignment refines it further); halves the cost of the 0.1 m stage.
+  std::vector<float> refine_schedule_m = {0.5f, 0.25f};
+  float crop_margin_m = 10.0f;  // map cropped to the session footprint at the candidate + this
 };
 
 struct VerifiedCandidate {
   StartCandidate candidate;
-  bool tried = false;
-  align::AlignResult alignment;  // valid when tried
+  bool tried = false;            // screened
+  bool refined = false;          // went through the whole schedule and the gate
+  double screen_score = 0;       // share of the session structure on map structure
+  align::AlignResult alignment;  // valid when tried (the refined result when refined)
 };
 
 struct LocateResult {
   std::vector<VerifiedCandidate> candidates;  // best place-recognition score first
-  int accepted_index = -1;                    // first candidate whose alignment passed the gate
+  int accepted_index = -1;                    // the refined candidate that passed the gate
   size_t keyframes = 0;
   double place_time_s = 0;                    // keyframes + database matching
   double verify_time_s = 0;
@@ -46,6 +72,21 @@ struct LocateResult {
     return accepted() ? &candidates[accepted_index].alignment : nullptr;
   }
 };
+
+/// Map points within the session footprint (`session_box`, session frame) placed by
+/// T_map_session, grown by margin_m in x and y (all heights kept).
+PointCloud CropMapAround(const PointCloud& map, const Eigen::AlignedBox3f& session_box,
+                         const Eigen::Isometry3d& T_map_session, float margin_m);
+
+/// Screening of one candidate (see LocateVerifyParams): the correlative search of the session's
+/// structure cells (session frame) over the map's (map_crop, map frame) around T_map_session,
+/// rotating about `pivot_session` (a session-frame point, e.g. the trajectory's centre).
+/// Returns the corrected T_map_session; `share` gets the share of the session's structure cells
+/// that land on map structure there.
+Eigen::Isometry3d ScreenCandidate(const PointCloud& map_crop, const PointCloud& session,
+                                  const Eigen::Isometry3d& T_map_session,
+                                  const Eigen::Vector2d& pivot_session,
+                                  const LocateVerifyParams& params, double* share);
 
 /// Locates a session given as scans (sensor frame) + T_session_scan in `map` (map frame),
 /// using `db` (built from the same map). A non-OK Status only for unusable input.

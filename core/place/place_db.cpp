@@ -295,6 +295,18 @@ std::vector<QueryKeyframe> BuildKeyframes(const std::vector<PointCloud>& scans_s
     QueryKeyframe kf;
     kf.T_session_robot = T;
     kf.descriptor = ComputeDescriptor(dom.Project(T), params.descriptor);
+    kf.offsets.push_back(Eigen::Vector2d::Zero());
+    kf.shifted.push_back(kf.descriptor);
+    for (int oy = -params.query_offset_steps; oy <= params.query_offset_steps; ++oy)
+      for (int ox = -params.query_offset_steps; ox <= params.query_offset_steps; ++ox) {
+        if (ox == 0 && oy == 0) continue;
+        const Eigen::Vector2d o(ox * params.query_offset_m, oy * params.query_offset_m);
+        Eigen::Isometry3d Ts = YawOnly(T);
+        Ts.translation() += Ts.linear() * Eigen::Vector3d(o.x(), o.y(), 0.0);
+        Ts.linear() = T.linear();  // same axes as the centred projection
+        kf.offsets.push_back(o);
+        kf.shifted.push_back(ComputeDescriptor(dom.Project(Ts), params.descriptor));
+      }
     // Sensor height above the ground it sees: low percentile of z (gravity-aligned sensor
     // frame) of returns within 8 m horizontally.
     heights.clear();
@@ -324,39 +336,71 @@ std::vector<StartCandidate> LocateSession(const PlaceDatabase& db,
   const double max_off = params.max_predicted_offset_m > 0 ? params.max_predicted_offset_m
                                                            : db.params().grid_spacing_m;
   const size_t K = std::min<size_t>(params.candidates_per_keyframe, places.size());
-  std::vector<std::vector<float>> dist(keyframes.size());
+  // dist[k][o][j]: keyframe k's descriptor centred at offset o vs place j.
+  std::vector<std::vector<std::vector<float>>> dist(keyframes.size());
   for (size_t k = 0; k < keyframes.size(); ++k) {
-    dist[k].resize(places.size());
-    ParallelFor(places.size(), [&](size_t b, size_t e) {
-      for (size_t j = b; j < e; ++j) dist[k][j] = DescriptorDistance(keyframes[k].descriptor, places[j].descriptor);
-    });
+    const auto& kf = keyframes[k];
+    const size_t no = std::max<size_t>(1, kf.shifted.size());
+    dist[k].assign(no, std::vector<float>(places.size()));
+    for (size_t o = 0; o < no; ++o) {
+      const PlaceDescriptor& d = kf.shifted.empty() ? kf.descriptor : kf.shifted[o];
+      ParallelFor(places.size(), [&](size_t b, size_t e) {
+        for (size_t j = b; j < e; ++j) dist[k][o][j] = DescriptorDistance(d, places[j].descriptor);
+      });
+    }
   }
+  auto offset_of = [&](size_t k, size_t o) {
+    return keyframes[k].offsets.empty() ? Eigen::Vector2d::Zero() : keyframes[k].offsets[o];
+  };
   for (size_t k = 0; k < keyframes.size(); ++k) {
-    std::vector<uint32_t> order(places.size());
+    // Seeds: the best (place, offset) pairs of this keyframe.
+    const size_t no = dist[k].size();
+    std::vector<uint32_t> order(places.size() * no);
     std::iota(order.begin(), order.end(), 0u);
-    std::partial_sort(order.begin(), order.begin() + K, order.end(),
-                      [&](uint32_t a, uint32_t b) { return dist[k][a] < dist[k][b]; });
+    const size_t KK = std::min(order.size(), K * no);
+    std::partial_sort(order.begin(), order.begin() + KK, order.end(), [&](uint32_t a, uint32_t b) {
+      return dist[k][a % no][a / no] < dist[k][b % no][b / no];
+    });
     const Eigen::Isometry3d T_session_robot = YawOnly(keyframes[k].T_session_robot);
-    for (size_t r = 0; r < K; ++r) {
-      const Place& pl = places[order[r]];
-      const double psi = RelativeYaw(keyframes[k].descriptor, pl.descriptor);
+    std::vector<uint32_t> seeded;
+    for (size_t r = 0; r < KK && seeded.size() < K; ++r) {
+      const uint32_t j = order[r] / no, o = order[r] % no;
+      if (std::find(seeded.begin(), seeded.end(), j) != seeded.end()) continue;  // best offset per place
+      seeded.push_back(j);
+      const Place& pl = places[j];
+      const PlaceDescriptor& qd = keyframes[k].shifted.empty() ? keyframes[k].descriptor : keyframes[k].shifted[o];
+      const double psi = RelativeYaw(qd, pl.descriptor);
       Eigen::Isometry3d T_map_robot = Eigen::Isometry3d::Identity();
       T_map_robot.linear() = Eigen::AngleAxisd(psi, Eigen::Vector3d::UnitZ()).toRotationMatrix();
-      T_map_robot.translation() = Eigen::Vector3d(pl.position_map.x(), pl.position_map.y(),
-                                                  pl.ground_z + keyframes[k].ground_height_below_sensor_m);
+      // The shifted centre (robot + offset, robot axes) is at the place.
+      const Eigen::Vector2d off = offset_of(k, o);
+      const Eigen::Vector3d centre(pl.position_map.x(), pl.position_map.y(),
+                                   pl.ground_z + keyframes[k].ground_height_below_sensor_m);
+      T_map_robot.translation() = centre - T_map_robot.linear() * Eigen::Vector3d(off.x(), off.y(), 0.0);
       StartCandidate c;
       c.T_map_session = T_map_robot * T_session_robot.inverse();
-      c.seed_place = static_cast<int>(order[r]);
+      c.seed_place = static_cast<int>(j);
       double sum = 0;
       int matched = 0;
       for (size_t m = 0; m < keyframes.size(); ++m) {
-        const Eigen::Vector3d p = c.T_map_session * keyframes[m].T_session_robot.translation();
-        const int j = db.Nearest(p.x(), p.y(), max_off);
-        if (j < 0) {
+        // Keyframe m's centre (of all its shifted ones) that falls nearest to a place.
+        const Eigen::Isometry3d T_m = c.T_map_session * YawOnly(keyframes[m].T_session_robot);
+        int best_j = -1;
+        size_t best_o = 0;
+        double best_d2 = 1e300;
+        for (size_t o2 = 0; o2 < dist[m].size(); ++o2) {
+          const Eigen::Vector2d off2 = offset_of(m, o2);
+          const Eigen::Vector3d q = T_m * Eigen::Vector3d(off2.x(), off2.y(), 0.0);
+          const int jj = db.Nearest(q.x(), q.y(), max_off);
+          if (jj < 0) continue;
+          const double d2 = (places[jj].position_map.head<2>() - q.head<2>()).squaredNorm();
+          if (d2 < best_d2) best_d2 = d2, best_j = jj, best_o = o2;
+        }
+        if (best_j < 0) {
           sum += 1.0;  // no place there: as bad as an unrelated place
           continue;
         }
-        sum += dist[m][j];
+        sum += dist[m][best_o][best_j];
         ++matched;
       }
       c.matched_keyframes = matched;

@@ -65,6 +65,12 @@ struct QueryKeyframe {
   Eigen::Isometry3d T_session_robot = Eigen::Isometry3d::Identity();
   double ground_height_below_sensor_m = 1.8;  // sensor height above the ground it sees
   PlaceDescriptor descriptor;
+  /// Descriptors of the same DOM projected at centres shifted by `offsets` (robot frame, x/y
+  /// in metres; offsets[0] = 0 is `descriptor`). A database place is up to a grid half-diagonal
+  /// from the robot, and the polar spectrum is rotation- but not translation-invariant: the
+  /// shifted centres put one of them within ~1 m of a place wherever the robot is.
+  std::vector<Eigen::Vector2d> offsets;
+  std::vector<PlaceDescriptor> shifted;
 };
 
 struct KeyframeParams {
@@ -73,6 +79,8 @@ struct KeyframeParams {
   float keyframe_spacing_m = 3.0f;  // a keyframe every this much travel
   int max_keyframes = 8;            // the session's first N keyframes
   int min_scans_before_first = 3;   // let the DOM accumulate before the first keyframe
+  int query_offset_steps = 1;       // shifted centres: (2n+1)^2 on a grid ...
+  float query_offset_m = 1.35f;     // ... of this spacing (~ a third of the place grid)
 };
 
 /// Runs DOM over the session's scans (points in the sensor frame, T_session_scan poses) and

@@ -10,6 +10,7 @@
 #include <chrono>
 #include <cstdio>
 #include <cstring>
+#include <ctime>
 #include <random>
 #include <string>
 #include <vector>
@@ -24,9 +25,19 @@ using namespace mapkeep;
 
 namespace {
 
+double ThreadCpu() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+
 double Now() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
 }
+
+// Scan Context retrieval: the ring-key nearest entries that get the full distance (the
+// authors' implementation uses 10).
+constexpr int kScanContextCandidates = 10;
 
 double RouteLength(const std::vector<Eigen::Vector2d>& r) {
   double L = 0;
@@ -63,15 +74,24 @@ double PrAuc(std::vector<Query> q, double* recall_at_1) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  std::setvbuf(stdout, nullptr, _IOLBF, 0);
   std::string preset_name = "campus";
   uint64_t seed = 1;
   int sessions = 50;
   bool quick = false;
+  bool verbose = false;
+  bool skip_pr = false;
+  int other_sessions = -1;
+  int first_session = 0;  // skip the first sessions (same random draws; for diagnosis)  // default: as many as sessions
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--preset") && i + 1 < argc) preset_name = argv[++i];
     else if (!std::strcmp(argv[i], "--seed") && i + 1 < argc) seed = std::stoull(argv[++i]);
     else if (!std::strcmp(argv[i], "--sessions") && i + 1 < argc) sessions = std::stoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--quick")) quick = true;
+    else if (!std::strcmp(argv[i], "--verbose")) verbose = true;
+    else if (!std::strcmp(argv[i], "--skip-pr")) skip_pr = true;
+    else if (!std::strcmp(argv[i], "--first-session") && i + 1 < argc) first_session = std::stoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--other-sessions") && i + 1 < argc) other_sessions = std::stoi(argv[++i]);
   }
   if (quick) {
     preset_name = "block";
@@ -125,7 +145,7 @@ int main(int argc, char** argv) {
   sp1.seed = seed * 17 + 3;
   sp1.route_start_m = 2.0;
   sp1.scan_spacing_m = 1.5;
-  sp1.num_scans = static_cast<int>((quick ? 0.5 : 1.0) * route_len / sp1.scan_spacing_m);
+  sp1.num_scans = skip_pr ? 4 : static_cast<int>((quick ? 0.5 : 1.0) * route_len / sp1.scan_spacing_m);
   sp1.write_initial_guess = false;
   auto revisit = sim::SimulateSession(*world, sp1, lidar);
   if (!revisit.ok()) return 1;
@@ -136,19 +156,43 @@ int main(int argc, char** argv) {
   scp.max_radius_m = dbp.dom.half_extent_m;
   // Scan Context of every database place, from the map points around it (map axes).
   std::vector<bench::ScanContext> db_sc(db.places().size());
-  for (size_t j = 0; j < db.places().size(); ++j) {
-    std::vector<Eigen::Vector3f> local;
-    const Eigen::Vector3f c = db.places()[j].position_map.cast<float>();
-    for (const auto& p : map.points)
-      if ((p - c).head<2>().norm() < scp.max_radius_m) local.push_back(p - c);
-    db_sc[j] = bench::MakeScanContext(local, scp);
+  {
+    // Map points bucketed in 10 m tiles so that each place reads only its neighbourhood.
+    const double tile = 10.0;
+    Eigen::AlignedBox3f box = map.Bounds();
+    const int tnx = static_cast<int>((box.max().x() - box.min().x()) / tile) + 1;
+    const int tny = static_cast<int>((box.max().y() - box.min().y()) / tile) + 1;
+    std::vector<std::vector<uint32_t>> tiles(static_cast<size_t>(tnx) * tny);
+    auto tile_of = [&](double x, double y, int* tx, int* ty) {
+      *tx = std::clamp(static_cast<int>((x - box.min().x()) / tile), 0, tnx - 1);
+      *ty = std::clamp(static_cast<int>((y - box.min().y()) / tile), 0, tny - 1);
+    };
+    for (size_t i = 0; i < map.size(); ++i) {
+      int tx, ty;
+      tile_of(map.points[i].x(), map.points[i].y(), &tx, &ty);
+      tiles[static_cast<size_t>(ty) * tnx + tx].push_back(static_cast<uint32_t>(i));
+    }
+    for (size_t j = 0; j < db.places().size(); ++j) {
+      std::vector<Eigen::Vector3f> local;
+      const Eigen::Vector3f c = db.places()[j].position_map.cast<float>();
+      int tx0, ty0, tx1, ty1;
+      tile_of(c.x() - scp.max_radius_m, c.y() - scp.max_radius_m, &tx0, &ty0);
+      tile_of(c.x() + scp.max_radius_m, c.y() + scp.max_radius_m, &tx1, &ty1);
+      for (int ty = ty0; ty <= ty1; ++ty)
+        for (int tx = tx0; tx <= tx1; ++tx)
+          for (uint32_t i : tiles[static_cast<size_t>(ty) * tnx + tx]) {
+            const Eigen::Vector3f& p = map.points[i];
+            if ((p - c).head<2>().norm() < scp.max_radius_m) local.push_back(p - c);
+          }
+      db_sc[j] = bench::MakeScanContext(local, scp);
+    }
   }
-  double t_kf = 0;
+  double t_kf = 0, c_kf = 0;
   int n_kf = 0;
   double travel = 0;
   for (size_t i = 0; i < revisit->scans.size(); ++i) {
     const auto& T = revisit->T_session_scan[i];
-    double tk = Now();
+    double tk = Now(), tc = ThreadCpu();
     if (i > 0) {
       const auto step = revisit->T_session_scan[i - 1].inverse() * T;
       dom.MotionUpdate(step, T);
@@ -157,6 +201,7 @@ int main(int argc, char** argv) {
     dom.Integrate(revisit->scans[i].points, T);
     if (i < 3 || travel < 6.0) {
       t_kf += Now() - tk;
+      c_kf += ThreadCpu() - tc;
       continue;
     }
     travel = 0;
@@ -169,6 +214,7 @@ int main(int argc, char** argv) {
       const auto desc = place::ComputeDescriptor(dom.Project(T_rot), dbp.descriptor);
       if (b == 0) {
         t_kf += Now() - tk;
+        c_kf += ThreadCpu() - tc;
         ++n_kf;
       }
       int best = -1;
@@ -185,16 +231,13 @@ int main(int argc, char** argv) {
       const Eigen::Matrix3f R_grav = (T.linear() * place::YawOnly(T).linear().transpose()).cast<float>();
       for (const auto& p : revisit->scans[i].points) pts.push_back(Rz * (R_grav * p));
       const auto q = bench::MakeScanContext(pts, scp);
-      int sbest = -1;
       float sd = 1e9f;
-      for (size_t j = 0; j < db_sc.size(); ++j) {
-        const float d = bench::ScanContextDistance(q, db_sc[j]);
-        if (d < sd) sd = d, sbest = static_cast<int>(j);
-      }
+      const int sbest = bench::ScanContextQuery(q, db_sc, kScanContextCandidates, &sd);
       const bool sok = sbest >= 0 && (db.places()[sbest].position_map.head<2>() - xy).norm() < 5.0;
       sc[b].push_back({xy, sd, sok, true_place >= 0});
     }
   }
+  std::fprintf(stderr, "PR part done at %.1f s\n", Now() - t0);
   std::printf("## Precision-recall per heading difference (single keyframe, match within 5 m)\n\n");
   std::printf("%zu query keyframes (epoch 1 vs epoch-0 map), each rotated into every bin.\n\n", ours[0].size());
   std::printf("| heading diff (deg) | polar-spectrum AUC | recall@1 | Scan Context AUC | recall@1 |\n|---|---|---|---|---|\n");
@@ -208,21 +251,27 @@ int main(int argc, char** argv) {
   }
   std::printf("| mean | %.3f | | %.3f | |\n\n", mean_ours, mean_sc);
   std::printf("Descriptor: %zu bytes (float32 spectrum; +%zu bytes polar grid for the heading). "
-              "Per keyframe (DOM integrate + motion update + project + descriptor): %.1f ms.\n\n",
+              "Per keyframe (DOM integrate + motion update + project + descriptor, the scans between keyframes included): "
+              "%.1f ms wall, %.1f ms thread CPU.\n\n",
               db.places().empty() ? size_t{0} : db.places()[0].descriptor.CompactBytes(),
-              db.places().empty() ? size_t{0} : db.places()[0].descriptor.polar.size(), 1e3 * t_kf / std::max(1, n_kf));
+              db.places().empty() ? size_t{0} : db.places()[0].descriptor.polar.size(), 1e3 * t_kf / std::max(1, n_kf),
+              1e3 * c_kf / std::max(1, n_kf));
 
   // ---- end to end: sessions starting anywhere, no guess ----
   std::mt19937_64 rng(seed * 1000 + 7);
   std::uniform_real_distribution<double> u(0.0, 1.0);
   int success = 0, false_accept = 0, refused = 0;
+  int true_in_candidates = 0, true_first = 0;
+  std::vector<double> err_t, err_r;
   double t_place = 0, t_verify = 0;
   for (int s = 0; s < sessions; ++s) {
+    const double r_start = u(rng), r_rev = u(rng);
+    if (s < first_session) continue;
     sim::SessionParams sp;
     sp.epoch = 1;
     sp.seed = seed * 100000 + s;
-    sp.route_start_m = u(rng) * route_len;
-    sp.reverse = u(rng) < 0.5;
+    sp.route_start_m = r_start * route_len;
+    sp.reverse = r_rev < 0.5;
     sp.num_scans = 14;
     sp.scan_spacing_m = 1.5;
     sp.session_yaw_max_deg = 180.0;
@@ -233,20 +282,68 @@ int main(int argc, char** argv) {
     auto r = place::LocateAndVerify(map, db, session->scans, session->T_session_scan);
     if (!r.ok()) return 1;
     t_place += r->place_time_s;
+    int rank = -1;
+    for (size_t c = 0; c < r->candidates.size() && rank < 0; ++c)
+      if (TranslationError(r->candidates[c].candidate.T_map_session, session->T_map_session) < 3.5 &&
+          RotationErrorDeg(r->candidates[c].candidate.T_map_session, session->T_map_session) < 10.0)
+        rank = static_cast<int>(c);
+    true_in_candidates += rank >= 0;
+    true_first += rank == 0;
     t_verify += r->verify_time_s;
+    if (verbose)
+      for (const auto& c : r->candidates)
+        std::fprintf(stderr, "  cand score %.3f err %.2f m %.1f deg | screen %.2f -> %.2f m %.1f deg | refined %d inl %.2f str %.2f ovl %.2f -> %.3f m %.2f deg %s\n",
+                     c.candidate.score, TranslationError(c.candidate.T_map_session, session->T_map_session),
+                     RotationErrorDeg(c.candidate.T_map_session, session->T_map_session), c.screen_score,
+                     c.refined ? 0.0 : TranslationError(c.alignment.T_map_session, session->T_map_session),
+                     c.refined ? 0.0 : RotationErrorDeg(c.alignment.T_map_session, session->T_map_session), c.refined,
+                     c.alignment.inlier_ratio, c.alignment.structure_inlier_ratio, c.alignment.overlap,
+                     TranslationError(c.alignment.T_map_session, session->T_map_session),
+                     RotationErrorDeg(c.alignment.T_map_session, session->T_map_session), c.alignment.rejection_reason.c_str());
     if (!r->accepted()) {
       ++refused;
+      std::fprintf(stderr, "session %d REFUSED (place %.2f s verify %.2f s)\n", s, r->place_time_s, r->verify_time_s);
+      if (verbose) {
+        // Where did place recognition lose it: rank of the true place per keyframe.
+        const auto kfs = place::BuildKeyframes(session->scans, session->T_session_scan, place::LocateVerifyParams{}.keyframes);
+        for (size_t k = 0; k < kfs.size(); ++k) {
+          const Eigen::Isometry3d T = session->T_map_session * kfs[k].T_session_robot;
+          const int j = db.Nearest(T.translation().x(), T.translation().y(), 3.0);
+          if (j < 0) {
+            std::fprintf(stderr, "  kf %zu: no place within 3 m of the truth\n", k);
+            continue;
+          }
+          const float dj = place::DescriptorDistance(kfs[k].descriptor, db.places()[j].descriptor);
+          int true_rank = 0;
+          float best = 9;
+          for (const auto& pl : db.places()) {
+            const float d = place::DescriptorDistance(kfs[k].descriptor, pl.descriptor);
+            true_rank += d < dj;
+            best = std::min(best, d);
+          }
+          const double yaw_err = place::RelativeYaw(kfs[k].descriptor, db.places()[j].descriptor) -
+                                 std::atan2(T.linear()(1, 0), T.linear()(0, 0));
+          std::fprintf(stderr, "  kf %zu: true place %d at %.1f m, dist %.3f (best %.3f), rank %d of %zu, yaw err %.1f deg\n", k,
+                       j, (db.places()[j].position_map.head<2>() - T.translation().head<2>()).norm(), dj, best, true_rank,
+                       db.places().size(), std::remainder(yaw_err, 2 * M_PI) * 180 / M_PI);
+        }
+      }
       continue;
     }
     const double dt = TranslationError(r->alignment()->T_map_session, session->T_map_session);
     const double dr = RotationErrorDeg(r->alignment()->T_map_session, session->T_map_session);
+    err_t.push_back(dt);
+    err_r.push_back(dr);
     if (dt < 0.2 && dr < 1.0) ++success;
     else ++false_accept;
+    std::fprintf(stderr, "session %d: accepted cand %d, err %.3f m %.2f deg, place %.2f s verify %.2f s\n", s,
+                 r->accepted_index, dt, dr, r->place_time_s, r->verify_time_s);
   }
   // Sessions of another site: must all be refused.
   auto other = sim::GenerateWorld(sim::DifferentSiteParams(wp));
-  int other_accepted = 0;
-  const int other_sessions = sessions;
+  int other_accepted = 0, other_refused_screen = 0;
+  double other_max_share = 0;
+  if (other_sessions < 0) other_sessions = sessions;
   for (int s = 0; s < other_sessions; ++s) {
     sim::SessionParams sp;
     sp.epoch = 0;
@@ -257,12 +354,34 @@ int main(int argc, char** argv) {
     auto session = sim::SimulateSession(*other, sp, lidar);
     if (!session.ok()) return 1;
     auto r = place::LocateAndVerify(map, db, session->scans, session->T_session_scan);
-    if (r.ok() && r->accepted()) ++other_accepted;
+    if (!r.ok()) return 1;
+    if (r->accepted()) ++other_accepted;
+    bool any_refined = false;
+    double max_share = 0;
+    for (const auto& c : r->candidates) {
+      any_refined |= c.refined;
+      max_share = std::max(max_share, c.screen_score);
+    }
+    other_refused_screen += !any_refined;
+    other_max_share = std::max(other_max_share, max_share);
+    if (verbose)
+      std::fprintf(stderr, "other-site session %d: accepted %d, refined %d, best screen share %.2f\n", s,
+                   r->accepted(), any_refined, max_share);
   }
   std::printf("## End to end: no initial guess, any yaw, shift up to 20 m (14 scans, 1.5 m apart)\n\n");
   std::printf("| sessions | success (<0.2 m, <1 deg) | refused | false accept | other-site sessions accepted |\n|---|---|---|---|---|\n");
   std::printf("| %d | %d (%.0f%%) | %d | %d | %d of %d |\n\n", sessions, success, 100.0 * success / sessions, refused,
               false_accept, other_accepted, other_sessions);
+  std::printf("Other-site sessions: %d of %d refused already at screening (no candidate with %.0f%% of its "
+              "structure on the map's; highest share seen %.2f), the rest by the alignment gate.\n\n",
+              other_refused_screen, other_sessions, 100 * place::LocateVerifyParams{}.screen_min_share, other_max_share);
+  std::sort(err_t.begin(), err_t.end());
+  std::sort(err_r.begin(), err_r.end());
+  std::printf("Start pose within 3.5 m / 10 deg among the place-recognition candidates: %d of %d sessions "
+              "(ranked first: %d). Accepted alignments: median error %.3f m / %.2f deg, max %.3f m / %.2f deg.\n\n",
+              true_in_candidates, sessions, true_first, err_t.empty() ? 0.0 : err_t[err_t.size() / 2],
+              err_r.empty() ? 0.0 : err_r[err_r.size() / 2], err_t.empty() ? 0.0 : err_t.back(),
+              err_r.empty() ? 0.0 : err_r.back());
   std::printf("Mean time per session: place recognition %.2f s, verification (GICP + gate) %.2f s.\n",
               t_place / sessions, t_verify / sessions);
   return 0;

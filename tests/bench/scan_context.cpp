@@ -26,6 +26,17 @@ ScanContext MakeScanContext(const std::vector<Eigen::Vector3f>& points, const Sc
     for (int s = 0; s < p.sectors; ++s) occ += sc.grid[static_cast<size_t>(r) * p.sectors + s] > 0;
     sc.ring_key[r] = static_cast<float>(occ) / p.sectors;
   }
+  sc.unit_cols.assign(static_cast<size_t>(p.rings) * p.sectors, 0.0f);
+  sc.col_valid.assign(p.sectors, 0);
+  for (int s = 0; s < p.sectors; ++s) {
+    double n = 0;
+    for (int r = 0; r < p.rings; ++r) n += static_cast<double>(sc.grid[static_cast<size_t>(r) * p.sectors + s]) * sc.grid[static_cast<size_t>(r) * p.sectors + s];
+    if (n <= 0) continue;
+    sc.col_valid[s] = 1;
+    const float inv = static_cast<float>(1.0 / std::sqrt(n));
+    for (int r = 0; r < p.rings; ++r)
+      sc.unit_cols[static_cast<size_t>(s) * p.rings + r] = sc.grid[static_cast<size_t>(r) * p.sectors + s] * inv;
+  }
   return sc;
 }
 
@@ -38,21 +49,41 @@ float ScanContextDistance(const ScanContext& a, const ScanContext& b, int* best_
     int cols = 0;
     for (int s = 0; s < S; ++s) {
       const int sb = (s + shift) % S;
-      double dot = 0, na = 0, nb = 0;
-      for (int r = 0; r < R; ++r) {
-        const float va = a.grid[static_cast<size_t>(r) * S + s], vb = b.grid[static_cast<size_t>(r) * S + sb];
-        dot += va * vb;
-        na += va * va;
-        nb += vb * vb;
-      }
-      if (na == 0 || nb == 0) continue;
-      sum += 1.0 - dot / std::sqrt(na * nb);
+      if (!a.col_valid[s] || !b.col_valid[sb]) continue;
+      const float* ca = &a.unit_cols[static_cast<size_t>(s) * R];
+      const float* cb = &b.unit_cols[static_cast<size_t>(sb) * R];
+      float dot = 0;
+      for (int r = 0; r < R; ++r) dot += ca[r] * cb[r];
+      sum += 1.0 - dot;
       ++cols;
     }
     const float d = cols ? static_cast<float>(sum / cols) : 1.0f;
     if (d < best) best = d, arg = shift;
   }
   if (best_shift) *best_shift = arg;
+  return best;
+}
+
+int ScanContextQuery(const ScanContext& q, const std::vector<ScanContext>& db, int candidates,
+                     float* distance) {
+  std::vector<std::pair<float, int>> keyd(db.size());
+  for (size_t j = 0; j < db.size(); ++j) {
+    float d = 0;
+    for (size_t r = 0; r < q.ring_key.size(); ++r) {
+      const float e = q.ring_key[r] - db[j].ring_key[r];
+      d += e * e;
+    }
+    keyd[j] = {d, static_cast<int>(j)};
+  }
+  const size_t k = std::min(keyd.size(), static_cast<size_t>(std::max(1, candidates)));
+  std::partial_sort(keyd.begin(), keyd.begin() + k, keyd.end());
+  int best = -1;
+  float bd = 1e9f;
+  for (size_t i = 0; i < k; ++i) {
+    const float d = ScanContextDistance(q, db[keyd[i].second]);
+    if (d < bd) bd = d, best = keyd[i].second;
+  }
+  if (distance) *distance = bd;
   return best;
 }
 

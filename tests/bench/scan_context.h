@@ -20,6 +20,8 @@ struct ScanContextParams {
 struct ScanContext {
   std::vector<float> grid;  // rings x sectors, max height (0 = empty)
   std::vector<float> ring_key;
+  std::vector<float> unit_cols;  // sectors x rings: each column L2-normalised (0 if empty)
+  std::vector<uint8_t> col_valid;
   int rings = 0, sectors = 0;
 };
 
@@ -27,5 +29,10 @@ struct ScanContext {
 ScanContext MakeScanContext(const std::vector<Eigen::Vector3f>& points, const ScanContextParams& p = {});
 /// Minimum over sector shifts of the mean column cosine distance (0 = same), and the shift.
 float ScanContextDistance(const ScanContext& a, const ScanContext& b, int* best_shift = nullptr);
+
+/// Retrieval as in the paper: the `candidates` database entries nearest in ring key (L2),
+/// then the full distance; returns the best index (-1 if db empty) and its distance.
+int ScanContextQuery(const ScanContext& q, const std::vector<ScanContext>& db, int candidates,
+                     float* distance);
 
 }  // namespace mapkeep::bench

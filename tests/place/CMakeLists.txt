@@ -1,5 +1,5 @@
 mapkeep_add_test(place_test
-  SOURCES dom_test.cpp descriptor_test.cpp place_db_test.cpp learned_encoder_test.cpp
+  SOURCES dom_test.cpp descriptor_test.cpp place_db_test.cpp learned_encoder_test.cpp locate_test.cpp
   DEPS mapkeep_place)
 mapkeep_add_test(place_sim_test
   SOURCES locate_sim_test.cpp

@@ -74,7 +74,7 @@ TEST(LocateSim, SessionsStartingAnywhereAreLocatedWithoutGuess) {
     auto r = LocateAndVerify(site.map, site.db, session->scans, session->T_session_scan);
     ASSERT_TRUE(r.ok()) << r.status().ToString();
     for (const auto& c : r->candidates) {
-      if (!c.tried) continue;
+      if (!c.refined && c.screen_score < 0.3) continue;  // print the plausible ones only
       std::printf("trial %d cand score %.3f kf %d: acc %d inl %.3f rmse %.3f ovl %.3f | cand err %.2f m %.1f deg | fine err %.2f m %.1f deg %s\n", t,
                   c.candidate.score, c.candidate.matched_keyframes, c.alignment.accepted, c.alignment.inlier_ratio, c.alignment.rmse_m,
                   c.alignment.overlap, TranslationError(c.candidate.T_map_session, session->T_map_session),
