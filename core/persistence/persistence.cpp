@@ -113,21 +113,40 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
                                    float low_confidence, float radius_m, int num_threads) {
   if (labels.empty() || cloud.confidence.empty() || radius_m <= 0) return labels;
   std::vector<uint16_t> out = labels;
-  KdTree3f tree(cloud.points);
+  // Confident points on radius-sized voxels; a query visits the 27 voxels around it and stops
+  // after kMaxVotes votes (dense aggregated sessions hold thousands of points per radius).
+  constexpr int kMaxVotes = 32;
+  std::vector<Eigen::Vector3f> conf_pts;
+  std::vector<uint16_t> conf_labels;
+  for (size_t i = 0; i < cloud.size(); ++i)
+    if (cloud.confidence[i] >= low_confidence) {
+      conf_pts.push_back(cloud.points[i]);
+      conf_labels.push_back(labels[i]);
+    }
+  if (conf_pts.empty()) return labels;
+  const VoxelGrouping g = GroupByVoxel(conf_pts, radius_m);
+  const float inv = 1.0f / radius_m, r2 = radius_m * radius_m;
   ParallelFor(cloud.size(), [&](size_t b, size_t e) {
-    std::vector<std::pair<uint32_t, float>> nb;
     std::vector<std::pair<uint16_t, int>> votes;
     for (size_t i = b; i < e; ++i) {
       if (cloud.confidence[i] >= low_confidence) continue;
-      nb.clear();
-      tree.Radius(cloud.points[i], radius_m, nb);
+      const VoxelKey k = ToVoxelKey(cloud.points[i], inv);
       votes.clear();
-      for (const auto& [j, d2] : nb) {
-        if (cloud.confidence[j] < low_confidence) continue;
-        auto it = std::find_if(votes.begin(), votes.end(), [&](const auto& v) { return v.first == labels[j]; });
-        if (it == votes.end()) votes.emplace_back(labels[j], 1);
-        else ++it->second;
-      }
+      int total = 0;
+      for (int dx = -1; dx <= 1 && total < kMaxVotes; ++dx)
+        for (int dy = -1; dy <= 1 && total < kMaxVotes; ++dy)
+          for (int dz = -1; dz <= 1 && total < kMaxVotes; ++dz) {
+            const uint32_t v = g.index.Find({k.x + dx, k.y + dy, k.z + dz});
+            if (v == VoxelMap::kEmpty) continue;
+            for (uint32_t q = g.offsets[v]; q < g.offsets[v + 1] && total < kMaxVotes; ++q) {
+              const uint32_t j = g.order[q];
+              if ((conf_pts[j] - cloud.points[i]).squaredNorm() > r2) continue;
+              auto it = std::find_if(votes.begin(), votes.end(), [&](const auto& x) { return x.first == conf_labels[j]; });
+              if (it == votes.end()) votes.emplace_back(conf_labels[j], 1);
+              else ++it->second;
+              ++total;
+            }
+          }
       int best = 0;
       for (const auto& [cls, n] : votes)
         if (n > best) { best = n; out[i] = cls; }
@@ -283,6 +302,12 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     // pass_scans[v]: distinct scans whose rays pass through v. Scans are processed by one
     // thread each, so a per-voxel "last scan" mark per thread chunk suffices; counts are atomic
     // free because each chunk writes its own array.
+    // Coarse occupancy (4 voxels a side): rays skip the fine DDA through empty air.
+    const float inv_coarse = inv_voxel / 4;
+    VoxelMap coarse(nv / 8 + 16);
+    for (size_t v = 0; v < nv; ++v)
+      coarse.Insert({g.keys[v].x >= 0 ? g.keys[v].x / 4 : (g.keys[v].x - 3) / 4, g.keys[v].y >= 0 ? g.keys[v].y / 4 : (g.keys[v].y - 3) / 4,
+                     g.keys[v].z >= 0 ? g.keys[v].z / 4 : (g.keys[v].z - 3) / 4}, 1);
     std::vector<std::vector<uint32_t>> pass_parts;
     std::mutex mu;
     const float clear_sq = p.ray_clearance_m * p.ray_clearance_m;
@@ -298,7 +323,10 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
           if (len <= p.min_range_m + p.ray_end_margin_m) continue;
           const Eigen::Vector3f u = d / len;
           const float t_end = len - p.ray_end_margin_m;
-          TraverseVoxels(o + u * p.min_range_m, q - u * p.ray_end_margin_m, inv_voxel, [&](const VoxelKey& key) {
+          const Eigen::Vector3f ra = o + u * p.min_range_m, rb = q - u * p.ray_end_margin_m;
+          TraverseVoxelSegments(ra, rb, inv_coarse, [&](const VoxelKey& ck, float ta, float tb) {
+          if (coarse.Find(ck) == VoxelMap::kEmpty) return;
+          TraverseVoxels(ra + (rb - ra) * ta, ra + (rb - ra) * tb, inv_voxel, [&](const VoxelKey& key) {
             const uint32_t v = g.index.Find(key);
             if (v == VoxelMap::kEmpty || mark[v] == s) return;
             // The ray must pass where a point of the voxel was, not merely through its cube.
@@ -311,6 +339,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
                 break;
               }
             }
+          });
           });
         }
       }
@@ -423,6 +452,37 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     if (shift) *shift = static_cast<float>(d);
     return d < p.max_object_shift_m;
   };
+  // Session clusters whose surface the prior map holds (any prior point, not only clusters).
+  std::vector<uint8_t> held_by_prior(nc, 0);
+  if (!prior.empty() && nc > num_prior_clusters) {
+    constexpr float kCell = 1.0f;
+    const VoxelGrouping pg = GroupByVoxel(prior.points, kCell);
+    ParallelFor(nc - num_prior_clusters, [&](size_t b, size_t e) {
+      for (size_t c = num_prior_clusters + b; c < num_prior_clusters + e; ++c) {
+        Eigen::Vector3f lo = surface[c].front(), hi = lo;
+        for (const Eigen::Vector3f& x : surface[c]) {
+          lo = lo.cwiseMin(x);
+          hi = hi.cwiseMax(x);
+        }
+        const VoxelKey klo = ToVoxelKey(lo - Eigen::Vector3f::Constant(0.5f), 1.0f / kCell);
+        const VoxelKey khi = ToVoxelKey(hi + Eigen::Vector3f::Constant(0.5f), 1.0f / kCell);
+        std::vector<Eigen::Vector3f> local;
+        for (int32_t x = klo.x; x <= khi.x; ++x)
+          for (int32_t y = klo.y; y <= khi.y; ++y)
+            for (int32_t z = klo.z; z <= khi.z; ++z) {
+              const uint32_t v = pg.index.Find({x, y, z});
+              if (v == VoxelMap::kEmpty) continue;
+              for (uint32_t k = pg.offsets[v]; k < pg.offsets[v + 1]; ++k) local.push_back(prior.points[pg.order[k]]);
+            }
+        if (local.empty()) continue;
+        PointCloud near_cloud;
+        near_cloud.points = std::move(local);
+        const PointCloud down = VoxelDownsample(near_cloud, kShapeVoxel);
+        const KdTree3f tc(surface[c]);
+        held_by_prior[c] = same_object(tc, surface[c], down.points, nullptr, nullptr);
+      }
+    }, p.num_threads);
+  }
   std::vector<uint8_t> same_as_associated(nc, 0);
   for (size_t a = 0; a < num_prior_clusters; ++a) {
     const int b = r.clusters[a].associated;
@@ -585,6 +645,11 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       if (rep.in_prior) obs.push_back(session_level(in.prior_time_s, 1));
       else if (other >= 0) obs.push_back(sighting(in.prior_time_s, same_as_associated[c]));
     }
+    // A session cluster whose surface the prior map already holds (kept as static before, e.g.
+    // structure whose labels are confused in this session) was there at prior_time_s.
+    if (!rep.in_prior && !(other >= 0 && same_as_associated[c]) && held_by_prior[c] &&
+        std::none_of(obs.begin(), obs.end(), [](const Observation& o) { return o.z == 1; }))
+      obs.push_back(sighting(in.prior_time_s, true));
     // This session's scans: per-scan verdicts (hit / seen through / none).
     int last_hit = -1;
     std::vector<int> verdict(num_scans, -1);

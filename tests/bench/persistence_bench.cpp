@@ -1,4 +1,4 @@
-// persistence_bench [--quick] [--preset block|campus] [--epochs K] [--scans N] [--seed S] [--config 0|1]
+// persistence_bench [--quick] [--preset block|campus] [--epochs K] [--scans N] [--seed S] [--config 0|1] [--ours-only]
 //
 // Runs the persistence stage (core/persistence) epoch after epoch on a simulated site (core/sim)
 // as the pipeline would: the prior of epoch e is the lifelong map so far (static prior + static
@@ -9,7 +9,10 @@
 // r_keep = 0.1 m against the static session map), the share of persistent vehicle-class objects
 // (static by truth) kept, next to the baselines (naive "delete every vehicle-class point",
 // geometry-only = in-session free space without labels, ours without history), and the stage
-// times (clustering + observations + inference).
+// times (clustering + observations + inference). --ours-only skips the two baselines (their
+// columns then read 0/0); PERSISTENCE_BENCH_DIAG=1|2 prints per-object verdicts by category to
+// stderr (2: every wrong one with its cluster's evidence), PERSISTENCE_BENCH_SHAPES=1 the surface
+// agreement / ICP displacement of every pair of sightings within 1 m (same / moved / other).
 //
 // Recipe: cmake -S . -B build-bench -G Ninja -DCMAKE_BUILD_TYPE=Release -DMAPKEEP_BUILD_BENCH=ON
 //         cmake --build build-bench --target persistence_bench
@@ -17,6 +20,7 @@
 //         build-bench/tests/bench/persistence_bench --quick    (block, 4 epochs)
 
 #include <chrono>
+#include <ctime>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -47,10 +51,13 @@ bool IsVehicle(uint16_t c) {
 struct Score {
   size_t n[3] = {0, 0, 0}, good[3] = {0, 0, 0};
   size_t veh_total = 0, veh_kept = 0;  // persistent vehicle-class objects
+  size_t veh_seen_total = 0, veh_seen_kept = 0;  // ... of them seen (>= 30 points) in an earlier session
   void Add(const Score& o) {
     for (int i = 0; i < 3; ++i) { n[i] += o.n[i]; good[i] += o.good[i]; }
     veh_total += o.veh_total;
     veh_kept += o.veh_kept;
+    veh_seen_total += o.veh_seen_total;
+    veh_seen_kept += o.veh_seen_kept;
   }
   double R(int s) const { return n[s] ? static_cast<double>(good[s]) / n[s] : 1.0; }
   double Veh() const { return veh_total ? static_cast<double>(veh_kept) / veh_total : 1.0; }
@@ -58,7 +65,8 @@ struct Score {
 
 // Exact per-point scoring plus persistent vehicles (>= 30 session points, kept when >= half kept).
 Score ScoreMask(const std::vector<uint8_t>& state, const std::vector<uint32_t>& instance,
-                const std::vector<uint8_t>& keep, const sim::World& world, int epoch) {
+                const std::vector<uint8_t>& keep, const sim::World& world, int epoch,
+                const std::map<uint32_t, int>& seen_before) {
   Score s;
   std::map<uint32_t, std::pair<size_t, size_t>> per_obj;
   for (size_t i = 0; i < state.size(); ++i) {
@@ -76,6 +84,10 @@ Score ScoreMask(const std::vector<uint8_t>& state, const std::vector<uint32_t>& 
     if (!o || !IsVehicle(o->semantic_class) || o->state[epoch] != sim::State::kStatic || cnt.first < 30) continue;
     ++s.veh_total;
     s.veh_kept += 2 * cnt.second >= cnt.first;
+    if (auto it = seen_before.find(id); it != seen_before.end() && it->second > 0) {
+      ++s.veh_seen_total;
+      s.veh_seen_kept += 2 * cnt.second >= cnt.first;
+    }
   }
   return s;
 }
@@ -92,7 +104,9 @@ int main(int argc, char** argv) {
   int epochs = 4, scans = -1;
   uint64_t seed = 1;
   int only_config = -1;
+  bool ours_only = false;
   for (int i = 1; i < argc; ++i) {
+    if (!std::strcmp(argv[i], "--ours-only")) { ours_only = true; continue; }
     if (!std::strcmp(argv[i], "--config") && i + 1 < argc) { only_config = std::atoi(argv[++i]); continue; }
     if (!std::strcmp(argv[i], "--quick")) preset = sim::SitePreset::kBlock;
     else if (!std::strcmp(argv[i], "--preset") && i + 1 < argc) {
@@ -127,8 +141,8 @@ int main(int argc, char** argv) {
   for (const Config& cfg : configs) {
     if (only_config >= 0 && &cfg - configs != only_config) continue;
     std::printf("### %s\n\n", cfg.name);
-    std::printf("| epoch | points | clusters P/S | SA | QA | DA | SA@0.1 | QA@0.1 | DA@0.1 | veh ours | veh no-history | veh naive | veh geometry | geometry SA/QA/DA | naive SA/QA/DA | cluster+obs+infer s | dynamic s |\n");
-    std::printf("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    std::printf("| epoch | points | clusters P/S | SA | QA | DA | SA@0.1 | QA@0.1 | DA@0.1 | veh ours | veh no-history | veh naive | veh geometry | geometry SA/QA/DA | naive SA/QA/DA | cluster+obs+infer s | dynamic s | ours CPU s |\n");
+    std::printf("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     per::PersistenceHistory history;
     PointCloud lifelong, lifelong_nohist;
     lifelong.AddFields(Field::kLabel | Field::kConfidence);
@@ -164,12 +178,17 @@ int main(int argc, char** argv) {
       in.session_start_s = t_session;
       in.history = &history;
       per::PersistenceParams params;
+      const std::clock_t cpu0 = std::clock();
       auto r = per::RunPersistence(in, params);
+      const double cpu_s = static_cast<double>(std::clock() - cpu0) / CLOCKS_PER_SEC;
       if (!r.ok()) { std::fprintf(stderr, "%s\n", r.status().ToString().c_str()); return 1; }
       // Ours without history (its own lifelong map).
+      PointCloud empty_session;
+      empty_session.AddFields(static_cast<FieldMask>(Field::kScanIndex));
       per::PersistenceInput in_nh = in;
       in_nh.prior_map = &lifelong_nohist;
       in_nh.history = nullptr;
+      if (ours_only) in_nh.session_map = &empty_session;
       auto rn = per::RunPersistence(in_nh, params);
       if (!rn.ok()) { std::fprintf(stderr, "%s\n", rn.status().ToString().c_str()); return 1; }
       // Geometry-only: no labels, no confidences -> in-session free space only.
@@ -180,6 +199,7 @@ int main(int argc, char** argv) {
       in_geo.session_map = &geo_map;
       in_geo.prior_map = &empty_prior;
       in_geo.history = nullptr;
+      if (ours_only) in_geo.session_map = &empty_session;
       auto rg = per::RunPersistence(in_geo, params);
       if (!rg.ok()) { std::fprintf(stderr, "%s\n", rg.status().ToString().c_str()); return 1; }
       // Naive: delete every vehicle-class (and every movable-class) point.
@@ -281,27 +301,31 @@ int main(int argc, char** argv) {
             shapes.push_back({id, e, cen, cur.points});
           }
         }
-        for (const auto& [id, idx] : pts_of) if (idx.size() >= 30) ++seen_before[id];
       }
-      const Score s = ScoreMask(states, map.instance, r->session_keep, world, e);
-      const Score sn = ScoreMask(states, map.instance, rn->session_keep, world, e);
-      const Score sg = ScoreMask(states, map.instance, rg->session_keep, world, e);
-      const Score sv = ScoreMask(states, map.instance, naive, world, e);
+      const Score s = ScoreMask(states, map.instance, r->session_keep, world, e, seen_before);
+      const Score sn = ours_only ? Score{} : ScoreMask(states, map.instance, rn->session_keep, world, e, seen_before);
+      const Score sg = ours_only ? Score{} : ScoreMask(states, map.instance, rg->session_keep, world, e, seen_before);
+      const Score sv = ScoreMask(states, map.instance, naive, world, e, seen_before);
       auto ev = eval::EvaluateStates(map.points, states, r->static_session.points, {});
       size_t prior_clusters = 0;
       for (const auto& c : r->clusters) prior_clusters += c.in_prior;
-      std::printf("| %d | %zu | %zu/%zu | %.4f | %.4f | %.4f | %.4f | %.4f | %.4f | %zu/%zu | %zu/%zu | %zu/%zu | %zu/%zu | %.3f/%.3f/%.3f | %.3f/%.3f/%.3f | %.2f+%.2f+%.3f | %.2f |\n",
+      std::printf("| %d | %zu | %zu/%zu | %.4f | %.4f | %.4f | %.4f | %.4f | %.4f | %zu/%zu | %zu/%zu | %zu/%zu | %zu/%zu | %.3f/%.3f/%.3f | %.3f/%.3f/%.3f | %.2f+%.2f+%.3f | %.2f | %.1f |\n",
                   e, map.size(), prior_clusters, r->clusters.size() - prior_clusters, s.R(0), s.R(1), s.R(2),
                   ev.ok() ? ev->sa : -1.0, ev.ok() ? ev->qa : -1.0, ev.ok() ? ev->da : -1.0, s.veh_kept, s.veh_total,
                   sn.veh_kept, sn.veh_total, sv.veh_kept, sv.veh_total, sg.veh_kept, sg.veh_total, sg.R(0), sg.R(1),
                   sg.R(2), sv.R(0), sv.R(1), sv.R(2), r->time_clustering_s, r->time_observations_s,
-                  r->time_inference_s, r->time_dynamic_s);
+                  r->time_inference_s, r->time_dynamic_s, cpu_s);
       std::fflush(stdout);
       if (e >= 1) {
         total.Add(s);
         total_nohist.Add(sn);
         total_naive.Add(sv);
         total_geo.Add(sg);
+      }
+      {
+        std::map<uint32_t, size_t> count;
+        for (uint32_t id : map.instance) if (id) ++count[id];
+        for (const auto& [id, n] : count) if (n >= 30) ++seen_before[id];
       }
       // Next epoch's prior: the lifelong map (static prior + static session), and the history.
       per::UpdateHistory(in, *r, history);
@@ -314,10 +338,14 @@ int main(int argc, char** argv) {
       lifelong = next(r->static_prior, r->static_session);
       lifelong_nohist = next(rn->static_prior, rn->static_session);
     }
-    std::printf("\nEpochs 1..%d (with a prior): ours SA %.4f QA %.4f DA %.4f, persistent vehicles kept %zu/%zu = %.3f; "
+    std::printf("\nEpochs 1..%d (with a prior): ours SA %.4f QA %.4f DA %.4f, persistent vehicles kept %zu/%zu = %.3f "
+                "(of those seen in an earlier session: %zu/%zu = %.3f; first sightings: %zu, not static by the model's definition); "
                 "without history %zu/%zu = %.3f (SA %.4f QA %.4f); naive %zu/%zu = %.3f (SA %.4f QA %.4f DA %.4f); "
                 "geometry-only %zu/%zu = %.3f (SA %.4f QA %.4f DA %.4f).\n\n",
                 epochs - 1, total.R(0), total.R(1), total.R(2), total.veh_kept, total.veh_total, total.Veh(),
+                total.veh_seen_kept, total.veh_seen_total,
+                total.veh_seen_total ? static_cast<double>(total.veh_seen_kept) / total.veh_seen_total : 1.0,
+                total.veh_total - total.veh_seen_total,
                 total_nohist.veh_kept, total_nohist.veh_total, total_nohist.Veh(), total_nohist.R(0), total_nohist.R(1),
                 total_naive.veh_kept, total_naive.veh_total, total_naive.Veh(), total_naive.R(0), total_naive.R(1),
                 total_naive.R(2), total_geo.veh_kept, total_geo.veh_total, total_geo.Veh(), total_geo.R(0), total_geo.R(1),
