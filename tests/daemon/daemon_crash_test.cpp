@@ -185,22 +185,25 @@ TEST(DaemonCrash, KillAtRandomMomentsNeverDuplicatesAVersion) {
   EXPECT_TRUE(problems.empty()) << problems.front();
 }
 
+// Creates map "site", sends the first 10 chunks of `arch` to a fresh daemon and kills it -9.
+// Returns the upload id ("" on failure).
+std::string UploadTenChunksThenKill(CrashSetup& s, const std::string& arch, uint64_t chunk) {
+  Daemon d(s.config);
+  auto c = s.Connect(d);
+  if (!c->Call("create_map", {{"name", "site"}}).ok()) return "";
+  auto part = testutil::Upload(*c, "site", arch, chunk, /*stop_after_chunks=*/10);
+  c.reset();
+  d.Kill(SIGKILL);
+  return part.ok() ? part->upload_id : "";
+}
+
 TEST(DaemonCrash, KillDuringUploadResumes) {
   const uint64_t chunk = 8 * 1024;
   CrashSetup s(/*stage_ms=*/10, chunk);
   std::string arch = proto::PackSessionDirectory(testutil::MakeSessionDir(s.tmp.path(), "sess", 4, 4000, 7)).value();
   ASSERT_GT(arch.size(), 20 * chunk);
-  std::string upload_id;
-  {
-    Daemon d(s.config);
-    auto c = s.Connect(d);
-    ASSERT_TRUE(c->Call("create_map", {{"name", "site"}}).ok());
-    auto part = testutil::Upload(*c, "site", arch, chunk, /*stop_after_chunks=*/10);
-    ASSERT_TRUE(part.ok());
-    upload_id = part->upload_id;
-    c.reset();
-    d.Kill(SIGKILL);
-  }
+  const std::string upload_id = UploadTenChunksThenKill(s, arch, chunk);
+  ASSERT_FALSE(upload_id.empty());
   Daemon d(s.config);
   auto c = s.Connect(d);
   json begin = {{"map", "site"}, {"total_bytes", arch.size()}, {"checksum", proto::Fnv1a64Hex(arch)},
@@ -223,17 +226,8 @@ TEST(DaemonCrash, UnsyncedChunksLostByAKillAreSentAgain) {
   CrashSetup s(/*stage_ms=*/10, chunk, /*upload_sync_bytes=*/1 << 20);
   std::string arch = proto::PackSessionDirectory(testutil::MakeSessionDir(s.tmp.path(), "sess", 4, 4000, 9)).value();
   ASSERT_GT(arch.size(), 20 * chunk);
-  std::string upload_id;
-  {
-    Daemon d(s.config);
-    auto c = s.Connect(d);
-    ASSERT_TRUE(c->Call("create_map", {{"name", "site"}}).ok());
-    auto part = testutil::Upload(*c, "site", arch, chunk, /*stop_after_chunks=*/10);
-    ASSERT_TRUE(part.ok());
-    upload_id = part->upload_id;
-    c.reset();
-    d.Kill(SIGKILL);
-  }
+  const std::string upload_id = UploadTenChunksThenKill(s, arch, chunk);
+  ASSERT_FALSE(upload_id.empty());
   Daemon d(s.config);
   auto c = s.Connect(d);
   // The old client goes on where it was: chunks 10.. then commit.
