@@ -26,7 +26,9 @@ constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key op
                    "label_transfer_radius_m"},
    "change": {"detector": "voxel"|"image", "voxel_size_m", "tau_d_m", "absent_distance_m",
               "tau_normal_cos", "use_labels", "coexist": "keep_prior"|"keep_session"|
-              "merge_by_density", "min_observed_fraction", "delta_includes_emerging"},
+              "merge_by_density", "min_observed_fraction", "delta_includes_emerging",
+              "ground_labels_equal", "min_through", "through_over_hit", "merge_subdivisions"},
+   "views": {"pixel_deg", "min_range_m", "max_range_m", "range_margin_m", "min_incidence_deg"},
    "rays": {"voxel_size_m", "min_range_m", "max_range_m", "free_margin_voxels",
             "cast_no_return_rays", "no_return_range_m", "no_return_bin_deg"},
    "image": {"resolution_m", "min_height_change_m", "adaptive_k", "neighbourhood_px",
@@ -38,7 +40,7 @@ Outputs in --out: lifelong_map.pcd (x y z label change), delta_map.pcd (obsolete
 points, x y z label change), static_prior.pcd, static_session.pcd (map frame), report.json.)";
 
 struct ProcessOpts {
-  std::string prior, session, out, config, detector;
+  std::string prior, session, out, config, detector, prior_time;
 };
 
 // Reads `obj` into a params struct: fn(key, value) returns false for unknown keys.
@@ -75,7 +77,8 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
     return Status::InvalidArgument(path + ": not valid JSON (" + e.what() + ")");
   }
   if (!root.is_object()) return Status::InvalidArgument(path + ": the config must be a JSON object");
-  static const std::vector<std::string> kTop = {"ingest", "align", "persistence", "change", "rays", "image", "num_threads"};
+  static const std::vector<std::string> kTop = {"ingest", "align", "persistence", "change", "rays", "views", "image",
+                                                "num_threads"};
   for (auto it = root.begin(); it != root.end(); ++it)
     if (std::find(kTop.begin(), kTop.end(), it.key()) == kTop.end())
       return Status::InvalidArgument(path + ": unknown key \"" + it.key() + "\"");
@@ -115,7 +118,9 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
     return Set(k, "voxel_size_m", v, c.voxel_size_m) || Set(k, "tau_d_m", v, c.tau_d_m) ||
            Set(k, "absent_distance_m", v, c.absent_distance_m) || Set(k, "tau_normal_cos", v, c.tau_normal_cos) ||
            Set(k, "use_labels", v, c.use_labels) || Set(k, "min_observed_fraction", v, c.min_observed_fraction) ||
-           Set(k, "delta_includes_emerging", v, c.delta_includes_emerging);
+           Set(k, "delta_includes_emerging", v, c.delta_includes_emerging) ||
+           Set(k, "ground_labels_equal", v, c.ground_labels_equal) || Set(k, "min_through", v, c.min_through) ||
+           Set(k, "through_over_hit", v, c.through_over_hit) || Set(k, "merge_subdivisions", v, c.merge_subdivisions);
   })));
   MAPKEEP_RETURN_IF_ERROR(ctx(inner));
   MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "rays", [&](const std::string& k, const json& v) {
@@ -124,6 +129,12 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
            Set(k, "max_range_m", v, r.max_range_m) || Set(k, "free_margin_voxels", v, r.free_margin_voxels) ||
            Set(k, "cast_no_return_rays", v, r.cast_no_return_rays) ||
            Set(k, "no_return_range_m", v, r.no_return_range_m) || Set(k, "no_return_bin_deg", v, r.no_return_bin_deg);
+  })));
+  MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "views", [&](const std::string& k, const json& v) {
+    auto& w = p.views;
+    return Set(k, "pixel_deg", v, w.pixel_deg) || Set(k, "min_range_m", v, w.min_range_m) ||
+           Set(k, "max_range_m", v, w.max_range_m) || Set(k, "range_margin_m", v, w.range_margin_m) ||
+           Set(k, "min_incidence_deg", v, w.min_incidence_deg);
   })));
   MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "image", [&](const std::string& k, const json& v) {
     auto& im = p.image;
@@ -186,6 +197,7 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
     stages.push_back({{"stage", t.stage}, {"seconds", t.seconds}, {"points", t.points}, {"points_per_s", t.points_per_s}});
   j["timings"] = {{"stages", stages}, {"total_seconds", r.total_seconds}, {"points_per_s", r.points_per_s}};
   j["peak_rss_bytes"] = r.peak_rss_bytes;
+  j["timeline"] = {{"prior_time_s", r.prior_time_s}, {"session_start_s", r.session_start_s}};
   return j;
 }
 
@@ -206,6 +218,11 @@ int RunProcessCmd(const ProcessOpts& o, const Globals& g) {
     auto d = pipeline::ParseDetector(o.detector);
     if (!d.ok()) return PrintError(g, d.status());
     params.detector = *d;
+  }
+  if (!o.prior_time.empty()) {
+    auto t = pipeline::ParseIsoTimeS(o.prior_time);
+    if (!t.ok()) return PrintError(g, t.status().WithContext("--prior-time"));
+    params.prior_time_s = *t;
   }
   std::error_code ec;
   fs::create_directories(o.out, ec);
@@ -295,6 +312,10 @@ void Setup(CLI::App& app, Globals& g) {
   cmd->add_option("--out", o->out, "output directory (created)")->required();
   cmd->add_option("--config", o->config, "JSON config (see below)");
   cmd->add_option("--detector", o->detector, "voxel | image (overrides change.detector)");
+  cmd->add_option("--prior-time", o->prior_time,
+                  "when the prior was observed (ISO-8601, e.g. 2026-01-01T00:00:00Z); a prior session directory's "
+                  "started_at is used otherwise. Persistence needs the prior's age: without it every parked car "
+                  "of the session stays");
   cmd->add_flag("--json", g.json, "print report.json on stdout, no progress bar");
   cmd->footer(kConfigHelp);
   cmd->callback([o, &g] { Exit(RunProcessCmd(*o, g)); });

@@ -70,6 +70,63 @@ size_t PeakRssBytes() {
   return kb * 1024;
 }
 
+Result<double> ParseIsoTimeS(const std::string& t) {
+  int Y = 0, M = 0, D = 0, h = 0, m = 0;
+  double sec = 0.0;
+  size_t i = 0;
+  auto num = [&](int digits, int& out) {
+    if (i + digits > t.size()) return false;
+    out = 0;
+    for (int k = 0; k < digits; ++k, ++i) {
+      if (t[i] < '0' || t[i] > '9') return false;
+      out = out * 10 + (t[i] - '0');
+    }
+    return true;
+  };
+  auto bad = [&]() { return Status::InvalidArgument("not an ISO-8601 time: '" + t + "'"); };
+  if (!num(4, Y) || i >= t.size() || t[i++] != '-' || !num(2, M) || i >= t.size() || t[i++] != '-' || !num(2, D))
+    return bad();
+  if (M < 1 || M > 12 || D < 1 || D > 31) return bad();
+  if (i < t.size() && (t[i] == 'T' || t[i] == ' ')) {
+    ++i;
+    if (!num(2, h) || i >= t.size() || t[i++] != ':' || !num(2, m)) return bad();
+    if (i < t.size() && t[i] == ':') {
+      ++i;
+      int s = 0;
+      if (!num(2, s)) return bad();
+      sec = s;
+      if (i < t.size() && (t[i] == '.' || t[i] == ',')) {
+        ++i;
+        double f = 0.1;
+        while (i < t.size() && t[i] >= '0' && t[i] <= '9') sec += f * (t[i++] - '0'), f *= 0.1;
+      }
+    }
+    if (h > 23 || m > 59 || sec >= 61) return bad();
+  }
+  double offset_s = 0.0;
+  if (i < t.size()) {
+    if (t[i] == 'Z') {
+      ++i;
+    } else if (t[i] == '+' || t[i] == '-') {
+      const int sign = t[i++] == '+' ? 1 : -1;
+      int oh = 0, om = 0;
+      if (!num(2, oh)) return bad();
+      if (i < t.size() && t[i] == ':') ++i;
+      if (i < t.size() && !num(2, om)) return bad();
+      offset_s = sign * (oh * 3600.0 + om * 60.0);
+    }
+  }
+  if (i != t.size()) return bad();
+  // Days from the civil date (H. Hinnant's algorithm), proleptic Gregorian.
+  const int y = Y - (M <= 2);
+  const int era = (y >= 0 ? y : y - 399) / 400;
+  const int yoe = y - era * 400;
+  const int doy = (153 * (M + (M > 2 ? -3 : 9)) + 2) / 5 + D - 1;
+  const int doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+  const double days = double(era) * 146097 + doe - 719468;
+  return days * 86400.0 + h * 3600.0 + m * 60.0 + sec - offset_s;
+}
+
 MapInput MapInputFromCloud(PointCloud cloud, std::string source, std::vector<Isometry3d> T_frame_scan) {
   MapInput in;
   in.source = std::move(source);
@@ -96,6 +153,11 @@ Result<MapInput> LoadMapInput(const std::string& path, const IngestParams& param
   }
   MAPKEEP_ASSIGN_OR_RETURN(io::Session session, io::OpenSession(path));
   in.initial_guess = session.meta.initial_guess;
+  if (!session.meta.started_at.empty()) {
+    Result<double> t = ParseIsoTimeS(session.meta.started_at);
+    if (!t.ok()) return t.status().WithContext(path + "/session.json started_at");
+    in.start_time_s = *t;
+  }
   if (session.single_map) {
     io::ReadReport rep;
     MAPKEEP_ASSIGN_OR_RETURN(in.cloud, io::ReadCloud(session.path, &rep));
@@ -226,6 +288,62 @@ Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
   return out;
 }
 
+Result<ProcessOutput> FirstSession(const MapInput& session, const ProcessParams& params,
+                                   const ProgressFn& progress) {
+  auto tick = [&](double f, const char* stage) {
+    if (progress) progress(f, stage);
+  };
+  const auto t_all = Clock::now();
+  if (session.cloud.empty()) return Status::InvalidArgument("first session: " + session.source + " has no points");
+  if (std::string e = session.cloud.Validate(); !e.empty()) return Status::InvalidArgument("first session: " + e);
+  ProcessOutput out;
+  ProcessReport& rep = out.report;
+  rep.detector = "none";
+  rep.session_points = session.cloud.size();
+  rep.T_map_session = params.T_map_session ? *params.T_map_session
+                                           : session.initial_guess.value_or(Isometry3d::Identity());
+  rep.alignment.T_map_session = rep.T_map_session;
+  rep.alignment.accepted = true;
+  rep.alignment.path = "first session";
+  tick(0.1, "session map");
+  auto t = Clock::now();
+  MAPKEEP_ASSIGN_OR_RETURN(SessionMap sm, BuildSessionMap(session, rep.T_map_session, params));
+  AddTiming(rep, "session map", Since(t), session.cloud.size());
+  rep.session_observed_region = sm.observed.KindName();
+  if (!sm.T_map_scan.empty()) {
+    tick(0.5, "persistence");
+    t = Clock::now();
+    PointCloud empty_prior;
+    ProcessParams p = params;
+    if (p.times_from_inputs && session.start_time_s && p.session_start_s == 0.0) {
+      p.session_start_s = *session.start_time_s;
+      p.prior_time_s = *session.start_time_s;
+    }
+    rep.prior_time_s = p.prior_time_s;
+    rep.session_start_s = p.session_start_s;
+    MAPKEEP_ASSIGN_OR_RETURN(persistence::PersistenceResult pr, PersistenceStage(empty_prior, sm, p));
+    AddTiming(rep, "persistence", Since(t), session.cloud.size());
+    rep.clusters = pr.clusters;
+    rep.dynamic_removed = pr.num_dynamic_free_space;
+    rep.moving_class_removed = pr.num_moving_class;
+    rep.session_quasi_static_removed = pr.session_quasi_static_points;
+    out.static_session = std::move(pr.static_session);
+  } else {
+    out.static_session = std::move(sm.cloud_map);
+  }
+  out.static_session.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
+  rep.static_session_points = out.static_session.size();
+  out.lifelong_map = out.static_session;
+  out.lifelong_map.change.assign(out.lifelong_map.size(), static_cast<uint8_t>(ChangeClass::kNewlyExplored));
+  rep.lifelong_point_counts[static_cast<size_t>(ChangeClass::kNewlyExplored)] = out.lifelong_map.size();
+  rep.lifelong_points = out.lifelong_map.size();
+  rep.total_seconds = Since(t_all);
+  rep.points_per_s = rep.total_seconds > 0 ? rep.session_points / rep.total_seconds : 0.0;
+  rep.peak_rss_bytes = PeakRssBytes();
+  tick(1.0, "done");
+  return out;
+}
+
 Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,
                                  const ProcessParams& params, const ProgressFn& progress) {
   auto tick = [&](double f, const char* stage) {
@@ -257,7 +375,18 @@ Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,
 
   tick(0.5, "persistence");
   t = Clock::now();
-  MAPKEEP_ASSIGN_OR_RETURN(persistence::PersistenceResult pr, PersistenceStage(prior.cloud, sm, params));
+  ProcessParams timed = params;
+  if (params.times_from_inputs && params.prior_time_s == 0.0 && params.session_start_s == 0.0 &&
+      prior.start_time_s && session.start_time_s) {
+    timed.prior_time_s = *prior.start_time_s;
+    timed.session_start_s = *session.start_time_s;
+  } else if (params.times_from_inputs && params.session_start_s == 0.0 && params.prior_time_s != 0.0 &&
+             session.start_time_s) {
+    timed.session_start_s = *session.start_time_s;  // prior time given, session from its started_at
+  }
+  rep.prior_time_s = timed.prior_time_s;
+  rep.session_start_s = timed.session_start_s;
+  MAPKEEP_ASSIGN_OR_RETURN(persistence::PersistenceResult pr, PersistenceStage(prior.cloud, sm, timed));
   AddTiming(rep, "persistence", Since(t), prior.cloud.size() + session.cloud.size());
   rep.clusters = pr.clusters;
   rep.dynamic_removed = pr.num_dynamic_free_space;

@@ -45,7 +45,12 @@ struct MapInput {
   std::optional<Isometry3d> initial_guess;  // T_map_session from session.json (sessions only)
   size_t points_read = 0;
   size_t dropped_invalid = 0;  // non-finite or outside the range limits
+  /// When the input was recorded (seconds since 1970, UTC): session.json's started_at.
+  std::optional<double> start_time_s;
 };
+
+/// "YYYY-MM-DD[THH:MM[:SS[.frac]]][Z|+HH:MM|-HH:MM]" -> seconds since 1970-01-01 UTC.
+Result<double> ParseIsoTimeS(const std::string& text);
 
 struct IngestParams {
   float min_range_m = 0.5f;    // scan points closer to the sensor are dropped (self-hits)
@@ -74,8 +79,13 @@ struct ProcessParams {
   float align_prior_crop_margin_m = 40.0f;  // prior cropped to the guessed session box + margin
   // ---- persistence ----
   persistence::PersistenceParams persistence;
+  /// The map's timeline for persistence (survival over the prior's age). When both are 0 and
+  /// times_from_inputs, the inputs' start_time_s are used (a session's started_at; a prior map
+  /// file has none: give prior_time_s, e.g. `mapkeep process --prior-time`). Without times the
+  /// prior counts as just observed, and every quasi-static object of the session persists.
   double prior_time_s = 0.0;
   double session_start_s = 0.0;
+  bool times_from_inputs = true;
   const persistence::PersistenceHistory* history = nullptr;
   // ---- change ----
   Detector detector = Detector::kVoxel;
@@ -106,6 +116,7 @@ struct ProcessReport {
   change::ClassCounts prior_voxel_counts{}, session_voxel_counts{};
   change::ClassCounts lifelong_point_counts{}, delta_point_counts{};
   double change_area_ratio = 0.0;           // CAR (image detector; voxel: changed / overlap voxels)
+  double prior_time_s = 0.0, session_start_s = 0.0;  // the timeline persistence used
   size_t prior_points = 0, session_points = 0;
   size_t static_prior_points = 0, static_session_points = 0;
   size_t lifelong_points = 0, delta_points = 0;
@@ -157,6 +168,16 @@ struct ChangeOutput {
 Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
                                           const PointCloud& static_session,
                                           const SessionMap& session, const ProcessParams& params);
+
+/// The first session of a map (no prior): its frame becomes the map frame through
+/// T_map_session = the given one, else the session's initial_guess, else identity; the
+/// session map is built as for a prior, and persistence runs against an empty prior so that
+/// in-session dynamic points (free-space passes by other scans, moving classes) are removed
+/// before the map's version 1. Single-map sessions are returned as they are (no scans, no
+/// dynamic evidence). static_session is the map; lifelong_map equals it with every point
+/// newly explored.
+Result<ProcessOutput> FirstSession(const MapInput& session, const ProcessParams& params,
+                                   const ProgressFn& progress = {});
 
 /// All stages. `progress` may be empty.
 Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,

@@ -3,6 +3,7 @@
 //                [--no-quality] [--seed S]... [--diagnose] [--no-image]
 // --seed (repeatable; default 7) picks the world; the sessions' seeds follow it.
 // Prints a markdown section on stdout (figures quoted in the issue-7 report).
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -244,11 +245,38 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
   sim::SessionParams sp;
   sp.num_scans = quick ? 16 : (preset == sim::SitePreset::kBlock ? 30 : 60);
   sp.scan_spacing_m = preset == sim::SitePreset::kBlock ? 2.0 : 4.0;
+  // On the larger presets the automatic route placement rarely passes the structures that
+  // change between epochs 0 and 1 (no removed/added truth at all): centre both sessions on the
+  // route point nearest to the first such change (as eval_bench does), session 0 a quarter
+  // length before it, session 1 a quarter after.
+  double change_s = -1.0;
+  if (preset != sim::SitePreset::kBlock) {
+    for (const auto& chg : world->changes) {
+      const sim::Object* obj = world->FindObject(chg.object_id);
+      if (chg.epoch != 1 || !obj) continue;
+      const int e = obj->ExistsIn(0) ? 0 : 1;
+      const Eigen::Vector2d xy = world->ObjectPose(*obj, e, 0.0).translation().head<2>();
+      double best = 1e300, acc = 0.0;
+      const auto& rt = world->route_xy_m;
+      for (size_t i = 0; i + 1 < rt.size(); ++i) {
+        const Eigen::Vector2d d = rt[i + 1] - rt[i];
+        const double len = d.norm();
+        const double tt = len > 0 ? std::clamp((xy - rt[i]).dot(d) / (len * len), 0.0, 1.0) : 0.0;
+        const double dist = (rt[i] + tt * d - xy).norm();
+        if (dist < best) best = dist, change_s = acc + tt * len;
+        acc += len;
+      }
+      break;
+    }
+  }
+  const double route_length = sp.num_scans * sp.scan_spacing_m;
+  if (change_s >= 0.0) sp.route_start_m = std::max(0.0, change_s - route_length / 2 - 0.25 * route_length);
   sp.seed = 21 + 1000 * (seed - 7);
   sp.epoch = 0;
   auto s0 = sim::SimulateSession(*world, sp);
   sp.epoch = 1;
   sp.seed = 22 + 1000 * (seed - 7);
+  if (change_s >= 0.0) sp.route_start_m = std::max(0.0, change_s - route_length / 2 + 0.25 * route_length);
   auto s1 = sim::SimulateSession(*world, sp);
   if (!s0.ok() || !s1.ok()) return std::fprintf(stderr, "simulation failed\n"), 1;
   sim::SurfaceParams surf;

@@ -95,6 +95,7 @@ TEST(ProcessTest, SimulatedBlockWorldEpoch0To1) {
   auto session = LoadMapInput(f.session_dir);
   ASSERT_TRUE(session.ok()) << session.status().ToString();
   EXPECT_FALSE(session->single_map);
+  ASSERT_TRUE(session->start_time_s.has_value()) << "session.json started_at";
   EXPECT_EQ(session->T_frame_scan.size(), f.s1.scans.size());
   ASSERT_TRUE(session->initial_guess.has_value());
   const MapInput prior = MapInputFromCloud(f.prior, "epoch0");
@@ -236,6 +237,52 @@ TEST(ProcessTest, StagesRedoChangeOnANewHead) {
   ASSERT_TRUE(chi.ok()) << chi.status().ToString();
   EXPECT_GT(chi->lifelong_map.size(), pr->static_prior.size() / 2);
   EXPECT_GT(chi->change_area_ratio, 0.0);
+}
+
+// The first session of a map: in-session dynamic points go before version 1, static ones stay.
+TEST(ProcessTest, FirstSessionRemovesInSessionDynamicPoints) {
+  const Fixture& f = Get();
+  auto session = LoadMapInput(f.session_dir);
+  ASSERT_TRUE(session.ok()) << session.status().ToString();
+  ProcessParams params;
+  params.T_map_session = f.s1.T_map_session;  // the map frame of the truth, for the check
+  auto out = FirstSession(*session, params);
+  ASSERT_TRUE(out.ok()) << out.status().ToString();
+  EXPECT_EQ(out->report.session_observed_region, "rays");
+  EXPECT_EQ(out->lifelong_map.size(), out->static_session.size());
+  EXPECT_GT(out->report.dynamic_removed + out->report.moving_class_removed, 0u);
+  std::vector<uint8_t> states;
+  const PointCloud truth = sim::SessionCloudMap(f.s1, &states);
+  ASSERT_EQ(states.size(), truth.size());
+  KdTree3f kept(out->static_session.points);
+  size_t dyn = 0, dyn_kept = 0, stat = 0, stat_kept = 0;
+  for (size_t i = 0; i < truth.size(); ++i) {
+    const bool k = kept.AnyWithin(truth.points[i], 0.05f);
+    if (states[i] == static_cast<uint8_t>(sim::State::kDynamic)) ++dyn, dyn_kept += k;
+    if (states[i] == static_cast<uint8_t>(sim::State::kStatic)) ++stat, stat_kept += k;
+  }
+  ASSERT_GT(dyn, 100u);
+  // The raw session keeps all of them; "kept" counts a dynamic point within 5 cm of any kept
+  // point, so feet and wheels on the road count as kept (measured ~0.6 on this world).
+  EXPECT_LT(double(dyn_kept) / dyn, 0.8) << dyn_kept << " / " << dyn << " dynamic points kept";
+  EXPECT_GT(double(stat_kept) / stat, 0.97) << stat_kept << " / " << stat << " static points kept";
+}
+
+TEST(ProcessTest, IsoTimesParseToUtcSeconds) {
+  auto t = pipeline::ParseIsoTimeS("1970-01-02T00:00:00Z");
+  ASSERT_TRUE(t.ok()) << t.status().ToString();
+  EXPECT_DOUBLE_EQ(*t, 86400.0);
+  t = pipeline::ParseIsoTimeS("2026-04-01T10:30:07Z");  // python: datetime(...).timestamp()
+  ASSERT_TRUE(t.ok());
+  EXPECT_DOUBLE_EQ(*t, 1775039407.0);
+  t = pipeline::ParseIsoTimeS("2026-04-01T12:30:07.5+02:00");
+  ASSERT_TRUE(t.ok());
+  EXPECT_DOUBLE_EQ(*t, 1775039407.5);
+  t = pipeline::ParseIsoTimeS("2000-03-01");  // after a leap day
+  ASSERT_TRUE(t.ok());
+  EXPECT_DOUBLE_EQ(*t, 951868800.0);
+  for (const char* bad : {"", "2026-13-01", "2026-04-01T25:00", "yesterday", "2026-04-01T10:30:07Zjunk"})
+    EXPECT_FALSE(pipeline::ParseIsoTimeS(bad).ok()) << bad;
 }
 
 TEST(ProcessTest, BadInputsAreRejectedWithAReason) {
