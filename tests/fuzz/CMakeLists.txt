@@ -24,3 +24,11 @@ mapkeep_add_fuzzer(fuzz_session SOURCES fuzz_session.cpp DEPS mapkeep_io SEEDS s
 mapkeep_add_fuzzer(fuzz_proto SOURCES fuzz_proto.cpp DEPS mapkeep_proto SEEDS proto)
 mapkeep_add_fuzzer(fuzz_blob SOURCES fuzz_blob.cpp DEPS mapkeep_storage mapkeep_proto SEEDS blob)
 mapkeep_add_fuzzer(fuzz_place_db SOURCES fuzz_place_db.cpp DEPS mapkeep_place SEEDS place_db)
+
+# Valid seeds from mapkeep's own encoders (LAS, tile blobs, place db); run_fuzzer.sh uses it.
+mapkeep_add_executable(fuzz_seed_gen SOURCES fuzz_seed_gen.cpp DEPS mapkeep_storage mapkeep_place)
+foreach(t fuzz_las fuzz_blob fuzz_place_db)
+  if(TARGET ${t} AND TARGET fuzz_seed_gen)
+    add_dependencies(${t} fuzz_seed_gen)
+  endif()
+endforeach()

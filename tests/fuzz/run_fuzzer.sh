@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # run_fuzzer.sh BINARY SEED_KIND SECONDS CORPUS_DIR
-# Builds the seed corpus (make_seeds.sh), runs the libFuzzer binary for SECONDS, and fails when
+# Builds the seed corpus (make_seeds.sh, fuzz_seed_gen), runs the libFuzzer binary for SECONDS, and fails when
 # it finds a crash, a leak, a timeout or an out-of-memory (the reproducer is left in
 # CORPUS_DIR/../artifacts and its path printed). Regression inputs in tests/fuzz/regressions/
 # are replayed first.
@@ -9,6 +9,9 @@ bin=$1 kind=$2 seconds=$3 corpus=$4
 here=$(cd "$(dirname "$0")" && pwd)
 mkdir -p "$corpus" "$corpus/../artifacts"
 "$here/make_seeds.sh" "$kind" "$corpus"
+# Valid files from mapkeep's encoders for the formats without a real recording (LAS, blobs, place db).
+gen="$(dirname "$bin")/fuzz_seed_gen"
+case "$kind" in las|blob|place_db) [ -x "$gen" ] && "$gen" "$kind" "$corpus" ;; esac
 if [ -d "$here/regressions/$kind" ] && [ -n "$(ls -A "$here/regressions/$kind" 2>/dev/null)" ]; then
   "$bin" -runs=0 "$here/regressions/$kind"/*
 fi
