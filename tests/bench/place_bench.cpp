@@ -82,7 +82,8 @@ int main(int argc, char** argv) {
   bool verbose = false;
   bool skip_pr = false;
   int other_sessions = -1;
-  int first_session = 0;  // skip the first sessions (same random draws; for diagnosis)  // default: as many as sessions
+  int first_session = 0;
+  place::LocateVerifyParams lvp;  // skip the first sessions (same random draws; for diagnosis)  // default: as many as sessions
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--preset") && i + 1 < argc) preset_name = argv[++i];
     else if (!std::strcmp(argv[i], "--seed") && i + 1 < argc) seed = std::stoull(argv[++i]);
@@ -90,6 +91,7 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--quick")) quick = true;
     else if (!std::strcmp(argv[i], "--verbose")) verbose = true;
     else if (!std::strcmp(argv[i], "--skip-pr")) skip_pr = true;
+    else if (!std::strcmp(argv[i], "--refine-to-0.1")) lvp.refine_schedule_m = {0.5f, 0.25f, 0.1f};
     else if (!std::strcmp(argv[i], "--first-session") && i + 1 < argc) first_session = std::stoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--other-sessions") && i + 1 < argc) other_sessions = std::stoi(argv[++i]);
   }
@@ -151,7 +153,7 @@ int main(int argc, char** argv) {
   if (!revisit.ok()) return 1;
   place::DynamicOctreeMap dom(dbp.dom);
   const int kBins = 15;
-  std::vector<std::vector<Query>> ours(kBins), sc(kBins);
+  std::vector<std::vector<Query>> ours(kBins), ours9(kBins), sc(kBins), sc_all(kBins);
   bench::ScanContextParams scp;
   scp.max_radius_m = dbp.dom.half_extent_m;
   // Scan Context of every database place, from the map points around it (map axes).
@@ -225,6 +227,27 @@ int main(int argc, char** argv) {
       }
       const bool ok = best >= 0 && (db.places()[best].position_map.head<2>() - xy).norm() < 5.0;
       ours[b].push_back({xy, bd, ok, true_place >= 0});
+      // As locate matches a keyframe: the DOM projected at 3x3 centres 1.35 m apart (robot
+      // axes), each against every place; the best pair counts (its place, less the offset).
+      {
+        const place::KeyframeParams kp;
+        int best9 = -1;
+        float bd9 = 1e9f;
+        Eigen::Vector2d best_off = Eigen::Vector2d::Zero();
+        for (int oy = -kp.query_offset_steps; oy <= kp.query_offset_steps; ++oy)
+          for (int ox = -kp.query_offset_steps; ox <= kp.query_offset_steps; ++ox) {
+            Eigen::Isometry3d Ts = T_rot;
+            Ts.translation() += place::YawOnly(T_rot).linear() * Eigen::Vector3d(ox * kp.query_offset_m, oy * kp.query_offset_m, 0);
+            const auto d9 = (ox == 0 && oy == 0) ? desc : place::ComputeDescriptor(dom.Project(Ts), dbp.descriptor);
+            for (size_t j = 0; j < db.places().size(); ++j) {
+              const float d = place::DescriptorDistance(d9, db.places()[j].descriptor);
+              if (d < bd9) bd9 = d, best9 = static_cast<int>(j), best_off = Eigen::Vector2d(ox, oy) * kp.query_offset_m;
+            }
+          }
+        const bool ok9 = best9 >= 0 && (db.places()[best9].position_map.head<2>() - xy).norm() < 5.0;
+        (void)best_off;
+        ours9[b].push_back({xy, bd9, ok9, true_place >= 0});
+      }
       // Scan Context on the raw scan, rotated the same way (sensor frame -> rotated frame).
       std::vector<Eigen::Vector3f> pts;
       const Eigen::Matrix3f Rz = Eigen::AngleAxisf(static_cast<float>(-theta), Eigen::Vector3f::UnitZ()).toRotationMatrix();
@@ -235,21 +258,29 @@ int main(int argc, char** argv) {
       const int sbest = bench::ScanContextQuery(q, db_sc, kScanContextCandidates, &sd);
       const bool sok = sbest >= 0 && (db.places()[sbest].position_map.head<2>() - xy).norm() < 5.0;
       sc[b].push_back({xy, sd, sok, true_place >= 0});
+      float sda = 1e9f;
+      const int sbest_all = bench::ScanContextQuery(q, db_sc, 0, &sda);
+      const bool sok_all = sbest_all >= 0 && (db.places()[sbest_all].position_map.head<2>() - xy).norm() < 5.0;
+      sc_all[b].push_back({xy, sda, sok_all, true_place >= 0});
     }
   }
   std::fprintf(stderr, "PR part done at %.1f s\n", Now() - t0);
   std::printf("## Precision-recall per heading difference (single keyframe, match within 5 m)\n\n");
   std::printf("%zu query keyframes (epoch 1 vs epoch-0 map), each rotated into every bin.\n\n", ours[0].size());
-  std::printf("| heading diff (deg) | polar-spectrum AUC | recall@1 | Scan Context AUC | recall@1 |\n|---|---|---|---|---|\n");
-  double mean_ours = 0, mean_sc = 0;
+  std::printf("Polar spectrum: the keyframe's DOM BEV centred on the robot; x9: also at 8 shifted centres (3x3, "
+              "1.35 m apart), the best pair counts (as locate matches). Scan Context: the raw scan; top-10: the "
+              "ring-key retrieval of the paper; all: every place, shift by the sector key +-3.\n\n");
+  std::printf("| heading diff (deg) | polar AUC | R@1 | polar x9 AUC | R@1 | SC top-10 AUC | R@1 | SC all AUC | R@1 |\n"
+              "|---|---|---|---|---|---|---|---|---|\n");
+  double mean[4] = {0, 0, 0, 0};
   for (int b = 0; b < kBins; ++b) {
-    double r1 = 0, r2 = 0;
-    const double a1 = PrAuc(ours[b], &r1), a2 = PrAuc(sc[b], &r2);
-    mean_ours += a1 / kBins;
-    mean_sc += a2 / kBins;
-    std::printf("| %.1f | %.3f | %.3f | %.3f | %.3f |\n", (b + 1) * 22.5, a1, r1, a2, r2);
+    double r[4] = {0, 0, 0, 0};
+    const double a[4] = {PrAuc(ours[b], &r[0]), PrAuc(ours9[b], &r[1]), PrAuc(sc[b], &r[2]), PrAuc(sc_all[b], &r[3])};
+    for (int m = 0; m < 4; ++m) mean[m] += a[m] / kBins;
+    std::printf("| %.1f | %.3f | %.3f | %.3f | %.3f | %.3f | %.3f | %.3f | %.3f |\n", (b + 1) * 22.5, a[0], r[0], a[1], r[1],
+                a[2], r[2], a[3], r[3]);
   }
-  std::printf("| mean | %.3f | | %.3f | |\n\n", mean_ours, mean_sc);
+  std::printf("| mean | %.3f | | %.3f | | %.3f | | %.3f | |\n\n", mean[0], mean[1], mean[2], mean[3]);
   std::printf("Descriptor: %zu bytes (float32 spectrum; +%zu bytes polar grid for the heading). "
               "Per keyframe (DOM integrate + motion update + project + descriptor, the scans between keyframes included): "
               "%.1f ms wall, %.1f ms thread CPU.\n\n",
@@ -279,7 +310,7 @@ int main(int argc, char** argv) {
     sp.write_initial_guess = false;
     auto session = sim::SimulateSession(*world, sp, lidar);
     if (!session.ok()) return 1;
-    auto r = place::LocateAndVerify(map, db, session->scans, session->T_session_scan);
+    auto r = place::LocateAndVerify(map, db, session->scans, session->T_session_scan, lvp);
     if (!r.ok()) return 1;
     t_place += r->place_time_s;
     int rank = -1;
@@ -353,7 +384,7 @@ int main(int argc, char** argv) {
     sp.scan_spacing_m = 1.5;
     auto session = sim::SimulateSession(*other, sp, lidar);
     if (!session.ok()) return 1;
-    auto r = place::LocateAndVerify(map, db, session->scans, session->T_session_scan);
+    auto r = place::LocateAndVerify(map, db, session->scans, session->T_session_scan, lvp);
     if (!r.ok()) return 1;
     if (r->accepted()) ++other_accepted;
     bool any_refined = false;

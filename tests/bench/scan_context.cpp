@@ -26,6 +26,12 @@ ScanContext MakeScanContext(const std::vector<Eigen::Vector3f>& points, const Sc
     for (int s = 0; s < p.sectors; ++s) occ += sc.grid[static_cast<size_t>(r) * p.sectors + s] > 0;
     sc.ring_key[r] = static_cast<float>(occ) / p.sectors;
   }
+  sc.sector_key.assign(p.sectors, 0.0f);
+  for (int s = 0; s < p.sectors; ++s) {
+    float m = 0;
+    for (int r = 0; r < p.rings; ++r) m += sc.grid[static_cast<size_t>(r) * p.sectors + s];
+    sc.sector_key[s] = m / p.rings;
+  }
   sc.unit_cols.assign(static_cast<size_t>(p.rings) * p.sectors, 0.0f);
   sc.col_valid.assign(p.sectors, 0);
   for (int s = 0; s < p.sectors; ++s) {
@@ -64,8 +70,54 @@ float ScanContextDistance(const ScanContext& a, const ScanContext& b, int* best_
   return best;
 }
 
+namespace {
+float DistanceAtShift(const ScanContext& a, const ScanContext& b, int shift) {
+  const int R = a.rings, S = a.sectors;
+  double sum = 0;
+  int cols = 0;
+  for (int s = 0; s < S; ++s) {
+    const int sb = ((s + shift) % S + S) % S;
+    if (!a.col_valid[s] || !b.col_valid[sb]) continue;
+    const float* ca = &a.unit_cols[static_cast<size_t>(s) * R];
+    const float* cb = &b.unit_cols[static_cast<size_t>(sb) * R];
+    float dot = 0;
+    for (int r = 0; r < R; ++r) dot += ca[r] * cb[r];
+    sum += 1.0 - dot;
+    ++cols;
+  }
+  return cols ? static_cast<float>(sum / cols) : 1.0f;
+}
+}  // namespace
+
+float ScanContextDistanceFast(const ScanContext& a, const ScanContext& b, int search) {
+  const int S = a.sectors;
+  int arg = 0;
+  float best_e = 1e30f;
+  for (int shift = 0; shift < S; ++shift) {
+    float e = 0;
+    for (int s = 0; s < S; ++s) {
+      const float d = a.sector_key[s] - b.sector_key[(s + shift) % S];
+      e += std::abs(d);
+    }
+    if (e < best_e) best_e = e, arg = shift;
+  }
+  float best = 2.0f;
+  for (int d = -search; d <= search; ++d) best = std::min(best, DistanceAtShift(a, b, arg + d));
+  return best;
+}
+
 int ScanContextQuery(const ScanContext& q, const std::vector<ScanContext>& db, int candidates,
                      float* distance) {
+  if (candidates <= 0) {
+    int best = -1;
+    float bd = 1e9f;
+    for (size_t j = 0; j < db.size(); ++j) {
+      const float d = ScanContextDistanceFast(q, db[j]);
+      if (d < bd) bd = d, best = static_cast<int>(j);
+    }
+    if (distance) *distance = bd;
+    return best;
+  }
   std::vector<std::pair<float, int>> keyd(db.size());
   for (size_t j = 0; j < db.size(); ++j) {
     float d = 0;

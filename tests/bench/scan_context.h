@@ -22,6 +22,7 @@ struct ScanContext {
   std::vector<float> ring_key;
   std::vector<float> unit_cols;  // sectors x rings: each column L2-normalised (0 if empty)
   std::vector<uint8_t> col_valid;
+  std::vector<float> sector_key;  // per sector: mean over rings (the authors' "variant key")
   int rings = 0, sectors = 0;
 };
 
@@ -30,8 +31,13 @@ ScanContext MakeScanContext(const std::vector<Eigen::Vector3f>& points, const Sc
 /// Minimum over sector shifts of the mean column cosine distance (0 = same), and the shift.
 float ScanContextDistance(const ScanContext& a, const ScanContext& b, int* best_shift = nullptr);
 
+/// The same distance over the shifts within +-search of the one that best aligns the sector
+/// keys (the authors' fast alignment, SC-A-LOAM's fastAlignUsingVkey).
+float ScanContextDistanceFast(const ScanContext& a, const ScanContext& b, int search = 3);
+
 /// Retrieval as in the paper: the `candidates` database entries nearest in ring key (L2),
-/// then the full distance; returns the best index (-1 if db empty) and its distance.
+/// then the full distance; `candidates` <= 0: every entry with the fast-aligned distance.
+/// Returns the best index (-1 if db empty) and its distance.
 int ScanContextQuery(const ScanContext& q, const std::vector<ScanContext>& db, int candidates,
                      float* distance);
 
