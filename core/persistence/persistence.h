@@ -12,10 +12,18 @@
 //     and in the session (V.C.1);
 //  4. associates prior and session clusters one-to-one by centroid distance with a gate (greedy
 //     on sorted distances);
-//  5. builds each cluster's observations: per session scan, Z = 1 when the scan hits the
-//     cluster's voxels, 0 when its rays pass through them, none when out of range/occluded; the
-//     prior's observation (one, at prior_time_s); for session clusters also the observation of
-//     the associated prior cluster and every past session in the history at its location;
+//  5. builds each cluster's observations. Its feature is its surface at its place. Per session
+//     scan: Z = 1 when the scan's points land in the cluster's voxels, 0 when its rays pass within
+//     ray_clearance_m of the cluster's points before they end (grazing a surface voxel is not
+//     seeing through it), none when out of range/occluded; the scans collapse into ONE verdict
+//     of this session (plus scan-level zeros after the last hit: the object left in-session).
+//     Every past session at the place (history entries over the cluster's footprint, the
+//     associated prior cluster, the prior map's points) is one more observation: the same
+//     surface unmoved (surface agreement + SurfaceDisplacement, see PersistenceParams) -> Z = 1
+//     with the small same-object P_F; another surface (another car in the slot, this one moved)
+//     -> Z = 0 for this feature; space seen empty -> Z = 0. Leading zeros are dropped (the
+//     feature appears at its first sighting), so an object seen once has only the survival
+//     prior (pi < 0.5: not static) and one seen unmoved in two sessions months apart is static;
 //  6. computes survival posteriors (survival.h, eq. 1-10) at the query time, builds the factor
 //     graph of eq. 15-17 (unary factors from the posteriors, eta(beta, gamma) between associated
 //     clusters) and decodes the MPE with max-product (factor_graph.h);

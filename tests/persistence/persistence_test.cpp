@@ -265,6 +265,37 @@ TEST(PersistenceHistoryTest, HistoryKeepsTheCarSeenEveryEpoch) {
   }
 }
 
+// A car-sized box surface (top and two sides, random samples) seen twice: unmoved (other samples,
+// 2 cm noise) the ICP displacement is ~0; shifted by a known offset or turned, it recovers it.
+TEST(SurfaceDisplacementTest, RecoversKnownMotionAndZeroForTheSameSurface) {
+  auto box = [](float dx, float dy, float yaw, uint32_t seed) {
+    std::vector<Eigen::Vector3f> pts;
+    uint32_t h = seed;
+    auto noise = [&] {
+      h = h * 1664525u + 1013904223u;
+      return (static_cast<float>(h >> 8) / 16777216.0f - 0.5f) * 0.04f;
+    };
+    const float c = std::cos(yaw), sn = std::sin(yaw);
+    auto put = [&](float x, float y, float z) {
+      pts.emplace_back(c * x - sn * y + dx + noise(), sn * x + c * y + dy + noise(), z + noise());
+    };
+    auto u = [&](float lo, float hi) {
+      h = h * 1664525u + 1013904223u;
+      return lo + (hi - lo) * static_cast<float>(h >> 8) / 16777216.0f;
+    };
+    // Random samples (a regular grid would alias ICP to grid steps), ~100 per m^2.
+    for (int i = 0; i < 800; ++i) put(u(-2.2f, 2.2f), u(-0.9f, 0.9f), 1.5f);
+    for (int i = 0; i < 500; ++i) put(u(-2.2f, 2.2f), -0.9f, u(0.3f, 1.5f));
+    for (int i = 0; i < 220; ++i) put(2.2f, u(-0.9f, 0.9f), u(0.3f, 1.5f));
+    return pts;
+  };
+  const auto a = box(0, 0, 0, 1);
+  EXPECT_LT(SurfaceDisplacement(box(0, 0, 0, 2), a), 0.03);
+  EXPECT_NEAR(SurfaceDisplacement(box(0.3f, -0.2f, 0, 3), a), std::hypot(0.3, 0.2), 0.05);
+  EXPECT_GT(SurfaceDisplacement(box(0, 0, 0.15f, 4), a), 0.1);  // turned by 0.15 rad
+  EXPECT_EQ(SurfaceDisplacement({}, a), 0.0);
+}
+
 TEST(PersistenceHistoryTest, SerialisationRoundTripsAndRejectsCorruption) {
   PersistenceHistory h(1.5f);
   for (int i = 0; i < 50; ++i) {
