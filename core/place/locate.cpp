@@ -138,11 +138,10 @@ std::vector<Eigen::Vector2f> SessionCells(const PointCloud& session, const Locat
   return cells;
 }
 
-Eigen::Isometry3d Screen(const PointCloud& map_crop, const std::vector<Eigen::Vector2f>& ses_cells,
+Eigen::Isometry3d Screen(const StructureGrid& grid, const std::vector<Eigen::Vector2f>& ses_cells,
                          const Eigen::Isometry3d& T_map_session, const Eigen::Vector2d& pivot_session,
                          const LocateVerifyParams& params, double* share) {
   *share = 0;
-  const StructureGrid grid(StructureCells(map_crop.points, params.screen_cell_m), params.screen_cell_m);
   if (grid.occ.empty() || ses_cells.empty()) return T_map_session;
   const Eigen::Vector3d pv = T_map_session * Eigen::Vector3d(pivot_session.x(), pivot_session.y(), 0.0);
   return SearchAround(grid, ses_cells, T_map_session, pv.head<2>(), params.screen_range_m, params.screen_step_m,
@@ -157,7 +156,8 @@ Eigen::Isometry3d ScreenCandidate(const PointCloud& map_crop, const PointCloud& 
                                   const Eigen::Vector2d& pivot_session,
                                   const LocateVerifyParams& params, double* share) {
   double s = 0;
-  const Eigen::Isometry3d T = Screen(map_crop, SessionCells(session, params), T_map_session, pivot_session, params, &s);
+  const StructureGrid grid(StructureCells(map_crop.points, params.screen_cell_m), params.screen_cell_m);
+  const Eigen::Isometry3d T = Screen(grid, SessionCells(session, params), T_map_session, pivot_session, params, &s);
   if (share) *share = s;
   return T;
 }
@@ -218,13 +218,15 @@ Result<LocateResult> LocateAndVerify(const PointCloud& map, const PlaceDatabase&
   Eigen::Vector2d pivot_session = Eigen::Vector2d::Zero();
   for (const auto& kf : keyframes) pivot_session += kf.T_session_robot.translation().head<2>();
   pivot_session /= static_cast<double>(keyframes.size());
+  // The map's structure cells once (a grid over the whole map), then every candidate is only
+  // the search.
+  const StructureGrid map_grid(StructureCells(map.points, params.screen_cell_m), params.screen_cell_m);
   std::vector<size_t> screened;
   for (size_t c = 0; c < n_screen; ++c) {
     VerifiedCandidate& v = out.candidates[c];
     v.tried = true;
-    const PointCloud crop = CropMapAround(map, session_box, v.candidate.T_map_session, params.crop_margin_m);
     double share = 0;
-    v.alignment.T_map_session = Screen(crop, ses_cells, v.candidate.T_map_session, pivot_session, params, &share);
+    v.alignment.T_map_session = Screen(map_grid, ses_cells, v.candidate.T_map_session, pivot_session, params, &share);
     v.screen_score = share;
     if (share >= params.screen_min_share) screened.push_back(c);
     else

@@ -17,8 +17,8 @@ struct LocateVerifyParams {
   LocateVerifyParams() {
     // Screening is cheap: many candidates, so that the right one is among them even when the
     // descriptor ranks a similar-looking place first.
-    locate.max_results = 32;
-    locate.candidates_per_keyframe = 16;
+    locate.max_results = 128;
+    locate.candidates_per_keyframe = 32;
     // Without any guess a wrong place that happens to fit (flat ground everywhere, repeated
     // building layouts) must not pass: the gate is stricter than for a session with a guess.
     // Measured on simulated sites: right places give inlier ratios 0.8-0.9, wrong ones <= 0.5.
@@ -37,7 +37,7 @@ struct LocateVerifyParams {
   // screen_min_share), best share first, at most max_refined, go through GICP (the whole fine
   // schedule) from their screened pose and the alignment's gate; the first that passes is
   // accepted.
-  int max_verified = 32;        // candidates screened (cheap)
+  int max_verified = 128;       // candidates screened (~10 ms each)
   int max_refined = 2;          // screened candidates refined through GICP + gate
   float screen_cell_m = 0.5f;
   int screen_max_cells = 4000;  // session structure cells used (evenly subsampled)
