@@ -109,8 +109,11 @@ TEST(CrashTest, KillNineDuringCommitsNeverLosesAnAcknowledgedVersion) {
   std::map<uint32_t, uint64_t> acknowledged;
   const auto start = std::chrono::steady_clock::now();
   int iterations = 0;
+  // The kill comes at a random moment of a window that widens while children are too slow to
+  // acknowledge anything before it (sanitizer builds, a loaded machine).
+  uint32_t window_us = 300000;
   for (; iterations < 40; ++iterations) {
-    if (std::chrono::steady_clock::now() - start > std::chrono::seconds(15)) break;
+    if (std::chrono::steady_clock::now() - start > std::chrono::seconds(acknowledged.size() > 10 ? 15 : 90)) break;
     int fds[2];
     ASSERT_EQ(pipe(fds), 0);
     const pid_t pid = fork();
@@ -121,7 +124,7 @@ TEST(CrashTest, KillNineDuringCommitsNeverLosesAnAcknowledgedVersion) {
     }
     close(fds[1]);
     // Kill at a random moment: from right after start-up to mid-stream.
-    std::this_thread::sleep_for(std::chrono::microseconds(5000 + rng() % 300000));
+    std::this_thread::sleep_for(std::chrono::microseconds(5000 + rng() % window_us));
     kill(pid, SIGKILL);
     int status = 0;
     waitpid(pid, &status, 0);
@@ -133,12 +136,17 @@ TEST(CrashTest, KillNineDuringCommitsNeverLosesAnAcknowledgedVersion) {
     close(fds[0]);
     std::istringstream in(text);
     std::string line;
+    size_t acked_now = 0;
     while (std::getline(in, line)) {
       if (in.eof() && !text.empty() && text.back() != '\n') break;  // torn last line
       unsigned v = 0;
       unsigned long long h = 0;
-      if (std::sscanf(line.c_str(), "%u %llx", &v, &h) == 2) acknowledged[v] = h;
+      if (std::sscanf(line.c_str(), "%u %llx", &v, &h) == 2) {
+        acknowledged[v] = h;
+        ++acked_now;
+      }
     }
+    if (acked_now == 0 && window_us < 4000000) window_us *= 2;
 
     // Recovery checks.
     auto store = MapStore::Open(dir);
