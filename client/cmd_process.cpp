@@ -179,7 +179,8 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
   j["persistence"] = {{"clusters", clusters}, {"dynamic_removed", r.dynamic_removed},
                       {"moving_class_removed", r.moving_class_removed},
                       {"prior_quasi_static_removed", r.prior_quasi_static_removed},
-                      {"session_quasi_static_removed", r.session_quasi_static_removed}};
+                      {"session_quasi_static_removed", r.session_quasi_static_removed},
+                      {"prior_unobserved_restored", r.prior_unobserved_restored}};
   j["change"] = {{"detector", r.detector},
                  {"session_observed_region", r.session_observed_region},
                  {r.detector == "voxel" ? "prior_voxels" : "prior_points", CountsJson(r.prior_voxel_counts)},

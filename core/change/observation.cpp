@@ -274,6 +274,43 @@ Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>& endpoints_m
         if (cell == 0.0f || r < cell) cell = static_cast<float>(r);
         v.max_range = std::max(v.max_range, static_cast<float>(r));
       }
+      if (params.no_return_through && params.no_return_range_m > 0 && params.no_return_bin_deg > 0) {
+        // Coarse direction bins with any return; empty ones above the horizon, strictly inside
+        // the elevation span, are open space up to no_return_range (see ScanViewParams).
+        const double bin = params.no_return_bin_deg * M_PI / 180.0;
+        const int nb_az = std::max(1, static_cast<int>(std::ceil(2 * M_PI / bin)));
+        const int nb_el = std::max(1, static_cast<int>(std::ceil(M_PI / bin)));
+        std::vector<uint8_t> occ(static_cast<size_t>(nb_az) * nb_el, 0);
+        int b_lo = nb_el, b_hi = -1;
+        for (uint32_t k = offsets[s]; k < offsets[s + 1]; ++k) {
+          const Eigen::Vector3d d = (endpoints_map[order[k]] - v.origin).cast<double>();
+          const double r = d.norm();
+          if (r < min_r || r > max_r) continue;
+          const int ia = std::clamp(static_cast<int>((std::atan2(d.y(), d.x()) + M_PI) / bin), 0, nb_az - 1);
+          const int ib = std::clamp(static_cast<int>((std::asin(std::clamp(d.z() / r, -1.0, 1.0)) + M_PI / 2) / bin), 0, nb_el - 1);
+          occ[static_cast<size_t>(ib) * nb_az + ia] = 1;
+          b_lo = std::min(b_lo, ib), b_hi = std::max(b_hi, ib);
+        }
+        v.no_return_range = std::min(params.no_return_range_m, 0.95f * v.max_range);
+        if (params.max_range_m > 0) v.no_return_range = std::min(v.no_return_range, params.max_range_m);
+        const int first_up = static_cast<int>(std::ceil((M_PI / 2) / bin));
+        for (int ie = 0; ie < v.n_el; ++ie) {
+          const double el_lo = (lo + ie) * pix - M_PI / 2, el_hi = el_lo + pix;
+          const int ib_lo = static_cast<int>((el_lo + M_PI / 2) / bin), ib_hi = static_cast<int>((el_hi + M_PI / 2) / bin - 1e-9);
+          if (ib_lo < std::max(b_lo + 1, first_up) || ib_hi >= b_hi) continue;
+          for (int ia = 0; ia < sv.n_az_; ++ia) {
+            float& cell = v.range[static_cast<size_t>(ie) * sv.n_az_ + ia];
+            if (cell != 0.0f) continue;
+            const double az_lo = ia * pix - M_PI, az_hi = az_lo + pix;
+            const int ja = std::clamp(static_cast<int>((az_lo + M_PI) / bin), 0, nb_az - 1);
+            const int jb = std::clamp(static_cast<int>((az_hi + M_PI) / bin - 1e-9), 0, nb_az - 1);
+            bool empty = true;
+            for (int ib = ib_lo; ib <= ib_hi && empty; ++ib)
+              for (int j = ja; j <= jb && empty; ++j) empty = !occ[static_cast<size_t>(ib) * nb_az + j];
+            if (empty && v.no_return_range > 0) cell = -v.no_return_range;  // negative: no-return ray
+          }
+        }
+      }
     }
   }, params.num_threads);
   return sv;
@@ -291,8 +328,11 @@ SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n) c
     if (r < params_.min_range_m || r > v.max_range) continue;
     const int ie = ElPixel(std::asin(std::clamp(d.z() / r, -1.0, 1.0)), inv_pixel_rad_) - v.el_lo;
     if (ie < 0 || ie >= v.n_el) continue;
-    const float R = v.range[static_cast<size_t>(ie) * n_az_ + AzPixel(std::atan2(d.y(), d.x()), inv_pixel_rad_, n_az_)];
+    float R = v.range[static_cast<size_t>(ie) * n_az_ + AzPixel(std::atan2(d.y(), d.x()), inv_pixel_rad_, n_az_)];
     if (R == 0.0f) continue;
+    const bool no_return = R < 0.0f;  // open space up to -R, no surface seen
+    R = std::abs(R);
+    if (no_return && r > R) continue;  // beyond the range vouched for: no evidence
     double spread = pix_rad / 0.3;
     if (has_n) {
       const double sin_a = std::abs(d.dot(n.cast<double>())) / r;
@@ -300,6 +340,10 @@ SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n) c
       spread = pix_rad * std::sqrt(std::max(0.0, 1.0 - sin_a * sin_a)) / sin_a;
     }
     const double margin = params_.range_margin_m + r * spread;
+    if (no_return) {
+      if (R > r + margin && t.through < 65535) ++t.through;
+      continue;
+    }
     if (R > r + margin) {
       if (t.through < 65535) ++t.through;
     } else if (R >= r - margin) {

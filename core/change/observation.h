@@ -154,8 +154,15 @@ class ObservedRegion {
 ///   margin = range_margin_m + |p - o| * pixel_rad / tan(incidence)   (pixel_rad / 0.3 without n).
 /// This is the evidence that makes a prior point obsolete (voxel_change.h): a session only
 /// erases what one of its beams saw through.
+/// No returns: a pixel without a return whose coarse direction bin (no_return_bin_deg, as in
+/// RayCastParams) holds no return of the scan either, wholly above the horizon and strictly
+/// inside the scan's elevation span, is a beam that found no surface (sky over a demolished
+/// building): it counts as a return at min(no_return_range_m, 0.95 x the scan's longest return).
 struct ScanViewParams {
   float pixel_deg = 0.4f;
+  bool no_return_through = true;
+  float no_return_range_m = 30.0f;
+  float no_return_bin_deg = 2.0f;
   float min_range_m = 0.3f;
   float max_range_m = 0.0f;        // 0 = no limit
   float range_margin_m = 0.25f;
@@ -183,6 +190,7 @@ class ScanViews {
     Eigen::Vector3f origin = Eigen::Vector3f::Zero();
     int el_lo = 0, n_el = 0;       // elevation pixels held: [el_lo, el_lo + n_el)
     float max_range = 0.0f;        // longest return
+    float no_return_range = 0.0f;  // range given to genuine no-return pixels (0 = none)
     std::vector<float> range;      // n_el x n_az, 0 = no return
   };
   ScanViewParams params_;

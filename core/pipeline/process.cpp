@@ -394,6 +394,19 @@ Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,
   rep.prior_quasi_static_removed = pr.prior_quasi_static_points;
   rep.session_quasi_static_removed = pr.session_quasi_static_points;
   out.static_prior = std::move(pr.static_prior);
+  if (params.keep_unobserved_prior && pr.prior_keep.size() == prior.cloud.size()) {
+    std::vector<uint8_t> keep = pr.prior_keep;
+    for (size_t i = 0; i < keep.size(); ++i)
+      if (!keep[i] && !sm.observed.Contains(prior.cloud.points[i])) {
+        keep[i] = 1;
+        ++rep.prior_unobserved_restored;
+      }
+    if (rep.prior_unobserved_restored) {
+      const bool had_labels = out.static_prior.has_label();
+      out.static_prior = prior.cloud.Filter(keep);
+      if (!had_labels) out.static_prior.label.clear();
+    }
+  }
   out.static_session = std::move(pr.static_session);
   rep.static_prior_points = out.static_prior.size();
   rep.static_session_points = out.static_session.size();

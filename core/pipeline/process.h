@@ -86,6 +86,10 @@ struct ProcessParams {
   double prior_time_s = 0.0;
   double session_start_s = 0.0;
   bool times_from_inputs = true;
+  /// A session never erases what it did not see (METRICS.md 4): prior points that persistence
+  /// removes (quasi-static by the survival model alone) are kept when they lie outside the
+  /// session's observed region; they go once a session looks at them.
+  bool keep_unobserved_prior = true;
   const persistence::PersistenceHistory* history = nullptr;
   // ---- change ----
   Detector detector = Detector::kVoxel;
@@ -111,6 +115,7 @@ struct ProcessReport {
   std::vector<persistence::ClusterReport> clusters;  // cluster decisions (mpe_state 1 = static)
   size_t dynamic_removed = 0, moving_class_removed = 0;
   size_t prior_quasi_static_removed = 0, session_quasi_static_removed = 0;
+  size_t prior_unobserved_restored = 0;     // persistence removals undone (keep_unobserved_prior)
   std::string detector = "voxel";
   std::string session_observed_region;      // "rays" | "footprint"
   change::ClassCounts prior_voxel_counts{}, session_voxel_counts{};

@@ -333,6 +333,21 @@ TEST(ScanViewsTest, ThroughHitOccludedAndGrazing) {
   // Ground at ~3 m (~27 deg): hit.
   t = v->Look(nearest_return({3.0f, 0.3f, 0.0f}), up);
   EXPECT_EQ(t.hit, 1);
+  // Open sky behind the sensor (no wall, no return): a no-return beam saw free space up to
+  // the no-return range (30 m here), so a point 6 m out along it is seen through; 35 m out, not.
+  const float el = 10.0f * float(M_PI) / 180.0f, az = 179.0f * float(M_PI) / 180.0f;
+  const Eigen::Vector3f sky(std::cos(el) * std::cos(az), std::cos(el) * std::sin(az), std::sin(el));
+  t = v->Look(o + 6.0f * sky, Eigen::Vector3f::Zero());
+  EXPECT_EQ(t.through, 1);
+  EXPECT_EQ(t.hit + t.occluded, 0);
+  t = v->Look(o + 35.0f * sky, Eigen::Vector3f::Zero());
+  EXPECT_EQ(t.through + t.hit + t.occluded, 0);
+  ScanViewParams no_sky;
+  no_sky.no_return_through = false;
+  auto v2 = BuildScanViews(scan.points, scan.scan_index, origins, no_sky);
+  ASSERT_TRUE(v2.ok());
+  t = v2->Look(o + 6.0f * sky, Eigen::Vector3f::Zero());
+  EXPECT_EQ(t.through + t.hit + t.occluded, 0);
   // Out of the scan's reach: nothing.
   t = v->Look({-80, 0, 1.6f}, wall_n);
   EXPECT_EQ(t.through + t.hit + t.occluded, 0);
