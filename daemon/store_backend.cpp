@@ -201,6 +201,35 @@ class StoreBackend final : public Backend {
 };
 
 #ifdef MAPKEEP_DAEMON_HAVE_PIPELINE
+// Attachments the pipeline runner keeps with each version it commits.
+constexpr const char* kHistoryAttachment = "persistence_history";  // persistence::PersistenceHistory
+constexpr const char* kTimeAttachment = "session_time";            // JSON {"session_start_s": t}
+
+// The newest persistence history at or below `head` (a crash between a commit and its
+// attachment loses one session's evidence, not the history).
+std::optional<persistence::PersistenceHistory> LoadHistory(storage::MapStore& store, const std::string& map,
+                                                           uint32_t head) {
+  for (uint32_t v = head; v >= 1 && v + 32 > head; --v) {
+    auto bytes = store.GetAttachment(map, v, kHistoryAttachment);
+    if (!bytes.ok()) continue;
+    auto h = persistence::PersistenceHistory::Deserialize(*bytes);
+    if (h.ok()) return std::move(*h);
+  }
+  return std::nullopt;
+}
+
+// When the map's head was observed: its session's start (attachment), else its commit time.
+double HeadTime(storage::MapStore& store, const std::string& map, uint32_t head) {
+  auto bytes = store.GetAttachment(map, head, kTimeAttachment);
+  if (bytes.ok()) {
+    auto j = nlohmann::json::parse(bytes->begin(), bytes->end(), nullptr, false);
+    if (j.is_object() && j.contains("session_start_s") && j["session_start_s"].is_number())
+      return j["session_start_s"].get<double>();
+  }
+  auto v = store.GetVersion(map, head);
+  return v.ok() ? static_cast<double>(v->created_us) * 1e-6 : 0.0;
+}
+
 // The job runner over core/pipeline (ARCHITECTURE.md "One upload, end to end").
 Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessParams& base) {
   storage::MapStore& store = b.store();
@@ -214,30 +243,37 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
   const std::string dir = ctx.work_dir + "/session";
   MAPKEEP_RETURN_IF_ERROR(proto::UnpackArchiveFile(ctx.session_archive, dir));
   MAPKEEP_ASSIGN_OR_RETURN(pipeline::MapInput session, pipeline::LoadMapInput(dir, base.ingest));
+  // A session without started_at was recorded just before its upload.
+  if (!session.start_time_s) session.start_time_s = static_cast<double>(ctx.job.created_us) * 1e-6;
   ctx.result["session_points"] = session.points_read;
   ctx.result["dropped_invalid"] = session.dropped_invalid;
   ctx.Progress("ingest", 1.0);
   pipeline::ProcessParams params = base;
+  bool cancelled = false;
+  auto progress = [&](double f, const char* stage) {
+    ctx.Progress(stage ? stage : "", f);
+    if (ctx.Cancelled()) cancelled = true;
+  };
   for (int attempt = 0; attempt < 5; ++attempt) {
     if (ctx.Cancelled()) return Status::Cancelled("job cancelled");
     MAPKEEP_ASSIGN_OR_RETURN(uint32_t head, store.Head(ctx.job.map));
+    std::optional<persistence::PersistenceHistory> history;
+    persistence::PersistenceHistory history_out;
+    params.history = nullptr;
+    params.history_out = &history_out;
+    pipeline::ProcessOutput out;
     if (head == 0) {
-      // The first session of a map becomes its version 1 (in the session's guessed frame).
-      ctx.Progress("commit", 0.0);
-      MAPKEEP_ASSIGN_OR_RETURN(ctx.version, b.CommitSessionAsIs(ctx.job.map, ctx.job.id, dir, ctx.job.params.value("owner", "")));
-      ctx.result["version"] = ctx.version;
-      ctx.result["first_version"] = true;
-      ctx.Progress("commit", 1.0);
-      return Status::Ok();
+      // The first session of a map becomes its version 1 (in the session's guessed frame), with
+      // the in-session dynamic points removed.
+      MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::FirstSession(session, params, progress));
+    } else {
+      MAPKEEP_ASSIGN_OR_RETURN(PointCloud prior_cloud, store.ReadVersion(ctx.job.map, head));
+      pipeline::MapInput prior = pipeline::MapInputFromCloud(std::move(prior_cloud), "store");
+      prior.start_time_s = HeadTime(store, ctx.job.map, head);
+      history = LoadHistory(store, ctx.job.map, head);
+      if (history) params.history = &*history;
+      MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::RunProcess(prior, session, params, progress));
     }
-    MAPKEEP_ASSIGN_OR_RETURN(PointCloud prior_cloud, store.ReadVersion(ctx.job.map, head));
-    pipeline::MapInput prior = pipeline::MapInputFromCloud(std::move(prior_cloud), "store");
-    bool cancelled = false;
-    auto progress = [&](double f, const char* stage) {
-      ctx.Progress(stage ? stage : "", f);
-      if (ctx.Cancelled()) cancelled = true;
-    };
-    MAPKEEP_ASSIGN_OR_RETURN(pipeline::ProcessOutput out, pipeline::RunProcess(prior, session, params, progress));
     if (cancelled || ctx.Cancelled()) return Status::Cancelled("job cancelled");
     ctx.Progress("commit", 0.0);
     storage::VersionMeta meta;
@@ -260,13 +296,23 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
     if (!commit.ok() && commit.status().code() == StatusCode::kFailedPrecondition) {
       // The head moved while we ran: keep the alignment, redo persistence/change/update on the
       // new head.
-      params.T_map_session = out.report.T_map_session;
+      if (head != 0) params.T_map_session = out.report.T_map_session;
       ctx.result["redone_on_new_head"] = ctx.result.value("redone_on_new_head", 0) + 1;
       continue;
     }
     if (!commit.ok()) return commit.status();
     ctx.version = commit->version;
+    // The evidence of this session for the next ones (best effort: the version is committed).
+    const std::vector<uint8_t> hist_bytes = history_out.Serialize();
+    const std::string time_doc = nlohmann::json{{"session_start_s", *session.start_time_s}}.dump();
+    Status a1 = store.PutAttachment(ctx.job.map, ctx.version, kHistoryAttachment, hist_bytes);
+    Status a2 = store.PutAttachment(ctx.job.map, ctx.version, kTimeAttachment,
+                                    std::span<const uint8_t>(reinterpret_cast<const uint8_t*>(time_doc.data()),
+                                                             time_doc.size()));
+    if (!a1.ok() || !a2.ok()) ctx.result["attachment_error"] = (!a1.ok() ? a1 : a2).ToString();
     ctx.result["version"] = ctx.version;
+    if (head == 0) ctx.result["first_version"] = true;
+    ctx.result["history_cells"] = history_out.num_cells();
     ctx.result["lifelong_points"] = out.report.lifelong_points;
     ctx.result["delta_points"] = out.report.delta_points;
     ctx.result["tiles_changed"] = commit->tiles_changed;

@@ -247,7 +247,12 @@ Result<persistence::PersistenceResult> PersistenceStage(const PointCloud& prior_
   in.history = params.history;
   persistence::PersistenceParams pp = params.persistence;
   if (pp.num_threads == 0) pp.num_threads = params.num_threads;
-  return persistence::RunPersistence(in, pp);
+  MAPKEEP_ASSIGN_OR_RETURN(persistence::PersistenceResult result, persistence::RunPersistence(in, pp));
+  if (params.history_out) {
+    *params.history_out = params.history ? *params.history : persistence::PersistenceHistory();
+    persistence::UpdateHistory(in, result, *params.history_out);
+  }
+  return result;
 }
 
 Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,

@@ -91,6 +91,9 @@ struct ProcessParams {
   /// session's observed region; they go once a session looks at them.
   bool keep_unobserved_prior = true;
   const persistence::PersistenceHistory* history = nullptr;
+  /// When set: receives `history` (or an empty one) updated with this session's evidence
+  /// (persistence::UpdateHistory) — what the daemon stores with the new version.
+  persistence::PersistenceHistory* history_out = nullptr;
   // ---- change ----
   Detector detector = Detector::kVoxel;
   change::VoxelChangeParams voxel;

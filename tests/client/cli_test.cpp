@@ -91,7 +91,13 @@ TEST(Cli, DemoRunsTheWholeSystem) {
   EXPECT_TRUE(j.value("ok", false));
   ASSERT_TRUE(j.contains("jobs"));
   ASSERT_EQ(j["jobs"].size(), 3u);
-  for (const auto& job : j["jobs"]) EXPECT_EQ(job.value("state", std::string()), "succeeded") << job.dump();
+  for (const auto& job : j["jobs"]) {
+    EXPECT_EQ(job.value("state", std::string()), "succeeded") << job.dump();
+    // Every pipeline commit stores the persistence history the next session reads.
+    ASSERT_TRUE(job.contains("result")) << job.dump();
+    EXPECT_GT(job["result"].value("history_cells", 0), 0) << job.dump();
+  }
+  EXPECT_TRUE(j["jobs"][0]["result"].value("first_version", false)) << j["jobs"][0].dump();
   ASSERT_TRUE(j.contains("evaluation"));
   ASSERT_EQ(j["evaluation"].size(), 3u);
   for (size_t k = 1; k < 3; ++k) {
