@@ -73,16 +73,7 @@ std::vector<HistoryEntry> PersistenceHistory::Entries(const Eigen::Vector3f& p, 
 
 std::vector<HistoryEntry> PersistenceHistory::Lookup(const Eigen::Vector3f& p, float radius_m,
                                                      double before_s) const {
-  std::vector<HistoryEntry> found;
-  const auto [cx, cy] = CellOf(p);
-  const int r = static_cast<int>(std::ceil(radius_m / cell_m_));
-  for (int dx = -r; dx <= r; ++dx)
-    for (int dy = -r; dy <= r; ++dy) {
-      auto it = cells_.find({cx + dx, cy + dy});
-      if (it == cells_.end()) continue;
-      for (const HistoryEntry& e : it->second)
-        if (e.time_s < before_s && (e.centroid_m - p).head<2>().norm() <= radius_m) found.push_back(e);
-    }
+  std::vector<HistoryEntry> found = Entries(p, radius_m, before_s);
   std::sort(found.begin(), found.end(), [&](const HistoryEntry& a, const HistoryEntry& b) {
     if (a.time_s != b.time_s) return a.time_s < b.time_s;
     if (a.present != b.present) return a.present > b.present;

@@ -20,45 +20,9 @@ namespace {
 using Clock = std::chrono::steady_clock;
 double Seconds(Clock::time_point a) { return std::chrono::duration<double>(Clock::now() - a).count(); }
 
-// Amanatides-Woo 3-D DDA: calls fn(key) for every voxel the segment a->b passes through
-// (including the voxels of a and b).
-template <typename Fn>
-void TraverseVoxels(const Eigen::Vector3f& a, const Eigen::Vector3f& b, float inv_voxel, Fn&& fn) {
-  const Eigen::Vector3f pa = a * inv_voxel, pb = b * inv_voxel;
-  const Eigen::Vector3f d = pb - pa;
-  int32_t k[3] = {static_cast<int32_t>(std::floor(pa.x())), static_cast<int32_t>(std::floor(pa.y())),
-                  static_cast<int32_t>(std::floor(pa.z()))};
-  const int32_t kend[3] = {static_cast<int32_t>(std::floor(pb.x())), static_cast<int32_t>(std::floor(pb.y())),
-                           static_cast<int32_t>(std::floor(pb.z()))};
-  int step[3];
-  float t_max[3], t_delta[3];
-  for (int i = 0; i < 3; ++i) {
-    if (d[i] > 0) {
-      step[i] = 1;
-      t_delta[i] = 1.0f / d[i];
-      t_max[i] = (static_cast<float>(k[i]) + 1.0f - pa[i]) * t_delta[i];
-    } else if (d[i] < 0) {
-      step[i] = -1;
-      t_delta[i] = -1.0f / d[i];
-      t_max[i] = (pa[i] - static_cast<float>(k[i])) * t_delta[i];
-    } else {
-      step[i] = 0;
-      t_delta[i] = std::numeric_limits<float>::infinity();
-      t_max[i] = std::numeric_limits<float>::infinity();
-    }
-  }
-  const int max_steps = std::abs(kend[0] - k[0]) + std::abs(kend[1] - k[1]) + std::abs(kend[2] - k[2]) + 1;
-  for (int s = 0; s < max_steps; ++s) {
-    fn(VoxelKey{k[0], k[1], k[2]});
-    if (k[0] == kend[0] && k[1] == kend[1] && k[2] == kend[2]) break;
-    const int i = t_max[0] < t_max[1] ? (t_max[0] < t_max[2] ? 0 : 2) : (t_max[1] < t_max[2] ? 1 : 2);
-    if (t_max[i] > 1.0f) break;
-    k[i] += step[i];
-    t_max[i] += t_delta[i];
-  }
-}
-
-// As TraverseVoxels, with the segment's parameter range [ta, tb] (0..1 along a->b) in each voxel.
+// Amanatides-Woo 3-D DDA: calls fn(key, ta, tb) for every voxel the segment a->b passes through
+// (including the voxels of a and b), with the segment's parameter range [ta, tb] (0..1 along a->b)
+// in that voxel.
 template <typename Fn>
 void TraverseVoxelSegments(const Eigen::Vector3f& a, const Eigen::Vector3f& b, float inv_voxel, Fn&& fn) {
   const Eigen::Vector3f pa = a * inv_voxel, pb = b * inv_voxel;
@@ -96,6 +60,12 @@ void TraverseVoxelSegments(const Eigen::Vector3f& a, const Eigen::Vector3f& b, f
     k[i] += step[i];
     t_max[i] += t_delta[i];
   }
+}
+
+// As TraverseVoxelSegments, without the parameter range: fn(key) for every voxel of a->b.
+template <typename Fn>
+void TraverseVoxels(const Eigen::Vector3f& a, const Eigen::Vector3f& b, float inv_voxel, Fn&& fn) {
+  TraverseVoxelSegments(a, b, inv_voxel, [&fn](const VoxelKey& key, float, float) { fn(key); });
 }
 
 // Remembered shapes and compared surfaces are thinned to one point per kShapeVoxel voxel.
