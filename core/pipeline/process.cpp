@@ -22,6 +22,15 @@ void AddTiming(ProcessReport& rep, const char* stage, double s, size_t points) {
   rep.timings.push_back({stage, s, points, s > 0 ? points / s : 0.0});
 }
 
+// The cluster decisions and removals of the persistence stage, into the report.
+void ReportPersistence(ProcessReport& rep, const persistence::PersistenceResult& pr) {
+  rep.clusters = pr.clusters;
+  rep.dynamic_removed = pr.num_dynamic_free_space;
+  rep.moving_class_removed = pr.num_moving_class;
+  rep.prior_quasi_static_removed = pr.prior_quasi_static_points;
+  rep.session_quasi_static_removed = pr.session_quasi_static_points;
+}
+
 // Drops non-finite points and points outside the range limits (range from `origin`).
 size_t FilterRange(PointCloud& c, const Eigen::Vector3f& origin, const IngestParams& p) {
   const float min2 = p.min_range_m * p.min_range_m;
@@ -328,10 +337,7 @@ Result<ProcessOutput> FirstSession(const MapInput& session, const ProcessParams&
     rep.session_start_s = p.session_start_s;
     MAPKEEP_ASSIGN_OR_RETURN(persistence::PersistenceResult pr, PersistenceStage(empty_prior, sm, p));
     AddTiming(rep, "persistence", Since(t), session.cloud.size());
-    rep.clusters = pr.clusters;
-    rep.dynamic_removed = pr.num_dynamic_free_space;
-    rep.moving_class_removed = pr.num_moving_class;
-    rep.session_quasi_static_removed = pr.session_quasi_static_points;
+    ReportPersistence(rep, pr);
     out.static_session = std::move(pr.static_session);
   } else {
     out.static_session = std::move(sm.cloud_map);
@@ -393,11 +399,7 @@ Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,
   rep.session_start_s = timed.session_start_s;
   MAPKEEP_ASSIGN_OR_RETURN(persistence::PersistenceResult pr, PersistenceStage(prior.cloud, sm, timed));
   AddTiming(rep, "persistence", Since(t), prior.cloud.size() + session.cloud.size());
-  rep.clusters = pr.clusters;
-  rep.dynamic_removed = pr.num_dynamic_free_space;
-  rep.moving_class_removed = pr.num_moving_class;
-  rep.prior_quasi_static_removed = pr.prior_quasi_static_points;
-  rep.session_quasi_static_removed = pr.session_quasi_static_points;
+  ReportPersistence(rep, pr);
   out.static_prior = std::move(pr.static_prior);
   if (params.keep_unobserved_prior && pr.prior_keep.size() == prior.cloud.size()) {
     std::vector<uint8_t> keep = pr.prior_keep;
