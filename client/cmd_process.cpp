@@ -21,7 +21,7 @@ namespace fs = std::filesystem;
 constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key optional, unknown keys are errors):
   {"ingest": {"min_range_m", "max_range_m", "voxel_size_m"},
    "align": {"prefilter_voxel_m", "min_overlap", "min_inlier_ratio", "max_rmse_m",
-             "use_guess", "coarse_if_guess_fails"},
+             "use_guess", "coarse_if_guess_fails", "locate_if_no_guess"},
    "persistence": {"remove_dynamic", "remove_moving_classes", "voxel_m", "beta", "gamma",
                    "label_transfer_radius_m"},
    "change": {"detector": "voxel"|"image", "voxel_size_m", "tau_d_m", "absent_distance_m",
@@ -93,7 +93,8 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
            Set(k, "min_overlap", v, p.align.gate.min_overlap) ||
            Set(k, "min_inlier_ratio", v, p.align.gate.min_inlier_ratio) ||
            Set(k, "max_rmse_m", v, p.align.gate.max_rmse_m) || Set(k, "use_guess", v, p.align.use_guess) ||
-           Set(k, "coarse_if_guess_fails", v, p.align.coarse_if_guess_fails);
+           Set(k, "coarse_if_guess_fails", v, p.align.coarse_if_guess_fails) ||
+           Set(k, "locate_if_no_guess", v, p.locate_if_no_guess);
   })));
   MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "persistence", [&](const std::string& k, const json& v) {
     return Set(k, "remove_dynamic", v, p.persistence.remove_dynamic) ||
@@ -170,6 +171,15 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
   j["alignment"] = {{"accepted", a.accepted}, {"path", a.path}, {"rejection_reason", a.rejection_reason},
                     {"fitness", a.fitness}, {"inlier_ratio", a.inlier_ratio}, {"rmse_m", a.rmse_m},
                     {"overlap", a.overlap}, {"iterations", a.iterations}, {"converged", a.converged}};
+  if (r.locate.tried || !r.locate.note.empty()) {
+    const auto lm = ToRowMajor16(r.locate.T_map_session);
+    j["alignment"]["locate"] = {{"tried", r.locate.tried}, {"accepted", r.locate.accepted},
+                                {"places", r.locate.places}, {"keyframes", r.locate.keyframes},
+                                {"candidates", r.locate.candidates}, {"accepted_rank", r.locate.accepted_rank},
+                                {"screen_share", r.locate.screen_share}, {"seconds", r.locate.seconds},
+                                {"note", r.locate.note}};
+    if (r.locate.accepted) j["alignment"]["locate"]["T_map_session"] = std::vector<double>(lm.begin(), lm.end());
+  }
   json clusters = json::array();
   for (const auto& c : r.clusters)
     clusters.push_back({{"id", c.id}, {"map", c.in_prior ? "prior" : "session"}, {"class", c.semantic_class},

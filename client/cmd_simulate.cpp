@@ -86,6 +86,11 @@ Result<SimulateSummary> SimulateSite(const SimulateOptions& o, const Globals& g)
     sp.scan_spacing_m = o.scan_spacing_m;
     sp.label_noise = o.label_noise;
     sp.robot = "sim-robot-" + std::to_string(e % 2);
+    if (o.no_guess && e > 0) {
+      sp.write_initial_guess = false;
+      sp.session_yaw_max_deg = 180.0;
+      sp.session_shift_max_m = 20.0;
+    }
     sim::LidarParams lp;
     lp.beams = o.beams;
     lp.azimuth_resolution_deg = o.azimuth_resolution_deg;
@@ -205,6 +210,8 @@ void Setup(CLI::App& app, Globals& g) {
   cmd->add_option("--surface-spacing", o->surface_spacing_m,
                   "sample spacing of gt/static_map.ply (m; 0 = 0.1 block, 0.2 campus, 0.5 district)")
       ->capture_default_str();
+  cmd->add_flag("--no-guess", o->no_guess,
+                "epochs after the first: no initial_guess, session frame turned by any yaw and shifted up to 20 m (for `locate`)");
   cmd->add_flag("--json", g.json, "machine-readable output");
   cmd->callback([o, &g] {
     auto sum = SimulateSite(*o, g);

@@ -23,6 +23,9 @@ struct SimulateOptions {
   double scan_spacing_m = 2.0;
   double surface_spacing_m = 0.0;  // gt/static_map.ply sample spacing; 0 = by preset
                                    // (block 0.1, campus 0.2, district 0.5 m)
+  /// Sessions after the first in a frame turned by any yaw and shifted up to 20 m, without
+  /// initial_guess in session.json (place recognition's case).
+  bool no_guess = false;
 };
 
 struct EpochSummary {

@@ -204,6 +204,7 @@ class StoreBackend final : public Backend {
 // Attachments the pipeline runner keeps with each version it commits.
 constexpr const char* kHistoryAttachment = "persistence_history";  // persistence::PersistenceHistory
 constexpr const char* kTimeAttachment = "session_time";            // JSON {"session_start_s": t}
+constexpr const char* kPlaceDbAttachment = "place_db";              // place::PlaceDatabase (as `mapkeep locate`)
 
 // The newest persistence history at or below `head` (a crash between a commit and its
 // attachment loses one session's evidence, not the history).
@@ -216,6 +217,21 @@ std::optional<persistence::PersistenceHistory> LoadHistory(storage::MapStore& st
     if (h.ok()) return std::move(*h);
   }
   return std::nullopt;
+}
+
+// The head's place database for a session without any guess: the attachment (shared with
+// `mapkeep locate`), else built from the head's points and stored (best effort) for the next.
+std::optional<place::PlaceDatabase> HeadPlaceDb(storage::MapStore& store, const std::string& map, uint32_t head,
+                                                const PointCloud& head_cloud, const place::PlaceDbParams& params) {
+  auto bytes = store.GetAttachment(map, head, kPlaceDbAttachment);
+  if (bytes.ok()) {
+    auto db = place::PlaceDatabase::Deserialize(*bytes);
+    if (db.ok()) return std::move(*db);
+  }
+  place::PlaceDatabase db = place::PlaceDatabase::Build(head_cloud, params);
+  if (db.places().empty()) return std::nullopt;
+  (void)store.PutAttachment(map, head, kPlaceDbAttachment, db.Serialize());
+  return db;
 }
 
 // When the map's head was observed: its session's start (attachment), else its commit time.
@@ -272,6 +288,12 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
       prior.start_time_s = HeadTime(store, ctx.job.map, head);
       history = LoadHistory(store, ctx.job.map, head);
       if (history) params.history = &*history;
+      std::optional<place::PlaceDatabase> place_db;
+      params.place_db = nullptr;
+      if (!session.initial_guess && !params.guess && params.locate_if_no_guess && !session.single_map) {
+        place_db = HeadPlaceDb(store, ctx.job.map, head, prior.cloud, params.place_db_params);
+        if (place_db) params.place_db = &*place_db;
+      }
       MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::RunProcess(prior, session, params, progress));
     }
     if (cancelled || ctx.Cancelled()) return Status::Cancelled("job cancelled");
@@ -318,6 +340,10 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
     ctx.result["tiles_changed"] = commit->tiles_changed;
     ctx.result["seconds"] = out.report.total_seconds;
     ctx.result["alignment_path"] = out.report.alignment.path;
+    if (out.report.locate.tried) {
+      ctx.result["located"] = out.report.locate.accepted;
+      ctx.result["locate_seconds"] = out.report.locate.seconds;
+    }
     ctx.Progress("commit", 1.0);
     return Status::Ok();
   }

@@ -191,8 +191,60 @@ Result<MapInput> LoadMapInput(const std::string& path, const IngestParams& param
   return in;
 }
 
+std::vector<PointCloud> SensorFrameScans(const MapInput& session) {
+  std::vector<PointCloud> scans(session.T_frame_scan.size());
+  if (session.cloud.scan_index.size() != session.cloud.size()) return scans;
+  std::vector<Eigen::Matrix4f> inv(scans.size());
+  for (size_t i = 0; i < scans.size(); ++i) inv[i] = session.T_frame_scan[i].inverse().matrix().cast<float>();
+  for (size_t i = 0; i < session.cloud.size(); ++i) {
+    const uint32_t s = session.cloud.scan_index[i];
+    if (s >= scans.size()) continue;
+    scans[s].points.push_back((inv[s] * session.cloud.points[i].homogeneous()).head<3>());
+  }
+  return scans;
+}
+
+namespace {
+
+// Place recognition for a session without any guess (ProcessParams::locate_if_no_guess).
+std::optional<Isometry3d> LocateWithoutGuess(const MapInput& prior, const MapInput& session,
+                                             const ProcessParams& params, LocateSummary& sum) {
+  const auto t0 = Clock::now();
+  if (session.single_map || session.T_frame_scan.empty()) {
+    sum.note = "not tried: the session is a single map (place recognition needs its scans)";
+    return std::nullopt;
+  }
+  sum.tried = true;
+  place::PlaceDatabase built;
+  const place::PlaceDatabase* db = params.place_db;
+  if (!db) {
+    built = place::PlaceDatabase::Build(prior.cloud, params.place_db_params);
+    db = &built;
+  }
+  sum.places = db->places().size();
+  auto r = place::LocateAndVerify(prior.cloud, *db, SensorFrameScans(session), session.T_frame_scan, params.locate);
+  sum.seconds = Since(t0);
+  if (!r.ok()) {
+    sum.note = "refused: " + r.status().message();
+    return std::nullopt;
+  }
+  sum.keyframes = r->keyframes;
+  sum.candidates = r->candidates.size();
+  if (!r->accepted()) {
+    sum.note = "refused: no candidate passed screening and the gate";
+    return std::nullopt;
+  }
+  sum.accepted = true;
+  sum.accepted_rank = r->accepted_index;
+  sum.screen_share = r->candidates[r->accepted_index].screen_score;
+  sum.T_map_session = r->alignment()->T_map_session;
+  return sum.T_map_session;
+}
+
+}  // namespace
+
 Result<align::AlignResult> AlignStage(const MapInput& prior, const MapInput& session,
-                                      const ProcessParams& params) {
+                                      const ProcessParams& params, LocateSummary* locate) {
   if (params.T_map_session) {
     align::AlignResult r;
     r.T_map_session = *params.T_map_session;
@@ -201,6 +253,9 @@ Result<align::AlignResult> AlignStage(const MapInput& prior, const MapInput& ses
     return r;
   }
   std::optional<Isometry3d> guess = session.initial_guess ? session.initial_guess : params.guess;
+  LocateSummary sum;
+  if (!guess && params.locate_if_no_guess) guess = LocateWithoutGuess(prior, session, params, sum);
+  if (locate) *locate = sum;
   align::AlignParams ap = params.align;
   if (ap.num_threads == 0) ap.num_threads = params.num_threads;
   if (guess && params.align_prior_crop_margin_m > 0) {
@@ -373,7 +428,7 @@ Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,
 
   tick(0.02, "align");
   auto t = Clock::now();
-  MAPKEEP_ASSIGN_OR_RETURN(rep.alignment, AlignStage(prior, session, params));
+  MAPKEEP_ASSIGN_OR_RETURN(rep.alignment, AlignStage(prior, session, params, &rep.locate));
   AddTiming(rep, "align", Since(t), prior.cloud.size() + session.cloud.size());
   MAPKEEP_RETURN_IF_ERROR(align::GateStatus(rep.alignment));
   rep.T_map_session = rep.alignment.T_map_session;

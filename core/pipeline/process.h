@@ -30,6 +30,8 @@
 #include "core/common/status.h"
 #include "core/common/transform.h"
 #include "core/persistence/persistence.h"
+#include "core/place/locate.h"
+#include "core/place/place_db.h"
 
 namespace mapkeep::pipeline {
 
@@ -77,6 +79,16 @@ struct ProcessParams {
   /// The guess when the session carries none (else session.json's initial_guess).
   std::optional<Isometry3d> guess;
   float align_prior_crop_margin_m = 40.0f;  // prior cropped to the guessed session box + margin
+  /// No guess at all (neither session.json's initial_guess nor `guess`) and a session of
+  /// scans: place recognition (core/place, issue 9) locates the session in the prior, verified
+  /// by its strict gate, and the located pose is the alignment's guess. When it refuses (or the
+  /// session is a single map), the alignment's global coarse search runs as before.
+  bool locate_if_no_guess = true;
+  /// The prior's place database (e.g. the store attachment "place_db"); built from the prior
+  /// with place_db_params when null (~1.6 s for a 1.2 M-point campus).
+  const place::PlaceDatabase* place_db = nullptr;
+  place::PlaceDbParams place_db_params;
+  place::LocateVerifyParams locate;
   // ---- persistence ----
   persistence::PersistenceParams persistence;
   /// The map's timeline for persistence (survival over the prior's age). When both are 0 and
@@ -112,8 +124,21 @@ struct StageTiming {
   double points_per_s = 0.0;
 };
 
+/// What place recognition did in the align stage (ProcessParams::locate_if_no_guess).
+struct LocateSummary {
+  bool tried = false;
+  bool accepted = false;
+  size_t keyframes = 0, candidates = 0, places = 0;
+  int accepted_rank = -1;           // of the accepted candidate in place-recognition order
+  double screen_share = 0.0;        // its screening score
+  Isometry3d T_map_session = Isometry3d::Identity();  // the located pose (the guess)
+  double seconds = 0.0;             // database (if built) + place recognition + verification
+  std::string note;                 // why it was not tried / refused
+};
+
 struct ProcessReport {
   Isometry3d T_map_session = Isometry3d::Identity();
+  LocateSummary locate;
   align::AlignResult alignment;             // path "given" when ProcessParams::T_map_session
   std::vector<persistence::ClusterReport> clusters;  // cluster decisions (mpe_state 1 = static)
   size_t dynamic_removed = 0, moving_class_removed = 0;
@@ -146,9 +171,14 @@ struct ProcessOutput {
 using ProgressFn = std::function<void(double fraction, const char* stage)>;
 
 // ---- stages ----
-/// Align: returns the alignment (accepted or not; GateStatus tells).
+/// Align: returns the alignment (accepted or not; GateStatus tells). `locate` (may be null)
+/// receives what place recognition did when the session came without a guess.
 Result<align::AlignResult> AlignStage(const MapInput& prior, const MapInput& session,
-                                      const ProcessParams& params);
+                                      const ProcessParams& params, LocateSummary* locate = nullptr);
+
+/// A session of scans split back into sensor-frame scans (the inverse of T_frame_scan per
+/// point, by scan_index): what place recognition's keyframes integrate.
+std::vector<PointCloud> SensorFrameScans(const MapInput& session);
 
 /// The session in the map frame with what the change detector needs to know what it saw.
 struct SessionMap {

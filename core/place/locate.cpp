@@ -256,6 +256,21 @@ Result<LocateResult> LocateAndVerify(const PointCloud& map, const PlaceDatabase&
       break;
     }
   }
+  if (out.accepted() && !params.polish_schedule_m.empty()) {
+    // The refinement stops at 0.25 m voxels; the finest stage from the accepted pose removes
+    // its last decimetres. The polished pose replaces the refined one only if it passes the
+    // gate too (otherwise the refined, accepted one stays).
+    VerifiedCandidate& v = out.candidates[out.accepted_index];
+    align::AlignParams pp = ap;
+    pp.fine.voxel_schedule_m = params.polish_schedule_m;
+    const PointCloud crop = CropMapAround(map, session_box, v.alignment.T_map_session, params.crop_margin_m);
+    auto r = align::AlignSession(crop, session, pp, v.alignment.T_map_session);
+    if (!r.ok()) return r.status();
+    if (r->accepted) {
+      v.alignment = *r;
+      v.polished = true;
+    }
+  }
   out.verify_time_s = Seconds(t0);
   return out;
 }

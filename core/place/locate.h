@@ -50,6 +50,10 @@ struct LocateVerifyParams {
   /// 0.25 m: the start pose has to be good to decimetres and a degree, not better (the
   /// session's alignment refines it further); halves the cost of the 0.1 m stage.
   std::vector<float> refine_schedule_m = {0.5f, 0.25f};
+  /// The accepted candidate is then polished by the alignment's own finest stages from its
+  /// refined pose (one candidate only, so the 0.1 m stage is affordable): the returned pose is
+  /// what the session's alignment would give from that guess. Empty: no polish.
+  std::vector<float> polish_schedule_m = {0.25f, 0.1f};
   float crop_margin_m = 10.0f;  // map cropped to the session footprint at the candidate + this
 };
 
@@ -57,6 +61,7 @@ struct VerifiedCandidate {
   StartCandidate candidate;
   bool tried = false;            // screened
   bool refined = false;          // went through the whole schedule and the gate
+  bool polished = false;         // accepted and polished (polish_schedule_m) through the gate
   double screen_score = 0;       // share of the session structure on map structure
   align::AlignResult alignment;  // valid when tried (the refined result when refined)
 };

@@ -72,6 +72,18 @@ TEST(Cli, SimulateWritesReadableSessions) {
   EXPECT_EQ(ij.value("scans", 0), 6);
 }
 
+TEST(Cli, SimulateNoGuessDropsTheInitialGuessAfterTheFirstEpoch) {
+  testing::TempDir dir;
+  const RunResult r = RunCli("simulate --preset block --seed 3 --epochs 2 --scans 3 --surface-spacing 1.0 --no-guess --json --out " +
+                             dir.path());
+  ASSERT_EQ(r.code, 0) << r.out;
+  auto s0 = io::OpenSession(dir.path() + "/epoch_00");
+  auto s1 = io::OpenSession(dir.path() + "/epoch_01");
+  ASSERT_TRUE(s0.ok() && s1.ok());
+  EXPECT_TRUE(s0->meta.initial_guess.has_value());
+  EXPECT_FALSE(s1->meta.initial_guess.has_value());
+}
+
 }  // namespace
 }  // namespace mapkeep
 

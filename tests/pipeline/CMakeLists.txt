@@ -1,3 +1,6 @@
 mapkeep_add_test(pipeline_test
   SOURCES process_test.cpp
   DEPS mapkeep_pipeline mapkeep_sim mapkeep_eval)
+mapkeep_add_test(pipeline_locate_test
+  SOURCES locate_pipeline_test.cpp
+  DEPS mapkeep_pipeline mapkeep_sim)

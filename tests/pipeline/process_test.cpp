@@ -290,7 +290,8 @@ TEST(ProcessTest, BadInputsAreRejectedWithAReason) {
   EXPECT_EQ(LoadMapInput(f.tmp.File("missing.pcd")).status().code(), StatusCode::kNotFound);
   auto session = LoadMapInput(f.session_dir);
   ASSERT_TRUE(session.ok());
-  auto r = RunProcess(MapInputFromCloud(PointCloud(), "empty"), *session, {});
+  const ProcessParams defaults;
+  auto r = RunProcess(MapInputFromCloud(PointCloud(), "empty"), *session, defaults);
   ASSERT_FALSE(r.ok());
   EXPECT_NE(r.status().message().find("prior"), std::string::npos);
   // A session guessed 300 m away over nothing: the alignment gate rejects it.

@@ -1,0 +1,142 @@
+// The align stage of the pipeline without any guess (issue 9 wired into issue 7's pipeline): a
+// session of scans that starts anywhere on a simulated block site, its frame turned by any
+// yaw, written as a session directory without initial_guess, is located by place recognition
+// and then aligned; a single-map session is not located (no scans) and says so.
+
+#include <cstdio>
+#include <filesystem>
+
+#include <unistd.h>
+
+#include <gtest/gtest.h>
+
+#include "core/common/transform.h"
+#include "core/common/voxel_hash.h"
+#include "core/pipeline/process.h"
+#include "core/sim/simulator.h"
+
+namespace mapkeep::pipeline {
+namespace {
+
+namespace fs = std::filesystem;
+
+struct Site {
+  sim::World world;
+  PointCloud map;
+};
+
+Site MakeSite(uint64_t seed) {
+  sim::WorldParams wp;
+  wp.preset = sim::SitePreset::kBlock;
+  wp.seed = seed;
+  wp.num_epochs = 2;
+  auto world = sim::GenerateWorld(wp);
+  EXPECT_TRUE(world.ok()) << world.status().ToString();
+  Site s{std::move(*world), {}};
+  sim::SessionParams sp;  // the prior: a whole loop of epoch 0, its static points only
+  sp.epoch = 0;
+  sp.seed = seed * 7 + 1;
+  sp.scan_spacing_m = 3.0;
+  double route = 0;
+  for (size_t i = 0; i < s.world.route_xy_m.size(); ++i)
+    route += (s.world.route_xy_m[(i + 1) % s.world.route_xy_m.size()] - s.world.route_xy_m[i]).norm();
+  sp.num_scans = static_cast<int>(route / sp.scan_spacing_m) + 1;
+  sim::LidarParams lidar;
+  lidar.beams = 32;
+  lidar.azimuth_resolution_deg = 0.8;
+  auto prior = sim::SimulateSession(s.world, sp, lidar);
+  EXPECT_TRUE(prior.ok());
+  std::vector<uint8_t> states;
+  const PointCloud all = sim::SessionCloudMap(*prior, &states);
+  for (auto& st : states) st = st == 0 ? 1 : 0;
+  s.map = VoxelDownsample(all.Filter(states), 0.1f);
+  return s;
+}
+
+class LocatePipeline : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() { site_ = new Site(MakeSite(3)); }
+  static void TearDownTestSuite() {
+    delete site_;
+    site_ = nullptr;
+  }
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() / ("mapkeep_locate_pipeline_" + std::to_string(::getpid()));
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+  static Site* site_;
+  fs::path dir_;
+};
+Site* LocatePipeline::site_ = nullptr;
+
+TEST_F(LocatePipeline, SessionWithoutGuessIsLocatedThenAligned) {
+  const Site& site = *site_;
+  const MapInput prior = MapInputFromCloud(site.map, "prior");
+  sim::SessionParams sp;
+  sp.epoch = 1;
+  sp.seed = 211;
+  sp.route_start_m = 81.0;
+  sp.num_scans = 14;
+  sp.scan_spacing_m = 1.5;
+  sp.session_yaw_max_deg = 180.0;
+  sp.session_shift_max_m = 20.0;
+  sp.write_initial_guess = false;
+  sim::LidarParams lidar;
+  lidar.azimuth_resolution_deg = 0.8;
+  auto session = sim::SimulateSession(site.world, sp, lidar);
+  ASSERT_TRUE(session.ok()) << session.status().ToString();
+  // The truth is far from identity, so the unguided alignment has work to do.
+  ASSERT_GT(TranslationError(session->T_map_session, Isometry3d::Identity()) +
+                RotationErrorDeg(session->T_map_session, Isometry3d::Identity()),
+            5.0);
+  const std::string sdir = (dir_ / "session").string();
+  ASSERT_TRUE(sim::WriteSimulatedSession(sdir, site.world, *session).ok());
+  auto in = LoadMapInput(sdir);
+  ASSERT_TRUE(in.ok()) << in.status().ToString();
+  ASSERT_FALSE(in->initial_guess.has_value());
+
+  // The scans split back into the sensor frame are the scans that were written.
+  const auto scans = SensorFrameScans(*in);
+  ASSERT_EQ(scans.size(), session->scans.size());
+  size_t points = 0;
+  for (const auto& s : scans) points += s.size();
+  EXPECT_EQ(points, in->cloud.size());
+
+  ProcessParams params;
+  LocateSummary loc;
+  auto a = AlignStage(prior, *in, params, &loc);
+  ASSERT_TRUE(a.ok()) << a.status().ToString();
+  EXPECT_TRUE(loc.tried);
+  EXPECT_TRUE(loc.accepted) << loc.note;
+  EXPECT_GT(loc.places, 20u);
+  ASSERT_TRUE(a->accepted) << a->rejection_reason;
+  EXPECT_LT(TranslationError(a->T_map_session, session->T_map_session), 0.2);
+  EXPECT_LT(RotationErrorDeg(a->T_map_session, session->T_map_session), 1.0);
+
+}
+
+TEST_F(LocatePipeline, SingleMapSessionIsNotLocated) {
+  // A single-map session (no scans) cannot be located; with the coarse search off nothing else
+  // runs, and the summary says why. A coarse copy of the map keeps this cheap.
+  const PointCloud coarse = VoxelDownsample(site_->map, 1.0f);
+  const MapInput prior = MapInputFromCloud(coarse, "prior");
+  const MapInput single = MapInputFromCloud(coarse, "single");
+  LocateSummary loc;
+  ProcessParams params;
+  params.align.coarse_if_guess_fails = false;
+  auto a = AlignStage(prior, single, params, &loc);
+  ASSERT_TRUE(a.ok());
+  EXPECT_FALSE(loc.tried);
+  EXPECT_NE(loc.note.find("single map"), std::string::npos) << loc.note;
+  // With place recognition off, the summary stays empty.
+  params.locate_if_no_guess = false;
+  LocateSummary off;
+  ASSERT_TRUE(AlignStage(prior, single, params, &off).ok());
+  EXPECT_FALSE(off.tried);
+  EXPECT_TRUE(off.note.empty());
+}
+
+}  // namespace
+}  // namespace mapkeep::pipeline
