@@ -291,7 +291,7 @@ int main(int argc, char** argv) {
   // ---- end to end: sessions starting anywhere, no guess ----
   std::mt19937_64 rng(seed * 1000 + 7);
   std::uniform_real_distribution<double> u(0.0, 1.0);
-  int success = 0, false_accept = 0, refused = 0;
+  int success = 0, accepted_off = 0, refused = 0;  // accepted_off: overlapping, > 0.2 m or 1 deg
   int true_in_candidates = 0, true_first = 0;
   std::vector<double> err_t, err_r;
   double t_place = 0, t_verify = 0;
@@ -366,7 +366,7 @@ int main(int argc, char** argv) {
     err_t.push_back(dt);
     err_r.push_back(dr);
     if (dt < 0.2 && dr < 1.0) ++success;
-    else ++false_accept;
+    else ++accepted_off;
     std::fprintf(stderr, "session %d: accepted cand %d, err %.3f m %.2f deg, place %.2f s verify %.2f s\n", s,
                  r->accepted_index, dt, dr, r->place_time_s, r->verify_time_s);
   }
@@ -400,9 +400,13 @@ int main(int argc, char** argv) {
                    r->accepted(), any_refined, max_share);
   }
   std::printf("## End to end: no initial guess, any yaw, shift up to 20 m (14 scans, 1.5 m apart)\n\n");
-  std::printf("| sessions | success (<0.2 m, <1 deg) | refused | false accept | other-site sessions accepted |\n|---|---|---|---|---|\n");
-  std::printf("| %d | %d (%.0f%%) | %d | %d | %d of %d |\n\n", sessions, success, 100.0 * success / sessions, refused,
-              false_accept, other_accepted, other_sessions);
+  // METRICS.md 5: a false accept is a session that does not overlap the map accepted anyway
+  // (the other site's); an overlapping session accepted outside 0.2 m / 1 deg is a failure, not
+  // a false accept, and is counted apart.
+  const int ran = sessions - first_session;
+  std::printf("| sessions | success (<0.2 m, <1 deg) | refused | accepted, off (> 0.2 m or 1 deg) | false accept (other site accepted) |\n|---|---|---|---|---|\n");
+  std::printf("| %d | %d (%.1f%%) | %d | %d | %d of %d |\n\n", ran, success, 100.0 * success / std::max(1, ran), refused,
+              accepted_off, other_accepted, other_sessions);
   std::printf("Other-site sessions: %d of %d refused already at screening (no candidate with %.0f%% of its "
               "structure on the map's; highest share seen %.2f), the rest by the alignment gate.\n\n",
               other_refused_screen, other_sessions, 100 * place::LocateVerifyParams{}.screen_min_share, other_max_share);
