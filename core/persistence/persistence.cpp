@@ -68,6 +68,25 @@ void TraverseVoxels(const Eigen::Vector3f& a, const Eigen::Vector3f& b, float in
   TraverseVoxelSegments(a, b, inv_voxel, [&fn](const VoxelKey& key, float, float) { fn(key); });
 }
 
+// One ray from the scan origin o to its return q, without its first min_range_m and its last
+// ray_end_margin_m: fn(key, u, t_end) for every fine voxel (inv_voxel) on it that lies in an
+// occupied coarse cell (inv_coarse, `coarse`), so that rays skip the fine DDA through empty air.
+// u is the unit direction and t_end the distance from o where the ray stops counting.
+template <typename Fn>
+void ForEachRayVoxel(const Eigen::Vector3f& o, const Eigen::Vector3f& q, const PersistenceParams& p,
+                     float inv_voxel, float inv_coarse, const VoxelMap& coarse, Fn&& fn) {
+  const Eigen::Vector3f d = q - o;
+  const float len = d.norm();
+  if (len <= p.min_range_m + p.ray_end_margin_m) return;
+  const Eigen::Vector3f u = d / len;
+  const float t_end = len - p.ray_end_margin_m;
+  const Eigen::Vector3f a = o + u * p.min_range_m, z = q - u * p.ray_end_margin_m;
+  TraverseVoxelSegments(a, z, inv_coarse, [&](const VoxelKey& ck, float ta, float tb) {
+    if (coarse.Find(ck) == VoxelMap::kEmpty) return;
+    TraverseVoxels(a + (z - a) * ta, a + (z - a) * tb, inv_voxel, [&](const VoxelKey& key) { fn(key, u, t_end); });
+  });
+}
+
 // Remembered shapes and compared surfaces are thinned to one point per kShapeVoxel voxel.
 constexpr float kShapeVoxel = 0.1f;
 
@@ -287,16 +306,8 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         const Eigen::Vector3f o = in.T_map_scan[s].translation().cast<float>();
         const auto& pts = points_of_scan[s];
         for (size_t k = 0; k < pts.size(); k += stride) {
-          const Eigen::Vector3f q = session.points[pts[k]];
-          const Eigen::Vector3f d = q - o;
-          const float len = d.norm();
-          if (len <= p.min_range_m + p.ray_end_margin_m) continue;
-          const Eigen::Vector3f u = d / len;
-          const float t_end = len - p.ray_end_margin_m;
-          const Eigen::Vector3f ra = o + u * p.min_range_m, rb = q - u * p.ray_end_margin_m;
-          TraverseVoxelSegments(ra, rb, inv_coarse, [&](const VoxelKey& ck, float ta, float tb) {
-          if (coarse.Find(ck) == VoxelMap::kEmpty) return;
-          TraverseVoxels(ra + (rb - ra) * ta, ra + (rb - ra) * tb, inv_voxel, [&](const VoxelKey& key) {
+          ForEachRayVoxel(o, session.points[pts[k]], p, inv_voxel, inv_coarse, coarse,
+                          [&](const VoxelKey& key, const Eigen::Vector3f& u, float t_end) {
             const uint32_t v = g.index.Find(key);
             if (v == VoxelMap::kEmpty || mark[v] == s) return;
             // The ray must pass where a point of the voxel was, not merely through its cube.
@@ -309,7 +320,6 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
                 break;
               }
             }
-          });
           });
         }
       }
@@ -512,15 +522,8 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         const Eigen::Vector3f o = in.T_map_scan[s].translation().cast<float>();
         const auto& pts = points_of_scan[s];
         for (size_t k = 0; k < pts.size(); k += stride) {
-          const Eigen::Vector3f q = session.points[pts[k]];
-          const Eigen::Vector3f d = q - o;
-          const float len = d.norm();
-          if (len <= p.min_range_m + p.ray_end_margin_m) continue;
-          const Eigen::Vector3f u = d / len;
-          const float t_end = len - p.ray_end_margin_m;
-          const Eigen::Vector3f a = o + u * p.min_range_m, z = q - u * p.ray_end_margin_m;
           const uint32_t ray = pts[k];
-          auto fine = [&](const VoxelKey& key) {
+          auto fine = [&](const VoxelKey& key, const Eigen::Vector3f& u, float t_end) {
             const uint32_t id = cell_index.Find(key);
             if (id == VoxelMap::kEmpty) return;
             for (int side = 0; side < 2; ++side) {
@@ -537,10 +540,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
               }
             }
           };
-          TraverseVoxelSegments(a, z, inv_coarse, [&](const VoxelKey& ck, float ta, float tb) {
-            if (coarse.Find(ck) == VoxelMap::kEmpty) return;
-            TraverseVoxels(a + (z - a) * ta, a + (z - a) * tb, inv_voxel, fine);
-          });
+          ForEachRayVoxel(o, session.points[ray], p, inv_voxel, inv_coarse, coarse, fine);
         }
       }
     }, std::min<int>(p.num_threads > 0 ? p.num_threads : 64, static_cast<int>(std::max<size_t>(1, num_scans))));
