@@ -14,48 +14,18 @@
 #include "core/common/voxel_hash.h"
 #include "core/pipeline/process.h"
 #include "core/sim/simulator.h"
+#include "tests/place/block_site.h"
 
 namespace mapkeep::pipeline {
 namespace {
 
 namespace fs = std::filesystem;
 
-struct Site {
-  sim::World world;
-  PointCloud map;
-};
-
-Site MakeSite(uint64_t seed) {
-  sim::WorldParams wp;
-  wp.preset = sim::SitePreset::kBlock;
-  wp.seed = seed;
-  wp.num_epochs = 2;
-  auto world = sim::GenerateWorld(wp);
-  EXPECT_TRUE(world.ok()) << world.status().ToString();
-  Site s{std::move(*world), {}};
-  sim::SessionParams sp;  // the prior: a whole loop of epoch 0, its static points only
-  sp.epoch = 0;
-  sp.seed = seed * 7 + 1;
-  sp.scan_spacing_m = 3.0;
-  double route = 0;
-  for (size_t i = 0; i < s.world.route_xy_m.size(); ++i)
-    route += (s.world.route_xy_m[(i + 1) % s.world.route_xy_m.size()] - s.world.route_xy_m[i]).norm();
-  sp.num_scans = static_cast<int>(route / sp.scan_spacing_m) + 1;
-  sim::LidarParams lidar;
-  lidar.beams = 32;
-  lidar.azimuth_resolution_deg = 0.8;
-  auto prior = sim::SimulateSession(s.world, sp, lidar);
-  EXPECT_TRUE(prior.ok());
-  std::vector<uint8_t> states;
-  const PointCloud all = sim::SessionCloudMap(*prior, &states);
-  for (auto& st : states) st = st == 0 ? 1 : 0;
-  s.map = VoxelDownsample(all.Filter(states), 0.1f);
-  return s;
-}
+using Site = testing::BlockSite;
 
 class LocatePipeline : public ::testing::Test {
  protected:
-  static void SetUpTestSuite() { site_ = new Site(MakeSite(3)); }
+  static void SetUpTestSuite() { site_ = new Site(testing::MakeBlockSite(3)); }
   static void TearDownTestSuite() {
     delete site_;
     site_ = nullptr;

@@ -8,6 +8,7 @@
 #include "core/common/voxel_hash.h"
 #include "core/place/locate.h"
 #include "core/sim/simulator.h"
+#include "tests/place/block_site.h"
 
 namespace mapkeep::place {
 namespace {
@@ -19,34 +20,8 @@ struct Site {
 };
 
 Site MakeSite(uint64_t seed) {
-  sim::WorldParams wp;
-  wp.preset = sim::SitePreset::kBlock;
-  wp.seed = seed;
-  wp.num_epochs = 2;
-  auto world = sim::GenerateWorld(wp);
-  EXPECT_TRUE(world.ok()) << world.status().ToString();
-  Site s{std::move(*world), {}, {}};
-  // The prior map: a whole loop of epoch 0.
-  sim::SessionParams sp;
-  sp.epoch = 0;
-  sp.seed = seed * 7 + 1;
-  sp.route_start_m = 0;
-  sp.scan_spacing_m = 3.0;
-  double route = 0;
-  for (size_t i = 0; i < s.world.route_xy_m.size(); ++i)
-    route += (s.world.route_xy_m[(i + 1) % s.world.route_xy_m.size()] - s.world.route_xy_m[i]).norm();
-  sp.num_scans = static_cast<int>(route / sp.scan_spacing_m) + 1;
-  sim::LidarParams lidar;
-  lidar.beams = 32;
-  lidar.azimuth_resolution_deg = 0.8;
-  auto prior = sim::SimulateSession(s.world, sp, lidar);
-  EXPECT_TRUE(prior.ok());
-  // A lifelong map holds the static world only (what mapkeep keeps): drop the prior session's
-  // dynamic and quasi-static points by their ground-truth state.
-  std::vector<uint8_t> states;
-  const PointCloud all = sim::SessionCloudMap(*prior, &states);
-  for (auto& st : states) st = st == 0 ? 1 : 0;
-  s.map = VoxelDownsample(all.Filter(states), 0.1f);
+  testing::BlockSite b = testing::MakeBlockSite(seed);
+  Site s{std::move(b.world), std::move(b.map), {}};
   s.db = PlaceDatabase::Build(s.map, PlaceDbParams{});
   return s;
 }
