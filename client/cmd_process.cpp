@@ -28,7 +28,8 @@ constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key op
               "tau_normal_cos", "use_labels", "coexist": "keep_prior"|"keep_session"|
               "merge_by_density", "min_observed_fraction", "delta_includes_emerging",
               "ground_labels_equal", "min_through", "through_over_hit", "merge_subdivisions"},
-   "views": {"pixel_deg", "min_range_m", "max_range_m", "range_margin_m", "min_incidence_deg"},
+   "views": {"pixel_deg", "min_range_m", "max_range_m", "range_margin_m", "min_incidence_deg",
+             "no_return_through", "no_return_range_m", "no_return_bin_deg"},
    "rays": {"voxel_size_m", "min_range_m", "max_range_m", "free_margin_voxels",
             "cast_no_return_rays", "no_return_range_m", "no_return_bin_deg"},
    "image": {"resolution_m", "min_height_change_m", "adaptive_k", "neighbourhood_px",
@@ -135,7 +136,9 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
     auto& w = p.views;
     return Set(k, "pixel_deg", v, w.pixel_deg) || Set(k, "min_range_m", v, w.min_range_m) ||
            Set(k, "max_range_m", v, w.max_range_m) || Set(k, "range_margin_m", v, w.range_margin_m) ||
-           Set(k, "min_incidence_deg", v, w.min_incidence_deg);
+           Set(k, "min_incidence_deg", v, w.min_incidence_deg) ||
+           Set(k, "no_return_through", v, w.no_return_through) ||
+           Set(k, "no_return_range_m", v, w.no_return_range_m) || Set(k, "no_return_bin_deg", v, w.no_return_bin_deg);
   })));
   MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "image", [&](const std::string& k, const json& v) {
     auto& im = p.image;

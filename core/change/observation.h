@@ -37,10 +37,14 @@ struct RayCastParams {
   /// elevation bins of no_return_bin_deg, wholly above the horizon) below the scan's highest
   /// return elevation that hold no return are cast as free rays of min(no_return_range_m,
   /// 0.95 x the scan's longest return) without a hit. Bins are coarse so
-  /// that random dropout never empties one; absorbing surfaces can still make a bin empty,
-  /// which is why the range is kept short of the sensor's reach.
+  /// that random dropout never empties one; absorbing surfaces can still make a bin empty.
+  /// no_return_range_m is the distance to which the sensor is trusted to return from any
+  /// surface: 80 m (automotive 32-128 beam LiDARs reach 80-120 m at 10% reflectivity). At 30 m
+  /// a demolished building 30-80 m from the session was never seen through (campus residue
+  /// 0.82 vs 0.20 at 78 m, BENCHMARK.md); for a short-range or low-power sensor, or sites with
+  /// large dark or glass facades, lower it (config "rays"/"views" no_return_range_m).
   bool cast_no_return_rays = true;
-  float no_return_range_m = 30.0f;
+  float no_return_range_m = 80.0f;
   float no_return_bin_deg = 2.0f;
   int num_threads = 0;         // 0 = hardware concurrency
 };
@@ -161,7 +165,7 @@ class ObservedRegion {
 struct ScanViewParams {
   float pixel_deg = 0.4f;
   bool no_return_through = true;
-  float no_return_range_m = 30.0f;
+  float no_return_range_m = 80.0f;  // as RayCastParams::no_return_range_m
   float no_return_bin_deg = 2.0f;
   float min_range_m = 0.3f;
   float max_range_m = 0.0f;        // 0 = no limit

@@ -1,6 +1,6 @@
 // change_bench: see tests/bench/change.cmake. Usage:
 //   change_bench [--quick] [--preset block|campus|district] [--speed-points N] [--no-speed]
-//                [--no-quality] [--seed S]... [--diagnose] [--no-image]
+//                [--no-quality] [--seed S]... [--diagnose] [--no-image] [--no-ray-truth]
 // --seed (repeatable; default 7) picks the world; the sessions' seeds follow it.
 // Prints a markdown section on stdout (figures quoted in the issue-7 report).
 #include <algorithm>
@@ -8,6 +8,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <limits>
 #include <map>
 #include <random>
 #include <string>
@@ -15,6 +16,7 @@
 #include "core/change/image_change.h"
 #include "core/change/voxel_change.h"
 #include "core/common/kdtree.h"
+#include "core/common/parallel.h"
 #include "core/eval/metrics.h"
 #include "core/pipeline/process.h"
 #include "core/sim/simulator.h"
@@ -31,11 +33,18 @@ struct Row {
   size_t points = 0;
   double coverage = 0, ghost = 0, residue = 0, added = 0, unobserved = 0;
   double residue_e1 = 0, unobserved_e1 = 0;  // truths with epoch 1's line of sight
+  double coverage_r = 0, residue_r = 0, added_r = 0, unobserved_r = 0;  // ray-sampled truth
   double ac = 0, com = 0, cd = 0, mme = 0, awd = 0;
 };
 
+struct RayTruth {
+  PointCloud gt;             // epoch-1 static samples a beam of either session ended at
+  eval::ChangeTruth change;  // removed: a session beam went through; added: one ended at;
+                             // prior_unobserved: no session beam came near
+};
+
 Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& gt, const eval::ChangeTruth& truth,
-             const eval::ChangeTruth& truth_e1, bool mapeval) {
+             const eval::ChangeTruth& truth_e1, const RayTruth& ray, bool mapeval) {
   Row r;
   r.name = name;
   r.points = map.size();
@@ -70,7 +79,111 @@ Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& g
     r.residue_e1 = c1->removed_residue;
     r.unobserved_e1 = c1->unobserved_kept;
   }
+  if (!ray.gt.empty()) {
+    eval::MapQualityParams mr = mq;
+    mr.compute_mme = mr.compute_awd = false;
+    auto qr = eval::EvaluateMapQuality(map, ray.gt, mr);
+    if (qr.ok()) r.coverage_r = qr->per_tau[0].coverage;
+    auto cr = eval::EvaluateChanges(plain, ray.change);
+    if (cr.ok()) {
+      r.residue_r = cr->removed_residue;
+      r.added_r = cr->added_coverage;
+      r.unobserved_r = cr->unobserved_kept;
+    }
+  }
   return r;
+}
+
+// ---- ray-sampled truth ----
+// METRICS.md 2 read literally: a sample is observable when "at least one ray of the input
+// sessions could have hit" it. The default truth treats the beams as continuous (any direction
+// from the session's positions within range and FOV), so a surface between two beams of a 32-beam
+// LiDAR counts as observable although no ray came near it, and coverage then measures the
+// sensor's sampling. Here the sessions' actual beams (their true poses, the simulator's beam
+// pattern) are cast noise-free in their epoch's scene, and each sample is classified per beam
+// passing within kRaySampleRadius of it: hit (the beam ended within the radius of it) or through
+// (the beam went on beyond it).
+constexpr float kRaySampleRadius = 0.2f;
+float g_no_return_range_m = 0;  // --no-return-range M (study of the no-return sight range)
+
+struct BeamImages {
+  int beams = 0, cols = 0;
+  double down = 0, up = 0, min_range = 0, max_range = 0;
+  std::vector<Eigen::Vector3d> dirs;          // sensor frame, beams x cols
+  std::vector<Isometry3d> T_scan_map;
+  std::vector<std::vector<float>> range;      // per scan, per beam; +inf: no hit
+};
+
+BeamImages CastBeams(const sim::World& world, const sim::SimSession& s) {
+  BeamImages bi;
+  const sim::LidarParams& l = s.lidar;
+  bi.beams = l.beams;
+  bi.cols = l.Columns();
+  bi.up = l.FovUpDeg() * M_PI / 180.0;
+  bi.down = l.FovDownDeg() * M_PI / 180.0;
+  bi.min_range = l.min_range_m;
+  bi.max_range = l.max_range_m;
+  for (int b = 0; b < bi.beams; ++b) {
+    const double el = bi.beams == 1 ? 0.0 : bi.down + (bi.up - bi.down) * b / (bi.beams - 1);
+    for (int c = 0; c < bi.cols; ++c) {
+      const double az = 2.0 * M_PI * c / bi.cols;
+      bi.dirs.emplace_back(std::cos(el) * std::cos(az), std::cos(el) * std::sin(az), std::sin(el));
+    }
+  }
+  const sim::EpochScene scene(world, s.epoch);
+  for (size_t i = 0; i < s.T_session_scan_true.size(); ++i) {
+    const Isometry3d T = s.T_map_session * s.T_session_scan_true[i];
+    bi.T_scan_map.push_back(T.inverse());
+    std::vector<float> r(bi.dirs.size(), std::numeric_limits<float>::infinity());
+    ParallelFor(bi.dirs.size(), [&](size_t b, size_t e) {
+      for (size_t k = b; k < e; ++k) {
+        const auto hit = scene.Cast(T.translation(), T.linear() * bi.dirs[k], bi.max_range);
+        if (hit) r[k] = static_cast<float>(hit->range_m);
+      }
+    });
+    bi.range.push_back(std::move(r));
+  }
+  return bi;
+}
+
+enum : uint8_t { kSightHit = 1, kSightThrough = 2 };
+
+// Per sample: kSightHit | kSightThrough over every scan's beams passing within the radius.
+std::vector<uint8_t> RaySight(const BeamImages& bi, const std::vector<Eigen::Vector3f>& samples) {
+  std::vector<uint8_t> out(samples.size(), 0);
+  const double d_el = bi.beams > 1 ? (bi.up - bi.down) / (bi.beams - 1) : 1.0;
+  const double d_az = 2.0 * M_PI / bi.cols;
+  ParallelFor(samples.size(), [&](size_t b, size_t e) {
+    for (size_t i = b; i < e; ++i) {
+      uint8_t sight = 0;
+      for (size_t sc = 0; sc < bi.T_scan_map.size() && sight != (kSightHit | kSightThrough); ++sc) {
+        const Eigen::Vector3d d = bi.T_scan_map[sc] * samples[i].cast<double>();
+        const double rho = d.norm();
+        if (rho < bi.min_range || rho > bi.max_range) continue;
+        // Beams whose angular distance can be within the radius: a window around the nearest.
+        const double ang_tol = std::asin(std::min(1.0, kRaySampleRadius / rho));
+        const double el = std::asin(d.z() / rho), az = std::atan2(d.y(), d.x());
+        const int b_lo = static_cast<int>(std::floor((el - ang_tol - bi.down) / d_el));
+        const int b_hi = static_cast<int>(std::ceil((el + ang_tol - bi.down) / d_el));
+        const double az_tol = ang_tol / std::max(0.05, std::cos(el));
+        const int c_lo = static_cast<int>(std::floor((az - az_tol) / d_az));
+        const int c_hi = static_cast<int>(std::ceil((az + az_tol) / d_az));
+        for (int bb = std::max(0, b_lo); bb <= std::min(bi.beams - 1, b_hi); ++bb)
+          for (int cc = c_lo; cc <= c_hi; ++cc) {
+            const int c = ((cc % bi.cols) + bi.cols) % bi.cols;
+            const size_t k = static_cast<size_t>(bb) * bi.cols + c;
+            const double along = bi.dirs[k].dot(d);
+            if (along <= 0) continue;
+            if ((d - along * bi.dirs[k]).squaredNorm() > double(kRaySampleRadius) * kRaySampleRadius) continue;
+            const double r = bi.range[sc][k];
+            if (r > along + kRaySampleRadius) sight |= kSightThrough;
+            else if (r >= along - kRaySampleRadius) sight |= kSightHit;
+          }
+      }
+      out[i] = sight;
+    }
+  });
+  return out;
 }
 
 // --diagnose: where the voxel lifelong map loses against the union, by stage (persistence on
@@ -234,7 +347,7 @@ void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, c
               out.static_session.size(), session_map.size());
 }
 
-int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bool image) {
+int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bool image, bool ray_truth) {
   const auto t0 = Clock::now();
   sim::WorldParams wp;
   wp.preset = preset;
@@ -287,6 +400,8 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
   const sim::SurfaceSamples g1 = sim::StaticSurface(*world, 1, surf, {&*s0, &*s1});
   const PointCloud gt1 = g1.cloud.Filter(g1.observable);
   eval::ChangeTruth truth, truth_e1;
+  RayTruth ray;
+  double ray_setup_s = 0;
   {
     const sim::SurfaceChange ch = sim::ChangedSurface(*world, 0, 1, surf);
     const sim::SurfaceSamples g1s = sim::StaticSurface(*world, 1, surf, {&*s1});
@@ -340,6 +455,24 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
       if (g0s.observable[i] && !t_changed.AnyWithin(p, 10.0f)) continue;
       if (!visible1(p)) truth_e1.prior_unobserved.push_back(p);
     }
+    if (ray_truth) {
+      const auto tr = Clock::now();
+      const BeamImages b0 = CastBeams(*world, *s0), b1 = CastBeams(*world, *s1);
+      const auto h0 = RaySight(b0, gt1.points), h1 = RaySight(b1, gt1.points);
+      std::vector<uint8_t> keep(gt1.size(), 0);
+      for (size_t i = 0; i < keep.size(); ++i) keep[i] = ((h0[i] | h1[i]) & kSightHit) != 0;
+      ray.gt = gt1.Filter(keep);
+      const auto ha = RaySight(b1, truth.added_surface);
+      for (size_t i = 0; i < ha.size(); ++i)
+        if (ha[i] & kSightHit) ray.change.added_surface.push_back(truth.added_surface[i]);
+      const auto hr = RaySight(b1, truth.removed_surface);
+      for (size_t i = 0; i < hr.size(); ++i)
+        if (hr[i] & kSightThrough) ray.change.removed_surface.push_back(truth.removed_surface[i]);
+      const auto hp = RaySight(b1, prior.points);
+      for (size_t i = 0; i < hp.size(); ++i)
+        if (!hp[i] && !t_removed.AnyWithin(prior.points[i], 0.05f)) ray.change.prior_unobserved.push_back(prior.points[i]);
+      ray_setup_s = Since(tr);
+    }
   }
   const double setup_s = Since(t0);
 
@@ -370,6 +503,7 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
     pipeline::ProcessParams pp;
     pp.detector = det;
     pp.align.prefilter_voxel_m = 0.3f;
+    if (g_no_return_range_m > 0) pp.views.no_return_range_m = pp.rays.no_return_range_m = g_no_return_range_m;
     // The map's timeline: the prior is epoch 0's survey, the session starts an epoch later.
     pp.prior_time_s = 0.0;
     pp.session_start_s = wp.days_between_epochs * 86400.0;
@@ -388,7 +522,7 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
     for (const auto& st : rep.timings) std::printf("| %s | %.2f | %.3g |\n", st.stage.c_str(), st.seconds, st.points_per_s);
     std::printf("\nCAR %.4f; lifelong %zu points, delta %zu points\n\n", rep.change_area_ratio, rep.lifelong_points,
                 rep.delta_points);
-    rows.push_back(Evaluate(std::string("mapkeep (") + pipeline::DetectorName(det) + ")", out->lifelong_map, gt1, truth, truth_e1, true));
+    rows.push_back(Evaluate(std::string("mapkeep (") + pipeline::DetectorName(det) + ")", out->lifelong_map, gt1, truth, truth_e1, ray, true));
     if (det == pipeline::Detector::kVoxel) voxel_out = std::move(out).value();
   }
   // Baselines on the same inputs: the session map in the map frame (true-aligned by mapkeep's
@@ -404,7 +538,7 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
   for (const auto& b : {bench::UnionBaseline(prior, session_map), bench::ReplaceBaseline(prior, session_map),
                         bench::SetDifferenceBaseline(prior, session_map, region),
                         bench::OctreeChangeBaseline(prior, session_map, region, 0.2f)})
-    rows.push_back(Evaluate(b.name + " (" + std::to_string(b.seconds).substr(0, 5) + " s)", b.map, gt1, truth, truth_e1, true));
+    rows.push_back(Evaluate(b.name + " (" + std::to_string(b.seconds).substr(0, 5) + " s)", b.map, gt1, truth, truth_e1, ray, true));
   std::printf("Plain metrics (METRICS.md 2, 4; tau 0.2 m; G = epoch 1 static surface observable by either session):\n\n");
   std::printf("| map | points | coverage | ghost_ratio | removed_residue | added_coverage | unobserved_kept | "
               "removed_residue (e1 sight) | unobserved_kept (e1 sight) |\n|---|---|---|---|---|---|---|---|---|\n");
@@ -416,6 +550,18 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
               "instead of epoch 0's.\n\n",
               truth.removed_surface.size(), truth_e1.removed_surface.size(), truth.added_surface.size(),
               truth.prior_unobserved.size(), truth_e1.prior_unobserved.size());
+  if (ray_truth) {
+    std::printf("Ray-sampled truth (the sessions' actual beams, cast noise-free; a sample is hit / seen through when "
+                "a beam ends within / passes beyond %.1f m of it; %.1f s): G %zu of %zu samples, removed %zu, added %zu, "
+                "prior unobserved %zu. ghost_ratio as above (against the whole observable G).\n\n",
+                kRaySampleRadius, ray_setup_s, ray.gt.size(), gt1.size(), ray.change.removed_surface.size(),
+                ray.change.added_surface.size(), ray.change.prior_unobserved.size());
+    std::printf("| map | coverage | ghost_ratio | removed_residue | added_coverage | unobserved_kept |\n|---|---|---|---|---|---|\n");
+    for (const auto& r : rows)
+      std::printf("| %s | %.4f | %.4f | %.4f | %.4f | %.4f |\n", r.name.c_str(), r.coverage_r, r.ghost, r.residue_r,
+                  r.added_r, r.unobserved_r);
+    std::printf("\n");
+  }
   std::printf("\nMapEval-compatible (METRICS.md 1; 0.05 m downsampling, no registration, tau 0.2 m):\n\n");
   std::printf("| map | AC (m) | COM | CD (m) | MME | AWD (m) |\n|---|---|---|---|---|---|\n");
   for (const auto& r : rows)
@@ -530,7 +676,7 @@ int Speed(size_t n) {
 
 int main(int argc, char** argv) {
   std::setvbuf(stdout, nullptr, _IOLBF, 0);  // partial sections survive a crash or a timeout
-  bool quick = false, speed = true, quality = true, diagnose = false, image = true;
+  bool quick = false, speed = true, quality = true, diagnose = false, image = true, ray_truth = true;
   std::vector<uint64_t> seeds;
   size_t n = 10'000'000;
   mapkeep::sim::SitePreset preset = mapkeep::sim::SitePreset::kCampus;
@@ -540,6 +686,8 @@ int main(int argc, char** argv) {
     else if (a == "--no-speed") speed = false;
     else if (a == "--no-quality") quality = false;
     else if (a == "--diagnose") diagnose = true;
+    else if (a == "--no-ray-truth") ray_truth = false;
+    else if (a == "--no-return-range" && i + 1 < argc) mapkeep::g_no_return_range_m = std::stof(argv[++i]);
     else if (a == "--no-image") image = false;
     else if (a == "--seed" && i + 1 < argc) seeds.push_back(std::stoull(argv[++i]));
     else if (a == "--speed-points" && i + 1 < argc) n = std::stoull(argv[++i]);
@@ -549,7 +697,7 @@ int main(int argc, char** argv) {
       preset = *p;
     } else {
       std::fprintf(stderr, "usage: change_bench [--quick] [--preset block|campus|district] [--speed-points N] "
-                           "[--no-speed] [--no-quality] [--seed S]... [--diagnose] [--no-image]\n");
+                           "[--no-speed] [--no-quality] [--seed S]... [--diagnose] [--no-image] [--no-ray-truth]\n");
       return 2;
     }
   }
@@ -560,7 +708,7 @@ int main(int argc, char** argv) {
   int rc = 0;
   if (seeds.empty()) seeds.push_back(7);
   if (quality)
-    for (uint64_t seed : seeds) rc |= mapkeep::Quality(preset, quick, seed, diagnose, image);
+    for (uint64_t seed : seeds) rc |= mapkeep::Quality(preset, quick, seed, diagnose, image, ray_truth);
   if (speed) rc |= mapkeep::Speed(n);
   return rc;
 }
