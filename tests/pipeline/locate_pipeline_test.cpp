@@ -44,18 +44,7 @@ Site* LocatePipeline::site_ = nullptr;
 TEST_F(LocatePipeline, SessionWithoutGuessIsLocatedThenAligned) {
   const Site& site = *site_;
   const MapInput prior = MapInputFromCloud(site.map, "prior");
-  sim::SessionParams sp;
-  sp.epoch = 1;
-  sp.seed = 211;
-  sp.route_start_m = 81.0;
-  sp.num_scans = 14;
-  sp.scan_spacing_m = 1.5;
-  sp.session_yaw_max_deg = 180.0;
-  sp.session_shift_max_m = 20.0;
-  sp.write_initial_guess = false;
-  sim::LidarParams lidar;
-  lidar.azimuth_resolution_deg = 0.8;
-  auto session = sim::SimulateSession(site.world, sp, lidar);
+  auto session = sim::SimulateSession(site.world, testing::NoGuessSession(211, 81.0), testing::SessionLidar());
   ASSERT_TRUE(session.ok()) << session.status().ToString();
   // The truth is far from identity, so the unguided alignment has work to do.
   ASSERT_GT(TranslationError(session->T_map_session, Isometry3d::Identity()) +

@@ -44,4 +44,27 @@ inline BlockSite MakeBlockSite(uint64_t seed) {
   return s;
 }
 
+/// A 14-scan session of epoch 1 from route_start_m, in a frame turned by any yaw and shifted up
+/// to 20 m, without an initial guess (what place recognition has to solve).
+inline sim::SessionParams NoGuessSession(uint64_t seed, double route_start_m, bool reverse = false) {
+  sim::SessionParams sp;
+  sp.epoch = 1;
+  sp.seed = seed;
+  sp.route_start_m = route_start_m;
+  sp.reverse = reverse;
+  sp.num_scans = 14;
+  sp.scan_spacing_m = 1.5;
+  sp.session_yaw_max_deg = 180.0;
+  sp.session_shift_max_m = 20.0;
+  sp.write_initial_guess = false;
+  return sp;
+}
+
+/// The LiDAR of those sessions (default 32 beams, 0.8 degrees in azimuth).
+inline sim::LidarParams SessionLidar() {
+  sim::LidarParams lidar;
+  lidar.azimuth_resolution_deg = 0.8;
+  return lidar;
+}
+
 }  // namespace mapkeep::testing

@@ -32,19 +32,8 @@ TEST(LocateSim, SessionsStartingAnywhereAreLocatedWithoutGuess) {
   int ok = 0, accepted_wrong = 0;
   const int trials = 4;
   for (int t = 0; t < trials; ++t) {
-    sim::SessionParams sp;
-    sp.epoch = 1;
-    sp.seed = 100 + t;
-    sp.route_start_m = 7.0 + 37.0 * t;
-    sp.reverse = (t % 2) == 1;
-    sp.num_scans = 14;
-    sp.scan_spacing_m = 1.5;
-    sp.session_yaw_max_deg = 180.0;
-    sp.session_shift_max_m = 20.0;
-    sp.write_initial_guess = false;
-    sim::LidarParams lidar;
-    lidar.azimuth_resolution_deg = 0.8;
-    auto session = sim::SimulateSession(site.world, sp, lidar);
+    auto session = sim::SimulateSession(site.world, testing::NoGuessSession(100 + t, 7.0 + 37.0 * t, (t % 2) == 1),
+                                        testing::SessionLidar());
     ASSERT_TRUE(session.ok());
     auto r = LocateAndVerify(site.map, site.db, session->scans, session->T_session_scan);
     ASSERT_TRUE(r.ok()) << r.status().ToString();
