@@ -166,8 +166,11 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
         r.prior_in_overlap[v] = 1;  // seen through: observed
         for (uint32_t k = k0; k < k1; ++k) {
           const SightTally& t = tallies[k - k0];
-          const bool looked = t.through + t.hit + t.occluded > 0;
-          r.prior_point_removed[g.groups.order[k]] = t.through > t.hit || !looked;
+          // The voxel was seen through: its points go unless one of them was seen as a
+          // surface at least as often as seen through (hit evidence keeps it). A point that was
+          // only occluded goes with its voxel: a closer return in the same range-image pixel
+          // (ground, a kerb) hides a single point long before it hides the voxel.
+          r.prior_point_removed[g.groups.order[k]] = t.through > t.hit || t.hit == 0;
         }
       }
     }, params.num_threads);

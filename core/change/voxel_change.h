@@ -99,8 +99,9 @@ struct VoxelChangeResult {
   std::vector<uint8_t> prior_in_overlap, session_in_overlap;  // membership of V^o
   std::vector<uint8_t> A_prior, A_session;  // A_{t-1}, A_t (0 outside the overlap)
   std::vector<uint8_t> prior_class, session_class;  // ChangeClass per voxel
-  /// Per prior point, with line of sight (step 5): 1 = removed (obsolete). Empty without views:
-  /// every point of an obsolete voxel is removed.
+  /// Per prior point, with line of sight (step 5): 1 = removed (obsolete): every point of an
+  /// obsolete voxel except those seen as a surface (hit) at least as often as seen through.
+  /// Empty without views: every point of an obsolete voxel is removed.
   std::vector<uint8_t> prior_point_removed;
   ClassCounts prior_voxel_counts{}, session_voxel_counts{};
   size_t candidates_without_sight = 0;  // changed prior voxels kept for want of line of sight

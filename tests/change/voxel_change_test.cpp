@@ -334,7 +334,8 @@ TEST(ScanViewsTest, ThroughHitOccludedAndGrazing) {
   t = v->Look(nearest_return({3.0f, 0.3f, 0.0f}), up);
   EXPECT_EQ(t.hit, 1);
   // Open sky behind the sensor (no wall, no return): a no-return beam saw free space up to
-  // the no-return range (30 m here), so a point 6 m out along it is seen through; 35 m out, not.
+  // min(no_return_range_m, 0.95 x the scan's longest return), so a point 6 m out along it is
+  // seen through; 35 m out (beyond what this small scene's scan ever returned from), not.
   const float el = 10.0f * float(M_PI) / 180.0f, az = 179.0f * float(M_PI) / 180.0f;
   const Eigen::Vector3f sky(std::cos(el) * std::cos(az), std::cos(el) * std::sin(az), std::sin(el));
   t = v->Look(o + 6.0f * sky, Eigen::Vector3f::Zero());
@@ -355,7 +356,8 @@ TEST(ScanViewsTest, ThroughHitOccludedAndGrazing) {
 }
 
 // Line of sight: a box the session cannot see past (behind the wall) stays even when the
-// comparison calls it changed, and kept points of an obsolete voxel are never occluded ones.
+// comparison calls it changed; in an obsolete voxel exactly the points seen as a surface at
+// least as often as seen through stay (an occluded-only point goes with its voxel).
 TEST(VoxelChangeTest, LineOfSightKeepsWhatNoBeamSawThrough) {
   const Scene& s = GetScene();
   const Detection d = RunDetection(s, {}, true);
@@ -373,6 +375,25 @@ TEST(VoxelChangeTest, LineOfSightKeepsWhatNoBeamSawThrough) {
   EXPECT_GE(double(removed_removed) / removed_n, 0.95) << removed_removed << " / " << removed_n;
   // The hidden box is a change candidate (no session structure near it) without sight.
   EXPECT_GT(d.changes.candidates_without_sight, 0u);
+  // The per-point rule, checked against the views themselves.
+  auto views = BuildScanViews(s.session_map.points, s.session_map.scan_index, s.session_origins);
+  ASSERT_TRUE(views.ok());
+  const auto& g = d.changes.prior_grid;
+  size_t checked = 0, kept_with_hits = 0;
+  for (size_t v = 0; v < g.size(); ++v) {
+    if (d.changes.prior_class[v] != static_cast<uint8_t>(ChangeClass::kObsolete)) continue;
+    for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1]; ++k) {
+      const uint32_t i = g.groups.order[k];
+      const SightTally t = views->Look(s.prior_map.points[i], g.normals[v]);
+      const bool keep = t.hit > 0 && t.hit >= t.through;
+      EXPECT_EQ(d.changes.prior_point_removed[i], keep ? 0 : 1) << "point " << i << " t" << t.through << " h" << t.hit
+                                                                << " o" << t.occluded;
+      ++checked;
+      kept_with_hits += keep;
+    }
+  }
+  EXPECT_GT(checked, 100u);
+  EXPECT_LT(kept_with_hits, checked);
 }
 
 // Merge by density fills the denser side's empty sub-cells with the sparser side's points.
