@@ -46,30 +46,6 @@ ScanContext MakeScanContext(const std::vector<Eigen::Vector3f>& points, const Sc
   return sc;
 }
 
-float ScanContextDistance(const ScanContext& a, const ScanContext& b, int* best_shift) {
-  const int R = a.rings, S = a.sectors;
-  float best = 2.0f;
-  int arg = 0;
-  for (int shift = 0; shift < S; ++shift) {
-    double sum = 0;
-    int cols = 0;
-    for (int s = 0; s < S; ++s) {
-      const int sb = (s + shift) % S;
-      if (!a.col_valid[s] || !b.col_valid[sb]) continue;
-      const float* ca = &a.unit_cols[static_cast<size_t>(s) * R];
-      const float* cb = &b.unit_cols[static_cast<size_t>(sb) * R];
-      float dot = 0;
-      for (int r = 0; r < R; ++r) dot += ca[r] * cb[r];
-      sum += 1.0 - dot;
-      ++cols;
-    }
-    const float d = cols ? static_cast<float>(sum / cols) : 1.0f;
-    if (d < best) best = d, arg = shift;
-  }
-  if (best_shift) *best_shift = arg;
-  return best;
-}
-
 namespace {
 float DistanceAtShift(const ScanContext& a, const ScanContext& b, int shift) {
   const int R = a.rings, S = a.sectors;
@@ -88,6 +64,19 @@ float DistanceAtShift(const ScanContext& a, const ScanContext& b, int shift) {
   return cols ? static_cast<float>(sum / cols) : 1.0f;
 }
 }  // namespace
+
+float ScanContextDistance(const ScanContext& a, const ScanContext& b, int* best_shift) {
+  const int S = a.sectors;
+  float best = 2.0f;
+  int arg = 0;
+  for (int shift = 0; shift < S; ++shift) {
+    const float d = DistanceAtShift(a, b, shift);
+    if (d < best) best = d, arg = shift;
+  }
+  if (best_shift) *best_shift = arg;
+  return best;
+}
+
 
 float ScanContextDistanceFast(const ScanContext& a, const ScanContext& b, int search) {
   const int S = a.sectors;
