@@ -1,6 +1,7 @@
 // change_bench: see tests/bench/change.cmake. Usage:
 //   change_bench [--quick] [--preset block|campus|district] [--speed-points N] [--no-speed]
 //                [--no-quality] [--seed S]... [--diagnose] [--no-image] [--no-ray-truth]
+//                [--no-return-range M]
 // --seed (repeatable; default 7) picks the world; the sessions' seeds follow it.
 // Prints a markdown section on stdout (figures quoted in the issue-7 report).
 #include <algorithm>
@@ -539,6 +540,21 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
                         bench::SetDifferenceBaseline(prior, session_map, region),
                         bench::OctreeChangeBaseline(prior, session_map, region, 0.2f)})
     rows.push_back(Evaluate(b.name + " (" + std::to_string(b.seconds).substr(0, 5) + " s)", b.map, gt1, truth, truth_e1, ray, true));
+  if (ray_truth) {
+    // What a perfect detector could reach under "a session never erases what it did not see":
+    // the prior less exactly the removed surface a session beam went through, plus the session
+    // points that lie on epoch 1's true static surface (perfect persistence). Its ghost_ratio is
+    // the floor the unobserved_kept = 1.0 rule leaves: removed structure no beam looked at.
+    const auto t = Clock::now();
+    KdTree3f seen_removed(ray.change.removed_surface), static1(g1.cloud.points);
+    PointCloud oracle;
+    for (size_t i = 0; i < prior.size(); ++i)
+      if (!seen_removed.AnyWithin(prior.points[i], 0.05f)) oracle.points.push_back(prior.points[i]);
+    for (const auto& p : session_map.points)
+      if (static1.AnyWithin(p, 0.2f)) oracle.points.push_back(p);
+    rows.push_back(Evaluate("oracle, sight-limited (" + std::to_string(Since(t)).substr(0, 5) + " s)", oracle, gt1,
+                            truth, truth_e1, ray, true));
+  }
   std::printf("Plain metrics (METRICS.md 2, 4; tau 0.2 m; G = epoch 1 static surface observable by either session):\n\n");
   std::printf("| map | points | coverage | ghost_ratio | removed_residue | added_coverage | unobserved_kept | "
               "removed_residue (e1 sight) | unobserved_kept (e1 sight) |\n|---|---|---|---|---|---|---|---|---|\n");
