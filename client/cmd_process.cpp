@@ -23,7 +23,7 @@ constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key op
    "align": {"prefilter_voxel_m", "min_overlap", "min_inlier_ratio", "max_rmse_m",
              "use_guess", "coarse_if_guess_fails", "locate_if_no_guess"},
    "persistence": {"remove_dynamic", "remove_moving_classes", "voxel_m", "beta", "gamma",
-                   "label_transfer_radius_m"},
+                   "label_transfer_radius_m", "remove_isolated_movable", "isolated_vote_ratio"},
    "change": {"detector": "voxel"|"image", "voxel_size_m", "tau_d_m", "absent_distance_m",
               "tau_normal_cos", "use_labels", "coexist": "keep_prior"|"keep_session"|
               "merge_by_density", "min_observed_fraction", "delta_includes_emerging",
@@ -102,7 +102,9 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
            Set(k, "remove_moving_classes", v, p.persistence.remove_moving_classes) ||
            Set(k, "voxel_m", v, p.persistence.voxel_m) || Set(k, "beta", v, p.persistence.beta) ||
            Set(k, "gamma", v, p.persistence.gamma) ||
-           Set(k, "label_transfer_radius_m", v, p.persistence.label_transfer_radius_m);
+           Set(k, "label_transfer_radius_m", v, p.persistence.label_transfer_radius_m) ||
+           Set(k, "remove_isolated_movable", v, p.persistence.remove_isolated_movable) ||
+           Set(k, "isolated_vote_ratio", v, p.persistence.isolated_vote_ratio);
   })));
   Status inner = Status::Ok();
   MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "change", [&](const std::string& k, const json& v) {
@@ -191,6 +193,7 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
                         {"associated", c.associated}});
   j["persistence"] = {{"clusters", clusters}, {"dynamic_removed", r.dynamic_removed},
                       {"moving_class_removed", r.moving_class_removed},
+                      {"isolated_movable_removed", r.isolated_movable_removed},
                       {"prior_quasi_static_removed", r.prior_quasi_static_removed},
                       {"session_quasi_static_removed", r.session_quasi_static_removed},
                       {"prior_unobserved_restored", r.prior_unobserved_restored}};

@@ -98,8 +98,11 @@ bool IsCandidateClass(uint16_t c, const PersistenceParams& p) {
 // Low-confidence points take the majority label of the confident points within radius_m (label
 // noise of a segmentation network is mostly isolated points). Points without confident
 // neighbours keep their label. Returns the smoothed labels (empty when there are no labels).
+// With outvote_ratio > 0, a confident point whose label is a candidate class takes the
+// non-candidate label its confident neighbours carry outvote_ratio times more often than its own.
 std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<uint16_t>& labels,
-                                   float low_confidence, float radius_m, int num_threads) {
+                                   float low_confidence, float radius_m, int num_threads,
+                                   const PersistenceParams* outvote = nullptr) {
   if (labels.empty() || cloud.confidence.empty() || radius_m <= 0) return labels;
   std::vector<uint16_t> out = labels;
   // Confident points on radius-sized voxels; a query visits the 27 voxels around it and stops
@@ -118,7 +121,9 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
   ParallelFor(cloud.size(), [&](size_t b, size_t e) {
     std::vector<std::pair<uint16_t, int>> votes;
     for (size_t i = b; i < e; ++i) {
-      if (cloud.confidence[i] >= low_confidence) continue;
+      const bool confident = cloud.confidence[i] >= low_confidence;
+      if (confident && (!outvote || outvote->isolated_vote_ratio <= 0 || !IsCandidateClass(labels[i], *outvote)))
+        continue;
       const VoxelKey k = ToVoxelKey(cloud.points[i], inv);
       votes.clear();
       int total = 0;
@@ -136,6 +141,16 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
               ++total;
             }
           }
+      if (confident) {  // its own vote is among them (it is a confident point)
+        int own = 0, best = 0;
+        uint16_t best_cls = labels[i];
+        for (const auto& [cls, n] : votes) {
+          if (cls == labels[i]) own = n;
+          else if (!IsCandidateClass(cls, *outvote) && n > best) best = n, best_cls = cls;
+        }
+        if (best > 0 && best >= outvote->isolated_vote_ratio * std::max(own, 1)) out[i] = best_cls;
+        continue;
+      }
       int best = 0;
       for (const auto& [cls, n] : votes)
         if (n > best) { best = n; out[i] = cls; }
@@ -215,6 +230,7 @@ const char* RemovalReasonName(RemovalReason r) {
     case RemovalReason::kDynamicFreeSpace: return "dynamic-free-space";
     case RemovalReason::kMovingClass: return "moving-class";
     case RemovalReason::kQuasiStatic: return "quasi-static";
+    case RemovalReason::kIsolatedMovable: return "isolated-movable";
   }
   return "unknown";
 }
@@ -358,7 +374,9 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   // Labels after smoothing; a low-confidence point is a candidate when its smoothed label is a
   // candidate class or when no confident neighbour vouches for another label.
   const std::vector<uint16_t> prior_smooth = SmoothLabels(prior, r.prior_labels, p.low_confidence, p.label_smoothing_radius_m, p.num_threads);
-  const std::vector<uint16_t> session_smooth = SmoothLabels(session, session.label, p.low_confidence, p.label_smoothing_radius_m, p.num_threads);
+  const std::vector<uint16_t> session_smooth =
+      SmoothLabels(session, session.label, p.low_confidence, p.label_smoothing_radius_m, p.num_threads,
+                   p.remove_isolated_movable ? &p : nullptr);
   auto is_candidate = [&](const std::vector<uint16_t>& raw, const std::vector<uint16_t>& labels,
                           const std::vector<float>& conf, size_t i) {
     if (!labels.empty() && IsCandidateClass(labels[i], p)) return true;
@@ -698,6 +716,52 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       reason[i] = static_cast<uint8_t>(RemovalReason::kQuasiStatic);
     }
     (clusters[c].in_prior ? r.prior_quasi_static_points : r.session_quasi_static_points) += clusters[c].points.size();
+  }
+  // Confidently movable session points in no cluster: a moving object's smear (see params),
+  // unless the lifelong map (prior) or a remembered surface holds the spot: a parked car seen
+  // before from afar (a few returns that never made a cluster).
+  if (p.remove_isolated_movable && !session_smooth.empty() && !session.confidence.empty()) {
+    constexpr float kHeld = 0.15f, kShapeHeld = 0.2f, kShapeReach = 3.0f;
+    std::vector<uint32_t> isolated;
+    for (uint32_t i : session_cand)
+      if (r.session_cluster[i] < 0 && r.session_keep[i] && session.confidence[i] >= p.low_confidence &&
+          IsCandidateClass(session_smooth[i], p))
+        isolated.push_back(i);
+    const VoxelGrouping held = GroupByVoxel(isolated.empty() ? std::vector<Eigen::Vector3f>{} : prior.points, kHeld);
+    auto near_prior = [&](const Eigen::Vector3f& q) {
+      const VoxelKey k = ToVoxelKey(q, 1.0f / kHeld);
+      for (int dx = -1; dx <= 1; ++dx)
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dz = -1; dz <= 1; ++dz) {
+            const uint32_t v = held.index.Find({k.x + dx, k.y + dy, k.z + dz});
+            if (v == VoxelMap::kEmpty) continue;
+            for (uint32_t j = held.offsets[v]; j < held.offsets[v + 1]; ++j)
+              if ((prior.points[held.order[j]] - q).squaredNorm() <= kHeld * kHeld) return true;
+          }
+      return false;
+    };
+    auto on_remembered_surface = [&](const Eigen::Vector3f& q) {
+      if (!p.use_history || in.history == nullptr) return false;
+      for (const HistoryEntry& e : in.history->Entries(q, kShapeReach, in.session_start_s - 1.0)) {
+        if (!e.present) continue;
+        for (const Eigen::Vector3f& x : e.shape_m)
+          if ((x - q).squaredNorm() <= kShapeHeld * kShapeHeld) return true;
+      }
+      return false;
+    };
+    std::vector<uint8_t> remove(isolated.size(), 0);
+    ParallelFor(isolated.size(), [&](size_t b, size_t e) {
+      for (size_t k = b; k < e; ++k) {
+        const Eigen::Vector3f& q = session.points[isolated[k]];
+        remove[k] = !near_prior(q) && !on_remembered_surface(q);
+      }
+    }, p.num_threads);
+    for (size_t k = 0; k < isolated.size(); ++k) {
+      if (!remove[k]) continue;
+      r.session_keep[isolated[k]] = 0;
+      r.session_reason[isolated[k]] = static_cast<uint8_t>(RemovalReason::kIsolatedMovable);
+      ++r.num_isolated_movable;
+    }
   }
   r.time_inference_s = Seconds(t0);
   r.static_prior = prior.Filter(r.prior_keep);

@@ -9,7 +9,9 @@
 //     sessions (no scans);
 //  3. selects candidates (quasi-static-capable classes, default semantic::IsMovableClass, and
 //     points with label confidence below a threshold) and clusters them with DBSCAN in the prior
-//     and in the session (V.C.1);
+//     and in the session (V.C.1); session candidates left in no cluster that carry a confident
+//     movable label (after neighbours outvoted isolated label noise) are removed: the smear of
+//     a moving object across scans;
 //  4. associates prior and session clusters one-to-one by centroid distance with a gate (greedy
 //     on sorted distances);
 //  5. builds each cluster's observations. Its feature is its surface at its place. Per session
@@ -56,6 +58,7 @@ enum class RemovalReason : uint8_t {
   kDynamicFreeSpace = 1,  // rays of the session passed through its space
   kMovingClass = 2,       // labelled moving-* (252+)
   kQuasiStatic = 3,       // in a cluster whose MPE state is 0
+  kIsolatedMovable = 4,   // confidently labelled movable, in no cluster (a moving object's smear)
 };
 const char* RemovalReasonName(RemovalReason r);
 
@@ -99,8 +102,20 @@ struct PersistenceParams {
   ClassPersistence uncertain_model = DefaultClassPersistence(99);
   bool labels_required = false;           // false: unlabelled points are never candidates
   DbscanParams dbscan{0.5f, 8};
-  size_t min_cluster_points = 10;         // smaller clusters are left as they are (kept) ...
-  float attach_radius_m = 1.0f;           // ... unless within this of a cluster: they join it
+  size_t min_cluster_points = 10;         // smaller clusters ...
+  float attach_radius_m = 1.0f;           // ... join a cluster within this; else they are left:
+  /// Session candidates left in no cluster whose (smoothed) label is a candidate class with
+  /// confidence >= low_confidence are removed (kIsolatedMovable): the sparse smear a moving car
+  /// or walker leaves across scans, which never gathers into a cluster; kept where the prior map
+  /// has a point within 0.15 m or a remembered present surface (history) one within 0.2 m (a
+  /// parked car seen before, from afar). Confident candidate
+  /// labels inside static structure (isolated label noise) are first outvoted by their
+  /// neighbours (isolated_vote_ratio); false keeps every unclustered point.
+  bool remove_isolated_movable = true;
+  /// A confident candidate-class point whose confident neighbours within
+  /// label_smoothing_radius_m carry one non-candidate label this many times more often than its
+  /// own label takes that label (0 = off).
+  double isolated_vote_ratio = 3.0;
   float association_gate_m = 1.0f;        // centroid distance gate (one-to-one)
   // ---- observations ----
   int min_hits = 3;        // a scan observes a cluster (Z=1) with >= min_hits rays ending in it
@@ -168,7 +183,7 @@ struct PersistenceResult {
   std::vector<uint16_t> prior_labels;                   // transferred labels (if prior had none)
   std::vector<int32_t> prior_cluster, session_cluster;  // cluster id per point or -1
   std::vector<ClusterReport> clusters;
-  size_t num_dynamic_free_space = 0, num_moving_class = 0;
+  size_t num_dynamic_free_space = 0, num_moving_class = 0, num_isolated_movable = 0;
   size_t prior_quasi_static_points = 0, session_quasi_static_points = 0;
   bool inference_exact = false;
   double time_dynamic_s = 0, time_clustering_s = 0, time_observations_s = 0, time_inference_s = 0;

@@ -142,6 +142,7 @@ struct ProcessReport {
   align::AlignResult alignment;             // path "given" when ProcessParams::T_map_session
   std::vector<persistence::ClusterReport> clusters;  // cluster decisions (mpe_state 1 = static)
   size_t dynamic_removed = 0, moving_class_removed = 0;
+  size_t isolated_movable_removed = 0;  // confidently movable session points in no cluster
   size_t prior_quasi_static_removed = 0, session_quasi_static_removed = 0;
   size_t prior_unobserved_restored = 0;     // persistence removals undone (keep_unobserved_prior)
   std::string detector = "voxel";

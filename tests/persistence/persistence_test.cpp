@@ -180,6 +180,84 @@ TEST_F(PersistenceWorld, UnlabelledPriorGetsTransferredLabels) {
   EXPECT_FALSE(r->static_prior.has_label());
 }
 
+// A moving car's sparse smear across scans never gathers into a cluster: its confidently
+// car-labelled points go (kIsolatedMovable); confident car labels scattered over the wall
+// (isolated label noise) are outvoted by the wall around them and stay, and so do returns the
+// prior map already holds (a parked car seen before from afar).
+TEST_F(PersistenceWorld, IsolatedMovablePointsGoLabelNoiseInStructureStays) {
+  PointCloud map = session_.map;
+  std::vector<uint8_t> state = session_.state;
+  map.AddFields(static_cast<FieldMask>(Field::kConfidence));
+  std::fill(map.confidence.begin(), map.confidence.end(), 0.9f);
+  size_t noise = 0;
+  std::vector<size_t> noise_idx;
+  for (size_t i = 0; i < map.size(); ++i)
+    if (map.label[i] == sem::kBuilding && i % 40 == 0) {
+      map.label[i] = sem::kCar;
+      noise_idx.push_back(i);
+      ++noise;
+    }
+  ASSERT_GT(noise, 20u);
+  const size_t smear_begin = map.size();
+  for (int k = 0; k < 12; ++k) {  // one return per scan, 2.5 m apart along the road
+    map.points.emplace_back(-14.0f + 2.5f * k, -12.0f, 0.35f);  // low: free space never clears it
+    map.label.push_back(sem::kCar);
+    map.scan_index.push_back(static_cast<uint32_t>(k));
+    map.confidence.push_back(0.9f);
+    state.push_back(2);
+  }
+  // Two returns of a parked car far off that the prior map (the lifelong map) already holds.
+  const size_t held_begin = map.size();
+  PointCloud prior;  // the prior without the wall: only the neighbours' vote can save its noise
+  prior.AddFields(static_cast<FieldMask>(Field::kLabel));
+  for (size_t i = 0; i < prior_.map.size(); ++i)
+    if (prior_.map.label[i] != sem::kBuilding) {
+      prior.points.push_back(prior_.map.points[i]);
+      prior.label.push_back(prior_.map.label[i]);
+    }
+  for (int k = 0; k < 2; ++k) {
+    const Eigen::Vector3f q(-3.0f + 3.0f * k, -16.0f, 0.6f);
+    prior.points.push_back(q + Eigen::Vector3f(0.05f, 0, 0));
+    prior.label.push_back(sem::kCar);
+    map.points.push_back(q);
+    map.label.push_back(sem::kCar);
+    map.scan_index.push_back(3);
+    map.confidence.push_back(0.9f);
+    state.push_back(0);
+  }
+  input_.prior_map = &prior;
+  input_.session_map = &map;
+  auto r = RunPersistence(input_, PersistenceParams{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  for (size_t i = held_begin; i < map.size(); ++i) EXPECT_TRUE(r->session_keep[i]) << "held by the prior: " << i;
+  size_t smear_removed = 0;
+  for (size_t i = smear_begin; i < held_begin; ++i)
+    smear_removed += !r->session_keep[i] &&
+                     r->session_reason[i] == static_cast<uint8_t>(RemovalReason::kIsolatedMovable);
+  EXPECT_EQ(smear_removed, 12u);
+  size_t noise_kept = 0;
+  for (size_t i : noise_idx) noise_kept += r->session_keep[i];
+  EXPECT_GE(noise_kept, noise * 95 / 100) << noise_kept << " of " << noise;
+  EXPECT_GE(r->num_isolated_movable, 12u);
+  const Outcome ss = Score(state, r->session_keep);
+  EXPECT_GE(ss.sa, 0.98);
+  // Switched off, the smear stays.
+  PersistenceParams off;
+  off.remove_isolated_movable = false;
+  auto k = RunPersistence(input_, off);
+  ASSERT_TRUE(k.ok());
+  for (size_t i = smear_begin; i < held_begin; ++i) EXPECT_TRUE(k->session_keep[i]) << i;
+  EXPECT_EQ(k->num_isolated_movable, 0u);
+  // Without the neighbours' vote the wall's noise would go too.
+  PersistenceParams no_vote;
+  no_vote.isolated_vote_ratio = 0.0;
+  auto nv = RunPersistence(input_, no_vote);
+  ASSERT_TRUE(nv.ok());
+  size_t noise_kept_nv = 0;
+  for (size_t i : noise_idx) noise_kept_nv += nv->session_keep[i];
+  EXPECT_LT(noise_kept_nv, noise / 2) << noise_kept_nv << " of " << noise;
+}
+
 TEST_F(PersistenceWorld, SingleFileSessionSkipsFreeSpace) {
   PointCloud map = session_.map;
   map.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
