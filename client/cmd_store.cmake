@@ -3,9 +3,5 @@
 if(TARGET mapkeep_storage_json AND TARGET mapkeep_io)
   list(APPEND MAPKEEP_CLIENT_SOURCES cmd_store_query.cpp cmd_store_admin.cpp local_service.cpp
        map_service.cpp)
-  # The daemon engineer replaces the stub with client/remote_service.cpp.
-  if(NOT EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/remote_service.cpp)
-    list(APPEND MAPKEEP_CLIENT_SOURCES remote_service_stub.cpp)
-  endif()
   list(APPEND MAPKEEP_CLIENT_DEPS mapkeep_storage_json mapkeep_storage mapkeep_io)
 endif()
