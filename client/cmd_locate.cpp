@@ -14,6 +14,7 @@
 #include "core/io/session.h"
 #include "core/place/locate.h"
 #include "storage/map_store.h"
+#include "storage/place_db.h"
 
 namespace mapkeep::cli {
 namespace {
@@ -58,20 +59,9 @@ Status LoadMapAndDb(const LocateOpts& o, const Globals& g, PointCloud& map, plac
     auto cloud = (*store)->ReadVersion(o.map, version);
     if (!cloud.ok()) return cloud.status();
     map = std::move(*cloud);
-    auto bytes = (*store)->GetAttachment(o.map, version, "place_db");
-    if (bytes.ok()) {
-      auto parsed = place::PlaceDatabase::Deserialize(*bytes);
-      if (parsed.ok()) {
-        db = std::move(*parsed);
-        db_source = "store attachment place_db of version " + std::to_string(version);
-        return Status::Ok();
-      }
-    }
-    db = place::PlaceDatabase::Build(map, place::PlaceDbParams{}, progress);
-    const auto ser = db.Serialize();
-    Status put = (*store)->PutAttachment(o.map, version, "place_db", ser);
-    db_source = put.ok() ? "built and stored as attachment place_db of version " + std::to_string(version)
-                         : "built (not stored: " + put.message() + ")";
+    auto stored = storage::LoadOrBuildPlaceDb(**store, o.map, version, map, place::PlaceDbParams{}, progress);
+    db = std::move(stored.db);
+    db_source = std::move(stored.source);
     return Status::Ok();
   }
   auto cloud = io::ReadCloud(o.map);

@@ -9,7 +9,7 @@ if(TARGET mapkeep_storage_json AND TARGET mapkeep_io AND EXISTS ${CMAKE_CURRENT_
   list(APPEND MAPKEEP_DAEMON_DEPS mapkeep_storage_json mapkeep_storage mapkeep_io)
   set(MAPKEEP_DAEMON_HAVE_STORE ON)
   if(TARGET mapkeep_pipeline AND MAPKEEP_DAEMON_PIPELINE)
-    list(APPEND MAPKEEP_DAEMON_DEPS mapkeep_pipeline)
+    list(APPEND MAPKEEP_DAEMON_DEPS mapkeep_pipeline mapkeep_storage_place)
     set(MAPKEEP_DAEMON_HAVE_PIPELINE ON)
   endif()
 endif()

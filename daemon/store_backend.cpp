@@ -12,6 +12,7 @@
 #ifdef MAPKEEP_DAEMON_HAVE_PIPELINE
 #include "core/pipeline/process.h"
 #include "proto/session_archive.h"
+#include "storage/place_db.h"
 #endif
 
 namespace mapkeep::daemon {
@@ -204,7 +205,6 @@ class StoreBackend final : public Backend {
 // Attachments the pipeline runner keeps with each version it commits.
 constexpr const char* kHistoryAttachment = "persistence_history";  // persistence::PersistenceHistory
 constexpr const char* kTimeAttachment = "session_time";            // JSON {"session_start_s": t}
-constexpr const char* kPlaceDbAttachment = "place_db";              // place::PlaceDatabase (as `mapkeep locate`)
 
 // The newest persistence history at or below `head` (a crash between a commit and its
 // attachment loses one session's evidence, not the history).
@@ -217,21 +217,6 @@ std::optional<persistence::PersistenceHistory> LoadHistory(storage::MapStore& st
     if (h.ok()) return std::move(*h);
   }
   return std::nullopt;
-}
-
-// The head's place database for a session without any guess: the attachment (shared with
-// `mapkeep locate`), else built from the head's points and stored (best effort) for the next.
-std::optional<place::PlaceDatabase> HeadPlaceDb(storage::MapStore& store, const std::string& map, uint32_t head,
-                                                const PointCloud& head_cloud, const place::PlaceDbParams& params) {
-  auto bytes = store.GetAttachment(map, head, kPlaceDbAttachment);
-  if (bytes.ok()) {
-    auto db = place::PlaceDatabase::Deserialize(*bytes);
-    if (db.ok()) return std::move(*db);
-  }
-  place::PlaceDatabase db = place::PlaceDatabase::Build(head_cloud, params);
-  if (db.places().empty()) return std::nullopt;
-  (void)store.PutAttachment(map, head, kPlaceDbAttachment, db.Serialize());
-  return db;
 }
 
 // When the map's head was observed: its session's start (attachment), else its commit time.
@@ -288,11 +273,14 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
       prior.start_time_s = HeadTime(store, ctx.job.map, head);
       history = LoadHistory(store, ctx.job.map, head);
       if (history) params.history = &*history;
-      std::optional<place::PlaceDatabase> place_db;
+      // A session without any guess is located against the head's place database: the
+      // attachment shared with `mapkeep locate`, else built from the head and stored for the next.
+      std::optional<storage::VersionPlaceDb> place_db;
       params.place_db = nullptr;
       if (!session.initial_guess && !params.guess && params.locate_if_no_guess && !session.single_map) {
-        place_db = HeadPlaceDb(store, ctx.job.map, head, prior.cloud, params.place_db_params);
-        if (place_db) params.place_db = &*place_db;
+        place_db = storage::LoadOrBuildPlaceDb(store, ctx.job.map, head, prior.cloud, params.place_db_params);
+        ctx.result["place_db"] = place_db->source;
+        if (!place_db->db.places().empty()) params.place_db = &place_db->db;
       }
       MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::RunProcess(prior, session, params, progress));
     }

@@ -8,3 +8,11 @@ mapkeep_add_library(mapkeep_storage
 mapkeep_add_library(mapkeep_storage_json
   SOURCES store_json.cpp
   DEPS mapkeep_storage nlohmann_json::nlohmann_json)
+
+# The place database kept as a version's attachment (core/place), for `mapkeep locate` and the
+# daemon's pipeline runner.
+if(TARGET mapkeep_place)
+  mapkeep_add_library(mapkeep_storage_place
+    SOURCES place_db.cpp
+    DEPS mapkeep_storage mapkeep_place)
+endif()

@@ -4,3 +4,6 @@ mapkeep_add_test(place_test
 mapkeep_add_test(place_sim_test
   SOURCES locate_sim_test.cpp
   DEPS mapkeep_place mapkeep_sim)
+mapkeep_add_test(place_store_test
+  SOURCES place_store_test.cpp
+  DEPS mapkeep_storage_place)
