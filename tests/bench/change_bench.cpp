@@ -35,6 +35,7 @@ struct Row {
   double coverage = 0, ghost = 0, residue = 0, added = 0, unobserved = 0;
   double residue_e1 = 0, unobserved_e1 = 0;  // truths with epoch 1's line of sight
   double coverage_r = 0, residue_r = 0, added_r = 0, unobserved_r = 0;  // ray-sampled truth
+  double ghost_w = 0;  // ghost_ratio against the whole epoch-1 static surface (observable or not)
   double ac = 0, com = 0, cd = 0, mme = 0, awd = 0;
 };
 
@@ -42,6 +43,9 @@ struct RayTruth {
   PointCloud gt;             // epoch-1 static samples a beam of either session ended at
   eval::ChangeTruth change;  // removed: a session beam went through; added: one ended at;
                              // prior_unobserved: no session beam came near
+  /// Epoch 1's whole static surface: a map point on a real surface that no session can see
+  /// (a wall an extension now hides) is no remnant, so ghost_ratio is also given against it.
+  PointCloud whole;
 };
 
 Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& gt, const eval::ChangeTruth& truth,
@@ -83,6 +87,10 @@ Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& g
   if (!ray.gt.empty()) {
     eval::MapQualityParams mr = mq;
     mr.compute_mme = mr.compute_awd = false;
+    if (!ray.whole.empty()) {
+      auto qw = eval::EvaluateMapQuality(map, ray.whole, mr);
+      if (qw.ok()) r.ghost_w = qw->per_tau[0].ghost_ratio;
+    }
     auto qr = eval::EvaluateMapQuality(map, ray.gt, mr);
     if (qr.ok()) r.coverage_r = qr->per_tau[0].coverage;
     auto cr = eval::EvaluateChanges(plain, ray.change);
@@ -403,8 +411,8 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
   eval::ChangeTruth truth, truth_e1;
   RayTruth ray;
   double ray_setup_s = 0;
+  const sim::SurfaceChange ch = sim::ChangedSurface(*world, 0, 1, surf);
   {
-    const sim::SurfaceChange ch = sim::ChangedSurface(*world, 0, 1, surf);
     const sim::SurfaceSamples g1s = sim::StaticSurface(*world, 1, surf, {&*s1});
     const sim::SurfaceSamples g0s = sim::StaticSurface(*world, 0, surf, {&*s1});
     const PointCloud seen1 = g1s.cloud.Filter(g1s.observable), seen0 = g0s.cloud.Filter(g0s.observable);
@@ -463,6 +471,7 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
       std::vector<uint8_t> keep(gt1.size(), 0);
       for (size_t i = 0; i < keep.size(); ++i) keep[i] = ((h0[i] | h1[i]) & kSightHit) != 0;
       ray.gt = gt1.Filter(keep);
+      ray.whole = g1.cloud;
       const auto ha = RaySight(b1, truth.added_surface);
       for (size_t i = 0; i < ha.size(); ++i)
         if (ha[i] & kSightHit) ray.change.added_surface.push_back(truth.added_surface[i]);
@@ -542,18 +551,35 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
     rows.push_back(Evaluate(b.name + " (" + std::to_string(b.seconds).substr(0, 5) + " s)", b.map, gt1, truth, truth_e1, ray, true));
   if (ray_truth) {
     // What a perfect detector could reach under "a session never erases what it did not see":
-    // the prior less exactly the removed surface a session beam went through, plus the session
-    // points that lie on epoch 1's true static surface (perfect persistence). Its ghost_ratio is
-    // the floor the unobserved_kept = 1.0 rule leaves: removed structure no beam looked at.
+    // the prior less exactly the removed surface a session beam went through (sample-level),
+    // plus the session points that lie on epoch 1's true static surface (perfect persistence).
+    // Its ghost_ratio is about the floor the unobserved_kept = 1.0 rule leaves (removed
+    // structure no beam looked at); its residue is not a floor (a method that erases whole
+    // voxels also takes the unseen samples between the seen ones).
+    // The object-level oracle erases all of a changed object's removed surface once a session
+    // beam went through any of it (what reasoning about whole objects could reach).
     const auto t = Clock::now();
     KdTree3f seen_removed(ray.change.removed_surface), static1(g1.cloud.points);
-    PointCloud oracle;
-    for (size_t i = 0; i < prior.size(); ++i)
-      if (!seen_removed.AnyWithin(prior.points[i], 0.05f)) oracle.points.push_back(prior.points[i]);
+    std::vector<Eigen::Vector3f> seen_objects_removed;
+    {
+      std::map<uint32_t, bool> seen;
+      for (size_t i = 0; i < ch.removed.size(); ++i)
+        if (seen_removed.AnyWithin(ch.removed.points[i], 0.01f)) seen[ch.removed.instance[i]] = true;
+      for (size_t i = 0; i < ch.removed.size(); ++i)
+        if (seen.count(ch.removed.instance[i])) seen_objects_removed.push_back(ch.removed.points[i]);
+    }
+    KdTree3f object_removed(seen_objects_removed);
+    PointCloud sample_oracle, object_oracle;
     for (const auto& p : session_map.points)
-      if (static1.AnyWithin(p, 0.2f)) oracle.points.push_back(p);
-    rows.push_back(Evaluate("oracle, sight-limited (" + std::to_string(Since(t)).substr(0, 5) + " s)", oracle, gt1,
-                            truth, truth_e1, ray, true));
+      if (static1.AnyWithin(p, 0.2f)) sample_oracle.points.push_back(p);
+    object_oracle = sample_oracle;
+    for (const auto& p : prior.points) {
+      if (!seen_removed.AnyWithin(p, 0.05f)) sample_oracle.points.push_back(p);
+      if (!object_removed.AnyWithin(p, 0.05f)) object_oracle.points.push_back(p);
+    }
+    const std::string secs = " (" + std::to_string(Since(t)).substr(0, 5) + " s)";
+    rows.push_back(Evaluate("oracle, sample-level" + secs, sample_oracle, gt1, truth, truth_e1, ray, true));
+    rows.push_back(Evaluate("oracle, object-level" + secs, object_oracle, gt1, truth, truth_e1, ray, true));
   }
   std::printf("Plain metrics (METRICS.md 2, 4; tau 0.2 m; G = epoch 1 static surface observable by either session):\n\n");
   std::printf("| map | points | coverage | ghost_ratio | removed_residue | added_coverage | unobserved_kept | "
@@ -569,13 +595,15 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
   if (ray_truth) {
     std::printf("Ray-sampled truth (the sessions' actual beams, cast noise-free; a sample is hit / seen through when "
                 "a beam ends within / passes beyond %.1f m of it; %.1f s): G %zu of %zu samples, removed %zu, added %zu, "
-                "prior unobserved %zu. ghost_ratio as above (against the whole observable G).\n\n",
+                "prior unobserved %zu. ghost_ratio as above (against the whole observable G); ghost (whole) against "
+                "epoch 1's whole static surface, observable or not (a real surface no session can see is no remnant).\n\n",
                 kRaySampleRadius, ray_setup_s, ray.gt.size(), gt1.size(), ray.change.removed_surface.size(),
                 ray.change.added_surface.size(), ray.change.prior_unobserved.size());
-    std::printf("| map | coverage | ghost_ratio | removed_residue | added_coverage | unobserved_kept |\n|---|---|---|---|---|---|\n");
+    std::printf("| map | coverage | ghost_ratio | ghost (whole) | removed_residue | added_coverage | unobserved_kept |\n"
+                "|---|---|---|---|---|---|---|\n");
     for (const auto& r : rows)
-      std::printf("| %s | %.4f | %.4f | %.4f | %.4f | %.4f |\n", r.name.c_str(), r.coverage_r, r.ghost, r.residue_r,
-                  r.added_r, r.unobserved_r);
+      std::printf("| %s | %.4f | %.4f | %.4f | %.4f | %.4f | %.4f |\n", r.name.c_str(), r.coverage_r, r.ghost, r.ghost_w,
+                  r.residue_r, r.added_r, r.unobserved_r);
     std::printf("\n");
   }
   std::printf("\nMapEval-compatible (METRICS.md 1; 0.05 m downsampling, no registration, tau 0.2 m):\n\n");
