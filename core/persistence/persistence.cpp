@@ -718,8 +718,8 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     (clusters[c].in_prior ? r.prior_quasi_static_points : r.session_quasi_static_points) += clusters[c].points.size();
   }
   // Confidently movable session points in no cluster: a moving object's smear (see params),
-  // unless the lifelong map (prior) or a remembered surface holds the spot: a parked car seen
-  // before from afar (a few returns that never made a cluster).
+  // unless the lifelong map (prior) or a remembered surface holds the spot (a parked car seen
+  // before from afar: a few returns that never made a cluster) or a kept cluster is near.
   if (p.remove_isolated_movable && !session_smooth.empty() && !session.confidence.empty()) {
     constexpr float kHeld = 0.15f, kShapeHeld = 0.2f, kShapeReach = 3.0f;
     std::vector<uint32_t> isolated;
@@ -749,11 +749,19 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       }
       return false;
     };
+    // ... or a session cluster kept as static lies within a car's length: the sparse far side
+    // of an object that is staying.
+    constexpr float kKeptReach = 2.0f;
+    std::vector<Eigen::Vector3f> kept_pts;
+    for (size_t c = num_prior_clusters; c < nc && !isolated.empty(); ++c)
+      if (r.clusters[c].mpe_state == 1)
+        for (uint32_t i : clusters[c].points) kept_pts.push_back(session.points[i]);
+    const KdTree3f kept_tree(kept_pts);
     std::vector<uint8_t> remove(isolated.size(), 0);
     ParallelFor(isolated.size(), [&](size_t b, size_t e) {
       for (size_t k = b; k < e; ++k) {
         const Eigen::Vector3f& q = session.points[isolated[k]];
-        remove[k] = !near_prior(q) && !on_remembered_surface(q);
+        remove[k] = !near_prior(q) && !on_remembered_surface(q) && !kept_tree.AnyWithin(q, kKeptReach);
       }
     }, p.num_threads);
     for (size_t k = 0; k < isolated.size(); ++k) {

@@ -108,7 +108,8 @@ struct PersistenceParams {
   /// confidence >= low_confidence are removed (kIsolatedMovable): the sparse smear a moving car
   /// or walker leaves across scans, which never gathers into a cluster; kept where the prior map
   /// has a point within 0.15 m or a remembered present surface (history) one within 0.2 m (a
-  /// parked car seen before, from afar). Confident candidate
+  /// parked car seen before, from afar), or within 2 m of a session cluster kept as static (the
+  /// sparse far side of a staying object). Confident candidate
   /// labels inside static structure (isolated label noise) are first outvoted by their
   /// neighbours (isolated_vote_ratio); false keeps every unclustered point.
   bool remove_isolated_movable = true;

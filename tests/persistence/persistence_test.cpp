@@ -183,7 +183,7 @@ TEST_F(PersistenceWorld, UnlabelledPriorGetsTransferredLabels) {
 // A moving car's sparse smear across scans never gathers into a cluster: its confidently
 // car-labelled points go (kIsolatedMovable); confident car labels scattered over the wall
 // (isolated label noise) are outvoted by the wall around them and stay, and so do returns the
-// prior map already holds (a parked car seen before from afar).
+// prior map already holds (a parked car seen before from afar) and returns near a kept cluster.
 TEST_F(PersistenceWorld, IsolatedMovablePointsGoLabelNoiseInStructureStays) {
   PointCloud map = session_.map;
   std::vector<uint8_t> state = session_.state;
@@ -225,11 +225,18 @@ TEST_F(PersistenceWorld, IsolatedMovablePointsGoLabelNoiseInStructureStays) {
     map.confidence.push_back(0.9f);
     state.push_back(0);
   }
+  // A return 1.1-1.6 m off the permanent car (kept as static): the far side of a staying object.
+  map.points.emplace_back(-3.75f, 1.9f, 0.35f);
+  map.label.push_back(sem::kCar);
+  map.scan_index.push_back(5);
+  map.confidence.push_back(0.9f);
+  state.push_back(0);
   input_.prior_map = &prior;
   input_.session_map = &map;
   auto r = RunPersistence(input_, PersistenceParams{});
   ASSERT_TRUE(r.ok()) << r.status().ToString();
-  for (size_t i = held_begin; i < map.size(); ++i) EXPECT_TRUE(r->session_keep[i]) << "held by the prior: " << i;
+  for (size_t i = held_begin; i < map.size(); ++i)
+    EXPECT_TRUE(r->session_keep[i]) << "held by the prior or a kept cluster: " << i << " (reason " << int(r->session_reason[i]) << ")";
   size_t smear_removed = 0;
   for (size_t i = smear_begin; i < held_begin; ++i)
     smear_removed += !r->session_keep[i] &&
