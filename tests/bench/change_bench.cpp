@@ -110,8 +110,8 @@ Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& g
 // LiDAR counts as observable although no ray came near it, and coverage then measures the
 // sensor's sampling. Here the sessions' actual beams (their true poses, the simulator's beam
 // pattern) are cast noise-free in their epoch's scene, and each sample is classified per beam
-// passing within kRaySampleRadius of it: hit (the beam ended within the radius of it) or through
-// (the beam went on beyond it).
+// passing within kRaySampleRadius of it: hit (the beam's return lies within the radius of it,
+// so a map holding that return covers it at tau = 0.2 m) or through (the beam went on beyond it).
 constexpr float kRaySampleRadius = 0.2f;
 float g_no_return_range_m = 0;  // --no-return-range M (study of the no-return sight range)
 
@@ -186,7 +186,8 @@ std::vector<uint8_t> RaySight(const BeamImages& bi, const std::vector<Eigen::Vec
             if ((d - along * bi.dirs[k]).squaredNorm() > double(kRaySampleRadius) * kRaySampleRadius) continue;
             const double r = bi.range[sc][k];
             if (r > along + kRaySampleRadius) sight |= kSightThrough;
-            else if (r >= along - kRaySampleRadius) sight |= kSightHit;
+            else if (std::isfinite(r) && (d - r * bi.dirs[k]).squaredNorm() <= double(kRaySampleRadius) * kRaySampleRadius)
+              sight |= kSightHit;  // the return itself within the radius (and so within tau)
           }
       }
       out[i] = sight;

@@ -350,6 +350,8 @@ int main(int argc, char** argv) {
                 total_naive.veh_kept, total_naive.veh_total, total_naive.Veh(), total_naive.R(0), total_naive.R(1),
                 total_naive.R(2), total_geo.veh_kept, total_geo.veh_total, total_geo.Veh(), total_geo.R(0), total_geo.R(1),
                 total_geo.R(2));
+    std::printf("Ours, exact counts (right / all points, epochs 1..%d): static %zu/%zu, quasi-static %zu/%zu, dynamic %zu/%zu.\n\n",
+                epochs - 1, total.good[0], total.n[0], total.good[1], total.n[1], total.good[2], total.n[2]);
   }
   return 0;
 }
