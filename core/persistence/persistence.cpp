@@ -100,9 +100,10 @@ bool IsCandidateClass(uint16_t c, const PersistenceParams& p) {
 // neighbours keep their label. Returns the smoothed labels (empty when there are no labels).
 // With outvote_ratio > 0, a confident point whose label is a candidate class takes the
 // non-candidate label its confident neighbours carry outvote_ratio times more often than its own.
+// Confidence threshold, radius and threads from p (low_confidence, label_smoothing_radius_m).
 std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<uint16_t>& labels,
-                                   float low_confidence, float radius_m, int num_threads,
-                                   const PersistenceParams* outvote = nullptr) {
+                                   const PersistenceParams& p, double outvote_ratio) {
+  const float low_confidence = p.low_confidence, radius_m = p.label_smoothing_radius_m;
   if (labels.empty() || cloud.confidence.empty() || radius_m <= 0) return labels;
   std::vector<uint16_t> out = labels;
   // Confident points on radius-sized voxels; a query visits the 27 voxels around it and stops
@@ -122,8 +123,7 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
     std::vector<std::pair<uint16_t, int>> votes;
     for (size_t i = b; i < e; ++i) {
       const bool confident = cloud.confidence[i] >= low_confidence;
-      if (confident && (!outvote || outvote->isolated_vote_ratio <= 0 || !IsCandidateClass(labels[i], *outvote)))
-        continue;
+      if (confident && (outvote_ratio <= 0 || !IsCandidateClass(labels[i], p))) continue;
       const VoxelKey k = ToVoxelKey(cloud.points[i], inv);
       votes.clear();
       int total = 0;
@@ -146,16 +146,16 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
         uint16_t best_cls = labels[i];
         for (const auto& [cls, n] : votes) {
           if (cls == labels[i]) own = n;
-          else if (!IsCandidateClass(cls, *outvote) && n > best) best = n, best_cls = cls;
+          else if (!IsCandidateClass(cls, p) && n > best) best = n, best_cls = cls;
         }
-        if (best > 0 && best >= outvote->isolated_vote_ratio * std::max(own, 1)) out[i] = best_cls;
+        if (best > 0 && best >= outvote_ratio * std::max(own, 1)) out[i] = best_cls;
         continue;
       }
       int best = 0;
       for (const auto& [cls, n] : votes)
         if (n > best) { best = n; out[i] = cls; }
     }
-  }, num_threads);
+  }, p.num_threads);
   return out;
 }
 
@@ -373,10 +373,9 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   t0 = Clock::now();
   // Labels after smoothing; a low-confidence point is a candidate when its smoothed label is a
   // candidate class or when no confident neighbour vouches for another label.
-  const std::vector<uint16_t> prior_smooth = SmoothLabels(prior, r.prior_labels, p.low_confidence, p.label_smoothing_radius_m, p.num_threads);
+  const std::vector<uint16_t> prior_smooth = SmoothLabels(prior, r.prior_labels, p, 0.0);
   const std::vector<uint16_t> session_smooth =
-      SmoothLabels(session, session.label, p.low_confidence, p.label_smoothing_radius_m, p.num_threads,
-                   p.remove_isolated_movable ? &p : nullptr);
+      SmoothLabels(session, session.label, p, p.remove_isolated_movable ? p.isolated_vote_ratio : 0.0);
   auto is_candidate = [&](const std::vector<uint16_t>& raw, const std::vector<uint16_t>& labels,
                           const std::vector<float>& conf, size_t i) {
     if (!labels.empty() && IsCandidateClass(labels[i], p)) return true;
@@ -727,19 +726,8 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       if (r.session_cluster[i] < 0 && r.session_keep[i] && session.confidence[i] >= p.low_confidence &&
           IsCandidateClass(session_smooth[i], p))
         isolated.push_back(i);
-    const VoxelGrouping held = GroupByVoxel(isolated.empty() ? std::vector<Eigen::Vector3f>{} : prior.points, kHeld);
-    auto near_prior = [&](const Eigen::Vector3f& q) {
-      const VoxelKey k = ToVoxelKey(q, 1.0f / kHeld);
-      for (int dx = -1; dx <= 1; ++dx)
-        for (int dy = -1; dy <= 1; ++dy)
-          for (int dz = -1; dz <= 1; ++dz) {
-            const uint32_t v = held.index.Find({k.x + dx, k.y + dy, k.z + dz});
-            if (v == VoxelMap::kEmpty) continue;
-            for (uint32_t j = held.offsets[v]; j < held.offsets[v + 1]; ++j)
-              if ((prior.points[held.order[j]] - q).squaredNorm() <= kHeld * kHeld) return true;
-          }
-      return false;
-    };
+    const std::vector<Eigen::Vector3f> none;  // (the tree keeps a reference: no temporary)
+    const KdTree3f prior_tree(isolated.empty() ? none : prior.points);
     auto on_remembered_surface = [&](const Eigen::Vector3f& q) {
       if (!p.use_history || in.history == nullptr) return false;
       for (const HistoryEntry& e : in.history->Entries(q, kShapeReach, in.session_start_s - 1.0)) {
@@ -761,7 +749,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     ParallelFor(isolated.size(), [&](size_t b, size_t e) {
       for (size_t k = b; k < e; ++k) {
         const Eigen::Vector3f& q = session.points[isolated[k]];
-        remove[k] = !near_prior(q) && !on_remembered_surface(q) && !kept_tree.AnyWithin(q, kKeptReach);
+        remove[k] = !prior_tree.AnyWithin(q, kHeld) && !on_remembered_surface(q) && !kept_tree.AnyWithin(q, kKeptReach);
       }
     }, p.num_threads);
     for (size_t k = 0; k < isolated.size(); ++k) {

@@ -12,6 +12,7 @@
 #include <limits>
 #include <map>
 #include <random>
+#include <set>
 #include <string>
 
 #include "core/change/image_change.h"
@@ -45,7 +46,7 @@ struct RayTruth {
                              // prior_unobserved: no session beam came near
   /// Epoch 1's whole static surface: a map point on a real surface that no session can see
   /// (a wall an extension now hides) is no remnant, so ghost_ratio is also given against it.
-  PointCloud whole;
+  const PointCloud* whole = nullptr;
 };
 
 Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& gt, const eval::ChangeTruth& truth,
@@ -87,8 +88,8 @@ Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& g
   if (!ray.gt.empty()) {
     eval::MapQualityParams mr = mq;
     mr.compute_mme = mr.compute_awd = false;
-    if (!ray.whole.empty()) {
-      auto qw = eval::EvaluateMapQuality(map, ray.whole, mr);
+    if (ray.whole) {
+      auto qw = eval::EvaluateMapQuality(map, *ray.whole, mr);
       if (qw.ok()) r.ghost_w = qw->per_tau[0].ghost_ratio;
     }
     auto qr = eval::EvaluateMapQuality(map, ray.gt, mr);
@@ -472,7 +473,7 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
       std::vector<uint8_t> keep(gt1.size(), 0);
       for (size_t i = 0; i < keep.size(); ++i) keep[i] = ((h0[i] | h1[i]) & kSightHit) != 0;
       ray.gt = gt1.Filter(keep);
-      ray.whole = g1.cloud;
+      ray.whole = &g1.cloud;
       const auto ha = RaySight(b1, truth.added_surface);
       for (size_t i = 0; i < ha.size(); ++i)
         if (ha[i] & kSightHit) ray.change.added_surface.push_back(truth.added_surface[i]);
@@ -563,9 +564,9 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
     KdTree3f seen_removed(ray.change.removed_surface), static1(g1.cloud.points);
     std::vector<Eigen::Vector3f> seen_objects_removed;
     {
-      std::map<uint32_t, bool> seen;
+      std::set<uint32_t> seen;
       for (size_t i = 0; i < ch.removed.size(); ++i)
-        if (seen_removed.AnyWithin(ch.removed.points[i], 0.01f)) seen[ch.removed.instance[i]] = true;
+        if (seen_removed.AnyWithin(ch.removed.points[i], 0.01f)) seen.insert(ch.removed.instance[i]);
       for (size_t i = 0; i < ch.removed.size(); ++i)
         if (seen.count(ch.removed.instance[i])) seen_objects_removed.push_back(ch.removed.points[i]);
     }
