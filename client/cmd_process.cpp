@@ -27,7 +27,8 @@ constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key op
    "change": {"detector": "voxel"|"image", "voxel_size_m", "tau_d_m", "absent_distance_m",
               "tau_normal_cos", "use_labels", "coexist": "keep_prior"|"keep_session"|
               "merge_by_density", "min_observed_fraction", "delta_includes_emerging",
-              "ground_labels_equal", "min_through", "through_over_hit", "merge_subdivisions"},
+              "ground_labels_equal", "min_through", "through_over_hit", "merge_subdivisions",
+              "complete_objects", "completion_min_obsolete", "completion_max_unchanged"},
    "views": {"pixel_deg", "min_range_m", "max_range_m", "range_margin_m", "min_incidence_deg",
              "no_return_through", "no_return_range_m", "no_return_bin_deg"},
    "rays": {"voxel_size_m", "min_range_m", "max_range_m", "free_margin_voxels",
@@ -124,7 +125,10 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
            Set(k, "use_labels", v, c.use_labels) || Set(k, "min_observed_fraction", v, c.min_observed_fraction) ||
            Set(k, "delta_includes_emerging", v, c.delta_includes_emerging) ||
            Set(k, "ground_labels_equal", v, c.ground_labels_equal) || Set(k, "min_through", v, c.min_through) ||
-           Set(k, "through_over_hit", v, c.through_over_hit) || Set(k, "merge_subdivisions", v, c.merge_subdivisions);
+           Set(k, "through_over_hit", v, c.through_over_hit) || Set(k, "merge_subdivisions", v, c.merge_subdivisions) ||
+           Set(k, "complete_objects", v, c.complete_objects) ||
+           Set(k, "completion_min_obsolete", v, c.completion_min_obsolete) ||
+           Set(k, "completion_max_unchanged", v, c.completion_max_unchanged);
   })));
   MAPKEEP_RETURN_IF_ERROR(ctx(inner));
   MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "rays", [&](const std::string& k, const json& v) {
@@ -204,6 +208,9 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
                  {"lifelong_points", CountsJson(r.lifelong_point_counts)},
                  {"delta_points", CountsJson(r.delta_point_counts)},
                  {"change_area_ratio", r.change_area_ratio},
+                 {"objects_completed", r.objects_completed},
+                 {"voxels_completed", r.voxels_completed},
+                 {"changed_without_sight", r.changed_without_sight},
                  {"voxel_size_m", p.voxel.voxel_size_m},
                  {"coexist_policy", change::CoexistPolicyName(p.voxel.coexist)}};
   j["points"] = {{"prior", r.prior_points}, {"session", r.session_points},

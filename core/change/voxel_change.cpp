@@ -40,6 +40,9 @@ Status CheckParams(const VoxelChangeParams& p) {
     return Status::InvalidArgument("change: merge_subdivisions must lie in [1, 8]");
   if (p.min_through < 1) return Status::InvalidArgument("change: min_through must be >= 1");
   if (!(p.through_over_hit >= 0.0f)) return Status::InvalidArgument("change: through_over_hit must be >= 0");
+  if (p.completion_min_obsolete < 1) return Status::InvalidArgument("change: completion_min_obsolete must be >= 1");
+  if (!(p.completion_max_unchanged >= 0.0f))
+    return Status::InvalidArgument("change: completion_max_unchanged must be >= 0");
   if (!(p.min_observed_fraction >= 0.0f && p.min_observed_fraction <= 1.0f))
     return Status::InvalidArgument("change: min_observed_fraction must lie in [0, 1]");
   return Status::Ok();
@@ -95,6 +98,68 @@ void Classify(const std::vector<uint8_t>& in_overlap, const std::vector<uint8_t>
     const ChangeClass c = !in_overlap[v] ? outside : (A[v] ? changed : ChangeClass::kCoExisting);
     cls[v] = static_cast<uint8_t>(c);
     ++counts[static_cast<size_t>(c)];
+  }
+}
+
+// Step 6 (object completion, see the header).
+void CompleteObjects(const PointCloud& prior, const ScanViews& views, const VoxelChangeParams& p,
+                     VoxelChangeResult& r) {
+  const SemanticVoxelGrid& g = r.prior_grid;
+  auto eligible = [&](size_t v) {
+    const uint16_t l = g.labels[v];
+    return !(l != 0 && (semantic::IsGroundClass(l) || semantic::IsMovableClass(l) || l == semantic::kVegetation));
+  };
+  std::vector<uint32_t> comp(g.size(), VoxelMap::kEmpty);
+  std::vector<uint32_t> members, stack;
+  std::vector<uint8_t> touched(g.size(), 0);
+  std::vector<uint32_t> touched_list;
+  for (size_t seed = 0; seed < g.size(); ++seed) {
+    if (r.prior_sight[seed] != 1 || comp[seed] != VoxelMap::kEmpty || !eligible(seed)) continue;
+    members.clear();
+    touched_list.clear();
+    stack.assign(1, static_cast<uint32_t>(seed));
+    comp[seed] = static_cast<uint32_t>(seed);
+    size_t obsolete = 0, unchanged = 0;
+    while (!stack.empty()) {
+      const uint32_t v = stack.back();
+      stack.pop_back();
+      members.push_back(v);
+      const VoxelKey& k = g.key(v);
+      for (int dx = -1; dx <= 1; ++dx)
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dz = -1; dz <= 1; ++dz) {
+            if (dx == 0 && dy == 0 && dz == 0) continue;
+            const uint32_t u = g.groups.index.Find(VoxelKey{k.x + dx, k.y + dy, k.z + dz});
+            if (u == VoxelMap::kEmpty || !eligible(u)) continue;
+            if (r.prior_sight[u] == 1) {
+              if (comp[u] == VoxelMap::kEmpty) {
+                comp[u] = static_cast<uint32_t>(seed);
+                stack.push_back(u);
+              }
+              continue;
+            }
+            if (touched[u]) continue;  // each neighbour counted once per component
+            touched[u] = 1;
+            touched_list.push_back(u);
+            (r.prior_sight[u] == 2 ? obsolete : unchanged) += 1;
+          }
+    }
+    for (uint32_t u : touched_list) touched[u] = 0;
+    if (obsolete < static_cast<size_t>(p.completion_min_obsolete) ||
+        static_cast<float>(unchanged) > p.completion_max_unchanged * static_cast<float>(obsolete))
+      continue;
+    for (uint32_t v : members) {
+      r.prior_sight[v] = 3;
+      r.A_prior[v] = 1;
+      r.prior_in_overlap[v] = 1;
+      ++r.voxels_completed;
+      for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1]; ++k) {
+        const uint32_t i = g.groups.order[k];
+        const SightTally t = views.Look(prior.points[i], g.normals[v]);
+        r.prior_point_removed[i] = t.through > t.hit || t.hit == 0;
+      }
+    }
+    ++r.objects_completed;
   }
 }
 
@@ -175,9 +240,11 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
       }
     }, params.num_threads);
     r.prior_sight.assign(g.size(), 0);
+    for (size_t v = 0; v < g.size(); ++v) r.prior_sight[v] = no_sight[v] ? 1 : r.A_prior[v] ? 2 : 0;
+    if (params.complete_objects) CompleteObjects(prior_static_map, *session_views, params, r);
     for (size_t v = 0; v < g.size(); ++v) {
+      no_sight[v] = r.prior_sight[v] == 1;
       r.candidates_without_sight += no_sight[v];
-      r.prior_sight[v] = no_sight[v] ? 1 : r.A_prior[v] ? 2 : 0;
     }
     Classify(r.prior_in_overlap, r.A_prior, ChangeClass::kPreviouslyExplored, ChangeClass::kObsolete,
              r.prior_class, r.prior_voxel_counts);

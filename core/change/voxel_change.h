@@ -36,6 +36,15 @@
 //     looking line found occluded, or that was hit, stays (class previously explored: the session
 //     could not tell). A changed voxel without that evidence stays as previously explored.
 //     Without views (a session given as one map file) step 4's rule applies.
+//  6. Object completion (with views; complete_objects): the changed-but-not-seen-through prior
+//     voxels form 26-connected components (ground, vegetation and movable-class voxels left out:
+//     the ground stays where a building went, a canopy is seen through while it stands, and
+//     vehicles are persistence's business, not structural change). A component that touches
+//     at least completion_min_obsolete obsolete voxels and at most completion_max_unchanged
+//     unchanged voxels (of the same eligible kinds) per obsolete one is the unseen rest of a
+//     removed object (the roof of a demolished house above the beams, the far side of a
+//     removed container): it becomes obsolete too, its points removed by step 5's per-point
+//     rule. The unseen top of a standing wall touches the wall's seen, unchanged part and stays.
 //
 // Update (VI.D): lifelong map M_t = points of all voxels except obsolete ones; delta map =
 // points of obsolete voxels (and, with delta_includes_emerging, those of emerging voxels, so a
@@ -83,6 +92,10 @@ struct VoxelChangeParams {
   // ---- line-of-sight evidence for obsolete (with ScanViews; see DetectVoxelChanges) ----
   int min_through = 3;              // point x scan sight lines that passed through the voxel
   float through_over_hit = 2.0f;    // ... and at least this many times its "hit" sight lines
+  // ---- object completion (step 6; with ScanViews) ----
+  bool complete_objects = true;
+  int completion_min_obsolete = 2;       // obsolete voxels a component must touch
+  float completion_max_unchanged = 0.25f;  // unchanged contacts per obsolete contact, at most
   CoexistPolicy coexist = CoexistPolicy::kMergeByDensity;
   /// kMergeByDensity: the sparser side's points also stay where the denser side has no point in
   /// the same sub-cell (voxel_size_m / merge_subdivisions; 1..8; 1 = denser side only).
@@ -105,8 +118,10 @@ struct VoxelChangeResult {
   std::vector<uint8_t> prior_point_removed;
   ClassCounts prior_voxel_counts{}, session_voxel_counts{};
   size_t candidates_without_sight = 0;  // changed prior voxels kept for want of line of sight
-  /// Per prior voxel with line of sight: 0 unchanged, 1 changed but not seen through, 2 obsolete.
+  /// Per prior voxel with line of sight: 0 unchanged, 1 changed but not seen through, 2 obsolete,
+  /// 3 obsolete by object completion (step 6).
   std::vector<uint8_t> prior_sight;
+  size_t voxels_completed = 0, objects_completed = 0;  // step 6
 };
 
 /// Steps 1-4 above. Fails on invalid clouds or parameters.

@@ -341,6 +341,9 @@ Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
     const double changed = double(ch.prior_voxel_counts[ob] + ch.session_voxel_counts[em]);
     const double overlap = changed + ch.prior_voxel_counts[co] + ch.session_voxel_counts[co];
     out.change_area_ratio = overlap > 0 ? changed / overlap : 0.0;
+    out.objects_completed = ch.objects_completed;
+    out.voxels_completed = ch.voxels_completed;
+    out.changed_without_sight = ch.candidates_without_sight;
     MAPKEEP_ASSIGN_OR_RETURN(update, change::UpdateMap(static_prior, static_session, ch, vp));
   } else {
     MAPKEEP_ASSIGN_OR_RETURN(change::ImageChangeResult ch,
@@ -483,6 +486,9 @@ Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,
   rep.lifelong_point_counts = ch.lifelong_point_counts;
   rep.delta_point_counts = ch.delta_point_counts;
   rep.change_area_ratio = ch.change_area_ratio;
+  rep.objects_completed = ch.objects_completed;
+  rep.voxels_completed = ch.voxels_completed;
+  rep.changed_without_sight = ch.changed_without_sight;
   out.lifelong_map = std::move(ch.lifelong_map);
   out.delta_map = std::move(ch.delta_map);
   rep.lifelong_points = out.lifelong_map.size();

@@ -150,6 +150,8 @@ struct ProcessReport {
   change::ClassCounts prior_voxel_counts{}, session_voxel_counts{};
   change::ClassCounts lifelong_point_counts{}, delta_point_counts{};
   double change_area_ratio = 0.0;           // CAR (image detector; voxel: changed / overlap voxels)
+  size_t objects_completed = 0, voxels_completed = 0;  // voxel detector, step 6 (object completion)
+  size_t changed_without_sight = 0;         // changed prior voxels kept: no beam saw through them
   double prior_time_s = 0.0, session_start_s = 0.0;  // the timeline persistence used
   size_t prior_points = 0, session_points = 0;
   size_t static_prior_points = 0, static_session_points = 0;
@@ -203,6 +205,7 @@ struct ChangeOutput {
   change::ClassCounts prior_voxel_counts{}, session_voxel_counts{};
   change::ClassCounts lifelong_point_counts{}, delta_point_counts{};
   double change_area_ratio = 0.0;
+  size_t objects_completed = 0, voxels_completed = 0, changed_without_sight = 0;
 };
 Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
                                           const PointCloud& static_session,

@@ -214,8 +214,8 @@ std::string LabelGroup(uint16_t l) {
   return std::to_string(l);
 }
 void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, const PointCloud& session_map,
-              const PointCloud& gt1, const eval::ChangeTruth& truth, const pipeline::MapInput& session_in,
-              const pipeline::ProcessParams& pp) {
+              const PointCloud& gt1, const PointCloud& whole1, const eval::ChangeTruth& truth,
+              const pipeline::MapInput& session_in, const pipeline::ProcessParams& pp) {
   const float tau = 0.2f;
   KdTree3f t_life(out.lifelong_map.points), t_prior(prior_raw.points), t_sess(session_map.points),
       t_sprior(out.static_prior.points), t_ssess(out.static_session.points), t_delta(out.delta_map.points);
@@ -287,7 +287,7 @@ void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, c
         if (v == VoxelMap::kEmpty) continue;
         ++r2.total;
         const change::SightTally t = sm->views.Look(out.static_prior.points[k], ch->prior_grid.normals[v]);
-        const char* sight[] = {"unchanged", "no sight", "obsolete"};
+        const char* sight[] = {"unchanged", "no sight", "obsolete", "completed"};
         ++r2.by_cause[std::string(sight[ch->prior_sight[v]]) + (ch->prior_in_overlap[v] ? " in-overlap" : " outside") +
                       " t" + std::to_string(std::min<int>(t.through, 3)) + " h" + std::to_string(std::min<int>(t.hit, 3)) +
                       " o" + std::to_string(std::min<int>(t.occluded, 3))];
@@ -309,6 +309,21 @@ void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, c
         ++u2.by_label[LabelGroup(out.static_prior.label.empty() ? 0 : out.static_prior.label[k])];
       }
       PrintLoss("unobserved lost by sight lines of the nearest prior point", u2);
+      // Object completion: how much of what it erased still stands in epoch 1.
+      KdTree3f t_whole(whole1.points);
+      size_t completed_pts = 0, completed_standing = 0;
+      for (size_t v = 0; v < ch->prior_grid.size(); ++v) {
+        if (ch->prior_sight[v] != 3) continue;
+        for (uint32_t k = ch->prior_grid.groups.offsets[v]; k < ch->prior_grid.groups.offsets[v + 1]; ++k) {
+          const uint32_t i = ch->prior_grid.groups.order[k];
+          if (!ch->prior_point_removed[i]) continue;
+          ++completed_pts;
+          completed_standing += t_whole.AnyWithin(out.static_prior.points[i], tau);
+        }
+      }
+      std::printf("object completion: %zu objects, %zu voxels, %zu points erased, %zu of them on the epoch's "
+                  "standing surface (within tau)\n", ch->objects_completed, ch->voxels_completed, completed_pts,
+                  completed_standing);
       int shown = 0;
       for (const auto& p : truth.removed_surface) {
         if (shown >= 6 || !t_life.AnyWithin(p, tau)) continue;
@@ -545,7 +560,7 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
   region.range_m = 30.0f;
   if (diagnose) {
     pipeline::ProcessParams pp;
-    Diagnose(voxel_out, prior, session_map, gt1, truth_e1, session, pp);
+    Diagnose(voxel_out, prior, session_map, gt1, g1.cloud, truth_e1, session, pp);
   }
   for (const auto& b : {bench::UnionBaseline(prior, session_map), bench::ReplaceBaseline(prior, session_map),
                         bench::SetDifferenceBaseline(prior, session_map, region),

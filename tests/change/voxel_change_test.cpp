@@ -396,6 +396,96 @@ TEST(VoxelChangeTest, LineOfSightKeepsWhatNoBeamSawThrough) {
   EXPECT_LT(kept_with_hits, checked);
 }
 
+// Object completion (step 6): a demolished tall building whose upper storeys and roof no
+// session beam reached goes whole once its lower part was seen through; the unseen upper
+// storeys and roof of a standing building of the same shape (whose lower part the session hit)
+// stay. A demolished annex built against the standing building joins the two unseen tops into
+// one component that touches the standing building's seen walls: nothing of it is taken (the
+// annex's top stays, the conservative side). Without completion the demolished building's top
+// stays in the map.
+TEST(VoxelChangeTest, ObjectCompletionTakesTheUnseenRestOfARemovedBuildingOnly) {
+  const Box demolished{{6, -2, 0}, {10, 2, 12}, semantic::kBuilding, 1};
+  const Box standing{{-12, -2, 0}, {-8, 2, 12}, semantic::kBuilding, 2};
+  const Box annex{{-8, -1, 0}, {-6, 1, 10}, semantic::kBuilding, 3};
+  World prior_world, session_world;
+  prior_world.ground_half_extent_m = session_world.ground_half_extent_m = 30;
+  prior_world.boxes = {demolished, standing, annex};
+  session_world.boxes = {standing};
+  testworld::Lidar survey;  // the prior also saw the roofs, from above
+  survey.azimuth_steps = 1440;
+  survey.elevation_steps = 64;
+  survey.elevation_min_deg = -85;
+  survey.elevation_max_deg = 30;
+  const PointCloud prior = testworld::ScanAll(
+      prior_world, {{0, -14, 1.5f}, {0, 14, 1.5f}, {0, 0, 25}, {20, 0, 1.5f}, {-20, 0, 1.5f}}, survey);
+  testworld::Lidar sparse;  // beams up to 15 deg: from 6-8 m they end below z = 4 on the faces
+  sparse.max_range_m = 30;
+  std::vector<Eigen::Vector3f> origins;
+  for (int i = 0; i < 7; ++i) origins.emplace_back(-9.0f + 3.0f * i, -8.0f, 1.8f);
+  const PointCloud session = testworld::ScanAll(session_world, origins, sparse);
+  auto rays = CastRays(session.points, session.scan_index, origins, {.voxel_size_m = 0.25f});
+  ASSERT_TRUE(rays.ok());
+  const ObservedRegion observed = ObservedRegion::FromRays(std::move(rays).value());
+  const ObservedRegion prior_observed = ObservedRegion::FromFootprint(Footprint2D(prior.points, 2.0f, 1));
+  auto views = BuildScanViews(session.points, session.scan_index, origins);
+  ASSERT_TRUE(views.ok());
+  auto run = [&](bool complete) {
+    VoxelChangeParams p;
+    p.complete_objects = complete;
+    auto ch = DetectVoxelChanges(prior, session, observed, prior_observed, p, &*views);
+    EXPECT_TRUE(ch.ok()) << ch.status().ToString();
+    auto up = UpdateMap(prior, session, *ch, p);
+    EXPECT_TRUE(up.ok()) << up.status().ToString();
+    return std::make_pair(std::move(ch).value(), std::move(up).value());
+  };
+  Box demolished_top = demolished, standing_top = standing;
+  demolished_top.lo.z() = standing_top.lo.z() = 6.0f;  // no session beam came near
+  const size_t n_dem_top = CountInBox(prior, demolished_top), n_std_top = CountInBox(prior, standing_top);
+  ASSERT_GT(n_dem_top, 500u);
+  ASSERT_GT(n_std_top, 500u);
+  const auto [with, with_map] = run(true);
+  const auto [without, without_map] = run(false);
+  // Without completion most of the demolished top stays (not seen through); with it, at most 2%.
+  EXPECT_GT(CountInBox(without_map.lifelong_map, demolished_top), n_dem_top / 2);
+  EXPECT_LE(CountInBox(with_map.lifelong_map, demolished_top), n_dem_top / 50)
+      << "completed " << with.voxels_completed << " voxels in " << with.objects_completed << " objects";
+  EXPECT_GE(with.objects_completed, 1u);
+  // The standing building's unseen top stays whole either way: every prior point there is
+  // still in the lifelong map.
+  auto prior_kept_in = [&](const PointCloud& map, const Box& b) {
+    KdTree3f t(map.points);
+    size_t n = 0;
+    for (const auto& p : prior.points) n += InBox(p, b) && t.AnyWithin(p, 1e-4f);
+    return n;
+  };
+  EXPECT_EQ(prior_kept_in(with_map.lifelong_map, standing_top), n_std_top);
+  EXPECT_EQ(prior_kept_in(without_map.lifelong_map, standing_top), n_std_top);
+  Box annex_top = annex;
+  annex_top.lo.z() = 6.0f;
+  const size_t n_annex_top = CountInBox(prior, annex_top);
+  ASSERT_GT(n_annex_top, 100u);
+  EXPECT_GT(prior_kept_in(with_map.lifelong_map, annex_top), n_annex_top / 2);
+  // Completed voxels are obsolete and in the delta map; the ground is untouched.
+  size_t completed = 0;
+  for (size_t v = 0; v < with.prior_grid.size(); ++v)
+    if (with.prior_sight[v] == 3) {
+      ++completed;
+      EXPECT_EQ(with.prior_class[v], static_cast<uint8_t>(ChangeClass::kObsolete));
+      EXPECT_EQ(with.prior_grid.labels[v], semantic::kBuilding);
+    }
+  EXPECT_EQ(completed, with.voxels_completed);
+  EXPECT_GE(CountInBox(with_map.delta_map, demolished_top), n_dem_top - n_dem_top / 50);
+  size_t ground_prior = 0, ground_kept = 0;
+  KdTree3f life(with_map.lifelong_map.points);
+  for (size_t i = 0; i < prior.size(); ++i)
+    if (prior.instance[i] == 0 && std::abs(prior.points[i].x()) < 14 && std::abs(prior.points[i].y()) < 6) {
+      ++ground_prior;
+      ground_kept += life.AnyWithin(prior.points[i], 0.3f);
+    }
+  EXPECT_GT(ground_prior, 1000u);
+  EXPECT_GE(ground_kept, ground_prior * 99 / 100);
+}
+
 // Merge by density fills the denser side's empty sub-cells with the sparser side's points.
 TEST(VoxelChangeTest, MergeByDensityKeepsTheSparserSideWhereTheDenserIsEmpty) {
   PointCloud prior, session;
