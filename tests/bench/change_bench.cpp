@@ -550,7 +550,20 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
     std::printf("\nCAR %.4f; lifelong %zu points, delta %zu points\n\n", rep.change_area_ratio, rep.lifelong_points,
                 rep.delta_points);
     rows.push_back(Evaluate(std::string("mapkeep (") + pipeline::DetectorName(det) + ")", out->lifelong_map, gt1, truth, truth_e1, ray, true));
-    if (det == pipeline::Detector::kVoxel) voxel_out = std::move(out).value();
+    if (det == pipeline::Detector::kVoxel) {
+      voxel_out = std::move(out).value();
+      // Ablation on the same static maps: the voxel detector without object completion.
+      auto sm = pipeline::BuildSessionMap(session, voxel_out.report.T_map_session, pp);
+      pipeline::ProcessParams off = pp;
+      off.voxel.complete_objects = false;
+      auto ch_off = sm.ok() ? pipeline::ChangeAndUpdateStage(voxel_out.static_prior, voxel_out.static_session, *sm, off)
+                            : Result<pipeline::ChangeOutput>(sm.status());
+      if (!ch_off.ok()) return std::printf("ablation failed: %s\n", ch_off.status().ToString().c_str()), 1;
+      std::printf("object completion: %zu objects, %zu voxels; changed voxels without sight %zu\n\n",
+                  voxel_out.report.objects_completed, voxel_out.report.voxels_completed,
+                  voxel_out.report.changed_without_sight);
+      rows.push_back(Evaluate("mapkeep (voxel), no object completion", ch_off->lifelong_map, gt1, truth, truth_e1, ray, true));
+    }
   }
   // Baselines on the same inputs: the session map in the map frame (true-aligned by mapkeep's
   // estimate), raw (union / replace) as LT-mapper's input is a session map.
