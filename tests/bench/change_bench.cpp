@@ -19,6 +19,7 @@
 #include "core/change/voxel_change.h"
 #include "core/common/kdtree.h"
 #include "core/common/parallel.h"
+#include "core/common/semantic.h"
 #include "core/eval/metrics.h"
 #include "core/pipeline/process.h"
 #include "core/sim/simulator.h"
@@ -311,19 +312,23 @@ void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, c
       PrintLoss("unobserved lost by sight lines of the nearest prior point", u2);
       // Object completion: how much of what it erased still stands in epoch 1.
       KdTree3f t_whole(whole1.points);
-      size_t completed_pts = 0, completed_standing = 0;
+      size_t completed_pts = 0, completed_standing = 0, standing_ground = 0;
       for (size_t v = 0; v < ch->prior_grid.size(); ++v) {
         if (ch->prior_sight[v] != 3) continue;
         for (uint32_t k = ch->prior_grid.groups.offsets[v]; k < ch->prior_grid.groups.offsets[v + 1]; ++k) {
           const uint32_t i = ch->prior_grid.groups.order[k];
           if (!ch->prior_point_removed[i]) continue;
           ++completed_pts;
-          completed_standing += t_whole.AnyWithin(out.static_prior.points[i], tau);
+          uint32_t j;
+          float d2;
+          if (!t_whole.Nearest(out.static_prior.points[i], &j, &d2) || d2 > tau * tau) continue;
+          ++completed_standing;
+          standing_ground += !whole1.label.empty() && semantic::IsGroundClass(whole1.label[j]);
         }
       }
-      std::printf("object completion: %zu objects, %zu voxels, %zu points erased, %zu of them on the epoch's "
-                  "standing surface (within tau)\n", ch->objects_completed, ch->voxels_completed, completed_pts,
-                  completed_standing);
+      std::printf("object completion: %zu objects, %zu voxels, %zu points erased, %zu of them within tau of the "
+                  "epoch's standing surface (%zu of these nearest to ground: a removed wall's foot)\n",
+                  ch->objects_completed, ch->voxels_completed, completed_pts, completed_standing, standing_ground);
       int shown = 0;
       for (const auto& p : truth.removed_surface) {
         if (shown >= 6 || !t_life.AnyWithin(p, tau)) continue;
