@@ -20,8 +20,8 @@ namespace fs = std::filesystem;
 
 constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key optional, unknown keys are errors):
   {"ingest": {"min_range_m", "max_range_m", "voxel_size_m"},
-   "align": {"prefilter_voxel_m", "min_overlap", "min_inlier_ratio", "max_rmse_m",
-             "use_guess", "coarse_if_guess_fails", "locate_if_no_guess"},
+   "align": {"prefilter_voxel_m", "min_overlap", "min_inlier_ratio", "min_structure_inlier_ratio",
+             "max_rmse_m", "use_guess", "coarse_if_guess_fails", "locate_if_no_guess"},
    "persistence": {"remove_dynamic", "remove_moving_classes", "voxel_m", "beta", "gamma",
                    "label_transfer_radius_m", "remove_isolated_movable", "isolated_vote_ratio"},
    "change": {"detector": "voxel"|"image", "voxel_size_m", "tau_d_m", "absent_distance_m",
@@ -94,6 +94,7 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
     return Set(k, "prefilter_voxel_m", v, p.align.prefilter_voxel_m) ||
            Set(k, "min_overlap", v, p.align.gate.min_overlap) ||
            Set(k, "min_inlier_ratio", v, p.align.gate.min_inlier_ratio) ||
+           Set(k, "min_structure_inlier_ratio", v, p.align.gate.min_structure_inlier_ratio) ||
            Set(k, "max_rmse_m", v, p.align.gate.max_rmse_m) || Set(k, "use_guess", v, p.align.use_guess) ||
            Set(k, "coarse_if_guess_fails", v, p.align.coarse_if_guess_fails) ||
            Set(k, "locate_if_no_guess", v, p.locate_if_no_guess);

@@ -36,7 +36,10 @@ struct QualityGate {
   /// Inlier ratio of the session's structure points only (points more than 0.5 m above the
   /// lowest point of a 1 m cell spanning more than 1 m of height: walls, poles, trees). Flat
   /// ground matches anywhere; structure does not, so this is what rejects another site.
-  double min_structure_inlier_ratio = 0.50;
+  /// Measured (BENCHMARK.md, 2026-12-18): another site's best candidate reaches at most 0.23
+  /// (align_bench, 20 sessions); a correctly aligned session that sees much structure the
+  /// prior never observed (campus world 10 of change_bench) 0.47, which 0.50 refused.
+  double min_structure_inlier_ratio = 0.40;
   double max_rmse_m = 0.20;           // GICP RMSE over inliers
   double max_disagreement_m = 2.0;    // |coarse - fine| translation
   double max_disagreement_deg = 5.0;  // |coarse - fine| rotation

@@ -171,6 +171,7 @@ int main(int argc, char** argv) {
   // ---- acceptance: simulated sessions without guess, other sites ----
   int ok = 0, n = 0, false_accept = 0, rejected = 0, m = 0;
   double t_sum = 0, worst_t = 0, worst_r = 0;
+  double other_max_structure = 0, other_max_inlier = 0, other_max_overlap = 0;
   for (int s = 1; s <= seeds; ++s) {
     Pair p = MakePair(static_cast<uint64_t>(s), false);
     if (!p.ok) continue;
@@ -192,11 +193,20 @@ int main(int argc, char** argv) {
     auto rq = align::AlignSession(q.map, q.session, ap);
     ++m;
     if (rq.ok() && rq->accepted) ++false_accept; else ++rejected;
+    if (rq.ok()) {  // how far the other site's best candidate was from the gate
+      other_max_structure = std::max(other_max_structure, rq->structure_inlier_ratio);
+      other_max_inlier = std::max(other_max_inlier, rq->inlier_ratio);
+      other_max_overlap = std::max(other_max_overlap, rq->overlap);
+    }
   }
   std::printf("| test | result |\n|---|---|\n");
   std::printf("| simulated sessions, no guess, any yaw, shift <= 20 m: success (< 0.2 m, < 1 deg) | %d / %d (%.0f%%), worst success %.3f m / %.3f deg, mean %.2f s per session |\n",
               ok, n, n ? 100.0 * ok / n : 0.0, worst_t, worst_r, n ? t_sum / n : 0.0);
-  std::printf("| sessions of another site rejected | %d / %d (false accepts: %d) |\n\n", rejected, m, false_accept);
+  std::printf("| sessions of another site rejected | %d / %d (false accepts: %d) |\n", rejected, m, false_accept);
+  std::printf("| another site's best candidate, highest over the sessions | structure inlier ratio %.3f, inlier ratio "
+              "%.3f, overlap %.3f (gate: >= %.2f, >= %.2f, >= %.2f) |\n\n", other_max_structure, other_max_inlier,
+              other_max_overlap, align::QualityGate{}.min_structure_inlier_ratio, align::QualityGate{}.min_inlier_ratio,
+              align::QualityGate{}.min_overlap);
   std::fflush(stdout);
   if (skip_speed) return 0;
   // ---- speed: 1M-point session vs 10M-point map region ----

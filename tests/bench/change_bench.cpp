@@ -543,6 +543,12 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
     auto out = pipeline::RunProcess(prior_in, session, pp);
     if (!out.ok()) {
       std::printf("process (%s) failed: %s\n", pipeline::DetectorName(det), out.status().ToString().c_str());
+      if (auto a = pipeline::AlignStage(prior_in, session, pp); a.ok())
+        std::printf("alignment (path %s): error %.3f m / %.3f deg against the truth, inlier ratio %.3f, structure "
+                    "inlier ratio %.3f, overlap %.3f, RMSE %.3f m\n", a->path.c_str(),
+                    TranslationError(a->T_map_session, s1->T_map_session),
+                    RotationErrorDeg(a->T_map_session, s1->T_map_session), a->inlier_ratio,
+                    a->structure_inlier_ratio, a->overlap, a->rmse_m);
       return 1;
     }
     const auto& rep = out->report;
