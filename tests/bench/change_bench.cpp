@@ -567,12 +567,14 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
       auto sm = pipeline::BuildSessionMap(session, voxel_out.report.T_map_session, pp);
       pipeline::ProcessParams off = pp;
       off.voxel.complete_objects = false;
+      const auto t_off = Clock::now();
       auto ch_off = sm.ok() ? pipeline::ChangeAndUpdateStage(voxel_out.static_prior, voxel_out.static_session, *sm, off)
                             : Result<pipeline::ChangeOutput>(sm.status());
+      const double off_s = Since(t_off);
       if (!ch_off.ok()) return std::printf("ablation failed: %s\n", ch_off.status().ToString().c_str()), 1;
-      std::printf("object completion: %zu objects, %zu voxels; changed voxels without sight %zu\n\n",
-                  voxel_out.report.objects_completed, voxel_out.report.voxels_completed,
-                  voxel_out.report.changed_without_sight);
+      std::printf("object completion: %zu objects, %zu voxels; changed voxels without sight %zu; change+update "
+                  "without completion %.2f s\n\n", voxel_out.report.objects_completed,
+                  voxel_out.report.voxels_completed, voxel_out.report.changed_without_sight, off_s);
       rows.push_back(Evaluate("mapkeep (voxel), no object completion", ch_off->lifelong_map, gt1, truth, truth_e1, ray, true));
     }
   }
