@@ -567,14 +567,18 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
       auto sm = pipeline::BuildSessionMap(session, voxel_out.report.T_map_session, pp);
       pipeline::ProcessParams off = pp;
       off.voxel.complete_objects = false;
+      if (!sm.ok()) return std::printf("ablation failed: %s\n", sm.status().ToString().c_str()), 1;
+      // Both variants timed again back to back (the pipeline's own first run pays page faults).
+      const auto t_on = Clock::now();
+      auto ch_on = pipeline::ChangeAndUpdateStage(voxel_out.static_prior, voxel_out.static_session, *sm, pp);
+      const double on_s = Since(t_on);
       const auto t_off = Clock::now();
-      auto ch_off = sm.ok() ? pipeline::ChangeAndUpdateStage(voxel_out.static_prior, voxel_out.static_session, *sm, off)
-                            : Result<pipeline::ChangeOutput>(sm.status());
+      auto ch_off = pipeline::ChangeAndUpdateStage(voxel_out.static_prior, voxel_out.static_session, *sm, off);
       const double off_s = Since(t_off);
-      if (!ch_off.ok()) return std::printf("ablation failed: %s\n", ch_off.status().ToString().c_str()), 1;
+      if (!ch_off.ok() || !ch_on.ok()) return std::printf("ablation failed\n"), 1;
       std::printf("object completion: %zu objects, %zu voxels; changed voxels without sight %zu; change+update "
-                  "without completion %.2f s\n\n", voxel_out.report.objects_completed,
-                  voxel_out.report.voxels_completed, voxel_out.report.changed_without_sight, off_s);
+                  "re-run %.2f s, without completion %.2f s\n\n", voxel_out.report.objects_completed,
+                  voxel_out.report.voxels_completed, voxel_out.report.changed_without_sight, on_s, off_s);
       rows.push_back(Evaluate("mapkeep (voxel), no object completion", ch_off->lifelong_map, gt1, truth, truth_e1, ray, true));
     }
   }
