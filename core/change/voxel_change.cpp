@@ -101,6 +101,10 @@ void Classify(const std::vector<uint8_t>& in_overlap, const std::vector<uint8_t>
   }
 }
 
+// Step 5's per-point rule inside an obsolete voxel: a point goes unless it was seen as a surface
+// at least as often as seen through.
+bool RemovedBySight(const SightTally& t) { return t.through > t.hit || t.hit == 0; }
+
 // Step 6 (object completion, see the header).
 void CompleteObjects(const PointCloud& prior, const ScanViews& views, const VoxelChangeParams& p,
                      VoxelChangeResult& r) {
@@ -109,16 +113,15 @@ void CompleteObjects(const PointCloud& prior, const ScanViews& views, const Voxe
     const uint16_t l = g.labels[v];
     return !(l != 0 && (semantic::IsGroundClass(l) || semantic::IsMovableClass(l) || l == semantic::kVegetation));
   };
-  std::vector<uint32_t> comp(g.size(), VoxelMap::kEmpty);
+  std::vector<uint8_t> visited(g.size(), 0), touched(g.size(), 0);
   std::vector<uint32_t> members, stack;
-  std::vector<uint8_t> touched(g.size(), 0);
   std::vector<uint32_t> touched_list;
   for (size_t seed = 0; seed < g.size(); ++seed) {
-    if (r.prior_sight[seed] != 1 || comp[seed] != VoxelMap::kEmpty || !eligible(seed)) continue;
+    if (r.prior_sight[seed] != 1 || visited[seed] || !eligible(seed)) continue;
     members.clear();
     touched_list.clear();
     stack.assign(1, static_cast<uint32_t>(seed));
-    comp[seed] = static_cast<uint32_t>(seed);
+    visited[seed] = 1;
     size_t obsolete = 0, unchanged = 0;
     while (!stack.empty()) {
       const uint32_t v = stack.back();
@@ -132,8 +135,8 @@ void CompleteObjects(const PointCloud& prior, const ScanViews& views, const Voxe
             const uint32_t u = g.groups.index.Find(VoxelKey{k.x + dx, k.y + dy, k.z + dz});
             if (u == VoxelMap::kEmpty || !eligible(u)) continue;
             if (r.prior_sight[u] == 1) {
-              if (comp[u] == VoxelMap::kEmpty) {
-                comp[u] = static_cast<uint32_t>(seed);
+              if (!visited[u]) {
+                visited[u] = 1;
                 stack.push_back(u);
               }
               continue;
@@ -155,8 +158,7 @@ void CompleteObjects(const PointCloud& prior, const ScanViews& views, const Voxe
       ++r.voxels_completed;
       for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1]; ++k) {
         const uint32_t i = g.groups.order[k];
-        const SightTally t = views.Look(prior.points[i], g.normals[v]);
-        r.prior_point_removed[i] = t.through > t.hit || t.hit == 0;
+        r.prior_point_removed[i] = RemovedBySight(views.Look(prior.points[i], g.normals[v]));
       }
     }
     ++r.objects_completed;
@@ -230,12 +232,11 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
         }
         r.prior_in_overlap[v] = 1;  // seen through: observed
         for (uint32_t k = k0; k < k1; ++k) {
-          const SightTally& t = tallies[k - k0];
           // The voxel was seen through: its points go unless one of them was seen as a
           // surface at least as often as seen through (hit evidence keeps it). A point that was
           // only occluded goes with its voxel: a closer return in the same range-image pixel
           // (ground, a kerb) hides a single point long before it hides the voxel.
-          r.prior_point_removed[g.groups.order[k]] = t.through > t.hit || t.hit == 0;
+          r.prior_point_removed[g.groups.order[k]] = RemovedBySight(tallies[k - k0]);
         }
       }
     }, params.num_threads);

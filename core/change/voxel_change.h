@@ -124,7 +124,7 @@ struct VoxelChangeResult {
   size_t voxels_completed = 0, objects_completed = 0;  // step 6
 };
 
-/// Steps 1-4 above. Fails on invalid clouds or parameters.
+/// Steps 1-6 above (5 and 6 with session_views). Fails on invalid clouds or parameters.
 Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
                                              const PointCloud& session_static_map,
                                              const ObservedRegion& session_observed,
