@@ -1,7 +1,7 @@
 // change_bench: see tests/bench/change.cmake. Usage:
 //   change_bench [--quick] [--preset block|campus|district] [--speed-points N] [--no-speed]
 //                [--no-quality] [--seed S]... [--diagnose] [--no-image] [--no-ray-truth]
-//                [--no-return-range M]
+//                [--no-return-range M] [--align-prefilter M] [--true-pose]
 // --seed (repeatable; default 7) picks the world; the sessions' seeds follow it.
 // Prints a markdown section on stdout (figures quoted in the issue-7 report).
 #include <algorithm>
@@ -116,6 +116,8 @@ Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& g
 // so a map holding that return covers it at tau = 0.2 m) or through (the beam went on beyond it).
 constexpr float kRaySampleRadius = 0.2f;
 float g_no_return_range_m = 0;  // --no-return-range M (study of the no-return sight range)
+float g_align_prefilter_m = 0.3f;  // --align-prefilter M (the pipeline's default is 0.2)
+bool g_true_pose = false;           // --true-pose: T_map_session from the truth (alignment skipped)
 
 struct BeamImages {
   int beams = 0, cols = 0;
@@ -534,7 +536,8 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
     if (det == pipeline::Detector::kImage && !image) continue;
     pipeline::ProcessParams pp;
     pp.detector = det;
-    pp.align.prefilter_voxel_m = 0.3f;
+    pp.align.prefilter_voxel_m = g_align_prefilter_m;
+    if (g_true_pose) pp.T_map_session = s1->T_map_session;
     if (g_no_return_range_m > 0) pp.views.no_return_range_m = pp.rays.no_return_range_m = g_no_return_range_m;
     // The map's timeline: the prior is epoch 0's survey, the session starts an epoch later.
     pp.prior_time_s = 0.0;
@@ -779,6 +782,8 @@ int main(int argc, char** argv) {
     else if (a == "--diagnose") diagnose = true;
     else if (a == "--no-ray-truth") ray_truth = false;
     else if (a == "--no-return-range" && i + 1 < argc) mapkeep::g_no_return_range_m = std::stof(argv[++i]);
+    else if (a == "--align-prefilter" && i + 1 < argc) mapkeep::g_align_prefilter_m = std::stof(argv[++i]);
+    else if (a == "--true-pose") mapkeep::g_true_pose = true;
     else if (a == "--no-image") image = false;
     else if (a == "--seed" && i + 1 < argc) seeds.push_back(std::stoull(argv[++i]));
     else if (a == "--speed-points" && i + 1 < argc) n = std::stoull(argv[++i]);
@@ -788,7 +793,8 @@ int main(int argc, char** argv) {
       preset = *p;
     } else {
       std::fprintf(stderr, "usage: change_bench [--quick] [--preset block|campus|district] [--speed-points N] "
-                           "[--no-speed] [--no-quality] [--seed S]... [--diagnose] [--no-image] [--no-ray-truth]\n");
+                           "[--no-speed] [--no-quality] [--seed S]... [--diagnose] [--no-image] [--no-ray-truth] "
+                           "[--no-return-range M] [--align-prefilter M] [--true-pose]\n");
       return 2;
     }
   }
