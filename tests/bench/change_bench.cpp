@@ -11,6 +11,7 @@
 #include <cstring>
 #include <limits>
 #include <map>
+#include <optional>
 #include <random>
 #include <set>
 #include <string>
@@ -218,7 +219,7 @@ std::string LabelGroup(uint16_t l) {
 }
 void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, const PointCloud& session_map,
               const PointCloud& gt1, const PointCloud& whole1, const eval::ChangeTruth& truth,
-              const pipeline::MapInput& session_in, const pipeline::ProcessParams& pp) {
+              const pipeline::SessionMap& sm, const pipeline::ProcessParams& pp) {
   const float tau = 0.2f;
   KdTree3f t_life(out.lifelong_map.points), t_prior(prior_raw.points), t_sess(session_map.points),
       t_sprior(out.static_prior.points), t_ssess(out.static_session.points), t_delta(out.delta_map.points);
@@ -272,11 +273,10 @@ void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, c
                    ChangeClassName(static_cast<ChangeClass>(out.lifelong_map.change[j]))];
   }
   PrintLoss("removed samples still in the map", res);
-  // The detector's view of the residue: re-run change on the static maps.
-  auto sm = pipeline::BuildSessionMap(session_in, out.report.T_map_session, pp);
-  if (sm.ok()) {
+  // The detector's view of the residue: re-run change on the static maps (the run's session map).
+  {
     const auto prior_obs = change::ObservedRegion::FromFootprint(change::Footprint2D(out.static_prior.points, 2.0f, 1));
-    auto ch = change::DetectVoxelChanges(out.static_prior, out.static_session, sm->observed, prior_obs, pp.voxel, &sm->views);
+    auto ch = change::DetectVoxelChanges(out.static_prior, out.static_session, sm.observed, prior_obs, pp.voxel, &sm.views);
     if (ch.ok() && !ch->prior_sight.empty()) {
       Loss r2;
       for (const auto& p : truth.removed_surface) {
@@ -289,7 +289,7 @@ void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, c
         const uint32_t v = ch->prior_grid.groups.index.Find(ToVoxelKey(out.static_prior.points[k], 1.0f / ch->prior_grid.voxel_size_m));
         if (v == VoxelMap::kEmpty) continue;
         ++r2.total;
-        const change::SightTally t = sm->views.Look(out.static_prior.points[k], ch->prior_grid.normals[v]);
+        const change::SightTally t = sm.views.Look(out.static_prior.points[k], ch->prior_grid.normals[v]);
         const char* sight[] = {"unchanged", "no sight", "obsolete", "completed"};
         ++r2.by_cause[std::string(sight[ch->prior_sight[v]]) + (ch->prior_in_overlap[v] ? " in-overlap" : " outside") +
                       " t" + std::to_string(std::min<int>(t.through, 3)) + " h" + std::to_string(std::min<int>(t.hit, 3)) +
@@ -306,7 +306,7 @@ void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, c
         const uint32_t v = ch->prior_grid.groups.index.Find(ToVoxelKey(out.static_prior.points[k], 1.0f / ch->prior_grid.voxel_size_m));
         if (v == VoxelMap::kEmpty) continue;
         ++u2.total;
-        const change::SightTally t = sm->views.Look(out.static_prior.points[k], ch->prior_grid.normals[v]);
+        const change::SightTally t = sm.views.Look(out.static_prior.points[k], ch->prior_grid.normals[v]);
         ++u2.by_cause[" t" + std::to_string(std::min<int>(t.through, 3)) + " h" + std::to_string(std::min<int>(t.hit, 3)) +
                       " o" + std::to_string(std::min<int>(t.occluded, 3))];
         ++u2.by_label[LabelGroup(out.static_prior.label.empty() ? 0 : out.static_prior.label[k])];
@@ -340,14 +340,14 @@ void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, c
         const Eigen::Vector3f n = ch->prior_grid.normals[v];
         std::printf("residue sample (%.1f %.1f %.1f) normal (%.2f %.2f %.2f) label %u\n", p.x(), p.y(), p.z(), n.x(), n.y(), n.z(),
                     out.static_prior.label.empty() ? 0u : unsigned(ch->prior_grid.labels[v]));
-        for (size_t sc = 0; sc < sm->T_map_scan.size(); ++sc) {
-          const Eigen::Vector3f o = sm->T_map_scan[sc].translation().cast<float>();
+        for (size_t sc = 0; sc < sm.T_map_scan.size(); ++sc) {
+          const Eigen::Vector3f o = sm.T_map_scan[sc].translation().cast<float>();
           const Eigen::Vector3f d = (p - o).normalized();
           const float r = (p - o).norm();
           float best = 1e9f, best_ang = 1e9f;
-          for (size_t i = 0; i < sm->cloud_map.size(); ++i) {
-            if (sm->cloud_map.scan_index[i] != sc) continue;
-            const Eigen::Vector3f q = sm->cloud_map.points[i] - o;
+          for (size_t i = 0; i < sm.cloud_map.size(); ++i) {
+            if (sm.cloud_map.scan_index[i] != sc) continue;
+            const Eigen::Vector3f q = sm.cloud_map.points[i] - o;
             const float ang = std::acos(std::clamp(q.normalized().dot(d), -1.0f, 1.0f)) * 180.0f / float(M_PI);
             if (ang < best_ang) best_ang = ang, best = q.norm();
           }
@@ -532,6 +532,8 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
               prior.size(), s1->scans.size(), session.cloud.size(), setup_s);
   std::vector<Row> rows;
   pipeline::ProcessOutput voxel_out;
+  std::optional<pipeline::SessionMap> voxel_sm;  // the voxel run's session map (ablation, --diagnose)
+  pipeline::ProcessParams voxel_pp;
   for (auto det : {pipeline::Detector::kVoxel, pipeline::Detector::kImage}) {
     if (det == pipeline::Detector::kImage && !image) continue;
     pipeline::ProcessParams pp;
@@ -583,6 +585,8 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
                   "re-run %.2f s, without completion %.2f s\n\n", voxel_out.report.objects_completed,
                   voxel_out.report.voxels_completed, voxel_out.report.changed_without_sight, on_s, off_s);
       rows.push_back(Evaluate("mapkeep (voxel), no object completion", ch_off->lifelong_map, gt1, truth, truth_e1, ray, true));
+      voxel_sm = std::move(sm).value();
+      voxel_pp = pp;
     }
   }
   // Baselines on the same inputs: the session map in the map frame (true-aligned by mapkeep's
@@ -591,10 +595,7 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
   bench::ObservedRegion region;
   for (const auto& p : s1->SensorPositionsMap()) region.sensor_positions.push_back(p.cast<float>());
   region.range_m = 30.0f;
-  if (diagnose) {
-    pipeline::ProcessParams pp;
-    Diagnose(voxel_out, prior, session_map, gt1, g1.cloud, truth_e1, session, pp);
-  }
+  if (diagnose) Diagnose(voxel_out, prior, session_map, gt1, g1.cloud, truth_e1, *voxel_sm, voxel_pp);
   for (const auto& b : {bench::UnionBaseline(prior, session_map), bench::ReplaceBaseline(prior, session_map),
                         bench::SetDifferenceBaseline(prior, session_map, region),
                         bench::OctreeChangeBaseline(prior, session_map, region, 0.2f)})
