@@ -30,7 +30,8 @@ constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key op
               "ground_labels_equal", "min_through", "through_over_hit", "merge_subdivisions",
               "complete_objects", "completion_min_obsolete", "completion_max_unchanged"},
    "views": {"pixel_deg", "min_range_m", "max_range_m", "range_margin_m", "min_incidence_deg",
-             "no_return_through", "no_return_range_m", "no_return_bin_deg"},
+             "no_return_through", "no_return_range_m", "no_return_bin_deg", "no_return_guard_bins",
+             "through_radius_m"},
    "rays": {"voxel_size_m", "min_range_m", "max_range_m", "free_margin_voxels",
             "cast_no_return_rays", "no_return_range_m", "no_return_bin_deg"},
    "image": {"resolution_m", "min_height_change_m", "adaptive_k", "neighbourhood_px",
@@ -145,7 +146,8 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
            Set(k, "max_range_m", v, w.max_range_m) || Set(k, "range_margin_m", v, w.range_margin_m) ||
            Set(k, "min_incidence_deg", v, w.min_incidence_deg) ||
            Set(k, "no_return_through", v, w.no_return_through) ||
-           Set(k, "no_return_range_m", v, w.no_return_range_m) || Set(k, "no_return_bin_deg", v, w.no_return_bin_deg);
+           Set(k, "no_return_range_m", v, w.no_return_range_m) || Set(k, "no_return_bin_deg", v, w.no_return_bin_deg) ||
+           Set(k, "no_return_guard_bins", v, w.no_return_guard_bins) || Set(k, "through_radius_m", v, w.through_radius_m);
   })));
   MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "image", [&](const std::string& k, const json& v) {
     auto& im = p.image;

@@ -216,6 +216,11 @@ inline int AzPixel(double az, double inv_pix, int n_az) {
   return std::clamp(i, 0, n_az - 1);
 }
 inline int ElPixel(double el, double inv_pix) { return static_cast<int>(std::floor((el + M_PI / 2) * inv_pix)); }
+// Where in its pixel an angle falls, x 255.
+inline uint8_t SubPixel(double angle_from_origin, double inv_pix) {
+  const double f = angle_from_origin * inv_pix;
+  return static_cast<uint8_t>(std::clamp((f - std::floor(f)) * 255.0 + 0.5, 0.0, 255.0));
+}
 }  // namespace
 
 Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>& endpoints_map,
@@ -264,14 +269,19 @@ Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>& endpoints_m
       v.el_lo = lo;
       v.n_el = hi - lo + 1;
       v.range.assign(static_cast<size_t>(v.n_el) * sv.n_az_, 0.0f);
+      if (params.through_radius_m > 0) v.sub.assign(v.range.size(), {0, 0});
       for (uint32_t k = offsets[s]; k < offsets[s + 1]; ++k) {
         const Eigen::Vector3d d = (endpoints_map[order[k]] - v.origin).cast<double>();
         const double r = d.norm();
         if (r < min_r || r > max_r) continue;
-        const int ie = ElPixel(std::asin(std::clamp(d.z() / r, -1.0, 1.0)), inv_pix) - lo;
-        const int ia = AzPixel(std::atan2(d.y(), d.x()), inv_pix, sv.n_az_);
-        float& cell = v.range[static_cast<size_t>(ie) * sv.n_az_ + ia];
-        if (cell == 0.0f || r < cell) cell = static_cast<float>(r);
+        const double el = std::asin(std::clamp(d.z() / r, -1.0, 1.0)), az = std::atan2(d.y(), d.x());
+        const int ie = ElPixel(el, inv_pix) - lo;
+        const size_t cell_index = static_cast<size_t>(ie) * sv.n_az_ + AzPixel(az, inv_pix, sv.n_az_);
+        float& cell = v.range[cell_index];
+        if (cell == 0.0f || r < cell) {
+          cell = static_cast<float>(r);
+          if (!v.sub.empty()) v.sub[cell_index] = {SubPixel(az + M_PI, inv_pix), SubPixel(el + M_PI / 2, inv_pix)};
+        }
         v.max_range = std::max(v.max_range, static_cast<float>(r));
       }
       if (params.no_return_through && params.no_return_range_m > 0 && params.no_return_bin_deg > 0) {
@@ -290,6 +300,23 @@ Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>& endpoints_m
           const int ib = std::clamp(static_cast<int>((std::asin(std::clamp(d.z() / r, -1.0, 1.0)) + M_PI / 2) / bin), 0, nb_el - 1);
           occ[static_cast<size_t>(ib) * nb_az + ia] = 1;
           b_lo = std::min(b_lo, ib), b_hi = std::max(b_hi, ib);
+        }
+        if (params.no_return_guard_bins > 0) {
+          // A bin next to one with returns is no evidence: a surface can reach into it between
+          // two beam rows (the top edge of a car or a wall below the next row up).
+          const int g = params.no_return_guard_bins;
+          std::vector<uint8_t> grown(occ.size(), 0);
+          for (int ib = 0; ib < nb_el; ++ib)
+            for (int ia = 0; ia < nb_az; ++ia) {
+              if (!occ[static_cast<size_t>(ib) * nb_az + ia]) continue;
+              for (int db = -g; db <= g; ++db) {
+                const int jb = ib + db;
+                if (jb < 0 || jb >= nb_el) continue;
+                for (int da = -g; da <= g; ++da)
+                  grown[static_cast<size_t>(jb) * nb_az + ((ia + da) % nb_az + nb_az) % nb_az] = 1;
+              }
+            }
+          occ.swap(grown);
         }
         v.no_return_range = std::min(params.no_return_range_m, 0.95f * v.max_range);
         if (params.max_range_m > 0) v.no_return_range = std::min(v.no_return_range, params.max_range_m);
@@ -326,9 +353,12 @@ SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n) c
     const Eigen::Vector3d d = (p - v.origin).cast<double>();
     const double r = d.norm();
     if (r < params_.min_range_m || r > v.max_range) continue;
-    const int ie = ElPixel(std::asin(std::clamp(d.z() / r, -1.0, 1.0)), inv_pixel_rad_) - v.el_lo;
+    const double el = std::asin(std::clamp(d.z() / r, -1.0, 1.0)), az = std::atan2(d.y(), d.x());
+    const int ie = ElPixel(el, inv_pixel_rad_) - v.el_lo;
     if (ie < 0 || ie >= v.n_el) continue;
-    float R = v.range[static_cast<size_t>(ie) * n_az_ + AzPixel(std::atan2(d.y(), d.x()), inv_pixel_rad_, n_az_)];
+    const int ia = AzPixel(az, inv_pixel_rad_, n_az_);
+    const size_t cell = static_cast<size_t>(ie) * n_az_ + ia;
+    float R = v.range[cell];
     if (R == 0.0f) continue;
     const bool no_return = R < 0.0f;  // open space up to -R, no surface seen
     R = std::abs(R);
@@ -345,6 +375,13 @@ SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n) c
       continue;
     }
     if (R > r + margin) {
+      if (!v.sub.empty()) {
+        // The beam of this pixel's nearest return, and how far from p it passes.
+        const double b_el = ((ie + v.el_lo) + v.sub[cell][1] / 255.0) * pix_rad - M_PI / 2;
+        const double b_az = (ia + v.sub[cell][0] / 255.0) * pix_rad - M_PI;
+        const Eigen::Vector3d b(std::cos(b_el) * std::cos(b_az), std::cos(b_el) * std::sin(b_az), std::sin(b_el));
+        if (d.cross(b).squaredNorm() > double(params_.through_radius_m) * params_.through_radius_m) continue;
+      }
       if (t.through < 65535) ++t.through;
     } else if (R >= r - margin) {
       if (t.hit < 65535) ++t.hit;
@@ -357,7 +394,7 @@ SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n) c
 
 size_t ScanViews::memory_bytes() const {
   size_t b = 0;
-  for (const View& v : views_) b += v.range.size() * sizeof(float) + sizeof(View);
+  for (const View& v : views_) b += v.range.size() * sizeof(float) + v.sub.size() * sizeof(v.sub[0]) + sizeof(View);
   return b;
 }
 

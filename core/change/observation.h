@@ -10,6 +10,7 @@
 //
 // Thread safety: all queries are const and may run from many threads.
 
+#include <array>
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
@@ -157,20 +158,29 @@ class ObservedRegion {
 /// margin grows with the range spread one pixel covers on a plane of normal n:
 ///   margin = range_margin_m + |p - o| * pixel_rad / tan(incidence)   (pixel_rad / 0.3 without n).
 /// This is the evidence that makes a prior point obsolete (voxel_change.h): a session only
-/// erases what one of its beams saw through.
+/// erases what one of its beams saw through. A pixel is an angle, so far from the sensor the
+/// beam of p's pixel can pass well away from p (0.4 deg is 0.28 m at 40 m): with
+/// through_radius_m > 0 a beam counts as `through` only when it passes within that distance of p
+/// (the pixel keeps where in it its nearest return fell; no-return pixels, which stand for a
+/// whole empty direction bin, are not limited).
 /// No returns: a pixel without a return whose coarse direction bin (no_return_bin_deg, as in
 /// RayCastParams) holds no return of the scan either, wholly above the horizon and strictly
 /// inside the scan's elevation span, is a beam that found no surface (sky over a demolished
 /// building): it counts as a return at min(no_return_range_m, 0.95 x the scan's longest return).
+/// Bins within no_return_guard_bins of a bin with a return do not count: with beam rows further
+/// apart than a bin, a surface (a car's top, a wall) can reach into an empty bin between two
+/// rows, and the no-return rule would call a point of it seen through that no beam came near.
 struct ScanViewParams {
   float pixel_deg = 0.4f;
   bool no_return_through = true;
   float no_return_range_m = 80.0f;  // as RayCastParams::no_return_range_m
   float no_return_bin_deg = 2.0f;
+  int no_return_guard_bins = 1;
   float min_range_m = 0.3f;
   float max_range_m = 0.0f;        // 0 = no limit
   float range_margin_m = 0.25f;
   float min_incidence_deg = 12.0f;
+  float through_radius_m = 0.2f;   // 0 = anywhere in p's pixel
   int num_threads = 0;             // 0 = hardware concurrency
 };
 
@@ -196,6 +206,8 @@ class ScanViews {
     float max_range = 0.0f;        // longest return
     float no_return_range = 0.0f;  // range given to genuine no-return pixels (0 = none)
     std::vector<float> range;      // n_el x n_az, 0 = no return
+    /// Per pixel, where its nearest return fell in it: azimuth and elevation fractions x 255.
+    std::vector<std::array<uint8_t, 2>> sub;
   };
   ScanViewParams params_;
   float inv_pixel_rad_ = 1.0f;

@@ -109,10 +109,11 @@ bool RemovedBySight(const SightTally& t) { return t.through > t.hit || t.hit == 
 void CompleteObjects(const PointCloud& prior, const ScanViews& views, const VoxelChangeParams& p,
                      VoxelChangeResult& r) {
   const SemanticVoxelGrid& g = r.prior_grid;
-  auto eligible = [&](size_t v) {
-    const uint16_t l = g.labels[v];
+  auto eligible_label = [](uint16_t l) {
     return !(l != 0 && (semantic::IsGroundClass(l) || semantic::IsMovableClass(l) || l == semantic::kVegetation));
   };
+  auto eligible = [&](size_t v) { return eligible_label(g.labels[v]); };
+  const bool point_labels = prior.label.size() == prior.size();
   std::vector<uint8_t> visited(g.size(), 0), touched(g.size(), 0);
   std::vector<uint32_t> members, stack;
   std::vector<uint32_t> touched_list;
@@ -158,6 +159,9 @@ void CompleteObjects(const PointCloud& prior, const ScanViews& views, const Voxe
       ++r.voxels_completed;
       for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1]; ++k) {
         const uint32_t i = g.groups.order[k];
+        // The voxel's vote made it eligible; its ground (or canopy, or car) points stay all the
+        // same: the terrain at a demolished wall's foot shares the wall's voxels.
+        if (point_labels && !eligible_label(prior.label[i])) continue;
         r.prior_point_removed[i] = RemovedBySight(views.Look(prior.points[i], g.normals[v]));
       }
     }

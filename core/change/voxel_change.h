@@ -30,11 +30,15 @@
 //     prior voxel, not only V^o) is obsolete only when the session's beams saw through it: over
 //     its points and the session's scans, >= min_through sight lines went on past the point
 //     and they outnumber the sight lines that stopped at it by through_over_hit (ScanViews::Look,
-//     which ignores grazing lines, e.g. along the ground). Inside an obsolete voxel a point is
-//     removed when its own lines saw through it more than they hit it, or when no line looked at
-//     it (between two beams of the scans that saw through its neighbours); a point that every
-//     looking line found occluded, or that was hit, stays (class previously explored: the session
-//     could not tell). A changed voxel without that evidence stays as previously explored.
+//     which ignores grazing lines, e.g. along the ground; a sight line is a beam passing within
+//     ScanViewParams::through_radius_m of the point, or a no-return direction bin away from any
+//     surface's bin). Inside an obsolete voxel a point stays when its own lines hit it at least
+//     as often as they saw through it, and at least once (class previously explored: the
+//     session could not tell); the others go, also those no line looked at or that were only
+//     occluded (a closer return in the same pixel, a kerb or the ground, hides one point long
+//     before it hides the voxel: keeping them leaves a removed wall's foot; measured in
+//     BENCHMARK.md, "Sight lines that pass near the point"). A changed voxel without that
+//     evidence stays as previously explored.
 //     Without views (a session given as one map file) step 4's rule applies.
 //  6. Object completion (with views; complete_objects): the changed-but-not-seen-through prior
 //     voxels form 26-connected components (ground, vegetation and movable-class voxels left out:
@@ -44,7 +48,9 @@
 //     unchanged voxels (of the same eligible kinds) per obsolete one is the unseen rest of a
 //     removed object (the roof of a demolished house above the beams, the far side of a
 //     removed container): it becomes obsolete too, its points removed by step 5's per-point
-//     rule. The unseen top of a standing wall touches the wall's seen, unchanged part and stays.
+//     rule, except points whose own label is of the left-out kinds (the terrain at a demolished
+//     wall's foot shares the wall's voxels). The unseen top of a standing wall touches the
+//     wall's seen, unchanged part and stays.
 //
 // Update (VI.D): lifelong map M_t = points of all voxels except obsolete ones; delta map =
 // points of obsolete voxels (and, with delta_includes_emerging, those of emerging voxels, so a

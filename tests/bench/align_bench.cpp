@@ -1,5 +1,6 @@
 // align_bench (issue 5): acceptance figures and speed of core/align. Prints a markdown section.
-//   align_bench [--quick] [--seeds N] [--map-points N] [--session-points N] [--skip-speed]
+//   align_bench [--quick] [--seeds N] [--map-points N] [--session-points N] [--skip-speed] [--prefilter M]
+// --prefilter M: AlignParams::prefilter_voxel_m for every mapkeep run (default: the library's).
 
 #include <chrono>
 #include <cmath>
@@ -159,6 +160,7 @@ Isometry3d FpfhPrerejective(const PointCloud& map, const PointCloud& session, bo
 int main(int argc, char** argv) {
   bool quick = false, skip_speed = false;
   int seeds = 50;
+  float prefilter_m = align::AlignParams{}.prefilter_voxel_m;
   size_t map_points = 10'000'000, session_points = 1'000'000;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--quick")) { quick = true; seeds = 10; map_points = 2'000'000; session_points = 200'000; }
@@ -166,8 +168,9 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--map-points") && i + 1 < argc) map_points = std::strtoull(argv[++i], nullptr, 10);
     else if (!std::strcmp(argv[i], "--session-points") && i + 1 < argc) session_points = std::strtoull(argv[++i], nullptr, 10);
     else if (!std::strcmp(argv[i], "--skip-speed")) skip_speed = true;
+    else if (!std::strcmp(argv[i], "--prefilter") && i + 1 < argc) prefilter_m = std::strtof(argv[++i], nullptr);
   }
-  std::printf("## align (core/align, issue 5)%s\n\n", quick ? " — quick" : "");
+  std::printf("## align (core/align, issue 5)%s, prefilter %.2f m\n\n", quick ? " — quick" : "", prefilter_m);
   // ---- acceptance: simulated sessions without guess, other sites ----
   int ok = 0, n = 0, false_accept = 0, rejected = 0, m = 0;
   double t_sum = 0, worst_t = 0, worst_r = 0;
@@ -177,6 +180,7 @@ int main(int argc, char** argv) {
     if (!p.ok) continue;
     align::AlignParams ap;
     ap.fine.voxel_schedule_m = {1.0f, 0.5f, 0.25f};
+    ap.prefilter_voxel_m = prefilter_m;
     const auto t0 = Clock::now();
     auto r = align::AlignSession(p.map, p.session, ap);
     t_sum += Since(t0);
@@ -217,7 +221,9 @@ int main(int argc, char** argv) {
   std::printf("| method | success | T error | time (s) |\n|---|---|---|---|\n");
   {
     const auto t0 = Clock::now();
-    auto r = align::AlignSession(map, session, align::AlignParams{});
+    align::AlignParams ap;
+    ap.prefilter_voxel_m = prefilter_m;
+    auto r = align::AlignSession(map, session, ap);
     const double t = Since(t0);
     if (r.ok())
       std::printf("| mapkeep: LLMF BEV ORB + RANSAC (coarse) + GICP (fine) | %s | %.3f m / %.3f deg | %.2f (coarse %.2f, fine %.2f, rest prefilter/overlap) |\n",

@@ -1,7 +1,7 @@
 // change_bench: see tests/bench/change.cmake. Usage:
 //   change_bench [--quick] [--preset block|campus|district] [--speed-points N] [--no-speed]
 //                [--no-quality] [--seed S]... [--diagnose] [--no-image] [--no-ray-truth]
-//                [--no-return-range M] [--align-prefilter M] [--true-pose]
+//                [--no-return-range M] [--align-prefilter M] [--true-pose] [--through-radius M] [--guard-bins N]
 // --seed (repeatable; default 7) picks the world; the sessions' seeds follow it.
 // Prints a markdown section on stdout (figures quoted in the issue-7 report).
 #include <algorithm>
@@ -38,6 +38,7 @@ struct Row {
   double coverage = 0, ghost = 0, residue = 0, added = 0, unobserved = 0;
   double residue_e1 = 0, unobserved_e1 = 0;  // truths with epoch 1's line of sight
   double coverage_r = 0, residue_r = 0, added_r = 0, unobserved_r = 0;  // ray-sampled truth
+  double unobserved_r_any = 0;  // ray truth, standing condition left out (RayTruth::unobserved_any)
   double ghost_w = 0;  // ghost_ratio against the whole epoch-1 static surface (observable or not)
   double ac = 0, com = 0, cd = 0, mme = 0, awd = 0;
 };
@@ -45,7 +46,13 @@ struct Row {
 struct RayTruth {
   PointCloud gt;             // epoch-1 static samples a beam of either session ended at
   eval::ChangeTruth change;  // removed: a session beam went through; added: one ended at;
-                             // prior_unobserved: no session beam came near
+                             // prior_unobserved: no session beam came near, and the surface
+                             // unchanged in epoch 1 (sampling is deterministic: epoch 1's whole
+                             // static surface holds the same sample, within 0.05 m)
+  /// prior_unobserved with the unchanged condition left out: also the prior samples within
+  /// 0.4 m of epoch 1's surface that are not on it, which the "removed" truth (> 0.4 m) does not
+  /// take either (the bottom 0.4 m of a demolished wall, within 0.4 m of the ground).
+  eval::ChangeTruth unobserved_any;
   /// Epoch 1's whole static surface: a map point on a real surface that no session can see
   /// (a wall an extension now hides) is no remnant, so ghost_ratio is also given against it.
   const PointCloud* whole = nullptr;
@@ -102,6 +109,7 @@ Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& g
       r.added_r = cr->added_coverage;
       r.unobserved_r = cr->unobserved_kept;
     }
+    if (auto ca = eval::EvaluateChanges(plain, ray.unobserved_any); ca.ok()) r.unobserved_r_any = ca->unobserved_kept;
   }
   return r;
 }
@@ -117,6 +125,8 @@ Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& g
 // so a map holding that return covers it at tau = 0.2 m) or through (the beam went on beyond it).
 constexpr float kRaySampleRadius = 0.2f;
 float g_no_return_range_m = 0;  // --no-return-range M (study of the no-return sight range)
+float g_through_radius_m = -1;      // --through-radius M (ScanViewParams::through_radius_m; < 0: default)
+int g_guard_bins = -1;              // --guard-bins N (ScanViewParams::no_return_guard_bins; < 0: default)
 float g_align_prefilter_m = 0.3f;  // --align-prefilter M (the pipeline's default is 0.2)
 bool g_true_pose = false;           // --true-pose: T_map_session from the truth (alignment skipped)
 
@@ -219,7 +229,8 @@ std::string LabelGroup(uint16_t l) {
 }
 void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, const PointCloud& session_map,
               const PointCloud& gt1, const PointCloud& whole1, const eval::ChangeTruth& truth,
-              const pipeline::SessionMap& sm, const pipeline::ProcessParams& pp) {
+              const pipeline::SessionMap& sm, const pipeline::ProcessParams& pp,
+              const std::vector<Eigen::Vector3f>* ray_unobserved) {
   const float tau = 0.2f;
   KdTree3f t_life(out.lifelong_map.points), t_prior(prior_raw.points), t_sess(session_map.points),
       t_sprior(out.static_prior.points), t_ssess(out.static_session.points), t_delta(out.delta_map.points);
@@ -297,21 +308,35 @@ void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, c
         ++r2.by_label[LabelGroup(out.static_prior.label.empty() ? 0 : out.static_prior.label[k])];
       }
       PrintLoss("residue by detector state (prior point: voxel state, own sight lines capped at 3)", r2);
-      Loss u2;
-      for (const auto& p : truth.prior_unobserved) {
-        if (t_life.AnyWithin(p, tau)) continue;
-        uint32_t k;
-        float e2;
-        if (!t_sprior.Nearest(p, &k, &e2) || e2 > tau * tau) continue;
-        const uint32_t v = ch->prior_grid.groups.index.Find(ToVoxelKey(out.static_prior.points[k], 1.0f / ch->prior_grid.voxel_size_m));
-        if (v == VoxelMap::kEmpty) continue;
-        ++u2.total;
-        const change::SightTally t = sm.views.Look(out.static_prior.points[k], ch->prior_grid.normals[v]);
-        ++u2.by_cause[" t" + std::to_string(std::min<int>(t.through, 3)) + " h" + std::to_string(std::min<int>(t.hit, 3)) +
-                      " o" + std::to_string(std::min<int>(t.occluded, 3))];
-        ++u2.by_label[LabelGroup(out.static_prior.label.empty() ? 0 : out.static_prior.label[k])];
-      }
-      PrintLoss("unobserved lost by sight lines of the nearest prior point", u2);
+      // The same sight lines without the no-return rule (a pixel without a return counts nothing).
+      std::vector<Eigen::Vector3f> origins;
+      for (const auto& T : sm.T_map_scan) origins.push_back(T.translation().cast<float>());
+      change::ScanViewParams vnr = pp.views;
+      vnr.no_return_through = false;
+      auto views_nr = change::BuildScanViews(sm.cloud_map.points, sm.cloud_map.scan_index, origins, vnr);
+      auto unobserved_loss = [&](const std::vector<Eigen::Vector3f>& samples, const char* what) {
+        Loss u2;
+        for (const auto& p : samples) {
+          if (t_life.AnyWithin(p, tau)) continue;
+          uint32_t k;
+          float e2;
+          if (!t_sprior.Nearest(p, &k, &e2) || e2 > tau * tau) continue;
+          const uint32_t v = ch->prior_grid.groups.index.Find(ToVoxelKey(out.static_prior.points[k], 1.0f / ch->prior_grid.voxel_size_m));
+          if (v == VoxelMap::kEmpty) continue;
+          ++u2.total;
+          const change::SightTally t = sm.views.Look(out.static_prior.points[k], ch->prior_grid.normals[v]);
+          const char* sight[] = {"unchanged", "no sight", "obsolete", "completed"};
+          const int t_nr = views_nr.ok() ? views_nr->Look(out.static_prior.points[k], ch->prior_grid.normals[v]).through : -1;
+          ++u2.by_cause[std::string(sight[ch->prior_sight[v]]) + " t" + std::to_string(std::min<int>(t.through, 3)) +
+                        " h" + std::to_string(std::min<int>(t.hit, 3)) + " o" + std::to_string(std::min<int>(t.occluded, 3)) +
+                        " t-without-no-return " + std::to_string(std::min(t_nr, 3))];
+          ++u2.by_label[LabelGroup(out.static_prior.label.empty() ? 0 : out.static_prior.label[k])];
+        }
+        PrintLoss(what, u2);
+      };
+      unobserved_loss(truth.prior_unobserved, "unobserved lost by voxel state and sight lines of the nearest prior point");
+      if (ray_unobserved)
+        unobserved_loss(*ray_unobserved, "unobserved (ray truth) lost by voxel state and sight lines of the nearest prior point");
       // Object completion: how much of what it erased still stands in epoch 1.
       KdTree3f t_whole(whole1.points);
       size_t completed_pts = 0, completed_standing = 0, standing_ground = 0;
@@ -503,8 +528,12 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
       for (size_t i = 0; i < hr.size(); ++i)
         if (hr[i] & kSightThrough) ray.change.removed_surface.push_back(truth.removed_surface[i]);
       const auto hp = RaySight(b1, prior.points);
-      for (size_t i = 0; i < hp.size(); ++i)
-        if (!hp[i] && !t_removed.AnyWithin(prior.points[i], 0.05f)) ray.change.prior_unobserved.push_back(prior.points[i]);
+      KdTree3f t_whole1(g1.cloud.points);
+      for (size_t i = 0; i < hp.size(); ++i) {
+        if (hp[i] || t_removed.AnyWithin(prior.points[i], 0.05f)) continue;
+        ray.unobserved_any.prior_unobserved.push_back(prior.points[i]);
+        if (t_whole1.AnyWithin(prior.points[i], 0.05f)) ray.change.prior_unobserved.push_back(prior.points[i]);
+      }
       ray_setup_s = Since(tr);
     }
   }
@@ -541,6 +570,8 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
     pp.align.prefilter_voxel_m = g_align_prefilter_m;
     if (g_true_pose) pp.T_map_session = s1->T_map_session;
     if (g_no_return_range_m > 0) pp.views.no_return_range_m = pp.rays.no_return_range_m = g_no_return_range_m;
+    if (g_through_radius_m >= 0) pp.views.through_radius_m = g_through_radius_m;
+    if (g_guard_bins >= 0) pp.views.no_return_guard_bins = g_guard_bins;
     // The map's timeline: the prior is epoch 0's survey, the session starts an epoch later.
     pp.prior_time_s = 0.0;
     pp.session_start_s = wp.days_between_epochs * 86400.0;
@@ -595,7 +626,9 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
   bench::ObservedRegion region;
   for (const auto& p : s1->SensorPositionsMap()) region.sensor_positions.push_back(p.cast<float>());
   region.range_m = 30.0f;
-  if (diagnose) Diagnose(voxel_out, prior, session_map, gt1, g1.cloud, truth_e1, *voxel_sm, voxel_pp);
+  if (diagnose)
+    Diagnose(voxel_out, prior, session_map, gt1, g1.cloud, truth_e1, *voxel_sm, voxel_pp,
+             ray_truth ? &ray.change.prior_unobserved : nullptr);
   for (const auto& b : {bench::UnionBaseline(prior, session_map), bench::ReplaceBaseline(prior, session_map),
                         bench::SetDifferenceBaseline(prior, session_map, region),
                         bench::OctreeChangeBaseline(prior, session_map, region, 0.2f)})
@@ -646,15 +679,17 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
   if (ray_truth) {
     std::printf("Ray-sampled truth (the sessions' actual beams, cast noise-free; a sample is hit / seen through when "
                 "a beam ends within / passes beyond %.1f m of it; %.1f s): G %zu of %zu samples, removed %zu, added %zu, "
-                "prior unobserved %zu. ghost_ratio as above (against the whole observable G); ghost (whole) against "
+                "prior unobserved %zu (surface unchanged in epoch 1: the same sample in its whole static surface; "
+                "%zu with those within 0.4 m of it but not on it, column \"(any)\"). ghost_ratio as above (against the whole observable G); ghost (whole) against "
                 "epoch 1's whole static surface, observable or not (a real surface no session can see is no remnant).\n\n",
                 kRaySampleRadius, ray_setup_s, ray.gt.size(), gt1.size(), ray.change.removed_surface.size(),
-                ray.change.added_surface.size(), ray.change.prior_unobserved.size());
-    std::printf("| map | coverage | ghost_ratio | ghost (whole) | removed_residue | added_coverage | unobserved_kept |\n"
-                "|---|---|---|---|---|---|---|\n");
+                ray.change.added_surface.size(), ray.change.prior_unobserved.size(),
+                ray.unobserved_any.prior_unobserved.size());
+    std::printf("| map | coverage | ghost_ratio | ghost (whole) | removed_residue | added_coverage | unobserved_kept | "
+                "unobserved_kept (any) |\n|---|---|---|---|---|---|---|---|\n");
     for (const auto& r : rows)
-      std::printf("| %s | %.4f | %.4f | %.4f | %.4f | %.4f | %.4f |\n", r.name.c_str(), r.coverage_r, r.ghost, r.ghost_w,
-                  r.residue_r, r.added_r, r.unobserved_r);
+      std::printf("| %s | %.4f | %.4f | %.4f | %.4f | %.4f | %.4f | %.4f |\n", r.name.c_str(), r.coverage_r, r.ghost,
+                  r.ghost_w, r.residue_r, r.added_r, r.unobserved_r, r.unobserved_r_any);
     std::printf("\n");
   }
   std::printf("\nMapEval-compatible (METRICS.md 1; 0.05 m downsampling, no registration, tau 0.2 m):\n\n");
@@ -784,6 +819,8 @@ int main(int argc, char** argv) {
     else if (a == "--no-ray-truth") ray_truth = false;
     else if (a == "--no-return-range" && i + 1 < argc) mapkeep::g_no_return_range_m = std::stof(argv[++i]);
     else if (a == "--align-prefilter" && i + 1 < argc) mapkeep::g_align_prefilter_m = std::stof(argv[++i]);
+    else if (a == "--through-radius" && i + 1 < argc) mapkeep::g_through_radius_m = std::stof(argv[++i]);
+    else if (a == "--guard-bins" && i + 1 < argc) mapkeep::g_guard_bins = std::stoi(argv[++i]);
     else if (a == "--true-pose") mapkeep::g_true_pose = true;
     else if (a == "--no-image") image = false;
     else if (a == "--seed" && i + 1 < argc) seeds.push_back(std::stoull(argv[++i]));
@@ -795,7 +832,7 @@ int main(int argc, char** argv) {
     } else {
       std::fprintf(stderr, "usage: change_bench [--quick] [--preset block|campus|district] [--speed-points N] "
                            "[--no-speed] [--no-quality] [--seed S]... [--diagnose] [--no-image] [--no-ray-truth] "
-                           "[--no-return-range M] [--align-prefilter M] [--true-pose]\n");
+                           "[--no-return-range M] [--align-prefilter M] [--true-pose] [--through-radius M] [--guard-bins N]\n");
       return 2;
     }
   }

@@ -355,6 +355,70 @@ TEST(ScanViewsTest, ThroughHitOccludedAndGrazing) {
   EXPECT_FALSE(BuildScanViews(scan.points, std::vector<uint32_t>(scan.size(), 3), origins).ok());
 }
 
+// through_radius_m: a pixel is an angle, so 60 m out one 0.4 deg pixel spans 0.42 m; a point in
+// the far corner of the pixel of a beam that went on to 80 m is ~0.5 m from that beam. With the
+// radius that beam is no evidence about it; a point 0.06 m from the beam is still seen through.
+TEST(ScanViewsTest, ThroughRadiusLimitsEvidenceToBeamsPassingNearThePoint) {
+  const double pix = 0.4 * M_PI / 180.0;
+  auto dir = [&](double az_px, double el_px) {  // pixel coordinates (fractional) -> unit vector
+    const double az = az_px * pix - M_PI, el = el_px * pix - M_PI / 2;
+    return Eigen::Vector3f(float(std::cos(el) * std::cos(az)), float(std::cos(el) * std::sin(az)), float(std::sin(el)));
+  };
+  const int k = 500, m = 230;  // a pixel somewhat above the horizon
+  const Eigen::Vector3f o(0, 0, 0), beam = dir(k + 0.1, m + 0.1);
+  // The beam, plus returns in the neighbouring pixels (so no pixel here is a no-return one).
+  std::vector<Eigen::Vector3f> ends = {80.0f * beam};
+  for (int da = -3; da <= 3; ++da)
+    for (int de = -3; de <= 3; ++de)
+      if (da || de) ends.push_back(80.0f * dir(k + da + 0.5, m + de + 0.5));
+  const std::vector<uint32_t> scan(ends.size(), 0);
+  const Eigen::Vector3f far_corner = 60.0f * dir(k + 0.9, m + 0.9);
+  const Eigen::Vector3f near_beam = 60.0f * dir(k + 0.2, m + 0.2);
+  ASSERT_GT(far_corner.cross(beam).norm(), 0.4f);  // the geometry this test is about
+  ASSERT_LT(near_beam.cross(beam).norm(), 0.1f);
+  auto any = BuildScanViews(ends, scan, {o}, {.pixel_deg = 0.4f, .through_radius_m = 0.0f});
+  auto near = BuildScanViews(ends, scan, {o}, {.pixel_deg = 0.4f, .through_radius_m = 0.2f});
+  ASSERT_TRUE(any.ok() && near.ok());
+  EXPECT_EQ(any->Look(far_corner, Eigen::Vector3f::Zero()).through, 1);
+  const SightTally t = near->Look(far_corner, Eigen::Vector3f::Zero());
+  EXPECT_EQ(t.through + t.hit + t.occluded, 0);
+  EXPECT_EQ(any->Look(near_beam, Eigen::Vector3f::Zero()).through, 1);
+  EXPECT_EQ(near->Look(near_beam, Eigen::Vector3f::Zero()).through, 1);
+  // A hit is not limited: the beam's own return 80 m out is a surface for both.
+  EXPECT_EQ(near->Look(80.0f * beam, Eigen::Vector3f::Zero()).hit, 1);
+  EXPECT_GT(near->memory_bytes(), any->memory_bytes());
+}
+
+// no_return_guard_bins: a car's top (returns up to 3 deg elevation, 10 m out) ends inside a 2 deg
+// no-return bin; the empty bin just above it is no evidence with the guard, while open sky
+// three bins further up still is. (A ring of ground returns and a tall tower elsewhere give the
+// scan the elevation span the no-return rule needs.)
+TEST(ScanViewsTest, NoReturnGuardBinsKeepTheBinsNextToASurface) {
+  auto at = [](double az_deg, double el_deg, double r) {
+    const double az = az_deg * M_PI / 180.0, el = el_deg * M_PI / 180.0;
+    return Eigen::Vector3f(float(r * std::cos(el) * std::cos(az)), float(r * std::cos(el) * std::sin(az)), float(r * std::sin(el)));
+  };
+  std::vector<Eigen::Vector3f> ends;
+  for (double az = -180; az < 180; az += 0.2) ends.push_back(at(az, -10, 20));                 // ground ring
+  for (double az = 80; az <= 100; az += 0.2)
+    for (double el = 0; el <= 30; el += 0.5) ends.push_back(at(az, el, 20));                    // tower
+  for (double az = -5; az <= 5; az += 0.2)
+    for (double el = 0.25; el <= 3.0; el += 0.5) ends.push_back(at(az, el, 10));                // car top
+  const std::vector<uint32_t> scan(ends.size(), 0);
+  const std::vector<Eigen::Vector3f> origin = {Eigen::Vector3f::Zero()};
+  auto plain = BuildScanViews(ends, scan, origin, {.pixel_deg = 0.4f, .no_return_guard_bins = 0});
+  auto guarded = BuildScanViews(ends, scan, origin, {.pixel_deg = 0.4f, .no_return_guard_bins = 1});
+  ASSERT_TRUE(plain.ok() && guarded.ok());
+  const Eigen::Vector3f above_car = at(0.3, 4.5, 10), sky = at(0.3, 12.5, 10), none = Eigen::Vector3f::Zero();
+  EXPECT_EQ(plain->Look(above_car, none).through, 1);
+  const SightTally t = guarded->Look(above_car, none);
+  EXPECT_EQ(t.through + t.hit + t.occluded, 0);
+  EXPECT_EQ(plain->Look(sky, none).through, 1);
+  EXPECT_EQ(guarded->Look(sky, none).through, 1);
+  // The car's own returns are hits either way.
+  EXPECT_EQ(guarded->Look(at(0.1, 1.25, 10), none).hit, 1);
+}
+
 // Line of sight: a box the session cannot see past (behind the wall) stays even when the
 // comparison calls it changed; in an obsolete voxel exactly the points seen as a surface at
 // least as often as seen through stay (an occluded-only point goes with its voxel).
@@ -484,6 +548,31 @@ TEST(VoxelChangeTest, ObjectCompletionTakesTheUnseenRestOfARemovedBuildingOnly) 
     }
   EXPECT_GT(ground_prior, 1000u);
   EXPECT_GE(ground_kept, ground_prior * 99 / 100);
+  // A completed voxel's points of a left-out kind stay (the terrain at a wall's foot shares the
+  // wall's voxels): relabel a few points of completed voxels as terrain and run again.
+  PointCloud relabelled = prior;
+  std::vector<uint32_t> terrain;
+  for (size_t v = 0; v < with.prior_grid.size() && terrain.size() < 20; ++v) {
+    if (with.prior_sight[v] != 3) continue;
+    const uint32_t k0 = with.prior_grid.groups.offsets[v];
+    if (with.prior_grid.groups.offsets[v + 1] - k0 < 4) continue;
+    const uint32_t i = with.prior_grid.groups.order[k0];
+    if (!with.prior_point_removed[i]) continue;
+    relabelled.label[i] = semantic::kTerrain;  // one of >= 4: the voxel's vote stays building
+    terrain.push_back(i);
+  }
+  ASSERT_GE(terrain.size(), 10u);
+  VoxelChangeParams p;
+  auto ch2 = DetectVoxelChanges(relabelled, session, observed, prior_observed, p, &*views);
+  ASSERT_TRUE(ch2.ok());
+  EXPECT_EQ(ch2->voxels_completed, with.voxels_completed);
+  for (uint32_t i : terrain) EXPECT_FALSE(ch2->prior_point_removed[i]) << "terrain point " << i << " erased";
+  size_t removed_before = 0, removed_after = 0;
+  for (size_t i = 0; i < prior.size(); ++i) {
+    removed_before += with.prior_point_removed[i];
+    removed_after += ch2->prior_point_removed[i];
+  }
+  EXPECT_EQ(removed_after, removed_before - terrain.size());
 }
 
 // Merge by density fills the denser side's empty sub-cells with the sparser side's points.
