@@ -180,7 +180,7 @@ struct ScanViewParams {
   float max_range_m = 0.0f;        // 0 = no limit
   float range_margin_m = 0.25f;
   float min_incidence_deg = 12.0f;
-  float through_radius_m = 0.2f;   // 0 = anywhere in p's pixel
+  float through_radius_m = 0.1f;   // 0 = anywhere in p's pixel
   int num_threads = 0;             // 0 = hardware concurrency
 };
 
