@@ -180,7 +180,10 @@ struct ScanViewParams {
   float max_range_m = 0.0f;        // 0 = no limit
   float range_margin_m = 0.25f;
   float min_incidence_deg = 12.0f;
-  float through_radius_m = 0.1f;   // 0 = anywhere in p's pixel
+  /// 0 = anywhere in p's pixel. 0.1 m: on five block worlds no prior point that no beam came
+  /// within 0.2 m of is erased (0.2 m: 0.9998-1.0000 of them kept), removed structure's residue
+  /// <= 0.012 (BENCHMARK.md, "Sight lines that pass near the point").
+  float through_radius_m = 0.1f;
   int num_threads = 0;             // 0 = hardware concurrency
 };
 
