@@ -289,6 +289,7 @@ void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, c
     const auto prior_obs = change::ObservedRegion::FromFootprint(change::Footprint2D(out.static_prior.points, 2.0f, 1));
     auto ch = change::DetectVoxelChanges(out.static_prior, out.static_session, sm.observed, prior_obs, pp.voxel, &sm.views);
     if (ch.ok() && !ch->prior_sight.empty()) {
+      const char* const sight[] = {"unchanged", "no sight", "obsolete", "completed"};  // prior_sight values
       Loss r2;
       for (const auto& p : truth.removed_surface) {
         uint32_t j;
@@ -301,7 +302,6 @@ void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, c
         if (v == VoxelMap::kEmpty) continue;
         ++r2.total;
         const change::SightTally t = sm.views.Look(out.static_prior.points[k], ch->prior_grid.normals[v]);
-        const char* sight[] = {"unchanged", "no sight", "obsolete", "completed"};
         ++r2.by_cause[std::string(sight[ch->prior_sight[v]]) + (ch->prior_in_overlap[v] ? " in-overlap" : " outside") +
                       " t" + std::to_string(std::min<int>(t.through, 3)) + " h" + std::to_string(std::min<int>(t.hit, 3)) +
                       " o" + std::to_string(std::min<int>(t.occluded, 3))];
@@ -325,7 +325,6 @@ void Diagnose(const pipeline::ProcessOutput& out, const PointCloud& prior_raw, c
           if (v == VoxelMap::kEmpty) continue;
           ++u2.total;
           const change::SightTally t = sm.views.Look(out.static_prior.points[k], ch->prior_grid.normals[v]);
-          const char* sight[] = {"unchanged", "no sight", "obsolete", "completed"};
           const int t_nr = views_nr.ok() ? views_nr->Look(out.static_prior.points[k], ch->prior_grid.normals[v]).through : -1;
           ++u2.by_cause[std::string(sight[ch->prior_sight[v]]) + " t" + std::to_string(std::min<int>(t.through, 3)) +
                         " h" + std::to_string(std::min<int>(t.hit, 3)) + " o" + std::to_string(std::min<int>(t.occluded, 3)) +
