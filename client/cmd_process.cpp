@@ -23,7 +23,9 @@ constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key op
    "align": {"prefilter_voxel_m", "min_overlap", "min_inlier_ratio", "min_structure_inlier_ratio",
              "max_rmse_m", "use_guess", "coarse_if_guess_fails", "locate_if_no_guess"},
    "persistence": {"remove_dynamic", "remove_moving_classes", "voxel_m", "beta", "gamma",
-                   "label_transfer_radius_m", "remove_isolated_movable", "isolated_vote_ratio"},
+                   "label_transfer_radius_m", "remove_isolated_movable", "isolated_vote_ratio",
+                   "overlap_distance_m", "same_object_overlap", "surface_plane_radius_m",
+                   "max_object_length_m"},
    "change": {"detector": "voxel"|"image", "voxel_size_m", "tau_d_m", "absent_distance_m",
               "tau_normal_cos", "use_labels", "coexist": "keep_prior"|"keep_session"|
               "merge_by_density", "min_observed_fraction", "delta_includes_emerging",
@@ -107,7 +109,11 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
            Set(k, "gamma", v, p.persistence.gamma) ||
            Set(k, "label_transfer_radius_m", v, p.persistence.label_transfer_radius_m) ||
            Set(k, "remove_isolated_movable", v, p.persistence.remove_isolated_movable) ||
-           Set(k, "isolated_vote_ratio", v, p.persistence.isolated_vote_ratio);
+           Set(k, "isolated_vote_ratio", v, p.persistence.isolated_vote_ratio) ||
+           Set(k, "overlap_distance_m", v, p.persistence.overlap_distance_m) ||
+           Set(k, "same_object_overlap", v, p.persistence.same_object_overlap) ||
+           Set(k, "surface_plane_radius_m", v, p.persistence.surface_plane_radius_m) ||
+           Set(k, "max_object_length_m", v, p.persistence.max_object_length_m);
   })));
   Status inner = Status::Ok();
   MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "change", [&](const std::string& k, const json& v) {

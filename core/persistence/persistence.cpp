@@ -10,6 +10,8 @@
 #include <numeric>
 #include <string>
 
+#include <Eigen/Eigenvalues>
+
 #include "core/common/kdtree.h"
 #include "core/common/semantic.h"
 #include "core/common/voxel_hash.h"
@@ -157,6 +159,23 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
     }
   }, p.num_threads);
   return out;
+}
+
+/// xy bounding box of a point set (empty set: an empty box).
+struct Box2 {
+  Eigen::Vector2f lo = Eigen::Vector2f::Constant(std::numeric_limits<float>::max());
+  Eigen::Vector2f hi = Eigen::Vector2f::Constant(std::numeric_limits<float>::lowest());
+  bool Contains(const Eigen::Vector2f& q) const {
+    return (q.array() >= lo.array()).all() && (q.array() <= hi.array()).all();
+  }
+};
+Box2 BoxOf(const std::vector<Eigen::Vector3f>& pts) {
+  Box2 b;
+  for (const Eigen::Vector3f& x : pts) {
+    b.lo = b.lo.cwiseMin(x.head<2>());
+    b.hi = b.hi.cwiseMax(x.head<2>());
+  }
+  return b;
 }
 
 struct Cluster {
@@ -424,19 +443,15 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     for (uint32_t i : clusters[c].points) pts.points.push_back(cloud.points[i]);
     surface[c] = VoxelDownsample(pts, kShapeVoxel).points;
   }
-  // Surface agreement of two point sets: the larger of the two one-sided shares of points within
-  // overlap_distance_m of the other set (two sightings from different viewpoints see different
-  // parts of one object; one view's surface lies on the other's where they overlap).
+  // Surface agreement of two point sets: the larger of the two one-sided shares of points on
+  // the other set's surface (two sightings from different viewpoints see different parts of one
+  // object; one view's surface lies on the other's where they overlap).
   auto agreement = [&](const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
                        const std::vector<Eigen::Vector3f>& other) {
     if (mine.empty() || other.empty()) return 0.0;
-    size_t close = 0;
-    for (const Eigen::Vector3f& q : other) close += mine_tree.AnyWithin(q, p.overlap_distance_m);
-    const double share_other = static_cast<double>(close) / static_cast<double>(other.size());
     const KdTree3f other_tree(other);
-    close = 0;
-    for (const Eigen::Vector3f& q : mine) close += other_tree.AnyWithin(q, p.overlap_distance_m);
-    return std::max(share_other, static_cast<double>(close) / static_cast<double>(mine.size()));
+    return std::max(SurfaceAgreement(other, mine, mine_tree, p.overlap_distance_m, p.surface_plane_radius_m),
+                    SurfaceAgreement(mine, other, other_tree, p.overlap_distance_m, p.surface_plane_radius_m));
   };
   // The same object unmoved: the surfaces agree and neither has to move to lie on the other
   // (the smaller of the two ICP displacements: a partial view can drag one direction).
@@ -591,39 +606,67 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     std::vector<Observation> obs;
     KdTree3f tree(surface[c]);
     if (p.use_history && in.history != nullptr) {
-      // Earlier sightings of this object have their centroid inside its footprint (a partial
-      // view's centroid is off the object's), others within history_radius_m of its centroid.
-      Eigen::Vector2f lo = surface[c].front().head<2>(), hi = lo;
-      for (const Eigen::Vector3f& x : surface[c]) {
-        lo = lo.cwiseMin(x.head<2>());
-        hi = hi.cwiseMax(x.head<2>());
-      }
-      const float reach = std::max(p.history_radius_m, 0.5f * (hi - lo).norm());
+      // Earlier sightings of this object: their centroid inside this cluster's footprint, this
+      // cluster's centroid inside theirs (a partial view's centroid is off the object's, either
+      // way round), or the two centroids within history_radius_m.
+      const Box2 box = BoxOf(surface[c]);
+      const float reach = std::max({p.history_radius_m, 0.5f * (box.hi - box.lo).norm(),
+                                    0.5f * p.max_object_length_m});
       auto near = [&](const HistoryEntry& e) {
         const Eigen::Vector2f q = e.centroid_m.head<2>();
-        return (q - rep.centroid_m.head<2>()).norm() <= p.history_radius_m ||
-               ((q.array() >= lo.array()).all() && (q.array() <= hi.array()).all());
+        if ((q - rep.centroid_m.head<2>()).norm() <= p.history_radius_m || box.Contains(q)) return true;
+        return !e.shape_m.empty() && BoxOf(e.shape_m).Contains(rep.centroid_m.head<2>());
       };
       // Per past session one observation: the same surface if any sighting of it agrees, else
-      // "not there" (another object, or the space seen empty).
+      // "not there" (another object, or the space seen empty). A sighting that shares no surface
+      // with this view is compared again with the object as known so far: this view plus the
+      // sightings that matched it, and their footprint (two partial views of one object from
+      // opposite ends overlap a fuller one, not each other).
       const std::vector<HistoryEntry> entries = in.history->Entries(rep.centroid_m, reach, in.session_start_s - 1.0);
-      for (size_t i = 0; i < entries.size();) {
-        size_t j = i;
+      struct Past {
+        double time_s = 0.0;
         int z = -1;
         bool shapeless = false;
+        std::vector<const HistoryEntry*> unmatched;  // present, with a surface, not matching
+      };
+      std::vector<Past> past;
+      std::vector<Eigen::Vector3f> known = surface[c];
+      for (size_t i = 0; i < entries.size();) {
+        Past s;
+        s.time_s = entries[i].time_s;
+        size_t j = i;
         for (; j < entries.size() && entries[j].time_s == entries[i].time_s; ++j) {
           const HistoryEntry& e = entries[j];
-          if (!near(e)) continue;
-          if (!e.present) { z = std::max(z, 0); continue; }
-          if (e.shape_m.empty()) { shapeless = true; continue; }
-          z = std::max(z, same_object(tree, surface[c], e.shape_m, nullptr, nullptr) ? 1 : 0);
+          const bool is_near = near(e);
+          if (is_near && !e.present) s.z = std::max(s.z, 0);
+          if (!e.present) continue;
+          if (e.shape_m.empty()) { s.shapeless |= is_near; continue; }
+          if (is_near && same_object(tree, surface[c], e.shape_m, nullptr, nullptr)) {
+            s.z = 1;
+            known.insert(known.end(), e.shape_m.begin(), e.shape_m.end());
+            continue;
+          }
+          if (is_near) s.z = std::max(s.z, 0);
+          s.unmatched.push_back(&e);
         }
-        // Without a remembered surface a sighting says only "an object was here".
-        if (z == 1) obs.push_back(sighting(entries[i].time_s, true));
-        else if (shapeless) obs.push_back(session_level(entries[i].time_s, 1));
-        else if (z == 0) obs.push_back(sighting(entries[i].time_s, false));
-        if (z >= 0 || shapeless) ++rep.history_entries;
+        past.push_back(std::move(s));
         i = j;
+      }
+      if (known.size() > surface[c].size()) {
+        const KdTree3f known_tree(known);
+        const Box2 known_box = BoxOf(known);
+        for (Past& s : past)
+          for (const HistoryEntry* e : s.unmatched)
+            if (s.z != 1 && known_box.Contains(e->centroid_m.head<2>()) &&
+                same_object(known_tree, known, e->shape_m, nullptr, nullptr))
+              s.z = 1;
+      }
+      for (const Past& s : past) {
+        // Without a remembered surface a sighting says only "an object was here".
+        if (s.z == 1) obs.push_back(sighting(s.time_s, true));
+        else if (s.shapeless) obs.push_back(session_level(s.time_s, 1));
+        else if (s.z == 0) obs.push_back(sighting(s.time_s, false));
+        if (s.z >= 0 || s.shapeless) ++rep.history_entries;
       }
     }
     const int other = rep.associated;
@@ -764,6 +807,37 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   r.static_session = session.Filter(r.session_keep);
   if (!prior.has_label() && !r.prior_labels.empty()) r.static_prior.label.clear();
   return r;
+}
+
+double SurfaceAgreement(const std::vector<Eigen::Vector3f>& a, const std::vector<Eigen::Vector3f>& b,
+                        const KdTree3f& b_tree, float distance_m, float plane_radius_m) {
+  if (a.empty() || b.empty()) return 0.0;
+  std::vector<std::pair<uint32_t, float>> near;
+  size_t on = 0;
+  for (const Eigen::Vector3f& q : a) {
+    near.clear();
+    if (plane_radius_m > 0) b_tree.Radius(q, plane_radius_m, near);
+    if (near.size() >= 3) {
+      Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+      for (const auto& [j, d2] : near) mean += b[j].cast<double>();
+      mean /= static_cast<double>(near.size());
+      Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+      for (const auto& [j, d2] : near) {
+        const Eigen::Vector3d x = b[j].cast<double>() - mean;
+        cov += x * x.transpose();
+      }
+      const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(cov);
+      // A plane needs two spread directions; neighbours on one scan line define none.
+      if (eig.eigenvalues()(1) > 0.05 * eig.eigenvalues()(2)) {
+        on += std::abs(eig.eigenvectors().col(0).dot(q.cast<double>() - mean)) <= distance_m;
+        continue;
+      }
+    }
+    uint32_t j;
+    float d2;
+    on += b_tree.Nearest(q, &j, &d2) && d2 <= distance_m * distance_m;
+  }
+  return static_cast<double>(on) / static_cast<double>(a.size());
 }
 
 double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,

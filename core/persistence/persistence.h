@@ -19,9 +19,11 @@
 //     ray_clearance_m of the cluster's points before they end (grazing a surface voxel is not
 //     seeing through it), none when out of range/occluded; the scans collapse into ONE verdict
 //     of this session (plus scan-level zeros after the last hit: the object left in-session).
-//     Every past session at the place (history entries over the cluster's footprint, the
-//     associated prior cluster, the prior map's points) is one more observation: the same
-//     surface unmoved (surface agreement + SurfaceDisplacement, see PersistenceParams) -> Z = 1
+//     Every past session at the place (history entries whose centroid lies in the cluster's
+//     footprint or whose footprint holds the cluster's centroid, the associated prior cluster,
+//     the prior map's points) is one more observation: the same surface unmoved (surface
+//     agreement + SurfaceDisplacement, see PersistenceParams; a sighting that matches none is
+//     compared again with the cluster plus the sightings that matched it) -> Z = 1
 //     with the small same-object P_F; another surface (another car in the slot, this one moved)
 //     -> Z = 0 for this feature; space seen empty -> Z = 0. Leading zeros are dropped (the
 //     feature appears at its first sighting), so an object seen once has only the survival
@@ -44,6 +46,7 @@
 #include <Eigen/Core>
 
 #include "core/common/cloud.h"
+#include "core/common/kdtree.h"
 #include "core/common/status.h"
 #include "core/common/transform.h"
 #include "core/persistence/dbscan.h"
@@ -133,20 +136,27 @@ struct PersistenceParams {
   double session_p_false = 0.15;
   /// Identity across sessions. A cluster's feature is its surface at its place; an earlier
   /// sighting at the place (history entry, associated prior/session cluster) is compared with it
-  /// by surface agreement = the larger of the two one-sided shares of points within
-  /// overlap_distance_m of the other surface (views from different sides share part of the
+  /// by surface agreement = the larger of the two one-sided shares of points on the other
+  /// surface (SurfaceAgreement: within overlap_distance_m of the plane through the other set's
+  /// points within surface_plane_radius_m; views from different sides share part of the
   /// surface). Agreement >= same_object_overlap: the same object unmoved (z = 1, P_F =
   /// same_object_p_false: another object in exactly its pose); below: another object, or this one
   /// moved (z = 0 for the feature, P_M = different_object_p_miss: one object whose views share
-  /// too little surface). overlap_distance_m sits at the sensor's noise level: a car moved or
-  /// replaced by another shifts most of its surface by more (measured on core/sim sites,
-  /// persistence_bench with PERSISTENCE_BENCH_SHAPES: at 0.05 m / 0.12, 91% of same-object
-  /// pairs agree, 5% of moved and 9% of other-object pairs do).
-  float overlap_distance_m = 0.05f;
-  double same_object_overlap = 0.12;
+  /// too little surface). overlap_distance_m sits at the sensor's noise level (core/sim: 0.02 m
+  /// range noise; a noisier sensor needs more): a car moved or replaced by another shifts most
+  /// of its surface by more. The plane matters because two sessions' scan lines cross one
+  /// surface at different heights: point-to-point agreement (surface_plane_radius_m = 0) needs
+  /// the lines to cross and missed sparse views of one car. Measured on core/sim sites
+  /// (persistence_bench with PERSISTENCE_BENCH_SHAPES, pairs of sightings within 1 m, together
+  /// with max_object_shift_m; BENCHMARK.md 2026-12-18): same-object pairs counted the same
+  /// 0.91 / 0.96 / 0.95 / 0.93 (campus s1 / s2 / s3, block s1), other objects in the slot
+  /// 2/34, 1/21, 0/42, 0/43; point-to-point at 0.05 m / 0.12: 0.89 / 0.96 / 0.90 / 0.88 and
+  /// 3/34, 1/21, 1/42, 0/43.
+  float overlap_distance_m = 0.03f;
+  double same_object_overlap = 0.2;
+  float surface_plane_radius_m = 0.3f;
   /// ... and neither surface has to move more than this (SurfaceDisplacement, RMS xy) to lie on
-  /// the other. With both tests: 88% of same-object pairs (97% of their points), 3% of moved
-  /// and 0% of other-object pairs count as the same object (block site, seed 1).
+  /// the other.
   double max_object_shift_m = 0.1;
   double same_object_p_false = 0.05;
   double different_object_p_miss = 0.1;
@@ -157,6 +167,10 @@ struct PersistenceParams {
   MaxProductParams inference;
   bool use_history = true;
   float history_radius_m = 1.0f;
+  /// The longest candidate object (a bus): a remembered sighting whose footprint holds this
+  /// cluster's centroid may lie up to half of it away (a partial view's centroid is off the
+  /// whole object's).
+  float max_object_length_m = 12.0f;
   int num_threads = 0;
 };
 
@@ -193,6 +207,15 @@ struct PersistenceResult {
 /// Errors: missing clouds, scan_index missing or out of range, sizes of T_map_scan/scan_times
 /// inconsistent, non-finite points.
 Result<PersistenceResult> RunPersistence(const PersistenceInput& input, const PersistenceParams& params);
+
+/// Share of `a`'s points that lie on `b`'s surface: within distance_m of the plane fitted to
+/// b's points within plane_radius_m of the point (at least 3, spanning two directions), else
+/// within distance_m of the nearest b point. Two sightings of one surface
+/// by different scan lines agree even where their lines do not cross (point-to-point
+/// agreement needs the lines to cross). plane_radius_m = 0: point-to-point only. b_tree is a
+/// KdTree3f over b.
+double SurfaceAgreement(const std::vector<Eigen::Vector3f>& a, const std::vector<Eigen::Vector3f>& b,
+                        const KdTree3f& b_tree, float distance_m, float plane_radius_m);
 
 /// How far `moved` has to move to lie on `fixed`: point-to-point ICP in the xy plane (rotation
 /// about z and translation: parked objects move on the ground), correspondences within

@@ -1,4 +1,5 @@
 // persistence_bench [--quick] [--preset block|campus] [--epochs K] [--scans N] [--seed S] [--config 0|1] [--ours-only]
+//                   [--overlap-distance M] [--same-overlap X] [--plane-radius M]   (the identity test, PersistenceParams)
 //
 // Runs the persistence stage (core/persistence) epoch after epoch on a simulated site (core/sim)
 // as the pipeline would: the prior of epoch e is the lifelong map so far (static prior + static
@@ -105,6 +106,7 @@ int main(int argc, char** argv) {
   uint64_t seed = 1;
   int only_config = -1;
   bool ours_only = false;
+  per::PersistenceParams identity;  // --overlap-distance, --same-overlap, --plane-radius
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--ours-only")) { ours_only = true; continue; }
     if (!std::strcmp(argv[i], "--config") && i + 1 < argc) { only_config = std::atoi(argv[++i]); continue; }
@@ -116,7 +118,12 @@ int main(int argc, char** argv) {
     } else if (!std::strcmp(argv[i], "--epochs") && i + 1 < argc) epochs = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--scans") && i + 1 < argc) scans = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--seed") && i + 1 < argc) seed = std::strtoull(argv[++i], nullptr, 10);
+    else if (!std::strcmp(argv[i], "--overlap-distance") && i + 1 < argc) identity.overlap_distance_m = std::strtof(argv[++i], nullptr);
+    else if (!std::strcmp(argv[i], "--same-overlap") && i + 1 < argc) identity.same_object_overlap = std::strtod(argv[++i], nullptr);
+    else if (!std::strcmp(argv[i], "--plane-radius") && i + 1 < argc) identity.surface_plane_radius_m = std::strtof(argv[++i], nullptr);
   }
+  std::printf("Identity test: overlap_distance_m %.3f, same_object_overlap %.3f, surface_plane_radius_m %.2f\n\n",
+              identity.overlap_distance_m, identity.same_object_overlap, identity.surface_plane_radius_m);
   if (scans < 0) scans = preset == sim::SitePreset::kBlock ? 30 : 60;
 
   sim::WorldParams wp;
@@ -177,7 +184,7 @@ int main(int argc, char** argv) {
       in.scan_times_s = ses.times_s;
       in.session_start_s = t_session;
       in.history = &history;
-      per::PersistenceParams params;
+      per::PersistenceParams params = identity;
       const std::clock_t cpu0 = std::clock();
       auto r = per::RunPersistence(in, params);
       const double cpu_s = static_cast<double>(std::clock() - cpu0) / CLOCKS_PER_SEC;
@@ -284,9 +291,11 @@ int main(int argc, char** argv) {
                 return static_cast<double>(n) / std::max<size_t>(1, q.size());
               };
               const char* kind = past.id != id ? "other" : (o->T_map_object[past.epoch].translation() - o->T_map_object[e].translation()).norm() > 1e-3 || (o->T_map_object[past.epoch].linear() - o->T_map_object[e].linear()).norm() > 1e-6 ? "moved" : "same";
-              std::fprintf(stderr, "SHAPE %s e%d<-e%d n %zu/%zu a15 %.3f b15 %.3f a05 %.3f b05 %.3f a08 %.3f b08 %.3f icp %.3f icp2 %.3f\n", kind, e, past.epoch, cur.size(), past.pts.size(),
+              std::fprintf(stderr, "SHAPE %s e%d<-e%d n %zu/%zu a15 %.3f b15 %.3f a05 %.3f b05 %.3f a08 %.3f b08 %.3f icp %.3f icp2 %.3f pa05 %.3f pb05 %.3f pa03 %.3f pb03 %.3f\n", kind, e, past.epoch, cur.size(), past.pts.size(),
                            share(tc, past.pts, 0.15f), share(tp, cur.points, 0.15f), share(tc, past.pts, 0.05f), share(tp, cur.points, 0.05f), share(tc, past.pts, 0.08f), share(tp, cur.points, 0.08f),
-                           per::SurfaceDisplacement(past.pts, cur.points), per::SurfaceDisplacement(cur.points, past.pts));
+                           per::SurfaceDisplacement(past.pts, cur.points), per::SurfaceDisplacement(cur.points, past.pts),
+                           per::SurfaceAgreement(past.pts, cur.points, tc, 0.05f, 0.3f), per::SurfaceAgreement(cur.points, past.pts, tp, 0.05f, 0.3f),
+                           per::SurfaceAgreement(past.pts, cur.points, tc, 0.03f, 0.3f), per::SurfaceAgreement(cur.points, past.pts, tp, 0.03f, 0.3f));
             }
           }
           for (const auto& [id, idx] : pts_of) {

@@ -350,6 +350,86 @@ TEST(PersistenceHistoryTest, HistoryKeepsTheCarSeenEveryEpoch) {
   }
 }
 
+// Partial views find the full one they belong to. Epoch 0 sees the permanent car whole; in
+// epoch 1 a new wall hides all but its -x end, so that view's centroid is ~1.9 m from the
+// remembered one and its footprint does not hold that centroid; the remembered footprint holds
+// this view's centroid, so the earlier sighting counts (the same surface unmoved) and the car,
+// seen twice, stays. In epoch 2 another wall hides all but its +x end, which shares no surface
+// with epoch 1's view: compared with the surfaces that matched it (epoch 0's), epoch 1's view is
+// the same object too, so every observation says "there".
+TEST(PersistenceHistoryTest, PartialViewsMatchTheFullViewTheyBelongTo) {
+  const Box hide_plus_x{{-5.2f, -1.4f, 0}, {8.0f, -1.2f, 2.5f}, sem::kBuilding, 0};
+  const Box hide_minus_x{{-20.0f, -1.4f, 0}, {-2.8f, -1.2f, 2.5f}, sem::kBuilding, 0};
+  PersistenceHistory history;
+  PointCloud prior;
+  prior.AddFields(static_cast<FieldMask>(Field::kLabel));
+  for (int e = 0; e < 3; ++e) {
+    std::vector<Box> boxes = {kWall, kPermanentCar};
+    if (e == 1) boxes.push_back(hide_plus_x);
+    if (e == 2) boxes.push_back(hide_minus_x);
+    Scans s = Simulate(boxes, 8, -15, 15);
+    PersistenceInput in;
+    in.prior_map = &prior;
+    in.prior_time_s = (e - 1) * 30 * kDay;
+    in.session_map = &s.map;
+    in.T_map_scan = s.T_map_scan;
+    in.scan_times_s = s.times_s;
+    in.session_start_s = e * 30 * kDay;
+    in.history = &history;
+    auto r = RunPersistence(in, PersistenceParams{});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    const ClusterReport* car = nullptr;
+    for (const ClusterReport& c : r->clusters)
+      if (!c.in_prior && c.centroid_m.x() > -6.5f && c.centroid_m.x() < -1.0f &&
+          (!car || c.num_points > car->num_points))
+        car = &c;
+    ASSERT_NE(car, nullptr) << "epoch " << e;
+    std::ostringstream obs;
+    for (const Observation& o : car->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+    if (e == 0) {
+      EXPECT_EQ(car->mpe_state, 0) << "seen once: not static";
+      EXPECT_NEAR(car->centroid_m.x(), -3.75f, 0.5f);
+    } else if (e == 1) {
+      ASSERT_LT(car->centroid_m.x(), -4.75f) << "the wall should leave only the -x end";
+      EXPECT_EQ(car->history_entries, 1);
+      EXPECT_EQ(car->mpe_state, 1) << "posterior " << car->posterior << " observations" << obs.str();
+    } else {
+      ASSERT_GT(car->centroid_m.x(), -2.75f) << "the wall should leave only the +x end";
+      EXPECT_EQ(car->history_entries, 2);
+      ASSERT_EQ(car->observations.size(), 3u) << obs.str();
+      for (const Observation& o : car->observations) EXPECT_EQ(o.z, 1) << obs.str();
+      EXPECT_EQ(car->mpe_state, 1) << "posterior " << car->posterior;
+    }
+    UpdateHistory(in, *r, history);
+    prior = r->static_session;
+    prior.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
+  }
+}
+
+// Two sessions' scan lines cross a car's side (the plane y = 0) at different heights: every
+// point of one lies on the other's surface, though none is near one of the other's points. The
+// plane test sees that; point-to-point agreement (radius 0) does not; the same lines 0.1 m off
+// the plane (another car's side) agree with neither.
+TEST(SurfaceAgreementTest, ScanLinesOfOneSurfaceAgreeWhereTheyDoNotCross) {
+  auto lines = [](float z0, float y, int rows) {
+    std::vector<Eigen::Vector3f> pts;
+    for (int row = 0; row < rows; ++row)
+      for (int k = 0; k < 40; ++k) pts.emplace_back(0.1f * k, y, z0 + 0.3f * row);
+    return pts;
+  };
+  // a's lines lie between b's (0.15 m from the nearest ones above and below).
+  const std::vector<Eigen::Vector3f> a = lines(0.6f, 0.0f, 3), b = lines(0.45f, 0.0f, 4), c = lines(0.45f, 0.1f, 4);
+  const KdTree3f tb(b), tc(c);
+  EXPECT_GT(SurfaceAgreement(a, b, tb, 0.03f, 0.3f), 0.9);
+  EXPECT_LT(SurfaceAgreement(a, b, tb, 0.03f, 0.0f), 0.05);
+  EXPECT_LT(SurfaceAgreement(a, c, tc, 0.03f, 0.3f), 0.05);
+  EXPECT_EQ(SurfaceAgreement({}, b, tb, 0.03f, 0.3f), 0.0);
+  // One scan line alone spans no plane: only points near its own points agree.
+  const std::vector<Eigen::Vector3f> one(b.begin(), b.begin() + 40);
+  const KdTree3f t1(one);
+  EXPECT_LT(SurfaceAgreement(a, one, t1, 0.03f, 0.3f), 0.05);
+}
+
 // A car-sized box surface (top and two sides, random samples) seen twice: unmoved (other samples,
 // 2 cm noise) the ICP displacement is ~0; shifted by a known offset or turned, it recovers it.
 TEST(SurfaceDisplacementTest, RecoversKnownMotionAndZeroForTheSameSurface) {
