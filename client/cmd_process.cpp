@@ -20,8 +20,10 @@ namespace fs = std::filesystem;
 
 constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key optional, unknown keys are errors):
   {"ingest": {"min_range_m", "max_range_m", "voxel_size_m"},
-   "align": {"prefilter_voxel_m", "min_overlap", "min_inlier_ratio", "min_structure_inlier_ratio",
-             "max_rmse_m", "use_guess", "coarse_if_guess_fails", "locate_if_no_guess"},
+   "align": {"prefilter_voxel_m", "full_resolution_fine", "full_resolution_max_source_points",
+             "full_resolution_crop_cell_m", "min_overlap", "min_inlier_ratio",
+             "min_structure_inlier_ratio", "max_rmse_m", "use_guess", "coarse_if_guess_fails",
+             "locate_if_no_guess"},
    "persistence": {"remove_dynamic", "remove_moving_classes", "voxel_m", "beta", "gamma",
                    "label_transfer_radius_m", "remove_isolated_movable", "isolated_vote_ratio",
                    "overlap_distance_m", "same_object_overlap", "surface_plane_radius_m",
@@ -95,6 +97,9 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
   })));
   MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "align", [&](const std::string& k, const json& v) {
     return Set(k, "prefilter_voxel_m", v, p.align.prefilter_voxel_m) ||
+           Set(k, "full_resolution_fine", v, p.align.full_resolution_fine) ||
+           Set(k, "full_resolution_max_source_points", v, p.align.full_resolution_max_source_points) ||
+           Set(k, "full_resolution_crop_cell_m", v, p.align.full_resolution_crop_cell_m) ||
            Set(k, "min_overlap", v, p.align.gate.min_overlap) ||
            Set(k, "min_inlier_ratio", v, p.align.gate.min_inlier_ratio) ||
            Set(k, "min_structure_inlier_ratio", v, p.align.gate.min_structure_inlier_ratio) ||

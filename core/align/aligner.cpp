@@ -65,6 +65,35 @@ std::vector<Eigen::Vector3f> CropToSession(const std::vector<Eigen::Vector3f>& m
   return out;
 }
 
+/// Points of `cloud` in the cells (`cell_m`) that `near` occupies after T, or next to one
+/// (26-neighbourhood).
+std::vector<Eigen::Vector3f> CropToNeighbourhood(const std::vector<Eigen::Vector3f>& cloud,
+                                                 const std::vector<Eigen::Vector3f>& near,
+                                                 const Isometry3d& T, float cell_m) {
+  const float inv = 1.0f / cell_m;
+  const Eigen::Isometry3f Tf = T.cast<float>();
+  VoxelMap occupied(near.size() / 16 + 16);
+  std::vector<VoxelKey> keys;
+  Eigen::AlignedBox3f box;
+  for (const auto& p : near) {
+    const Eigen::Vector3f q = Tf * p;
+    box.extend(q);
+    const VoxelKey k = ToVoxelKey(q, inv);
+    if (occupied.Insert(k, static_cast<uint32_t>(keys.size())) == keys.size()) keys.push_back(k);
+  }
+  VoxelMap cells(keys.size() * 9 + 16);
+  for (const auto& k : keys)
+    for (int dx = -1; dx <= 1; ++dx)
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dz = -1; dz <= 1; ++dz) cells.Insert({k.x + dx, k.y + dy, k.z + dz}, 0);
+  box.min().array() -= cell_m;
+  box.max().array() += cell_m;
+  std::vector<Eigen::Vector3f> out;
+  for (const auto& p : cloud)
+    if (box.contains(p) && cells.Find(ToVoxelKey(p, inv)) != VoxelMap::kEmpty) out.push_back(p);
+  return out;
+}
+
 std::string CheckCloud(const PointCloud& c, const char* what) {
   if (c.size() < 30)
     return std::string(what) + " has " + std::to_string(c.size()) +
@@ -234,8 +263,10 @@ std::vector<Eigen::Vector3f> StructurePoints(const std::vector<Eigen::Vector3f>&
 }
 
 struct Evaluator {
-  const std::vector<Eigen::Vector3f>& map;
+  const std::vector<Eigen::Vector3f>& map;  // prefiltered
   const std::vector<Eigen::Vector3f>& ses;
+  const std::vector<Eigen::Vector3f>& raw_map;  // as given (AlignParams::full_resolution_fine)
+  const std::vector<Eigen::Vector3f>& raw_ses;
   Eigen::AlignedBox3f ses_box;
   const OverlapIndex& overlap;
   const AlignParams& params;
@@ -273,24 +304,58 @@ struct Evaluator {
                            " points where the session would lie (no overlap)";
       return r;
     }
+    // Stages finer than the prefilter run on the clouds as given (AlignParams::full_resolution_fine).
+    std::vector<float> stages, full_res;
+    for (float v : schedule)
+      (params.full_resolution_fine && params.prefilter_voxel_m > 0 && v < params.prefilter_voxel_m
+           ? full_res
+           : stages)
+          .push_back(v);
     GicpParams gp = params.fine;
-    gp.voxel_schedule_m = schedule;
     gp.num_threads = params.num_threads;
     if (max_iterations > 0) gp.max_iterations = max_iterations;
-    auto g = RunGicp(ses, target, T_start, gp);
-    if (!g.ok()) {
-      if (g.status().code() == StatusCode::kInvalidArgument) {
-        r.rejection_reason = g.status().message();
-        return r;
+    auto run = [&](const std::vector<Eigen::Vector3f>& source,
+                   const std::vector<Eigen::Vector3f>& tgt, const std::vector<float>& sched,
+                   int max_source_points) -> Result<GicpResult> {
+      GicpParams p = gp;
+      p.voxel_schedule_m = sched;
+      p.max_source_points = max_source_points;
+      auto g = RunGicp(source, tgt, r.T_map_session, p);
+      if (!g.ok()) return g.status();
+      r.T_map_session = g->T_target_source;
+      r.fitness = g->fitness;
+      r.inlier_ratio = g->inlier_ratio;
+      r.rmse_m = g->rmse_m;
+      r.iterations += g->iterations;
+      r.converged = g->converged;
+      return g;
+    };
+    auto rejected = [&](const Status& st) -> Result<AlignResult> {
+      if (st.code() != StatusCode::kInvalidArgument) return st;
+      r.rejection_reason = st.message();
+      return r;
+    };
+    if (!stages.empty())
+      if (auto g = run(ses, target, stages, 0); !g.ok()) return rejected(g.status());
+    if (!full_res.empty()) {
+      const double corr = std::max(gp.max_correspondence_m, 3.0 * full_res.front());
+      const float cell =
+          std::max({params.full_resolution_crop_cell_m, static_cast<float>(corr), 0.1f});
+      const std::vector<Eigen::Vector3f> raw_target =
+          CropToNeighbourhood(raw_map, ses, r.T_map_session, cell);
+      auto g = run(raw_ses, raw_target, full_res, params.full_resolution_max_source_points);
+      if (!g.ok()) {
+        // Not enough points at full resolution: those stages on the prefiltered clouds.
+        if (g.status().code() != StatusCode::kInvalidArgument) return g.status();
+        if (auto h = run(ses, target, full_res, 0); !h.ok()) return rejected(h.status());
+      } else {
+        // Gate measures on the prefiltered clouds, as when every stage ran on them.
+        const RegistrationQuality q = MeasureRegistration(
+            ses, target, r.T_map_session, full_res.back(), gp.inlier_distance_m, gp.num_threads);
+        r.inlier_ratio = q.inlier_ratio;
+        r.rmse_m = q.rmse_m;
       }
-      return g.status();
     }
-    r.T_map_session = g->T_target_source;
-    r.fitness = g->fitness;
-    r.inlier_ratio = g->inlier_ratio;
-    r.rmse_m = g->rmse_m;
-    r.iterations = g->iterations;
-    r.converged = g->converged;
     r.overlap = overlap.Overlap(ses, r.T_map_session);
     r.structure_inlier_ratio = StructureInlierRatio(target, r.T_map_session);
     r.coarse_fine_translation_m = TranslationError(T_coarse, r.T_map_session);
@@ -368,8 +433,8 @@ Result<AlignResult> AlignSession(const PointCloud& map_region, const PointCloud&
   const PointCloud map = Prefilter(map_region, params.prefilter_voxel_m);
   const PointCloud ses = Prefilter(session_map, params.prefilter_voxel_m);
   const OverlapIndex overlap(map.points, params.overlap_cell_m);
-  const Evaluator eval{map.points, ses.points, ses.Bounds(), overlap, params,
-                       StructurePoints(ses.points)};
+  const Evaluator eval{map.points, ses.points, map_region.points, session_map.points,
+                       ses.Bounds(), overlap, params, StructurePoints(ses.points)};
 
   const std::vector<float>& full = params.fine.voxel_schedule_m;
   std::vector<float> screen, rest;

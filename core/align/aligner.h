@@ -71,6 +71,28 @@ struct AlignParams {
   GicpParams fine;
   QualityGate gate;
   float prefilter_voxel_m = 0.2f;     // both clouds are voxel-filtered before anything (0 = off)
+  /// GICP stages whose voxel is below prefilter_voxel_m run on the clouds as given (not
+  /// prefiltered): the session, and the map cropped to the cells of full_resolution_crop_cell_m
+  /// the session occupies (after the coarser stages' T_map_session) and their neighbours.
+  /// Otherwise such a stage sees only prefilter-sized detail (the 0.1 m stage of the default
+  /// schedule ran on 0.2 m data). The gate's measures (overlap, inlier ratios, RMSE) stay on the
+  /// prefiltered clouds, so its calibration does not move.
+  /// Measured (2026-12-18): real Velodyne pair from a guess, prefilter 0.3 m: 0.159 deg from the
+  /// reference pose (unprefiltered 0.156; off 0.255), 0.2 m: 0.159 (off 0.233). change_bench
+  /// campus s12: no effect (0.001 deg either way since RunGicp re-centres). align_bench 1 M
+  /// session on the 10 M map: the stage's map crop 8.4 M points, 687 k after its 0.1 m filter;
+  /// 12.5-13.5 s (fine 9.8-11.6) off, 17.8-18.1 s (fine 15.5-16.2) on, back to back on a loaded
+  /// 2-vCPU machine; prefilter 0.1 m instead took 50.6 s (fine 47.1).
+  bool full_resolution_fine = true;
+  /// Source points of those stages after their voxel filter; above it every k-th point is kept
+  /// (GicpParams::max_source_points; 0 = all). Velodyne pair: half the 0.1 m stage's points
+  /// move the pose by 0.017-0.027 deg, a third by 0.04. change_bench campus (1.55 M raw session
+  /// points, 822 k at 0.1 m) thins to 164 k; align_bench's 10 M case (137 k at 0.1 m) is not capped.
+  int full_resolution_max_source_points = 200000;
+  /// Cell of the map crop of those stages (dilated by one cell; at least the stage's
+  /// correspondence distance). 0.5 m kept 596 k instead of 687 k points on align_bench's 10 M
+  /// map and saved no measurable time: the map is that dense around the session.
+  float full_resolution_crop_cell_m = 1.0f;
   float overlap_cell_m = 1.0f;        // BEV cell size of the overlap measure
   /// Hypotheses are first screened with the GICP stages whose voxel is >= this (cheap); only
   /// the best screened ones are refined through the whole schedule.

@@ -6,8 +6,10 @@
 #include <algorithm>
 #include <cmath>
 #include <exception>
+#include <memory>
 #include <string>
 
+#include <Eigen/Eigenvalues>
 #include <pcl/point_cloud.h>
 #include <pcl/point_types.h>
 #include <pcl/registration/gicp.h>
@@ -34,6 +36,82 @@ std::vector<Eigen::Vector3f> Downsample(const std::vector<Eigen::Vector3f>& pts,
   return VoxelDownsample(cloud, voxel_m).points;
 }
 
+// Every k-th point (k = ceil(n / max_points)) when there are more than max_points (> 0).
+std::vector<Eigen::Vector3f> Thin(std::vector<Eigen::Vector3f> pts, int max_points) {
+  if (max_points <= 0 || pts.size() <= static_cast<size_t>(max_points)) return pts;
+  const size_t cap = static_cast<size_t>(max_points);
+  const size_t k = (pts.size() + cap - 1) / cap;
+  size_t n = 0;
+  for (size_t i = 0; i < pts.size(); i += k) pts[n++] = pts[i];
+  pts.resize(n);
+  return pts;
+}
+
+RegistrationQuality Measure(const std::vector<Eigen::Vector3f>& src,
+                            const std::vector<Eigen::Vector3f>& tgt,
+                            const Eigen::Isometry3d& T_target_source, double inlier_distance_m,
+                            int num_threads) {
+  RegistrationQuality q;
+  q.source_points = src.size();
+  q.target_points = tgt.size();
+  if (src.empty() || tgt.empty()) return q;
+  KdTree3f tree(tgt);
+  std::vector<Eigen::Vector3f> moved(src.size());
+  const Eigen::Isometry3f Tf = T_target_source.cast<float>();
+  for (size_t i = 0; i < src.size(); ++i) moved[i] = Tf * src[i];
+  const float inlier_m = static_cast<float>(inlier_distance_m);
+  const std::vector<float> d = NearestDistances(moved, tree, inlier_m, num_threads);
+  size_t inliers = 0;
+  double sum_sq = 0.0;
+  for (float v : d) {
+    if (std::isfinite(v) && v <= inlier_m) {
+      ++inliers;
+      sum_sq += static_cast<double>(v) * v;
+    }
+  }
+  q.inlier_ratio = static_cast<double>(inliers) / moved.size();
+  q.rmse_m = inliers ? std::sqrt(sum_sq / inliers) : 0.0;
+  return q;
+}
+
+using Covariances = CountingGicp::MatricesVector;
+
+/// GICP's per-point covariances as PCL computes them (k nearest neighbours, the point itself
+/// included; eigenvalues replaced by 1, 1, kGicpEpsilon), but in parallel on our KD-tree and
+/// with coordinates relative to the query point (PCL 1.13 sums float products of absolute
+/// coordinates, which loses precision far from the origin) and not on one thread: on the 10 M
+/// map of align_bench they were most of the 0.1 m stage's time (PCL: ~5 s of 7.9 s).
+std::shared_ptr<Covariances> ComputeCovariances(const std::vector<Eigen::Vector3f>& pts, int k,
+                                                int num_threads) {
+  constexpr double kGicpEpsilon = 0.001;  // PCL's gicp_epsilon_ default
+  auto out = std::make_shared<Covariances>(pts.size());
+  const KdTree3f tree(pts);
+  ParallelFor(pts.size(), [&](size_t begin, size_t end) {
+    std::vector<uint32_t> idx(static_cast<size_t>(k));
+    std::vector<float> d2(static_cast<size_t>(k));
+    for (size_t i = begin; i < end; ++i) {
+      const size_t n = tree.Knn(pts[i], static_cast<size_t>(k), idx.data(), d2.data());
+      Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+      Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+      for (size_t j = 0; j < n; ++j) {
+        const Eigen::Vector3d d = (pts[idx[j]] - pts[i]).cast<double>();
+        mean += d;
+        cov += d * d.transpose();
+      }
+      if (n > 0) {
+        mean /= static_cast<double>(n);
+        cov = cov / static_cast<double>(n) - mean * mean.transpose();
+      }
+      // U diag(1, 1, eps) U^T = I - (1 - eps) n n^T, n the direction of least variance.
+      Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig;
+      eig.computeDirect(cov);
+      const Eigen::Vector3d normal = eig.eigenvectors().col(0);
+      (*out)[i] = Eigen::Matrix3d::Identity() - (1.0 - kGicpEpsilon) * normal * normal.transpose();
+    }
+  }, num_threads);
+  return out;
+}
+
 pcl::PointCloud<pcl::PointXYZ>::Ptr ToPcl(const std::vector<Eigen::Vector3f>& pts) {
   pcl::PointCloud<pcl::PointXYZ>::Ptr out(new pcl::PointCloud<pcl::PointXYZ>);
   out->resize(pts.size());
@@ -51,6 +129,14 @@ bool AllFinite(const std::vector<Eigen::Vector3f>& pts) {
 }
 
 }  // namespace
+
+RegistrationQuality MeasureRegistration(const std::vector<Eigen::Vector3f>& source,
+                                        const std::vector<Eigen::Vector3f>& target,
+                                        const Eigen::Isometry3d& T_target_source, float voxel_m,
+                                        double inlier_distance_m, int num_threads) {
+  return Measure(Downsample(source, voxel_m), Downsample(target, voxel_m), T_target_source,
+                 inlier_distance_m, num_threads);
+}
 
 Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
                            const std::vector<Eigen::Vector3f>& target,
@@ -73,13 +159,24 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
   if (schedule.empty()) schedule.push_back(0.0f);
 
   GicpResult result;
-  Eigen::Matrix4f T = T_target_source_guess.matrix().cast<float>();
+  // PCL rotates about the target frame's origin: with the clouds ~100 m from it, rotation and
+  // translation are so coupled that BFGS stops a tenth of a degree short (roll/pitch 0.12-0.18
+  // deg on change_bench campus s12, left there by every later stage). The target is shifted so
+  // that the origin is the guessed source centroid, and the shift undone at the end.
+  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
+  for (const auto& p : source) centre += T_target_source_guess * p.cast<double>();
+  centre /= static_cast<double>(source.size());
+  const Eigen::Vector3f centre_f = centre.cast<float>();
+  Eigen::Matrix4d T0 = T_target_source_guess.matrix();
+  T0.block<3, 1>(0, 3) -= centre;
+  Eigen::Matrix4f T = T0.cast<float>();
   std::vector<Eigen::Vector3f> src_stage, tgt_stage;
   try {
     for (size_t s = 0; s < schedule.size(); ++s) {
       const float voxel = schedule[s];
-      src_stage = Downsample(source, voxel);
+      src_stage = Thin(Downsample(source, voxel), params.max_source_points);
       tgt_stage = Downsample(target, voxel);
+      for (auto& p : tgt_stage) p -= centre_f;
       if (src_stage.size() < kMinPoints || tgt_stage.size() < kMinPoints) {
         if (s + 1 < schedule.size()) continue;  // too coarse for this cloud: skip the stage
         return Status::InvalidArgument("GICP: fewer than 30 points after " +
@@ -88,6 +185,9 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
       CountingGicp gicp;
       gicp.setInputSource(ToPcl(src_stage));
       gicp.setInputTarget(ToPcl(tgt_stage));
+      const int k = std::max(5, params.k_correspondences);
+      gicp.setSourceCovariances(ComputeCovariances(src_stage, k, params.num_threads));
+      gicp.setTargetCovariances(ComputeCovariances(tgt_stage, k, params.num_threads));
       gicp.setMaxCorrespondenceDistance(
           std::max(params.max_correspondence_m, 3.0 * static_cast<double>(voxel)));
       gicp.setMaximumIterations(params.max_iterations);
@@ -112,6 +212,7 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
   }
 
   Eigen::Matrix4d Td = T.cast<double>();
+  Td.block<3, 1>(0, 3) += centre;
   // Re-orthonormalise the float rotation.
   Eigen::JacobiSVD<Eigen::Matrix3d> svd(Td.block<3, 3>(0, 0), Eigen::ComputeFullU | Eigen::ComputeFullV);
   Eigen::Matrix3d R = svd.matrixU() * svd.matrixV().transpose();
@@ -122,26 +223,14 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
   }
   result.T_target_source.linear() = R;
   result.T_target_source.translation() = Td.block<3, 1>(0, 3);
-  result.source_points = src_stage.size();
-  result.target_points = tgt_stage.size();
-
   // Inlier ratio / RMSE on the finest stage's clouds with our KD-tree.
-  KdTree3f tree(tgt_stage);
-  std::vector<Eigen::Vector3f> moved(src_stage.size());
-  const Eigen::Isometry3f Tf = result.T_target_source.cast<float>();
-  for (size_t i = 0; i < src_stage.size(); ++i) moved[i] = Tf * src_stage[i];
-  const float inlier_m = static_cast<float>(params.inlier_distance_m);
-  const std::vector<float> d = NearestDistances(moved, tree, inlier_m, params.num_threads);
-  size_t inliers = 0;
-  double sum_sq = 0.0;
-  for (float v : d) {
-    if (std::isfinite(v) && v <= inlier_m) {
-      ++inliers;
-      sum_sq += static_cast<double>(v) * v;
-    }
-  }
-  result.inlier_ratio = moved.empty() ? 0.0 : static_cast<double>(inliers) / moved.size();
-  result.rmse_m = inliers ? std::sqrt(sum_sq / inliers) : 0.0;
+  const RegistrationQuality q =
+      Measure(src_stage, tgt_stage, Eigen::Translation3d(-centre) * result.T_target_source,
+              params.inlier_distance_m, params.num_threads);
+  result.source_points = q.source_points;
+  result.target_points = q.target_points;
+  result.inlier_ratio = q.inlier_ratio;
+  result.rmse_m = q.rmse_m;
   return result;
 }
 

@@ -26,6 +26,10 @@ struct GicpParams {
   std::vector<float> voxel_schedule_m = {1.0f, 0.5f, 0.25f, 0.1f};
   int k_correspondences = 20;          // neighbours for the covariances
   double inlier_distance_m = 0.3;      // for inlier_ratio / rmse in the result
+  /// Source points per stage after its voxel filter: above this, every k-th point is kept
+  /// (k = ceil(n / max_source_points), deterministic). 0 = all. The alignment sets it for the
+  /// stages it runs on the un-prefiltered clouds (AlignParams::full_resolution_max_source_points).
+  int max_source_points = 0;
   int num_threads = 0;                 // 0 = hardware concurrency
 };
 
@@ -40,8 +44,25 @@ struct GicpResult {
   size_t target_points = 0;
 };
 
+/// Inlier ratio / RMSE of `source` moved by T_target_source against `target`, both
+/// voxel-filtered at `voxel_m` first (0 = as given): what RunGicp reports for its finest stage.
+struct RegistrationQuality {
+  double inlier_ratio = 0.0;     // share of source points within inlier_distance_m of target
+  double rmse_m = 0.0;           // RMSE over those inliers
+  size_t source_points = 0;      // after the voxel filter
+  size_t target_points = 0;
+};
+RegistrationQuality MeasureRegistration(const std::vector<Eigen::Vector3f>& source,
+                                        const std::vector<Eigen::Vector3f>& target,
+                                        const Eigen::Isometry3d& T_target_source, float voxel_m,
+                                        double inlier_distance_m, int num_threads = 0);
+
 /// Registers source onto target starting from `T_target_source_guess`. Fails with
 /// InvalidArgument when either cloud has fewer than 30 points (PCL GICP crashes below ~20).
+/// PCL runs on the target shifted to the guessed source centroid (rotations about a far-away
+/// origin left 0.15 deg of roll/pitch on change_bench campus s12, clouds ~110 m from the map
+/// origin; re-centred: 0.001 deg), with covariances computed by mapkeep in parallel (same
+/// definition as PCL's).
 Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
                            const std::vector<Eigen::Vector3f>& target,
                            const Eigen::Isometry3d& T_target_source_guess,

@@ -132,6 +132,54 @@ TEST(AlignSession, ScanSessionComposesPoses) {
   EXPECT_NE(bad.status().message().find("3 scans but 1 poses"), std::string::npos);
 }
 
+// GICP stages finer than the prefilter run on the clouds as given: on the real Velodyne pair,
+// prefiltered at 0.3 m, the 0.1 m stage then lands where an unprefiltered alignment does
+// (measured 0.016 deg / 2 mm apart; 0.159 deg from the pair's reference pose, unprefiltered
+// 0.156), while on the 0.3 m clouds it stays 0.255 deg off. The gate's measures stay on the
+// prefiltered clouds.
+TEST(AlignSession, StagesBelowPrefilterRunAtFullResolution) {
+  const auto pair = testing::LoadVelodynePair();
+  const Isometry3d guess = pair.T_target_source * testing::Perturbation(0.5, 30.0, 2.0);
+  auto align = [&](float prefilter_m, bool full_resolution, int max_source_points) {
+    AlignParams p;
+    p.prefilter_voxel_m = prefilter_m;
+    p.full_resolution_fine = full_resolution;
+    p.full_resolution_max_source_points = max_source_points;
+    p.coarse_if_guess_fails = false;
+    auto r = AlignSession(pair.target, pair.source, p, guess);
+    EXPECT_TRUE(r.ok()) << r.status().ToString();
+    return r.ok() ? *r : AlignResult{};
+  };
+  const AlignResult reference = align(0.0f, true, 0);  // no prefilter: every stage on the input
+  const AlignResult off = align(0.3f, false, 0);
+  const AlignResult on = align(0.3f, true, 0);
+  const AlignResult capped = align(0.3f, true, 8000);  // the 0.1 m source has ~16k points
+  for (const auto* r : {&reference, &off, &on, &capped}) {
+    Print("velodyne full-res", *r, TranslationError(r->T_map_session, pair.T_target_source),
+          RotationErrorDeg(r->T_map_session, pair.T_target_source));
+    EXPECT_TRUE(r->accepted) << r->rejection_reason;
+  }
+  EXPECT_LT(RotationErrorDeg(on.T_map_session, reference.T_map_session), 0.03);
+  EXPECT_LT(TranslationError(on.T_map_session, reference.T_map_session), 0.01);
+  EXPECT_GT(RotationErrorDeg(off.T_map_session, reference.T_map_session), 0.05);
+  EXPECT_LT(RotationErrorDeg(on.T_map_session, pair.T_target_source) + 0.04,
+            RotationErrorDeg(off.T_map_session, pair.T_target_source));
+  std::printf("full-res vs reference %.4f m %.4f deg, capped vs full-res %.4f m %.4f deg\n",
+              TranslationError(on.T_map_session, reference.T_map_session),
+              RotationErrorDeg(on.T_map_session, reference.T_map_session),
+              TranslationError(capped.T_map_session, on.T_map_session),
+              RotationErrorDeg(capped.T_map_session, on.T_map_session));
+  // Capping the source at half keeps the result near the uncapped one (measured 0.017 deg /
+  // 2 mm; a third: 0.042 deg / 8 mm).
+  EXPECT_LT(RotationErrorDeg(capped.T_map_session, on.T_map_session), 0.05);
+  EXPECT_LT(TranslationError(capped.T_map_session, on.T_map_session), 0.02);
+  // Gate measures on the 0.3 m clouds either way (the pose moved by a tenth of a degree).
+  EXPECT_NEAR(on.inlier_ratio, off.inlier_ratio, 0.02);
+  EXPECT_NEAR(on.structure_inlier_ratio, off.structure_inlier_ratio, 0.02);
+  EXPECT_NEAR(on.rmse_m, off.rmse_m, 0.005);
+  EXPECT_LT(on.inlier_ratio, reference.inlier_ratio - 0.05);  // not the full-resolution clouds'
+}
+
 TEST(AlignSession, RejectsUnusableInput) {
   PointCloud small(10), big(100);
   for (size_t i = 0; i < 100; ++i) big.points[i] = {float(i), 0.f, 0.f};

@@ -27,6 +27,55 @@ TEST(Gicp, RecoversVelodyneRelativePose) {
   EXPECT_LT(r->rmse_m, 0.3);
 }
 
+// max_source_points keeps every k-th source point of a stage: the finest stage's source is
+// capped (half of the 0.1 m stage's 16k points) and the pose stays within a few millimetres /
+// hundredths of a degree of the uncapped run (measured 1 mm / 0.032 deg).
+TEST(Gicp, SourceCapThinsTheStageAndKeepsThePose) {
+  const auto pair = testing::LoadVelodynePair();
+  const Isometry3d guess = pair.T_target_source * testing::Perturbation(0.8, 40.0, 4.0);
+  auto full = RunGicp(pair.source.points, pair.target.points, guess);
+  ASSERT_TRUE(full.ok()) << full.status().ToString();
+  GicpParams p;
+  p.max_source_points = 8000;
+  auto capped = RunGicp(pair.source.points, pair.target.points, guess, p);
+  ASSERT_TRUE(capped.ok()) << capped.status().ToString();
+  std::printf("gicp cap: %zu -> %zu source points, %.4f m %.4f deg apart\n", full->source_points,
+              capped->source_points, TranslationError(full->T_target_source, capped->T_target_source),
+              RotationErrorDeg(full->T_target_source, capped->T_target_source));
+  ASSERT_GT(full->source_points, 12000u);
+  EXPECT_LE(capped->source_points, 8000u);
+  EXPECT_GT(capped->source_points, 6000u);
+  EXPECT_EQ(full->target_points, capped->target_points);
+  EXPECT_LT(TranslationError(full->T_target_source, capped->T_target_source), 0.02);
+  EXPECT_LT(RotationErrorDeg(full->T_target_source, capped->T_target_source), 0.05);
+}
+
+// The same pair 300 m from the origin gives the same relative pose: PCL rotates about the target
+// frame's origin, and without RunGicp's re-centring the rotation/translation coupling stops the
+// optimiser early (change_bench campus s12: 0.15 deg of roll/pitch left).
+TEST(Gicp, FarFromTheOriginGivesTheSamePose) {
+  const auto pair = testing::LoadVelodynePair();
+  const Isometry3d guess = pair.T_target_source * testing::Perturbation(0.8, 40.0, 4.0);
+  auto near = RunGicp(pair.source.points, pair.target.points, guess);
+  ASSERT_TRUE(near.ok()) << near.status().ToString();
+  Isometry3d S = Isometry3d::Identity();
+  S.translation() = Eigen::Vector3d(300.0, -200.0, 20.0);
+  std::vector<Eigen::Vector3f> source = pair.source.points, target = pair.target.points;
+  const Eigen::Isometry3f Sf = S.cast<float>();
+  for (auto& p : source) p = Sf * p;
+  for (auto& p : target) p = Sf * p;
+  auto far = RunGicp(source, target, S * guess * S.inverse());
+  ASSERT_TRUE(far.ok()) << far.status().ToString();
+  const Isometry3d far_back = S.inverse() * far->T_target_source * S;
+  std::printf("gicp far: %.4f m %.4f deg from the near result (near: %.4f deg from the reference)\n",
+              TranslationError(far_back, near->T_target_source),
+              RotationErrorDeg(far_back, near->T_target_source),
+              RotationErrorDeg(near->T_target_source, pair.T_target_source));
+  EXPECT_LT(TranslationError(far_back, near->T_target_source), 0.01);
+  EXPECT_LT(RotationErrorDeg(far_back, near->T_target_source), 0.02);
+  EXPECT_NEAR(far->inlier_ratio, near->inlier_ratio, 0.01);
+}
+
 TEST(Gicp, RejectsTinyAndNonFiniteClouds) {
   std::vector<Eigen::Vector3f> tiny(20, Eigen::Vector3f::Zero()), ok(100);
   for (size_t i = 0; i < ok.size(); ++i) ok[i] = {float(i % 10), float(i / 10), 0.1f * (i % 3)};

@@ -1,6 +1,10 @@
 // align_bench (issue 5): acceptance figures and speed of core/align. Prints a markdown section.
 //   align_bench [--quick] [--seeds N] [--map-points N] [--session-points N] [--skip-speed] [--prefilter M]
+//               [--no-full-res] [--full-res-cap N] [--full-res-cell M]
 // --prefilter M: AlignParams::prefilter_voxel_m for every mapkeep run (default: the library's).
+// --no-full-res: AlignParams::full_resolution_fine = false (stages finer than the prefilter run
+// on the prefiltered clouds); --full-res-cap N / --full-res-cell M: full_resolution_max_source_points
+// and full_resolution_crop_cell_m.
 
 #include <chrono>
 #include <cmath>
@@ -161,6 +165,9 @@ int main(int argc, char** argv) {
   bool quick = false, skip_speed = false;
   int seeds = 50;
   float prefilter_m = align::AlignParams{}.prefilter_voxel_m;
+  bool full_res = align::AlignParams{}.full_resolution_fine;
+  int full_res_cap = align::AlignParams{}.full_resolution_max_source_points;
+  float full_res_cell_m = align::AlignParams{}.full_resolution_crop_cell_m;
   size_t map_points = 10'000'000, session_points = 1'000'000;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--quick")) { quick = true; seeds = 10; map_points = 2'000'000; session_points = 200'000; }
@@ -169,8 +176,22 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--session-points") && i + 1 < argc) session_points = std::strtoull(argv[++i], nullptr, 10);
     else if (!std::strcmp(argv[i], "--skip-speed")) skip_speed = true;
     else if (!std::strcmp(argv[i], "--prefilter") && i + 1 < argc) prefilter_m = std::strtof(argv[++i], nullptr);
+    else if (!std::strcmp(argv[i], "--no-full-res")) full_res = false;
+    else if (!std::strcmp(argv[i], "--full-res-cap") && i + 1 < argc) full_res_cap = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--full-res-cell") && i + 1 < argc) full_res_cell_m = std::strtof(argv[++i], nullptr);
   }
-  std::printf("## align (core/align, issue 5)%s, prefilter %.2f m\n\n", quick ? " — quick" : "", prefilter_m);
+  auto set_params = [&](align::AlignParams& ap) {
+    ap.prefilter_voxel_m = prefilter_m;
+    ap.full_resolution_fine = full_res;
+    ap.full_resolution_max_source_points = full_res_cap;
+    ap.full_resolution_crop_cell_m = full_res_cell_m;
+  };
+  std::printf("## align (core/align, issue 5)%s, prefilter %.2f m, GICP stages below it at full resolution: ",
+              quick ? " — quick" : "", prefilter_m);
+  if (full_res)
+    std::printf("yes (source cap %d, crop cell %.2f m)\n\n", full_res_cap, full_res_cell_m);
+  else
+    std::printf("no\n\n");
   // ---- acceptance: simulated sessions without guess, other sites ----
   int ok = 0, n = 0, false_accept = 0, rejected = 0, m = 0;
   double t_sum = 0, worst_t = 0, worst_r = 0;
@@ -180,7 +201,7 @@ int main(int argc, char** argv) {
     if (!p.ok) continue;
     align::AlignParams ap;
     ap.fine.voxel_schedule_m = {1.0f, 0.5f, 0.25f};
-    ap.prefilter_voxel_m = prefilter_m;
+    set_params(ap);
     const auto t0 = Clock::now();
     auto r = align::AlignSession(p.map, p.session, ap);
     t_sum += Since(t0);
@@ -222,7 +243,7 @@ int main(int argc, char** argv) {
   {
     const auto t0 = Clock::now();
     align::AlignParams ap;
-    ap.prefilter_voxel_m = prefilter_m;
+    set_params(ap);
     auto r = align::AlignSession(map, session, ap);
     const double t = Since(t0);
     if (r.ok())

@@ -1,7 +1,8 @@
 // change_bench: see tests/bench/change.cmake. Usage:
 //   change_bench [--quick] [--preset block|campus|district] [--speed-points N] [--no-speed]
 //                [--no-quality] [--seed S]... [--diagnose] [--no-image] [--no-ray-truth]
-//                [--no-return-range M] [--align-prefilter M] [--true-pose] [--through-radius M] [--guard-bins N]
+//                [--no-return-range M] [--align-prefilter M] [--align-no-full-res] [--align-full-res-cap N]
+//                [--true-pose] [--through-radius M] [--guard-bins N]
 // --seed (repeatable; default 7) picks the world; the sessions' seeds follow it.
 // Prints a markdown section on stdout (figures quoted in the issue-7 report).
 #include <algorithm>
@@ -129,6 +130,8 @@ float g_through_radius_m = -1;      // --through-radius M (ScanViewParams::throu
 int g_guard_bins = -1;              // --guard-bins N (ScanViewParams::no_return_guard_bins; < 0: default)
 float g_align_prefilter_m = 0.3f;  // --align-prefilter M (the pipeline's default is 0.2)
 bool g_true_pose = false;           // --true-pose: T_map_session from the truth (alignment skipped)
+bool g_align_full_res = true;       // --align-no-full-res: AlignParams::full_resolution_fine = false
+int g_align_full_res_cap = -1;      // --align-full-res-cap N (AlignParams::full_resolution_max_source_points; < 0: default)
 
 struct BeamImages {
   int beams = 0, cols = 0;
@@ -567,6 +570,8 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
     pipeline::ProcessParams pp;
     pp.detector = det;
     pp.align.prefilter_voxel_m = g_align_prefilter_m;
+    pp.align.full_resolution_fine = g_align_full_res;
+    if (g_align_full_res_cap >= 0) pp.align.full_resolution_max_source_points = g_align_full_res_cap;
     if (g_true_pose) pp.T_map_session = s1->T_map_session;
     if (g_no_return_range_m > 0) pp.views.no_return_range_m = pp.rays.no_return_range_m = g_no_return_range_m;
     if (g_through_radius_m >= 0) pp.views.through_radius_m = g_through_radius_m;
@@ -821,6 +826,8 @@ int main(int argc, char** argv) {
     else if (a == "--through-radius" && i + 1 < argc) mapkeep::g_through_radius_m = std::stof(argv[++i]);
     else if (a == "--guard-bins" && i + 1 < argc) mapkeep::g_guard_bins = std::stoi(argv[++i]);
     else if (a == "--true-pose") mapkeep::g_true_pose = true;
+    else if (a == "--align-no-full-res") mapkeep::g_align_full_res = false;
+    else if (a == "--align-full-res-cap" && i + 1 < argc) mapkeep::g_align_full_res_cap = std::stoi(argv[++i]);
     else if (a == "--no-image") image = false;
     else if (a == "--seed" && i + 1 < argc) seeds.push_back(std::stoull(argv[++i]));
     else if (a == "--speed-points" && i + 1 < argc) n = std::stoull(argv[++i]);
@@ -831,7 +838,8 @@ int main(int argc, char** argv) {
     } else {
       std::fprintf(stderr, "usage: change_bench [--quick] [--preset block|campus|district] [--speed-points N] "
                            "[--no-speed] [--no-quality] [--seed S]... [--diagnose] [--no-image] [--no-ray-truth] "
-                           "[--no-return-range M] [--align-prefilter M] [--true-pose] [--through-radius M] [--guard-bins N]\n");
+                           "[--no-return-range M] [--align-prefilter M] [--align-no-full-res] [--align-full-res-cap N] [--true-pose] "
+                           "[--through-radius M] [--guard-bins N]\n");
       return 2;
     }
   }
