@@ -27,7 +27,7 @@ constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key op
    "persistence": {"remove_dynamic", "remove_moving_classes", "voxel_m", "beta", "gamma",
                    "label_transfer_radius_m", "remove_isolated_movable", "isolated_vote_ratio",
                    "overlap_distance_m", "same_object_overlap", "surface_plane_radius_m",
-                   "max_object_length_m"},
+                   "prior_overlap_distance_m", "prior_same_object_overlap", "max_object_length_m"},
    "change": {"detector": "voxel"|"image", "voxel_size_m", "tau_d_m", "absent_distance_m",
               "tau_normal_cos", "use_labels", "coexist": "keep_prior"|"keep_session"|
               "merge_by_density", "min_observed_fraction", "delta_includes_emerging",
@@ -118,6 +118,8 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
            Set(k, "overlap_distance_m", v, p.persistence.overlap_distance_m) ||
            Set(k, "same_object_overlap", v, p.persistence.same_object_overlap) ||
            Set(k, "surface_plane_radius_m", v, p.persistence.surface_plane_radius_m) ||
+           Set(k, "prior_overlap_distance_m", v, p.persistence.prior_overlap_distance_m) ||
+           Set(k, "prior_same_object_overlap", v, p.persistence.prior_same_object_overlap) ||
            Set(k, "max_object_length_m", v, p.persistence.max_object_length_m);
   })));
   Status inner = Status::Ok();

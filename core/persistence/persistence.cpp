@@ -446,20 +446,26 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   // Surface agreement of two point sets: the larger of the two one-sided shares of points on
   // the other set's surface (two sightings from different viewpoints see different parts of one
   // object; one view's surface lies on the other's where they overlap).
-  auto agreement = [&](const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
+  struct AgreementTest {
+    float distance_m, plane_radius_m;
+    double min_share;
+  };
+  const AgreementTest between_views{p.overlap_distance_m, p.surface_plane_radius_m, p.same_object_overlap};
+  const AgreementTest with_prior_points{p.prior_overlap_distance_m, 0.0f, p.prior_same_object_overlap};
+  auto agreement = [&](const AgreementTest& t, const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
                        const std::vector<Eigen::Vector3f>& other) {
     if (mine.empty() || other.empty()) return 0.0;
     const KdTree3f other_tree(other);
-    return std::max(SurfaceAgreement(other, mine, mine_tree, p.overlap_distance_m, p.surface_plane_radius_m),
-                    SurfaceAgreement(mine, other, other_tree, p.overlap_distance_m, p.surface_plane_radius_m));
+    return std::max(SurfaceAgreement(other, mine, mine_tree, t.distance_m, t.plane_radius_m),
+                    SurfaceAgreement(mine, other, other_tree, t.distance_m, t.plane_radius_m));
   };
   // The same object unmoved: the surfaces agree and neither has to move to lie on the other
   // (the smaller of the two ICP displacements: a partial view can drag one direction).
-  auto same_object = [&](const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
+  auto same_object = [&](const AgreementTest& t, const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
                          const std::vector<Eigen::Vector3f>& other, float* overlap, float* shift) {
-    const double a = agreement(mine_tree, mine, other);
+    const double a = agreement(t, mine_tree, mine, other);
     if (overlap) *overlap = static_cast<float>(a);
-    if (a < p.same_object_overlap) return false;
+    if (a < t.min_share) return false;
     const double d = std::min(SurfaceDisplacement(other, mine), SurfaceDisplacement(mine, other));
     if (shift) *shift = static_cast<float>(d);
     return d < p.max_object_shift_m;
@@ -491,7 +497,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         near_cloud.points = std::move(local);
         const PointCloud down = VoxelDownsample(near_cloud, kShapeVoxel);
         const KdTree3f tc(surface[c]);
-        held_by_prior[c] = same_object(tc, surface[c], down.points, nullptr, nullptr);
+        held_by_prior[c] = same_object(with_prior_points, tc, surface[c], down.points, nullptr, nullptr);
       }
     }, p.num_threads);
   }
@@ -501,7 +507,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     if (b < 0) continue;
     const KdTree3f ta(surface[a]);
     float overlap = 0, shift = -1;
-    same_as_associated[a] = same_as_associated[b] = same_object(ta, surface[a], surface[b], &overlap, &shift);
+    same_as_associated[a] = same_as_associated[b] = same_object(between_views, ta, surface[a], surface[b], &overlap, &shift);
     r.clusters[a].overlap = r.clusters[b].overlap = overlap;
     r.clusters[a].shift_m = r.clusters[b].shift_m = shift;
   }
@@ -641,7 +647,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
           if (is_near && !e.present) s.z = std::max(s.z, 0);
           if (!e.present) continue;
           if (e.shape_m.empty()) { s.shapeless |= is_near; continue; }
-          if (is_near && same_object(tree, surface[c], e.shape_m, nullptr, nullptr)) {
+          if (is_near && same_object(between_views, tree, surface[c], e.shape_m, nullptr, nullptr)) {
             s.z = 1;
             known.insert(known.end(), e.shape_m.begin(), e.shape_m.end());
             continue;
@@ -658,7 +664,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         for (Past& s : past)
           for (const HistoryEntry* e : s.unmatched)
             if (s.z != 1 && known_box.Contains(e->centroid_m.head<2>()) &&
-                same_object(known_tree, known, e->shape_m, nullptr, nullptr))
+                same_object(between_views, known_tree, known, e->shape_m, nullptr, nullptr))
               s.z = 1;
       }
       for (const Past& s : past) {

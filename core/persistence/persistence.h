@@ -155,6 +155,12 @@ struct PersistenceParams {
   float overlap_distance_m = 0.03f;
   double same_object_overlap = 0.2;
   float surface_plane_radius_m = 0.3f;
+  /// The same test against the prior map's own points around a session cluster ("the prior map
+  /// already holds this surface"), point-to-point: the prior holds the ground and the structure
+  /// next to every object, and a plane test counts cluster points on their planes (measured:
+  /// planes there, campus s7 5% QA 0.928 and s1 15% 0.953; point-to-point 0.947 and 0.974).
+  float prior_overlap_distance_m = 0.05f;
+  double prior_same_object_overlap = 0.12;
   /// ... and neither surface has to move more than this (SurfaceDisplacement, RMS xy) to lie on
   /// the other.
   double max_object_shift_m = 0.1;
