@@ -295,6 +295,19 @@ TEST_F(PersistenceWorld, RejectsInconsistentInput) {
   EXPECT_FALSE(RunPersistence(input_, PersistenceParams{}).ok());
 }
 
+// Epoch e's input, epochs 30 days apart: the prior (observed at the epoch before) and the scans.
+PersistenceInput EpochInput(const PointCloud& prior, const Scans& s, int e, const PersistenceHistory* history) {
+  PersistenceInput in;
+  in.prior_map = &prior;
+  in.prior_time_s = (e - 1) * 30 * kDay;
+  in.session_map = &s.map;
+  in.T_map_scan = s.T_map_scan;
+  in.scan_times_s = s.times_s;
+  in.session_start_s = e * 30 * kDay;
+  in.history = history;
+  return in;
+}
+
 // History: epochs 0..3, 30 days apart. Each epoch's prior is the previous epoch's STATIC session
 // map (so cars removed as "seen once" are gone from it). The permanent car is seen in every
 // epoch; a different car appears at another spot each epoch, in epoch 3 another car (shorter,
@@ -314,14 +327,7 @@ TEST(PersistenceHistoryTest, HistoryKeepsTheCarSeenEveryEpoch) {
     int kept_permanent = 0, removed_transient = 0;
     for (int e = 0; e < 4; ++e) {
       Scans s = Simulate({kWall, kPermanentCar, transient[e]}, 8, -15, 15);
-      PersistenceInput in;
-      in.prior_map = &prior;
-      in.prior_time_s = (e - 1) * 30 * kDay;
-      in.session_map = &s.map;
-      in.T_map_scan = s.T_map_scan;
-      in.scan_times_s = s.times_s;
-      in.session_start_s = e * 30 * kDay;
-      in.history = use_history ? &history : nullptr;
+      const PersistenceInput in = EpochInput(prior, s, e, use_history ? &history : nullptr);
       auto r = RunPersistence(in, PersistenceParams{});
       ASSERT_TRUE(r.ok()) << r.status().ToString();
       const ClusterReport* perm = ClusterNear(*r, false, -3.75f);
@@ -368,14 +374,7 @@ TEST(PersistenceHistoryTest, PartialViewsMatchTheFullViewTheyBelongTo) {
     if (e == 1) boxes.push_back(hide_plus_x);
     if (e == 2) boxes.push_back(hide_minus_x);
     Scans s = Simulate(boxes, 8, -15, 15);
-    PersistenceInput in;
-    in.prior_map = &prior;
-    in.prior_time_s = (e - 1) * 30 * kDay;
-    in.session_map = &s.map;
-    in.T_map_scan = s.T_map_scan;
-    in.scan_times_s = s.times_s;
-    in.session_start_s = e * 30 * kDay;
-    in.history = &history;
+    const PersistenceInput in = EpochInput(prior, s, e, &history);
     auto r = RunPersistence(in, PersistenceParams{});
     ASSERT_TRUE(r.ok()) << r.status().ToString();
     const ClusterReport* car = nullptr;
