@@ -316,10 +316,11 @@ struct Evaluator {
     if (max_iterations > 0) gp.max_iterations = max_iterations;
     auto run = [&](const std::vector<Eigen::Vector3f>& source,
                    const std::vector<Eigen::Vector3f>& tgt, const std::vector<float>& sched,
-                   int max_source_points) -> Result<GicpResult> {
+                   int max_source_points, bool measure) -> Result<GicpResult> {
       GicpParams p = gp;
       p.voxel_schedule_m = sched;
       p.max_source_points = max_source_points;
+      p.measure_quality = measure;
       auto g = RunGicp(source, tgt, r.T_map_session, p);
       if (!g.ok()) return g.status();
       r.T_map_session = g->T_target_source;
@@ -336,20 +337,21 @@ struct Evaluator {
       return r;
     };
     if (!stages.empty())
-      if (auto g = run(ses, target, stages, 0); !g.ok()) return rejected(g.status());
+      if (auto g = run(ses, target, stages, 0, full_res.empty()); !g.ok()) return rejected(g.status());
     if (!full_res.empty()) {
       const double corr = std::max(gp.max_correspondence_m, 3.0 * full_res.front());
       const float cell =
           std::max({params.full_resolution_crop_cell_m, static_cast<float>(corr), 0.1f});
       const std::vector<Eigen::Vector3f> raw_target =
           CropToNeighbourhood(raw_map, ses, r.T_map_session, cell);
-      auto g = run(raw_ses, raw_target, full_res, params.full_resolution_max_source_points);
+      auto g = run(raw_ses, raw_target, full_res, params.full_resolution_max_source_points, false);
       if (!g.ok()) {
         // Not enough points at full resolution: those stages on the prefiltered clouds.
         if (g.status().code() != StatusCode::kInvalidArgument) return g.status();
-        if (auto h = run(ses, target, full_res, 0); !h.ok()) return rejected(h.status());
+        if (auto h = run(ses, target, full_res, 0, true); !h.ok()) return rejected(h.status());
       } else {
-        // Gate measures on the prefiltered clouds, as when every stage ran on them.
+        // Gate measures on the prefiltered clouds, as when every stage ran on them (so RunGicp
+        // skipped its own on the raw ones).
         const RegistrationQuality q = MeasureRegistration(
             ses, target, r.T_map_session, full_res.back(), gp.inlier_distance_m, gp.num_threads);
         r.inlier_ratio = q.inlier_ratio;

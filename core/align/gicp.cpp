@@ -223,12 +223,13 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
   }
   result.T_target_source.linear() = R;
   result.T_target_source.translation() = Td.block<3, 1>(0, 3);
+  result.source_points = src_stage.size();
+  result.target_points = tgt_stage.size();
+  if (!params.measure_quality) return result;
   // Inlier ratio / RMSE on the finest stage's clouds with our KD-tree.
   const RegistrationQuality q =
       Measure(src_stage, tgt_stage, Eigen::Translation3d(-centre) * result.T_target_source,
               params.inlier_distance_m, params.num_threads);
-  result.source_points = q.source_points;
-  result.target_points = q.target_points;
   result.inlier_ratio = q.inlier_ratio;
   result.rmse_m = q.rmse_m;
   return result;

@@ -30,6 +30,9 @@ struct GicpParams {
   /// (k = ceil(n / max_source_points), deterministic). 0 = all. The alignment sets it for the
   /// stages it runs on the un-prefiltered clouds (AlignParams::full_resolution_max_source_points).
   int max_source_points = 0;
+  /// Measure inlier_ratio / rmse_m of the result (a KD-tree over the finest stage's target);
+  /// false leaves them 0 for a caller that measures on other clouds anyway.
+  bool measure_quality = true;
   int num_threads = 0;                 // 0 = hardware concurrency
 };
 

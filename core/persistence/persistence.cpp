@@ -11,6 +11,7 @@
 #include <string>
 
 #include <Eigen/Eigenvalues>
+#include <Eigen/Geometry>
 
 #include "core/common/kdtree.h"
 #include "core/common/semantic.h"
@@ -161,20 +162,10 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
   return out;
 }
 
-/// xy bounding box of a point set (empty set: an empty box).
-struct Box2 {
-  Eigen::Vector2f lo = Eigen::Vector2f::Constant(std::numeric_limits<float>::max());
-  Eigen::Vector2f hi = Eigen::Vector2f::Constant(std::numeric_limits<float>::lowest());
-  bool Contains(const Eigen::Vector2f& q) const {
-    return (q.array() >= lo.array()).all() && (q.array() <= hi.array()).all();
-  }
-};
-Box2 BoxOf(const std::vector<Eigen::Vector3f>& pts) {
-  Box2 b;
-  for (const Eigen::Vector3f& x : pts) {
-    b.lo = b.lo.cwiseMin(x.head<2>());
-    b.hi = b.hi.cwiseMax(x.head<2>());
-  }
+/// xy bounding box of a point set (empty set: an empty box, which contains nothing).
+Eigen::AlignedBox2f BoxOf(const std::vector<Eigen::Vector3f>& pts) {
+  Eigen::AlignedBox2f b;
+  for (const Eigen::Vector3f& x : pts) b.extend(x.head<2>());
   return b;
 }
 
@@ -615,13 +606,13 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       // Earlier sightings of this object: their centroid inside this cluster's footprint, this
       // cluster's centroid inside theirs (a partial view's centroid is off the object's, either
       // way round), or the two centroids within history_radius_m.
-      const Box2 box = BoxOf(surface[c]);
-      const float reach = std::max({p.history_radius_m, 0.5f * (box.hi - box.lo).norm(),
+      const Eigen::AlignedBox2f box = BoxOf(surface[c]);
+      const float reach = std::max({p.history_radius_m, 0.5f * box.diagonal().norm(),
                                     0.5f * p.max_object_length_m});
       auto near = [&](const HistoryEntry& e) {
         const Eigen::Vector2f q = e.centroid_m.head<2>();
-        if ((q - rep.centroid_m.head<2>()).norm() <= p.history_radius_m || box.Contains(q)) return true;
-        return !e.shape_m.empty() && BoxOf(e.shape_m).Contains(rep.centroid_m.head<2>());
+        if ((q - rep.centroid_m.head<2>()).norm() <= p.history_radius_m || box.contains(q)) return true;
+        return !e.shape_m.empty() && BoxOf(e.shape_m).contains(rep.centroid_m.head<2>());
       };
       // Per past session one observation: the same surface if any sighting of it agrees, else
       // "not there" (another object, or the space seen empty). A sighting that shares no surface
@@ -660,10 +651,10 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       }
       if (known.size() > surface[c].size()) {
         const KdTree3f known_tree(known);
-        const Box2 known_box = BoxOf(known);
+        const Eigen::AlignedBox2f known_box = BoxOf(known);
         for (Past& s : past)
           for (const HistoryEntry* e : s.unmatched)
-            if (s.z != 1 && known_box.Contains(e->centroid_m.head<2>()) &&
+            if (s.z != 1 && known_box.contains(e->centroid_m.head<2>()) &&
                 same_object(between_views, known_tree, known, e->shape_m, nullptr, nullptr))
               s.z = 1;
       }
