@@ -24,10 +24,12 @@ constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key op
              "full_resolution_crop_cell_m", "min_overlap", "min_inlier_ratio",
              "min_structure_inlier_ratio", "max_rmse_m", "use_guess", "coarse_if_guess_fails",
              "locate_if_no_guess"},
-   "persistence": {"remove_dynamic", "remove_moving_classes", "voxel_m", "beta", "gamma",
+   "persistence": {"remove_dynamic", "remove_moving_classes", "voxel_m", "dynamic_pass_ratio", "beta", "gamma",
                    "label_transfer_radius_m", "remove_isolated_movable", "isolated_vote_ratio",
                    "overlap_distance_m", "same_object_overlap", "surface_plane_radius_m",
-                   "prior_overlap_distance_m", "prior_same_object_overlap", "max_object_length_m"},
+                   "prior_overlap_distance_m", "prior_same_object_overlap", "max_object_length_m",
+                   "max_object_shift_m", "min_object_shift_m", "shift_significance_chi2",
+                   "min_shift_constraints"},
    "change": {"detector": "voxel"|"image", "voxel_size_m", "tau_d_m", "absent_distance_m",
               "tau_normal_cos", "use_labels", "coexist": "keep_prior"|"keep_session"|
               "merge_by_density", "min_observed_fraction", "delta_includes_emerging",
@@ -111,6 +113,7 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
     return Set(k, "remove_dynamic", v, p.persistence.remove_dynamic) ||
            Set(k, "remove_moving_classes", v, p.persistence.remove_moving_classes) ||
            Set(k, "voxel_m", v, p.persistence.voxel_m) || Set(k, "beta", v, p.persistence.beta) ||
+           Set(k, "dynamic_pass_ratio", v, p.persistence.dynamic_pass_ratio) ||
            Set(k, "gamma", v, p.persistence.gamma) ||
            Set(k, "label_transfer_radius_m", v, p.persistence.label_transfer_radius_m) ||
            Set(k, "remove_isolated_movable", v, p.persistence.remove_isolated_movable) ||
@@ -120,7 +123,11 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
            Set(k, "surface_plane_radius_m", v, p.persistence.surface_plane_radius_m) ||
            Set(k, "prior_overlap_distance_m", v, p.persistence.prior_overlap_distance_m) ||
            Set(k, "prior_same_object_overlap", v, p.persistence.prior_same_object_overlap) ||
-           Set(k, "max_object_length_m", v, p.persistence.max_object_length_m);
+           Set(k, "max_object_length_m", v, p.persistence.max_object_length_m) ||
+           Set(k, "max_object_shift_m", v, p.persistence.max_object_shift_m) ||
+           Set(k, "min_object_shift_m", v, p.persistence.min_object_shift_m) ||
+           Set(k, "shift_significance_chi2", v, p.persistence.shift_significance_chi2) ||
+           Set(k, "min_shift_constraints", v, p.persistence.min_shift_constraints);
   })));
   Status inner = Status::Ok();
   MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "change", [&](const std::string& k, const json& v) {

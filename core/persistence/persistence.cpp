@@ -271,6 +271,12 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
                                      std::to_string(num_scans) + " scans");
   }
   if (!(p.voxel_m > 0)) return Status::InvalidArgument("persistence: voxel_m must be > 0");
+  if (p.min_shift_constraints < static_cast<int>(SurfaceMotion::kMinConstraints))
+    return Status::InvalidArgument("persistence: min_shift_constraints must be >= " +
+                                   std::to_string(SurfaceMotion::kMinConstraints) + " (got " +
+                                   std::to_string(p.min_shift_constraints) + ")");
+  if (!(p.min_object_shift_m >= 0) || !(p.shift_significance_chi2 >= 0))
+    return Status::InvalidArgument("persistence: min_object_shift_m and shift_significance_chi2 must be >= 0");
 
   PersistenceResult r;
   r.prior_keep.assign(prior.size(), 1);
@@ -459,7 +465,18 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     if (a < t.min_share) return false;
     const double d = std::min(SurfaceDisplacement(other, mine), SurfaceDisplacement(mine, other));
     if (shift) *shift = static_cast<float>(d);
-    return d < p.max_object_shift_m;
+    if (d >= p.max_object_shift_m) return false;
+    // Moved a little (re-parked a few cm off, or another object of nearly the same shape in the
+    // same spot): where one view has enough points on the other's vertical planes, the
+    // point-to-plane motion tells it; of two such directions the one with the smaller shift (a
+    // partial view drags the other).
+    const SurfaceMotion m1 = EstimateSurfaceMotion(other, mine), m2 = EstimateSurfaceMotion(mine, other);
+    const size_t dense = static_cast<size_t>(p.min_shift_constraints);
+    const bool dense1 = m1.constraints >= dense, dense2 = m2.constraints >= dense;
+    if (!dense1 && !dense2) return true;
+    const SurfaceMotion& m = dense1 && (!dense2 || m1.shift_m <= m2.shift_m) ? m1 : m2;
+    if (shift) *shift = static_cast<float>(std::max(d, m.shift_m));
+    return !(m.shift_m >= p.min_object_shift_m && m.significance > p.shift_significance_chi2);
   };
   // Session clusters whose surface the prior map holds (any prior point, not only clusters).
   std::vector<uint8_t> held_by_prior(nc, 0);
@@ -885,6 +902,113 @@ double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std:
     sum += (R * a + t - a).squaredNorm();
   }
   return std::sqrt(sum / static_cast<double>(pts.size()));
+}
+
+SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
+                                    float max_correspondence_m, int iterations, double noise_floor_m) {
+  SurfaceMotion m;
+  if (moved.empty() || fixed.empty()) return m;
+  constexpr size_t kMaxPoints = 512;  // evenly thinned: the motion needs no more
+  constexpr float kNormalRadius = 0.3f, kHuber = 0.05f;
+  std::vector<Eigen::Vector3f> pts;
+  if (moved.size() > kMaxPoints)
+    for (size_t k = 0; k < kMaxPoints; ++k) pts.push_back(moved[k * moved.size() / kMaxPoints]);
+  else
+    pts = moved;
+  // Horizontal normals of fixed's vertical planes (zero: no plane there, or a horizontal one:
+  // roofs and hoods say nothing about motion on the ground).
+  const KdTree3f tree(fixed);
+  std::vector<Eigen::Vector2d> normal(fixed.size(), Eigen::Vector2d::Zero());
+  std::vector<uint8_t> normal_done(fixed.size(), 0);
+  std::vector<std::pair<uint32_t, float>> near;
+  auto normal_of = [&](uint32_t j) -> Eigen::Vector2d {
+    if (normal_done[j]) return normal[j];
+    normal_done[j] = 1;
+    near.clear();
+    tree.Radius(fixed[j], kNormalRadius, near);
+    if (near.size() < 5) return normal[j];
+    Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+    for (const auto& [k, d2] : near) mean += fixed[k].cast<double>();
+    mean /= static_cast<double>(near.size());
+    Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+    for (const auto& [k, d2] : near) {
+      const Eigen::Vector3d x = fixed[k].cast<double>() - mean;
+      cov += x * x.transpose();
+    }
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(cov);
+    const Eigen::Vector3d ev = eig.eigenvalues();
+    const Eigen::Vector3d n = eig.eigenvectors().col(0);
+    if (ev(1) > 0.05 * ev(2) && ev(0) < 0.16 * ev(1) && n.head<2>().norm() > 0.7)
+      normal[j] = n.head<2>().normalized();
+    return normal[j];
+  };
+  // Point-to-plane Gauss-Newton on (yaw about moved's centroid, tx, ty), from the identity.
+  Eigen::Vector2d c = Eigen::Vector2d::Zero();
+  for (const Eigen::Vector3f& q : pts) c += q.head<2>().cast<double>();
+  c /= static_cast<double>(pts.size());
+  double yaw = 0;
+  Eigen::Vector2d t = Eigen::Vector2d::Zero();
+  auto apply = [&](const Eigen::Vector3f& q, double a, const Eigen::Vector2d& tt) -> Eigen::Vector2d {
+    const Eigen::Vector2d d = q.head<2>().cast<double>() - c;
+    return Eigen::Vector2d(std::cos(a) * d.x() - std::sin(a) * d.y(), std::sin(a) * d.x() + std::cos(a) * d.y()) + c + tt;
+  };
+  const float max_sq = max_correspondence_m * max_correspondence_m;
+  Eigen::Matrix3d H = Eigen::Matrix3d::Zero();
+  double sum_w = 0, sum_wr2 = 0;
+  for (int it = 0; it < iterations; ++it) {
+    Eigen::Matrix3d Hi = Eigen::Matrix3d::Zero();
+    Eigen::Vector3d g = Eigen::Vector3d::Zero();
+    double sw = 0, swr2 = 0;
+    size_t used = 0;
+    for (const Eigen::Vector3f& q : pts) {
+      const Eigen::Vector2d xy = apply(q, yaw, t);
+      uint32_t j;
+      float d2;
+      if (!tree.Nearest(Eigen::Vector3f(static_cast<float>(xy.x()), static_cast<float>(xy.y()), q.z()), &j, &d2) || d2 > max_sq) continue;
+      const Eigen::Vector2d n = normal_of(j);
+      if (n.isZero()) continue;
+      const double r = n.dot(xy - fixed[j].head<2>().cast<double>());
+      const Eigen::Vector2d arm = xy - c - t;  // d(xy)/d(yaw) = perp(arm)
+      const Eigen::Vector3d J(n.y() * arm.x() - n.x() * arm.y(), n.x(), n.y());
+      const double w = std::abs(r) <= kHuber ? 1.0 : kHuber / std::abs(r);
+      Hi += w * J * J.transpose();
+      g += w * J * r;
+      sw += w;
+      swr2 += w * r * r;
+      ++used;
+    }
+    if (used < SurfaceMotion::kMinConstraints) {
+      if (it == 0) return SurfaceMotion{0.0, 0.0, used};  // no planes to measure with
+      break;  // the motion left the planes: keep the last estimate
+    }
+    H = Hi;
+    sum_w = sw;
+    sum_wr2 = swr2;
+    m.constraints = used;
+    // Pseudo-inverse: a direction no plane constrains (one face seen) stays where it is.
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(H);
+    const double top = eig.eigenvalues()(2);
+    Eigen::Vector3d delta = Eigen::Vector3d::Zero();
+    for (int k = 0; k < 3; ++k) {
+      const double l = eig.eigenvalues()(k);
+      if (l > 1e-3 * top) delta -= eig.eigenvectors().col(k) * (eig.eigenvectors().col(k).dot(g) / l);
+    }
+    yaw += delta(0);
+    t += delta.tail<2>();
+    if (delta.tail<2>().norm() < 1e-5 && std::abs(delta(0)) < 1e-6) break;
+  }
+  double sum = 0;
+  for (const Eigen::Vector3f& q : pts) sum += (apply(q, yaw, t) - q.head<2>().cast<double>()).squaredNorm();
+  m.shift_m = std::sqrt(sum / static_cast<double>(pts.size()));
+  // Squared Mahalanobis norm of the motion under covariance sigma^2 H^-1 (constrained directions).
+  const double sigma2 = std::max(noise_floor_m * noise_floor_m, sum_wr2 / std::max(1.0, sum_w - 3.0));
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(H);
+  const Eigen::Vector3d x(yaw, t.x(), t.y());
+  for (int k = 0; k < 3; ++k) {
+    const double l = eig.eigenvalues()(k);
+    if (l > 1e-3 * eig.eigenvalues()(2)) m.significance += l * std::pow(eig.eigenvectors().col(k).dot(x), 2) / sigma2;
+  }
+  return m;
 }
 
 void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, PersistenceHistory& history) {

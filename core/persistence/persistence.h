@@ -5,7 +5,8 @@
 //  1. transfers labels to an unlabelled prior (nearest session point within a radius);
 //  2. removes in-session dynamic points: a point is dynamic when rays of other scans of the
 //     session pass through its voxel (3-D DDA over a voxel hash of the session's hits) in more
-//     scans than hit it, or when its label is a moving class (252+). Skipped for single-file
+//     than dynamic_pass_ratio (2) times as many scans as hit it, or when its label is a moving
+//     class (252+). Skipped for single-file
 //     sessions (no scans);
 //  3. selects candidates (quasi-static-capable classes, default semantic::IsMovableClass, and
 //     points with label confidence below a threshold) and clusters them with DBSCAN in the prior
@@ -22,7 +23,7 @@
 //     Every past session at the place (history entries whose centroid lies in the cluster's
 //     footprint or whose footprint holds the cluster's centroid, the associated prior cluster,
 //     the prior map's points) is one more observation: the same surface unmoved (surface
-//     agreement + SurfaceDisplacement, see PersistenceParams; a sighting that matches none is
+//     agreement + SurfaceDisplacement + EstimateSurfaceMotion, see PersistenceParams; a sighting that matches none is
 //     compared again with the cluster plus the sightings that matched it) -> Z = 1
 //     with the small same-object P_F; another surface (another car in the slot, this one moved)
 //     -> Z = 0 for this feature; space seen empty -> Z = 0. Leading zeros are dropped (the
@@ -89,7 +90,12 @@ struct PersistenceParams {
   int ray_stride = 1;                     // use every n-th ray of a scan (speed)
   float ray_clearance_m = 0.05f;          // a ray passes a voxel's point when this close to it
   int dynamic_min_pass_scans = 2;         // dynamic when pass scans >= this ...
-  double dynamic_pass_ratio = 1.0;        // ... and pass scans > ratio * hit scans
+  /// ... and pass scans > ratio * hit scans. A moving object's voxel is hit in one or two scans
+  /// and seen through in many; a static surface's is "seen through" only by rays grazing its
+  /// edges and faces (campus s5, 5%, points of flagged voxels by pass/hit: static 5.8 k in
+  /// (1, 1.5], 3.5 k in (1.5, 2], 3.7 k above; dynamic 0.1 k, 1.1 k, 46 k). 2.0 (was 1.0): campus
+  /// SA +0.001-0.002 on every seed, DA -0.0006..+0.0004 (block DA -0.005..-0.007).
+  double dynamic_pass_ratio = 2.0;
   /// Voxels at most this many layers above the lowest occupied voxel of their xy column are
   /// never declared dynamic by free space: rays graze the ground on their way to farther ground
   /// returns (moving objects' lowest part is left to the cluster stage).
@@ -161,9 +167,20 @@ struct PersistenceParams {
   /// planes there, campus s7 5% QA 0.928 and s1 15% 0.953; point-to-point 0.947 and 0.974).
   float prior_overlap_distance_m = 0.05f;
   double prior_same_object_overlap = 0.12;
-  /// ... and neither surface has to move more than this (SurfaceDisplacement, RMS xy) to lie on
-  /// the other.
+  /// ... and neither surface has to move more than this (SurfaceDisplacement, point-to-point,
+  /// RMS xy) to lie on the other ...
   double max_object_shift_m = 0.1;
+  /// ... nor, where a view has >= min_shift_constraints points on the other's vertical planes,
+  /// more than min_object_shift_m with a significance (EstimateSurfaceMotion: squared
+  /// Mahalanobis norm of the estimated yaw and translation) above shift_significance_chi2
+  /// (chi-square, 3 dof, 0.999): a car re-parked 7 cm off, or another car of nearly the same
+  /// size in the same bay. Point-to-point ICP stops short of such small motions (it measured
+  /// 0.067 and 0.079 m for re-parks of 0.07 m + 0.025 rad on campus s7); point-to-plane on sparse
+  /// views matches faces across corners and claims motions of 0.2-1.5 m for unmoved objects
+  /// (campus s3: significance up to 36 with 56 correspondences), hence the density condition.
+  double min_object_shift_m = 0.03;
+  double shift_significance_chi2 = 16.27;
+  int min_shift_constraints = 100;
   double same_object_p_false = 0.05;
   double different_object_p_miss = 0.1;
   // ---- model and inference ----
@@ -194,7 +211,7 @@ struct ClusterReport {
   int associated = -1;             // the other map's cluster id, or -1
   float association_distance_m = 0.0f;
   float overlap = 0.0f;            // surface agreement with the associated cluster (0..1)
-  float shift_m = -1.0f;           // SurfaceDisplacement to it (-1: not computed, overlap too low)
+  float shift_m = -1.0f;           // SurfaceDisplacement to it (or the dense plane motion's if larger) (-1: not computed, overlap too low)
 };
 
 struct PersistenceResult {
@@ -230,6 +247,27 @@ double SurfaceAgreement(const std::vector<Eigen::Vector3f>& a, const std::vector
 /// ~0; another object in nearly the same place, or the object moved, its offset.
 double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
                            float max_correspondence_m = 0.5f, int iterations = 20);
+
+/// How far `moved` has to move to lie on `fixed`, and how sure that is: point-to-plane
+/// Gauss-Newton in the xy plane (yaw about moved's centroid and translation: parked objects
+/// move on the ground) against the vertical planes of `fixed` (PCA within 0.3 m; roofs and
+/// hoods constrain nothing on the ground), correspondences within max_correspondence_m, from
+/// the identity; a direction no plane constrains (one face seen) is not moved. shift_m = RMS xy
+/// displacement of moved's points under the motion (0 when either set is empty or fewer than
+/// kMinConstraints points lie on planes: no estimate); significance = squared Mahalanobis norm of (yaw, tx, ty) under the
+/// covariance sigma^2 H^-1 (sigma from the Huber-weighted residuals, never below
+/// noise_floor_m: a LiDAR's range noise, which partial views' systematic errors match). An object seen
+/// twice unmoved gives ~0; another object in nearly the same place, or the object moved, its
+/// offset, significant when both views are dense.
+struct SurfaceMotion {
+  double shift_m = 0.0;
+  double significance = 0.0;
+  size_t constraints = 0;  // point-to-plane correspondences of the last iteration
+  static constexpr size_t kMinConstraints = 6;  // fewer: no estimate (shift and significance 0)
+};
+SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
+                                    float max_correspondence_m = 0.4f, int iterations = 20,
+                                    double noise_floor_m = 0.02);
 
 /// Adds this session's evidence to `history`: every session cluster (present, at its centroid,
 /// with a <= 512-point sample of its surface) and every prior cluster that the session saw empty

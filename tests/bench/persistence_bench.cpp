@@ -1,5 +1,7 @@
 // persistence_bench [--quick] [--preset block|campus] [--epochs K] [--scans N] [--seed S] [--config 0|1] [--ours-only]
-//                   [--overlap-distance M] [--same-overlap X] [--plane-radius M]   (the identity test, PersistenceParams)
+//                   [--overlap-distance M] [--same-overlap X] [--plane-radius M] [--min-shift M]
+//                   [--shift-chi2 X] [--shift-constraints N]        (the identity test, PersistenceParams)
+//                   [--pass-ratio X] [--ray-clearance M]   (in-session free space)
 //
 // Runs the persistence stage (core/persistence) epoch after epoch on a simulated site (core/sim)
 // as the pipeline would: the prior of epoch e is the lifelong map so far (static prior + static
@@ -13,7 +15,8 @@
 // times (clustering + observations + inference). --ours-only skips the two baselines (their
 // columns then read 0/0); PERSISTENCE_BENCH_DIAG=1|2 prints per-object verdicts by category to
 // stderr (2: every wrong one with its cluster's evidence), PERSISTENCE_BENCH_SHAPES=1 the surface
-// agreement / ICP displacement of every pair of sightings within 1 m (same / moved / other).
+// agreement, point-to-point displacement and point-to-plane motion (shift, significance) of
+// every pair of sightings within 1 m (same / moved / other).
 //
 // Recipe: cmake -S . -B build-bench -G Ninja -DCMAKE_BUILD_TYPE=Release -DMAPKEEP_BUILD_BENCH=ON
 //         cmake --build build-bench --target persistence_bench
@@ -121,6 +124,11 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--overlap-distance") && i + 1 < argc) identity.overlap_distance_m = std::strtof(argv[++i], nullptr);
     else if (!std::strcmp(argv[i], "--same-overlap") && i + 1 < argc) identity.same_object_overlap = std::strtod(argv[++i], nullptr);
     else if (!std::strcmp(argv[i], "--plane-radius") && i + 1 < argc) identity.surface_plane_radius_m = std::strtof(argv[++i], nullptr);
+    else if (!std::strcmp(argv[i], "--min-shift") && i + 1 < argc) identity.min_object_shift_m = std::strtod(argv[++i], nullptr);
+    else if (!std::strcmp(argv[i], "--shift-chi2") && i + 1 < argc) identity.shift_significance_chi2 = std::strtod(argv[++i], nullptr);
+    else if (!std::strcmp(argv[i], "--shift-constraints") && i + 1 < argc) identity.min_shift_constraints = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--pass-ratio") && i + 1 < argc) identity.dynamic_pass_ratio = std::strtod(argv[++i], nullptr);
+    else if (!std::strcmp(argv[i], "--ray-clearance") && i + 1 < argc) identity.ray_clearance_m = std::strtof(argv[++i], nullptr);
   }
   std::printf("Identity test: overlap_distance_m %.3f, same_object_overlap %.3f, surface_plane_radius_m %.2f\n\n",
               identity.overlap_distance_m, identity.same_object_overlap, identity.surface_plane_radius_m);
@@ -261,6 +269,7 @@ int main(int argc, char** argv) {
             std::fprintf(stderr, "    wrong: obj %u %s %s state %d seen %d pts %zu kept %zu (unclustered %zu, free-space removed %zu) cluster %d", id, sem::ClassName(o->semantic_class), o->note.c_str(), st, seen, idx.size(), kept, kept_unclustered, dyn_removed, best);
             if (best >= 0) {
               const auto& rc = r->clusters[best];
+              std::fprintf(stderr, " at %.2f %.2f", rc.centroid_m.x(), rc.centroid_m.y());
               std::fprintf(stderr, " [cls %s n %zu post %.3f assoc %d ov %.2f hist %d hits %d pass %d none %d obs:", sem::ClassName(rc.semantic_class), rc.num_points, rc.posterior, rc.associated, rc.overlap, rc.history_entries, rc.scan_hits, rc.scan_passes, rc.scan_none);
               for (const auto& ob : rc.observations) std::fprintf(stderr, " %.0fd:%d/%.2f", ob.time_s / kDay, ob.z, ob.p_false);
               std::fprintf(stderr, "]");
@@ -291,9 +300,9 @@ int main(int argc, char** argv) {
                 return static_cast<double>(n) / std::max<size_t>(1, q.size());
               };
               const char* kind = past.id != id ? "other" : (o->T_map_object[past.epoch].translation() - o->T_map_object[e].translation()).norm() > 1e-3 || (o->T_map_object[past.epoch].linear() - o->T_map_object[e].linear()).norm() > 1e-6 ? "moved" : "same";
-              std::fprintf(stderr, "SHAPE %s e%d<-e%d n %zu/%zu a15 %.3f b15 %.3f a05 %.3f b05 %.3f a08 %.3f b08 %.3f icp %.3f icp2 %.3f pa05 %.3f pb05 %.3f pa03 %.3f pb03 %.3f\n", kind, e, past.epoch, cur.size(), past.pts.size(),
+              std::fprintf(stderr, "SHAPE %s e%d<-e%d n %zu/%zu a15 %.3f b15 %.3f a05 %.3f b05 %.3f a08 %.3f b08 %.3f icp %.3f icp2 %.3f pl %.3f pl2 %.3f sig %.1f sig2 %.1f pa05 %.3f pb05 %.3f pa03 %.3f pb03 %.3f\n", kind, e, past.epoch, cur.size(), past.pts.size(),
                            share(tc, past.pts, 0.15f), share(tp, cur.points, 0.15f), share(tc, past.pts, 0.05f), share(tp, cur.points, 0.05f), share(tc, past.pts, 0.08f), share(tp, cur.points, 0.08f),
-                           per::SurfaceDisplacement(past.pts, cur.points), per::SurfaceDisplacement(cur.points, past.pts),
+                           per::SurfaceDisplacement(past.pts, cur.points), per::SurfaceDisplacement(cur.points, past.pts), per::EstimateSurfaceMotion(past.pts, cur.points).shift_m, per::EstimateSurfaceMotion(cur.points, past.pts).shift_m, per::EstimateSurfaceMotion(past.pts, cur.points).significance, per::EstimateSurfaceMotion(cur.points, past.pts).significance,
                            per::SurfaceAgreement(past.pts, cur.points, tc, 0.05f, 0.3f), per::SurfaceAgreement(cur.points, past.pts, tp, 0.05f, 0.3f),
                            per::SurfaceAgreement(past.pts, cur.points, tc, 0.03f, 0.3f), per::SurfaceAgreement(cur.points, past.pts, tp, 0.03f, 0.3f));
             }

@@ -405,6 +405,37 @@ TEST(PersistenceHistoryTest, PartialViewsMatchTheFullViewTheyBelongTo) {
   }
 }
 
+// A car re-parked a few centimetres off in every epoch (0.072 m, then 0.067 m: below
+// max_object_shift_m) is not "the same object unmoved": both views are dense, so the plane fit
+// makes the shift significant, and the car is removed in every epoch while the permanent car is
+// kept from its second sighting on. (With point-to-point ICP and the shift threshold alone it
+// was kept from epoch 1.)
+TEST(PersistenceHistoryTest, ACarReParkedCentimetresOffIsNotTheSameObjectUnmoved) {
+  const Eigen::Vector3f offset[3] = {{0, 0, 0}, {0.06f, -0.04f, 0}, {0.0f, -0.07f, 0}};
+  PersistenceHistory history;
+  PointCloud prior;
+  prior.AddFields(static_cast<FieldMask>(Field::kLabel));
+  for (int e = 0; e < 3; ++e) {
+    const Box reparked{Eigen::Vector3f(2, -1, 0) + offset[e], Eigen::Vector3f(6.5f, 0.8f, 1.5f) + offset[e], sem::kCar, 1};
+    Scans s = Simulate({kWall, kPermanentCar, reparked}, 8, -15, 15);
+    const PersistenceInput in = EpochInput(prior, s, e, &history);
+    auto r = RunPersistence(in, PersistenceParams{});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    const ClusterReport* perm = ClusterNear(*r, false, -3.75f);
+    const ClusterReport* car = ClusterNear(*r, false, 4.25f);
+    ASSERT_TRUE(perm && car) << "epoch " << e;
+    std::ostringstream obs;
+    for (const Observation& o : car->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+    EXPECT_EQ(car->mpe_state, 0) << "epoch " << e << ": posterior " << car->posterior << " observations" << obs.str();
+    if (e >= 1) {
+      EXPECT_EQ(perm->mpe_state, 1) << "epoch " << e << ": posterior " << perm->posterior;
+    }
+    UpdateHistory(in, *r, history);
+    prior = r->static_session;
+    prior.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
+  }
+}
+
 // Two sessions' scan lines cross a car's side (the plane y = 0) at different heights: every
 // point of one lies on the other's surface, though none is near one of the other's points. The
 // plane test sees that; point-to-point agreement (radius 0) does not; the same lines 0.1 m off
@@ -429,35 +460,73 @@ TEST(SurfaceAgreementTest, ScanLinesOfOneSurfaceAgreeWhereTheyDoNotCross) {
   EXPECT_LT(SurfaceAgreement(a, one, t1, 0.03f, 0.3f), 0.05);
 }
 
-// A car-sized box surface (top and two sides, random samples) seen twice: unmoved (other samples,
-// 2 cm noise) the ICP displacement is ~0; shifted by a known offset or turned, it recovers it.
-TEST(SurfaceDisplacementTest, RecoversKnownMotionAndZeroForTheSameSurface) {
-  auto box = [](float dx, float dy, float yaw, uint32_t seed) {
-    std::vector<Eigen::Vector3f> pts;
-    uint32_t h = seed;
-    auto noise = [&] {
-      h = h * 1664525u + 1013904223u;
-      return (static_cast<float>(h >> 8) / 16777216.0f - 0.5f) * 0.04f;
-    };
-    const float c = std::cos(yaw), sn = std::sin(yaw);
-    auto put = [&](float x, float y, float z) {
-      pts.emplace_back(c * x - sn * y + dx + noise(), sn * x + c * y + dy + noise(), z + noise());
-    };
-    auto u = [&](float lo, float hi) {
-      h = h * 1664525u + 1013904223u;
-      return lo + (hi - lo) * static_cast<float>(h >> 8) / 16777216.0f;
-    };
-    // Random samples (a regular grid would alias ICP to grid steps), ~100 per m^2.
-    for (int i = 0; i < 800; ++i) put(u(-2.2f, 2.2f), u(-0.9f, 0.9f), 1.5f);
-    for (int i = 0; i < 500; ++i) put(u(-2.2f, 2.2f), -0.9f, u(0.3f, 1.5f));
-    for (int i = 0; i < 220; ++i) put(2.2f, u(-0.9f, 0.9f), u(0.3f, 1.5f));
-    return pts;
+// A car-sized box surface (top, one side, one end; random samples) seen twice: unmoved (other
+// samples, 2 cm noise) the motion is ~0 (and not significant); shifted by a known offset or
+// turned, it is recovered, by point-to-point ICP and by the point-to-plane motion.
+std::vector<Eigen::Vector3f> CarBoxSurface(float dx, float dy, float yaw, uint32_t seed, float half_length = 2.2f,
+                                           float half_width = 0.9f, int per_face = 500) {
+  std::vector<Eigen::Vector3f> pts;
+  uint32_t h = seed;
+  auto u = [&](float lo, float hi) {
+    h = h * 1664525u + 1013904223u;
+    return lo + (hi - lo) * static_cast<float>(h >> 8) / 16777216.0f;
   };
-  const auto a = box(0, 0, 0, 1);
-  EXPECT_LT(SurfaceDisplacement(box(0, 0, 0, 2), a), 0.03);
-  EXPECT_NEAR(SurfaceDisplacement(box(0.3f, -0.2f, 0, 3), a), std::hypot(0.3, 0.2), 0.05);
-  EXPECT_GT(SurfaceDisplacement(box(0, 0, 0.15f, 4), a), 0.1);  // turned by 0.15 rad
+  auto noise = [&] { return u(-0.02f, 0.02f); };
+  const float c = std::cos(yaw), sn = std::sin(yaw);
+  auto put = [&](float x, float y, float z) {
+    pts.emplace_back(c * x - sn * y + dx + noise(), sn * x + c * y + dy + noise(), z + noise());
+  };
+  // Random samples (a regular grid would alias ICP to grid steps).
+  for (int i = 0; i < per_face * 8 / 5; ++i) put(u(-half_length, half_length), u(-half_width, half_width), 1.5f);
+  for (int i = 0; i < per_face; ++i) put(u(-half_length, half_length), -half_width, u(0.3f, 1.5f));
+  for (int i = 0; i < per_face * 2 / 5; ++i) put(half_length, u(-half_width, half_width), u(0.3f, 1.5f));
+  return pts;
+}
+
+TEST(SurfaceDisplacementTest, RecoversKnownMotionAndZeroForTheSameSurface) {
+  const auto a = CarBoxSurface(0, 0, 0, 1);
+  EXPECT_LT(SurfaceDisplacement(CarBoxSurface(0, 0, 0, 2), a), 0.03);
+  EXPECT_NEAR(SurfaceDisplacement(CarBoxSurface(0.3f, -0.2f, 0, 3), a), std::hypot(0.3, 0.2), 0.05);
+  EXPECT_GT(SurfaceDisplacement(CarBoxSurface(0, 0, 0.15f, 4), a), 0.1);  // turned by 0.15 rad
   EXPECT_EQ(SurfaceDisplacement({}, a), 0.0);
+}
+
+TEST(SurfaceMotionTest, RecoversKnownMotionAndZeroForTheSameSurface) {
+  const auto a = CarBoxSurface(0, 0, 0, 1);
+  const SurfaceMotion same = EstimateSurfaceMotion(CarBoxSurface(0, 0, 0, 2), a);
+  EXPECT_LT(same.shift_m, 0.01);
+  EXPECT_LT(same.significance, 16.27);
+  EXPECT_NEAR(EstimateSurfaceMotion(CarBoxSurface(0.3f, -0.2f, 0, 3), a).shift_m, std::hypot(0.3, 0.2), 0.02);
+  EXPECT_GT(EstimateSurfaceMotion(CarBoxSurface(0, 0, 0.15f, 4), a).shift_m, 0.1);  // turned by 0.15 rad
+  EXPECT_EQ(EstimateSurfaceMotion({}, a).shift_m, 0.0);
+  // The roof alone constrains nothing on the ground: no motion is claimed.
+  std::vector<Eigen::Vector3f> roof_a, roof_b;
+  for (const auto& q : a) if (q.z() > 1.45f) roof_a.push_back(q);
+  for (const auto& q : CarBoxSurface(0.25f, 0, 0, 5)) if (q.z() > 1.45f) roof_b.push_back(q);
+  EXPECT_EQ(EstimateSurfaceMotion(roof_b, roof_a).shift_m, 0.0);
+}
+
+// Cases that the point-to-point test alone called "the same object unmoved" on campus worlds:
+// a car re-parked 7 cm off and turned by 0.025 rad (significant with dense views), and another
+// car of nearly the same size 0.13 m along in the same bay. The same car re-sampled is not
+// significant, and neither is a sparse view of the re-parked one (too few points on planes).
+TEST(SurfaceMotionTest, SmallMotionsAreSignificantOnlyWhereTheViewsAreDense) {
+  const auto a = CarBoxSurface(0, 0, 0, 11);
+  const SurfaceMotion reparked = EstimateSurfaceMotion(CarBoxSurface(0.02f, 0.07f, 0.025f, 12), a);
+  EXPECT_GT(reparked.shift_m, 0.05);
+  EXPECT_GT(reparked.significance, 16.27);
+  const SurfaceMotion other_car = EstimateSurfaceMotion(CarBoxSurface(0.12f, 0.05f, 0, 13, 2.25f, 0.92f), a);
+  EXPECT_GT(other_car.shift_m, 0.1);
+  const SurfaceMotion unmoved = EstimateSurfaceMotion(CarBoxSurface(0, 0, 0, 14), a);
+  EXPECT_LT(unmoved.shift_m, 0.03);
+  EXPECT_LT(unmoved.significance, 16.27);
+  // 40 samples on a side: too few within 0.3 m of each other to fit planes, so no motion claimed.
+  const SurfaceMotion sparse = EstimateSurfaceMotion(CarBoxSurface(0.02f, 0.07f, 0.025f, 15, 2.2f, 0.9f, 40),
+                                                     CarBoxSurface(0, 0, 0, 16, 2.2f, 0.9f, 40));
+  EXPECT_LT(sparse.significance, 16.27);
+  // 150 on a side: 3 cm is told apart (a moved object is one that moved).
+  EXPECT_GT(EstimateSurfaceMotion(CarBoxSurface(0.0f, 0.03f, 0, 17, 2.2f, 0.9f, 150),
+                                  CarBoxSurface(0, 0, 0, 18, 2.2f, 0.9f, 150)).significance, 16.27);
 }
 
 TEST(PersistenceHistoryTest, SerialisationRoundTripsAndRejectsCorruption) {
