@@ -823,6 +823,27 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   return r;
 }
 
+namespace {
+
+// PCA of the points `near` (indices into pts, as KdTree3f::Radius returns them): eigenvalues
+// ascending, eigenvector 0 the normal; their mean in *mean when given.
+Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> NeighbourhoodPca(const std::vector<Eigen::Vector3f>& pts,
+                                                               const std::vector<std::pair<uint32_t, float>>& near,
+                                                               Eigen::Vector3d* mean_out) {
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const auto& [j, d2] : near) mean += pts[j].cast<double>();
+  mean /= static_cast<double>(near.size());
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+  for (const auto& [j, d2] : near) {
+    const Eigen::Vector3d x = pts[j].cast<double>() - mean;
+    cov += x * x.transpose();
+  }
+  if (mean_out) *mean_out = mean;
+  return Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(cov);
+}
+
+}  // namespace
+
 double SurfaceAgreement(const std::vector<Eigen::Vector3f>& a, const std::vector<Eigen::Vector3f>& b,
                         const KdTree3f& b_tree, float distance_m, float plane_radius_m) {
   if (a.empty() || b.empty()) return 0.0;
@@ -832,15 +853,8 @@ double SurfaceAgreement(const std::vector<Eigen::Vector3f>& a, const std::vector
     near.clear();
     if (plane_radius_m > 0) b_tree.Radius(q, plane_radius_m, near);
     if (near.size() >= 3) {
-      Eigen::Vector3d mean = Eigen::Vector3d::Zero();
-      for (const auto& [j, d2] : near) mean += b[j].cast<double>();
-      mean /= static_cast<double>(near.size());
-      Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
-      for (const auto& [j, d2] : near) {
-        const Eigen::Vector3d x = b[j].cast<double>() - mean;
-        cov += x * x.transpose();
-      }
-      const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(cov);
+      Eigen::Vector3d mean;
+      const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig = NeighbourhoodPca(b, near, &mean);
       // A plane needs two spread directions; neighbours on one scan line define none.
       if (eig.eigenvalues()(1) > 0.05 * eig.eigenvalues()(2)) {
         on += std::abs(eig.eigenvectors().col(0).dot(q.cast<double>() - mean)) <= distance_m;
@@ -927,15 +941,7 @@ SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, c
     near.clear();
     tree.Radius(fixed[j], kNormalRadius, near);
     if (near.size() < 5) return normal[j];
-    Eigen::Vector3d mean = Eigen::Vector3d::Zero();
-    for (const auto& [k, d2] : near) mean += fixed[k].cast<double>();
-    mean /= static_cast<double>(near.size());
-    Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
-    for (const auto& [k, d2] : near) {
-      const Eigen::Vector3d x = fixed[k].cast<double>() - mean;
-      cov += x * x.transpose();
-    }
-    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(cov);
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig = NeighbourhoodPca(fixed, near, nullptr);
     const Eigen::Vector3d ev = eig.eigenvalues();
     const Eigen::Vector3d n = eig.eigenvectors().col(0);
     if (ev(1) > 0.05 * ev(2) && ev(0) < 0.16 * ev(1) && n.head<2>().norm() > 0.7)
