@@ -6,8 +6,7 @@
 //  2. removes in-session dynamic points: a point is dynamic when rays of other scans of the
 //     session pass through its voxel (3-D DDA over a voxel hash of the session's hits) in more
 //     than dynamic_pass_ratio (2) times as many scans as hit it, or when its label is a moving
-//     class (252+). Skipped for single-file
-//     sessions (no scans);
+//     class (252+). Skipped for single-file sessions (no scans);
 //  3. selects candidates (quasi-static-capable classes, default semantic::IsMovableClass, and
 //     points with label confidence below a threshold) and clusters them with DBSCAN in the prior
 //     and in the session (V.C.1); session candidates left in no cluster that carry a confident
@@ -23,12 +22,13 @@
 //     Every past session at the place (history entries whose centroid lies in the cluster's
 //     footprint or whose footprint holds the cluster's centroid, the associated prior cluster,
 //     the prior map's points) is one more observation: the same surface unmoved (surface
-//     agreement + SurfaceDisplacement + EstimateSurfaceMotion, see PersistenceParams; a sighting that matches none is
-//     compared again with the cluster plus the sightings that matched it) -> Z = 1
-//     with the small same-object P_F; another surface (another car in the slot, this one moved)
-//     -> Z = 0 for this feature; space seen empty -> Z = 0. Leading zeros are dropped (the
-//     feature appears at its first sighting), so an object seen once has only the survival
-//     prior (pi < 0.5: not static) and one seen unmoved in two sessions months apart is static;
+//     agreement + SurfaceDisplacement + EstimateSurfaceMotion, see PersistenceParams; a
+//     sighting that matches none is compared again with the cluster plus the sightings that
+//     matched it) -> Z = 1 with the small same-object P_F; another surface (another car in the
+//     slot, this one moved) -> Z = 0 for this feature; space seen empty -> Z = 0. Leading
+//     zeros are dropped (the feature appears at its first sighting), so an object seen once has
+//     only the survival prior (pi < 0.5: not static) and one seen unmoved in two sessions
+//     months apart is static;
 //  6. computes survival posteriors (survival.h, eq. 1-10) at the query time, builds the factor
 //     graph of eq. 15-17 (unary factors from the posteriors, eta(beta, gamma) between associated
 //     clusters) and decodes the MPE with max-product (factor_graph.h);
@@ -174,8 +174,9 @@ struct PersistenceParams {
   /// more than min_object_shift_m with a significance (EstimateSurfaceMotion: squared
   /// Mahalanobis norm of the estimated yaw and translation) above shift_significance_chi2
   /// (chi-square, 3 dof, 0.999): a car re-parked 7 cm off, or another car of nearly the same
-  /// size in the same bay. Point-to-point ICP stops short of such small motions (it measured
-  /// 0.067 and 0.079 m for re-parks of 0.07 m + 0.025 rad on campus s7); point-to-plane on sparse
+  /// size in the same bay. Point-to-point ICP stops short of such small motions (campus s7: it
+  /// measured 0.067 m for a re-park by 0.07 m and 0.025 rad, 0.079 m for a look-alike car
+  /// 0.047 m / 0.024 rad off the earlier one, both < max_object_shift_m); point-to-plane on sparse
   /// views matches faces across corners and claims motions of 0.2-1.5 m for unmoved objects
   /// (campus s3: significance up to 36 with 56 correspondences), hence the density condition.
   double min_object_shift_m = 0.03;
@@ -211,7 +212,9 @@ struct ClusterReport {
   int associated = -1;             // the other map's cluster id, or -1
   float association_distance_m = 0.0f;
   float overlap = 0.0f;            // surface agreement with the associated cluster (0..1)
-  float shift_m = -1.0f;           // SurfaceDisplacement to it (or the dense plane motion's if larger) (-1: not computed, overlap too low)
+  /// SurfaceDisplacement to it, or the dense plane motion's shift if larger (-1: not computed,
+  /// overlap too low).
+  float shift_m = -1.0f;
 };
 
 struct PersistenceResult {
@@ -254,11 +257,11 @@ double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std:
 /// hoods constrain nothing on the ground), correspondences within max_correspondence_m, from
 /// the identity; a direction no plane constrains (one face seen) is not moved. shift_m = RMS xy
 /// displacement of moved's points under the motion (0 when either set is empty or fewer than
-/// kMinConstraints points lie on planes: no estimate); significance = squared Mahalanobis norm of (yaw, tx, ty) under the
-/// covariance sigma^2 H^-1 (sigma from the Huber-weighted residuals, never below
-/// noise_floor_m: a LiDAR's range noise, which partial views' systematic errors match). An object seen
-/// twice unmoved gives ~0; another object in nearly the same place, or the object moved, its
-/// offset, significant when both views are dense.
+/// kMinConstraints points lie on planes: no estimate); significance = squared Mahalanobis norm
+/// of (yaw, tx, ty) under the covariance sigma^2 H^-1 (sigma from the Huber-weighted
+/// residuals, never below noise_floor_m, a LiDAR's range noise). An object seen twice unmoved
+/// gives ~0; another object in nearly the same place, or the object moved, its offset,
+/// significant when both views are dense.
 struct SurfaceMotion {
   double shift_m = 0.0;
   double significance = 0.0;
