@@ -8,6 +8,7 @@
 #include <mutex>
 #include <tuple>
 #include <numeric>
+#include <optional>
 #include <string>
 
 #include <Eigen/Eigenvalues>
@@ -167,6 +168,14 @@ Eigen::AlignedBox2f BoxOf(const std::vector<Eigen::Vector3f>& pts) {
   Eigen::AlignedBox2f b;
   for (const Eigen::Vector3f& x : pts) b.extend(x.head<2>());
   return b;
+}
+
+/// At most `cap` of `pts`, evenly spread over the sequence (all of them when there are fewer).
+std::vector<Eigen::Vector3f> EvenlyThinned(const std::vector<Eigen::Vector3f>& pts, size_t cap) {
+  if (pts.size() <= cap) return pts;
+  std::vector<Eigen::Vector3f> out(cap);
+  for (size_t k = 0; k < cap; ++k) out[k] = pts[k * pts.size() / cap];
+  return out;
 }
 
 struct Cluster {
@@ -450,9 +459,8 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   const AgreementTest between_views{p.overlap_distance_m, p.surface_plane_radius_m, p.same_object_overlap};
   const AgreementTest with_prior_points{p.prior_overlap_distance_m, 0.0f, p.prior_same_object_overlap};
   auto agreement = [&](const AgreementTest& t, const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
-                       const std::vector<Eigen::Vector3f>& other) {
+                       const KdTree3f& other_tree, const std::vector<Eigen::Vector3f>& other) {
     if (mine.empty() || other.empty()) return 0.0;
-    const KdTree3f other_tree(other);
     return std::max(SurfaceAgreement(other, mine, mine_tree, t.distance_m, t.plane_radius_m),
                     SurfaceAgreement(mine, other, other_tree, t.distance_m, t.plane_radius_m));
   };
@@ -460,17 +468,24 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   // (the smaller of the two ICP displacements: a partial view can drag one direction).
   auto same_object = [&](const AgreementTest& t, const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
                          const std::vector<Eigen::Vector3f>& other, float* overlap, float* shift) {
-    const double a = agreement(t, mine_tree, mine, other);
+    if (mine.empty() || other.empty()) {
+      if (overlap) *overlap = 0.0f;
+      return false;
+    }
+    const KdTree3f other_tree(other);
+    const double a = agreement(t, mine_tree, mine, other_tree, other);
     if (overlap) *overlap = static_cast<float>(a);
     if (a < t.min_share) return false;
-    const double d = std::min(SurfaceDisplacement(other, mine), SurfaceDisplacement(mine, other));
+    const double d = std::min(SurfaceDisplacement(other, mine, 0.5f, 20, &mine_tree),
+                              SurfaceDisplacement(mine, other, 0.5f, 20, &other_tree));
     if (shift) *shift = static_cast<float>(d);
     if (d >= p.max_object_shift_m) return false;
     // Moved a little (re-parked a few cm off, or another object of nearly the same shape in the
     // same spot): where one view has enough points on the other's vertical planes, the
     // point-to-plane motion tells it; of two such directions the one with the smaller shift (a
     // partial view drags the other).
-    const SurfaceMotion m1 = EstimateSurfaceMotion(other, mine), m2 = EstimateSurfaceMotion(mine, other);
+    const SurfaceMotion m1 = EstimateSurfaceMotion(other, mine, 0.4f, 20, 0.02, &mine_tree),
+                        m2 = EstimateSurfaceMotion(mine, other, 0.4f, 20, 0.02, &other_tree);
     const size_t dense = static_cast<size_t>(p.min_shift_constraints);
     const bool dense1 = m1.constraints >= dense, dense2 = m2.constraints >= dense;
     if (!dense1 && !dense2) return true;
@@ -644,7 +659,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         std::vector<const HistoryEntry*> unmatched;  // present, with a surface, not matching
       };
       std::vector<Past> past;
-      std::vector<Eigen::Vector3f> known = surface[c];
+      std::vector<Eigen::Vector3f> known;  // this view + the sightings that matched it (once one did)
       for (size_t i = 0; i < entries.size();) {
         Past s;
         s.time_s = entries[i].time_s;
@@ -657,6 +672,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
           if (e.shape_m.empty()) { s.shapeless |= is_near; continue; }
           if (is_near && same_object(between_views, tree, surface[c], e.shape_m, nullptr, nullptr)) {
             s.z = 1;
+            if (known.empty()) known = surface[c];
             known.insert(known.end(), e.shape_m.begin(), e.shape_m.end());
             continue;
           }
@@ -666,7 +682,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         past.push_back(std::move(s));
         i = j;
       }
-      if (known.size() > surface[c].size()) {
+      if (!known.empty()) {
         const KdTree3f known_tree(known);
         const Eigen::AlignedBox2f known_box = BoxOf(known);
         for (Past& s : past)
@@ -869,14 +885,11 @@ double SurfaceAgreement(const std::vector<Eigen::Vector3f>& a, const std::vector
 }
 
 double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
-                           float max_correspondence_m, int iterations) {
+                           float max_correspondence_m, int iterations, const KdTree3f* fixed_tree) {
   if (moved.empty() || fixed.empty()) return 0.0;
-  constexpr size_t kMaxPoints = 256;  // evenly thinned: the motion needs no more
-  std::vector<Eigen::Vector3f> thin;
-  if (moved.size() > kMaxPoints)
-    for (size_t k = 0; k < kMaxPoints; ++k) thin.push_back(moved[k * moved.size() / kMaxPoints]);
-  const std::vector<Eigen::Vector3f>& pts = thin.empty() ? moved : thin;
-  const KdTree3f tree(fixed);
+  const std::vector<Eigen::Vector3f> pts = EvenlyThinned(moved, 256);  // the motion needs no more
+  std::optional<KdTree3f> own_tree;
+  const KdTree3f& tree = fixed_tree ? *fixed_tree : own_tree.emplace(fixed);
   const float max_sq = max_correspondence_m * max_correspondence_m;
   Eigen::Matrix2d R = Eigen::Matrix2d::Identity();
   Eigen::Vector2d t = Eigen::Vector2d::Zero();
@@ -919,19 +932,16 @@ double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std:
 }
 
 SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
-                                    float max_correspondence_m, int iterations, double noise_floor_m) {
+                                    float max_correspondence_m, int iterations, double noise_floor_m,
+                                    const KdTree3f* fixed_tree) {
   SurfaceMotion m;
   if (moved.empty() || fixed.empty()) return m;
-  constexpr size_t kMaxPoints = 512;  // evenly thinned: the motion needs no more
   constexpr float kNormalRadius = 0.3f, kHuber = 0.05f;
-  std::vector<Eigen::Vector3f> pts;
-  if (moved.size() > kMaxPoints)
-    for (size_t k = 0; k < kMaxPoints; ++k) pts.push_back(moved[k * moved.size() / kMaxPoints]);
-  else
-    pts = moved;
+  const std::vector<Eigen::Vector3f> pts = EvenlyThinned(moved, 512);  // the motion needs no more
   // Horizontal normals of fixed's vertical planes (zero: no plane there, or a horizontal one:
   // roofs and hoods say nothing about motion on the ground).
-  const KdTree3f tree(fixed);
+  std::optional<KdTree3f> own_tree;
+  const KdTree3f& tree = fixed_tree ? *fixed_tree : own_tree.emplace(fixed);
   std::vector<Eigen::Vector2d> normal(fixed.size(), Eigen::Vector2d::Zero());
   std::vector<uint8_t> normal_done(fixed.size(), 0);
   std::vector<std::pair<uint32_t, float>> near;
@@ -1032,8 +1042,7 @@ void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, Persi
       PointCloud cloud;
       cloud.points = std::move(members[c.id]);
       const PointCloud down = VoxelDownsample(cloud, kShapeVoxel);
-      const size_t n = down.size(), cap = HistoryEntry::kMaxShapePoints;
-      for (size_t k = 0; k < std::min(n, cap); ++k) e.shape_m.push_back(down.points[n <= cap ? k : k * n / cap]);
+      e.shape_m = EvenlyThinned(down.points, HistoryEntry::kMaxShapePoints);
       history.Add(e);
     } else if (c.associated < 0 && c.scan_passes > c.scan_hits) {
       e.time_s = in.session_start_s;  // the session saw its space empty

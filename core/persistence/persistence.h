@@ -249,7 +249,8 @@ double SurfaceAgreement(const std::vector<Eigen::Vector3f>& a, const std::vector
 /// under the estimated motion (0 when either set is empty). An object seen twice unmoved gives
 /// ~0; another object in nearly the same place, or the object moved, its offset.
 double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
-                           float max_correspondence_m = 0.5f, int iterations = 20);
+                           float max_correspondence_m = 0.5f, int iterations = 20,
+                           const KdTree3f* fixed_tree = nullptr);  // a KdTree3f over fixed, if built
 
 /// How far `moved` has to move to lie on `fixed`, and how sure that is: point-to-plane
 /// Gauss-Newton in the xy plane (yaw about moved's centroid and translation: parked objects
@@ -270,7 +271,8 @@ struct SurfaceMotion {
 };
 SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
                                     float max_correspondence_m = 0.4f, int iterations = 20,
-                                    double noise_floor_m = 0.02);
+                                    double noise_floor_m = 0.02,
+                                    const KdTree3f* fixed_tree = nullptr);  // over fixed, if built
 
 /// Adds this session's evidence to `history`: every session cluster (present, at its centroid,
 /// with a <= 512-point sample of its surface) and every prior cluster that the session saw empty
