@@ -29,7 +29,7 @@ constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key op
                    "overlap_distance_m", "same_object_overlap", "surface_plane_radius_m",
                    "prior_overlap_distance_m", "prior_same_object_overlap", "max_object_length_m",
                    "max_object_shift_m", "min_object_shift_m", "shift_significance_chi2",
-                   "min_shift_constraints"},
+                   "min_shift_constraints", "restore_dynamic_radius_m"},
    "change": {"detector": "voxel"|"image", "voxel_size_m", "tau_d_m", "absent_distance_m",
               "tau_normal_cos", "use_labels", "coexist": "keep_prior"|"keep_session"|
               "merge_by_density", "min_observed_fraction", "delta_includes_emerging",
@@ -127,7 +127,8 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
            Set(k, "max_object_shift_m", v, p.persistence.max_object_shift_m) ||
            Set(k, "min_object_shift_m", v, p.persistence.min_object_shift_m) ||
            Set(k, "shift_significance_chi2", v, p.persistence.shift_significance_chi2) ||
-           Set(k, "min_shift_constraints", v, p.persistence.min_shift_constraints);
+           Set(k, "min_shift_constraints", v, p.persistence.min_shift_constraints) ||
+           Set(k, "restore_dynamic_radius_m", v, p.persistence.restore_dynamic_radius_m);
   })));
   Status inner = Status::Ok();
   MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "change", [&](const std::string& k, const json& v) {

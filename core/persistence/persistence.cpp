@@ -178,6 +178,51 @@ std::vector<Eigen::Vector3f> EvenlyThinned(const std::vector<Eigen::Vector3f>& p
   return out;
 }
 
+// An object's footprint in xy: the rectangle on the principal axes of its points, spanning the
+// 1st-99th percentile along each (a few stray points that joined the cluster do not stretch it),
+// grown by `margin_m`.
+class ObjectFootprint {
+ public:
+  ObjectFootprint(const std::vector<Eigen::Vector3f>& pts, float margin_m) {
+    if (pts.empty()) return;
+    Eigen::Vector2d mean = Eigen::Vector2d::Zero();
+    for (const Eigen::Vector3f& q : pts) mean += q.head<2>().cast<double>();
+    mean /= static_cast<double>(pts.size());
+    Eigen::Matrix2d cov = Eigen::Matrix2d::Zero();
+    for (const Eigen::Vector3f& q : pts) {
+      const Eigen::Vector2d x = q.head<2>().cast<double>() - mean;
+      cov += x * x.transpose();
+    }
+    axes_ = Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(cov).eigenvectors().cast<float>();
+    centre_ = mean.cast<float>();
+    std::vector<float> along[2];
+    for (const Eigen::Vector3f& q : pts) {
+      const Eigen::Vector2f u = axes_.transpose() * (q.head<2>() - centre_);
+      along[0].push_back(u.x());
+      along[1].push_back(u.y());
+    }
+    for (int a = 0; a < 2; ++a) {
+      const size_t n = along[a].size(), k_lo = n / 100, k_hi = n - 1 - n / 100;
+      std::nth_element(along[a].begin(), along[a].begin() + static_cast<std::ptrdiff_t>(k_lo), along[a].end());
+      lo_[a] = along[a][k_lo] - margin_m;
+      std::nth_element(along[a].begin(), along[a].begin() + static_cast<std::ptrdiff_t>(k_hi), along[a].end());
+      hi_[a] = along[a][k_hi] + margin_m;
+    }
+    valid_ = true;
+  }
+  bool Contains(const Eigen::Vector3f& q) const {
+    if (!valid_) return false;
+    const Eigen::Vector2f u = axes_.transpose() * (q.head<2>() - centre_);
+    return u.x() >= lo_[0] && u.x() <= hi_[0] && u.y() >= lo_[1] && u.y() <= hi_[1];
+  }
+
+ private:
+  bool valid_ = false;
+  Eigen::Matrix2f axes_ = Eigen::Matrix2f::Identity();
+  Eigen::Vector2f centre_ = Eigen::Vector2f::Zero();
+  float lo_[2] = {0, 0}, hi_[2] = {0, 0};
+};
+
 struct Cluster {
   bool in_prior = false;
   std::vector<uint32_t> points;
@@ -286,6 +331,9 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
                                    std::to_string(p.min_shift_constraints) + ")");
   if (!(p.min_object_shift_m >= 0) || !(p.shift_significance_chi2 >= 0))
     return Status::InvalidArgument("persistence: min_object_shift_m and shift_significance_chi2 must be >= 0");
+  if (!(p.restore_dynamic_radius_m >= 0) || !std::isfinite(p.restore_dynamic_radius_m))
+    return Status::InvalidArgument("persistence: restore_dynamic_radius_m must be a finite value >= 0 (got " +
+                                   std::to_string(p.restore_dynamic_radius_m) + ")");
 
   PersistenceResult r;
   r.prior_keep.assign(prior.size(), 1);
@@ -830,6 +878,59 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       r.session_keep[isolated[k]] = 0;
       r.session_reason[isolated[k]] = static_cast<uint8_t>(RemovalReason::kIsolatedMovable);
       ++r.num_isolated_movable;
+    }
+  }
+  // Free-space verdicts on a staying object: a session cluster kept as static was hit through the
+  // session, so the voxels of its surface that rays grazed more often than they hit it (edges,
+  // roofs seen at a shallow angle) are the same object, not something that moved. Points flagged
+  // by free space are restored where they connect (steps <= restore_dynamic_radius_m through
+  // flagged points) to a kept cluster inside its footprint (ObjectFootprint: the oriented
+  // rectangle of its points, grown by half that radius; a car driving past a parked one comes
+  // within the radius but stays outside it) and its height range, unless their label is a moving
+  // class or another candidate class (a walker brushing past a parked car).
+  if (p.restore_dynamic_radius_m > 0 && r.num_dynamic_free_space > 0) {
+    const float rad = p.restore_dynamic_radius_m;
+    std::vector<uint32_t> flagged;
+    for (size_t i = 0; i < session.size(); ++i)
+      if (r.session_reason[i] == static_cast<uint8_t>(RemovalReason::kDynamicFreeSpace)) flagged.push_back(static_cast<uint32_t>(i));
+    for (size_t c = num_prior_clusters; c < nc; ++c) {
+      if (r.clusters[c].mpe_state != 1) continue;
+      std::vector<Eigen::Vector3f> grown;
+      float z_lo = std::numeric_limits<float>::max(), z_hi = -z_lo;
+      for (uint32_t i : clusters[c].points) {
+        grown.push_back(session.points[i]);
+        z_lo = std::min(z_lo, session.points[i].z());
+        z_hi = std::max(z_hi, session.points[i].z());
+      }
+      const ObjectFootprint foot(grown, 0.5f * rad);
+      std::vector<uint32_t> inside;
+      for (uint32_t i : flagged) {
+        const Eigen::Vector3f& q = session.points[i];
+        if (r.session_keep[i] || q.z() < z_lo - rad || q.z() > z_hi + rad || !foot.Contains(q)) continue;
+        if (session.has_label()) {
+          const uint16_t l = session.label[i];
+          if (semantic::IsMovingClass(l) || (IsCandidateClass(l, p) && l != clusters[c].semantic_class)) continue;
+        }
+        inside.push_back(i);
+      }
+      // Grow from the cluster through the flagged points (rounds until none is added).
+      std::vector<uint8_t> taken(inside.size(), 0);
+      for (bool added = !inside.empty(); added;) {
+        const KdTree3f tree(grown);
+        const size_t before = grown.size();
+        for (size_t k = 0; k < inside.size(); ++k)
+          if (!taken[k] && tree.AnyWithin(session.points[inside[k]], rad)) taken[k] = 1;
+        for (size_t k = 0; k < inside.size(); ++k)
+          if (taken[k] == 1) {
+            taken[k] = 2;
+            grown.push_back(session.points[inside[k]]);
+            r.session_keep[inside[k]] = 1;
+            r.session_reason[inside[k]] = static_cast<uint8_t>(RemovalReason::kKept);
+            --r.num_dynamic_free_space;
+            ++r.num_restored_dynamic;
+          }
+        added = grown.size() > before;
+      }
     }
   }
   r.time_inference_s = Seconds(t0);

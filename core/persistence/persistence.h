@@ -31,7 +31,9 @@
 //     months apart is static;
 //  6. computes survival posteriors (survival.h, eq. 1-10) at the query time, builds the factor
 //     graph of eq. 15-17 (unary factors from the posteriors, eta(beta, gamma) between associated
-//     clusters) and decodes the MPE with max-product (factor_graph.h);
+//     clusters) and decodes the MPE with max-product (factor_graph.h); points that step 2 flagged
+//     on the surface of a session cluster decoded static (connected to it, inside its footprint,
+//     not labelled another candidate class) are given back: rays grazing a staying object;
 //  7. returns the static prior map, the static session map, per-point removal reasons and a
 //     per-cluster report.
 // State convention: 1 = static (kept), 0 = quasi-static (removed).
@@ -100,6 +102,10 @@ struct PersistenceParams {
   /// never declared dynamic by free space: rays graze the ground on their way to farther ground
   /// returns (moving objects' lowest part is left to the cluster stage).
   int ground_layers = 2;
+  /// Points flagged by free space that connect (steps <= this) to a session cluster kept as
+  /// static, inside its footprint (oriented rectangle grown by half this) and height range, are
+  /// restored: grazed voxels of a staying object's surface (0 = off).
+  float restore_dynamic_radius_m = 0.2f;
   // ---- candidates and clustering ----
   std::vector<uint16_t> candidate_classes;  // empty: semantic::IsMovableClass
   float low_confidence = 0.5f;            // points with confidence below are candidates
@@ -225,6 +231,7 @@ struct PersistenceResult {
   std::vector<int32_t> prior_cluster, session_cluster;  // cluster id per point or -1
   std::vector<ClusterReport> clusters;
   size_t num_dynamic_free_space = 0, num_moving_class = 0, num_isolated_movable = 0;
+  size_t num_restored_dynamic = 0;  // free-space points given back to a kept cluster (params)
   size_t prior_quasi_static_points = 0, session_quasi_static_points = 0;
   bool inference_exact = false;
   double time_dynamic_s = 0, time_clustering_s = 0, time_observations_s = 0, time_inference_s = 0;

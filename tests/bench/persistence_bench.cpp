@@ -16,7 +16,10 @@
 // columns then read 0/0); PERSISTENCE_BENCH_DIAG=1|2 prints per-object verdicts by category to
 // stderr (2: every wrong one with its cluster's evidence), PERSISTENCE_BENCH_SHAPES=1 the surface
 // agreement, point-to-point displacement and point-to-plane motion (shift, significance) of
-// every pair of sightings within 1 m (same / moved / other).
+// every pair of sightings within 1 m (same / moved / other); PERSISTENCE_BENCH_DEBUG=1 the
+// static points lost by removal reason and true class, and by kind (LOSTBY: structure, movable
+// object seen in an earlier session, first sighting), and the dynamic points kept by class,
+// height above the ground and cluster verdict (DYNKEPT).
 //
 // Recipe: cmake -S . -B build-bench -G Ninja -DCMAKE_BUILD_TYPE=Release -DMAPKEEP_BUILD_BENCH=ON
 //         cmake --build build-bench --target persistence_bench
@@ -230,6 +233,28 @@ int main(int argc, char** argv) {
           if (states[i] == 0 && !r->session_keep[i]) ++lost[{r->session_reason[i], truth[i]}];
           if (states[i] != 0 && r->session_keep[i]) ++missed[{states[i], truth[i]}];
         }
+        std::map<std::pair<int, std::string>, size_t> lost_by;
+        for (size_t i = 0; i < map.size(); ++i) {
+          if (states[i] != 0 || r->session_keep[i]) continue;
+          std::string g = "structure";
+          if (map.instance[i] != 0) {
+            const sim::Object* o = world.FindObject(map.instance[i]);
+            if (o && sem::IsMovableClass(o->semantic_class)) { auto it = seen_before.find(map.instance[i]); g = it != seen_before.end() && it->second > 0 ? "movable seen" : "movable first"; }
+          }
+          ++lost_by[{r->session_reason[i], g}];
+        }
+        std::map<std::string, size_t> dyn_kept;
+        for (size_t i = 0; i < map.size(); ++i) {
+          if (states[i] != 2 || !r->session_keep[i]) continue;
+          const double hz = map.points[i].z() - world.GroundHeight(map.points[i].x(), map.points[i].y());
+          const int c = r->session_cluster[i];
+          char key[128];
+          std::snprintf(key, sizeof key, "%s h%.1f %s", sem::ClassName(truth[i]), std::min(2.0, std::floor(hz / 0.2) * 0.2),
+                        c < 0 ? "nocluster" : (r->clusters[c].mpe_state == 1 ? "keptcluster" : "remcluster"));
+          ++dyn_kept[key];
+        }
+        for (const auto& [k, n] : dyn_kept) std::fprintf(stderr, "  DYNKEPT e%d %s: %zu\n", e, k.c_str(), n);
+        for (const auto& [k, n] : lost_by) std::fprintf(stderr, "  LOSTBY e%d %s %s: %zu\n", e, per::RemovalReasonName(static_cast<per::RemovalReason>(k.first)), k.second.c_str(), n);
         for (const auto& [k, n] : lost) std::fprintf(stderr, "  static lost: reason %s class %s: %zu\n", per::RemovalReasonName(static_cast<per::RemovalReason>(k.first)), sem::ClassName(k.second), n);
         for (const auto& [k, n] : missed) std::fprintf(stderr, "  kept state %d class %s: %zu\n", k.first, sem::ClassName(k.second), n);
       }

@@ -1,6 +1,7 @@
 #include "core/persistence/persistence.h"
 
 #include <cmath>
+#include <limits>
 #include <optional>
 #include <sstream>
 
@@ -47,14 +48,15 @@ struct Scans {
   std::vector<double> times_s;
 };
 
-// A 16-beam LiDAR at 1.8 m driving along x.
-Scans Simulate(const std::vector<Box>& boxes, int num_scans, float x0, float x1) {
+// A 16-beam LiDAR at `height` (one beam horizontal) driving along x, a scan a second from t0_s.
+Scans Simulate(const std::vector<Box>& boxes, int num_scans, float x0, float x1, float height = 1.8f,
+               float t0_s = 0.0f) {
   Scans out;
   out.map.AddFields(Field::kLabel | Field::kScanIndex);
   for (int s = 0; s < num_scans; ++s) {
     const float x = x0 + (x1 - x0) * s / std::max(1, num_scans - 1);
-    const Eigen::Vector3f o(x, -4.0f, 1.8f);
-    const float t = static_cast<float>(s);  // 1 s between scans
+    const Eigen::Vector3f o(x, -4.0f, height);
+    const float t = t0_s + static_cast<float>(s);
     out.T_map_scan.push_back(MakeTransform(o.x(), o.y(), o.z(), 0.0));
     out.times_s.push_back(t);
     for (int beam = 0; beam < 16; ++beam) {
@@ -265,6 +267,77 @@ TEST_F(PersistenceWorld, IsolatedMovablePointsGoLabelNoiseInStructureStays) {
   EXPECT_LT(noise_kept_nv, noise / 2) << noise_kept_nv << " of " << noise;
 }
 
+// Rays that graze a staying object's surface: after the usual 12 scans the robot drives past
+// again with the sensor 3 cm above the permanent car's roof, 26 scans whose horizontal beam
+// skims the roof (rays within ray_clearance_m of its points) while their other beams hit the
+// car's side. The roof's voxels are then seen through in more than twice as many scans as hit
+// them and flagged by free space, although the car never moved. Its session cluster is kept as
+// static (the prior holds it), so the flagged roof is given back; a walker brushing past the
+// car's side (0.1 m off it, labelled person) and a car driving past 0.15 m off it stay removed.
+TEST_F(PersistenceWorld, GrazedSurfaceOfAKeptObjectIsRestoredAWalkerBesideItIsNot) {
+  const Box walker{{-12, -1.45f, 0}, {-11.6f, -1.1f, 1.8f}, sem::kPerson, 2, {1.0f, 0.0f, 0.0f}};
+  // A car driving past 0.15 m off the parked one's side (labelled car, as the parked one).
+  const Box passing{{-70, -3.0f, 0}, {-65.5f, -1.15f, 1.4f}, sem::kCar, 2, {3.0f, 0.0f, 0.0f}};
+  Scans first = Simulate({kWall, kPermanentCar, walker, passing}, 12, -15, 15);
+  const Scans grazing = Simulate({kWall, kPermanentCar, walker, passing}, 26, -15, 15, 1.53f, 12.0f);
+  Scans& s = first;
+  for (size_t i = 0; i < grazing.map.size(); ++i) {
+    s.map.points.push_back(grazing.map.points[i]);
+    s.map.label.push_back(grazing.map.label[i]);
+    s.map.scan_index.push_back(grazing.map.scan_index[i] + 12);
+    s.state.push_back(grazing.state[i]);
+  }
+  s.T_map_scan.insert(s.T_map_scan.end(), grazing.T_map_scan.begin(), grazing.T_map_scan.end());
+  s.times_s.insert(s.times_s.end(), grazing.times_s.begin(), grazing.times_s.end());
+  input_.session_map = &s.map;
+  input_.T_map_scan = s.T_map_scan;
+  input_.scan_times_s = s.times_s;
+  auto roof_flagged = [&](const PersistenceResult& r, size_t* roof) {
+    size_t n = 0;
+    *roof = 0;
+    for (size_t i = 0; i < s.map.size(); ++i) {
+      if (s.map.label[i] != sem::kCar || s.map.points[i].z() < 1.45f) continue;
+      ++*roof;
+      n += r.session_reason[i] == static_cast<uint8_t>(RemovalReason::kDynamicFreeSpace);
+    }
+    return n;
+  };
+  PersistenceParams off;
+  off.restore_dynamic_radius_m = 0.0f;
+  auto r_off = RunPersistence(input_, off);
+  ASSERT_TRUE(r_off.ok()) << r_off.status().ToString();
+  size_t roof = 0;
+  const size_t flagged_off = roof_flagged(*r_off, &roof);
+  ASSERT_GT(roof, 50u);
+  EXPECT_GT(flagged_off, roof / 5) << "the grazing rays should flag a good part of the roof";
+  EXPECT_EQ(r_off->num_restored_dynamic, 0u);
+
+  auto r = RunPersistence(input_, PersistenceParams{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  const ClusterReport* car = ClusterNear(*r, false, -3.75f);
+  ASSERT_TRUE(car);
+  EXPECT_EQ(car->mpe_state, 1);
+  EXPECT_LE(roof_flagged(*r, &roof), roof / 20);
+  EXPECT_GE(r->num_restored_dynamic, flagged_off * 95 / 100);
+  const Outcome on = Score(s.state, r->session_keep), was = Score(s.state, r_off->session_keep);
+  EXPECT_GE(on.sa, 0.995);
+  EXPECT_GT(on.sa, was.sa);
+  // The walker (another class) and the passing car (outside the parked car's footprint): every
+  // point free space flagged stays removed.
+  size_t flagged[2] = {0, 0}, restored[2] = {0, 0};
+  for (size_t i = 0; i < s.map.size(); ++i)
+    if (s.state[i] == 2 && r_off->session_reason[i] == static_cast<uint8_t>(RemovalReason::kDynamicFreeSpace)) {
+      const int k = s.map.label[i] == sem::kCar ? 1 : 0;
+      ++flagged[k];
+      restored[k] += r->session_keep[i];
+    }
+  ASSERT_GT(flagged[0], 50u);
+  ASSERT_GT(flagged[1], 50u);
+  EXPECT_EQ(restored[0], 0u) << "walker";
+  EXPECT_EQ(restored[1], 0u) << "passing car";
+  EXPECT_NEAR(on.da, was.da, 1e-9);
+}
+
 TEST_F(PersistenceWorld, SingleFileSessionSkipsFreeSpace) {
   PointCloud map = session_.map;
   map.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
@@ -293,6 +366,24 @@ TEST_F(PersistenceWorld, RejectsInconsistentInput) {
   EXPECT_NE(r2.status().message().find("scan times"), std::string::npos);
   input_.prior_map = nullptr;
   EXPECT_FALSE(RunPersistence(input_, PersistenceParams{}).ok());
+}
+
+TEST_F(PersistenceWorld, RejectsParametersOutOfRange) {
+  auto message = [&](const PersistenceParams& p) {
+    auto r = RunPersistence(input_, p);
+    return r.ok() ? std::string("ok") : r.status().message();
+  };
+  PersistenceParams p;
+  p.min_shift_constraints = 3;
+  EXPECT_NE(message(p).find("min_shift_constraints must be >= 6 (got 3)"), std::string::npos) << message(p);
+  p = PersistenceParams{};
+  p.restore_dynamic_radius_m = -0.1f;
+  EXPECT_NE(message(p).find("restore_dynamic_radius_m must be a finite value >= 0"), std::string::npos) << message(p);
+  p.restore_dynamic_radius_m = std::numeric_limits<float>::quiet_NaN();
+  EXPECT_NE(message(p).find("restore_dynamic_radius_m"), std::string::npos) << message(p);
+  p = PersistenceParams{};
+  p.voxel_m = 0.0f;
+  EXPECT_NE(message(p).find("voxel_m must be > 0"), std::string::npos) << message(p);
 }
 
 // Epoch e's input, epochs 30 days apart: the prior (observed at the epoch before) and the scans.
