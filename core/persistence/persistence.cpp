@@ -113,6 +113,7 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
   // Confident points on radius-sized voxels; a query visits the 27 voxels around it and stops
   // after kMaxVotes votes (dense aggregated sessions hold thousands of points per radius).
   constexpr int kMaxVotes = 32;
+  constexpr float kAboveGround_m = 0.05f;
   std::vector<Eigen::Vector3f> conf_pts;
   std::vector<uint16_t> conf_labels;
   for (size_t i = 0; i < cloud.size(); ++i)
@@ -139,6 +140,11 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
             for (uint32_t q = g.offsets[v]; q < g.offsets[v + 1] && total < kMaxVotes; ++q) {
               const uint32_t j = g.order[q];
               if ((conf_pts[j] - cloud.points[i]).squaredNorm() > r2) continue;
+              // Ground below a confident candidate point is not a vote against it: a walker's
+              // feet stand on the ground (label noise on the ground lies in its surface).
+              if (confident && semantic::IsGroundClass(conf_labels[j]) &&
+                  conf_pts[j].z() < cloud.points[i].z() - kAboveGround_m)
+                continue;
               auto it = std::find_if(votes.begin(), votes.end(), [&](const auto& x) { return x.first == conf_labels[j]; });
               if (it == votes.end()) votes.emplace_back(conf_labels[j], 1);
               else ++it->second;

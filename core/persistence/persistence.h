@@ -130,7 +130,9 @@ struct PersistenceParams {
   bool remove_isolated_movable = true;
   /// A confident candidate-class point whose confident neighbours within
   /// label_smoothing_radius_m carry one non-candidate label this many times more often than its
-  /// own label takes that label (0 = off).
+  /// own label takes that label (0 = off). Ground-class neighbours more than 5 cm below the point
+  /// do not vote: a walker's feet stand on the ground, label noise on the ground lies in it
+  /// (campus s8, 5%: 0.61 k of the 1.2 k dynamic points kept were walkers' feet below 0.2 m).
   double isolated_vote_ratio = 3.0;
   float association_gate_m = 1.0f;        // centroid distance gate (one-to-one)
   // ---- observations ----

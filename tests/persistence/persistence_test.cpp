@@ -227,6 +227,24 @@ TEST_F(PersistenceWorld, IsolatedMovablePointsGoLabelNoiseInStructureStays) {
     map.confidence.push_back(0.9f);
     state.push_back(0);
   }
+  // A walker's feet: one return per scan 0.2 m above the road, labelled person, far from any
+  // cluster (the ground below them is no vote against their label) ...
+  const size_t feet_begin = map.size();
+  for (int k = 0; k < 12; ++k) {
+    map.points.emplace_back(-14.0f + 2.5f * k, -10.0f, 0.2f);
+    map.label.push_back(sem::kPerson);
+    map.scan_index.push_back(static_cast<uint32_t>(k));
+    map.confidence.push_back(0.9f);
+    state.push_back(2);
+  }
+  // ... while label noise on the road itself (in its surface) is outvoted and stays.
+  std::vector<size_t> road_noise;
+  for (size_t i = 0; i < feet_begin; ++i)
+    if (map.label[i] == sem::kRoad && std::abs(map.points[i].y() + 10.0f) < 1.0f && i % 20 == 0) {
+      map.label[i] = sem::kPerson;
+      road_noise.push_back(i);
+    }
+  ASSERT_GT(road_noise.size(), 20u);
   // A return 1.1-1.6 m off the permanent car (kept as static): the far side of a staying object.
   map.points.emplace_back(-3.75f, 1.9f, 0.35f);
   map.label.push_back(sem::kCar);
@@ -237,17 +255,25 @@ TEST_F(PersistenceWorld, IsolatedMovablePointsGoLabelNoiseInStructureStays) {
   input_.session_map = &map;
   auto r = RunPersistence(input_, PersistenceParams{});
   ASSERT_TRUE(r.ok()) << r.status().ToString();
-  for (size_t i = held_begin; i < map.size(); ++i)
+  for (size_t i = held_begin; i < map.size(); ++i) {
+    if (i >= feet_begin && i < feet_begin + 12) continue;
     EXPECT_TRUE(r->session_keep[i]) << "held by the prior or a kept cluster: " << i << " (reason " << int(r->session_reason[i]) << ")";
+  }
   size_t smear_removed = 0;
   for (size_t i = smear_begin; i < held_begin; ++i)
     smear_removed += !r->session_keep[i] &&
                      r->session_reason[i] == static_cast<uint8_t>(RemovalReason::kIsolatedMovable);
   EXPECT_EQ(smear_removed, 12u);
+  size_t feet_removed = 0, road_noise_kept = 0;
+  for (size_t i = feet_begin; i < feet_begin + 12; ++i)
+    feet_removed += r->session_reason[i] == static_cast<uint8_t>(RemovalReason::kIsolatedMovable);
+  for (size_t i : road_noise) road_noise_kept += r->session_keep[i];
+  EXPECT_EQ(feet_removed, 12u);
+  EXPECT_GE(road_noise_kept, road_noise.size() * 95 / 100) << road_noise_kept << " of " << road_noise.size();
   size_t noise_kept = 0;
   for (size_t i : noise_idx) noise_kept += r->session_keep[i];
   EXPECT_GE(noise_kept, noise * 95 / 100) << noise_kept << " of " << noise;
-  EXPECT_GE(r->num_isolated_movable, 12u);
+  EXPECT_GE(r->num_isolated_movable, 24u);
   const Outcome ss = Score(state, r->session_keep);
   EXPECT_GE(ss.sa, 0.98);
   // Switched off, the smear stays.
