@@ -901,14 +901,14 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       if (r.session_reason[i] == static_cast<uint8_t>(RemovalReason::kDynamicFreeSpace)) flagged.push_back(static_cast<uint32_t>(i));
     for (size_t c = num_prior_clusters; c < nc; ++c) {
       if (r.clusters[c].mpe_state != 1) continue;
-      std::vector<Eigen::Vector3f> grown;
+      std::vector<Eigen::Vector3f> members;
       float z_lo = std::numeric_limits<float>::max(), z_hi = -z_lo;
       for (uint32_t i : clusters[c].points) {
-        grown.push_back(session.points[i]);
+        members.push_back(session.points[i]);
         z_lo = std::min(z_lo, session.points[i].z());
         z_hi = std::max(z_hi, session.points[i].z());
       }
-      const ObjectFootprint foot(grown, 0.5f * rad);
+      const ObjectFootprint foot(members, 0.5f * rad);
       std::vector<uint32_t> inside;
       for (uint32_t i : flagged) {
         const Eigen::Vector3f& q = session.points[i];
@@ -919,24 +919,34 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         }
         inside.push_back(i);
       }
-      // Grow from the cluster through the flagged points (rounds until none is added).
+      if (inside.empty()) continue;
+      // Breadth-first from the flagged points next to the cluster, through the flagged points.
+      std::vector<Eigen::Vector3f> inside_pts;
+      for (uint32_t i : inside) inside_pts.push_back(session.points[i]);
+      const KdTree3f cluster_tree(members), inside_tree(inside_pts);
       std::vector<uint8_t> taken(inside.size(), 0);
-      for (bool added = !inside.empty(); added;) {
-        const KdTree3f tree(grown);
-        const size_t before = grown.size();
-        for (size_t k = 0; k < inside.size(); ++k)
-          if (!taken[k] && tree.AnyWithin(session.points[inside[k]], rad)) taken[k] = 1;
-        for (size_t k = 0; k < inside.size(); ++k)
-          if (taken[k] == 1) {
-            taken[k] = 2;
-            grown.push_back(session.points[inside[k]]);
-            r.session_keep[inside[k]] = 1;
-            r.session_reason[inside[k]] = static_cast<uint8_t>(RemovalReason::kKept);
-            --r.num_dynamic_free_space;
-            ++r.num_restored_dynamic;
+      std::vector<uint32_t> queue;
+      for (size_t k = 0; k < inside.size(); ++k)
+        if (cluster_tree.AnyWithin(inside_pts[k], rad)) {
+          taken[k] = 1;
+          queue.push_back(static_cast<uint32_t>(k));
+        }
+      std::vector<std::pair<uint32_t, float>> near;
+      for (size_t head = 0; head < queue.size(); ++head) {
+        near.clear();
+        inside_tree.Radius(inside_pts[queue[head]], rad, near);
+        for (const auto& [k, d2] : near)
+          if (!taken[k]) {
+            taken[k] = 1;
+            queue.push_back(k);
           }
-        added = grown.size() > before;
       }
+      for (uint32_t k : queue) {
+        r.session_keep[inside[k]] = 1;
+        r.session_reason[inside[k]] = static_cast<uint8_t>(RemovalReason::kKept);
+      }
+      r.num_dynamic_free_space -= queue.size();
+      r.num_restored_dynamic += queue.size();
     }
   }
   r.time_inference_s = Seconds(t0);
