@@ -222,6 +222,7 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
   j["persistence"] = {{"clusters", clusters}, {"dynamic_removed", r.dynamic_removed},
                       {"moving_class_removed", r.moving_class_removed},
                       {"isolated_movable_removed", r.isolated_movable_removed},
+                      {"dynamic_restored", r.dynamic_restored},
                       {"prior_quasi_static_removed", r.prior_quasi_static_removed},
                       {"session_quasi_static_removed", r.session_quasi_static_removed},
                       {"prior_unobserved_restored", r.prior_unobserved_restored}};

@@ -28,6 +28,7 @@ void ReportPersistence(ProcessReport& rep, const persistence::PersistenceResult&
   rep.dynamic_removed = pr.num_dynamic_free_space;
   rep.moving_class_removed = pr.num_moving_class;
   rep.isolated_movable_removed = pr.num_isolated_movable;
+  rep.dynamic_restored = pr.num_restored_dynamic;
   rep.prior_quasi_static_removed = pr.prior_quasi_static_points;
   rep.session_quasi_static_removed = pr.session_quasi_static_points;
 }

@@ -143,6 +143,7 @@ struct ProcessReport {
   std::vector<persistence::ClusterReport> clusters;  // cluster decisions (mpe_state 1 = static)
   size_t dynamic_removed = 0, moving_class_removed = 0;
   size_t isolated_movable_removed = 0;  // confidently movable session points in no cluster
+  size_t dynamic_restored = 0;  // free-space points given back to a cluster kept as static
   size_t prior_quasi_static_removed = 0, session_quasi_static_removed = 0;
   size_t prior_unobserved_restored = 0;     // persistence removals undone (keep_unobserved_prior)
   std::string detector = "voxel";
