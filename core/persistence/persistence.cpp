@@ -797,10 +797,23 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       if (seen_before) o.p_false = p.same_object_p_false;
       obs.push_back(o);
     }
-    // Left during the session: every scan after the last hit that saw its space empty.
-    int trailing = 0;
-    for (size_t s = static_cast<size_t>(last_hit + 1); last_hit >= 0 && s < num_scans; ++s) trailing += verdict[s] == 0;
-    for (size_t s = static_cast<size_t>(last_hit + 1); trailing >= p.min_trailing_passes && s < num_scans; ++s)
+    // Left during the session: every scan after the last hit that saw its space empty, when the
+    // first of them shows rays that ended on it now going through: it passes the object with at
+    // least half the rays the last hit scan had on it (hits + passes), or with more than twice
+    // that scan's passes (the box world's car driving off: 395 hits + 31 passes, then 3 + 164).
+    // An object that merely drops out of view behind another keeps being passed only by the few
+    // rays that skimmed its edges before (district s3: a 9 k-point vehicle seen unmoved in two
+    // sessions, 31 hits + 18 passes, then 0 + 11, 10, 9 ..., was removed as "left").
+    int trailing = 0, first_empty = -1;
+    for (size_t s = static_cast<size_t>(last_hit + 1); last_hit >= 0 && s < num_scans; ++s)
+      if (verdict[s] == 0) {
+        ++trailing;
+        if (first_empty < 0) first_empty = static_cast<int>(s);
+      }
+    const bool left = trailing >= p.min_trailing_passes &&
+                      (passes[c][first_empty] >= 0.5 * (hits[c][last_hit] + passes[c][last_hit]) ||
+                       passes[c][first_empty] > 2 * passes[c][last_hit]);
+    for (size_t s = static_cast<size_t>(last_hit + 1); left && s < num_scans; ++s)
       if (verdict[s] == 0) obs.push_back({scan_time(s), 0});
     std::stable_sort(obs.begin(), obs.end(), [](const Observation& a, const Observation& b) { return a.time_s < b.time_s; });
     // The feature appears at its first sighting; earlier "not there" evidence is about before it.

@@ -139,7 +139,11 @@ struct PersistenceParams {
   int min_hits = 3;        // a scan observes a cluster (Z=1) with >= min_hits rays ending in it
   int min_passes = 3;      // Z=0 needs >= min_passes rays passing through it ...
   double hit_ratio = 0.5;  // ... and hits < hit_ratio * (hits + passes); Z=1 needs hits >= that
-  int min_trailing_passes = 3;  // scans after the last hit that saw it empty: "left in-session"
+  /// Scans after the last hit that saw it empty: "left in-session", when the first of them
+  /// passes it with at least half the rays the last hit scan had on it or more than twice that
+  /// scan's passes (an object that only drops out of view keeps the few passes of rays
+  /// skimming its edges).
+  int min_trailing_passes = 3;
   // Session-level observations (the prior, the history, this session's verdict): P_M, P_F of a
   // whole session's verdict. The scans of one session are not independent evidence about
   // identity across sessions (another car parked in the same slot produces every hit), so the

@@ -21,9 +21,11 @@ struct Box {
   uint16_t cls;
   uint8_t state;
   Eigen::Vector3f velocity = Eigen::Vector3f::Zero();  // m/s (dynamic boxes)
+  float until_s = 1e9f;                                // gone from this time on
 };
 
 std::optional<float> HitBox(const Eigen::Vector3f& o, const Eigen::Vector3f& d, const Box& b, float t_s) {
+  if (t_s >= b.until_s) return std::nullopt;
   const Eigen::Vector3f shift = b.velocity * t_s;
   float t0 = 0, t1 = 1e9f;
   for (int i = 0; i < 3; ++i) {
@@ -362,6 +364,29 @@ TEST_F(PersistenceWorld, GrazedSurfaceOfAKeptObjectIsRestoredAWalkerBesideItIsNo
   EXPECT_EQ(restored[0], 0u) << "walker";
   EXPECT_EQ(restored[1], 0u) << "passing car";
   EXPECT_NEAR(on.da, was.da, 1e-9);
+}
+
+// Left during the session: the car the prior holds drives off after 6 of the session's 12 scans;
+// the later scans see through its space (the first of them passes it with more than twice the
+// rays the last hit scan passed it with, though with fewer than half that scan's hits), so it is
+// removed (observations: the prior's sighting, this session's, then scan-level zeros).
+TEST_F(PersistenceWorld, ObjectLeavingDuringTheSessionIsRemoved) {
+  Box leaving = kPermanentCar;  // the prior holds it
+  leaving.state = 1;
+  leaving.until_s = 6.0f;
+  Scans s = Simulate({kWall, leaving}, 12, -15, 15);
+  input_.session_map = &s.map;
+  input_.T_map_scan = s.T_map_scan;
+  input_.scan_times_s = s.times_s;
+  auto r = RunPersistence(input_, PersistenceParams{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  const ClusterReport* gone = ClusterNear(*r, false, -3.75f);
+  ASSERT_TRUE(gone);
+  EXPECT_EQ(gone->mpe_state, 0);
+  EXPECT_GE(std::count_if(gone->observations.begin(), gone->observations.end(),
+                          [](const Observation& o) { return o.z == 0; }), 3)
+      << "hits " << gone->scan_hits << " passes " << gone->scan_passes << " obs " << gone->observations.size()
+      << " first z " << (gone->observations.empty() ? -1 : int{gone->observations.front().z});
 }
 
 TEST_F(PersistenceWorld, SingleFileSessionSkipsFreeSpace) {
