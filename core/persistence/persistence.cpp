@@ -810,7 +810,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         ++trailing;
         if (first_empty < 0) first_empty = static_cast<int>(s);
       }
-    const bool left = trailing >= p.min_trailing_passes &&
+    const bool left = first_empty >= 0 && trailing >= p.min_trailing_passes &&
                       (passes[c][first_empty] >= 0.5 * (hits[c][last_hit] + passes[c][last_hit]) ||
                        passes[c][first_empty] > 2 * passes[c][last_hit]);
     for (size_t s = static_cast<size_t>(last_hit + 1); left && s < num_scans; ++s)
