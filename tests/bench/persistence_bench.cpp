@@ -225,27 +225,29 @@ int main(int argc, char** argv) {
       for (size_t i = 0; i < map.size(); ++i) naive[i] = !sem::IsMovableClass(map.label[i]);
 
       if (std::getenv("PERSISTENCE_BENCH_DEBUG")) {
-        // Static points removed, by reason and true class; quasi/dynamic points kept, by class.
         std::vector<uint16_t> truth;
         for (const auto& t : ses.true_labels) truth.insert(truth.end(), t.begin(), t.end());
+        // One pass: static points lost by (reason, class) and by (reason, kind); quasi-static and
+        // dynamic points kept by (state, class); dynamic points kept by class, height, cluster.
         std::map<std::pair<int, int>, size_t> lost, missed;
-        for (size_t i = 0; i < map.size(); ++i) {
-          if (states[i] == 0 && !r->session_keep[i]) ++lost[{r->session_reason[i], truth[i]}];
-          if (states[i] != 0 && r->session_keep[i]) ++missed[{states[i], truth[i]}];
-        }
         std::map<std::pair<int, std::string>, size_t> lost_by;
-        for (size_t i = 0; i < map.size(); ++i) {
-          if (states[i] != 0 || r->session_keep[i]) continue;
-          std::string g = "structure";
-          if (map.instance[i] != 0) {
-            const sim::Object* o = world.FindObject(map.instance[i]);
-            if (o && sem::IsMovableClass(o->semantic_class)) { auto it = seen_before.find(map.instance[i]); g = it != seen_before.end() && it->second > 0 ? "movable seen" : "movable first"; }
-          }
-          ++lost_by[{r->session_reason[i], g}];
-        }
         std::map<std::string, size_t> dyn_kept;
         for (size_t i = 0; i < map.size(); ++i) {
-          if (states[i] != 2 || !r->session_keep[i]) continue;
+          if (states[i] == 0 && !r->session_keep[i]) {
+            ++lost[{r->session_reason[i], truth[i]}];
+            std::string g = "structure";
+            if (map.instance[i] != 0) {
+              const sim::Object* o = world.FindObject(map.instance[i]);
+              if (o && sem::IsMovableClass(o->semantic_class)) {
+                auto it = seen_before.find(map.instance[i]);
+                g = it != seen_before.end() && it->second > 0 ? "movable seen" : "movable first";
+              }
+            }
+            ++lost_by[{r->session_reason[i], g}];
+          }
+          if (states[i] == 0 || !r->session_keep[i]) continue;
+          ++missed[{states[i], truth[i]}];
+          if (states[i] != 2) continue;
           const double hz = map.points[i].z() - world.GroundHeight(map.points[i].x(), map.points[i].y());
           const int c = r->session_cluster[i];
           char key[128];
