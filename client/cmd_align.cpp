@@ -102,6 +102,10 @@ int RunAlign(const AlignOpts& o, const Globals& g) {
                     {"structure_inlier_ratio", r->structure_inlier_ratio},
                     {"rmse_m", r->rmse_m},
                     {"overlap", r->overlap},
+                    {"overlap_area_m2", r->overlap_area_m2},
+                    {"structure_inlier_area_m2", r->structure_inlier_area_m2},
+                    {"session_inlier_ratio", r->session_inlier_ratio},
+                    {"session_structure_inlier_ratio", r->session_structure_inlier_ratio},
                     {"iterations", r->iterations},
                     {"converged", r->converged}};
     j["coarse"] = {{"matches", r->coarse_matches},
@@ -121,9 +125,13 @@ int RunAlign(const AlignOpts& o, const Globals& g) {
     for (int i = 0; i < 4; ++i)
       std::printf("  %12.6f %12.6f %12.6f %12.6f\n", m[4 * i], m[4 * i + 1], m[4 * i + 2], m[4 * i + 3]);
     Table t({"quality", "value"});
-    t.Row({"overlap", Fmt(100 * r->overlap, "%.1f%%")});
-    t.Row({"inlier ratio", Fmt(100 * r->inlier_ratio, "%.1f%%")});
-    t.Row({"structure inlier ratio", Fmt(100 * r->structure_inlier_ratio, "%.1f%%")});
+    t.Row({"overlap", Fmt(100 * r->overlap, "%.1f%%") + " (" + Fmt(r->overlap_area_m2, "%.0f") + " m^2)"});
+    t.Row({"inlier ratio (overlap / session)", Fmt(100 * r->inlier_ratio, "%.1f%%") + " / " +
+                                                   Fmt(100 * r->session_inlier_ratio, "%.1f%%")});
+    t.Row({"structure inlier ratio (overlap / session)",
+           Fmt(100 * r->structure_inlier_ratio, "%.1f%%") + " / " +
+               Fmt(100 * r->session_structure_inlier_ratio, "%.1f%%")});
+    t.Row({"matched structure", Fmt(r->structure_inlier_area_m2, "%.1f") + " m^2"});
     t.Row({"RMSE", Fmt(r->rmse_m) + " m"});
     t.Row({"fitness", Fmt(r->fitness, "%.4f")});
     t.Row({"iterations", std::to_string(r->iterations) + (r->converged ? " (converged)" : "")});

@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <limits>
 #include <string>
 
 #include <opencv2/core.hpp>
@@ -262,6 +263,29 @@ std::vector<Eigen::Vector3f> StructurePoints(const std::vector<Eigen::Vector3f>&
   return out;
 }
 
+/// 3-D occupancy of the map at `cell_m`: which session points have map points in their
+/// neighbourhood (the "both saw" part of QualityGate's structure measure).
+class Occupancy3d {
+ public:
+  Occupancy3d(const std::vector<Eigen::Vector3f>& map, float cell_m)
+      : inv_(1.0f / cell_m), cells_(map.size() / 8 + 16) {
+    for (const auto& p : map) cells_.Insert(ToVoxelKey(p, inv_), 0);
+  }
+  /// The point's cell or one of its 26 neighbours holds map points.
+  bool Near(const Eigen::Vector3f& p) const {
+    const VoxelKey k = ToVoxelKey(p, inv_);
+    for (int dz = -1; dz <= 1; ++dz)
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx)
+          if (cells_.Find({k.x + dx, k.y + dy, k.z + dz}) != VoxelMap::kEmpty) return true;
+    return false;
+  }
+
+ private:
+  float inv_;
+  VoxelMap cells_;
+};
+
 struct Evaluator {
   const std::vector<Eigen::Vector3f>& map;  // prefiltered
   const std::vector<Eigen::Vector3f>& ses;
@@ -269,21 +293,51 @@ struct Evaluator {
   const std::vector<Eigen::Vector3f>& raw_ses;
   Eigen::AlignedBox3f ses_box;
   const OverlapIndex& overlap;
+  const Occupancy3d& occupancy;
   const AlignParams& params;
   std::vector<Eigen::Vector3f> ses_structure;
 
-  double StructureInlierRatio(const std::vector<Eigen::Vector3f>& target,
-                              const Isometry3d& T) const {
-    if (ses_structure.empty()) return 1.0;  // nothing but ground: the gate cannot use it
+  /// The gate's measures of pose T against `target` (the prefiltered map around the session):
+  /// inlier ratios over the overlap and over the whole session (QualityGate).
+  void MeasureOverlap(const std::vector<Eigen::Vector3f>& target, const Isometry3d& T,
+                      AlignResult& r) const {
+    const OverlapIndex::Measures m = overlap.Measure(ses, T);
+    r.overlap = m.share;
+    r.overlap_area_m2 = m.area_m2;
     KdTree3f tree(target);
-    std::vector<Eigen::Vector3f> moved(ses_structure.size());
     const Eigen::Isometry3f Tf = T.cast<float>();
-    for (size_t i = 0; i < moved.size(); ++i) moved[i] = Tf * ses_structure[i];
     const float d_max = static_cast<float>(params.fine.inlier_distance_m);
-    const auto d = NearestDistances(moved, tree, d_max, params.num_threads);
-    size_t n = 0;
-    for (float v : d) n += (std::isfinite(v) && v <= d_max) ? 1 : 0;
-    return static_cast<double>(n) / moved.size();
+    auto inliers = [&](const std::vector<Eigen::Vector3f>& pts, auto&& in_overlap, size_t* n_all,
+                       size_t* n_in, size_t* n_in_inliers) {
+      std::vector<Eigen::Vector3f> moved(pts.size());
+      for (size_t i = 0; i < moved.size(); ++i) moved[i] = Tf * pts[i];
+      const auto d = NearestDistances(moved, tree, d_max, params.num_threads);
+      *n_all = *n_in = *n_in_inliers = 0;
+      for (size_t i = 0; i < moved.size(); ++i) {
+        const bool hit = std::isfinite(d[i]) && d[i] <= d_max;
+        *n_all += hit ? 1 : 0;
+        if (!in_overlap(moved[i])) continue;
+        ++*n_in;
+        *n_in_inliers += hit ? 1 : 0;
+      }
+    };
+    size_t all = 0, in = 0, in_hit = 0;
+    inliers(ses, [&](const Eigen::Vector3f& q) { return overlap.Contains(q); }, &all, &in, &in_hit);
+    r.session_inlier_ratio = ses.empty() ? 0.0 : static_cast<double>(all) / ses.size();
+    r.inlier_ratio = in ? static_cast<double>(in_hit) / in : 0.0;
+    if (ses_structure.empty()) {  // nothing but ground: the gate cannot use structure
+      r.session_structure_inlier_ratio = r.structure_inlier_ratio = 1.0;
+      r.structure_inliers = 0;
+      r.structure_inlier_area_m2 = std::numeric_limits<double>::infinity();
+      return;
+    }
+    inliers(ses_structure, [&](const Eigen::Vector3f& q) { return occupancy.Near(q); }, &all, &in,
+            &in_hit);
+    r.session_structure_inlier_ratio = static_cast<double>(all) / ses_structure.size();
+    r.structure_inlier_ratio = in ? static_cast<double>(in_hit) / in : 0.0;
+    r.structure_inliers = in_hit;
+    const double voxel = params.prefilter_voxel_m > 0 ? params.prefilter_voxel_m : 0.1;
+    r.structure_inlier_area_m2 = static_cast<double>(in_hit) * voxel * voxel;
   }
 
   /// GICP from T_start with the stages of `schedule`; quality and gate measured against the
@@ -358,37 +412,52 @@ struct Evaluator {
         r.rmse_m = q.rmse_m;
       }
     }
-    r.overlap = overlap.Overlap(ses, r.T_map_session);
-    r.structure_inlier_ratio = StructureInlierRatio(target, r.T_map_session);
+    MeasureOverlap(target, r.T_map_session, r);
     r.coarse_fine_translation_m = TranslationError(T_coarse, r.T_map_session);
     r.coarse_fine_rotation_deg = RotationErrorDeg(T_coarse, r.T_map_session);
     const QualityGate& q = params.gate;
     std::vector<std::string> why;
     if (r.overlap < q.min_overlap) why.push_back("overlap " + Pct(r.overlap) + " below " + Pct(q.min_overlap));
+    if (r.overlap_area_m2 < q.min_overlap_area_m2)
+      why.push_back("overlap " + Num(r.overlap_area_m2, "%.0f") + " m^2 below " +
+                    Num(q.min_overlap_area_m2, "%.0f") + " m^2");
     if (r.inlier_ratio < q.min_inlier_ratio)
-      why.push_back("inlier ratio " + Pct(r.inlier_ratio) + " below " + Pct(q.min_inlier_ratio));
+      why.push_back("inlier ratio on the overlap " + Pct(r.inlier_ratio) + " below " +
+                    Pct(q.min_inlier_ratio));
     if (r.structure_inlier_ratio < q.min_structure_inlier_ratio)
-      why.push_back("structure inlier ratio " + Pct(r.structure_inlier_ratio) + " below " +
-                    Pct(q.min_structure_inlier_ratio));
+      why.push_back("structure inlier ratio on the overlap " + Pct(r.structure_inlier_ratio) +
+                    " below " + Pct(q.min_structure_inlier_ratio));
+    if (r.structure_inlier_area_m2 < q.min_structure_inlier_area_m2)
+      why.push_back("matched structure " + Num(r.structure_inlier_area_m2, "%.1f") + " m^2 below " +
+                    Num(q.min_structure_inlier_area_m2, "%.1f") + " m^2");
     if (r.rmse_m > q.max_rmse_m)
       why.push_back("RMSE " + Num(r.rmse_m, "%.3f") + " m above " + Num(q.max_rmse_m, "%.3f") + " m");
-    if (r.coarse_fine_translation_m > q.max_disagreement_m ||
-        r.coarse_fine_rotation_deg > q.max_disagreement_deg)
-      why.push_back(std::string(path == "guess" ? "guess" : "coarse") + " and fine disagree by " +
+    const bool from_guess = path == "guess";
+    const double max_m = from_guess ? q.max_guess_disagreement_m : q.max_disagreement_m;
+    const double max_deg = from_guess ? q.max_guess_disagreement_deg : q.max_disagreement_deg;
+    if (r.coarse_fine_translation_m > max_m || r.coarse_fine_rotation_deg > max_deg)
+      why.push_back(std::string(from_guess ? "guess" : "coarse") + " and fine disagree by " +
                     Num(r.coarse_fine_translation_m) + " m / " +
-                    Num(r.coarse_fine_rotation_deg, "%.1f") + " deg (limit " +
-                    Num(q.max_disagreement_m) + " m / " + Num(q.max_disagreement_deg, "%.1f") + " deg)");
+                    Num(r.coarse_fine_rotation_deg, "%.1f") + " deg (limit " + Num(max_m) + " m / " +
+                    Num(max_deg, "%.1f") + " deg)");
     r.accepted = why.empty();
     for (size_t i = 0; i < why.size(); ++i) r.rejection_reason += (i ? "; " : "") + why[i];
     return r;
   }
 };
 
-// Candidate order: accepted first, then higher inlier ratio.
+// Evidence for a pose: matched structure (an absolute amount, so a candidate that touches the
+// map with a corner does not win on ratios), weighted by how consistently the overlap agrees.
+double Evidence(const AlignResult& r) {
+  const double matched =
+      std::isfinite(r.structure_inlier_area_m2) ? r.structure_inlier_area_m2 : r.overlap_area_m2;
+  return matched * r.structure_inlier_ratio * r.inlier_ratio;
+}
+
+// Candidate order: accepted first, then more evidence.
 bool Better(const AlignResult& a, const AlignResult& b) {
   if (a.accepted != b.accepted) return a.accepted;
-  return a.structure_inlier_ratio * a.inlier_ratio * std::min(1.0, a.overlap + 0.5) >
-         b.structure_inlier_ratio * b.inlier_ratio * std::min(1.0, b.overlap + 0.5);
+  return Evidence(a) > Evidence(b);
 }
 
 }  // namespace
@@ -402,8 +471,8 @@ OverlapIndex::OverlapIndex(const std::vector<Eigen::Vector3f>& map_points, float
   cells_.erase(std::unique(cells_.begin(), cells_.end()), cells_.end());
 }
 
-double OverlapIndex::Overlap(const std::vector<Eigen::Vector3f>& session_points,
-                             const Isometry3d& T_map_session) const {
+OverlapIndex::Measures OverlapIndex::Measure(const std::vector<Eigen::Vector3f>& session_points,
+                                             const Isometry3d& T_map_session) const {
   const float inv = 1.0f / cell_m_;
   const Eigen::Isometry3f T = T_map_session.cast<float>();
   std::vector<int64_t> s;
@@ -414,11 +483,19 @@ double OverlapIndex::Overlap(const std::vector<Eigen::Vector3f>& session_points,
   }
   std::sort(s.begin(), s.end());
   s.erase(std::unique(s.begin(), s.end()), s.end());
-  if (s.empty()) return 0.0;
+  Measures m;
+  if (s.empty()) return m;
   size_t hit = 0;
   for (int64_t k : s)
     if (std::binary_search(cells_.begin(), cells_.end(), k)) ++hit;
-  return static_cast<double>(hit) / s.size();
+  m.share = static_cast<double>(hit) / s.size();
+  m.area_m2 = static_cast<double>(hit) * cell_m_ * cell_m_;
+  return m;
+}
+
+bool OverlapIndex::Contains(const Eigen::Vector3f& p) const {
+  const float inv = 1.0f / cell_m_;
+  return std::binary_search(cells_.begin(), cells_.end(), CellKey(p.x(), p.y(), inv));
 }
 
 Status GateStatus(const AlignResult& r) {
@@ -435,8 +512,9 @@ Result<AlignResult> AlignSession(const PointCloud& map_region, const PointCloud&
   const PointCloud map = Prefilter(map_region, params.prefilter_voxel_m);
   const PointCloud ses = Prefilter(session_map, params.prefilter_voxel_m);
   const OverlapIndex overlap(map.points, params.overlap_cell_m);
+  const Occupancy3d occupancy(map.points, overlap.cell_m());
   const Evaluator eval{map.points, ses.points, map_region.points, session_map.points,
-                       ses.Bounds(), overlap, params, StructurePoints(ses.points)};
+                       ses.Bounds(), overlap, occupancy, params, StructurePoints(ses.points)};
 
   const std::vector<float>& full = params.fine.voxel_schedule_m;
   std::vector<float> screen, rest;
@@ -468,8 +546,8 @@ Result<AlignResult> AlignSession(const PointCloud& map_region, const PointCloud&
                                                       params.screen_max_iterations));
     ++tried;
     const bool promising =
-        r.coarse_fine_translation_m <= params.gate.max_disagreement_m &&
-        r.coarse_fine_rotation_deg <= params.gate.max_disagreement_deg &&
+        r.coarse_fine_translation_m <= params.gate.max_guess_disagreement_m &&
+        r.coarse_fine_rotation_deg <= params.gate.max_guess_disagreement_deg &&
         r.structure_inlier_ratio >= 0.5 * params.gate.min_structure_inlier_ratio;
     if ((promising || !params.coarse_if_guess_fails) && !rest.empty()) {
       const int screen_iterations = r.iterations;

@@ -29,20 +29,46 @@
 namespace mapkeep::align {
 
 /// Quality gate thresholds. A result is accepted only when all hold.
+///
+/// Every ratio is measured on the overlap, not on the whole session (issue 21): robots explore
+/// streets the map has never seen, so a right pose of a session that overlaps the map by a third
+/// has two thirds of its points without a counterpart, and a ratio of the whole session refuses
+/// it. The overlap of a session point is the map's occupancy around it (cells of
+/// AlignParams::overlap_cell_m): in the BEV for the inlier ratio, in 3-D (the point's cell or a
+/// neighbour holds map points) for structure, so that a facade the map saw only the foot of is
+/// no evidence against the pose. Enough overlap is an absolute amount (area, matched
+/// structure), which is what the pose's observability depends on, not its share.
 struct QualityGate {
-  double min_overlap = 0.30;          // share of the session's occupied BEV cells (overlap_cell_m)
-                                      // that the map also occupies, after alignment
-  double min_inlier_ratio = 0.40;     // GICP inlier ratio (points within fine.inlier_distance_m)
-  /// Inlier ratio of the session's structure points only (points more than 0.5 m above the
-  /// lowest point of a 1 m cell spanning more than 1 m of height: walls, poles, trees). Flat
-  /// ground matches anywhere; structure does not, so this is what rejects another site.
-  /// Measured (BENCHMARK.md, 2026-12-18): another site's best candidate reaches at most 0.23
-  /// (align_bench, 20 sessions); a correctly aligned session that sees much structure the
-  /// prior never observed (campus world 10 of change_bench) 0.47, which 0.50 refused.
+  /// Share of the session's occupied BEV cells that the map also occupies (whole session).
+  /// 0 = not gated: the absolute overlap area below decides. Kept for callers that want the old
+  /// behaviour (a survey that must lie inside the map).
+  double min_overlap = 0.0;
+  /// Overlap area (BEV cells of overlap_cell_m occupied by both, in m^2). 400 m^2 is a 20 m x
+  /// 20 m patch, about what one scan of a street sees densely within 10 m of the sensor: less
+  /// than that rarely holds structure in two directions, which GICP needs to fix x, y and yaw.
+  double min_overlap_area_m2 = 100.0;
+  /// GICP inlier ratio (points within fine.inlier_distance_m) of the session points in the
+  /// map's BEV cells.
+  double min_inlier_ratio = 0.40;
+  /// Inlier ratio of the session's structure points (points more than 0.5 m above the lowest
+  /// point of a 1 m cell spanning more than 1 m of height: walls, poles, trees) that have map
+  /// points in their 3-D neighbourhood. Flat ground matches anywhere; structure does not, so this
+  /// is what rejects another site.
   double min_structure_inlier_ratio = 0.40;
+  /// Matched structure, as an area: structure inliers x prefilter voxel^2. 25 m^2 is one
+  /// 5 m x 5 m facade patch; below that a pose rests on ground alone.
+  double min_structure_inlier_area_m2 = 25.0;
   double max_rmse_m = 0.20;           // GICP RMSE over inliers
   double max_disagreement_m = 2.0;    // |coarse - fine| translation
   double max_disagreement_deg = 5.0;  // |coarse - fine| rotation
+  /// |guess - fine| when GICP started from a given guess. A guess is a hint (GNSS, a robot's
+  /// odometry frame, an operator's click): a few metres and degrees off are normal, and a fine
+  /// pose that the evidence above supports is not wrong for having moved that far from it
+  /// (align_bench: guesses 2 m / 5 deg off the truth converged to 0.003-0.016 m and were
+  /// refused by the coarse limits). Beyond 6 m / 15 deg the coarsest GICP stage (correspondences
+  /// of 3 m) cannot have walked there from the guess, so the result is another local minimum.
+  double max_guess_disagreement_m = 6.0;
+  double max_guess_disagreement_deg = 15.0;
 };
 
 /// Coarse (LLMF projection) parameters.
@@ -111,7 +137,14 @@ struct AlignResult {
   double inlier_ratio = 0.0;
   double structure_inlier_ratio = 0.0;  // see QualityGate::min_structure_inlier_ratio
   double rmse_m = 0.0;
-  double overlap = 0.0;
+  double overlap = 0.0;                 // share of the session's BEV cells the map occupies
+  double overlap_area_m2 = 0.0;         // BEV area both occupy
+  /// Whole-session ratios (every prefiltered session point / structure point), for reports:
+  /// the gate uses the overlap ratios above.
+  double session_inlier_ratio = 0.0;
+  double session_structure_inlier_ratio = 0.0;
+  size_t structure_inliers = 0;         // structure points matched (in the overlap)
+  double structure_inlier_area_m2 = 0.0;
   int iterations = 0;
   bool converged = false;
   /// Which path produced T_map_session: "guess" (GICP from the given guess), "coarse" (LLMF
@@ -148,7 +181,18 @@ class OverlapIndex {
   OverlapIndex(const std::vector<Eigen::Vector3f>& map_points, float cell_m);
   /// Share of the session's occupied cells (after T_map_session) occupied by the map.
   double Overlap(const std::vector<Eigen::Vector3f>& session_points,
-                 const Isometry3d& T_map_session) const;
+                 const Isometry3d& T_map_session) const {
+    return Measure(session_points, T_map_session).share;
+  }
+  struct Measures {
+    double share = 0.0;    // of the session's occupied cells, those the map occupies
+    double area_m2 = 0.0;  // area of the cells both occupy
+  };
+  Measures Measure(const std::vector<Eigen::Vector3f>& session_points,
+                   const Isometry3d& T_map_session) const;
+  /// Whether the map occupies the BEV cell of p (map frame).
+  bool Contains(const Eigen::Vector3f& p) const;
+  float cell_m() const { return cell_m_; }
 
  private:
   float cell_m_;

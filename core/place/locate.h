@@ -22,8 +22,9 @@ struct LocateVerifyParams {
     // Without any guess a wrong place that happens to fit (flat ground everywhere, repeated
     // building layouts) must not pass: the gate is stricter than for a session with a guess.
     // Measured on simulated sites: right places give inlier ratios 0.8-0.9, wrong ones <= 0.5.
+    // Both on the overlap (QualityGate): a session that explores beyond the map is not refused
+    // for the part the map never saw (issue 21); its overlap is the gate's absolute area.
     align.gate.min_inlier_ratio = 0.65;
-    align.gate.min_overlap = 0.5;
   }
   KeyframeParams keyframes;
   LocateParams locate;

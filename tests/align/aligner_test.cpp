@@ -177,7 +177,9 @@ TEST(AlignSession, StagesBelowPrefilterRunAtFullResolution) {
   EXPECT_NEAR(on.inlier_ratio, off.inlier_ratio, 0.02);
   EXPECT_NEAR(on.structure_inlier_ratio, off.structure_inlier_ratio, 0.02);
   EXPECT_NEAR(on.rmse_m, off.rmse_m, 0.005);
-  EXPECT_LT(on.inlier_ratio, reference.inlier_ratio - 0.05);  // not the full-resolution clouds'
+  // Not the full-resolution clouds' (whole-session ratio: the overlap ratio also moves with the
+  // overlap selection, which differs between the two).
+  EXPECT_LT(on.session_inlier_ratio, reference.session_inlier_ratio - 0.05);
 }
 
 TEST(AlignSession, RejectsUnusableInput) {

@@ -38,9 +38,11 @@ struct Pair {
 
 // Same recipe as tests/align (block world, map = epoch-0 pass, session = epoch-1 pass in its own
 // frame turned by any yaw and shifted up to 20 m).
-Pair MakePair(uint64_t seed, bool other_site, int map_scans = 24, int session_scans = 10) {
+Pair MakePair(uint64_t seed, bool other_site, int map_scans = 24, int session_scans = 10,
+              double session_start_m = 20.0, sim::SitePreset preset = sim::SitePreset::kBlock) {
   Pair out;
   sim::WorldParams wp;
+  wp.preset = preset;
   wp.seed = seed;
   wp.num_epochs = 2;
   auto world = sim::GenerateWorld(wp);
@@ -70,7 +72,7 @@ Pair MakePair(uint64_t seed, bool other_site, int map_scans = 24, int session_sc
   sp.seed = seed * 7 + 2;
   sp.num_scans = session_scans;
   sp.scan_spacing_m = 4.0;
-  sp.route_start_m = 20.0;
+  sp.route_start_m = session_start_m;
   sp.session_frame_at_start = false;
   sp.session_yaw_max_deg = 180.0;
   sp.session_shift_max_m = 20.0;
@@ -195,7 +197,7 @@ int main(int argc, char** argv) {
   // ---- acceptance: simulated sessions without guess, other sites ----
   int ok = 0, n = 0, false_accept = 0, rejected = 0, m = 0;
   double t_sum = 0, worst_t = 0, worst_r = 0;
-  double other_max_structure = 0, other_max_inlier = 0, other_max_overlap = 0;
+  double other_max_structure = 0, other_max_inlier = 0, other_max_overlap = 0, other_max_matched = 0;
   for (int s = 1; s <= seeds; ++s) {
     Pair p = MakePair(static_cast<uint64_t>(s), false);
     if (!p.ok) continue;
@@ -221,17 +223,60 @@ int main(int argc, char** argv) {
     if (rq.ok()) {  // how far the other site's best candidate was from the gate
       other_max_structure = std::max(other_max_structure, rq->structure_inlier_ratio);
       other_max_inlier = std::max(other_max_inlier, rq->inlier_ratio);
-      other_max_overlap = std::max(other_max_overlap, rq->overlap);
+      other_max_overlap = std::max(other_max_overlap, rq->overlap_area_m2);
+      other_max_matched = std::max(other_max_matched, rq->structure_inlier_area_m2);
+      std::fprintf(stderr, "other site seed %d: %s; structure %.3f (session %.3f), inlier %.3f (session %.3f), "
+                   "overlap %.2f / %.0f m^2, matched %.1f m^2\n", s, rq->accepted ? "ACCEPTED" : rq->rejection_reason.c_str(),
+                   rq->structure_inlier_ratio, rq->session_structure_inlier_ratio, rq->inlier_ratio,
+                   rq->session_inlier_ratio, rq->overlap, rq->overlap_area_m2, rq->structure_inlier_area_m2);
     }
   }
   std::printf("| test | result |\n|---|---|\n");
   std::printf("| simulated sessions, no guess, any yaw, shift <= 20 m: success (< 0.2 m, < 1 deg) | %d / %d (%.0f%%), worst success %.3f m / %.3f deg, mean %.2f s per session |\n",
               ok, n, n ? 100.0 * ok / n : 0.0, worst_t, worst_r, n ? t_sum / n : 0.0);
   std::printf("| sessions of another site rejected | %d / %d (false accepts: %d) |\n", rejected, m, false_accept);
+  const align::QualityGate gate;
   std::printf("| another site's best candidate, highest over the sessions | structure inlier ratio %.3f, inlier ratio "
-              "%.3f, overlap %.3f (gate: >= %.2f, >= %.2f, >= %.2f) |\n\n", other_max_structure, other_max_inlier,
-              other_max_overlap, align::QualityGate{}.min_structure_inlier_ratio, align::QualityGate{}.min_inlier_ratio,
-              align::QualityGate{}.min_overlap);
+              "%.3f (both on the overlap), overlap %.0f m^2, matched structure %.1f m^2 (gate: >= %.2f, >= %.2f, "
+              ">= %.0f m^2, >= %.1f m^2) |\n\n", other_max_structure, other_max_inlier, other_max_overlap,
+              other_max_matched, gate.min_structure_inlier_ratio, gate.min_inlier_ratio, gate.min_overlap_area_m2,
+              gate.min_structure_inlier_area_m2);
+  std::fflush(stdout);
+  // ---- partial overlap (issue 21): the right pose, or a guess 2 m / 5 deg off, must pass ----
+  // Campus site: the map is the epoch-0 pass over route [0, 120 m]; the session is an epoch-1
+  // pass of 20 scans x 4 m starting further and further along, so that it shares less and less.
+  std::printf("Partial overlap (campus site): map = epoch-0 pass over route 0-120 m; session = 20 scans x 4 m of epoch 1 "
+              "from the start shown; guess = the true pose, or 2 m / 5 deg off (GICP from it, no coarse "
+              "fallback).\n\n");
+  std::printf("| seed | start | guess | accepted | error | overlap share / area | inlier ratio overlap / session "
+              "| structure ratio overlap / session | matched structure |\n|---|---|---|---|---|---|---|---|---|\n");
+  int partial_ok = 0, partial_n = 0;
+  for (int s = 1; s <= std::max(1, seeds / 5); ++s)
+    for (double start : {100.0, 140.0, 180.0, 220.0}) {
+      Pair pp = MakePair(static_cast<uint64_t>(s), false, 24, 20, start, sim::SitePreset::kCampus);
+      if (!pp.ok) continue;
+      for (int g = 0; g < 2; ++g) {
+        align::AlignParams ap;
+        set_params(ap);
+        ap.coarse_if_guess_fails = false;
+        const Isometry3d guess = g == 0 ? pp.T_map_session
+                                        : pp.T_map_session * MakeTransform(2.0 * std::cos(0.7), 2.0 * std::sin(0.7),
+                                                                           0.0, 5.0 * M_PI / 180.0);
+        auto r = align::AlignSession(pp.map, pp.session, ap, guess);
+        if (!r.ok()) continue;
+        const double te = TranslationError(r->T_map_session, pp.T_map_session);
+        const double re = RotationErrorDeg(r->T_map_session, pp.T_map_session);
+        const bool good = r->accepted && te < 0.2 && re < 1.0;
+        ++partial_n;
+        partial_ok += good ? 1 : 0;
+        std::printf("| %d | %.0f m | %s | %s | %.3f m / %.3f deg | %.2f / %.0f m^2 | %.2f / %.2f | %.2f / %.2f | %.1f m^2 |\n",
+                    s, start, g == 0 ? "true" : "2 m / 5 deg", r->accepted ? "yes" : ("no: " + r->rejection_reason).c_str(),
+                    te, re, r->overlap, r->overlap_area_m2, r->inlier_ratio, r->session_inlier_ratio,
+                    r->structure_inlier_ratio, r->session_structure_inlier_ratio, r->structure_inlier_area_m2);
+        std::fflush(stdout);
+      }
+    }
+  std::printf("\nPartial overlap: right pose accepted (< 0.2 m, < 1 deg) %d / %d.\n\n", partial_ok, partial_n);
   std::fflush(stdout);
   if (skip_speed) return 0;
   // ---- speed: 1M-point session vs 10M-point map region ----
