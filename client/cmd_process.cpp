@@ -21,8 +21,8 @@ namespace fs = std::filesystem;
 constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key optional, unknown keys are errors):
   {"ingest": {"min_range_m", "max_range_m", "voxel_size_m"},
    "align": {"prefilter_voxel_m", "full_resolution_fine", "full_resolution_max_source_points",
-             "full_resolution_crop_cell_m", "min_overlap", "min_inlier_ratio",
-             "min_structure_inlier_ratio", "max_rmse_m", "use_guess", "coarse_if_guess_fails",
+             "full_resolution_crop_cell_m", "min_overlap", "min_overlap_area_m2", "min_inlier_ratio",
+             "min_structure_inlier_ratio", "min_structure_inlier_area_m2", "max_rmse_m", "use_guess", "coarse_if_guess_fails",
              "locate_if_no_guess"},
    "persistence": {"remove_dynamic", "remove_moving_classes", "voxel_m", "dynamic_pass_ratio", "beta", "gamma",
                    "label_transfer_radius_m", "remove_isolated_movable", "isolated_vote_ratio",
@@ -103,8 +103,10 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
            Set(k, "full_resolution_max_source_points", v, p.align.full_resolution_max_source_points) ||
            Set(k, "full_resolution_crop_cell_m", v, p.align.full_resolution_crop_cell_m) ||
            Set(k, "min_overlap", v, p.align.gate.min_overlap) ||
+           Set(k, "min_overlap_area_m2", v, p.align.gate.min_overlap_area_m2) ||
            Set(k, "min_inlier_ratio", v, p.align.gate.min_inlier_ratio) ||
            Set(k, "min_structure_inlier_ratio", v, p.align.gate.min_structure_inlier_ratio) ||
+           Set(k, "min_structure_inlier_area_m2", v, p.align.gate.min_structure_inlier_area_m2) ||
            Set(k, "max_rmse_m", v, p.align.gate.max_rmse_m) || Set(k, "use_guess", v, p.align.use_guess) ||
            Set(k, "coarse_if_guess_fails", v, p.align.coarse_if_guess_fails) ||
            Set(k, "locate_if_no_guess", v, p.locate_if_no_guess);
@@ -203,7 +205,12 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
   const auto& a = r.alignment;
   j["alignment"] = {{"accepted", a.accepted}, {"path", a.path}, {"rejection_reason", a.rejection_reason},
                     {"fitness", a.fitness}, {"inlier_ratio", a.inlier_ratio}, {"rmse_m", a.rmse_m},
-                    {"overlap", a.overlap}, {"iterations", a.iterations}, {"converged", a.converged}};
+                    {"overlap", a.overlap}, {"overlap_area_m2", a.overlap_area_m2},
+                    {"structure_inlier_ratio", a.structure_inlier_ratio},
+                    {"structure_inlier_area_m2", a.structure_inlier_area_m2},
+                    {"session_inlier_ratio", a.session_inlier_ratio},
+                    {"session_structure_inlier_ratio", a.session_structure_inlier_ratio},
+                    {"iterations", a.iterations}, {"converged", a.converged}};
   if (r.locate.tried || !r.locate.note.empty()) {
     const auto lm = ToRowMajor16(r.locate.T_map_session);
     j["alignment"]["locate"] = {{"tried", r.locate.tried}, {"accepted", r.locate.accepted},
@@ -224,6 +231,7 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
                       {"isolated_movable_removed", r.isolated_movable_removed},
                       {"dynamic_restored", r.dynamic_restored},
                       {"prior_quasi_static_removed", r.prior_quasi_static_removed},
+                      {"prior_in_session_removed", r.prior_in_session_removed},
                       {"session_quasi_static_removed", r.session_quasi_static_removed},
                       {"prior_unobserved_restored", r.prior_unobserved_restored}};
   j["change"] = {{"detector", r.detector},

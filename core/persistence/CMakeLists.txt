@@ -1,3 +1,3 @@
 mapkeep_add_library(mapkeep_persistence
-  SOURCES dbscan.cpp factor_graph.cpp survival.cpp history.cpp persistence.cpp
+  SOURCES dbscan.cpp factor_graph.cpp survival.cpp history.cpp objects.cpp persistence.cpp
   DEPS mapkeep_common)

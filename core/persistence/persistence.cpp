@@ -17,6 +17,7 @@
 #include "core/common/kdtree.h"
 #include "core/common/semantic.h"
 #include "core/common/voxel_hash.h"
+#include "core/persistence/objects.h"
 
 namespace mapkeep::persistence {
 namespace {
@@ -189,48 +190,23 @@ std::vector<Eigen::Vector3f> EvenlyThinned(const std::vector<Eigen::Vector3f>& p
 // grown by `margin_m`.
 class ObjectFootprint {
  public:
-  ObjectFootprint(const std::vector<Eigen::Vector3f>& pts, float margin_m) {
-    if (pts.empty()) return;
-    Eigen::Vector2d mean = Eigen::Vector2d::Zero();
-    for (const Eigen::Vector3f& q : pts) mean += q.head<2>().cast<double>();
-    mean /= static_cast<double>(pts.size());
-    Eigen::Matrix2d cov = Eigen::Matrix2d::Zero();
-    for (const Eigen::Vector3f& q : pts) {
-      const Eigen::Vector2d x = q.head<2>().cast<double>() - mean;
-      cov += x * x.transpose();
-    }
-    axes_ = Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(cov).eigenvectors().cast<float>();
-    centre_ = mean.cast<float>();
-    std::vector<float> along[2];
-    for (const Eigen::Vector3f& q : pts) {
-      const Eigen::Vector2f u = axes_.transpose() * (q.head<2>() - centre_);
-      along[0].push_back(u.x());
-      along[1].push_back(u.y());
-    }
-    for (int a = 0; a < 2; ++a) {
-      const size_t n = along[a].size(), k_lo = n / 100, k_hi = n - 1 - n / 100;
-      std::nth_element(along[a].begin(), along[a].begin() + static_cast<std::ptrdiff_t>(k_lo), along[a].end());
-      lo_[a] = along[a][k_lo] - margin_m;
-      std::nth_element(along[a].begin(), along[a].begin() + static_cast<std::ptrdiff_t>(k_hi), along[a].end());
-      hi_[a] = along[a][k_hi] + margin_m;
-    }
-    valid_ = true;
-  }
+  ObjectFootprint(const std::vector<Eigen::Vector3f>& pts, float margin_m)
+      : f_(ComputePrincipalFootprint(pts)), margin_m_(margin_m) {}
   bool Contains(const Eigen::Vector3f& q) const {
-    if (!valid_) return false;
-    const Eigen::Vector2f u = axes_.transpose() * (q.head<2>() - centre_);
-    return u.x() >= lo_[0] && u.x() <= hi_[0] && u.y() >= lo_[1] && u.y() <= hi_[1];
+    if (!f_.valid) return false;
+    const Eigen::Vector2f u = f_.Local(q);
+    return u.x() >= f_.lo[0] - margin_m_ && u.x() <= f_.hi[0] + margin_m_ &&
+           u.y() >= f_.lo[1] - margin_m_ && u.y() <= f_.hi[1] + margin_m_;
   }
 
  private:
-  bool valid_ = false;
-  Eigen::Matrix2f axes_ = Eigen::Matrix2f::Identity();
-  Eigen::Vector2f centre_ = Eigen::Vector2f::Zero();
-  float lo_[2] = {0, 0}, hi_[2] = {0, 0};
+  PrincipalFootprint f_;
+  float margin_m_;
 };
 
 struct Cluster {
   bool in_prior = false;
+  bool geometric = false;  // found by shape (FindGeometricObjects), not by labels
   std::vector<uint32_t> points;
   uint16_t semantic_class = 0;
   Eigen::Vector3f centroid = Eigen::Vector3f::Zero();
@@ -240,7 +216,8 @@ struct Cluster {
 // Returns cluster id per point of the cloud (-1 where none).
 Result<std::vector<int32_t>> ClusterCandidates(const PointCloud& cloud, const std::vector<uint16_t>& labels,
                                                const std::vector<uint32_t>& cand, bool in_prior,
-                                               const PersistenceParams& p, std::vector<Cluster>& out) {
+                                               bool geometric, const PersistenceParams& p,
+                                               std::vector<Cluster>& out) {
   std::vector<int32_t> per_point(cloud.size(), -1);
   std::vector<Eigen::Vector3f> pts(cand.size());
   for (size_t i = 0; i < cand.size(); ++i) pts[i] = cloud.points[cand[i]];
@@ -270,20 +247,34 @@ Result<std::vector<int32_t>> ClusterCandidates(const PointCloud& cloud, const st
       }
     }
   }
+  auto majority = [&](const std::vector<uint32_t>& m) {
+    std::map<uint16_t, size_t> votes;
+    for (uint32_t i : m)
+      if (!labels.empty()) ++votes[labels[i]];
+    uint16_t cls = semantic::kUnlabeled;
+    size_t best = 0;
+    for (const auto& [c, n] : votes)
+      if (n > best) best = n, cls = c;
+    return cls;
+  };
+  // A cluster longer than any object of its class is several objects (a row of parked cars
+  // that DBSCAN linked through the gaps): split it (SplitOversized).
+  std::vector<std::vector<uint32_t>> pieces;
   for (auto& m : members) {
+    if (m.size() < p.min_cluster_points) continue;
+    const float max_length = MaxObjectLength(majority(m));
+    for (auto& piece : SplitOversized(cloud.points, std::move(m), max_length))
+      pieces.push_back(std::move(piece));
+  }
+  for (auto& m : pieces) {
     if (m.size() < p.min_cluster_points) continue;
     Cluster c;
     c.in_prior = in_prior;
+    c.geometric = geometric;
     Eigen::Vector3d sum = Eigen::Vector3d::Zero();
-    std::map<uint16_t, size_t> votes;
-    for (uint32_t i : m) {
-      sum += cloud.points[i].cast<double>();
-      if (!labels.empty()) ++votes[labels[i]];
-    }
+    for (uint32_t i : m) sum += cloud.points[i].cast<double>();
     c.centroid = (sum / static_cast<double>(m.size())).cast<float>();
-    size_t best = 0;
-    for (const auto& [cls, n] : votes)
-      if (n > best) { best = n; c.semantic_class = cls; }
+    c.semantic_class = majority(m);
     const int32_t id = static_cast<int32_t>(out.size());
     for (uint32_t i : m) per_point[i] = id;
     c.points = std::move(m);
@@ -460,15 +451,51 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     if (!labels.empty() && IsCandidateClass(labels[i], p)) return true;
     return !conf.empty() && conf[i] < p.low_confidence && (labels.empty() || labels[i] == raw[i]);
   };
+  // A map without labels (none given, none transferred): its candidates are the objects that
+  // look movable (FindGeometricObjects), decided by the same evidence as labelled clusters.
+  const bool prior_geometric = p.geometric_objects && r.prior_labels.empty();
+  const bool session_geometric = p.geometric_objects && !session.has_label();
   std::vector<uint32_t> prior_cand, session_cand;
-  for (size_t i = 0; i < prior.size(); ++i)
-    if (is_candidate(r.prior_labels, prior_smooth, prior.confidence, i)) prior_cand.push_back(static_cast<uint32_t>(i));
-  for (size_t i = 0; i < session.size(); ++i)
-    if (r.session_keep[i] && is_candidate(session.label, session_smooth, session.confidence, i)) session_cand.push_back(static_cast<uint32_t>(i));
+  if (prior_geometric) {
+    const GeometricObjects g = FindGeometricObjects(prior.points, {}, p.geometric);
+    for (size_t i = 0; i < prior.size(); ++i)
+      if (g.is_object[i]) prior_cand.push_back(static_cast<uint32_t>(i));
+  } else {
+    for (size_t i = 0; i < prior.size(); ++i)
+      if (is_candidate(r.prior_labels, prior_smooth, prior.confidence, i)) prior_cand.push_back(static_cast<uint32_t>(i));
+  }
+  if (session_geometric) {
+    // Objects over all of the session's points: an object moves as a whole, so one that free
+    // space flagged for the most part is dynamic in full (the rest of a car that kept pace
+    // ahead of the robot, whose later places no later scan saw through often enough).
+    const GeometricObjects g = FindGeometricObjects(session.points, {}, p.geometric);
+    for (const auto& object : g.objects) {
+      size_t flagged = 0;
+      for (uint32_t i : object) flagged += dynamic[i];
+      const bool moving = 2 * flagged >= object.size();
+      for (uint32_t i : object) {
+        if (!r.session_keep[i]) continue;
+        if (!moving) {
+          session_cand.push_back(i);
+          continue;
+        }
+        r.session_keep[i] = 0;
+        r.session_reason[i] = static_cast<uint8_t>(RemovalReason::kDynamicFreeSpace);
+        ++r.num_dynamic_free_space;
+      }
+    }
+    std::sort(session_cand.begin(), session_cand.end());
+  } else {
+    for (size_t i = 0; i < session.size(); ++i)
+      if (r.session_keep[i] && is_candidate(session.label, session_smooth, session.confidence, i))
+        session_cand.push_back(static_cast<uint32_t>(i));
+  }
   std::vector<Cluster> clusters;
-  MAPKEEP_ASSIGN_OR_RETURN(r.prior_cluster, ClusterCandidates(prior, prior_smooth, prior_cand, true, p, clusters));
+  MAPKEEP_ASSIGN_OR_RETURN(r.prior_cluster, ClusterCandidates(prior, prior_smooth, prior_cand, true,
+                                                              prior_geometric, p, clusters));
   const size_t num_prior_clusters = clusters.size();
-  MAPKEEP_ASSIGN_OR_RETURN(r.session_cluster, ClusterCandidates(session, session_smooth, session_cand, false, p, clusters));
+  MAPKEEP_ASSIGN_OR_RETURN(r.session_cluster, ClusterCandidates(session, session_smooth, session_cand, false,
+                                                                session_geometric, p, clusters));
   const size_t nc = clusters.size();
   r.clusters.resize(nc);
   for (size_t c = 0; c < nc; ++c) {
@@ -478,6 +505,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     rep.semantic_class = clusters[c].semantic_class;
     rep.num_points = clusters[c].points.size();
     rep.centroid_m = clusters[c].centroid;
+    rep.geometric = clusters[c].geometric;
   }
   // ---- 4. association: greedy one-to-one on sorted centroid distances within the gate ----
   {
@@ -813,8 +841,17 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     const bool left = first_empty >= 0 && trailing >= p.min_trailing_passes &&
                       (passes[c][first_empty] >= 0.5 * (hits[c][last_hit] + passes[c][last_hit]) ||
                        passes[c][first_empty] > 2 * passes[c][last_hit]);
+    // It was there at its last hit scan (the session-level verdict above may have said "not
+    // there", hits in fewer scans than passes, and such a leading zero is dropped below).
+    if (left) obs.push_back({scan_time(static_cast<size_t>(last_hit)), 1});
+    // Each later scan that saw its space empty: rays now pass where it stood, which an object
+    // still there does not allow (occlusion gives no passes), as reliable as a session verdict.
     for (size_t s = static_cast<size_t>(last_hit + 1); left && s < num_scans; ++s)
-      if (verdict[s] == 0) obs.push_back({scan_time(s), 0});
+      if (verdict[s] == 0) {
+        Observation o = session_level(scan_time(s), 0);
+        o.p_false = -1.0;  // the model's
+        obs.push_back(o);
+      }
     std::stable_sort(obs.begin(), obs.end(), [](const Observation& a, const Observation& b) { return a.time_s < b.time_s; });
     // The feature appears at its first sighting; earlier "not there" evidence is about before it.
     size_t first = 0;
@@ -822,8 +859,17 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     obs.erase(obs.begin(), obs.begin() + static_cast<std::ptrdiff_t>(first));
     // A cluster whose majority class is not a candidate class was selected for its uncertain
     // labels: its class says little, use the model for uncertain clusters.
-    const ClassPersistence model = IsCandidateClass(rep.semantic_class, p) || rep.semantic_class == semantic::kUnlabeled
-                                       ? p.class_model(rep.semantic_class) : p.uncertain_model;
+    // So was a cluster found by its shape alone (no labels): a generic movable object. One
+    // seen to leave during the session has shown a hazard of seconds, whatever its class says
+    // (a car's days would make the departure near impossible and outweigh what was seen, above
+    // all at a map's first session, where no time has passed since the prior): the model of a
+    // moving object.
+    const ClassPersistence model =
+        left ? p.class_model(semantic::kMovingCar)
+        : !clusters[c].geometric &&
+                (IsCandidateClass(rep.semantic_class, p) || rep.semantic_class == semantic::kUnlabeled)
+            ? p.class_model(rep.semantic_class)
+            : p.uncertain_model;
     const double own_time = rep.in_prior ? in.prior_time_s : in.session_start_s;
     const double appear = obs.empty() ? own_time : obs.front().time_s;
     rep.posterior = SurvivalPosterior(obs, appear, query_s, model);

@@ -55,6 +55,7 @@
 #include "core/persistence/dbscan.h"
 #include "core/persistence/factor_graph.h"
 #include "core/persistence/history.h"
+#include "core/persistence/objects.h"
 #include "core/persistence/survival.h"
 
 namespace mapkeep::persistence {
@@ -116,6 +117,12 @@ struct PersistenceParams {
   /// labels, e.g. a car confused as building): a generic movable object.
   ClassPersistence uncertain_model = DefaultClassPersistence(99);
   bool labels_required = false;           // false: unlabelled points are never candidates
+  /// Label-free operation (issue 21): a map without labels (the session's none, the prior's
+  /// none given and none transferred) takes as candidates the objects that look movable by
+  /// size and shape (objects.h); off: such a map has no candidates, only in-session free space
+  /// acts on it.
+  bool geometric_objects = true;
+  GeometricObjectParams geometric;
   DbscanParams dbscan{0.5f, 8};
   size_t min_cluster_points = 10;         // smaller clusters ...
   float attach_radius_m = 1.0f;           // ... join a cluster within this; else they are left:
@@ -213,6 +220,7 @@ struct PersistenceParams {
 struct ClusterReport {
   int id = 0;                      // index in PersistenceResult::clusters
   bool in_prior = false;           // prior cluster (else session cluster)
+  bool geometric = false;          // found by shape (no labels), decided with uncertain_model
   uint16_t semantic_class = 0;     // majority label
   size_t num_points = 0;
   Eigen::Vector3f centroid_m = Eigen::Vector3f::Zero();

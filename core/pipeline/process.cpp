@@ -415,7 +415,25 @@ Result<ProcessOutput> FirstSession(const MapInput& session, const ProcessParams&
   return out;
 }
 
-Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,
+Result<MapInput> CleanPriorSession(const MapInput& prior, const ProcessParams& params,
+                                   size_t* removed) {
+  ProcessParams p = params;
+  p.T_map_session = Isometry3d::Identity();  // the prior's frame is the map frame
+  p.history = nullptr;
+  p.history_out = nullptr;
+  MAPKEEP_ASSIGN_OR_RETURN(ProcessOutput first, FirstSession(prior, p));
+  MapInput out;
+  out.source = prior.source;
+  out.single_map = true;
+  out.cloud = std::move(first.static_session);
+  out.points_read = prior.points_read;
+  out.dropped_invalid = prior.dropped_invalid;
+  out.start_time_s = prior.start_time_s;
+  if (removed) *removed = prior.cloud.size() - out.cloud.size();
+  return out;
+}
+
+Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& session,
                                  const ProcessParams& params, const ProgressFn& progress) {
   auto tick = [&](double f, const char* stage) {
     if (progress) progress(f, stage);
@@ -424,12 +442,27 @@ Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,
   ProcessOutput out;
   ProcessReport& rep = out.report;
   rep.detector = DetectorName(params.detector);
-  rep.prior_points = prior.cloud.size();
+  rep.prior_points = prior_input.cloud.size();
   rep.session_points = session.cloud.size();
-  if (prior.cloud.empty()) return Status::InvalidArgument("process: the prior " + prior.source + " has no points");
+  if (prior_input.cloud.empty())
+    return Status::InvalidArgument("process: the prior " + prior_input.source + " has no points");
   if (session.cloud.empty()) return Status::InvalidArgument("process: the session " + session.source + " has no points");
-  if (std::string e = prior.cloud.Validate(); !e.empty()) return Status::InvalidArgument("process: prior: " + e);
+  if (std::string e = prior_input.cloud.Validate(); !e.empty()) return Status::InvalidArgument("process: prior: " + e);
   if (std::string e = session.cloud.Validate(); !e.empty()) return Status::InvalidArgument("process: session: " + e);
+
+  // A prior of scans is a raw session: its own moving objects go before it serves as the map
+  // (issue 21), exactly as the first session of a map in mapkeepd (FirstSession).
+  MapInput cleaned;
+  const bool prior_is_session = !prior_input.single_map && !prior_input.T_frame_scan.empty();
+  if (prior_is_session) {
+    tick(0.01, "prior");
+    const auto tp = Clock::now();
+    auto c = CleanPriorSession(prior_input, params, &rep.prior_in_session_removed);
+    if (!c.ok()) return Status(c.status().code(), "process: prior session: " + c.status().message());
+    cleaned = std::move(c).value();
+    AddTiming(rep, "prior session", Since(tp), prior_input.cloud.size());
+  }
+  const MapInput& prior = prior_is_session ? cleaned : prior_input;
 
   tick(0.02, "align");
   auto t = Clock::now();

@@ -146,6 +146,9 @@ struct ProcessReport {
   size_t dynamic_restored = 0;  // free-space points given back to a cluster kept as static
   size_t prior_quasi_static_removed = 0, session_quasi_static_removed = 0;
   size_t prior_unobserved_restored = 0;     // persistence removals undone (keep_unobserved_prior)
+  /// A prior given as a session of scans is cleaned like a first session first
+  /// (CleanPriorSession): its points removed by in-session evidence.
+  size_t prior_in_session_removed = 0;
   std::string detector = "voxel";
   std::string session_observed_region;      // "rays" | "footprint"
   change::ClassCounts prior_voxel_counts{}, session_voxel_counts{};
@@ -222,7 +225,14 @@ Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
 Result<ProcessOutput> FirstSession(const MapInput& session, const ProcessParams& params,
                                    const ProgressFn& progress = {});
 
-/// All stages. `progress` may be empty.
+/// A prior given as a session of scans (a raw recording, not a map) without its own moving
+/// objects: FirstSession with the prior's frame as the map frame (identity), no history. The
+/// result is a single map (static_session of that run). `removed` (may be null) receives the
+/// number of points it dropped. RunProcess calls it for every prior of scans.
+Result<MapInput> CleanPriorSession(const MapInput& prior, const ProcessParams& params,
+                                   size_t* removed = nullptr);
+
+/// All stages. `progress` may be empty. A prior of scans is cleaned first (CleanPriorSession).
 Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,
                                  const ProcessParams& params, const ProgressFn& progress = {});
 

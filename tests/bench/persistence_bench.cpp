@@ -1,4 +1,4 @@
-// persistence_bench [--quick] [--preset block|campus] [--epochs K] [--scans N] [--seed S] [--config 0|1] [--ours-only]
+// persistence_bench [--quick] [--preset block|campus] [--epochs K] [--scans N] [--seed S] [--config 0|1|2] [--ours-only]
 //                   [--overlap-distance M] [--same-overlap X] [--plane-radius M] [--min-shift M]
 //                   [--shift-chi2 X] [--shift-constraints N]        (the identity test, PersistenceParams)
 //                   [--pass-ratio X] [--ray-clearance M]   (in-session free space)
@@ -102,6 +102,7 @@ Score ScoreMask(const std::vector<uint8_t>& state, const std::vector<uint32_t>& 
 struct Config {
   const char* name;
   double label_noise, object_confusion;
+  bool labels = true;  // false: the sessions' labels are removed (label-free operation)
 };
 
 }  // namespace
@@ -155,7 +156,9 @@ int main(int argc, char** argv) {
               sim::SitePresetName(preset), static_cast<unsigned long long>(seed), epochs,
               wp.days_between_epochs, scans, lidar.beams);
 
-  const Config configs[] = {{"5% label noise", 0.05, 0.0}, {"15% label noise + 15% objects confused", 0.15, 0.15}};
+  const Config configs[] = {{"5% label noise", 0.05, 0.0},
+                            {"15% label noise + 15% objects confused", 0.15, 0.15},
+                            {"no labels", 0.0, 0.0, false}};
   for (const Config& cfg : configs) {
     if (only_config >= 0 && &cfg - configs != only_config) continue;
     std::printf("### %s\n\n", cfg.name);
@@ -163,7 +166,7 @@ int main(int argc, char** argv) {
     std::printf("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     per::PersistenceHistory history;
     PointCloud lifelong, lifelong_nohist;
-    lifelong.AddFields(Field::kLabel | Field::kConfidence);
+    if (cfg.labels) lifelong.AddFields(Field::kLabel | Field::kConfidence);
     lifelong_nohist = lifelong;
     Score total, total_nohist, total_naive, total_geo;
     std::map<uint32_t, int> seen_before;
@@ -187,10 +190,17 @@ int main(int argc, char** argv) {
       for (const auto& T : ses.T_session_scan_true) T_map_scan.push_back(ses.T_map_session * T);
       const double t_session = e * wp.days_between_epochs * kDay;
 
+      // Label-free: the session as a robot without a segmentation network uploads it (the
+      // labelled copy stays for the naive baseline and the diagnostics).
+      PointCloud unlabelled;
+      if (!cfg.labels) {
+        unlabelled = map;
+        unlabelled.RemoveFields(Field::kLabel | Field::kConfidence);
+      }
       per::PersistenceInput in;
       in.prior_map = &lifelong;
       in.prior_time_s = (e - 1) * wp.days_between_epochs * kDay;
-      in.session_map = &map;
+      in.session_map = cfg.labels ? &map : &unlabelled;
       in.T_map_scan = T_map_scan;
       in.scan_times_s = ses.times_s;
       in.session_start_s = t_session;

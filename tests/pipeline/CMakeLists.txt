@@ -4,3 +4,6 @@ mapkeep_add_test(pipeline_test
 mapkeep_add_test(pipeline_locate_test
   SOURCES locate_pipeline_test.cpp
   DEPS mapkeep_pipeline mapkeep_sim)
+mapkeep_add_test(pipeline_prior_session_test
+  SOURCES prior_session_test.cpp
+  DEPS mapkeep_pipeline)

@@ -1,0 +1,147 @@
+// A prior given as a raw session of scans is cleaned of its own moving objects before it serves
+// as the map (issue 21, contract 4): also a car that keeps pace ahead of the robot for the whole
+// session, the case where the prior's moving-object points stayed in the lifelong map. No labels:
+// the free-space evidence of the prior's own scans must do it.
+#include <cmath>
+#include <cstdio>
+
+#include <gtest/gtest.h>
+
+#include "core/common/kdtree.h"
+#include "core/pipeline/process.h"
+
+namespace mapkeep::pipeline {
+namespace {
+
+constexpr float kSensorHeight = 1.8f;
+constexpr float kLeadDistance = 12.0f;  // the lead car's rear face ahead of the sensor
+
+// What a sensor at x along a straight street sees, as points on the rays it casts: the street
+// (ground z = 0), a facade on each side (|y| = 8 m) and the rear face, roof and sides of a car
+// kLeadDistance ahead. Rays are cast analytically (azimuth x elevation grid), nearest hit wins.
+struct Hit {
+  Eigen::Vector3f p;
+  bool car = false;
+};
+
+std::vector<Hit> Scan(float sensor_x) {
+  std::vector<Hit> out;
+  const Eigen::Vector3f o(sensor_x, 0.0f, kSensorHeight);
+  const float car_x0 = sensor_x + kLeadDistance, car_x1 = car_x0 + 4.5f;
+  for (int ie = 0; ie < 32; ++ie) {
+    const float el = (-25.0f + 40.0f * ie / 31.0f) * static_cast<float>(M_PI) / 180.0f;
+    for (int ia = 0; ia < 720; ++ia) {
+      const float az = ia * 0.5f * static_cast<float>(M_PI) / 180.0f;
+      const Eigen::Vector3f d(std::cos(el) * std::cos(az), std::cos(el) * std::sin(az), std::sin(el));
+      float best = 60.0f;
+      bool car = false;
+      auto consider = [&](float t, bool is_car) {
+        if (t > 0.5f && t < best) best = t, car = is_car;
+      };
+      if (d.z() < 0) consider(-o.z() / d.z(), false);                       // ground
+      if (std::abs(d.y()) > 1e-6f) {                                         // facades
+        const float t = (std::copysign(8.0f, d.y()) - o.y()) / d.y();
+        if (o.z() + t * d.z() < 10.0f) consider(t, false);
+      }
+      // the car: an axis-aligned box x in [car_x0, car_x1], |y| <= 0.9, z in [0.2, 1.5]
+      float t0 = 0.0f, t1 = 1e9f;
+      const Eigen::Vector3f lo(car_x0, -0.9f, 0.2f), hi(car_x1, 0.9f, 1.5f);
+      bool inside = true;
+      for (int k = 0; k < 3 && inside; ++k) {
+        if (std::abs(d[k]) < 1e-9f) {
+          inside = o[k] >= lo[k] && o[k] <= hi[k];
+          continue;
+        }
+        float a = (lo[k] - o[k]) / d[k], b = (hi[k] - o[k]) / d[k];
+        if (a > b) std::swap(a, b);
+        t0 = std::max(t0, a);
+        t1 = std::min(t1, b);
+        inside = t0 <= t1;
+      }
+      if (inside) consider(t0, true);
+      if (best < 60.0f) out.push_back({o + best * d, car});
+    }
+  }
+  return out;
+}
+
+TEST(PriorSession, ItsOwnMovingObjectsAndALeadCarAreRemovedWithoutLabels) {
+  // 20 scans, 1 m apart (10 m/s at 10 Hz); the car drives at the same speed.
+  MapInput prior;
+  prior.source = "prior-session";
+  prior.single_map = false;
+  std::vector<uint8_t> is_car;
+  for (uint32_t k = 0; k < 20; ++k) {
+    const float x = static_cast<float>(k);
+    prior.T_frame_scan.push_back(MakeTransform(x, 0.0, kSensorHeight, 0.0));
+    for (const Hit& h : Scan(x)) {
+      prior.cloud.points.push_back(h.p);
+      prior.cloud.scan_index.push_back(k);
+      is_car.push_back(h.car);
+    }
+  }
+  prior.start_time_s = 1.7e9;
+  prior.scan_times_s.resize(20);
+  for (size_t k = 0; k < 20; ++k) prior.scan_times_s[k] = 0.1 * k;
+  size_t car = 0;
+  for (uint8_t c : is_car) car += c;
+  ASSERT_GT(car, 1000u);
+
+  size_t removed = 0;
+  const ProcessParams defaults;
+  auto cleaned = CleanPriorSession(prior, defaults, &removed);
+  ASSERT_TRUE(cleaned.ok()) << cleaned.status().ToString();
+  EXPECT_TRUE(cleaned->single_map);
+  EXPECT_EQ(removed, prior.cloud.size() - cleaned->cloud.size());
+  KdTree3f kept(cleaned->cloud.points);
+  // Decidable: the car's places before the last min_trailing_passes (3) scans, which later
+  // scans see empty often enough to call it gone, within the height slice of objects (0.3 m
+  // and up; below it the car is not told from the road without labels). The rest (its last
+  // three places, its lowest 0.1 m) may stay.
+  size_t car_kept = 0, static_kept = 0, decidable = 0, decidable_kept = 0;
+  for (size_t i = 0; i < is_car.size(); ++i) {
+    const bool k = kept.AnyWithin(prior.cloud.points[i], 0.02f);
+    (is_car[i] ? car_kept : static_kept) += k;
+    if (is_car[i] && prior.cloud.scan_index[i] < 17 && prior.cloud.points[i].z() >= 0.3f) {
+      ++decidable;
+      decidable_kept += k;
+    }
+  }
+  const size_t stat = is_car.size() - car;
+  std::printf("lead car: %zu / %zu points kept (%zu / %zu of its decidable places); static %zu / %zu kept\n",
+              car_kept, car, decidable_kept, decidable, static_kept, stat);
+  // Measured before the object evidence (in-session free space alone): 850 of 1700 kept.
+  EXPECT_LT(static_cast<double>(decidable_kept) / decidable, 0.05);
+  EXPECT_LT(static_cast<double>(car_kept) / car, 0.3) << car_kept << " of " << car << " lead-car points kept";
+  EXPECT_GT(static_cast<double>(static_kept) / stat, 0.97);
+
+  // RunProcess cleans a prior of scans itself: the lifelong map with a session of the same
+  // street three months later, without the car, holds no more of it than the cleaned prior.
+  MapInput session;
+  session.source = "session";
+  session.single_map = false;
+  for (uint32_t k = 0; k < 10; ++k) {
+    const float x = 2.0f * k;
+    session.T_frame_scan.push_back(MakeTransform(x, 0.0, kSensorHeight, 0.0));
+    for (const Hit& h : Scan(x))
+      if (!h.car) {
+        session.cloud.points.push_back(h.p);
+        session.cloud.scan_index.push_back(k);
+      }
+  }
+  session.start_time_s = 1.7e9 + 90 * 86400.0;  // three months later
+  ProcessParams pp;
+  pp.T_map_session = Isometry3d::Identity();
+  auto out = RunProcess(prior, session, pp);
+  ASSERT_TRUE(out.ok()) << out.status().ToString();
+  EXPECT_EQ(out->report.prior_in_session_removed, removed);
+  KdTree3f lifelong(out->lifelong_map.points);
+  size_t car_in_map = 0;
+  for (size_t i = 0; i < is_car.size(); ++i)
+    if (is_car[i] && lifelong.AnyWithin(prior.cloud.points[i], 0.02f)) ++car_in_map;
+  EXPECT_LE(car_in_map, car_kept)
+      << car_in_map << " of " << car << " lead-car points in the lifelong map";
+}
+
+}  // namespace
+}  // namespace mapkeep::pipeline
