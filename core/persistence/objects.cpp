@@ -28,6 +28,9 @@ struct DisjointSets {
   std::vector<uint32_t> parent;
 };
 
+GeometricObjects FindInSlice(const std::vector<Eigen::Vector3f>& points, const std::vector<uint8_t>& use,
+                             const GeometricObjectParams& p);
+
 VoxelKey CellOf(const Eigen::Vector3f& p, float inv) {
   return {static_cast<int32_t>(std::floor(p.x() * inv)), static_cast<int32_t>(std::floor(p.y() * inv)), 0};
 }
@@ -69,7 +72,31 @@ PrincipalFootprint ComputePrincipalFootprint(const std::vector<Eigen::Vector3f>&
 
 GeometricObjects FindGeometricObjects(const std::vector<Eigen::Vector3f>& points,
                                       const std::vector<uint8_t>& use,
-                                      const GeometricObjectParams& p) {
+                                      const GeometricObjectParams& params) {
+  GeometricObjects out;
+  out.is_object.assign(points.size(), 0);
+  // Two height slices: up to car_max_height_m (cars, vans, people: what is parked under street
+  // trees, whose crowns would join them in the taller slice) and up to max_height_m (trucks,
+  // buses, trailers). An object of the lower slice that the taller one also finds is kept once.
+  for (const float cap : {params.car_max_height_m, params.max_height_m}) {
+    GeometricObjectParams p = params;
+    p.max_height_m = cap;
+    GeometricObjects g = FindInSlice(points, use, p);
+    for (auto& object : g.objects) {
+      const bool known = std::any_of(object.begin(), object.end(), [&](uint32_t i) { return out.is_object[i] != 0; });
+      if (known) continue;
+      for (uint32_t i : object) out.is_object[i] = 1;
+      out.objects.push_back(std::move(object));
+    }
+    out.components += g.components;
+  }
+  return out;
+}
+
+namespace {
+
+GeometricObjects FindInSlice(const std::vector<Eigen::Vector3f>& points, const std::vector<uint8_t>& use,
+                             const GeometricObjectParams& p) {
   GeometricObjects out;
   out.is_object.assign(points.size(), 0);
   auto used = [&](size_t i) { return use.empty() || use[i] != 0; };
@@ -141,25 +168,21 @@ GeometricObjects FindGeometricObjects(const std::vector<Eigen::Vector3f>& points
     if (f.width() < p.wall_max_width_m && f.length() > p.wall_min_length_m) return false;
     return f.length() <= p.max_length_m;
   };
+  std::vector<float> height_of(points.size(), 0.0f);
+  for (size_t k = 0; k < slice.size(); ++k) height_of[slice[k]] = height[k];
   for (const auto& m : members) {
     if (m.size() < p.min_points) continue;
-    float top = 0.0f;
-    for (uint32_t k : m) top = std::max(top, height[k]);
-    if (top < p.min_top_m || top > p.max_height_m - p.top_margin_m) continue;
     std::vector<uint32_t> idx(m.size());
     for (size_t j = 0; j < m.size(); ++j) idx[j] = slice[m[j]];
-    std::vector<Eigen::Vector3f> pts(idx.size());
-    for (size_t j = 0; j < idx.size(); ++j) pts[j] = points[idx[j]];
-    const PrincipalFootprint f = ComputePrincipalFootprint(pts);
-    if (!f.valid || f.width() > p.max_width_m) continue;
-    // Too long for one object: a row of parked cars linked through the gaps between them.
-    std::vector<std::vector<uint32_t>> pieces;
-    if (f.length() > p.max_length_m)
-      pieces = SplitOversized(points, std::move(idx), p.max_length_m);
-    else
-      pieces.push_back(std::move(idx));
+    // Several objects linked through the gaps between them (cars parked in a row, side by side
+    // in a lot): cut at the gaps, and at the emptiest place while too long for one object.
+    std::vector<std::vector<uint32_t>> pieces =
+        SplitOversized(points, std::move(idx), p.max_length_m, p.min_gap_m);
     for (auto& piece : pieces) {
       if (piece.size() < p.min_points) continue;
+      float top = 0.0f;
+      for (uint32_t i : piece) top = std::max(top, height_of[i]);
+      if (top < p.min_top_m || top > p.max_height_m - p.top_margin_m) continue;
       std::vector<Eigen::Vector3f> q(piece.size());
       for (size_t j = 0; j < piece.size(); ++j) q[j] = points[piece[j]];
       if (!looks_movable(ComputePrincipalFootprint(q))) continue;
@@ -169,6 +192,8 @@ GeometricObjects FindGeometricObjects(const std::vector<Eigen::Vector3f>& points
   }
   return out;
 }
+
+}  // namespace
 
 float MaxObjectLength(uint16_t c) {
   namespace s = semantic;
@@ -181,40 +206,74 @@ float MaxObjectLength(uint16_t c) {
 }
 
 std::vector<std::vector<uint32_t>> SplitOversized(const std::vector<Eigen::Vector3f>& points,
-                                                  std::vector<uint32_t> members, float max_length_m) {
+                                                  std::vector<uint32_t> members, float max_length_m,
+                                                  float min_gap_m) {
   std::vector<std::vector<uint32_t>> done;
   std::vector<std::vector<uint32_t>> todo;
   todo.push_back(std::move(members));
   constexpr float kBin = 0.2f;
+  constexpr size_t kMinSide = 10;  // points on each side of a gap cut
   while (!todo.empty()) {
     std::vector<uint32_t> m = std::move(todo.back());
     todo.pop_back();
     std::vector<Eigen::Vector3f> pts(m.size());
     for (size_t j = 0; j < m.size(); ++j) pts[j] = points[m[j]];
     const PrincipalFootprint f = ComputePrincipalFootprint(pts);
-    if (!f.valid || f.length() <= max_length_m || m.size() < 2) {
+    if (!f.valid || m.size() < 2 * kMinSide) {
       done.push_back(std::move(m));
       continue;
     }
-    const int bins = std::max(1, static_cast<int>(std::ceil(f.length() / kBin)));
-    std::vector<size_t> count(static_cast<size_t>(bins), 0);
     std::vector<float> u(m.size());
-    for (size_t j = 0; j < m.size(); ++j) {
-      u[j] = f.Local(pts[j]).x();
-      const int b = std::clamp(static_cast<int>((u[j] - f.lo[0]) / kBin), 0, bins - 1);
-      ++count[static_cast<size_t>(b)];
+    for (size_t j = 0; j < m.size(); ++j) u[j] = f.Local(pts[j]).x();
+    float cut = std::numeric_limits<float>::quiet_NaN();
+    if (min_gap_m > 0) {
+      // The widest empty stretch with kMinSide points on either side, over directions every
+      // 15 deg from the major axis (the gap between two cars parked side by side runs along
+      // their sides, which the principal axis of a partial view need not follow); it must
+      // exceed min_gap_m and three times the points' median spacing in that direction (a far
+      // object's sparse samples are not gaps).
+      float widest_excess = 0.0f;
+      std::vector<float> proj(m.size()), best_proj;
+      for (int k = 0; k < 12; ++k) {
+        const float a = static_cast<float>(k) * static_cast<float>(M_PI) / 12.0f;
+        const Eigen::Vector2f d = f.axes * Eigen::Vector2f(std::cos(a), std::sin(a));
+        for (size_t j = 0; j < m.size(); ++j) proj[j] = d.dot(pts[j].head<2>() - f.centre);
+        std::vector<float> sorted = proj;
+        std::sort(sorted.begin(), sorted.end());
+        std::vector<float> steps(sorted.size() - 1);
+        for (size_t j = 0; j + 1 < sorted.size(); ++j) steps[j] = sorted[j + 1] - sorted[j];
+        std::vector<float> tmp = steps;
+        std::nth_element(tmp.begin(), tmp.begin() + static_cast<std::ptrdiff_t>(tmp.size() / 2), tmp.end());
+        const float need = std::max(min_gap_m, 3.0f * tmp[tmp.size() / 2]);
+        for (size_t j = kMinSide - 1; j + kMinSide < sorted.size(); ++j)
+          if (steps[j] - need > widest_excess) {
+            widest_excess = steps[j] - need;
+            cut = 0.5f * (sorted[j] + sorted[j + 1]);
+            best_proj = proj;
+          }
+      }
+      if (!best_proj.empty()) u = std::move(best_proj);
     }
-    // The emptiest bin at least 1 m from either end.
-    const int margin = std::min(bins / 2, static_cast<int>(std::ceil(1.0f / kBin)));
-    int best = bins / 2;
-    size_t best_n = std::numeric_limits<size_t>::max();
-    for (int b = margin; b < bins - margin; ++b)
-      if (count[static_cast<size_t>(b)] < best_n) best_n = count[static_cast<size_t>(b)], best = b;
-    std::vector<size_t> sorted = count;
-    std::nth_element(sorted.begin(), sorted.begin() + bins / 2, sorted.end());
-    const size_t median = sorted[static_cast<size_t>(bins / 2)];
-    if (best_n == std::numeric_limits<size_t>::max() || 4 * best_n > median) best = bins / 2;
-    const float cut = f.lo[0] + (static_cast<float>(best) + 0.5f) * kBin;
+    if (std::isnan(cut) && f.length() > max_length_m) {
+      const int bins = std::max(1, static_cast<int>(std::ceil(f.length() / kBin)));
+      std::vector<size_t> count(static_cast<size_t>(bins), 0);
+      for (float x : u) ++count[static_cast<size_t>(std::clamp(static_cast<int>((x - f.lo[0]) / kBin), 0, bins - 1))];
+      // The emptiest bin at least 1 m from either end, else the middle.
+      const int margin = std::min(bins / 2, static_cast<int>(std::ceil(1.0f / kBin)));
+      int best = bins / 2;
+      size_t best_n = std::numeric_limits<size_t>::max();
+      for (int b = margin; b < bins - margin; ++b)
+        if (count[static_cast<size_t>(b)] < best_n) best_n = count[static_cast<size_t>(b)], best = b;
+      std::vector<size_t> sorted = count;
+      std::nth_element(sorted.begin(), sorted.begin() + bins / 2, sorted.end());
+      if (best_n == std::numeric_limits<size_t>::max() || 4 * best_n > sorted[static_cast<size_t>(bins / 2)])
+        best = bins / 2;
+      cut = f.lo[0] + (static_cast<float>(best) + 0.5f) * kBin;
+    }
+    if (std::isnan(cut)) {
+      done.push_back(std::move(m));
+      continue;
+    }
     std::vector<uint32_t> a, b;
     for (size_t j = 0; j < m.size(); ++j) (u[j] < cut ? a : b).push_back(m[j]);
     if (a.empty() || b.empty()) {  // no progress possible

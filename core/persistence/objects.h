@@ -50,6 +50,10 @@ struct GeometricObjectParams {
   /// relief within the window). Above 4.5 m: nothing movable (a truck or a bus is 4 m tall).
   float min_height_m = 0.3f;
   float max_height_m = 4.5f;
+  /// A second, lower slice (FindGeometricObjects runs both): a car or a van with a roof box is
+  /// below 2.5 m, and street trees' crowns begin above what traffic needs to pass under them, so
+  /// a car parked under a tree is its own component here.
+  float car_max_height_m = 2.5f;
   /// Components: slice points linked through cells of link_m (DBSCAN's eps, 0.5 m).
   float link_m = 0.5f;
   /// A movable object: the longest is an articulated bus or a trailer (13 m), the widest a
@@ -64,6 +68,10 @@ struct GeometricObjectParams {
   /// from one side still shows its roof, 0.5 m and more across.
   float wall_max_width_m = 0.35f;
   float wall_min_length_m = 2.5f;
+  /// Objects linked through the gap between them are cut there: 0.4 m is less than the space
+  /// left between cars parked in a row or side by side (a door's clearance); a gap must also be
+  /// three times the points' median spacing along the object (SplitOversized).
+  float min_gap_m = 0.4f;
   size_t min_points = 10;
 };
 
@@ -83,13 +91,16 @@ GeometricObjects FindGeometricObjects(const std::vector<Eigen::Vector3f>& points
 /// vehicles 13, people 1.5, two-wheelers 2.5, anything else 13 (the geometric limit).
 float MaxObjectLength(uint16_t semantic_class);
 
-/// Splits the point set `members` (indices into points) while its footprint is longer than
-/// max_length_m: at the emptiest 0.2 m bin along the major axis between the ends' first and
-/// last metre (a gap between two parked cars), recursively. A piece with no bin emptier than a
-/// quarter of the median bin is cut in the middle (two touching cars are still two objects, and
-/// halves of one long object are compared across sessions as halves). Pieces keep the input
-/// order of their points.
+/// Splits the point set `members` (indices into points) along its principal xy axis,
+/// recursively: at the widest empty stretch when it exceeds min_gap_m and three times the
+/// points' median spacing along the axis, with 10 points on either side (0 = no gap cuts: two
+/// objects linked through the gap between them); else, while its footprint is longer than
+/// max_length_m, at the emptiest 0.2 m bin at least 1 m from either end, or in the middle when
+/// no bin holds less than a quarter of the median bin (two touching cars are still two
+/// objects, and halves of one long object are compared across sessions as halves). Pieces keep
+/// the input order of their points.
 std::vector<std::vector<uint32_t>> SplitOversized(const std::vector<Eigen::Vector3f>& points,
-                                                  std::vector<uint32_t> members, float max_length_m);
+                                                  std::vector<uint32_t> members, float max_length_m,
+                                                  float min_gap_m = 0.0f);
 
 }  // namespace mapkeep::persistence

@@ -223,12 +223,15 @@ int main(int argc, char** argv) {
       PointCloud geo_map = map;
       geo_map.RemoveFields(Field::kLabel | Field::kConfidence);
       PointCloud empty_prior;
+      // What a user without labels had before label-free objects: in-session free space only.
+      per::PersistenceParams params_geo = params;
+      params_geo.geometric_objects = false;
       per::PersistenceInput in_geo = in;
       in_geo.session_map = &geo_map;
       in_geo.prior_map = &empty_prior;
       in_geo.history = nullptr;
       if (ours_only) in_geo.session_map = &empty_session;
-      auto rg = per::RunPersistence(in_geo, params);
+      auto rg = per::RunPersistence(in_geo, params_geo);
       if (!rg.ok()) { std::fprintf(stderr, "%s\n", rg.status().ToString().c_str()); return 1; }
       // Naive: delete every vehicle-class (and every movable-class) point.
       std::vector<uint8_t> naive(map.size());
@@ -257,6 +260,13 @@ int main(int argc, char** argv) {
           }
           if (states[i] == 0 || !r->session_keep[i]) continue;
           ++missed[{states[i], truth[i]}];
+          if (states[i] == 1) {
+            const int c = r->session_cluster[i];
+            char key[128];
+            std::snprintf(key, sizeof key, "quasi %s %s", sem::ClassName(truth[i]),
+                          c < 0 ? "nocluster" : (r->clusters[c].mpe_state == 1 ? "keptcluster" : "remcluster"));
+            ++dyn_kept[key];
+          }
           if (states[i] != 2) continue;
           const double hz = map.points[i].z() - world.GroundHeight(map.points[i].x(), map.points[i].y());
           const int c = r->session_cluster[i];
