@@ -4,6 +4,8 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <set>
+#include <tuple>
 
 #include <gtest/gtest.h>
 
@@ -121,6 +123,22 @@ TEST(ProcessTest, SimulatedBlockWorldEpoch0To1) {
   ASSERT_EQ(out->lifelong_map.change.size(), out->lifelong_map.size());
   ASSERT_TRUE(out->lifelong_map.has_label());
   EXPECT_EQ(out->lifelong_map.size(), rep.lifelong_points);
+
+  // Contract (issue 21): a point the persistence stage removed never re-enters the lifelong map
+  // through change detection, object completion or the co-existing merge: every lifelong point
+  // is a point of the static prior or of the static session, exactly.
+  {
+    auto key = [](const Eigen::Vector3f& p) {
+      return std::make_tuple(p.x(), p.y(), p.z());
+    };
+    std::set<std::tuple<float, float, float>> kept;
+    for (const auto& p : out->static_prior.points) kept.insert(key(p));
+    for (const auto& p : out->static_session.points) kept.insert(key(p));
+    size_t foreign = 0;
+    for (const auto& p : out->lifelong_map.points) foreign += kept.count(key(p)) == 0;
+    EXPECT_EQ(foreign, 0u) << foreign << " lifelong points are in neither static map";
+    EXPECT_LT(out->static_session.size(), session->cloud.size());  // persistence removed some
+  }
 
   eval::MapQualityParams mq;
   mq.register_to_gt = false;
