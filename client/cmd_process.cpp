@@ -34,7 +34,8 @@ constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key op
               "tau_normal_cos", "use_labels", "coexist": "keep_prior"|"keep_session"|
               "merge_by_density", "min_observed_fraction", "delta_includes_emerging",
               "ground_labels_equal", "min_through", "through_over_hit", "merge_subdivisions",
-              "complete_objects", "completion_min_obsolete", "completion_max_unchanged"},
+              "complete_objects", "completion_min_obsolete", "completion_max_unchanged",
+              "emerging_behind_m"},
    "views": {"pixel_deg", "min_range_m", "max_range_m", "range_margin_m", "min_incidence_deg",
              "no_return_through", "no_return_range_m", "no_return_bin_deg", "no_return_guard_bins",
              "through_radius_m"},
@@ -152,6 +153,7 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
            Set(k, "ground_labels_equal", v, c.ground_labels_equal) || Set(k, "min_through", v, c.min_through) ||
            Set(k, "through_over_hit", v, c.through_over_hit) || Set(k, "merge_subdivisions", v, c.merge_subdivisions) ||
            Set(k, "complete_objects", v, c.complete_objects) ||
+           Set(k, "emerging_behind_m", v, c.emerging_behind_m) ||
            Set(k, "completion_min_obsolete", v, c.completion_min_obsolete) ||
            Set(k, "completion_max_unchanged", v, c.completion_max_unchanged);
   })));
@@ -244,6 +246,7 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
                  {"objects_completed", r.objects_completed},
                  {"voxels_completed", r.voxels_completed},
                  {"changed_without_sight", r.changed_without_sight},
+                 {"emerging_without_prior_behind", r.emerging_without_prior_behind},
                  {"voxel_size_m", p.voxel.voxel_size_m},
                  {"coexist_policy", change::CoexistPolicyName(p.voxel.coexist)}};
   j["points"] = {{"prior", r.prior_points}, {"session", r.session_points},

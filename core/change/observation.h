@@ -199,6 +199,13 @@ class ScanViews {
   /// Tally over all scans for point p with surface normal n (zero = unknown).
   SightTally Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n) const;
   size_t memory_bytes() const;
+  /// The sensor origin of each scan (map frame).
+  std::vector<Eigen::Vector3f> Origins() const {
+    std::vector<Eigen::Vector3f> out;
+    out.reserve(views_.size());
+    for (const View& v : views_) out.push_back(v.origin);
+    return out;
+  }
 
  private:
   friend Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>&, const std::vector<uint32_t>&,

@@ -169,6 +169,113 @@ void CompleteObjects(const PointCloud& prior, const ScanViews& views, const Voxe
   }
 }
 
+// Step 7: session voxels the comparison calls new become newly explored unless, for one voxel
+// of their 26-connected set, the prior holds surface just behind it along the sight line from
+// the nearest scan (VoxelChangeParams::emerging_behind_m). Returns the voxels moved.
+size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const VoxelChangeParams& p,
+                          VoxelChangeResult& r) {
+  const SemanticVoxelGrid& g = r.session_grid;
+  // Ground-like voxels: flat (normal within 45 deg of vertical, or none) and within 0.5 m of the
+  // lowest session voxel of their column. New ground is
+  // emerging only where the prior saw something standing on it (a column of the prior reaching
+  // more than 0.5 m above it: a demolished house, a container taken away); otherwise it is
+  // ground the prior's rays never reached, and it does not link the things standing on it.
+  constexpr float kGroundBand = 0.5f;
+  VoxelMap column_min(g.size() / 4 + 16);
+  std::vector<float> col_min_z;
+  for (size_t v = 0; v < g.size(); ++v) {
+    const VoxelKey k = g.key(v);
+    const uint32_t id = column_min.Insert({k.x, k.y, 0}, static_cast<uint32_t>(col_min_z.size()));
+    if (id == col_min_z.size()) col_min_z.push_back(g.centroids[v].z());
+    col_min_z[id] = std::min(col_min_z[id], g.centroids[v].z());
+  }
+  const float inv_voxel = 1.0f / g.voxel_size_m;
+  VoxelMap prior_column(prior.size() / 8 + 16);
+  std::vector<float> prior_col_max_z;
+  for (const auto& q : prior.points) {
+    const VoxelKey k = ToVoxelKey(q, inv_voxel);
+    const uint32_t id = prior_column.Insert({k.x, k.y, 0}, static_cast<uint32_t>(prior_col_max_z.size()));
+    if (id == prior_col_max_z.size()) prior_col_max_z.push_back(q.z());
+    prior_col_max_z[id] = std::max(prior_col_max_z[id], q.z());
+  }
+  size_t moved = 0;
+  std::vector<uint32_t> cand;
+  VoxelMap cand_index(1024);
+  for (size_t v = 0; v < g.size(); ++v) {
+    if (!r.session_in_overlap[v] || !r.A_session[v]) continue;
+    const VoxelKey k = g.key(v);
+    const float z = g.centroids[v].z();
+    const Eigen::Vector3f& n = g.normals[v];
+    const bool flat = n.isZero() || std::abs(n.z()) >= 0.7f;  // a wall's foot is not ground
+    if (flat && z <= col_min_z[column_min.Find({k.x, k.y, 0})] + kGroundBand) {
+      const uint32_t pc = prior_column.Find({k.x, k.y, 0});
+      if (pc == VoxelMap::kEmpty || prior_col_max_z[pc] <= z + kGroundBand) {
+        r.session_in_overlap[v] = 0;  // newly explored ground
+        ++moved;
+      }
+      continue;
+    }
+    cand_index.Insert(k, static_cast<uint32_t>(cand.size()));
+    cand.push_back(static_cast<uint32_t>(v));
+  }
+  if (cand.empty()) return moved;
+  constexpr float kCell = 0.25f, kStep = 0.1f;  // prior occupancy; 3x3x3 cells ~ 0.4 m of the line
+  const float inv = 1.0f / kCell;
+  VoxelMap occupied(prior.size() / 4 + 16);
+  for (const auto& q : prior.points) occupied.Insert(ToVoxelKey(q, inv), 0);
+  const std::vector<Eigen::Vector3f> origins = views.Origins();
+  const KdTree3f origin_tree(origins);
+  std::vector<uint8_t> behind(cand.size(), 0);
+  ParallelFor(cand.size(), [&](size_t b, size_t e) {
+    for (size_t k = b; k < e; ++k) {
+      const Eigen::Vector3f c = g.centroids[cand[k]];
+      uint32_t j;
+      float d2;
+      if (!origin_tree.Nearest(c, &j, &d2) || d2 <= 0) continue;
+      const float dist = std::sqrt(d2);
+      const Eigen::Vector3f u = (c - origins[j]) / dist;
+      for (float t = 0.5f * g.voxel_size_m + kCell; t <= p.emerging_behind_m && !behind[k]; t += kStep) {
+        const VoxelKey key = ToVoxelKey(c + t * u, inv);
+        for (int dz = -1; dz <= 1 && !behind[k]; ++dz)
+          for (int dy = -1; dy <= 1 && !behind[k]; ++dy)
+            for (int dx = -1; dx <= 1 && !behind[k]; ++dx)
+              if (occupied.Find({key.x + dx, key.y + dy, key.z + dz}) != VoxelMap::kEmpty) behind[k] = 1;
+      }
+    }
+  }, p.num_threads);
+  // Connected sets: one voxel with the prior behind it makes the whole set emerging.
+  std::vector<int32_t> set_of(cand.size(), -1);
+  std::vector<uint8_t> set_behind;
+  std::vector<uint32_t> stack;
+  for (size_t s0 = 0; s0 < cand.size(); ++s0) {
+    if (set_of[s0] >= 0) continue;
+    const int32_t id = static_cast<int32_t>(set_behind.size());
+    set_behind.push_back(0);
+    set_of[s0] = id;
+    stack.assign(1, static_cast<uint32_t>(s0));
+    while (!stack.empty()) {
+      const uint32_t k = stack.back();
+      stack.pop_back();
+      set_behind[id] |= behind[k];
+      const VoxelKey key = g.key(cand[k]);
+      for (int dz = -1; dz <= 1; ++dz)
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dx = -1; dx <= 1; ++dx) {
+            const uint32_t n = cand_index.Find({key.x + dx, key.y + dy, key.z + dz});
+            if (n == VoxelMap::kEmpty || set_of[n] >= 0) continue;
+            set_of[n] = id;
+            stack.push_back(n);
+          }
+    }
+  }
+  for (size_t k = 0; k < cand.size(); ++k)
+    if (!set_behind[set_of[k]]) {
+      r.session_in_overlap[cand[k]] = 0;  // newly explored
+      ++moved;
+    }
+  return moved;
+}
+
 }  // namespace
 
 Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
@@ -264,6 +371,8 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
     Classify(r.prior_in_overlap, r.A_prior, ChangeClass::kPreviouslyExplored, ChangeClass::kObsolete,
              r.prior_class, r.prior_voxel_counts);
   }
+  if (sight && params.emerging_behind_m > 0)
+    r.emerging_without_prior_behind = RequirePriorBehind(prior_static_map, *session_views, params, r);
   Classify(r.session_in_overlap, r.A_session, ChangeClass::kNewlyExplored, ChangeClass::kEmerging,
            r.session_class, r.session_voxel_counts);
   return r;

@@ -52,6 +52,8 @@
 //     wall's foot shares the wall's voxels). The unseen top of a standing wall touches the
 //     wall's seen, unchanged part and stays.
 //
+//  7. Emerging needs the prior behind it (with views; emerging_behind_m): see the parameter.
+//
 // Update (VI.D): lifelong map M_t = points of all voxels except obsolete ones; delta map =
 // points of obsolete voxels (and, with delta_includes_emerging, those of emerging voxels, so a
 // delta log holds both what was removed and what was added). Every output point carries its
@@ -100,6 +102,20 @@ struct VoxelChangeParams {
   float through_over_hit = 2.0f;    // ... and at least this many times its "hit" sight lines
   // ---- object completion (step 6; with ScanViews) ----
   bool complete_objects = true;
+  /// Step 7 (with views): "emerging" means something appeared where the prior saw free space or
+  /// another surface, not surface the session reaches first (issue 21: three quarters of a
+  /// delta map were facades and ground the prior never saw). A connected set of session
+  /// voxels that the comparison calls new is emerging only when, for one of them, the prior
+  /// holds a point within 0.4 m of the session's sight line up to emerging_behind_m past it
+  /// (the surface the new thing now hides from the session's nearest scan, e.g. the facade
+  /// behind boards or a container, the yard ground beyond an extension's foot); else it is
+  /// newly explored. 2 m: boards stand 0.5 m and containers a metre or two in front of what
+  /// they hide; a building's back wall, seen by the prior from another street, is 8 m and
+  /// more behind its front (0 = off: every new voxel in the prior's footprint is emerging).
+  /// New ground (within 0.5 m of the lowest voxel of its column) is emerging only where the
+  /// prior's points stand more than 0.5 m above it in the same column (a house demolished, a
+  /// container taken away), and it does not link the voxels standing on it.
+  float emerging_behind_m = 2.0f;
   int completion_min_obsolete = 2;       // obsolete voxels a component must touch
   float completion_max_unchanged = 0.25f;  // unchanged contacts per obsolete contact, at most
   CoexistPolicy coexist = CoexistPolicy::kMergeByDensity;
@@ -122,6 +138,7 @@ struct VoxelChangeResult {
   /// obsolete voxel except those seen as a surface (hit) at least as often as seen through.
   /// Empty without views: every point of an obsolete voxel is removed.
   std::vector<uint8_t> prior_point_removed;
+  size_t emerging_without_prior_behind = 0;  // step 7: new session voxels made newly explored
   ClassCounts prior_voxel_counts{}, session_voxel_counts{};
   size_t candidates_without_sight = 0;  // changed prior voxels kept for want of line of sight
   /// Per prior voxel with line of sight: 0 unchanged, 1 changed but not seen through, 2 obsolete,

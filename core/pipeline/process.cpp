@@ -345,6 +345,7 @@ Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
     out.objects_completed = ch.objects_completed;
     out.voxels_completed = ch.voxels_completed;
     out.changed_without_sight = ch.candidates_without_sight;
+    out.emerging_without_prior_behind = ch.emerging_without_prior_behind;
     MAPKEEP_ASSIGN_OR_RETURN(update, change::UpdateMap(static_prior, static_session, ch, vp));
   } else {
     MAPKEEP_ASSIGN_OR_RETURN(change::ImageChangeResult ch,
@@ -523,6 +524,7 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   rep.objects_completed = ch.objects_completed;
   rep.voxels_completed = ch.voxels_completed;
   rep.changed_without_sight = ch.changed_without_sight;
+  rep.emerging_without_prior_behind = ch.emerging_without_prior_behind;
   out.lifelong_map = std::move(ch.lifelong_map);
   out.delta_map = std::move(ch.delta_map);
   rep.lifelong_points = out.lifelong_map.size();

@@ -156,6 +156,7 @@ struct ProcessReport {
   double change_area_ratio = 0.0;           // CAR (image detector; voxel: changed / overlap voxels)
   size_t objects_completed = 0, voxels_completed = 0;  // voxel detector, step 6 (object completion)
   size_t changed_without_sight = 0;         // changed prior voxels kept: no beam saw through them
+  size_t emerging_without_prior_behind = 0;  // new session voxels called newly explored (step 7)
   double prior_time_s = 0.0, session_start_s = 0.0;  // the timeline persistence used
   size_t prior_points = 0, session_points = 0;
   size_t static_prior_points = 0, static_session_points = 0;
@@ -210,6 +211,7 @@ struct ChangeOutput {
   change::ClassCounts lifelong_point_counts{}, delta_point_counts{};
   double change_area_ratio = 0.0;
   size_t objects_completed = 0, voxels_completed = 0, changed_without_sight = 0;
+  size_t emerging_without_prior_behind = 0;  // voxel detector, step 7
 };
 Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
                                           const PointCloud& static_session,

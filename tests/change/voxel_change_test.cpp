@@ -632,5 +632,60 @@ TEST(VoxelChangeTest, RejectsBadParamsAndMismatchedUpdate) {
   EXPECT_EQ(*ParseCoexistPolicy("keep_prior"), CoexistPolicy::kKeepPrior);
 }
 
+
+// Step 7 (issue 21): surface the session reaches first is newly explored, not emerging, also
+// inside the prior's footprint; a container set in front of a wall the prior saw is emerging.
+TEST(VoxelChangeTest, EmergingNeedsThePriorBehindItFirstReachedSurfaceIsNewlyExplored) {
+  World prior_world;
+  prior_world.ground_half_extent_m = 45.0f;
+  const Box wall{{-35.0f, 8.0f, 0.0f}, {-15.0f, 8.5f, 4.0f}, semantic::kBuilding, 0};
+  const Box facade{{8.0f, -10.0f, 0.0f}, {16.0f, 10.0f, 8.0f}, semantic::kBuilding, 1};
+  const Box container{{-27.0f, 5.0f, 0.0f}, {-23.0f, 7.0f, 2.6f}, semantic::kOtherStructure, 2};
+  prior_world.boxes = {wall, facade};
+  World session_world = prior_world;
+  session_world.boxes.push_back(container);
+  // The prior drove the west end only, with a short-range sensor: it reached the ground up to
+  // x ~ 3.6 but not the facade at x = 8.
+  testworld::Lidar short_range;
+  short_range.max_range_m = 26.0f;
+  std::vector<Eigen::Vector3f> prior_origins, session_origins;
+  for (float x = -30.0f; x <= -20.0f; x += 2.0f) prior_origins.emplace_back(x, 0.0f, 1.8f);
+  for (float x = -30.0f; x <= 5.0f; x += 2.5f) session_origins.emplace_back(x, 0.0f, 1.8f);
+  const PointCloud prior = testworld::ScanAll(prior_world, prior_origins, short_range);
+  const PointCloud session = testworld::ScanAll(session_world, session_origins, testworld::Lidar{});
+  size_t prior_on_facade = 0;
+  for (const auto& p : prior.points) prior_on_facade += InBox(p, facade, 0.05f);
+  ASSERT_EQ(prior_on_facade, 0u) << "the prior must not have seen the facade";
+
+  auto rays = CastRays(session.points, session.scan_index, session_origins, {.voxel_size_m = 0.25f});
+  ASSERT_TRUE(rays.ok());
+  const ObservedRegion session_observed = ObservedRegion::FromRays(std::move(rays).value());
+  // A footprint that reaches the facade (the prior's ground ends at x ~ 3.6: 3 cells of 2 m
+  // more), as sparse far ground does on a real prior.
+  const ObservedRegion prior_observed = ObservedRegion::FromFootprint(Footprint2D(prior.points, 2.0f, 3));
+  auto views = BuildScanViews(session.points, session.scan_index, session_origins);
+  ASSERT_TRUE(views.ok());
+  auto share = [&](const VoxelChangeParams& params, const Box& b, ChangeClass c) {
+    auto ch = DetectVoxelChanges(prior, session, session_observed, prior_observed, params, &*views);
+    EXPECT_TRUE(ch.ok()) << ch.status().ToString();
+    const auto cls = PointClasses(ch->session_grid, ch->session_class, session.size());
+    size_t n = 0, k = 0;
+    for (size_t i = 0; i < session.size(); ++i)
+      if (session.instance[i] == static_cast<uint32_t>(b.id + 1)) {
+        ++n;
+        k += cls[i] == static_cast<uint8_t>(c);
+      }
+    EXPECT_GT(n, 200u);
+    return n ? static_cast<double>(k) / n : 0.0;
+  };
+  const VoxelChangeParams now;
+  VoxelChangeParams before;
+  before.emerging_behind_m = 0.0f;
+  // Before step 7 the first-reached facade in the prior's footprint was called emerging.
+  EXPECT_GT(share(before, facade, ChangeClass::kEmerging), 0.3);
+  EXPECT_LT(share(now, facade, ChangeClass::kEmerging), 0.05);
+  EXPECT_GT(share(now, container, ChangeClass::kEmerging), 0.9);
+}
+
 }  // namespace
 }  // namespace mapkeep::change
