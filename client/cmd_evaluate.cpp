@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <optional>
 #include <fstream>
 #include <functional>
 #include <iostream>
@@ -55,12 +56,16 @@ Changes (METRICS.md 4; EPOCH_DIR/gt/{removed_surface,added_surface,static_map}.p
   unobserved_kept  share of prior static points outside the session's observed region still
                    in the map (must be 1.0); uses --prior when given, else --prior-gt flags
   confusion        of the five change classes, when the map has a `change` field
+  with --delta D (the delta map of `process`):
+  delta_precision  share of delta points within tau of the removed or added surface
+  delta_recall     share of the added surface the session could observe (nearest static_map
+                   sample observable) within tau of a delta point; also of the removed surface
 Alignment (METRICS.md 5): translation error |t_est - t_gt| (m), rotation error
   angle(R_est^T R_gt) (deg); success < 0.2 m and 1 deg, tight < 0.05 m and 0.2 deg.
 See docs/metrics.md for the exact definitions and the differences from MapEval's code.)";
 
 struct Opts {
-  std::string map, gt, states, changes, align, gt_transform, render, prior, prior_gt;
+  std::string map, gt, states, changes, align, gt_transform, render, prior, prior_gt, delta;
   float tau_m = 0.2f;
   float voxel_m = 0.01f;
   float r_keep_m = 0.1f;
@@ -476,6 +481,24 @@ int RunChanges(const Opts& o, const Globals& g) {
   }
   auto r = eval::EvaluateChanges(*map, truth, cp);
   if (!r.ok()) return PrintError(g, r.status());
+  std::optional<eval::DeltaResult> delta;
+  if (!o.delta.empty()) {
+    auto dm = Load(o.delta, "--delta");
+    if (!dm.ok()) return PrintError(g, dm.status());
+    // Recall counts the added surface the session could observe.
+    eval::ChangeTruth dt;
+    dt.removed_surface = truth.removed_surface;
+    const KdTree3f ts(truth.static_surface);
+    for (const auto& p : truth.added_surface) {
+      uint32_t j;
+      float d2;
+      if (ts.Nearest(p, &j, &d2) && d2 <= cp.tau_m * cp.tau_m && truth.observed_by_session[j])
+        dt.added_surface.push_back(p);
+    }
+    auto dr = eval::EvaluateDeltaMap(*dm, dt, cp);
+    if (!dr.ok()) return PrintError(g, dr.status().WithContext(o.delta));
+    delta = *dr;
+  }
   if (g.json) {
     nlohmann::json j = {{"mode", "changes"}, {"epoch", o.changes}, {"map", o.map}, {"tau_m", o.tau_m},
                         {"removed_residue", r->removed_residue}, {"added_coverage", r->added_coverage},
@@ -494,6 +517,18 @@ int RunChanges(const Opts& o, const Globals& g) {
       j["accuracy"] = r->accuracy;
       j["points_without_truth"] = r->points_without_truth;
     }
+    if (delta)
+      j["delta"] = {{"map", o.delta},
+                    {"points", delta->delta_points},
+                    {"precision", delta->precision},
+                    {"recall_added", delta->recall_added},
+                    {"recall_removed", delta->recall_removed},
+                    {"added_samples_observable", delta->added_samples},
+                    {"removed_samples", delta->removed_samples},
+                    {"emerging_points", delta->emerging_points},
+                    {"emerging_true", delta->emerging_true},
+                    {"obsolete_points", delta->obsolete_points},
+                    {"obsolete_true", delta->obsolete_true}};
     PrintJson(j);
     return 0;
   }
@@ -501,6 +536,12 @@ int RunChanges(const Opts& o, const Globals& g) {
   t.Row({"removed_residue", Fmt(r->removed_residue), std::to_string(r->removed_samples)});
   t.Row({"added_coverage", Fmt(r->added_coverage), std::to_string(r->added_samples)});
   t.Row({"unobserved_kept", Fmt(r->unobserved_kept), std::to_string(r->unobserved_samples)});
+  if (delta) {
+    t.Row({"delta_precision", Fmt(delta->precision), std::to_string(delta->delta_points) + " delta points"});
+    t.Row({"delta_recall (added)", Fmt(delta->recall_added),
+           std::to_string(delta->added_samples) + " observable added"});
+    t.Row({"delta_recall (removed)", Fmt(delta->recall_removed), std::to_string(delta->removed_samples)});
+  }
   t.Print();
   std::cout << "unobserved region: " << unobserved_source << "\n";
   if (r->has_confusion) {
@@ -578,6 +619,7 @@ void Setup(CLI::App& app, Globals& g) {
   cmd->add_option("--r-keep", o->r_keep_m, "states mode: kept-point radius (m)")->capture_default_str();
   cmd->add_option("--prior", o->prior, "changes mode: the prior map (for unobserved_kept)");
   cmd->add_option("--prior-gt", o->prior_gt, "changes mode: the prior epoch directory (its gt/)");
+  cmd->add_option("--delta", o->delta, "changes mode: the delta map (precision / recall)");
   cmd->add_option("--render", o->render, "map quality: BEV PNG of E coloured by distance to G");
   cmd->add_option("--threads", o->threads, "worker threads (0 = all cores)");
   cmd->add_flag("--json", g.json, "machine-readable output");

@@ -1,5 +1,5 @@
-// mapkeep simulate --preset block|campus|district --seed N --epochs K --out DIR [--scans N]
-//   [--beams B] [--label-noise p] [--json]: a simulated site, one session directory with ground
+// mapkeep simulate --preset block|campus|district|town --seed N --epochs K --out DIR [--scans N]
+//   [--beams B | --sensor MODEL] [--label-noise p] [--object-confusion p] [--json]: a simulated site, one session directory with ground
 // truth (gt/) per epoch, and a summary.
 
 #include "client/cmd_simulate.h"
@@ -34,6 +34,15 @@ Result<SimulateSummary> SimulateSite(const SimulateOptions& o, const Globals& g)
   MAPKEEP_ASSIGN_OR_RETURN(const sim::SitePreset preset, sim::ParseSitePreset(o.preset));
   if (o.out.empty()) return Status::InvalidArgument("--out DIR is required");
   if (o.epochs < 1 || o.epochs > 100) return Status::InvalidArgument("--epochs must be in [1, 100]");
+  sim::LidarParams lp;
+  if (!o.sensor.empty()) {
+    auto preset_lidar = sim::LidarPreset(o.sensor);
+    if (!preset_lidar.ok()) return preset_lidar.status().WithContext("--sensor");
+    lp = *preset_lidar;
+  } else {
+    lp.beams = o.beams;
+  }
+  lp.azimuth_resolution_deg = o.azimuth_resolution_deg;
   sim::WorldParams wp;
   wp.preset = preset;
   wp.seed = o.seed;
@@ -85,15 +94,13 @@ Result<SimulateSummary> SimulateSite(const SimulateOptions& o, const Globals& g)
     sp.num_scans = o.scans;
     sp.scan_spacing_m = o.scan_spacing_m;
     sp.label_noise = o.label_noise;
+    sp.object_confusion = o.object_confusion;
     sp.robot = "sim-robot-" + std::to_string(e % 2);
     if (o.no_guess && e > 0) {
       sp.write_initial_guess = false;
       sp.session_yaw_max_deg = 180.0;
       sp.session_shift_max_m = 20.0;
     }
-    sim::LidarParams lp;
-    lp.beams = o.beams;
-    lp.azimuth_resolution_deg = o.azimuth_resolution_deg;
     auto t0 = std::chrono::steady_clock::now();
     MAPKEEP_ASSIGN_OR_RETURN(const sim::SimSession s, sim::SimulateSession(world, sp, lp));
     es.simulate_s = Since(t0);
@@ -113,6 +120,7 @@ Result<SimulateSummary> SimulateSite(const SimulateOptions& o, const Globals& g)
     wrp.surface.spacing_m = o.surface_spacing_m > 0.0 ? o.surface_spacing_m
                             : preset == sim::SitePreset::kBlock  ? 0.1
                             : preset == sim::SitePreset::kCampus ? 0.2
+                            : preset == sim::SitePreset::kTown   ? 0.2
                                                                  : 0.5;
     MAPKEEP_RETURN_IF_ERROR(sim::WriteSimulatedSession(es.dir, world, s, wrp).WithContext(es.dir));
     es.write_s = Since(t0);
@@ -195,20 +203,27 @@ void Setup(CLI::App& app, Globals& g) {
   auto* cmd = app.add_subcommand(
       "simulate", "simulate a site over epochs: session directories with ground truth (gt/)");
   auto o = std::make_shared<SimulateOptions>();
-  cmd->add_option("--preset", o->preset, "block (~120 m), campus (~480 m) or district (~1.9 km)")
+  cmd->add_option("--preset", o->preset, "block (~120 m), campus (~480 m), district (~1.9 km) or town (~300 m, the "
+                  "independent family of issue 21)")
       ->capture_default_str();
   cmd->add_option("--seed", o->seed, "world seed (sessions derive theirs)")->capture_default_str();
   cmd->add_option("--epochs", o->epochs, "epochs (sessions), months apart")->capture_default_str();
   cmd->add_option("--out", o->out, "output directory (gets epoch_00, epoch_01, ...)")->required();
   cmd->add_option("--scans", o->scans, "scans per session")->capture_default_str();
   cmd->add_option("--beams", o->beams, "LiDAR beams: 16, 32, 64 or 128")->capture_default_str();
+  cmd->add_option("--sensor", o->sensor,
+                  "sensor model instead of --beams: uniform16|32|64|128, vlp16, vlp32c, hdl64e, os128 "
+                  "(non-uniform beam tables)");
   cmd->add_option("--label-noise", o->label_noise, "share of points with a random wrong class")
+      ->capture_default_str();
+  cmd->add_option("--object-confusion", o->object_confusion,
+                  "share of objects whose points all get a wrong class")
       ->capture_default_str();
   cmd->add_option("--azimuth-res", o->azimuth_resolution_deg, "azimuth resolution (deg)")
       ->capture_default_str();
   cmd->add_option("--scan-spacing", o->scan_spacing_m, "metres between scans")->capture_default_str();
   cmd->add_option("--surface-spacing", o->surface_spacing_m,
-                  "sample spacing of gt/static_map.ply (m; 0 = 0.1 block, 0.2 campus, 0.5 district)")
+                  "sample spacing of gt/static_map.ply (m; 0 = 0.1 block, 0.2 campus/town, 0.5 district)")
       ->capture_default_str();
   cmd->add_flag("--no-guess", o->no_guess,
                 "epochs after the first: no initial_guess, session frame turned by any yaw and shifted up to 20 m (for `locate`)");

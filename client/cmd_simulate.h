@@ -18,11 +18,15 @@ struct SimulateOptions {
   std::string out;              // writes out/epoch_00, out/epoch_01, ...
   int scans = 30;
   int beams = 32;
+  /// Sensor model (sim::LidarPreset: uniform16..128, vlp16, vlp32c, hdl64e, os128); empty =
+  /// even spacing with `beams`.
+  std::string sensor;
   double label_noise = 0.02;
+  double object_confusion = 0.05;  // share of objects whose points all get a wrong class
   double azimuth_resolution_deg = 0.4;
   double scan_spacing_m = 2.0;
   double surface_spacing_m = 0.0;  // gt/static_map.ply sample spacing; 0 = by preset
-                                   // (block 0.1, campus 0.2, district 0.5 m)
+                                   // (block 0.1, campus/town 0.2, district 0.5 m)
   /// Sessions after the first in a frame turned by any yaw and shifted up to 20 m, without
   /// initial_guess in session.json (place recognition's case).
   bool no_guess = false;

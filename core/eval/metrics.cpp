@@ -525,6 +525,62 @@ Result<ChangeResult> EvaluateChanges(const PointCloud& map, const ChangeTruth& t
   return r;
 }
 
+Result<DeltaResult> EvaluateDeltaMap(const PointCloud& delta_map, const ChangeTruth& truth,
+                                     const ChangeParams& params) {
+  if (!(params.tau_m > 0.0f)) return Status::InvalidArgument("delta map: tau must be > 0");
+  const std::string why = delta_map.Validate();
+  if (!why.empty()) return Status::InvalidArgument("delta map: " + why);
+  const float tau = params.tau_m;
+  const KdTree3f t_delta(delta_map.points), t_removed(truth.removed_surface),
+      t_added(truth.added_surface);
+  // Per delta point: 1 near removed, 2 near added (bits).
+  std::vector<uint8_t> near(delta_map.size(), 0);
+  ParallelFor(
+      delta_map.size(),
+      [&](size_t b, size_t e) {
+        for (size_t i = b; i < e; ++i) {
+          const Eigen::Vector3f& p = delta_map.points[i];
+          near[i] = static_cast<uint8_t>((t_removed.size() && t_removed.AnyWithin(p, tau) ? 1 : 0) |
+                                         (t_added.size() && t_added.AnyWithin(p, tau) ? 2 : 0));
+        }
+      },
+      params.num_threads);
+  auto found = [&](const std::vector<Eigen::Vector3f>& q) {
+    std::atomic<size_t> hit{0};
+    if (delta_map.empty()) return size_t{0};
+    ParallelFor(
+        q.size(),
+        [&](size_t b, size_t e) {
+          size_t h = 0;
+          for (size_t i = b; i < e; ++i) h += t_delta.AnyWithin(q[i], tau);
+          hit += h;
+        },
+        params.num_threads);
+    return hit.load();
+  };
+  DeltaResult r;
+  r.delta_points = delta_map.size();
+  for (size_t i = 0; i < near.size(); ++i) {
+    r.delta_true += near[i] != 0;
+    if (!delta_map.has_change()) continue;
+    if (delta_map.change[i] == static_cast<uint8_t>(ChangeClass::kEmerging)) {
+      ++r.emerging_points;
+      r.emerging_true += (near[i] & 2) != 0;
+    } else if (delta_map.change[i] == static_cast<uint8_t>(ChangeClass::kObsolete)) {
+      ++r.obsolete_points;
+      r.obsolete_true += (near[i] & 1) != 0;
+    }
+  }
+  r.precision = Ratio(r.delta_true, r.delta_points, 1.0);
+  r.added_samples = truth.added_surface.size();
+  r.added_found = found(truth.added_surface);
+  r.recall_added = Ratio(r.added_found, r.added_samples, 1.0);
+  r.removed_samples = truth.removed_surface.size();
+  r.removed_found = found(truth.removed_surface);
+  r.recall_removed = Ratio(r.removed_found, r.removed_samples, 1.0);
+  return r;
+}
+
 // ---------------------------------------------------------------------------- alignment --
 
 AlignResult EvaluateAlignment(const Eigen::Isometry3d& T_est, const Eigen::Isometry3d& T_gt,

@@ -216,6 +216,27 @@ std::vector<uint8_t> ChangeTruthClasses(const std::vector<Eigen::Vector3f>& map,
 Result<ChangeResult> EvaluateChanges(const PointCloud& map, const ChangeTruth& truth,
                                      const ChangeParams& params = {});
 
+/// Delta map quality (docs/metrics.md §4.3, issue 21): is the change report trustworthy?
+struct DeltaResult {
+  size_t delta_points = 0;
+  size_t delta_true = 0;         // delta points within tau of the removed or added surface
+  double precision = 1.0;        // delta_true / delta_points (1 for an empty delta map)
+  size_t added_samples = 0, added_found = 0;    // added samples within tau of a delta point
+  double recall_added = 1.0;     // added_found / added_samples (1 when nothing was added)
+  size_t removed_samples = 0, removed_found = 0;
+  double recall_removed = 1.0;   // the same for the removed surface
+  /// By the delta points' own class (when the delta map has a change field): emerging points
+  /// within tau of the added surface, obsolete points within tau of the removed surface.
+  size_t emerging_points = 0, emerging_true = 0;
+  size_t obsolete_points = 0, obsolete_true = 0;
+};
+
+/// Precision of `delta_map` against the true change (truth.removed_surface + added_surface,
+/// the samples the session could observe) and recall of the added (and removed) surface, with
+/// params.tau_m as the distance. Fails on an invalid cloud or tau <= 0.
+Result<DeltaResult> EvaluateDeltaMap(const PointCloud& delta_map, const ChangeTruth& truth,
+                                     const ChangeParams& params = {});
+
 // ------------------------------------------------------------------------------------------
 // Alignment (METRICS.md §5)
 // ------------------------------------------------------------------------------------------

@@ -18,6 +18,7 @@ using internal::ToUnit;
 namespace sem = semantic;
 
 double LidarParams::FovUpDeg() const {
+  if (!elevation_deg.empty()) return *std::max_element(elevation_deg.begin(), elevation_deg.end());
   if (fov_up_deg != 0.0 || fov_down_deg != 0.0) return fov_up_deg;
   switch (beams) {
     case 16: return 15.0;
@@ -27,6 +28,7 @@ double LidarParams::FovUpDeg() const {
   }
 }
 double LidarParams::FovDownDeg() const {
+  if (!elevation_deg.empty()) return *std::min_element(elevation_deg.begin(), elevation_deg.end());
   if (fov_up_deg != 0.0 || fov_down_deg != 0.0) return fov_down_deg;
   switch (beams) {
     case 16: return -15.0;
@@ -37,6 +39,61 @@ double LidarParams::FovDownDeg() const {
 }
 int LidarParams::Columns() const {
   return std::max(1, static_cast<int>(std::lround(360.0 / std::max(1e-3, azimuth_resolution_deg))));
+}
+
+std::vector<double> LidarParams::BeamElevationsRad() const {
+  std::vector<double> elev(beams);
+  if (!elevation_deg.empty()) {
+    for (int b = 0; b < beams && b < static_cast<int>(elevation_deg.size()); ++b)
+      elev[b] = elevation_deg[b] * M_PI / 180.0;
+    return elev;
+  }
+  const double up = FovUpDeg() * M_PI / 180.0, down = FovDownDeg() * M_PI / 180.0;
+  for (int b = 0; b < beams; ++b) elev[b] = beams == 1 ? 0.0 : down + (up - down) * b / (beams - 1);
+  return elev;
+}
+
+Result<LidarParams> LidarPreset(const std::string& name) {
+  LidarParams p;
+  for (int b : {16, 32, 64, 128})
+    if (name == "uniform" + std::to_string(b)) {
+      p.beams = b;
+      return p;
+    }
+  if (name == "vlp16") {
+    p.beams = 16;  // +-15 deg every 2 deg (the real VLP-16 is uniform)
+    for (int b = 0; b < 16; ++b) p.elevation_deg.push_back(-15.0 + 2.0 * b);
+    return p;
+  }
+  if (name == "vlp32c") {
+    // Shaped like the Velodyne VLP-32C's published table: 1/3 deg steps around the horizon,
+    // sparse above and below.
+    p.beams = 32;
+    p.elevation_deg = {-25.0,  -15.639, -11.31, -8.843, -7.254, -6.148, -5.333, -4.667,
+                       -4.0,   -3.667,  -3.333, -3.0,   -2.667, -2.333, -2.0,   -1.667,
+                       -1.333, -1.0,    -0.667, -0.333, 0.0,    0.333,  0.667,  1.0,
+                       1.333,  1.667,   2.333,  3.333,  4.667,  7.0,    10.333, 15.0};
+    return p;
+  }
+  if (name == "hdl64e") {
+    // HDL-64E-like: an upper block of 32 beams +2 .. -8.33 deg, a lower block of 32 beams
+    // -8.83 .. -24.33 deg (0.5 deg steps).
+    p.beams = 64;
+    for (int b = 0; b < 32; ++b) p.elevation_deg.push_back(2.0 - b * (10.33 / 31.0));
+    for (int b = 0; b < 32; ++b) p.elevation_deg.push_back(-8.83 - b * 0.5);
+    return p;
+  }
+  if (name == "os128") {
+    // 128 beams over +-22.5 deg, 64 of them within +-5 deg.
+    p.beams = 128;
+    for (int b = 0; b < 32; ++b) p.elevation_deg.push_back(-22.5 + b * (17.5 / 32.0));
+    for (int b = 0; b < 64; ++b) p.elevation_deg.push_back(-5.0 + b * (10.0 / 63.0));
+    for (int b = 0; b < 32; ++b) p.elevation_deg.push_back(5.0 + (b + 1) * (17.5 / 32.0));
+    return p;
+  }
+  return Status::InvalidArgument("unknown sensor model '" + name +
+                                 "' (expected uniform16, uniform32, uniform64, uniform128, vlp16, "
+                                 "vlp32c, hdl64e or os128)");
 }
 
 size_t SimSession::num_points() const {
@@ -54,31 +111,8 @@ std::vector<Eigen::Vector3d> SimSession::SensorPositionsMap() const {
 
 namespace {
 
-// Point on the closed route at arclength s (wrapped), with its heading.
-void RouteAt(const std::vector<Eigen::Vector2d>& route, double s, Eigen::Vector2d* p, double* yaw) {
-  double total = 0.0;
-  const size_t n = route.size();
-  for (size_t k = 0; k < n; ++k) total += (route[(k + 1) % n] - route[k]).norm();
-  s = std::fmod(s, total);
-  if (s < 0) s += total;
-  for (size_t k = 0; k < n; ++k) {
-    const Eigen::Vector2d a = route[k], b = route[(k + 1) % n];
-    const double len = (b - a).norm();
-    if (s <= len || k + 1 == n) {
-      const double t = std::clamp(s / len, 0.0, 1.0);
-      *p = a + t * (b - a);
-      *yaw = std::atan2(b.y() - a.y(), b.x() - a.x());
-      return;
-    }
-    s -= len;
-  }
-}
-
-double RouteLength(const std::vector<Eigen::Vector2d>& route) {
-  double total = 0.0;
-  for (size_t k = 0; k < route.size(); ++k) total += (route[(k + 1) % route.size()] - route[k]).norm();
-  return total;
-}
+using internal::RouteAt;
+using internal::RouteLength;
 
 // A plausible wrong class, as a segmentation network would confuse it.
 uint16_t ConfusedClass(uint16_t c, uint64_t h) {
@@ -158,6 +192,14 @@ Result<SimSession> SimulateSession(const World& world, const SessionParams& para
                                    std::to_string(lidar.beams));
   if (!(lidar.max_range_m > lidar.min_range_m) || lidar.min_range_m < 0.0)
     return Status::InvalidArgument("lidar range must satisfy 0 <= min_range_m < max_range_m");
+  if (!lidar.elevation_deg.empty() &&
+      static_cast<int>(lidar.elevation_deg.size()) != lidar.beams)
+    return Status::InvalidArgument("lidar elevation_deg has " +
+                                   std::to_string(lidar.elevation_deg.size()) +
+                                   " entries for " + std::to_string(lidar.beams) + " beams");
+  for (double e : lidar.elevation_deg)
+    if (!std::isfinite(e) || e < -90.0 || e > 90.0)
+      return Status::InvalidArgument("lidar elevation_deg entries must be in [-90, 90] deg");
   if (lidar.FovUpDeg() <= lidar.FovDownDeg())
     return Status::InvalidArgument("lidar fov_up_deg must exceed fov_down_deg");
   if (params.label_noise < 0 || params.label_noise > 1 || params.object_confusion < 0 ||
@@ -179,8 +221,9 @@ Result<SimSession> SimulateSession(const World& world, const SessionParams& para
 
   // ---- trajectory ----
   const double path_len = (params.num_scans - 1) * params.scan_spacing_m;
-  const double start = params.route_start_m >= 0.0
-                           ? params.route_start_m
+  const double start = params.route_start_m >= 0.0 ? params.route_start_m
+                       : epoch < static_cast<int>(world.epoch_route_start_m.size())
+                           ? world.epoch_route_start_m[epoch]
                            : epoch * std::max(params.scan_spacing_m,
                                               path_len * (1.0 - params.overlap_with_previous));
   const double total = RouteLength(world.route_xy_m);
@@ -235,9 +278,7 @@ Result<SimSession> SimulateSession(const World& world, const SessionParams& para
     if (o.ExistsIn(epoch) && o.moving()) movers.push_back(&o);
   // Per-object confusion (per session).
   const int beams = lidar.beams, cols = lidar.Columns();
-  std::vector<double> elev(beams);
-  const double up = lidar.FovUpDeg() * M_PI / 180.0, down = lidar.FovDownDeg() * M_PI / 180.0;
-  for (int b = 0; b < beams; ++b) elev[b] = beams == 1 ? 0.0 : down + (up - down) * b / (beams - 1);
+  const std::vector<double> elev = lidar.BeamElevationsRad();
   std::vector<Eigen::Vector3d> dirs_scan(static_cast<size_t>(beams) * cols);
   for (int b = 0; b < beams; ++b)
     for (int c = 0; c < cols; ++c) {

@@ -86,6 +86,15 @@ struct SceneAccess {
 /// State of an object in an epoch by the persistence rules of simulator.h.
 State ComputeState(const Object& o, int epoch, int num_epochs);
 
+/// Point on the closed route polyline at arclength s (wrapped), with the heading of its segment.
+void RouteAt(const std::vector<Eigen::Vector2d>& route, double s, Eigen::Vector2d* p, double* yaw);
+double RouteLength(const std::vector<Eigen::Vector2d>& route);
+
+/// The town preset (town.cpp): fills a World whose params, num_epochs are set.
+void GenerateTown(World& w, uint64_t seed);
+/// Ground class of the town preset at map (x, y) from World::streets and World::paved.
+uint16_t TownGroundClass(const World& w, double x, double y);
+
 /// Samples the surface of one primitive at `spacing_m` (map frame).
 void SamplePrimSurface(const WorldPrim& p, double spacing_m, std::vector<Eigen::Vector3d>& out);
 

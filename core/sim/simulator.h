@@ -45,9 +45,15 @@ enum class SitePreset {
   kBlock,     // 3x3 lots of 40 m (~120 m): tests
   kCampus,    // 6x6 lots of 80 m (~480 m)
   kDistrict,  // 24x24 lots of 80 m (~1.9 km): benchmarks
+  /// An independent world family (core/sim/town.cpp, issue 21), written from another design
+  /// than the lot grid: an irregular loop of streets of varying width with a curved side, a
+  /// cross street, spurs (one ending in a cul-de-sac), parking bays and lots, multi-part
+  /// vehicles, a lead car, standing people, trailers and containers (~300 m). For judging:
+  /// its held-out seeds (core/sim/README.md) are never used for tuning.
+  kTown,
 };
 const char* SitePresetName(SitePreset p);
-/// "block" | "campus" | "district".
+/// "block" | "campus" | "district" | "town".
 Result<SitePreset> ParseSitePreset(const std::string& name);
 
 /// Persistence state of a point/object (the gt/states/*.bin values).
@@ -70,6 +76,10 @@ enum class ObjectKind : uint8_t {
   kContainer,       // container / kiosk appearing in a later epoch
   kPedestrian,      // moves within a session
   kMovingCar,       // moves within a session
+  // ---- town preset (kTown) ----
+  kTrailer,         // a parked trailer (body on wheels, drawbar), unmoved in every epoch
+  kStandingPerson,  // stands still during one epoch's session (gone in the next)
+  kLeadCar,         // drives ahead of the robot along the route at the robot's speed
 };
 const char* ObjectKindName(ObjectKind k);
 
@@ -104,6 +114,10 @@ struct Object {
   /// its x axis from T_map_object[e] over path_length_m at speed_mps (time = session time).
   double speed_mps = 0.0;
   double path_length_m = 0.0;
+  /// Route-following motion (kLeadCar): when non-empty (one value per epoch), in epoch e the
+  /// object drives along World::route_xy_m at speed_mps from arclength route_start_m[e] at
+  /// session time 0 (heading along the route), instead of the back-and-forth model above.
+  std::vector<double> route_start_m;
   std::string note;  // "demolished after epoch 0", "moved between epochs", ... (for humans)
 
   bool moving() const { return speed_mps > 0.0; }
@@ -147,6 +161,31 @@ struct WorldParams {
   int pedestrians_per_epoch = -1;          // -1 = preset default
   int moving_cars_per_epoch = -1;          // -1 = preset default
   bool structural_changes = true;          // demolish / extend / boards / new structure
+  // ---- town preset only ----
+  /// Path length (m) of the sessions the town's planned epoch starts are laid out for: epoch e
+  /// starts (1 - overlap_e) * this after epoch e - 1, overlap_e drawn in [0.3, 0.6], so that a
+  /// session of this length revisits 30-60 % of the previous epoch's path. Longer or shorter
+  /// sessions get a larger or smaller overlap.
+  double planned_session_m = 120.0;
+};
+
+/// A street of the town preset: a straight piece of centre line with its cross-section.
+struct Street {
+  Eigen::Vector2d a_m = Eigen::Vector2d::Zero(), b_m = Eigen::Vector2d::Zero();  // map xy
+  double lanes_half_width_m = 3.5;  // carriageway (both lanes) / 2
+  double parking_left_m = 0.0;      // parking lane width left of a->b (0 = none)
+  double parking_right_m = 0.0;
+  double sidewalk_m = 2.5;
+};
+
+/// A paved area of the town preset: a parking lot (oriented rectangle, class parking) or a
+/// turning circle (disc, class road, with a sidewalk ring).
+struct PavedArea {
+  bool disc = false;
+  Eigen::Vector2d center_m = Eigen::Vector2d::Zero();
+  Eigen::Vector2d half_m = Eigen::Vector2d::Zero();  // rectangle half sizes / (radius, -)
+  double yaw_rad = 0.0;
+  double sidewalk_m = 0.0;
 };
 
 struct World {
@@ -163,6 +202,14 @@ struct World {
   /// The robots' route: a closed polyline along road centre lines (map xy), used by the default
   /// trajectories.
   std::vector<Eigen::Vector2d> route_xy_m;
+  /// Town preset: the streets (ground classes come from them) and paved areas; empty for the
+  /// lot-grid presets.
+  std::vector<Street> streets;
+  std::vector<PavedArea> paved;
+  /// Planned session start (route arclength, m) per epoch; empty = SessionParams' automatic
+  /// placement. SimulateSession uses it when route_start_m < 0 (the town's lead cars start
+  /// relative to it).
+  std::vector<double> epoch_route_start_m;
 
   double GroundHeight(double x, double y) const { return ground.HeightAt(x, y); }
   /// road / parking / sidewalk / terrain from the layout.
@@ -186,6 +233,9 @@ WorldParams DifferentSiteParams(const WorldParams& params);
 
 struct LidarParams {
   int beams = 32;                        // 16 | 32 | 64 | 128
+  /// Explicit beam elevations (deg, one per beam, any order): non-uniform vertical spacing like
+  /// real sensors (denser near the horizon). Empty = `beams` spread evenly over the fov.
+  std::vector<double> elevation_deg;
   double fov_up_deg = 0.0;               // 0 and 0: preset for the beam count
   double fov_down_deg = 0.0;             //   (16: +-15, 32: +15/-25, 64: +2/-24.8, 128: +-22.5)
   double azimuth_resolution_deg = 0.4;   // columns = 360 / resolution
@@ -194,11 +244,19 @@ struct LidarParams {
   double range_noise_sigma_m = 0.02;     // Gaussian, along the ray
   double dropout = 0.02;                 // share of returns dropped at random
   double mount_height_m = 1.8;           // sensor above the ground under the vehicle
-  /// Effective fov (resolves the 0/0 preset).
+  /// Effective fov (resolves the 0/0 preset; the table's extremes when elevation_deg is set).
   double FovUpDeg() const;
   double FovDownDeg() const;
   int Columns() const;
+  /// Beam elevations (rad) in beam order: the table, or the even spread over the fov.
+  std::vector<double> BeamElevationsRad() const;
 };
+
+/// Sensor models: "uniform16|32|64|128" (even spacing, the presets above; "uniform32" is the
+/// default LidarParams{}), "vlp16", "vlp32c" (Velodyne VLP-32C-like table: -25..+15 deg, 1/3 deg
+/// near the horizon), "hdl64e" (HDL-64E-like: +2..-8.3 deg at ~1/3 deg, -8.8..-24.3 at 1/2 deg),
+/// "os128" (128 beams +-22.5 deg, denser within +-5 deg). Fails on an unknown name.
+Result<LidarParams> LidarPreset(const std::string& name);
 
 struct SessionParams {
   int epoch = 0;

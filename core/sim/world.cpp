@@ -17,6 +17,7 @@ const char* SitePresetName(SitePreset p) {
     case SitePreset::kBlock: return "block";
     case SitePreset::kCampus: return "campus";
     case SitePreset::kDistrict: return "district";
+    case SitePreset::kTown: return "town";
   }
   return "unknown";
 }
@@ -25,8 +26,9 @@ Result<SitePreset> ParseSitePreset(const std::string& name) {
   if (name == "block") return SitePreset::kBlock;
   if (name == "campus") return SitePreset::kCampus;
   if (name == "district") return SitePreset::kDistrict;
+  if (name == "town") return SitePreset::kTown;
   return Status::InvalidArgument("unknown site preset '" + name +
-                                 "' (expected block, campus or district)");
+                                 "' (expected block, campus, district or town)");
 }
 
 const char* StateName(State s) {
@@ -55,6 +57,9 @@ const char* ObjectKindName(ObjectKind k) {
     case ObjectKind::kContainer: return "container";
     case ObjectKind::kPedestrian: return "pedestrian";
     case ObjectKind::kMovingCar: return "moving_car";
+    case ObjectKind::kTrailer: return "trailer";
+    case ObjectKind::kStandingPerson: return "standing_person";
+    case ObjectKind::kLeadCar: return "lead_car";
   }
   return "unknown";
 }
@@ -95,6 +100,7 @@ std::vector<double> RoadLines(const World& w) {
 }  // namespace
 
 uint16_t World::GroundClass(double x, double y) const {
+  if (params.preset == SitePreset::kTown) return internal::TownGroundClass(*this, x, y);
   const Eigen::Vector2d c = params.origin_xy_m;
   const double lx = x - c.x(), ly = y - c.y();
   const double half = 0.5 * lots_per_side * lot_size_m;
@@ -133,6 +139,14 @@ const Object* World::FindObject(uint32_t id) const {
 Isometry3d World::ObjectPose(const Object& o, int epoch, double t_s) const {
   if (epoch < 0 || epoch >= static_cast<int>(o.T_map_object.size())) return Isometry3d::Identity();
   const Isometry3d& T0 = o.T_map_object[epoch];
+  if (o.moving() && epoch < static_cast<int>(o.route_start_m.size()) && route_xy_m.size() >= 2) {
+    // Route-following (the lead car): along the route at speed_mps from route_start_m[epoch].
+    Eigen::Vector2d p = Eigen::Vector2d::Zero();
+    double yaw = 0.0;
+    internal::RouteAt(route_xy_m, o.route_start_m[epoch] + o.speed_mps * std::max(0.0, t_s), &p,
+                      &yaw);
+    return MakeTransform(p.x(), p.y(), GroundHeight(p.x(), p.y()), yaw);
+  }
   if (!o.moving() || o.path_length_m <= 0.0) return T0;
   // Back and forth along the object's x axis (a triangle wave of the arclength).
   const double L = o.path_length_m;
@@ -149,6 +163,31 @@ Isometry3d World::ObjectPose(const Object& o, int epoch, double t_s) const {
 }
 
 namespace internal {
+
+void RouteAt(const std::vector<Eigen::Vector2d>& route, double s, Eigen::Vector2d* p, double* yaw) {
+  double total = 0.0;
+  const size_t n = route.size();
+  for (size_t k = 0; k < n; ++k) total += (route[(k + 1) % n] - route[k]).norm();
+  s = std::fmod(s, total);
+  if (s < 0) s += total;
+  for (size_t k = 0; k < n; ++k) {
+    const Eigen::Vector2d a = route[k], b = route[(k + 1) % n];
+    const double len = (b - a).norm();
+    if (s <= len || k + 1 == n) {
+      const double t = std::clamp(s / len, 0.0, 1.0);
+      *p = a + t * (b - a);
+      *yaw = std::atan2(b.y() - a.y(), b.x() - a.x());
+      return;
+    }
+    s -= len;
+  }
+}
+
+double RouteLength(const std::vector<Eigen::Vector2d>& route) {
+  double total = 0.0;
+  for (size_t k = 0; k < route.size(); ++k) total += (route[(k + 1) % route.size()] - route[k]).norm();
+  return total;
+}
 
 State ComputeState(const Object& o, int epoch, int num_epochs) {
   if (o.moving()) return State::kDynamic;
@@ -819,10 +858,17 @@ Result<World> GenerateWorld(const WorldParams& params) {
   World w;
   w.params = params;
   w.num_epochs = params.num_epochs;
+  if (params.preset == SitePreset::kTown) {
+    if (!(params.planned_session_m > 0.0 && params.planned_session_m <= 2000.0))
+      return Status::InvalidArgument("planned_session_m must be in (0, 2000] m");
+    internal::GenerateTown(w, internal::Hash(params.seed, 0x70E7ull));
+    return w;
+  }
   switch (params.preset) {
     case SitePreset::kBlock: w.lots_per_side = 3, w.lot_size_m = 40.0; break;
     case SitePreset::kCampus: w.lots_per_side = 6, w.lot_size_m = 80.0; break;
     case SitePreset::kDistrict: w.lots_per_side = 24, w.lot_size_m = 80.0; break;
+    case SitePreset::kTown: break;  // handled above
   }
   Builder b(w, internal::Hash(params.seed, 0x5157ull));
   b.Generate();

@@ -441,6 +441,68 @@ TEST(Changes, RejectsFlagCountMismatch) {
   EXPECT_NE(r.status().message().find("2 flags for 3 static samples"), std::string::npos);
 }
 
+TEST(DeltaMap, PrecisionAndRecallOfAHandMadeDelta) {
+  // True change: a removed wall (x = 5, 50 samples) and an added box face (x = 15, 40 samples).
+  ChangeTruth truth;
+  for (int j = 0; j < 50; ++j) truth.removed_surface.emplace_back(5.f, j * 0.2f, 1.f);
+  for (int j = 0; j < 40; ++j) truth.added_surface.emplace_back(15.f, j * 0.2f, 1.f);
+  // The delta map: 20 points on the wall (obsolete), 10 on the first quarter of the added face
+  // (emerging), 30 on ground far from any change (emerging: wrong), 1 obsolete on the added face.
+  PointCloud delta;
+  using C = ChangeClass;
+  for (int j = 0; j < 20; ++j) {
+    delta.points.emplace_back(5.05f, j * 0.2f, 1.f);
+    delta.change.push_back(uint8_t(C::kObsolete));
+  }
+  for (int j = 0; j < 10; ++j) {
+    delta.points.emplace_back(15.f, j * 0.2f, 1.1f);
+    delta.change.push_back(uint8_t(C::kEmerging));
+  }
+  for (int j = 0; j < 30; ++j) {
+    delta.points.emplace_back(30.f + j, 0.f, 0.f);
+    delta.change.push_back(uint8_t(C::kEmerging));
+  }
+  delta.points.emplace_back(15.f, 7.7f, 1.f);
+  delta.change.push_back(uint8_t(C::kObsolete));
+  auto r = EvaluateDeltaMap(delta, truth, {.tau_m = 0.2f});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->delta_points, 61u);
+  EXPECT_EQ(r->delta_true, 31u);
+  EXPECT_NEAR(r->precision, 31.0 / 61.0, 1e-12);
+  // Added samples within 0.2 m of a delta point: j = 0..9 (j = 10 at y = 2.0 is
+  // sqrt(0.2^2 + 0.1^2) > 0.2 from the last emerging point) + j = 38, 39 (0.1 m from the stray
+  // obsolete point at y = 7.7).
+  EXPECT_EQ(r->added_found, 12u);
+  EXPECT_NEAR(r->recall_added, 12.0 / 40.0, 1e-12);
+  // Removed samples j = 0..20 lie within 0.2 m of the 20 wall points (j = 20 at y = 4.0 is
+  // sqrt(0.05^2 + 0.2^2) > 0.2 from y = 3.8: j = 0..19).
+  EXPECT_EQ(r->removed_found, 20u);
+  EXPECT_EQ(r->emerging_points, 40u);
+  EXPECT_EQ(r->emerging_true, 10u);
+  EXPECT_EQ(r->obsolete_points, 21u);
+  EXPECT_EQ(r->obsolete_true, 20u);  // the stray one is near the added face, not the removed
+}
+
+TEST(DeltaMap, EmptyDeltaAndNoChange) {
+  ChangeTruth truth;
+  PointCloud delta;
+  auto r = EvaluateDeltaMap(delta, truth, {});
+  ASSERT_TRUE(r.ok());
+  EXPECT_EQ(r->precision, 1.0);
+  EXPECT_EQ(r->recall_added, 1.0);
+  // A change nobody reported: recall 0; a delta with nothing true: precision 0.
+  truth.added_surface = {{1, 1, 1}};
+  auto missed = EvaluateDeltaMap(delta, truth, {});
+  ASSERT_TRUE(missed.ok());
+  EXPECT_EQ(missed->recall_added, 0.0);
+  delta.points = {{9, 9, 9}};
+  auto wrong = EvaluateDeltaMap(delta, truth, {});
+  ASSERT_TRUE(wrong.ok());
+  EXPECT_EQ(wrong->precision, 0.0);
+  auto bad = EvaluateDeltaMap(delta, truth, {.tau_m = 0.0f});
+  EXPECT_FALSE(bad.ok());
+}
+
 // -------------------------------------------------------------------------- alignment --
 
 TEST(Alignment, KnownPerturbations) {
