@@ -2,6 +2,8 @@
 
 #include <atomic>
 #include <chrono>
+#include <cmath>
+#include <unordered_set>
 
 #include <pcl/octree/octree_pointcloud_changedetector.h>
 #include <pcl/point_types.h>
@@ -139,6 +141,40 @@ BaselineOutput OctreeChangeBaseline(const PointCloud& prior, const PointCloud& s
   const std::vector<uint8_t> observed = ObservedMask(prior.points, region);
   for (int i : NewInSecond(s, p, resolution_m))
     if (observed[static_cast<size_t>(i)]) drop[static_cast<size_t>(i)] = 1;
+  Assemble(prior, drop, session, add, &out);
+  out.seconds = Now() - t0;
+  return out;
+}
+
+BaselineOutput RayCarvingBaseline(const PointCloud& prior, const PointCloud& session,
+                                  const std::vector<Eigen::Vector3f>& session_origins,
+                                  const RayCarvingParams& params) {
+  const double t0 = Now();
+  BaselineOutput out;
+  out.name = "ray carving";
+  const float v = params.voxel_m;
+  auto key = [v](const Eigen::Vector3f& p) {
+    const int64_t x = static_cast<int64_t>(std::floor(p.x() / v)) & 0x1FFFFF;
+    const int64_t y = static_cast<int64_t>(std::floor(p.y() / v)) & 0x1FFFFF;
+    const int64_t z = static_cast<int64_t>(std::floor(p.z() / v)) & 0x1FFFFF;
+    return static_cast<uint64_t>(x | (y << 21) | (z << 42));
+  };
+  std::unordered_set<uint64_t> occupied, free_space;
+  occupied.reserve(session.size());
+  for (const auto& p : session.points) occupied.insert(key(p));
+  const size_t stride = static_cast<size_t>(std::max(1, params.ray_stride));
+  for (size_t i = 0; i < session.size() && i < session_origins.size(); i += stride) {
+    const Eigen::Vector3f o = session_origins[i], d = session.points[i] - o;
+    const float len = d.norm() - params.end_margin_m;
+    if (len <= 0.f) continue;
+    const Eigen::Vector3f u = d / d.norm();
+    for (float t = 0.5f * v; t < len; t += 0.5f * v) free_space.insert(key(o + t * u));
+  }
+  std::vector<uint8_t> drop(prior.size(), 0), add(session.size(), 1);
+  for (size_t i = 0; i < prior.size(); ++i) {
+    const uint64_t k = key(prior.points[i]);
+    drop[i] = free_space.count(k) && !occupied.count(k);
+  }
   Assemble(prior, drop, session, add, &out);
   out.seconds = Now() - t0;
   return out;

@@ -56,4 +56,17 @@ BaselineOutput SetDifferenceBaseline(const PointCloud& prior, const PointCloud& 
 BaselineOutput OctreeChangeBaseline(const PointCloud& prior, const PointCloud& session,
                                     const ObservedRegion& region, float resolution_m = 0.2f);
 
+struct RayCarvingParams {
+  float voxel_m = 0.25f;         // free-space grid
+  float end_margin_m = 0.5f;     // a ray carves up to this short of its return (noise, grazing)
+  int ray_stride = 2;            // every n-th session return casts a ray (speed)
+};
+/// Ray carving (free-space removal, OctoMap / Removert-like in spirit): every session ray marks
+/// the voxels it crosses before its return free; prior points in free voxels that hold no
+/// session return are removed; every session point is added. `session_origins` is the sensor
+/// position (map frame) of each session point.
+BaselineOutput RayCarvingBaseline(const PointCloud& prior, const PointCloud& session,
+                                  const std::vector<Eigen::Vector3f>& session_origins,
+                                  const RayCarvingParams& params = {});
+
 }  // namespace mapkeep::bench

@@ -1,0 +1,387 @@
+// heldout_bench (issue 21): mapkeep on the held-out worlds of the town family (core/sim/README.md:
+// seeds 101-105 are for reporting only, never for tuning), with and without labels, beside the
+// union / replace / set-difference / ray-carving baselines on the same input.
+//
+//   heldout_bench [--quick] [--preset town] [--seeds 101,102,103,104,105]
+//                 [--sensors vlp32c,hdl64e] [--labels both|yes|no] [--scans N] [--spacing M]
+//                 [--azimuth DEG]
+//
+// Per (seed, sensor, labels): 4 epochs months apart are simulated; epoch 0 is the prior (a session
+// of scans, as a session directory would be), epochs 1-3 are processed chained by
+// pipeline::RunProcess, each on the previous lifelong map with the persistence history, as
+// mapkeepd does. Sessions come with a noisy initial guess (1 m / 3 deg), 5 % point label noise
+// and 5 % whole-object class confusion; "no labels" runs the same sessions with the label and
+// confidence fields removed. Every figure is a core/eval metric (docs/metrics.md).
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <optional>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "core/common/kdtree.h"
+#include "core/common/semantic.h"
+#include "core/common/transform.h"
+#include "core/eval/metrics.h"
+#include "core/pipeline/process.h"
+#include "core/sim/simulator.h"
+#include "tests/bench/baselines.h"
+
+namespace mapkeep {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double Since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+
+struct Options {
+  sim::SitePreset preset = sim::SitePreset::kTown;
+  std::vector<uint64_t> seeds = {101, 102, 103, 104, 105};
+  std::vector<std::string> sensors = {"vlp32c", "hdl64e"};
+  std::vector<bool> labels = {true, false};
+  int scans = 31;
+  double spacing_m = 4.0;
+  double azimuth_deg = 0.4;
+};
+
+// One simulated epoch and what the pipeline and the metrics need of it.
+struct Epoch {
+  sim::SimSession sim;
+  pipeline::MapInput input;            // session frame, drifted poses, no instance ids
+  PointCloud cloud_map;                // map frame, true poses (truth and baselines)
+  std::vector<uint8_t> states;         // per point of cloud_map
+  std::vector<uint32_t> instance;
+  std::vector<Eigen::Vector3f> origins;  // sensor position per point (map frame)
+};
+
+Epoch MakeEpoch(const sim::World& world, int e, uint64_t seed, const sim::LidarParams& lidar,
+                const Options& o, bool labels) {
+  sim::SessionParams sp;
+  sp.epoch = e;
+  sp.seed = seed * 100 + static_cast<uint64_t>(e);
+  sp.num_scans = o.scans;
+  sp.scan_spacing_m = o.spacing_m;
+  sp.label_noise = 0.05;
+  sp.object_confusion = 0.05;
+  if (e == 0) {
+    // The prior's frame is the map frame: epoch 0's session frame is the world's.
+    sp.session_frame_at_start = false;
+    sp.session_shift_max_m = 0.0;
+    sp.session_yaw_max_deg = 0.0;
+    sp.write_initial_guess = false;
+  }
+  Epoch ep;
+  ep.sim = sim::SimulateSession(world, sp, lidar).value();
+  const sim::SimSession& s = ep.sim;
+  ep.input.single_map = false;
+  ep.input.source = "epoch " + std::to_string(e);
+  ep.input.initial_guess = s.initial_guess;
+  ep.input.T_frame_scan = s.T_session_scan;
+  ep.input.scan_times_s = s.times_s;
+  if (auto t = pipeline::ParseIsoTimeS(s.started_at); t.ok()) ep.input.start_time_s = *t;
+  for (size_t i = 0; i < s.scans.size(); ++i) {
+    PointCloud sc = s.scans[i];
+    const Isometry3d T_map_scan = s.T_map_session * s.T_session_scan_true[i];
+    const Eigen::Vector3f origin = T_map_scan.translation().cast<float>();
+    PointCloud m = Transformed(sc, T_map_scan);
+    ep.cloud_map.points.insert(ep.cloud_map.points.end(), m.points.begin(), m.points.end());
+    ep.states.insert(ep.states.end(), s.states[i].begin(), s.states[i].end());
+    ep.instance.insert(ep.instance.end(), sc.instance.begin(), sc.instance.end());
+    ep.origins.insert(ep.origins.end(), sc.size(), origin);
+    sc.instance.clear();  // a recorded session has no instance ids
+    if (!labels) {
+      sc.label.clear();
+      sc.confidence.clear();
+    }
+    sc.scan_index.assign(sc.size(), static_cast<uint32_t>(i));
+    TransformInPlace(sc, s.T_session_scan[i]);
+    ep.input.cloud.Append(sc);
+  }
+  ep.input.points_read = ep.input.cloud.size();
+  return ep;
+}
+
+// The truth of one processed session (epoch e >= 1) against which every map is measured.
+struct Truth {
+  PointCloud gt_observable;                 // epoch e static surface seen by sessions 0..e
+  std::vector<Eigen::Vector3f> transient;   // quasi-static + dynamic points of sessions 0..e
+  std::vector<uint8_t> transient_states;
+  std::vector<Eigen::Vector3f> persistent;  // points of static-by-persistence movable objects
+  eval::ChangeTruth change;                 // removed/added observable by session e, ...
+};
+
+Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
+                const sim::SurfaceSamples& prev_all, const sim::SurfaceSamples& cur_all) {
+  Truth t;
+  t.gt_observable = cur_all.cloud.Filter(cur_all.observable);
+  for (int k = 0; k <= e; ++k) {
+    const Epoch& x = ep[static_cast<size_t>(k)];
+    for (size_t i = 0; i < x.cloud_map.size(); ++i) {
+      if (x.states[i] != 0) {
+        t.transient.push_back(x.cloud_map.points[i]);
+        t.transient_states.push_back(x.states[i]);
+      } else if (x.instance[i] != 0) {
+        const sim::Object* o = world.FindObject(x.instance[i]);
+        if (o && semantic::IsMovableClass(o->semantic_class)) t.persistent.push_back(x.cloud_map.points[i]);
+      }
+    }
+  }
+  sim::SurfaceParams surf;
+  surf.spacing_m = 0.25;
+  const sim::SimSession* s = &ep[static_cast<size_t>(e)].sim;
+  const sim::SurfaceSamples prev_by_s = sim::StaticSurface(world, e - 1, surf, {s});
+  const sim::SurfaceSamples cur_by_s = sim::StaticSurface(world, e, surf, {s});
+  const sim::SurfaceChange ch = sim::ChangedSurface(world, e - 1, e, surf);
+  const PointCloud seen_prev = prev_by_s.cloud.Filter(prev_by_s.observable);
+  const PointCloud seen_cur = cur_by_s.cloud.Filter(cur_by_s.observable);
+  const KdTree3f t_prev(seen_prev.points), t_cur(seen_cur.points), t_removed(ch.removed.points);
+  for (const auto& p : ch.removed.points)
+    if (t_prev.AnyWithin(p, 0.2f)) t.change.removed_surface.push_back(p);
+  for (const auto& p : ch.added.points)
+    if (t_cur.AnyWithin(p, 0.2f)) t.change.added_surface.push_back(p);
+  // Prior surface the session could not observe (and that was not removed): must stay.
+  for (size_t i = 0; i < prev_by_s.cloud.size() && i < prev_all.observable.size(); ++i)
+    if (prev_all.observable[i] && !prev_by_s.observable[i] &&
+        !t_removed.AnyWithin(prev_by_s.cloud.points[i], 0.05f))
+      t.change.prior_unobserved.push_back(prev_by_s.cloud.points[i]);
+  // Five-class truth: the epoch's static samples, observed by this session / by the earlier ones.
+  t.change.static_surface = cur_by_s.cloud.points;
+  t.change.observed_by_session = cur_by_s.observable;
+  const KdTree3f t_prev_all(prev_all.cloud.points);
+  t.change.observed_by_prior.assign(cur_by_s.cloud.size(), 0);
+  for (size_t i = 0; i < cur_by_s.cloud.size(); ++i) {
+    uint32_t j;
+    float d2;
+    if (t_prev_all.Nearest(cur_by_s.cloud.points[i], &j, &d2) && d2 <= 0.2f * 0.2f)
+      t.change.observed_by_prior[i] = prev_all.observable[j];
+  }
+  return t;
+}
+
+struct Row {
+  std::string method;
+  double parked = 0, moving = 0, residue = 0, ghost = 0, coverage = 0, removed = 0, unobserved = 0,
+         persistent = 0;
+  std::optional<eval::DeltaResult> delta;
+  std::optional<eval::ChangeResult> change;
+  std::string align;  // mapkeep only
+  size_t points = 0;
+};
+
+Row Measure(const std::string& method, const PointCloud& map, const Truth& t) {
+  Row r;
+  r.method = method;
+  r.points = map.size();
+  eval::MapQualityParams mq;
+  mq.register_to_gt = false;
+  mq.compute_mme = false;
+  mq.compute_awd = false;
+  mq.downsample_voxel_m = 0.05f;
+  mq.taus_m = {0.2f};
+  if (auto q = eval::EvaluateMapQuality(map, t.gt_observable, mq); q.ok()) {
+    r.ghost = q->per_tau[0].ghost_ratio;
+    r.coverage = q->per_tau[0].coverage;
+  }
+  if (auto s = eval::EvaluateStates(t.transient, t.transient_states, map.points, {.r_keep_m = 0.1f}); s.ok()) {
+    r.parked = 1.0 - s->qa;
+    r.moving = 1.0 - s->da;
+    r.residue = 1.0 - s->da_all;
+  }
+  if (auto s = eval::EvaluateStates(t.persistent, std::vector<uint8_t>(t.persistent.size(), 0), map.points,
+                                    {.r_keep_m = 0.1f});
+      s.ok())
+    r.persistent = s->sa;
+  if (auto c = eval::EvaluateChanges(map, t.change, {.tau_m = 0.2f, .truth_radius_m = 0.2f}); c.ok()) {
+    r.removed = c->removed_residue;
+    r.unobserved = c->unobserved_kept;
+    r.change = *c;
+  }
+  return r;
+}
+
+std::vector<std::string> Split(const std::string& s) {
+  std::vector<std::string> out;
+  std::stringstream ss(s);
+  for (std::string x; std::getline(ss, x, ',');)
+    if (!x.empty()) out.push_back(x);
+  return out;
+}
+
+int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels) {
+  const auto t0 = Clock::now();
+  sim::WorldParams wp;
+  wp.preset = o.preset;
+  wp.seed = seed;
+  wp.num_epochs = 4;
+  wp.planned_session_m = (o.scans - 1) * o.spacing_m;
+  auto world = sim::GenerateWorld(wp);
+  if (!world.ok()) return std::fprintf(stderr, "%s\n", world.status().ToString().c_str()), 1;
+  auto lidar = sim::LidarPreset(sensor);
+  if (!lidar.ok()) return std::fprintf(stderr, "%s\n", lidar.status().ToString().c_str()), 1;
+  lidar->azimuth_resolution_deg = o.azimuth_deg;
+  std::vector<Epoch> ep;
+  for (int e = 0; e < 4; ++e) ep.push_back(MakeEpoch(*world, e, seed, *lidar, o, labels));
+  sim::SurfaceParams surf;
+  surf.spacing_m = 0.25;
+  std::vector<sim::SurfaceSamples> all;  // epoch e's static surface, observability by sessions 0..e
+  for (int e = 0; e < 4; ++e) {
+    std::vector<const sim::SimSession*> ss;
+    for (int k = 0; k <= e; ++k) ss.push_back(&ep[static_cast<size_t>(k)].sim);
+    all.push_back(sim::StaticSurface(*world, e, surf, ss));
+  }
+  std::printf("\n### %s seed %llu, %s, %s\n\n", sim::SitePresetName(o.preset),
+              static_cast<unsigned long long>(seed), sensor.c_str(), labels ? "labelled" : "no labels");
+  std::printf("%d scans x %.1f m per session, azimuth %.2f deg; points per session:", o.scans, o.spacing_m,
+              o.azimuth_deg);
+  for (const Epoch& x : ep) std::printf(" %zu", x.input.cloud.size());
+  std::printf("; simulation + truth %.0f s.\n\n", Since(t0));
+  std::printf("| session | method | parked+moving residue | parked / moving | ghost_ratio | coverage (obs.) | "
+              "removed residue (obs.) | unobserved kept | persistent vehicles | delta P / R | alignment | points |\n"
+              "|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+  // mapkeep, chained as mapkeepd does.
+  pipeline::MapInput prior = ep[0].input;
+  persistence::PersistenceHistory history;
+  bool have_history = false;
+  PointCloud mapkeep_map = ep[0].input.cloud;  // the prior (map frame = epoch 0's frame)
+  // Baselines, each on its own chain, on the session in the map frame (true poses).
+  const char* names[4] = {"union", "replace", "set difference", "ray carving"};
+  PointCloud base_map[4];
+  for (auto& m : base_map) m.points = ep[0].cloud_map.points;
+  std::vector<std::string> confusion_lines;
+  for (int e = 1; e < 4; ++e) {
+    const Epoch& x = ep[static_cast<size_t>(e)];
+    const Truth truth = MakeTruth(*world, ep, e, all[static_cast<size_t>(e - 1)], all[static_cast<size_t>(e)]);
+    pipeline::ProcessParams pp;
+    persistence::PersistenceHistory next;
+    pp.history = have_history ? &history : nullptr;
+    pp.history_out = &next;
+    const auto tp = Clock::now();
+    auto out = pipeline::RunProcess(prior, x.input, pp);
+    const double process_s = Since(tp);
+    Row r;
+    if (out.ok()) {
+      mapkeep_map = out->lifelong_map;
+      r = Measure("mapkeep", mapkeep_map, truth);
+      const eval::AlignResult a = eval::EvaluateAlignment(out->report.T_map_session, x.sim.T_map_session);
+      char buf[160];
+      std::snprintf(buf, sizeof buf, "accepted, %.3f m / %.3f deg, %.0f s", a.translation_error_m,
+                    a.rotation_error_deg, process_s);
+      r.align = buf;
+      if (auto d = eval::EvaluateDeltaMap(out->delta_map, truth.change, {.tau_m = 0.2f}); d.ok()) r.delta = *d;
+      prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");
+      prior.start_time_s = x.input.start_time_s;
+      history = std::move(next);
+      have_history = true;
+    } else {
+      // Rejected: the map stays as it was (mapkeepd commits nothing).
+      r = Measure("mapkeep", mapkeep_map, truth);
+      r.align = "REJECTED: " + out.status().message();
+    }
+    auto cell = [](double v) {
+      char b[32];
+      std::snprintf(b, sizeof b, "%.3f", v);
+      return std::string(b);
+    };
+    auto print = [&](const Row& row) {
+      std::printf("| %d | %s | %s | %s / %s | %s | %s | %s | %s | %s | %s | %s | %zu |\n", e, row.method.c_str(),
+                  cell(row.residue).c_str(), cell(row.parked).c_str(), cell(row.moving).c_str(), cell(row.ghost).c_str(),
+                  cell(row.coverage).c_str(), cell(row.removed).c_str(), cell(row.unobserved).c_str(),
+                  cell(row.persistent).c_str(),
+                  row.delta ? (cell(row.delta->precision) + " / " + cell(row.delta->recall_added)).c_str() : "",
+                  row.align.c_str(), row.points);
+    };
+    print(r);
+    if (r.change && r.change->has_confusion) {
+      std::ostringstream c;
+      c << "session " << e << " (rows truth, columns predicted: unknown prev new co obs emg):";
+      for (int tr = 1; tr < kNumChangeClasses; ++tr) {
+        c << " " << ChangeClassName(static_cast<ChangeClass>(tr)) << " [";
+        for (int p = 0; p < kNumChangeClasses; ++p) c << (p ? " " : "") << r.change->confusion[tr][p];
+        c << "]";
+      }
+      c << "; accuracy " << cell(r.change->accuracy);
+      if (r.delta)
+        c << "; delta " << r.delta->delta_points << " points: emerging " << r.delta->emerging_points << " ("
+          << r.delta->emerging_true << " near added), obsolete " << r.delta->obsolete_points << " ("
+          << r.delta->obsolete_true << " near removed), removed recall " << cell(r.delta->recall_removed)
+          << ", observable added samples " << r.delta->added_samples;
+      confusion_lines.push_back(c.str());
+    }
+    bench::ObservedRegion region;
+    for (const auto& p : x.sim.SensorPositionsMap()) region.sensor_positions.push_back(p.cast<float>());
+    for (int b = 0; b < 4; ++b) {
+      bench::BaselineOutput bo;
+      if (b == 0) bo = bench::UnionBaseline(base_map[b], x.cloud_map);
+      if (b == 1) bo = bench::ReplaceBaseline(base_map[b], x.cloud_map);
+      if (b == 2) bo = bench::SetDifferenceBaseline(base_map[b], x.cloud_map, region);
+      if (b == 3) bo = bench::RayCarvingBaseline(base_map[b], x.cloud_map, x.origins);
+      base_map[b] = std::move(bo.map);
+      print(Measure(names[b], base_map[b], truth));
+    }
+    std::fflush(stdout);
+  }
+  std::printf("\nChange classes of mapkeep's lifelong map against the truth (points):\n\n");
+  for (const auto& l : confusion_lines) std::printf("- %s\n", l.c_str());
+  std::printf("\nrun time %.0f s\n", Since(t0));
+  return 0;
+}
+
+}  // namespace
+}  // namespace mapkeep
+
+int main(int argc, char** argv) {
+  using namespace mapkeep;
+  Options o;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto next = [&]() -> std::string {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "%s needs a value\n", a.c_str());
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    if (a == "--quick") {
+      o.seeds = {101};
+      o.sensors = {"vlp32c"};
+      o.scans = 16;
+      o.azimuth_deg = 0.8;
+    } else if (a == "--preset") {
+      auto p = sim::ParseSitePreset(next());
+      if (!p.ok()) return std::fprintf(stderr, "%s\n", p.status().message().c_str()), 2;
+      o.preset = *p;
+    } else if (a == "--seeds") {
+      o.seeds.clear();
+      for (const auto& s : Split(next())) o.seeds.push_back(std::strtoull(s.c_str(), nullptr, 10));
+    } else if (a == "--sensors") {
+      o.sensors = Split(next());
+    } else if (a == "--labels") {
+      const std::string v = next();
+      if (v == "both") o.labels = {true, false};
+      else if (v == "yes") o.labels = {true};
+      else if (v == "no") o.labels = {false};
+      else return std::fprintf(stderr, "--labels: expected both, yes or no, got '%s'\n", v.c_str()), 2;
+    } else if (a == "--scans") {
+      o.scans = std::atoi(next().c_str());
+    } else if (a == "--spacing") {
+      o.spacing_m = std::atof(next().c_str());
+    } else if (a == "--azimuth") {
+      o.azimuth_deg = std::atof(next().c_str());
+    } else {
+      std::fprintf(stderr,
+                   "usage: heldout_bench [--quick] [--preset town] [--seeds 101,...] [--sensors vlp32c,hdl64e] "
+                   "[--labels both|yes|no] [--scans N] [--spacing M] [--azimuth DEG]\n");
+      return 2;
+    }
+  }
+  if (o.scans < 2 || o.spacing_m <= 0 || o.azimuth_deg <= 0)
+    return std::fprintf(stderr, "--scans must be >= 2, --spacing and --azimuth > 0\n"), 2;
+  std::printf("\n## Held-out worlds (issue 21)\n");
+  int rc = 0;
+  for (uint64_t seed : o.seeds)
+    for (const auto& sensor : o.sensors)
+      for (bool labels : o.labels) rc |= Run(o, seed, sensor, labels);
+  return rc;
+}
