@@ -104,18 +104,30 @@ Epoch MakeEpoch(const sim::World& world, int e, uint64_t seed, const sim::LidarP
 }
 
 // The truth of one processed session (epoch e >= 1) against which every map is measured.
+// "Hit" = ray-sampled (docs/metrics.md §2): a sample with a static return of the session(s)
+// within kHit; "observable" = the simulator's continuous-beam flag.
+constexpr float kHit = 0.2f;
+
 struct Truth {
-  PointCloud gt_observable;                 // epoch e static surface seen by sessions 0..e
+  PointCloud gt_observable;                 // epoch e static surface, continuous-beam observable
+  PointCloud gt_hit;                        // ... hit by sessions 0..e (coverage)
   std::vector<Eigen::Vector3f> transient;   // quasi-static + dynamic points of sessions 0..e
   std::vector<uint8_t> transient_states;
   std::vector<Eigen::Vector3f> persistent;  // points of static-by-persistence movable objects
-  eval::ChangeTruth change;                 // removed/added observable by session e, ...
+  eval::ChangeTruth change;                 // removed/added, unobserved prior, 5-class flags
 };
 
 Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
-                const sim::SurfaceSamples& prev_all, const sim::SurfaceSamples& cur_all) {
+                const std::vector<KdTree3f>& static_returns, const sim::SurfaceSamples& cur_all) {
   Truth t;
+  auto hit = [&](const Eigen::Vector3f& p, int from, int to) {
+    for (int k = from; k <= to; ++k)
+      if (static_returns[static_cast<size_t>(k)].AnyWithin(p, kHit)) return true;
+    return false;
+  };
   t.gt_observable = cur_all.cloud.Filter(cur_all.observable);
+  for (const auto& p : cur_all.cloud.points)
+    if (hit(p, 0, e)) t.gt_hit.points.push_back(p);
   for (int k = 0; k <= e; ++k) {
     const Epoch& x = ep[static_cast<size_t>(k)];
     for (size_t i = 0; i < x.cloud_map.size(); ++i) {
@@ -132,30 +144,28 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
   surf.spacing_m = 0.25;
   const sim::SimSession* s = &ep[static_cast<size_t>(e)].sim;
   const sim::SurfaceSamples prev_by_s = sim::StaticSurface(world, e - 1, surf, {s});
-  const sim::SurfaceSamples cur_by_s = sim::StaticSurface(world, e, surf, {s});
   const sim::SurfaceChange ch = sim::ChangedSurface(world, e - 1, e, surf);
   const PointCloud seen_prev = prev_by_s.cloud.Filter(prev_by_s.observable);
-  const PointCloud seen_cur = cur_by_s.cloud.Filter(cur_by_s.observable);
-  const KdTree3f t_prev(seen_prev.points), t_cur(seen_cur.points), t_removed(ch.removed.points);
+  const KdTree3f t_prev(seen_prev.points), t_removed(ch.removed.points);
+  // Removed: in the prior (hit by an earlier session) and where the session could look.
   for (const auto& p : ch.removed.points)
-    if (t_prev.AnyWithin(p, 0.2f)) t.change.removed_surface.push_back(p);
+    if (t_prev.AnyWithin(p, 0.2f) && hit(p, 0, e - 1)) t.change.removed_surface.push_back(p);
+  // Added: hit by the session.
   for (const auto& p : ch.added.points)
-    if (t_cur.AnyWithin(p, 0.2f)) t.change.added_surface.push_back(p);
-  // Prior surface the session could not observe (and that was not removed): must stay.
-  for (size_t i = 0; i < prev_by_s.cloud.size() && i < prev_all.observable.size(); ++i)
-    if (prev_all.observable[i] && !prev_by_s.observable[i] &&
-        !t_removed.AnyWithin(prev_by_s.cloud.points[i], 0.05f))
-      t.change.prior_unobserved.push_back(prev_by_s.cloud.points[i]);
-  // Five-class truth: the epoch's static samples, observed by this session / by the earlier ones.
-  t.change.static_surface = cur_by_s.cloud.points;
-  t.change.observed_by_session = cur_by_s.observable;
-  const KdTree3f t_prev_all(prev_all.cloud.points);
-  t.change.observed_by_prior.assign(cur_by_s.cloud.size(), 0);
-  for (size_t i = 0; i < cur_by_s.cloud.size(); ++i) {
-    uint32_t j;
-    float d2;
-    if (t_prev_all.Nearest(cur_by_s.cloud.points[i], &j, &d2) && d2 <= 0.2f * 0.2f)
-      t.change.observed_by_prior[i] = prev_all.observable[j];
+    if (hit(p, e, e)) t.change.added_surface.push_back(p);
+  // Prior surface (hit by earlier sessions) the session could not observe, not removed: stays.
+  for (size_t i = 0; i < prev_by_s.cloud.size(); ++i) {
+    const Eigen::Vector3f& p = prev_by_s.cloud.points[i];
+    if (!prev_by_s.observable[i] && hit(p, 0, e - 1) && !t_removed.AnyWithin(p, 0.05f))
+      t.change.prior_unobserved.push_back(p);
+  }
+  // Five-class truth on the epoch's static samples: hit by this session / by the earlier ones.
+  t.change.static_surface = cur_all.cloud.points;
+  t.change.observed_by_session.resize(cur_all.cloud.size());
+  t.change.observed_by_prior.resize(cur_all.cloud.size());
+  for (size_t i = 0; i < cur_all.cloud.size(); ++i) {
+    t.change.observed_by_session[i] = hit(cur_all.cloud.points[i], e, e);
+    t.change.observed_by_prior[i] = hit(cur_all.cloud.points[i], 0, e - 1);
   }
   return t;
 }
@@ -180,10 +190,8 @@ Row Measure(const std::string& method, const PointCloud& map, const Truth& t) {
   mq.compute_awd = false;
   mq.downsample_voxel_m = 0.05f;
   mq.taus_m = {0.2f};
-  if (auto q = eval::EvaluateMapQuality(map, t.gt_observable, mq); q.ok()) {
-    r.ghost = q->per_tau[0].ghost_ratio;
-    r.coverage = q->per_tau[0].coverage;
-  }
+  if (auto q = eval::EvaluateMapQuality(map, t.gt_observable, mq); q.ok()) r.ghost = q->per_tau[0].ghost_ratio;
+  if (auto q = eval::EvaluateMapQuality(map, t.gt_hit, mq); q.ok()) r.coverage = q->per_tau[0].coverage;
   if (auto s = eval::EvaluateStates(t.transient, t.transient_states, map.points, {.r_keep_m = 0.1f}); s.ok()) {
     r.parked = 1.0 - s->qa;
     r.moving = 1.0 - s->da;
@@ -231,13 +239,19 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
     for (int k = 0; k <= e; ++k) ss.push_back(&ep[static_cast<size_t>(k)].sim);
     all.push_back(sim::StaticSurface(*world, e, surf, ss));
   }
+  std::vector<std::vector<Eigen::Vector3f>> static_pts(4);
+  for (int e = 0; e < 4; ++e)
+    for (size_t i = 0; i < ep[static_cast<size_t>(e)].cloud_map.size(); ++i)
+      if (ep[static_cast<size_t>(e)].states[i] == 0) static_pts[static_cast<size_t>(e)].push_back(ep[static_cast<size_t>(e)].cloud_map.points[i]);
+  std::vector<KdTree3f> static_returns;
+  for (const auto& v : static_pts) static_returns.emplace_back(v);
   std::printf("\n### %s seed %llu, %s, %s\n\n", sim::SitePresetName(o.preset),
               static_cast<unsigned long long>(seed), sensor.c_str(), labels ? "labelled" : "no labels");
   std::printf("%d scans x %.1f m per session, azimuth %.2f deg; points per session:", o.scans, o.spacing_m,
               o.azimuth_deg);
   for (const Epoch& x : ep) std::printf(" %zu", x.input.cloud.size());
   std::printf("; simulation + truth %.0f s.\n\n", Since(t0));
-  std::printf("| session | method | parked+moving residue | parked / moving | ghost_ratio | coverage (obs.) | "
+  std::printf("| session | method | parked+moving residue | parked / moving | ghost_ratio | coverage (hit) | "
               "removed residue (obs.) | unobserved kept | persistent vehicles | delta P / R | alignment | points |\n"
               "|---|---|---|---|---|---|---|---|---|---|---|---|\n");
   // mapkeep, chained as mapkeepd does.
@@ -252,7 +266,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
   std::vector<std::string> confusion_lines;
   for (int e = 1; e < 4; ++e) {
     const Epoch& x = ep[static_cast<size_t>(e)];
-    const Truth truth = MakeTruth(*world, ep, e, all[static_cast<size_t>(e - 1)], all[static_cast<size_t>(e)]);
+    const Truth truth = MakeTruth(*world, ep, e, static_returns, all[static_cast<size_t>(e)]);
     pipeline::ProcessParams pp;
     persistence::PersistenceHistory next;
     pp.history = have_history ? &history : nullptr;

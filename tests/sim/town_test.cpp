@@ -76,7 +76,7 @@ bool Overlaps(const std::array<Eigen::Vector2d, 4>& a, const std::array<Eigen::V
 }
 
 TEST(Town, GenerationIsDeterministicAndSeedsDiffer) {
-  const World a = Town(101), b = Town(101), c = Town(102);
+  const World a = Town(3), b = Town(3), c = Town(4);
   ASSERT_EQ(a.objects.size(), b.objects.size());
   ASSERT_EQ(a.ground.height_m, b.ground.height_m);
   for (size_t i = 0; i < a.objects.size(); ++i) {
@@ -94,7 +94,7 @@ TEST(Town, GenerationIsDeterministicAndSeedsDiffer) {
 }
 
 TEST(Town, IrregularStreetNetwork) {
-  for (uint64_t seed : {1u, 2u, 101u}) {
+  for (uint64_t seed : {1u, 2u, 3u, 4u, 6u, 7u, 8u}) {
     const World w = Town(seed);
     ASSERT_GE(w.route_xy_m.size(), 15u) << "loop corners + a curved side";
     // Streets of several widths and directions.
@@ -123,7 +123,12 @@ TEST(Town, IrregularStreetNetwork) {
       if (a.disc) {
         ++discs;
         EXPECT_EQ(w.GroundClass(a.center_m.x(), a.center_m.y()), sem::kRoad);
-        EXPECT_EQ(w.GroundClass(a.center_m.x() + a.half_m.x() + 1.0, a.center_m.y()), sem::kSidewalk);
+        int rim = 0;  // the ring around it is sidewalk except where the spur comes in
+        for (int k = 0; k < 8; ++k) {
+          const double ang = k * M_PI / 4, r = a.half_m.x() + 1.0;
+          rim += w.GroundClass(a.center_m.x() + r * std::cos(ang), a.center_m.y() + r * std::sin(ang)) == sem::kSidewalk;
+        }
+        EXPECT_GE(rim, 6) << "seed " << seed;
       } else {
         ++lots;
         EXPECT_EQ(w.GroundClass(a.center_m.x(), a.center_m.y()), sem::kParking);
@@ -137,7 +142,7 @@ TEST(Town, IrregularStreetNetwork) {
 TEST(Town, ObjectsDoNotOverlapOrSitOnTheStreet) {
   const std::set<ObjectKind> solid = {ObjectKind::kBuilding, ObjectKind::kParkedCar, ObjectKind::kTrailer,
                                       ObjectKind::kContainer, ObjectKind::kStandingPerson};
-  for (uint64_t seed : {1u, 101u}) {
+  for (uint64_t seed : {1u, 3u, 9u}) {
     const World w = Town(seed);
     for (int e = 0; e < w.num_epochs; ++e) {
       std::vector<const Object*> live;
@@ -170,7 +175,7 @@ TEST(Town, ObjectsDoNotOverlapOrSitOnTheStreet) {
 }
 
 TEST(Town, PersistenceTruthOfEachObjectType) {
-  const World w = Town(101);
+  const World w = Town(3);
   std::map<ObjectKind, int> seen;
   int reparked = 0, long_parked = 0;
   for (const Object& o : w.objects) {
@@ -248,7 +253,7 @@ TEST(Town, PersistenceTruthOfEachObjectType) {
 }
 
 TEST(Town, LeadCarStaysAheadOfTheSensor) {
-  const World w = Town(103);
+  const World w = Town(6);
   for (int e : {0, 2}) {
     const SimSession s = Session(w, e, 31, 4.0);
     const Object* lead = nullptr;
@@ -284,7 +289,7 @@ TEST(Town, LeadCarStaysAheadOfTheSensor) {
 }
 
 TEST(Town, RoutesOfConsecutiveEpochsOverlapInPart) {
-  for (uint64_t seed : {101u, 104u}) {
+  for (uint64_t seed : {7u, 10u}) {
     const World w = Town(seed);
     ASSERT_EQ(w.epoch_route_start_m.size(), 4u);
     std::vector<std::vector<Eigen::Vector3d>> pos;
