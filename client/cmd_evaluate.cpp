@@ -57,7 +57,7 @@ Changes (METRICS.md 4; EPOCH_DIR/gt/{removed_surface,added_surface,static_map}.p
                    in the map (must be 1.0); uses --prior when given, else --prior-gt flags
   confusion        of the five change classes, when the map has a `change` field
   with --delta D (the delta map of `process`):
-  delta_precision  share of delta points within tau of the removed or added surface
+  delta_precision  share of delta points within tau of the removed or added surface (all samples)
   delta_recall     share of the added surface the session could observe (nearest static_map
                    sample observable) within tau of a delta point; also of the removed surface
 Alignment (METRICS.md 5): translation error |t_est - t_gt| (m), rotation error
@@ -495,7 +495,7 @@ int RunChanges(const Opts& o, const Globals& g) {
       if (ts.Nearest(p, &j, &d2) && d2 <= cp.tau_m * cp.tau_m && truth.observed_by_session[j])
         dt.added_surface.push_back(p);
     }
-    auto dr = eval::EvaluateDeltaMap(*dm, dt, cp);
+    auto dr = eval::EvaluateDeltaMap(*dm, dt, truth, cp);
     if (!dr.ok()) return PrintError(g, dr.status().WithContext(o.delta));
     delta = *dr;
   }

@@ -527,12 +527,17 @@ Result<ChangeResult> EvaluateChanges(const PointCloud& map, const ChangeTruth& t
 
 Result<DeltaResult> EvaluateDeltaMap(const PointCloud& delta_map, const ChangeTruth& truth,
                                      const ChangeParams& params) {
+  return EvaluateDeltaMap(delta_map, truth, truth, params);
+}
+
+Result<DeltaResult> EvaluateDeltaMap(const PointCloud& delta_map, const ChangeTruth& truth,
+                                     const ChangeTruth& precision_truth, const ChangeParams& params) {
   if (!(params.tau_m > 0.0f)) return Status::InvalidArgument("delta map: tau must be > 0");
   const std::string why = delta_map.Validate();
   if (!why.empty()) return Status::InvalidArgument("delta map: " + why);
   const float tau = params.tau_m;
-  const KdTree3f t_delta(delta_map.points), t_removed(truth.removed_surface),
-      t_added(truth.added_surface);
+  const KdTree3f t_delta(delta_map.points), t_removed(precision_truth.removed_surface),
+      t_added(precision_truth.added_surface);
   // Per delta point: 1 near removed, 2 near added (bits).
   std::vector<uint8_t> near(delta_map.size(), 0);
   ParallelFor(

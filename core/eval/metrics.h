@@ -236,6 +236,10 @@ struct DeltaResult {
 /// params.tau_m as the distance. Fails on an invalid cloud or tau <= 0.
 Result<DeltaResult> EvaluateDeltaMap(const PointCloud& delta_map, const ChangeTruth& truth,
                                      const ChangeParams& params = {});
+/// The same with precision judged against `precision_truth` (e.g. every removed / added
+/// sample) and recall against `recall_truth` (e.g. only the samples the session could observe).
+Result<DeltaResult> EvaluateDeltaMap(const PointCloud& delta_map, const ChangeTruth& recall_truth,
+                                     const ChangeTruth& precision_truth, const ChangeParams& params);
 
 // ------------------------------------------------------------------------------------------
 // Alignment (METRICS.md §5)

@@ -84,6 +84,40 @@ TEST(Cli, SimulateNoGuessDropsTheInitialGuessAfterTheFirstEpoch) {
   EXPECT_FALSE(s1->meta.initial_guess.has_value());
 }
 
+TEST(Cli, SimulateTownWithASensorModelAndEvaluateADeltaMap) {
+  testing::TempDir dir;
+  const RunResult r = RunCli("simulate --preset town --seed 2 --epochs 2 --scans 3 --scan-spacing 4 --sensor vlp32c "
+                             "--surface-spacing 1.0 --json --out " + dir.path());
+  ASSERT_EQ(r.code, 0) << r.out;
+  const auto j = nlohmann::json::parse(r.out, nullptr, false);
+  ASSERT_FALSE(j.is_discarded()) << r.out;
+  EXPECT_EQ(j.value("preset", ""), "town");
+  // The true added surface as a delta map: every delta point is a true change (precision 1)
+  // and every added sample the session could observe is found (recall 1).
+  const std::string gt = dir.path() + "/epoch_01/gt/";
+  const RunResult e = RunCli("evaluate --json --changes " + dir.path() + "/epoch_01 --map " + gt +
+                             "static_map.ply --delta " + gt + "added_surface.ply");
+  ASSERT_EQ(e.code, 0) << e.out;
+  const auto ej = nlohmann::json::parse(e.out, nullptr, false);
+  ASSERT_FALSE(ej.is_discarded()) << e.out;
+  ASSERT_TRUE(ej.contains("delta")) << e.out;
+  EXPECT_GT(ej["delta"].value("points", 0), 0);
+  EXPECT_DOUBLE_EQ(ej["delta"].value("precision", 0.0), 1.0);
+  EXPECT_DOUBLE_EQ(ej["delta"].value("recall_added", 0.0), 1.0);
+  EXPECT_LT(ej["delta"].value("recall_removed", 1.0), 0.5);  // nothing removed was reported
+  // An unknown sensor model is a clear error naming the option.
+  const std::string cmd = testing::BinaryDir() + "/client/mapkeep simulate --preset town --sensor hdl32 --out " +
+                          dir.path() + "/bad 2>&1";
+  FILE* p = popen(cmd.c_str(), "r");
+  ASSERT_NE(p, nullptr);
+  std::string err;
+  std::array<char, 512> buf;
+  size_t n;
+  while ((n = fread(buf.data(), 1, buf.size(), p)) > 0) err.append(buf.data(), n);
+  EXPECT_NE(pclose(p), 0);
+  EXPECT_NE(err.find("--sensor: unknown sensor model 'hdl32'"), std::string::npos) << err;
+}
+
 }  // namespace
 }  // namespace mapkeep
 

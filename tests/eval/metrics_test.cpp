@@ -501,6 +501,15 @@ TEST(DeltaMap, EmptyDeltaAndNoChange) {
   EXPECT_EQ(wrong->precision, 0.0);
   auto bad = EvaluateDeltaMap(delta, truth, {.tau_m = 0.0f});
   EXPECT_FALSE(bad.ok());
+  // Precision against a wider truth (every sample), recall against the observable part only.
+  ChangeTruth observable, every;
+  every.added_surface = {{0, 0, 0}, {9, 9, 9}};
+  observable.added_surface = {{0, 0, 0}, {0, 1, 0}};
+  delta.points = {{0, 0, 0.1f}, {9, 9, 9}};
+  auto split = EvaluateDeltaMap(delta, observable, every, {});
+  ASSERT_TRUE(split.ok());
+  EXPECT_EQ(split->precision, 1.0);      // both delta points are on true change
+  EXPECT_EQ(split->recall_added, 0.5);   // (0, 1, 0) was observable and not reported
 }
 
 // -------------------------------------------------------------------------- alignment --
