@@ -216,7 +216,7 @@ std::vector<uint8_t> ChangeTruthClasses(const std::vector<Eigen::Vector3f>& map,
 Result<ChangeResult> EvaluateChanges(const PointCloud& map, const ChangeTruth& truth,
                                      const ChangeParams& params = {});
 
-/// Delta map quality (docs/metrics.md §4.3, issue 21): is the change report trustworthy?
+/// Delta map quality (docs/metrics.md §4a, issue 21): is the change report trustworthy?
 struct DeltaResult {
   size_t delta_points = 0;
   size_t delta_true = 0;         // delta points within tau of the removed or added surface
