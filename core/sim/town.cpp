@@ -114,7 +114,6 @@ struct Town {
     Vec2 a, b;
   };
   std::vector<Walk> walks;
-  uint8_t boarded_marker = 0;
 
   Town(World& world, uint64_t seed) : w(world), rng(seed), K(world.num_epochs) {}
 
@@ -520,7 +519,6 @@ struct Town {
       for (int e = 0; e < K; ++e) count += present[e] = rng.Bernoulli(0.6) ? 1 : 0;
       if (count == K) present[rng.UniformInt(0, K - 1)] = 0;
       if (count == 0) present[rng.UniformInt(0, K - 1)] = 1;
-      double grow = 0.0;
       for (int e = 0; e < K; ++e) {
         if (!present[e]) continue;
         Object& o = make(VehicleType(s.street));
@@ -529,9 +527,8 @@ struct Town {
         o.exists.assign(K, 0);
         o.exists[e] = 1;
         o.note = "parked in epoch " + std::to_string(e) + " only";
-        grow = std::max(grow, 0.5 * std::max(o.size_m.x(), o.size_m.y()));
       }
-      occupied.push_back(Obb{s.p, 3.4, 1.15, s.yaw});
+      occupied.push_back(Obb{s.p, 3.4, 1.15, s.yaw});  // the bay, whoever parks in it
     }
   }
 
