@@ -7,3 +7,6 @@ mapkeep_add_test(pipeline_locate_test
 mapkeep_add_test(pipeline_prior_session_test
   SOURCES prior_session_test.cpp
   DEPS mapkeep_pipeline)
+mapkeep_add_test(pipeline_real_session_test
+  SOURCES real_session_test.cpp
+  DEPS mapkeep_pipeline mapkeep_io)
