@@ -10,6 +10,7 @@
 #include <sstream>
 
 #include "client/cli.h"
+#include "client/map_source.h"
 #include "core/align/aligner.h"
 #include "core/io/cloud_io.h"
 #include "core/io/session.h"
@@ -142,8 +143,8 @@ void Setup(CLI::App& app, Globals& g) {
   auto* cmd = app.add_subcommand(
       "align", "place a session in a map's frame (LLMF BEV ORB + RANSAC, then GICP, quality gate)");
   auto o = std::make_shared<AlignOpts>();
-  cmd->add_option("--map", o->map, "map file (PCD/PLY/LAS/KITTI .bin), map frame")->required();
-  cmd->add_option("--session", o->session, "session directory or session map file")->required();
+  cmd->add_option("--map", o->map, "map file (PCD/PLY/LAS/KITTI .bin), session directory or store:NAME[@VERSION]; map frame")->required();
+  cmd->add_option("--session", o->session, "session directory, session map file or store:NAME[@VERSION]")->required();
   auto* gs = cmd->add_option("--guess", o->guess, "T_map_session guess: 16 numbers (4x4 row-major) or 12 (3x4)");
   cmd->add_option("--guess-file", o->guess_file, "file holding the guess (16 or 12 numbers)")->excludes(gs);
   cmd->add_option("--render", o->render, "write a BEV PNG of both clouds after alignment");
@@ -152,7 +153,13 @@ void Setup(CLI::App& app, Globals& g) {
   cmd->add_option("--max-rmse", o->max_rmse_m, "quality gate: maximum RMSE (m)");
   cmd->add_option("--session-voxel", o->session_voxel_m, "voxel filter of the accumulated session (m)");
   cmd->add_flag("--json", g.json, "machine-readable output");
-  cmd->callback([o, &g] { Exit(RunAlign(*o, g)); });
+  cmd->callback([o, &g] {
+    AlignOpts r = *o;
+    std::vector<MapSource> keep;  // store:NAME[@VERSION] exports live until the command ends
+    ResolveOrExit(g, &r.map, "--map", &keep);
+    ResolveOrExit(g, &r.session, "--session", &keep);
+    Exit(RunAlign(r, g));
+  });
 }
 
 const Registration kReg("align", Setup);

@@ -301,7 +301,7 @@ Status StepEvaluate(DemoContext& ctx) {
   }
   ctx.report["evaluation"] = evals;
   if (!ctx.g->json) {
-    std::cout << "\nquality of each version against the simulator's ground truth (METRICS.md section 4):\n";
+    std::cout << "\nquality of each version against the simulator's ground truth (docs/metrics.md section 4):\n";
     t.Print();
   }
   return Status::Ok();

@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "client/cli.h"
+#include "client/map_source.h"
 #include "core/common/kdtree.h"
 #include "core/common/transform.h"
 #include "core/eval/metrics.h"
@@ -30,7 +31,7 @@ constexpr const char* kHelpFooter = R"(Modes (exactly one):
   --changes EPOCH_DIR    change detection against a simulated epoch's gt/
   --align FILE           T_map_session of a report (JSON) or matrix file vs --gt-transform
 
-Map quality (METRICS.md 1, MapEval-compatible; both maps downsampled at --voxel, E registered
+Map quality (docs/metrics.md section 1, MapEval-compatible; both maps downsampled at --voxel, E registered
 to G by GICP unless --no-register; tau = --tau, plus 0.1 and 0.05):
   C          correspondences: e in E with nn(e, G) <= 1.0 m, d_i their distances
   AC_tau     sqrt(sum_{i in C, d_i <= tau} d_i^2 / |C|)         accuracy, m (lower is better)
@@ -42,20 +43,20 @@ to G by GICP unless --no-register; tau = --tau, plus 0.1 and 0.05):
   AWD        mean over 3 m voxels with >= 100 points of both maps of the Gaussians' W2, m
              (covariances divided once by n-1; MapEval divides three times)
   SCS        mean over voxels of std/mean of W within +-5 voxels (spatial consistency)
-Plain (METRICS.md 2):
+Plain (docs/metrics.md section 2):
   coverage_tau     |{g : nn(g, E) <= tau}| / |G|   (completeness of the true surface)
   ghost_ratio_tau  |{e : nn(e, G) > tau}| / |E|    (remnants, misalignment)
   RMSE_tau         RMSE of nn(e, G) over e with nn <= tau, m
-States (METRICS.md 3; a point is kept when --map has a point within --r-keep):
+States (docs/metrics.md section 3; a point is kept when --map has a point within --r-keep):
   SA kept static / static; QA removed quasi-static / quasi-static; DA removed dynamic /
   dynamic; DA_all over quasi-static + dynamic; AA = sqrt(SA DA_all); HA = 2 SA DA_all/(SA+DA_all)
-Changes (METRICS.md 4; EPOCH_DIR/gt/{removed_surface,added_surface,static_map}.ply):
+Changes (docs/metrics.md section 4; EPOCH_DIR/gt/{removed_surface,added_surface,static_map}.ply):
   removed_residue  share of the removed surface within tau of the map (lower is better)
   added_coverage   share of the added surface within tau of the map
   unobserved_kept  share of prior static points outside the session's observed region still
                    in the map (must be 1.0); uses --prior when given, else --prior-gt flags
   confusion        of the five change classes, when the map has a `change` field
-Alignment (METRICS.md 5): translation error |t_est - t_gt| (m), rotation error
+Alignment (docs/metrics.md section 5): translation error |t_est - t_gt| (m), rotation error
   angle(R_est^T R_gt) (deg); success < 0.2 m and 1 deg, tight < 0.05 m and 0.2 deg.
 See docs/metrics.md for the exact definitions and the differences from MapEval's code.)";
 
@@ -561,7 +562,7 @@ int RunEvaluate(const Opts& o, const Globals& g) {
 void Setup(CLI::App& app, Globals& g) {
   auto* cmd = app.add_subcommand("evaluate", "map quality, removal, change and alignment metrics");
   auto o = std::make_shared<Opts>();
-  cmd->add_option("--map", o->map, "the estimated / output / lifelong map (PCD, PLY, BIN, LAS)");
+  cmd->add_option("--map", o->map, "the estimated / output / lifelong map (PCD, PLY, BIN, LAS, or store:NAME[@VERSION])");
   cmd->add_option("--gt", o->gt, "ground-truth map: map-quality mode");
   cmd->add_option("--states", o->states, "simulated session directory with gt/states: states mode");
   cmd->add_option("--changes", o->changes, "simulated epoch directory with gt/: changes mode");
@@ -576,13 +577,19 @@ void Setup(CLI::App& app, Globals& g) {
   cmd->add_flag("--no-awd", o->no_awd, "skip AWD and SCS");
   cmd->add_option("--mme-max-points", o->mme_max_points, "MME on at most N points of E (0 = all)");
   cmd->add_option("--r-keep", o->r_keep_m, "states mode: kept-point radius (m)")->capture_default_str();
-  cmd->add_option("--prior", o->prior, "changes mode: the prior map (for unobserved_kept)");
+  cmd->add_option("--prior", o->prior, "changes mode: the prior map (for unobserved_kept; a file or store:NAME[@VERSION])");
   cmd->add_option("--prior-gt", o->prior_gt, "changes mode: the prior epoch directory (its gt/)");
   cmd->add_option("--render", o->render, "map quality: BEV PNG of E coloured by distance to G");
   cmd->add_option("--threads", o->threads, "worker threads (0 = all cores)");
   cmd->add_flag("--json", g.json, "machine-readable output");
   cmd->footer(kHelpFooter);
-  cmd->callback([o, &g] { Exit(RunEvaluate(*o, g)); });
+  cmd->callback([o, &g] {
+    auto r = *o;
+    std::vector<MapSource> keep;  // store:NAME[@VERSION] exports live until the command ends
+    ResolveOrExit(g, &r.map, "--map", &keep);
+    ResolveOrExit(g, &r.prior, "--prior", &keep);
+    Exit(RunEvaluate(r, g));
+  });
 }
 
 const Registration kReg("evaluate", Setup);

@@ -9,6 +9,7 @@
 #include <iostream>
 
 #include "client/cli.h"
+#include "client/map_source.h"
 #include "core/common/transform.h"
 #include "core/io/cloud_io.h"
 #include "core/io/session.h"
@@ -176,14 +177,27 @@ int RunLocate(const LocateOpts& o, const Globals& g) {
 void Setup(CLI::App& app, Globals& g) {
   auto o = std::make_shared<LocateOpts>();
   auto* cmd = app.add_subcommand("locate", "find where a session starts in a map (no initial guess needed)");
-  cmd->add_option("--map", o->map, "map file, or map name with --store")->required();
+  cmd->add_option("--map", o->map, "map file, session directory, store:NAME[@VERSION], or a map name with --store")->required();
   cmd->add_option("--session", o->session, "session directory (scans + poses)")->required();
   cmd->add_option("--version", o->version, "map version or tag (with --store; default head)");
   cmd->add_option("--db", o->db_file, "place database file: read if present, else built and saved there");
   cmd->add_option("--max-scans", o->max_scans, "scans of the session used (its first N)");
   cmd->add_flag("--no-verify", o->no_verify, "only list place-recognition candidates");
   cmd->add_flag("--json", g.json, "machine-readable output");
-  cmd->callback([o, &g] { Exit(RunLocate(*o, g)); });
+  cmd->callback([o, &g] {
+    auto r = *o;
+    std::vector<MapSource> keep;  // store:NAME[@VERSION] exports live until the command ends
+    auto ref = ParseStoreRef(r.map);
+    if (!ref.ok()) Exit(PrintError(g, ref.status()));
+    if (*ref && !g.store.empty()) {  // the store path of --map NAME (keeps its place database)
+      r.map = (*ref)->map;
+      if (!(*ref)->version.empty()) r.version = (*ref)->version;
+    } else if (*ref || g.store.empty()) {
+      ResolveOrExit(g, &r.map, "--map", &keep);
+    }
+    ResolveOrExit(g, &r.session, "--session", &keep);
+    Exit(RunLocate(r, g));
+  });
 }
 
 const Registration kReg("locate", Setup);

@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "client/cli.h"
+#include "client/map_source.h"
 #include "core/io/cloud_io.h"
 #include "core/pipeline/process.h"
 
@@ -356,8 +357,8 @@ int RunProcessCmd(const ProcessOpts& o, const Globals& g) {
 void Setup(CLI::App& app, Globals& g) {
   auto* cmd = app.add_subcommand("process", "prior + session -> lifelong map, delta map and report (offline pipeline)");
   auto o = std::make_shared<ProcessOpts>();
-  cmd->add_option("--prior", o->prior, "prior: map file (PCD/PLY/LAS) or session directory (its frame is the map frame)")->required();
-  cmd->add_option("--session", o->session, "session directory or session map file")->required();
+  cmd->add_option("--prior", o->prior, "prior: map file (PCD/PLY/LAS), session directory (its frame is the map frame) or store:NAME[@VERSION]")->required();
+  cmd->add_option("--session", o->session, "session directory, session map file or store:NAME[@VERSION]")->required();
   cmd->add_option("--out", o->out, "output directory (created)")->required();
   cmd->add_option("--config", o->config, "JSON config (see below)");
   cmd->add_option("--detector", o->detector, "voxel | image (overrides change.detector)");
@@ -367,7 +368,13 @@ void Setup(CLI::App& app, Globals& g) {
                   "of the session stays");
   cmd->add_flag("--json", g.json, "print report.json on stdout, no progress bar");
   cmd->footer(kConfigHelp);
-  cmd->callback([o, &g] { Exit(RunProcessCmd(*o, g)); });
+  cmd->callback([o, &g] {
+    auto r = *o;
+    std::vector<MapSource> keep;  // store:NAME[@VERSION] exports live until the command ends
+    ResolveOrExit(g, &r.prior, "--prior", &keep);
+    ResolveOrExit(g, &r.session, "--session", &keep);
+    Exit(RunProcessCmd(r, g));
+  });
 }
 
 const Registration kReg("process", Setup);

@@ -7,6 +7,7 @@
 #include <thread>
 
 #include "client/cmd_remote_client.h"
+#include "client/map_source.h"
 #include "proto/checksum.h"
 #include "proto/session_archive.h"
 
@@ -60,8 +61,12 @@ Result<json> UploadOnce(proto::Client& c, const Opts& o, const std::string& arch
   }
 }
 
-int Run(const Opts& o, const Globals& g) {
+int Run(const Opts& o_in, const Globals& g) {
   namespace fs = std::filesystem;
+  Opts o = o_in;
+  auto target = TargetMapName(o.map);  // "site" or "store:site"
+  if (!target.ok()) return PrintError(g, target.status());
+  o.map = *target;
   std::string archive;
   json session_json = json::object();
   std::error_code ec;
@@ -111,7 +116,7 @@ void Setup(CLI::App& app, Globals& g) {
   auto* cmd = app.add_subcommand("upload", "upload a session to mapkeepd (--server), resumable");
   cmd->add_flag("--json", g.json, "machine-readable output (the protocol's document)");
   auto o = std::make_shared<Opts>();
-  cmd->add_option("--map", o->map, "map name")->required();
+  cmd->add_option("--map", o->map, "map name (or store:NAME)")->required();
   cmd->add_option("session", o->session, "session directory")->required();
   cmd->add_option("--reconnects", o->reconnects, "how often to resume after a lost connection")->capture_default_str();
   cmd->add_flag("--follow", o->follow, "follow the job until it ends");

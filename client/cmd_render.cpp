@@ -2,6 +2,7 @@
 #include <memory>
 
 #include "client/cli.h"
+#include "client/map_source.h"
 #include "core/common/cloud.h"
 #include "core/io/cloud_io.h"
 #include "core/render/bev_render.h"
@@ -50,14 +51,19 @@ int RunRender(const RenderOpts& o, const Globals& g) {
 void Setup(CLI::App& app, Globals& g) {
   auto* cmd = app.add_subcommand("render", "draw a bird's-eye view PNG of a map");
   auto o = std::make_shared<RenderOpts>();
-  cmd->add_option("map", o->map, "map file (PCD/PLY/LAS/KITTI .bin)")->required();
+  cmd->add_option("map", o->map, "map file (PCD/PLY/LAS/KITTI .bin) or store:NAME[@VERSION]")->required();
   cmd->add_option("--out", o->out, "PNG to write")->required();
   cmd->add_option("--color", o->color, "height | label | change | intensity (default height)");
   cmd->add_option("--resolution", o->resolution_m, "metres per pixel (default: fit --max-size)");
   cmd->add_option("--max-size", o->max_size_px, "longer image side in pixels when no --resolution");
   cmd->add_option("--title", o->title, "title drawn top-left");
   cmd->add_flag("--json", g.json, "machine-readable output");
-  cmd->callback([o, &g] { Exit(RunRender(*o, g)); });
+  cmd->callback([o, &g] {
+    auto r = *o;
+    std::vector<MapSource> keep;  // a store:NAME[@VERSION] export lives until the command ends
+    ResolveOrExit(g, &r.map, "MAP", &keep);
+    Exit(RunRender(r, g));
+  });
 }
 
 const Registration kReg("render", Setup);

@@ -3,7 +3,13 @@
 // the result objects are returned unchanged. Exports and point-level diffs are streamed with
 // export_chunk and checked against their checksum.
 
+#include <unistd.h>
+
+#include <cctype>
+#include <cstdlib>
+#include <filesystem>
 #include <fstream>
+#include <random>
 
 #include "client/cmd_remote_client.h"
 #include "client/map_service.h"
@@ -12,9 +18,28 @@
 
 namespace mapkeep::cli {
 
+// The name this client goes by: $MAPKEEP_CLIENT_NAME, else the --key file's name (robot-07.key
+// -> robot-07), else $USER. A server without an allow-list records it as the author of the
+// versions this client's uploads make (with CURVE the allow-list's name is used instead).
+std::string ClientName(const Globals& g) {
+  auto clean = [](std::string s) {
+    for (char& c : s)
+      if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-' && c != '_' && c != '.') c = '_';
+    return s.substr(0, 40);
+  };
+  if (const char* n = std::getenv("MAPKEEP_CLIENT_NAME"); n && *n) return clean(n);
+  if (!g.key_file.empty()) return clean(std::filesystem::path(g.key_file).stem().string());
+  if (const char* u = std::getenv("USER"); u && *u) return clean(u);
+  return "local";
+}
+
 Result<proto::ClientOptions> RemoteOptions(const Globals& g) {
   proto::ClientOptions o;
   o.endpoint = g.server;
+  std::random_device rd;
+  // "NAME/PID-RANDOM": unique per process (the server caches replies per client id); the
+  // server takes the part before '/' as the name.
+  o.client_id = ClientName(g) + "/" + std::to_string(getpid()) + "-" + std::to_string(rd() % 100000);
   if (o.endpoint.empty()) return Status::InvalidArgument("no server: give --server tcp://HOST:PORT");
   if (!g.key_file.empty()) {
     MAPKEEP_ASSIGN_OR_RETURN(auto k, proto::ReadKeyFile(g.key_file));

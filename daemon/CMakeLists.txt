@@ -13,9 +13,32 @@ if(TARGET mapkeep_storage_json AND TARGET mapkeep_io AND EXISTS ${CMAKE_CURRENT_
     set(MAPKEEP_DAEMON_HAVE_PIPELINE ON)
   endif()
 endif()
+# The operator's web page (daemon/http_server.h): cpp-httplib from Debian (libcpp-httplib-dev),
+# with the page's files (daemon/web/) embedded into a generated .cpp. It needs the map store
+# (tiles are rendered from it) and core/render.
+pkg_check_modules(CPP_HTTPLIB IMPORTED_TARGET cpp-httplib)
+if(CPP_HTTPLIB_FOUND AND MAPKEEP_DAEMON_HAVE_STORE AND TARGET mapkeep_render)
+  set(MAPKEEP_WEB_FILES ${CMAKE_CURRENT_SOURCE_DIR}/web/index.html ${CMAKE_CURRENT_SOURCE_DIR}/web/app.js
+      ${CMAKE_CURRENT_SOURCE_DIR}/web/app.css)
+  string(REPLACE ";" "|" _mapkeep_web_files "${MAPKEEP_WEB_FILES}")
+  add_custom_command(OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/web_assets.cpp
+    COMMAND ${CMAKE_COMMAND} -DOUT=${CMAKE_CURRENT_BINARY_DIR}/web_assets.cpp "-DFILES=${_mapkeep_web_files}"
+            -P ${CMAKE_CURRENT_SOURCE_DIR}/web/embed.cmake
+    DEPENDS ${MAPKEEP_WEB_FILES} ${CMAKE_CURRENT_SOURCE_DIR}/web/embed.cmake
+    COMMENT "Embedding the web page (daemon/web)" VERBATIM)
+  list(APPEND MAPKEEP_DAEMON_SOURCES http_server.cpp http_tiles.cpp)
+  list(APPEND MAPKEEP_DAEMON_DEPS PkgConfig::CPP_HTTPLIB mapkeep_render)
+  set(MAPKEEP_DAEMON_HAVE_HTTP ON)
+elseif(MAPKEEP_STRICT AND NOT CPP_HTTPLIB_FOUND)
+  message(FATAL_ERROR "cpp-httplib not found: install libcpp-httplib-dev (scripts/setup does)")
+endif()
 mapkeep_add_library(mapkeep_daemon SOURCES ${MAPKEEP_DAEMON_SOURCES} DEPS ${MAPKEEP_DAEMON_DEPS})
 if(MAPKEEP_DAEMON_HAVE_STORE)
   target_compile_definitions(mapkeep_daemon PRIVATE MAPKEEP_DAEMON_HAVE_STORE=1)
+endif()
+if(MAPKEEP_DAEMON_HAVE_HTTP AND TARGET mapkeep_daemon)
+  target_sources(mapkeep_daemon PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/web_assets.cpp)  # generated above
+  target_compile_definitions(mapkeep_daemon PUBLIC MAPKEEP_DAEMON_HAVE_HTTP=1)
 endif()
 if(MAPKEEP_DAEMON_HAVE_PIPELINE)
   target_compile_definitions(mapkeep_daemon PRIVATE MAPKEEP_DAEMON_HAVE_PIPELINE=1)

@@ -6,6 +6,7 @@ namespace mapkeep::daemon {
 
 #ifndef MAPKEEP_DAEMON_HAVE_STORE
 bool HaveStoreBackend() { return false; }
+storage::MapStore* StoreOf(Backend*) { return nullptr; }
 Result<std::unique_ptr<Backend>> OpenStoreBackend(const std::string&, const nlohmann::json&) {
   return Status::Unsupported("this mapkeepd was built without the map store (storage/)");
 }

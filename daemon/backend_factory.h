@@ -10,6 +10,10 @@
 #include "daemon/config.h"
 #include "daemon/runner.h"
 
+namespace mapkeep::storage {
+class MapStore;
+}
+
 namespace mapkeep::daemon {
 
 Result<std::unique_ptr<Backend>> OpenBackend(const ServerConfig& config, const std::shared_ptr<spdlog::logger>& log);
@@ -17,6 +21,10 @@ Result<std::unique_ptr<Backend>> OpenBackend(const ServerConfig& config, const s
 bool HaveStoreBackend();
 /// StoreBackend over storage::MapStore (store_backend.cpp); Unsupported when not built.
 Result<std::unique_ptr<Backend>> OpenStoreBackend(const std::string& dir, const nlohmann::json& pipeline);
+
+/// The map store under a StoreBackend (the web page renders its tiles from it); nullptr for
+/// other backends. Not owned.
+storage::MapStore* StoreOf(Backend* backend);
 
 /// True when this build has core/pipeline (and the store): runner "pipeline" is available.
 bool HavePipelineRunner();

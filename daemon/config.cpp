@@ -55,7 +55,7 @@ Status Read(const json& j, const char* key, T* out, const std::string& where) {
 
 Result<ServerConfig> ParseConfig(const json& j) {
   if (!j.is_object()) return Status::InvalidArgument("config: not a JSON object");
-  MAPKEEP_RETURN_IF_ERROR(CheckKeys(j, {"store", "backend", "endpoints", "workers", "limits", "pipeline", "auth", "log"}, ""));
+  MAPKEEP_RETURN_IF_ERROR(CheckKeys(j, {"store", "backend", "endpoints", "workers", "limits", "pipeline", "auth", "http", "log"}, ""));
   ServerConfig c;
   MAPKEEP_RETURN_IF_ERROR(Read(j, "store", &c.store, ""));
   if (c.store.empty()) return Status::InvalidArgument("config: 'store' (the store directory) is required");
@@ -104,16 +104,43 @@ Result<ServerConfig> ParseConfig(const json& j) {
         MAPKEEP_RETURN_IF_ERROR(Read(cl, "name", &ac.name, "auth.clients[]."));
         MAPKEEP_RETURN_IF_ERROR(Read(cl, "public_key", &ac.public_key, "auth.clients[]."));
         MAPKEEP_RETURN_IF_ERROR(Read(cl, "role", &role, "auth.clients[]."));
+        std::string http_token;
+        MAPKEEP_RETURN_IF_ERROR(Read(cl, "http_token", &http_token, "auth.clients[]."));
+        MAPKEEP_RETURN_IF_ERROR(CheckKeys(cl, {"name", "public_key", "role", "http_token"}, "auth.clients[]."));
         if (ac.name.empty()) return Status::InvalidArgument("config: auth client without a name");
         if (!proto::IsValidZ85Key(ac.public_key))
           return Status::InvalidArgument("config: auth client '" + ac.name + "' has no valid 40-char Z85 public_key");
         if (!ParseRole(role, &ac.role))
           return Status::InvalidArgument("config: auth client '" + ac.name + "' has role '" + role + "' (robot, operator or admin)");
         c.clients.push_back(ac);
+        if (!http_token.empty()) {
+          // A token is a password sent with every request: long enough not to be guessed.
+          if (http_token.size() < 16)
+            return Status::InvalidArgument("config: auth client '" + ac.name + "': http_token must be at least 16 characters");
+          for (const auto& t : c.http.tokens)
+            if (t.token == http_token)
+              return Status::InvalidArgument("config: auth clients '" + t.name + "' and '" + ac.name + "' share an http_token");
+          c.http.tokens.push_back({http_token, ac.name, ac.role});
+        }
       }
     }
     if (!c.clients.empty() && c.server_key_file.empty())
       return Status::InvalidArgument("config: 'auth.clients' needs 'auth.server_key_file'");
+  }
+  if (j.contains("http")) {
+    const json& h = j["http"];
+    if (!h.is_object()) return Status::InvalidArgument("config: 'http' must be an object");
+    MAPKEEP_RETURN_IF_ERROR(CheckKeys(h, {"listen", "tile_cache_bytes"}, "http."));
+    MAPKEEP_RETURN_IF_ERROR(Read(h, "listen", &c.http.listen, "http."));
+    MAPKEEP_RETURN_IF_ERROR(Read(h, "tile_cache_bytes", &c.http.tile_cache_bytes, "http."));
+    std::string host;
+    int port = 0;
+    MAPKEEP_RETURN_IF_ERROR(ParseHostPort(c.http.listen, &host, &port));
+    if (!IsLoopbackHost(host)) {
+      if (c.http.tokens.empty())
+        return Status::InvalidArgument("config: 'http.listen' " + c.http.listen +
+                                       " is not loopback: give clients an 'http_token' in auth.clients (the page would be open to the network otherwise)");
+    }
   }
   if (j.contains("log")) {
     const json& l = j["log"];
@@ -143,6 +170,23 @@ bool IsLoopbackEndpoint(const std::string& ep) {
   if (ep.rfind("tcp://", 0) != 0) return ep.rfind("ipc://", 0) == 0 || ep.rfind("inproc://", 0) == 0;
   std::string host = ep.substr(6, ep.rfind(':') - 6);
   return host == "127.0.0.1" || host == "localhost" || host == "[::1]" || host == "::1";
+}
+
+bool IsLoopbackHost(const std::string& host) {
+  return host == "127.0.0.1" || host == "localhost" || host == "::1" || host == "[::1]";
+}
+
+Status ParseHostPort(const std::string& listen, std::string* host, int* port) {
+  const size_t colon = listen.rfind(':');
+  if (listen.empty() || colon == std::string::npos || colon == 0 || colon + 1 >= listen.size())
+    return Status::InvalidArgument("config: 'http.listen' must be HOST:PORT (e.g. 127.0.0.1:7480), got '" + listen + "'");
+  const std::string p = listen.substr(colon + 1);
+  if (p.find_first_not_of("0123456789") != std::string::npos || p.size() > 5 || std::stoi(p) > 65535)
+    return Status::InvalidArgument("config: 'http.listen' port must be 0..65535, got '" + p + "'");
+  *host = listen.substr(0, colon);
+  if (host->size() > 2 && host->front() == '[' && host->back() == ']') *host = host->substr(1, host->size() - 2);
+  *port = std::stoi(p);
+  return Status::Ok();
 }
 
 std::string ForceLoopback(const std::string& ep, bool* changed) {

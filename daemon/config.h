@@ -23,6 +23,22 @@ struct AllowedClient {
   Role role = Role::kRobot;
 };
 
+/// A client's bearer token for the web page (auth.clients[].http_token).
+struct HttpToken {
+  std::string token;
+  std::string name;  // the client's name and role (as on the ZeroMQ side)
+  Role role = Role::kRobot;
+};
+
+/// The operator's web page and its /api (daemon/http_server.h); off when `listen` is empty.
+struct HttpConfig {
+  std::string listen;  // "127.0.0.1:7480" (":0" picks a free port)
+  std::vector<HttpToken> tokens;
+  /// Rendered tile PNGs kept in memory (versions are immutable, so a tile is rendered once).
+  /// 64 MiB holds ~2000 tiles: a few screens at every zoom level of several versions.
+  uint64_t tile_cache_bytes = uint64_t{64} << 20;
+};
+
 struct Limits {
   uint64_t max_upload_bytes = uint64_t{8} << 30;
   uint64_t max_queued_jobs = 100;
@@ -42,7 +58,8 @@ struct ServerConfig {
   Limits limits;
   nlohmann::json pipeline = nlohmann::json::object();  // {"runner": "pipeline"|"synthetic"|"as_is", ...}
   std::string server_key_file;                         // empty = no CURVE (loopback only)
-  std::vector<AllowedClient> clients;                  // CURVE allow-list
+  std::vector<AllowedClient> clients;                  // CURVE allow-list (+ web tokens)
+  HttpConfig http;
   std::string log_file;                                // empty = console only
   std::string log_level = "info";
   uint64_t log_max_bytes = uint64_t{10} << 20;
@@ -56,5 +73,8 @@ Result<ServerConfig> LoadConfig(const std::string& path);
 /// CURVE the server binds loopback only.
 std::string ForceLoopback(const std::string& endpoint, bool* changed);
 bool IsLoopbackEndpoint(const std::string& endpoint);
+/// "127.0.0.1:7480" -> host "127.0.0.1", port 7480; InvalidArgument naming the value otherwise.
+Status ParseHostPort(const std::string& listen, std::string* host, int* port);
+bool IsLoopbackHost(const std::string& host);
 
 }  // namespace mapkeep::daemon

@@ -10,6 +10,9 @@
 #include "daemon/backend_factory.h"
 #include "daemon/config.h"
 #include "daemon/server.h"
+#ifdef MAPKEEP_DAEMON_HAVE_HTTP
+#include "daemon/http_server.h"
+#endif
 
 int main(int argc, char** argv) {
   std::string config_path;
@@ -60,13 +63,32 @@ int main(int argc, char** argv) {
     log->critical("cannot start: {}", server.status().ToString());
     return 1;
   }
+  std::string http_url;
+#ifdef MAPKEEP_DAEMON_HAVE_HTTP
+  std::unique_ptr<mapkeep::daemon::HttpServer> http;
+  if (!config->http.listen.empty()) {
+    auto h = mapkeep::daemon::HttpServer::Start(*config, backend->get(), mapkeep::daemon::StoreOf(backend->get()), log);
+    if (!h.ok()) {
+      log->critical("cannot start the web page: {}", h.status().ToString());
+      (*server)->Stop();
+      return 1;
+    }
+    http = std::move(*h);
+    http_url = http->url();
+  }
+#else
+  if (!config->http.listen.empty()) log->warn("http.listen is set but this mapkeepd was built without cpp-httplib: no web page");
+#endif
   // Machine-readable line for scripts and tests that start mapkeepd on port 0.
-  std::printf("mapkeepd ready frontend=%s events=%s\n", (*server)->frontend_endpoint().c_str(),
-              (*server)->events_endpoint().c_str());
+  std::printf("mapkeepd ready frontend=%s events=%s%s%s\n", (*server)->frontend_endpoint().c_str(),
+              (*server)->events_endpoint().c_str(), http_url.empty() ? "" : " http=", http_url.c_str());
   std::fflush(stdout);
   int sig = 0;
   sigwait(&set, &sig);
   log->info("signal {} received: shutting down (running jobs are re-queued at their next stage)", sig);
+#ifdef MAPKEEP_DAEMON_HAVE_HTTP
+  if (http) http->Stop();
+#endif
   (*server)->Stop();
   server->reset();
   return 0;

@@ -340,7 +340,13 @@ void Server::Impl::OnRequest(const std::string& identity, const proto::Frames& f
       return;
     }
     Peer peer = peer_in;
-    if (allow.empty()) peer.name = h["client"].get<std::string>();
+    if (allow.empty()) {
+      // No allow-list: the name the client gives ("NAME/PID-RANDOM" -> NAME), so a version's
+      // author is the robot or person, not a process.
+      const std::string& id = h["client"].get_ref<const std::string&>();
+      peer.name = id.substr(0, id.find('/'));
+      if (peer.name.empty()) peer.name = "local";
+    }
     Handled r;
     try {
       r = Dispatch(*d.message, peer);

@@ -343,6 +343,11 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
 
 bool HaveStoreBackend() { return true; }
 
+storage::MapStore* StoreOf(Backend* backend) {
+  auto* sb = dynamic_cast<StoreBackend*>(backend);
+  return sb ? &sb->store() : nullptr;
+}
+
 #ifdef MAPKEEP_DAEMON_HAVE_PIPELINE
 bool HavePipelineRunner() { return true; }
 Result<JobRunner> MakePipelineRunner(const nlohmann::json& cfg, Backend* backend) {

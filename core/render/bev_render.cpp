@@ -147,48 +147,96 @@ Status Write(const std::string& path, const cv::Mat& img) {
 
 }  // namespace
 
-Status WriteBevPng(const std::string& path, const std::vector<Eigen::Vector3f>& points,
-                   const std::vector<Rgb>& colors, const BevOptions& options) {
+namespace {
+
+void Plot(Canvas& c, const Eigen::Vector3f& p, const Rgb& color, int size_px) {
+  if (!p.allFinite()) return;
+  const int u = static_cast<int>(std::floor((p.x() - c.x0) / c.res));
+  const int v = c.image.rows - 1 - static_cast<int>(std::floor((p.y() - c.y0) / c.res));
+  const cv::Vec3b bgr(color[2], color[1], color[0]);
+  if (size_px <= 1) {
+    if (u < 0 || v < 0 || u >= c.image.cols || v >= c.image.rows) return;
+    c.image.at<cv::Vec3b>(v, u) = bgr;
+    return;
+  }
+  const int h = size_px / 2;
+  for (int dv = -h; dv < size_px - h; ++dv)
+    for (int du = -h; du < size_px - h; ++du) {
+      const int uu = u + du, vv = v + dv;
+      if (uu < 0 || vv < 0 || uu >= c.image.cols || vv >= c.image.rows) continue;
+      c.image.at<cv::Vec3b>(vv, uu) = bgr;
+    }
+}
+
+Result<cv::Mat> Render(const std::vector<Eigen::Vector3f>& points, const std::vector<Rgb>& colors,
+                       const BevOptions& options) {
   if (colors.size() != points.size())
-    return Status::InvalidArgument("WriteBevPng: colors and points differ in size");
+    return Status::InvalidArgument("BEV render: colors and points differ in size");
   auto canvas = MakeCanvas({&points}, options);
   if (!canvas.ok()) return canvas.status();
   Canvas& c = *canvas;
   std::vector<uint32_t> order(points.size());
   std::iota(order.begin(), order.end(), 0u);
   std::sort(order.begin(), order.end(), [&](uint32_t a, uint32_t b) { return points[a].z() < points[b].z(); });
-  for (uint32_t i : order) {
-    const auto& p = points[i];
-    if (!p.allFinite()) continue;
-    const int u = static_cast<int>((p.x() - c.x0) / c.res);
-    const int v = c.image.rows - 1 - static_cast<int>((p.y() - c.y0) / c.res);
-    if (u < 0 || v < 0 || u >= c.image.cols || v >= c.image.rows) continue;
-    c.image.at<cv::Vec3b>(v, u) = cv::Vec3b(colors[i][2], colors[i][1], colors[i][0]);
-  }
+  for (uint32_t i : order) Plot(c, points[i], colors[i], options.point_size_px);
   Annotate(c.image, options);
-  return Write(path, c.image);
+  return c.image;
 }
 
-Status WriteBevOverlayPng(const std::string& path, const std::vector<BevLayer>& layers,
-                          const BevOptions& options) {
+Result<cv::Mat> RenderOverlay(const std::vector<BevLayer>& layers, const BevOptions& options) {
   std::vector<const std::vector<Eigen::Vector3f>*> sets;
-  for (const auto& l : layers)
-    if (l.points) sets.push_back(l.points);
+  for (const auto& l : layers) {
+    if (!l.points) continue;
+    if (l.colors && l.colors->size() != l.points->size())
+      return Status::InvalidArgument("BEV overlay: a layer's colors and points differ in size");
+    sets.push_back(l.points);
+  }
   auto canvas = MakeCanvas(sets, options);
   if (!canvas.ok()) return canvas.status();
   Canvas& c = *canvas;
   for (const auto& l : layers) {
     if (!l.points) continue;
-    for (const auto& p : *l.points) {
-      if (!p.allFinite()) continue;
-      const int u = static_cast<int>((p.x() - c.x0) / c.res);
-      const int v = c.image.rows - 1 - static_cast<int>((p.y() - c.y0) / c.res);
-      if (u < 0 || v < 0 || u >= c.image.cols || v >= c.image.rows) continue;
-      c.image.at<cv::Vec3b>(v, u) = cv::Vec3b(l.color[2], l.color[1], l.color[0]);
-    }
+    for (size_t i = 0; i < l.points->size(); ++i)
+      Plot(c, (*l.points)[i], l.colors ? (*l.colors)[i] : l.color, options.point_size_px);
   }
   Annotate(c.image, options);
-  return Write(path, c.image);
+  return c.image;
+}
+
+Result<std::vector<uint8_t>> Encode(const cv::Mat& img) {
+  std::vector<uint8_t> bytes;
+  try {
+    if (!cv::imencode(".png", img, bytes)) return Status::Internal("PNG encoding failed");
+  } catch (const cv::Exception& e) {
+    return Status::Internal(std::string("PNG encoding failed: ") + e.what());
+  }
+  return bytes;
+}
+
+}  // namespace
+
+Status WriteBevPng(const std::string& path, const std::vector<Eigen::Vector3f>& points,
+                   const std::vector<Rgb>& colors, const BevOptions& options) {
+  MAPKEEP_ASSIGN_OR_RETURN(cv::Mat img, Render(points, colors, options));
+  return Write(path, img);
+}
+
+Result<std::vector<uint8_t>> EncodeBevPng(const std::vector<Eigen::Vector3f>& points,
+                                          const std::vector<Rgb>& colors, const BevOptions& options) {
+  MAPKEEP_ASSIGN_OR_RETURN(cv::Mat img, Render(points, colors, options));
+  return Encode(img);
+}
+
+Status WriteBevOverlayPng(const std::string& path, const std::vector<BevLayer>& layers,
+                          const BevOptions& options) {
+  MAPKEEP_ASSIGN_OR_RETURN(cv::Mat img, RenderOverlay(layers, options));
+  return Write(path, img);
+}
+
+Result<std::vector<uint8_t>> EncodeBevOverlayPng(const std::vector<BevLayer>& layers,
+                                                 const BevOptions& options) {
+  MAPKEEP_ASSIGN_OR_RETURN(cv::Mat img, RenderOverlay(layers, options));
+  return Encode(img);
 }
 
 }  // namespace mapkeep::render

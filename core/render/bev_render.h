@@ -19,6 +19,9 @@ struct BevOptions {
   Rgb background = {255, 255, 255};
   // Optional fixed extent (x0, y0, x1, y1); used when x1 > x0 and y1 > y0.
   float x0 = 0, y0 = 0, x1 = 0, y1 = 0;
+  // Side of the square drawn per point, pixels: > 1 when the view is zoomed in past the point
+  // spacing (the web page's tiles), so surfaces stay closed instead of dotted.
+  int point_size_px = 1;
   std::string title;               // drawn top-left when non-empty
   std::vector<std::pair<std::string, Rgb>> legend;  // drawn below the title
 };
@@ -37,12 +40,22 @@ Rgb ChangeColor(uint8_t change_class);
 Status WriteBevPng(const std::string& path, const std::vector<Eigen::Vector3f>& points,
                    const std::vector<Rgb>& colors, const BevOptions& options = {});
 
+/// As WriteBevPng, but returns the PNG bytes (the web page's tiles, daemon/http_tiles.cpp).
+Result<std::vector<uint8_t>> EncodeBevPng(const std::vector<Eigen::Vector3f>& points,
+                                          const std::vector<Rgb>& colors,
+                                          const BevOptions& options = {});
+
 /// Overlay of several layers (each its own colour), drawn in order.
 struct BevLayer {
   const std::vector<Eigen::Vector3f>* points = nullptr;
   Rgb color{};
+  const std::vector<Rgb>* colors = nullptr;  // per point (same size as points) when set
 };
 Status WriteBevOverlayPng(const std::string& path, const std::vector<BevLayer>& layers,
                           const BevOptions& options = {});
+/// As WriteBevOverlayPng, but returns the PNG bytes. A layer with `colors` set uses them
+/// per point instead of `color`.
+Result<std::vector<uint8_t>> EncodeBevOverlayPng(const std::vector<BevLayer>& layers,
+                                                 const BevOptions& options = {});
 
 }  // namespace mapkeep::render

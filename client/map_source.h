@@ -1,0 +1,55 @@
+#pragma once
+// One grammar for every --map / --prior / --session (and `update`'s SESSION): a map file
+// (PCD/PLY/LAS/KITTI .bin), a session directory, or a version in a store,
+// `store:NAME[@VERSION]` (VERSION a number or a tag; head when absent), read from --store DIR
+// or, with --server, from mapkeepd. A store version is exported to a temporary PCD file that
+// lives as long as the MapSource.
+
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "client/cli.h"
+#include "core/common/status.h"
+
+namespace mapkeep::cli {
+
+struct StoreRef {
+  std::string map;
+  std::string version;  // "" = head; a number or a tag label otherwise
+};
+
+/// "store:site@3" -> {site, 3}; nullopt when `arg` does not start with "store:";
+/// InvalidArgument for "store:" without a name.
+Result<std::optional<StoreRef>> ParseStoreRef(const std::string& arg);
+
+/// A resolved --map/--prior/--session value: path() is a file or directory to read.
+class MapSource {
+ public:
+  /// `what` names the option in errors ("--prior").
+  static Result<MapSource> Resolve(const Globals& g, const std::string& arg, const std::string& what);
+  MapSource(MapSource&&) noexcept;
+  MapSource& operator=(MapSource&&) noexcept;
+  ~MapSource();
+
+  const std::string& path() const { return path_; }
+  /// The store reference when the argument was store:..., with the resolved version number.
+  const std::optional<StoreRef>& ref() const { return ref_; }
+
+ private:
+  MapSource() = default;
+  std::string path_;
+  std::string temp_dir_;  // removed with the MapSource
+  std::optional<StoreRef> ref_;
+};
+
+/// Resolves `*arg` in place for a command about to run: a store version becomes the path of
+/// its temporary export, kept alive in `keep`; an empty value is left alone (an unset
+/// option). On error prints it and ends the command (cli::Exit).
+void ResolveOrExit(const Globals& g, std::string* arg, const std::string& what, std::vector<MapSource>* keep);
+
+/// The map name of a target --map (upload, update): "site" or "store:site".
+Result<std::string> TargetMapName(const std::string& arg);
+
+}  // namespace mapkeep::cli
