@@ -16,7 +16,7 @@ endif()
 # The operator's web page (daemon/http_server.h): cpp-httplib from Debian (libcpp-httplib-dev),
 # with the page's files (daemon/web/) embedded into a generated .cpp. It needs the map store
 # (tiles are rendered from it) and core/render.
-pkg_check_modules(CPP_HTTPLIB IMPORTED_TARGET cpp-httplib)
+pkg_check_modules(CPP_HTTPLIB IMPORTED_TARGET GLOBAL cpp-httplib)
 if(CPP_HTTPLIB_FOUND AND MAPKEEP_DAEMON_HAVE_STORE AND TARGET mapkeep_render)
   set(MAPKEEP_WEB_FILES ${CMAKE_CURRENT_SOURCE_DIR}/web/index.html ${CMAKE_CURRENT_SOURCE_DIR}/web/app.js
       ${CMAKE_CURRENT_SOURCE_DIR}/web/app.css)

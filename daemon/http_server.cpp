@@ -6,6 +6,7 @@
 
 #include "daemon/http_tiles.h"
 #include "daemon/web_assets.h"
+#include "proto/wire.h"
 #include "storage/map_store.h"
 
 // Last: httplib.h pulls in <resolv.h>, whose `_res` macro breaks Eigen headers included after it.
@@ -47,8 +48,9 @@ void SendError(httplib::Response& res, int code, const std::string& status_code,
   SendJson(res, {{"error", {{"code", status_code}, {"message", message}}}}, code);
 }
 
+// The protocol's stable error codes ("NOT_FOUND"), as the ZeroMQ side answers.
 void SendStatus(httplib::Response& res, const Status& s) {
-  SendError(res, HttpCode(s), StatusCodeName(s.code()), s.message());
+  SendError(res, HttpCode(s), proto::ErrorCodeName(proto::ErrorCodeFromStatus(s)), s.message());
 }
 
 template <typename T>

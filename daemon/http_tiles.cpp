@@ -85,6 +85,7 @@ Result<std::shared_ptr<const TileRenderer::Overview>> TileRenderer::GetOverview(
   // cell -> index into o->points; the highest point of each cell wins (what a BEV shows).
   std::unordered_map<uint64_t, uint32_t> cells;
   bool first = true;
+  Eigen::AlignedBox3f box;  // of every point, not only the cells' highest
   for (size_t begin = 0; begin < manifest.size(); begin += kOverviewBatchTiles) {
     std::vector<storage::TileKey> keys;
     for (size_t i = begin; i < std::min(manifest.size(), begin + kOverviewBatchTiles); ++i) keys.push_back(manifest[i].key);
@@ -95,6 +96,7 @@ Result<std::shared_ptr<const TileRenderer::Overview>> TileRenderer::GetOverview(
       for (size_t i = 0; i < c.size(); ++i) {
         const auto& p = c.points[i];
         if (!p.allFinite()) continue;
+        box.extend(p);
         const auto cx = static_cast<int64_t>(std::floor(p.x() / kOverviewCellM));
         const auto cy = static_cast<int64_t>(std::floor(p.y() / kOverviewCellM));
         const uint64_t k = (static_cast<uint64_t>(cx) << 32) ^ static_cast<uint32_t>(cy);
@@ -113,11 +115,7 @@ Result<std::shared_ptr<const TileRenderer::Overview>> TileRenderer::GetOverview(
   }
   if (!o->points.empty()) {
     std::vector<float> z(o->points.size());
-    Eigen::AlignedBox3f box;
-    for (size_t i = 0; i < z.size(); ++i) {
-      z[i] = o->points[i].z();
-      box.extend(o->points[i]);
-    }
+    for (size_t i = 0; i < z.size(); ++i) z[i] = o->points[i].z();
     const size_t lo = z.size() / 50, hi = z.size() - 1 - z.size() / 50;
     std::nth_element(z.begin(), z.begin() + lo, z.end());
     o->z_lo = z[lo];

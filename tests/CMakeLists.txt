@@ -31,7 +31,7 @@ function(mapkeep_add_test name)
     PROPERTIES LABELS "${labels}" TIMEOUT ${ARG_TIMEOUT})
 endfunction()
 
-foreach(module common io sim eval storage align persistence change pipeline proto daemon place client soak)
+foreach(module common io sim eval storage align persistence change pipeline proto daemon place client web soak)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${module}/CMakeLists.txt)
     add_subdirectory(${module})
   endif()
