@@ -11,6 +11,7 @@
 
 #include <netinet/in.h>
 #include <signal.h>
+#include <stdlib.h>
 #include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -201,6 +202,10 @@ Status StepUpload(DemoContext& ctx) {
   if (!ctx.g->json) std::cout << created.out;
   if (created.code != 0) return Status::Internal("create-map failed (exit " + std::to_string(created.code) + ")");
   nlohmann::json jobs = nlohmann::json::array();
+  // The uploads go by a robot's name (the client name mapkeepd records as each version's
+  // author; with CURVE it is the key's allow-list name).
+  setenv("MAPKEEP_CLIENT_NAME", "robot-01", 1);
+  if (!ctx.g->json) std::cout << "\nuploading as robot-01 (MAPKEEP_CLIENT_NAME)\n";
   for (int e = 0; e < 3; ++e) {
     char name[16];
     std::snprintf(name, sizeof(name), "epoch_%02d", e);

@@ -213,7 +213,9 @@ struct HttpServer::Impl {
       if (!v.ok()) return SendStatus(res, v.status());
       auto e = tiles->Extent(map, *v);
       if (!e.ok()) return SendStatus(res, e.status());
-      SendJson(res, {{"map", map}, {"version", *v}, {"extent", *e}});
+      auto view = tiles->ViewBox(map, *v);
+      if (!view.ok()) return SendStatus(res, view.status());
+      SendJson(res, {{"map", map}, {"version", *v}, {"extent", *e}, {"view", *view}});
     }));
     svr.Get(std::string("/api/maps/") + kMapRe + R"(/tiles/([A-Za-z0-9_.-]+)/(\d+)/(-?\d+)/(-?\d+)\.png)",
             Wrap(Role::kRobot, [this](const auto& req, auto& res, const Caller&) {

@@ -122,6 +122,17 @@ Result<std::shared_ptr<const TileRenderer::Overview>> TileRenderer::GetOverview(
     std::nth_element(z.begin(), z.begin() + hi, z.end());
     o->z_hi = std::max(z[hi], o->z_lo + 0.1f);
     o->extent = {box.min().x(), box.min().y(), box.max().x(), box.max().y()};
+    std::vector<float> xs(o->points.size()), ys(o->points.size());
+    for (size_t i = 0; i < xs.size(); ++i) {
+      xs[i] = o->points[i].x();
+      ys[i] = o->points[i].y();
+    }
+    const size_t p1 = xs.size() / 100, p99 = xs.size() - 1 - xs.size() / 100;
+    auto at = [](std::vector<float>& v, size_t k) {
+      std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
+      return static_cast<double>(v[k]);
+    };
+    o->view = {at(xs, p1), at(ys, p1), at(xs, p99), at(ys, p99)};
   }
   std::lock_guard lock(mu_);
   ++stats_.overviews;
@@ -153,6 +164,11 @@ Result<std::shared_ptr<const TileRenderer::DiffPoints>> TileRenderer::GetDiff(co
 Result<std::array<double, 4>> TileRenderer::Extent(const std::string& map, uint32_t version) {
   MAPKEEP_ASSIGN_OR_RETURN(auto o, GetOverview(map, version));
   return o->extent;
+}
+
+Result<std::array<double, 4>> TileRenderer::ViewBox(const std::string& map, uint32_t version) {
+  MAPKEEP_ASSIGN_OR_RETURN(auto o, GetOverview(map, version));
+  return o->view;
 }
 
 Result<std::vector<uint8_t>> TileRenderer::Render(const TileRequest& r) {

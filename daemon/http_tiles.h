@@ -67,9 +67,12 @@ class TileRenderer {
   /// an unknown map or version.
   Result<std::shared_ptr<const std::vector<uint8_t>>> Tile(const TileRequest& r);
 
-  /// The x-y extent of a version (from its overview), metres: {x0, y0, x1, y1}; an empty
-  /// version gives all zeros.
+  /// The x-y extent of a version, metres: {x0, y0, x1, y1} of every point; an empty version
+  /// gives all zeros.
   Result<std::array<double, 4>> Extent(const std::string& map, uint32_t version);
+  /// Where the page opens: the 1st..99th percentile of the overview cells in x and y, so a few
+  /// stray far points (a long beam through a window) do not shrink the map to a dot.
+  Result<std::array<double, 4>> ViewBox(const std::string& map, uint32_t version);
 
   TileStats stats() const;
 
@@ -80,6 +83,7 @@ class TileRenderer {
     bool has_change = false;
     float z_lo = 0, z_hi = 1;
     std::array<double, 4> extent{};
+    std::array<double, 4> view{};
   };
   struct DiffPoints {
     std::vector<Eigen::Vector3f> added, removed;

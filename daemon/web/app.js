@@ -259,7 +259,7 @@ async function selectMap(name) {
   $('#diff-b').value = params.get('b') || String(head);
   showVersion(v);
   const ext = await api(`/api/maps/${name}/extent?version=${v}`);
-  mainView.fit(ext.extent);
+  mainView.fit(ext.view);
   await updateDiffSummary();
 }
 
@@ -316,7 +316,7 @@ async function main() {
   $('#diff-b').addEventListener('change', updateDiffSummary);
   $('#fit').addEventListener('click', async () => {
     const ext = await api(`/api/maps/${state.map}/extent?version=${state.view}`);
-    mainView.fit(ext.extent);
+    mainView.fit(ext.view);
   });
   for (const b of document.querySelectorAll('[data-zoom]')) b.addEventListener('click', () => mainView.zoom(b.dataset.zoom === 'in' ? 0.5 : 2));
   $('#draw-box').addEventListener('click', drawBox);

@@ -180,6 +180,13 @@ TEST(HttpTiles, PointsLandOnTheirPixelsAndTheDiffShowsWhatWasAdded) {
   ASSERT_TRUE(ext.ok());
   EXPECT_NEAR((*ext)[0], 0.05, 1e-4);
   EXPECT_NEAR((*ext)[2], 19.95, 1e-4);
+  // The view box leaves out the outermost percent of the overview's cells.
+  auto view = tiles.ViewBox("site", 2);
+  ASSERT_TRUE(view.ok());
+  EXPECT_GT((*view)[0], 0.05);
+  EXPECT_LT((*view)[0], 1.0);
+  EXPECT_LT((*view)[2], 19.95);
+  EXPECT_GT((*view)[2], 19.0);
   EXPECT_FALSE(tiles.Tile({"site", 2, 17, 0, 0, TileColor::kChange, 0}).ok());
   EXPECT_EQ(tiles.Tile({"site", 9, 8, 0, 0, TileColor::kChange, 0}).status().code(), StatusCode::kNotFound);
 }
