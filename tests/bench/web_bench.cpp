@@ -7,7 +7,7 @@
 // 40 M), z a smooth terrain + noise, change class co_existing, in 25 m store tiles, committed
 // in bands (so the generator never holds the whole cloud). Then, as the page does:
 //   overview     the first coarse tile of a version (builds its overview: one pass over the tiles)
-//   coarse       a whole screen (12 tiles) at the fit-to-map level, from the overview
+//   coarse       a whole screen (12 tiles) at the fit-to-map level (from the overview when >= 0.5 m/px)
 //   detail       12 tiles at 6 cm/pixel (level 8, 16 m tiles; reads only the store tiles under each)
 //   cached       the same 12 detail tiles again (the LRU cache)
 // Prints a markdown section on stdout. Wall and process CPU seconds (the machine is shared).
@@ -138,7 +138,9 @@ int main(int argc, char** argv) {
   std::printf("| step | what | wall s | CPU s |\n|---|---|---|---|\n");
   std::printf("| overview | first tile of the version at the fit level %d (%.0f m tiles): builds the overview | %.2f | %.2f |\n",
               fit_z, fit_side, overview.wall, overview.cpu);
-  std::printf("| coarse | 11 more tiles at level %d, from the overview | %.2f | %.2f |\n", fit_z, coarse.wall, coarse.cpu);
+  std::printf("| coarse | 11 more tiles at level %d (%s) | %.2f | %.2f |\n", fit_z,
+              fit_side / daemon::kTilePx >= daemon::kOverviewCellM ? "drawn from the overview" : "read from the store tiles under each",
+              coarse.wall, coarse.cpu);
   std::printf("| detail | 12 tiles at level 8 (16 m tiles, 6.25 cm/px), cold | %.2f | %.2f |\n", detail.wall, detail.cpu);
   std::printf("| cached | the same 12 tiles again | %.4f | %.4f |\n\n", cached.wall, cached.cpu);
   const auto st = tiles.stats();

@@ -81,3 +81,56 @@ TEST(FirstRun, TheShippedConfigNeedsNoKeys) {
 
 }  // namespace
 }  // namespace mapkeep::webtest
+
+namespace mapkeep::webtest {
+namespace {
+
+// The store:NAME[@VERSION] grammar and `update` refuse bad input with errors that say what
+// was wrong (no store, no name, an unknown version, a missing map).
+TEST(StoreGrammar, BadReferencesAndUpdatesAreClearErrors) {
+  if (!fs::exists(Cli())) GTEST_SKIP() << "mapkeep not built";
+  testing::TempDir tmp;
+  const std::string store = " --store " + tmp.File("store") + " ";
+  auto no_store = Sh(Cli() + " render store:site --out " + tmp.File("a.png"), true);
+  EXPECT_EQ(no_store.code, 2) << no_store.out;
+  EXPECT_NE(no_store.out.find("needs --store DIR or --server"), std::string::npos) << no_store.out;
+  auto no_name = Sh(Cli() + store + "render store:@3 --out " + tmp.File("a.png"), true);
+  EXPECT_EQ(no_name.code, 2);
+  EXPECT_NE(no_name.out.find("no map name"), std::string::npos) << no_name.out;
+  auto no_version = Sh(Cli() + store + "render store:site@ --out " + tmp.File("a.png"), true);
+  EXPECT_NE(no_version.out.find("nothing after '@'"), std::string::npos) << no_version.out;
+  auto no_file = Sh(Cli() + " render " + tmp.File("nothing.ply") + " --out " + tmp.File("a.png"), true);
+  EXPECT_NE(no_file.code, 0);
+  EXPECT_NE(no_file.out.find("store:NAME[@VERSION]"), std::string::npos) << no_file.out;
+
+  // A tiny map in the store: version 1 and a tag, then store:site@1 / @tag / @9.
+  const std::string ply = tmp.File("m.ply");
+  {
+    std::ofstream out(ply);
+    out << "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+           "0 0 0\n1 0 0\n0 1 0\n1 1 1\n";
+  }
+  ASSERT_EQ(Sh(Cli() + store + "import site " + ply).code, 0);
+  ASSERT_EQ(Sh(Cli() + store + "tag site 1 first").code, 0);
+  auto render = Sh(Cli() + store + "render store:site@first --out " + tmp.File("t.png"), true);
+  EXPECT_EQ(render.code, 0) << render.out;
+  EXPECT_TRUE(fs::exists(tmp.File("t.png")));
+  auto unknown = Sh(Cli() + store + "render store:site@9 --out " + tmp.File("u.png"), true);
+  EXPECT_NE(unknown.code, 0);
+  EXPECT_NE(unknown.out.find("store:site@9"), std::string::npos) << unknown.out;
+  auto unknown_tag = Sh(Cli() + store + "render store:site@nosuchtag --out " + tmp.File("u.png"), true);
+  EXPECT_NE(unknown_tag.out.find("no version or tag 'nosuchtag'"), std::string::npos) << unknown_tag.out;
+
+  auto update_remote = Sh(Cli() + " --server tcp://127.0.0.1:1 update site " + tmp.path(), true);
+  EXPECT_EQ(update_remote.code, 2);
+  EXPECT_NE(update_remote.out.find("local store: give --store DIR"), std::string::npos) << update_remote.out;
+  auto update_missing = Sh(Cli() + store + "update nosuch " + ply, true);
+  EXPECT_NE(update_missing.code, 0);
+  EXPECT_NE(update_missing.out.find("map 'nosuch' not found"), std::string::npos) << update_missing.out;
+  auto update_versioned = Sh(Cli() + store + "update store:site@1 " + ply, true);
+  EXPECT_EQ(update_versioned.code, 2);
+  EXPECT_NE(update_versioned.out.find("without @VERSION"), std::string::npos) << update_versioned.out;
+}
+
+}  // namespace
+}  // namespace mapkeep::webtest
