@@ -1,6 +1,7 @@
 #include "daemon/http_server.h"
 
 #include <atomic>
+#include <chrono>
 #include <sstream>
 #include <thread>
 
@@ -103,6 +104,7 @@ struct HttpServer::Impl {
   httplib::Server svr;
   std::thread thread;
   std::atomic<bool> stopped{false};
+  std::atomic<bool> listen_returned{false};
 
   // Who is asking: nullopt (and a 401 reply) when credentials are required and wrong.
   std::optional<Caller> Authenticate(const httplib::Request& req, httplib::Response& res) const {
@@ -320,14 +322,23 @@ Result<std::unique_ptr<HttpServer>> HttpServer::Start(const ServerConfig& config
   }
   const std::string url_host = host.find(':') != std::string::npos ? "[" + host + "]" : host;
   s->url_ = "http://" + url_host + ":" + std::to_string(bound);
-  im.thread = std::thread([&im] { im.svr.listen_after_bind(); });
+  im.thread = std::thread([&im] {
+    im.svr.listen_after_bind();
+    im.listen_returned = true;
+  });
   im.log->info("web page at {}/ ({})", s->url_, config.clients.empty() ? "loopback, no credentials" : "bearer tokens");
   return s;
 }
 
 void HttpServer::Stop() {
   if (!impl_ || impl_->stopped.exchange(true)) return;
-  impl_->svr.stop();
+  // httplib's stop() does nothing until the listen loop runs: a Stop right after Start repeats
+  // it until the loop has returned (bounded: 5 s).
+  for (int i = 0; i < 500 && !impl_->listen_returned; ++i) {
+    impl_->svr.stop();
+    if (impl_->listen_returned) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
   if (impl_->thread.joinable()) impl_->thread.join();
 }
 

@@ -1,8 +1,11 @@
 #pragma once
 // The operator's web page and its JSON API, served by mapkeepd next to the ZeroMQ front end
-// (config "http": {"listen": "127.0.0.1:7480"}; off when absent). Built on cpp-httplib
-// (Debian libcpp-httplib-dev): a small C++ server with its own thread pool and regex routes;
-// see docs in deploy/FLEET.md "The web page".
+// (config "http": {"listen": "127.0.0.1:7480"}; off when absent; deploy/FLEET.md "The web
+// page"). Built on cpp-httplib (Debian 12: libcpp-httplib-dev 0.11.4). Debian also ships
+// civetweb (libcivetweb-dev); cpp-httplib was chosen because it is a C++ API (std::function
+// handlers on regex routes, no C callbacks with void* user data or string-array options), has
+// its own bounded thread pool, binds port 0 and reports the port (tests), and is one header
+// plus a small shared library with no configuration files.
 //
 // Routes (every JSON reply is the document of docs/protocol.md for the same verb):
 //   GET  /                                      the page (daemon/web/, embedded in the binary)

@@ -1,6 +1,7 @@
 // mapkeep's web page: maps, version timeline, jobs, bird's-eye views (tiles rendered by
 // mapkeepd, daemon/http_tiles.h), a diff view and region history. Plain JS, no outside files.
-// URL parameters: map, v (version shown), a, b (diff pair), color, token (bearer token).
+// URL parameters: map, v (version shown), a, b (diff pair), color, box (region history),
+// token (bearer token).
 'use strict';
 
 const params = new URLSearchParams(location.search);
@@ -261,6 +262,8 @@ async function selectMap(name) {
   const ext = await api(`/api/maps/${name}/extent?version=${v}`);
   mainView.fit(ext.view);
   await updateDiffSummary();
+  // ?box=x0,y0,x1,y1 opens the region history of that box (links, tests).
+  if (params.get('box')) await regionHistory(params.get('box').split(',').map(Number));
 }
 
 // ---- jobs (live stage progress) ----
@@ -280,24 +283,26 @@ async function loadJobs() {
 }
 
 // ---- region history ----
+async function regionHistory(box) {
+  const b = box.map((x) => x.toFixed(1)).join(',');
+  try {
+    const doc = await api(`/api/maps/${state.map}/history?bbox=${b}`);
+    const region = $('#region');
+    region.dataset.bbox = b;
+    region.dataset.versions = doc.versions.length;
+    region.replaceChildren(el('p', {}, `box x ${box[0].toFixed(1)}..${box[2].toFixed(1)} m, y ${box[1].toFixed(1)}..${box[3].toFixed(1)} m: ${doc.versions.length} versions changed it`),
+      el('table', {}, el('thead', {}, el('tr', {}, el('th', {}, 'v'), el('th', {}, 'time'), el('th', {}, 'author'), el('th', {}, 'tiles'), el('th', {}, '+pts'), el('th', {}, '−pts'))),
+        el('tbody', {}, ...doc.versions.map((v) => el('tr', { class: 'clickable', 'data-region-version': v.version, onclick: () => showVersion(v.version) },
+          el('td', { class: 'num' }, v.version), el('td', {}, v.created.replace('T', ' ').replace('Z', '')), el('td', {}, v.author),
+          el('td', { class: 'num' }, v.region.tiles_changed), el('td', { class: 'num' }, v.region.points_added),
+          el('td', { class: 'num' }, v.region.points_removed))))));
+  } catch (e) { say('history: ' + e.message); }
+}
+
 function drawBox() {
   say('drag a box on the version view');
   mainView.root.classList.add('drawing');
-  mainView.onBox = async (box) => {
-    say('');
-    const b = box.map((x) => x.toFixed(1)).join(',');
-    try {
-      const doc = await api(`/api/maps/${state.map}/history?bbox=${b}`);
-      const region = $('#region');
-      region.dataset.bbox = b;
-      region.replaceChildren(el('p', {}, `box x ${box[0].toFixed(1)}..${box[2].toFixed(1)} m, y ${box[1].toFixed(1)}..${box[3].toFixed(1)} m: ${doc.versions.length} versions changed it`),
-        el('table', {}, el('thead', {}, el('tr', {}, el('th', {}, 'v'), el('th', {}, 'time'), el('th', {}, 'author'), el('th', {}, 'tiles'), el('th', {}, '+pts'), el('th', {}, '−pts'))),
-          el('tbody', {}, ...doc.versions.map((v) => el('tr', { class: 'clickable', onclick: () => showVersion(v.version) },
-            el('td', { class: 'num' }, v.version), el('td', {}, v.created.replace('T', ' ').replace('Z', '')), el('td', {}, v.author),
-            el('td', { class: 'num' }, v.region.tiles_changed), el('td', { class: 'num' }, v.region.points_added),
-            el('td', { class: 'num' }, v.region.points_removed))))));
-    } catch (e) { say('history: ' + e.message); }
-  };
+  mainView.onBox = (box) => { say(''); regionHistory(box); };
 }
 
 async function main() {

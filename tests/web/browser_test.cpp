@@ -119,7 +119,7 @@ TEST(WebPage, ChromiumShowsTimelineRenderAndDiffAndUpdateMatchesMapkeepd) {
   EXPECT_NE(missing.out.find("store:site@7"), std::string::npos) << missing.out;
 
   // ---- the page in headless Chromium ----
-  const std::string url = d.http + "/?map=site";
+  const std::string url = d.http + "/?map=site&box=-1000,-1000,1000,1000";
   const std::string flags = " --headless --no-sandbox --disable-gpu --hide-scrollbars --no-first-run --mute-audio"
                             " --user-data-dir=" + tmp.File("chromium") + " --window-size=1500,950 --virtual-time-budget=25000 ";
   auto dom = Sh(chromium + flags + "--dump-dom '" + url + "'");
@@ -142,6 +142,9 @@ TEST(WebPage, ChromiumShowsTimelineRenderAndDiffAndUpdateMatchesMapkeepd) {
   ASSERT_TRUE(std::regex_search(html, m, std::regex("id=\"diff-summary\" data-added=\"([0-9]+)\" data-removed=\"([0-9]+)\"")))
       << html.substr(0, 3000);
   EXPECT_GT(std::stoi(m[1]), 0);
+  // Region history of a box around the whole site: both versions changed it.
+  EXPECT_NE(html.find("data-bbox=\"-1000.0,-1000.0,1000.0,1000.0\""), std::string::npos) << html.substr(0, 3000);
+  EXPECT_EQ(Count(html, std::regex("data-region-version=\"[0-9]+\"")), 2) << html.substr(0, 3000);
 
   // The screenshot, kept under the build directory.
   const std::string shot = testing::BinaryDir() + "/tests/web/web_page.png";

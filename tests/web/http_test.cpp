@@ -330,5 +330,18 @@ TEST(HttpApi, RefusesToOpenThePageToTheNetworkWithoutAuth) {
   EXPECT_NE(s.status().message().find("not loopback"), std::string::npos) << s.status().message();
 }
 
+TEST(HttpApi, StopRightAfterStartReturns) {
+  StoreFixture f;
+  ServerConfig config;
+  config.store = f.tmp.path() + "/store";
+  config.http.listen = "127.0.0.1:0";
+  auto log = std::make_shared<spdlog::logger>("t", std::make_shared<spdlog::sinks::null_sink_mt>());
+  for (int i = 0; i < 5; ++i) {
+    auto s = HttpServer::Start(config, f.backend.get(), f.store, log);
+    ASSERT_TRUE(s.ok()) << s.status().ToString();
+    (*s)->Stop();  // must not hang even when the listen loop has not started yet
+  }
+}
+
 }  // namespace
 }  // namespace mapkeep::daemon
