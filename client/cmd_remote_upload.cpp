@@ -2,16 +2,22 @@
 // checksummed chunks; survives dropped connections and server restarts by resuming (the
 // server keeps the received ranges); prints the job id (and follows it with --follow).
 
+#include <stdlib.h>
+
 #include <chrono>
 #include <filesystem>
 #include <thread>
 
+#include "client/bag_db3.h"
 #include "client/cmd_remote_client.h"
+#include "core/io/rosbag.h"
 #include "proto/checksum.h"
 #include "proto/session_archive.h"
 
 namespace mapkeep::cli {
 int FollowJob(const Globals& g, proto::Client& c, int64_t job_id);  // cmd_remote_jobs.cpp
+Result<io::bag::ImportReport> ConvertBag(const std::string& bag_path, const io::bag::ImportParams& p,
+                                         const std::string& out_dir, const Globals& g);  // cmd_import_bag.cpp
 
 namespace {
 
@@ -21,6 +27,16 @@ struct Opts {
   std::string map, session;
   int reconnects = 30;
   bool follow = false;
+  io::bag::ImportParams bag;  // when `session` is a ROS 2 bag
+};
+
+// A temporary directory removed on scope exit.
+struct TempSessionDir {
+  std::string path;
+  ~TempSessionDir() {
+    std::error_code ec;
+    if (!path.empty()) std::filesystem::remove_all(path, ec);
+  }
 };
 
 // One begin -> missing chunks -> commit pass. A server restart between an acknowledged chunk and
@@ -65,8 +81,20 @@ int Run(const Opts& o, const Globals& g) {
   std::string archive;
   json session_json = json::object();
   std::error_code ec;
-  if (fs::is_directory(o.session, ec)) {
-    auto packed = proto::PackSessionDirectory(o.session);
+  std::string dir = o.session;
+  TempSessionDir converted;
+  if (LooksLikeBag(o.session)) {
+    // A bag is converted exactly as `import-bag` does, into a temporary session directory.
+    std::string tmpl = (fs::temp_directory_path(ec) / "mapkeep-bag-XXXXXX").string();
+    if (!mkdtemp(tmpl.data()))
+      return PrintError(g, Status::IoError("cannot create a temporary directory for the bag"));
+    converted.path = tmpl;
+    dir = tmpl + "/session";
+    auto rep = ConvertBag(o.session, o.bag, dir, g);
+    if (!rep.ok()) return PrintError(g, rep.status());
+  }
+  if (fs::is_directory(dir, ec)) {
+    auto packed = proto::PackSessionDirectory(dir);
     if (!packed.ok()) return PrintError(g, packed.status());
     archive = std::move(*packed);
     auto entries = proto::ParseArchive(archive);
@@ -78,7 +106,7 @@ int Run(const Opts& o, const Globals& g) {
         }
     }
   } else {
-    return PrintError(g, Status::InvalidArgument(o.session + ": not a session directory"));
+    return PrintError(g, Status::InvalidArgument(o.session + ": not a session directory or a ROS 2 bag"));
   }
   auto conn = ConnectRemote(g);
   if (!conn.ok()) return PrintError(g, conn.status());
@@ -112,7 +140,11 @@ void Setup(CLI::App& app, Globals& g) {
   cmd->add_flag("--json", g.json, "machine-readable output (the protocol's document)");
   auto o = std::make_shared<Opts>();
   cmd->add_option("--map", o->map, "map name")->required();
-  cmd->add_option("session", o->session, "session directory")->required();
+  cmd->add_option("session", o->session, "session directory, or a ROS 2 bag (converted as import-bag does)")->required();
+  cmd->add_option("--points-topic", o->bag.points_topic, "bag: PointCloud2 topic (default: the only one)");
+  cmd->add_option("--pose-topic", o->bag.pose_topic, "bag: Odometry / PoseStamped topic (default: the only one)");
+  cmd->add_option("--frame-pair", o->bag.frame_pair, "bag: poses from /tf as PARENT:CHILD");
+  cmd->add_option("--every", o->bag.every, "bag: keep every N-th cloud");
   cmd->add_option("--reconnects", o->reconnects, "how often to resume after a lost connection")->capture_default_str();
   cmd->add_flag("--follow", o->follow, "follow the job until it ends");
   cmd->callback([o, &g] { Exit(Run(*o, g)); });

@@ -10,6 +10,13 @@
 #include "client/map_service.h"
 
 namespace mapkeep::cli {
+/// Export in any format (cmd_export.cpp).
+Result<nlohmann::json> ExportAs(MapService& s, const std::string& map, std::optional<uint32_t> version,
+                                std::optional<BBox2> bbox, const std::string& out, const std::string& format,
+                                int grid_m, ProgressBar* bar);
+}  // namespace mapkeep::cli
+
+namespace mapkeep::cli {
 namespace {
 
 using nlohmann::json;
@@ -175,24 +182,30 @@ void SetupShow(CLI::App& app, Globals& g) {
 
 void SetupExport(CLI::App& app, Globals& g) {
   struct Opts {
-    std::string name, out;
+    std::string name, out, format;
     std::optional<uint32_t> version;
     BoxOpt bbox;
+    int grid_m = 20;
   };
   auto o = std::make_shared<Opts>();
-  auto* cmd = app.add_subcommand("export", "write a version (or a region of it) to a file");
+  auto* cmd = app.add_subcommand("export", "write a version (or a region of it) to a file, an Autoware map or LAS");
   cmd->add_option("name", o->name, "map")->required();
   cmd->add_option("--version", o->version, "version (default: head)");
   cmd->add_option("--bbox", o->bbox.values, "x0 y0 x1 y1 (map frame, metres)")->expected(4);
-  cmd->add_option("--out", o->out, "output file (.pcd .ply .bin)")->required();
+  cmd->add_option("--out", o->out, "output file (.pcd .ply .bin .las), or a directory for --format autoware")->required();
+  cmd->add_option("--format", o->format, "pcd, ply, las or autoware (default: by the --out extension)");
+  // Autoware's own maps use 20 m tiles; its loader streams tiles within a radius of the vehicle.
+  cmd->add_option("--grid", o->grid_m, "autoware: tile size in whole metres")->capture_default_str();
   AddJson(cmd, g);
   cmd->callback([o, &g] {
     ProgressBar bar(g, "export");
-    Exit(Run(g, [&](MapService& s) { return s.Export(o->name, o->version, o->bbox.Get(), o->out, &bar); },
+    Exit(Run(g, [&](MapService& s) { return ExportAs(s, o->name, o->version, o->bbox.Get(), o->out, o->format, o->grid_m, &bar); },
              [&](const json& d) {
                bar.Finish();
                std::cout << "wrote " << d.value("points", 0) << " points of " << Str(d["map"])
-                         << " v" << d.value("version", 0) << " to " << Str(d["path"]) << "\n";
+                         << " v" << d.value("version", 0) << " to " << Str(d["path"]);
+               if (d.contains("tiles")) std::cout << " (" << d["tiles"].size() << " Autoware tiles)";
+               std::cout << "\n";
              }));
   });
 }

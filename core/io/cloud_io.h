@@ -31,6 +31,7 @@ struct ReadReport {
   std::vector<std::string> fields_in_file;   // names as written in the file
   std::vector<std::string> skipped_fields;   // present in the file, not mapped
   std::vector<std::string> warnings;
+  std::string crs_wkt;  // LAS: the OGC WKT of the LASF_Projection VLR (record 2112), if any
 };
 
 enum class PcdEncoding { kAscii, kBinary, kBinaryCompressed };
@@ -82,6 +83,24 @@ Result<PointCloud> ReadLas(const std::string& path, ReadReport* report = nullptr
 uint16_t AsprsToSemanticKitti(uint8_t asprs_class);
 Result<PointCloud> ParseLas(const uint8_t* data, size_t size, const std::string& name,
                             ReadReport* report = nullptr, Eigen::Vector3d* origin_offset = nullptr);
+
+/// LAS 1.4, point data record format 6 (30 bytes): X Y Z int32 with `scale_m` and an offset
+/// at the cloud's minimum (floored to 1 m) plus `origin`, intensity (clamped to uint16),
+/// classification from the SemanticKITTI label (SemanticKittiToAsprs), gps_time from the
+/// timestamp. A non-empty crs_wkt is written as the OGC WKT VLR (LASF_Projection 2112) with the
+/// header's WKT global-encoding bit set (LAS 1.4 R15, 2.5 and 2.6).
+struct LasWriteOptions {
+  std::string crs_wkt;
+  Eigen::Vector3d origin = Eigen::Vector3d::Zero();  // added to every point (a local origin)
+  double scale_m = 0.001;  // 1 mm: LiDAR maps are accurate to a few mm
+};
+Status WriteLas(const std::string& path, const PointCloud& cloud, const LasWriteOptions& options = {});
+/// SemanticKITTI -> ASPRS: terrain 72 -> 2 ground; vegetation 70 / trunk 71 -> 5 high
+/// vegetation; building 50 -> 6; outlier 1 -> 7 low noise; road 40, parking 44, sidewalk 48,
+/// lane marking 60 -> 11 road surface; other-ground 49 -> 20 ignored ground; other-structure 52
+/// -> 19 overhead structure; pole 80 -> 15 transmission tower; everything else (cars, people,
+/// unlabeled) -> 1 unclassified. AsprsToSemanticKitti inverts 72 70 50 1 40 49 52 80 exactly.
+uint8_t SemanticKittiToAsprs(uint16_t label);
 
 /// Reads a whole file into memory with a size limit; clear errors for missing/unreadable.
 Result<std::vector<uint8_t>> ReadFileBytes(const std::string& path,

@@ -12,6 +12,8 @@
 //
 // ASPRS classification -> SemanticKITTI (documented in cloud_io.h, ReadLas).
 
+#include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstring>
 #include <string>
@@ -49,6 +51,95 @@ uint16_t AsprsToSemanticKitti(uint8_t c) {
     case 20: case 21: return s::kOtherGround;     // ignored ground, snow
     default: return s::kUnlabeled;        // 0 never classified, 1 unclassified, 8, 12, 22+
   }
+}
+
+uint8_t SemanticKittiToAsprs(uint16_t label) {
+  namespace s = semantic;
+  switch (label) {
+    case s::kTerrain: return 2;
+    case s::kVegetation: case s::kTrunk: return 5;
+    case s::kBuilding: return 6;
+    case s::kOutlier: return 7;
+    case s::kRoad: case s::kParking: case s::kSidewalk: case s::kLaneMarking: return 11;
+    case s::kOtherGround: return 20;
+    case s::kOtherStructure: return 19;
+    case s::kPole: return 15;
+    default: return 1;
+  }
+}
+
+Status WriteLas(const std::string& path, const PointCloud& cloud, const LasWriteOptions& o) {
+  if (!(o.scale_m > 0) || !std::isfinite(o.scale_m))
+    return Status::InvalidArgument(path + ": LAS scale must be positive");
+  const std::string problem = cloud.Validate();
+  if (!problem.empty()) return Status::InvalidArgument(path + ": inconsistent cloud: " + problem);
+  constexpr size_t kHeader = 375, kRecord = 30;
+  const size_t n = cloud.size();
+  Eigen::Vector3d lo = Eigen::Vector3d::Zero(), hi = Eigen::Vector3d::Zero();
+  if (n > 0) {
+    const Eigen::AlignedBox3f b = cloud.Bounds();
+    lo = b.min().cast<double>() + o.origin;
+    hi = b.max().cast<double>() + o.origin;
+  }
+  const Eigen::Vector3d offset(std::floor(lo.x()), std::floor(lo.y()), std::floor(lo.z()));
+  for (int k = 0; k < 3; ++k)
+    if ((hi[k] - offset[k]) / o.scale_m > 2.1e9)
+      return Status::InvalidArgument(path + ": the cloud spans more than int32 x scale along " +
+                                     std::string(1, "xyz"[k]) + "; use a coarser scale");
+  const size_t vlr = o.crs_wkt.empty() ? 0 : 54 + o.crs_wkt.size() + 1;
+  if (vlr > 54 + 65535) return Status::InvalidArgument(path + ": WKT longer than a VLR holds");
+  std::array<uint8_t, kHeader> hdr{};
+  uint8_t* h = hdr.data();
+  auto put = [](uint8_t* p, auto v) { internal::StoreLe(p, v); };
+  std::memcpy(h, "LASF", 4);
+  put(h + 6, static_cast<uint16_t>(o.crs_wkt.empty() ? 0 : 0x10));  // global encoding: WKT
+  h[24] = 1;
+  h[25] = 4;
+  std::memcpy(h + 26, "mapkeep", 7);          // system identifier
+  std::memcpy(h + 58, "mapkeep export", 14);  // generating software
+  put(h + 94, static_cast<uint16_t>(kHeader));
+  put(h + 96, static_cast<uint32_t>(kHeader + vlr));
+  put(h + 100, static_cast<uint32_t>(vlr ? 1 : 0));
+  h[104] = 6;
+  put(h + 105, static_cast<uint16_t>(kRecord));
+  put(h + 107, static_cast<uint32_t>(0));  // legacy count: 0 for format 6 (LAS 1.4)
+  for (int k = 0; k < 3; ++k) {
+    put(h + 131 + 8 * k, o.scale_m);
+    put(h + 155 + 8 * k, offset[k]);
+    put(h + 179 + 16 * k, hi[k]);
+    put(h + 187 + 16 * k, lo[k]);
+  }
+  put(h + 247, static_cast<uint64_t>(n));
+  put(h + 255, static_cast<uint64_t>(n));  // all points are return 1 of 1
+  internal::ByteWriter out;
+  out.bytes.reserve(kHeader + vlr + n * kRecord);
+  out.Append(hdr.data(), hdr.size());
+  if (vlr) {
+    std::array<uint8_t, 54> v{};
+    std::memcpy(v.data() + 2, "LASF_Projection", 15);
+    put(v.data() + 18, static_cast<uint16_t>(2112));
+    put(v.data() + 20, static_cast<uint16_t>(o.crs_wkt.size() + 1));
+    std::memcpy(v.data() + 22, "OGC WKT", 7);
+    out.Append(v.data(), v.size());
+    out.Append(o.crs_wkt);
+    const uint8_t nul = 0;
+    out.Append(&nul, 1);
+  }
+  std::array<uint8_t, kRecord> rec{};
+  for (size_t i = 0; i < n; ++i) {
+    uint8_t* p = rec.data();
+    for (int k = 0; k < 3; ++k) {
+      const double v = static_cast<double>(cloud.points[i][k]) + o.origin[k] - offset[k];
+      put(p + 4 * k, static_cast<int32_t>(std::llround(v / o.scale_m)));
+    }
+    const float in = cloud.has_intensity() ? cloud.intensity[i] : 0.0f;
+    put(p + 12, static_cast<uint16_t>(std::clamp(std::isfinite(in) ? in : 0.0f, 0.0f, 65535.0f)));
+    p[14] = 0x11;  // return 1 of 1
+    p[16] = SemanticKittiToAsprs(cloud.has_label() ? cloud.label[i] : semantic::kUnlabeled);
+    put(p + 22, cloud.has_timestamp() ? cloud.timestamp[i] : 0.0);
+    out.Append(p, kRecord);
+  }
+  return WriteFileAtomic(path, out.bytes.data(), out.bytes.size());
 }
 
 namespace internal {
@@ -122,6 +213,25 @@ Result<PointCloud> ParseLasImpl(const uint8_t* d, size_t size, const std::string
   if (origin_offset) *origin_offset = origin;
   if (far) rep->warnings.push_back("local origin subtracted: " + std::to_string(origin.x()) + " " +
                                    std::to_string(origin.y()) + " " + std::to_string(origin.z()));
+  // Variable length records (54-byte header each) between the header and the point data: the
+  // OGC WKT of LASF_Projection record 2112 is reported (rep->crs_wkt).
+  {
+    const size_t num_vlrs = LoadLe<uint32_t>(d + 100);
+    size_t at = header_size;
+    for (size_t k = 0; k < num_vlrs && at + 54 <= data_offset; ++k) {
+      const size_t len = LoadLe<uint16_t>(d + at + 20);
+      if (at + 54 + len > data_offset) {
+        rep->warnings.push_back("VLR " + std::to_string(k) + " runs into the point data; ignored");
+        break;
+      }
+      const bool projection = std::memcmp(d + at + 2, "LASF_Projection", 15) == 0 && d[at + 17] == 0;
+      if (projection && LoadLe<uint16_t>(d + at + 18) == 2112) {
+        const char* w = reinterpret_cast<const char*>(d + at + 54);
+        rep->crs_wkt.assign(w, strnlen(w, len));
+      }
+      at += 54 + len;
+    }
+  }
   const bool has_gps = format == 1 || format >= 3;
   const bool new_layout = format >= 6;
   rep->fields_in_file = {"x", "y", "z", "intensity", "classification"};

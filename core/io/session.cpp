@@ -8,9 +8,11 @@
 #include <filesystem>
 #include <system_error>
 
+#include <nlohmann/json.hpp>
+
 #include "core/common/voxel_hash.h"
 #include "core/io/io_internal.h"
-#include "core/io/json_lite.h"
+#include "core/io/rosbag.h"
 
 namespace mapkeep::io {
 namespace {
@@ -89,19 +91,71 @@ const char* kMapNames[] = {"map.pcd", "map.ply", "map.las", "map.bin"};
 }  // namespace
 
 // ---------------------------------------------------------------- session.json
+//
+// Read and written with nlohmann-json (ordered, so extra keys keep their file order). The
+// parser's exceptions are caught here: nothing escapes core.
+
+namespace {
+
+using OrderedJson = nlohmann::ordered_json;
+
+constexpr size_t kMaxJsonDepth = 64;
+
+// Nesting depth of a JSON text (brackets outside strings), so that hostile input cannot make a
+// recursive destructor run deep.
+size_t JsonDepth(std::string_view text) {
+  size_t depth = 0, max_depth = 0;
+  bool in_string = false, escape = false;
+  for (char ch : text) {
+    if (in_string) {
+      if (escape) escape = false;
+      else if (ch == '\\') escape = true;
+      else if (ch == '"') in_string = false;
+    } else if (ch == '"') {
+      in_string = true;
+    } else if (ch == '{' || ch == '[') {
+      max_depth = std::max(max_depth, ++depth);
+    } else if ((ch == '}' || ch == ']') && depth > 0) {
+      --depth;
+    }
+  }
+  return max_depth;
+}
+
+Result<OrderedJson> ParseJsonText(std::string_view text, const std::string& name) {
+  if (JsonDepth(text) > kMaxJsonDepth)
+    return Status::InvalidArgument(name + ": JSON nested deeper than " +
+                                   std::to_string(kMaxJsonDepth) + " levels");
+  try {
+    return OrderedJson::parse(text.begin(), text.end());
+  } catch (const nlohmann::json::parse_error& e) {
+    std::string what = e.what();
+    const size_t colon = what.find("parse error");
+    if (colon != std::string::npos) what = what.substr(colon);
+    return Status::InvalidArgument(name + ": byte " + std::to_string(e.byte) + ": " + what);
+  } catch (const std::exception& e) {
+    return Status::InvalidArgument(name + ": " + e.what());
+  }
+}
+
+std::string Dump(const OrderedJson& j) {
+  return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+}
+
+}  // namespace
 
 Result<SessionMeta> ParseSessionJson(const std::string& text, const std::string& name) {
-  MAPKEEP_ASSIGN_OR_RETURN(json::Value root, json::Parse(text, name));
+  MAPKEEP_ASSIGN_OR_RETURN(OrderedJson root, ParseJsonText(text, name));
   if (!root.is_object()) return Status::InvalidArgument(name + ": top level is not an object");
   SessionMeta meta;
-  std::string extra;
-  auto want_string = [&](const json::Value& v, const std::string& key, std::string* out) {
+  OrderedJson extra = OrderedJson::object();
+  auto want_string = [&](const OrderedJson& v, const std::string& key, std::string* out) {
     if (!v.is_string())
       return Status::InvalidArgument(name + ": \"" + key + "\" must be a string");
-    *out = v.string;
+    *out = v.get<std::string>();
     return Status::Ok();
   };
-  for (const auto& [key, v] : root.members) {
+  for (const auto& [key, v] : root.items()) {
     if (key == "format") {
       MAPKEEP_RETURN_IF_ERROR(want_string(v, key, &meta.format));
       if (meta.format.rfind("mapkeep-session/", 0) != 0)
@@ -116,70 +170,66 @@ Result<SessionMeta> ParseSessionJson(const std::string& text, const std::string&
       MAPKEEP_RETURN_IF_ERROR(want_string(v, key, &meta.started_at));
     } else if (key == "initial_guess") {
       if (v.is_null()) continue;
-      const json::Value* T = v.Find("T_map_session");
-      if (!v.is_object() || T == nullptr || !T->is_array() || T->items.size() != 16)
+      const bool shaped = v.is_object() && v.contains("T_map_session") &&
+                          v["T_map_session"].is_array() && v["T_map_session"].size() == 16;
+      if (!shaped)
         return Status::InvalidArgument(
             name + ": initial_guess must be {\"T_map_session\": [16 numbers, row-major]}");
+      const OrderedJson& T = v["T_map_session"];
       double m[16];
       for (size_t k = 0; k < 16; ++k) {
-        if (!T->items[k].is_number())
+        if (!T[k].is_number())
           return Status::InvalidArgument(name + ": initial_guess.T_map_session[" +
                                          std::to_string(k) + "] is not a number");
-        m[k] = T->items[k].number;
+        m[k] = T[k].get<double>();
       }
       MAPKEEP_ASSIGN_OR_RETURN(Isometry3d iso,
                                FromRowMajor16(m, name + ": initial_guess.T_map_session"));
       meta.initial_guess = iso;
     } else if (key == "sensor") {
-      meta.sensor_json = text.substr(v.begin, v.end - v.begin);
+      meta.sensor_json = Dump(v);
     } else {
-      extra += extra.empty() ? "{" : ", ";
-      extra += json::Quote(key) + ": " + text.substr(v.begin, v.end - v.begin);
+      extra[key] = v;
     }
   }
-  if (!extra.empty()) meta.extra_json = extra + "}";
+  if (!extra.empty()) meta.extra_json = Dump(extra);
   return meta;
 }
 
 std::string SessionJsonText(const SessionMeta& meta) {
-  std::string out = "{\n  \"format\": " + json::Quote(meta.format.empty() ? "mapkeep-session/1"
-                                                                            : meta.format);
-  out += ",\n  \"robot\": " + json::Quote(meta.robot);
-  out += ",\n  \"started_at\": " + json::Quote(meta.started_at);
+  OrderedJson j = OrderedJson::object();
+  j["format"] = meta.format.empty() ? "mapkeep-session/1" : meta.format;
+  j["robot"] = meta.robot;
+  j["started_at"] = meta.started_at;
   if (meta.initial_guess) {
-    out += ",\n  \"initial_guess\": {\"T_map_session\": [";
     const auto m = ToRowMajor16(*meta.initial_guess);
-    for (size_t k = 0; k < 16; ++k) {
-      if (k) out += ", ";
-      char buf[40];
-      std::snprintf(buf, sizeof(buf), "%.17g", m[k]);
-      out += buf;
-    }
-    out += "]}";
+    j["initial_guess"] = {{"T_map_session", std::vector<double>(m.begin(), m.end())}};
   }
-  if (!meta.sensor_json.empty()) out += ",\n  \"sensor\": " + meta.sensor_json;
+  if (!meta.sensor_json.empty()) {
+    auto s = ParseJsonText(meta.sensor_json, "sensor_json");
+    if (s.ok()) j["sensor"] = std::move(*s);
+  }
   if (!meta.extra_json.empty()) {
-    auto extra = json::Parse(meta.extra_json, "extra_json");
+    auto extra = ParseJsonText(meta.extra_json, "extra_json");
     if (extra.ok() && extra->is_object()) {
-      for (const auto& [k, v] : extra->members) {
+      for (const auto& [k, v] : extra->items()) {
         if (k == "format" || k == "robot" || k == "started_at" || k == "initial_guess" ||
             k == "sensor")
           continue;
-        out += ",\n  " + json::Quote(k) + ": " + meta.extra_json.substr(v.begin, v.end - v.begin);
+        j[k] = v;
       }
     }
   }
-  out += "\n}\n";
-  return out;
+  return j.dump(2, ' ', false, nlohmann::json::error_handler_t::replace) + "\n";
 }
 
 Status WriteSessionJson(const std::string& path, const SessionMeta& meta) {
   if (!meta.sensor_json.empty()) {
-    auto s = json::Parse(meta.sensor_json, "sensor_json");
+    auto s = ParseJsonText(meta.sensor_json, "sensor_json");
     if (!s.ok()) return s.status().WithContext(path);
   }
   if (!meta.extra_json.empty()) {
-    auto e = json::Parse(meta.extra_json, "extra_json");
+    auto e = ParseJsonText(meta.extra_json, "extra_json");
     if (!e.ok()) return e.status().WithContext(path);
     if (!e->is_object()) return Status::InvalidArgument(path + ": extra_json is not an object");
   }
@@ -188,6 +238,40 @@ Status WriteSessionJson(const std::string& path, const SessionMeta& meta) {
 }
 
 // ---------------------------------------------------------------- open
+
+namespace {
+
+// The SC-LIO-SAM / LT-mapper saver layout: Scans/NNNNNN.pcd (sensor frame), optimized_poses.txt
+// (KITTI 3x4 per scan, T_world_scan) and times.txt (one absolute time per scan, seconds; made
+// relative to the first here and started_at set from it). No session.json.
+Result<Session> OpenSaverLayout(const std::string& path) {
+  Session s;
+  s.path = path;
+  s.meta.robot = fs::path(path).filename().string();
+  MAPKEEP_ASSIGN_OR_RETURN(auto scans, ListFiles(path + "/Scans", {".pcd", ".bin", ".ply"}));
+  if (scans.empty()) return Status::InvalidArgument(path + ": Scans/ holds no .pcd/.bin/.ply");
+  MAPKEEP_ASSIGN_OR_RETURN(s.T_session_scan, ReadKittiPoses(path + "/optimized_poses.txt"));
+  if (s.T_session_scan.size() != scans.size())
+    return Status::InvalidArgument(path + ": optimized_poses.txt has " +
+                                   std::to_string(s.T_session_scan.size()) + " poses, Scans/ has " +
+                                   std::to_string(scans.size()) + " scans");
+  if (IsRegularFile(path + "/times.txt")) {
+    MAPKEEP_ASSIGN_OR_RETURN(s.scan_times_s, ReadTimes(path + "/times.txt"));
+    if (s.scan_times_s.size() != scans.size())
+      return Status::InvalidArgument(path + ": times.txt has " +
+                                     std::to_string(s.scan_times_s.size()) + " times, Scans/ has " +
+                                     std::to_string(scans.size()) + " scans");
+    const double t0 = s.scan_times_s.front();
+    for (double& t : s.scan_times_s) t -= t0;
+    if (t0 > 1e9) s.meta.started_at = bag::IsoUtc(static_cast<int64_t>(std::llround(t0 * 1e9)));
+  }
+  for (const auto& n : scans) s.scan_files.push_back(path + "/Scans/" + n);
+  s.label_files.assign(scans.size(), "");
+  s.score_files.assign(scans.size(), "");
+  return s;
+}
+
+}  // namespace
 
 Result<Session> OpenSession(const std::string& path_in) {
   std::string path = path_in;
@@ -204,6 +288,9 @@ Result<Session> OpenSession(const std::string& path_in) {
   }
   if (!IsDirectory(path)) return Status::NotFound(path + ": no such session directory or file");
   const std::string json_path = path + "/session.json";
+  if (!IsRegularFile(json_path) && IsDirectory(path + "/Scans") &&
+      IsRegularFile(path + "/optimized_poses.txt"))
+    return OpenSaverLayout(path);
   if (IsRegularFile(json_path)) {
     MAPKEEP_ASSIGN_OR_RETURN(auto bytes, ReadFileBytes(json_path, 16u << 20));
     MAPKEEP_ASSIGN_OR_RETURN(s.meta, ParseSessionJson(std::string(bytes.begin(), bytes.end()),

@@ -20,8 +20,8 @@ struct SessionMeta {
   std::string robot;
   std::string started_at;                     // ISO-8601
   std::optional<Isometry3d> initial_guess;    // T_map_session
-  std::string sensor_json;                    // the "sensor" object verbatim ("" if absent)
-  std::string extra_json;                     // other top-level keys verbatim, as an object
+  std::string sensor_json;                    // the "sensor" value as compact JSON ("" if absent)
+  std::string extra_json;                     // other top-level keys as a compact JSON object
 };
 
 struct Session {
@@ -36,6 +36,8 @@ struct Session {
   size_t num_scans() const { return scan_files.size(); }
 };
 
+/// A directory without session.json holding Scans/, optimized_poses.txt and optional times.txt
+/// (the SC-LIO-SAM / LT-mapper saver layout) opens as a session as it is (trajectory.h).
 /// Opens and validates the structure (counts of scans, poses, labels, times); does not read
 /// the scans. Errors name the file and the problem ("poses.txt has 9 poses, scans/ has 10").
 Result<Session> OpenSession(const std::string& path);

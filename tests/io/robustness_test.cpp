@@ -11,7 +11,6 @@
 #include <vector>
 
 #include "core/io/cloud_io.h"
-#include "core/io/json_lite.h"
 #include "core/io/session.h"
 #include "tests/common/test_support.h"
 
