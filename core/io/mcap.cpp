@@ -331,7 +331,7 @@ Result<bag::Bag> ParseMcap(const uint8_t* d, size_t size, const std::string& nam
   // Walk the top-level records, checking the data-section CRC at Data End.
   size_t at = 8;
   const size_t end = size - 8;
-  bool footer = false;
+  bool footer = false, saw_data_end = false;
   while (at < end && !footer) {
     if (end - at < 9)
       return p.Bad(at, "truncated record header (" + std::to_string(end - at) +
@@ -343,6 +343,10 @@ Result<bag::Bag> ParseMcap(const uint8_t* d, size_t size, const std::string& nam
                            " bytes is truncated (" + std::to_string(end - at - 9) +
                            " bytes before the end magic)");
     if (at == 8 && op != kHeader) return p.Bad(at, "the first record is not a Header");
+    if (op == kDataEnd) saw_data_end = true;
+    if (op == kFooter && !saw_data_end)
+      return p.Bad(at, "Footer without a Data End record before it (the data section must end "
+                       "with one)");
     if (op == kDataEnd && len >= 4) {
       const uint32_t want = LoadLe<uint32_t>(d + at + 9);
       // The spec's data section starts after the leading magic; some writers include the magic.
@@ -350,6 +354,21 @@ Result<bag::Bag> ParseMcap(const uint8_t* d, size_t size, const std::string& nam
         return Status::Corruption(name + ": byte " + std::to_string(at) +
                                   ": data section CRC mismatch (Data End says " + Hex(want) +
                                   ", data CRC-32 is " + Hex(Crc32(d + 8, at - 8)) + ")");
+    }
+    if (op == kFooter && len >= 20) {
+      // summary_crc covers the summary section (or nothing, without one) through the footer's
+      // summary_offset_start field.
+      const uint64_t summary_start = LoadLe<uint64_t>(d + at + 9);
+      const uint32_t want = LoadLe<uint32_t>(d + at + 9 + 16);
+      if (summary_start > at)
+        return p.Bad(at, "Footer summary_start " + std::to_string(summary_start) +
+                             " lies past the footer");
+      const size_t from = summary_start != 0 ? static_cast<size_t>(summary_start) : at;
+      const uint32_t got = Crc32(d + from, at + 9 + 16 - from);
+      if (want != 0 && got != want)
+        return Status::Corruption(name + ": byte " + std::to_string(at) +
+                                  ": summary CRC mismatch (Footer says " + Hex(want) +
+                                  ", summary CRC-32 is " + Hex(got) + ")");
     }
     MAPKEEP_RETURN_IF_ERROR(p.Record(op, d + at + 9, static_cast<size_t>(len), at, false));
     at += 9 + static_cast<size_t>(len);

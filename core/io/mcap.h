@@ -3,11 +3,12 @@
 //
 // Reads the data section linearly: Header, Schema, Channel, Message, Chunk (compression
 // "zstd", "lz4" (LZ4 frame) or "" = none; uncompressed_crc checked when nonzero), Message
-// Index, Data End (data_section_crc checked when nonzero); the Summary section (Chunk Index,
-// Statistics, ...) is optional and not needed. Messages outside chunks are read too. The magic
-// is checked at both ends. Records of unknown opcode are skipped (the spec reserves them).
-// Errors name the record and its byte offset: truncated record, truncated chunk, unknown
-// compression, CRC mismatch, a message on an undeclared channel.
+// Index, Data End (data_section_crc checked when nonzero). The Summary section (Chunk Index,
+// Statistics, ...) is optional and not needed; the Footer's summary_crc is checked when
+// nonzero. Messages outside chunks are read too. The magic is checked at both ends. Records of
+// unknown opcode are skipped (the spec reserves them). Errors name the record and its byte
+// offset: truncated record, truncated chunk, unknown compression, CRC mismatch, a message on an
+// undeclared channel.
 
 #include <cstdint>
 #include <string>

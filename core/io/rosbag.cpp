@@ -124,16 +124,23 @@ class TfTree {
   // T_target_source at time t.
   std::optional<Isometry3d> Lookup(const std::string& target, const std::string& source, int64_t t,
                                    bool static_only, std::string* why) const {
-    // T_root_frame for every ancestor of `source`, then walk up from target to a common one.
-    std::map<std::string, Isometry3d> up;  // frame -> T_frame_source
+    // T_frame_source for `source` and its ancestors (climbing stops at an edge that is not
+    // available, e.g. a dynamic edge when static_only, or one outside its time window), then a
+    // walk up from `target` to the first frame of that set.
+    std::map<std::string, Isometry3d> up;
     Isometry3d T = Isometry3d::Identity();
     std::string f = source;
     up[f] = T;
-    for (int depth = 0; depth < 64; ++depth) {
+    std::string blocked;
+    for (int depth = 0; depth < 64 && f != target; ++depth) {
       auto it = edges_.find(f);
       if (it == edges_.end()) break;
-      std::optional<Isometry3d> e = EdgeAt(it->second, t, static_only, f, why);
-      if (!e) return std::nullopt;
+      std::string w;
+      std::optional<Isometry3d> e = EdgeAt(it->second, t, static_only, f, &w);
+      if (!e) {
+        blocked = w;
+        break;
+      }
       T = *e * T;
       f = it->second.parent;
       if (up.count(f)) break;  // a cycle
@@ -146,10 +153,18 @@ class TfTree {
       if (hit != up.end()) return T_target_f * hit->second;
       auto it = edges_.find(f);
       if (it == edges_.end()) break;
-      std::optional<Isometry3d> e = EdgeAt(it->second, t, static_only, f, why);
-      if (!e) return std::nullopt;
+      std::string w;
+      std::optional<Isometry3d> e = EdgeAt(it->second, t, static_only, f, &w);
+      if (!e) {
+        if (blocked.empty()) blocked = w;
+        break;
+      }
       T_target_f = T_target_f * e->inverse();
       f = it->second.parent;
+    }
+    if (!blocked.empty()) {
+      *why = blocked;
+      return std::nullopt;
     }
     *why = "no transform chain from '" + source + "' to '" + target + "' in /tf" +
            (static_only ? "_static" : " and /tf_static");

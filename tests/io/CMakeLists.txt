@@ -12,8 +12,8 @@ mapkeep_add_test(bag_test
 # directory (needs both binaries).
 if(TARGET mapkeep AND TARGET mapkeepd)
   mapkeep_add_test(bag_upload_test
-    SOURCES bag_upload_test.cpp bag_writer.cpp ../daemon/daemon_test_util.cpp
-    DEPS mapkeep_io mapkeep_proto SQLite::SQLite3 PkgConfig::ZSTD PkgConfig::LZ4 TIMEOUT 120)
+    SOURCES bag_upload_test.cpp bag_writer.cpp
+    DEPS mapkeep_io nlohmann_json::nlohmann_json SQLite::SQLite3 PkgConfig::ZSTD PkgConfig::LZ4 TIMEOUT 120)
   if(TARGET bag_upload_test)
     add_dependencies(bag_upload_test mapkeep mapkeepd)
   endif()

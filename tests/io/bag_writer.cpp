@@ -1,6 +1,7 @@
 // Test bag writer (bag_writer.h). Independent of core/io's readers: it writes bytes from the
 // specs (MCAP spec, rosbag2_storage_sqlite3 schemas, DDS-XTypes XCDR1).
 
+#pragma GCC diagnostic ignored "-Wnonnull"  // GCC 12 false positive on vector::insert of byte ranges
 #include "tests/io/bag_writer.h"
 
 #include <lz4frame.h>
@@ -11,6 +12,9 @@
 #include <cstring>
 #include <fstream>
 #include <map>
+#include <random>
+#include <algorithm>
+#include <cmath>
 #include <stdexcept>
 
 namespace mapkeep::testing::bag {
@@ -340,14 +344,51 @@ std::vector<uint8_t> WriteMcap(const std::vector<Msg>& msgs, const McapOptions& 
     f.Record(0x0B, st);
   }
   {
+    const size_t footer_at = f.b.size();
     Buf ft;
     ft.Put<uint64_t>(summary_start);
     ft.Put<uint64_t>(0);
     ft.Put<uint32_t>(0);
     f.Record(0x02, ft);
+    if (o.crc) {  // CRC from the summary start (or the footer) through summary_offset_start
+      const size_t from = summary_start ? summary_start : footer_at;
+      const uint32_t c = Crc(f.b.data() + from, footer_at + 9 + 16 - from);
+      std::memcpy(f.b.data() + footer_at + 9 + 16, &c, 4);
+    }
   }
   f.b.insert(f.b.end(), kMagic, kMagic + 8);
   return f.b;
+}
+
+Eigen::Isometry3d DrivePose(double t) {
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.linear() = Eigen::AngleAxisd(0.2 * t, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+  T.translation() = Eigen::Vector3d(1.5 * t, 0.4 * t, 0.02 * t);
+  return T;
+}
+
+std::vector<Msg> MakeDrive(int clouds, int points, uint32_t seed, Truth* truth, bool extras) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(-20.0f, 20.0f), h(-1.0f, 4.0f), in(0.0f, 255.0f);
+  std::vector<Msg> msgs;
+  const int64_t odom_period = 20000000, cloud_period = 100000000, cloud_offset = 5000000;
+  const int64_t end = kT0 + int64_t{clouds} * cloud_period + odom_period;
+  for (int64_t t = kT0; t <= end; t += odom_period)
+    msgs.push_back({"/odom", "nav_msgs/msg/Odometry", t,
+                    Odometry(t, "odom", "base_link", DrivePose(static_cast<double>(t - kT0) * 1e-9))});
+  for (int j = 0; j < clouds; ++j) {
+    const int64_t t = kT0 + cloud_offset + int64_t{j} * cloud_period;
+    std::vector<Eigen::Vector4f> pts(static_cast<size_t>(points));
+    for (auto& p : pts) p = Eigen::Vector4f(u(rng), u(rng), h(rng), std::floor(in(rng)));
+    msgs.push_back({"/points", "sensor_msgs/msg/PointCloud2", t + 3000000, SimpleCloud(t, "base_link", pts, extras)});
+    if (truth) {
+      truth->clouds.push_back(pts);
+      truth->stamps_ns.push_back(t);
+      truth->T_odom_base.push_back(DrivePose(static_cast<double>(t - kT0) * 1e-9));
+    }
+  }
+  std::stable_sort(msgs.begin(), msgs.end(), [](const Msg& a, const Msg& b) { return a.log_time_ns < b.log_time_ns; });
+  return msgs;
 }
 
 std::vector<RecordSpan> McapRecords(const std::vector<uint8_t>& file) {

@@ -78,6 +78,20 @@ void WriteDb3(const std::string& path, const std::vector<Msg>& msgs, int schema_
 /// metadata.yaml of a bag directory with one file.
 void WriteMetadataYaml(const std::string& dir, const std::string& storage, const std::string& file);
 
+/// A robot drive: Odometry (odom -> base_link) at 50 Hz on a path with constant velocity and
+/// yaw rate (so linear/slerp interpolation is exact), PointCloud2 clouds in base_link at 10 Hz
+/// stamped between odometry messages (5 ms after one). `truth` gets the clouds (x y z
+/// intensity), their stamps and T_odom_base at each stamp.
+struct Truth {
+  std::vector<std::vector<Eigen::Vector4f>> clouds;
+  std::vector<int64_t> stamps_ns;
+  std::vector<Eigen::Isometry3d> T_odom_base;
+};
+inline constexpr int64_t kT0 = 1700000000000000000;  // 2023-11-14T22:13:20Z
+Eigen::Isometry3d DrivePose(double t_s);
+std::vector<Msg> MakeDrive(int clouds, int points, uint32_t seed, Truth* truth,
+                           bool point_extras = false);
+
 /// The record offsets of an MCAP file (opcode, offset, length) at the top level.
 struct RecordSpan {
   uint8_t op;

@@ -124,6 +124,7 @@ TEST(Las, Las14Format6WithVlrAndExtraBytes) {
   EXPECT_EQ(r->label, (std::vector<uint16_t>{semantic::kRoad, semantic::kUnlabeled,
                                              semantic::kVegetation}));
   EXPECT_EQ(rep.skipped_fields, std::vector<std::string>{"extra_bytes"});
+  EXPECT_EQ(rep.crs_wkt, std::string(10, 'w'));  // the OGC WKT VLR's payload
 }
 
 TEST(Las, EveryPointFormatReadsCoordinatesAndClass) {

@@ -79,8 +79,9 @@ TEST(Session, WriteOpenLoadRoundTrip) {
   EXPECT_EQ(s->meta.started_at, "2026-03-01T10:00:00Z");
   ASSERT_TRUE(s->meta.initial_guess.has_value());
   EXPECT_TRUE(s->meta.initial_guess->isApprox(*f.meta.initial_guess, 1e-12));
-  EXPECT_EQ(s->meta.sensor_json, f.meta.sensor_json);
-  EXPECT_EQ(s->meta.extra_json, "{\"site\": \"campus\", \"tags\": [1, 2]}");
+  // Compact JSON through nlohmann-json, key order kept.
+  EXPECT_EQ(s->meta.sensor_json, "{\"model\":\"OS1-128\",\"beams\":128}");
+  EXPECT_EQ(s->meta.extra_json, "{\"site\":\"campus\",\"tags\":[1,2]}");
   for (size_t i = 0; i < 3; ++i) {
     EXPECT_TRUE(s->T_session_scan[i].isApprox(f.poses[i], 1e-12));
     auto c = LoadScan(*s, i);
