@@ -24,11 +24,23 @@ mapkeep_add_fuzzer(fuzz_session SOURCES fuzz_session.cpp DEPS mapkeep_io SEEDS s
 mapkeep_add_fuzzer(fuzz_proto SOURCES fuzz_proto.cpp DEPS mapkeep_proto SEEDS proto)
 mapkeep_add_fuzzer(fuzz_blob SOURCES fuzz_blob.cpp DEPS mapkeep_storage mapkeep_proto SEEDS blob)
 mapkeep_add_fuzzer(fuzz_place_db SOURCES fuzz_place_db.cpp DEPS mapkeep_place SEEDS place_db)
+# ROS 2 bags (issue 23): MCAP, rosbag2 sqlite3 and CDR.
+mapkeep_add_fuzzer(fuzz_mcap SOURCES fuzz_mcap.cpp DEPS mapkeep_io SEEDS mcap)
+mapkeep_add_fuzzer(fuzz_db3 SOURCES fuzz_db3.cpp DEPS mapkeep_bag SEEDS db3)
+mapkeep_add_fuzzer(fuzz_cdr SOURCES fuzz_cdr.cpp DEPS mapkeep_io SEEDS cdr)
 
 # Valid seeds from mapkeep's own encoders (LAS, tile blobs, place db); run_fuzzer.sh uses it.
 mapkeep_add_executable(fuzz_seed_gen SOURCES fuzz_seed_gen.cpp DEPS mapkeep_storage mapkeep_place)
 foreach(t fuzz_las fuzz_blob fuzz_place_db)
   if(TARGET ${t} AND TARGET fuzz_seed_gen)
     add_dependencies(${t} fuzz_seed_gen)
+  endif()
+endforeach()
+# Valid bags and messages from the test bag writer (tests/io/bag_writer.cpp).
+mapkeep_add_executable(fuzz_bag_seed_gen SOURCES fuzz_bag_seed_gen.cpp ../io/bag_writer.cpp
+  DEPS mapkeep_common SQLite::SQLite3 PkgConfig::ZSTD PkgConfig::LZ4)
+foreach(t fuzz_mcap fuzz_db3 fuzz_cdr)
+  if(TARGET ${t} AND TARGET fuzz_bag_seed_gen)
+    add_dependencies(${t} fuzz_bag_seed_gen)
   endif()
 endforeach()

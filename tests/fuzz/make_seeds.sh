@@ -44,5 +44,14 @@ case "$kind" in
   blob|place_db)
     printf '\0' > "$dir/empty.bin"
     ;;
+  mcap)
+    printf '\x89MCAP0\r\n' > "$dir/magic.mcap"
+    ;;
+  db3)
+    printf 'SQLite format 3\0' > "$dir/magic.db3"
+    ;;
+  cdr)
+    printf '\0\0\1\0\0' > "$dir/header.bin"
+    ;;
   *) echo "make_seeds: unknown kind $kind" >&2; exit 2 ;;
 esac

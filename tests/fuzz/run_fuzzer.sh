@@ -12,6 +12,8 @@ mkdir -p "$corpus" "$corpus/../artifacts"
 # Valid files from mapkeep's encoders for the formats without a real recording (LAS, blobs, place db).
 gen="$(dirname "$bin")/fuzz_seed_gen"
 case "$kind" in las|blob|place_db) [ -x "$gen" ] && "$gen" "$kind" "$corpus" ;; esac
+bag_gen="$(dirname "$bin")/fuzz_bag_seed_gen"
+case "$kind" in mcap|db3|cdr) [ -x "$bag_gen" ] && "$bag_gen" "$kind" "$corpus" ;; esac
 if [ -d "$here/regressions/$kind" ] && [ -n "$(ls -A "$here/regressions/$kind" 2>/dev/null)" ]; then
   "$bin" -runs=0 "$here/regressions/$kind"/*
 fi
