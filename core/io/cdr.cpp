@@ -289,7 +289,10 @@ Result<CloudMessage> DecodePointCloud2(const uint8_t* data, size_t size, const s
   c.intensity.resize(seen[static_cast<int>(Target::kIntensity)] ? n : 0);
   if (time) c.timestamp.resize(n);
   if (ring) m.ring.resize(n);
-  for (uint32_t row = 0; row < m.height; ++row) {
+  // Rows are bounded by the data size (row_step >= width * point_step > 0) except when width is
+  // 0, where there is nothing to read at all.
+  const uint32_t rows = n > 0 ? m.height : 0;
+  for (uint32_t row = 0; row < rows; ++row) {
     const uint8_t* base = bytes + size_t{row} * row_step;
     const size_t first = size_t{row} * m.width;
     PointCloud part;  // decode into a view-sized cloud, then move into place

@@ -134,7 +134,8 @@ std::vector<uint8_t> PointCloud2(int64_t stamp_ns, const std::string& frame, uin
   const uint32_t row_step = width * point_step + row_padding;
   w.Put<uint32_t>(row_step);
   std::vector<uint8_t> data;
-  for (uint32_t r = 0; r < height; ++r) {
+  const uint32_t rows = (width > 0 || row_padding > 0) ? height : 0;  // nothing to write otherwise
+  for (uint32_t r = 0; r < rows; ++r) {
     const auto* row = records.data() + size_t{r} * width * point_step;
     data.insert(data.end(), row, row + size_t{width} * point_step);
     data.insert(data.end(), row_padding, 0xEE);

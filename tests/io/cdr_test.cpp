@@ -157,6 +157,11 @@ TEST(Cdr, EmptyCloudAndMissingXyz) {
   auto r = DecodePointCloud2(empty.data(), empty.size(), "c");
   ASSERT_TRUE(r.ok()) << r.status().ToString();
   EXPECT_EQ(r->cloud.size(), 0u);
+  // Width 0 with a huge height and row_step 0 (found by fuzz_cdr: it looped over the rows).
+  auto tall = tb::PointCloud2(1, "l", 4000000000u, 0, {{"x", 0, 7}, {"y", 4, 7}, {"z", 8, 7}}, 12, {});
+  auto rt = DecodePointCloud2(tall.data(), tall.size(), "c");
+  ASSERT_TRUE(rt.ok()) << rt.status().ToString();
+  EXPECT_EQ(rt->cloud.size(), 0u);
   auto noz = tb::PointCloud2(1, "l", 1, 1, {{"x", 0, 7}, {"y", 4, 7}}, 8, std::vector<uint8_t>(8, 0));
   auto rz = DecodePointCloud2(noz.data(), noz.size(), "c");
   ASSERT_FALSE(rz.ok());
