@@ -1,7 +1,8 @@
 // End to end (issue 23): a drive recorded by the test bag writer (PointCloud2 + Odometry) as a
 // sqlite3 bag and as MCAP with each compression -> `mapkeep import-bag` -> the session matches
 // the truth (points, poses within 1e-6); `mapkeep upload BAG` to a real mapkeepd (as_is runner)
-// -> a committed version whose map equals the same session uploaded as a directory.
+// -> a committed version whose map equals the same session uploaded as a directory. And
+// `mapkeep export --format autoware|las` from a local store.
 #pragma GCC diagnostic ignored "-Wrestrict"  // GCC 12 false positive (PR 105329)
 #include <signal.h>
 #include <sys/wait.h>
@@ -13,10 +14,12 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <map>
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include "core/io/autoware.h"
 #include "core/io/cloud_io.h"
 #include "core/io/session.h"
 #include "tests/common/test_support.h"
@@ -208,6 +211,58 @@ TEST(BagUpload, ImportAndUploadMatchTheDirectorySession) {
   auto bad = Sh(base + "upload --map site_dir " + tmp.File("junk.mcap") + " --json");
   EXPECT_NE(bad.code, 0);
   EXPECT_NE(bad.out.find("not an MCAP file"), std::string::npos) << bad.out;
+}
+
+TEST(CliExport, AutowareAndLasFromALocalStoreWithTheMapsCrs) {
+  const std::string cli = testing::BinaryDir() + "/client/mapkeep";
+  if (!fs::exists(cli)) GTEST_SKIP() << "mapkeep not built";
+  testing::TempDir tmp;
+  PointCloud map;
+  for (int i = 0; i < 3000; ++i) {
+    map.points.emplace_back(static_cast<float>(i % 60) - 30.5f, static_cast<float>(i / 60) - 10.25f, 1.0f);
+    map.intensity.push_back(static_cast<float>(i % 7));
+    map.label.push_back(i % 2 ? 50 : 72);  // building, terrain
+  }
+  ASSERT_TRUE(WritePcd(tmp.File("map.pcd"), map).ok());
+  const std::string wkt = "GEOGCS[\"WGS 84\",DATUM[\"WGS_1984\"]]";
+  const std::string base = cli + " --store " + tmp.File("store") + " ";
+  auto imp = Sh(base + "import site " + tmp.File("map.pcd") + " --metadata '" +
+                json{{"crs_wkt", wkt}}.dump() + "' --json");
+  ASSERT_EQ(imp.code, 0) << imp.out;
+  auto aw = Sh(base + "export site --format autoware --grid 10 --out " + tmp.File("aw") + " --json");
+  ASSERT_EQ(aw.code, 0) << aw.out;
+  auto meta = ReadAutowareMetadata(tmp.File("aw/pointcloud_map_metadata.yaml"));
+  ASSERT_TRUE(meta.ok()) << meta.status().ToString();
+  EXPECT_EQ(meta->x_resolution, 10.0);
+  size_t total = 0;
+  for (const auto& t : meta->tiles) {
+    auto c = ReadPcd(tmp.File("aw/" + t.file));
+    ASSERT_TRUE(c.ok());
+    for (const auto& p : c->points) {
+      EXPECT_TRUE(p.x() >= t.x_min && p.x() < t.x_min + 10 && p.y() >= t.y_min && p.y() < t.y_min + 10) << t.file;
+    }
+    total += c->size();
+  }
+  EXPECT_EQ(total, map.size());
+  EXPECT_EQ(J(aw)["tiles"].size(), meta->tiles.size());
+  auto las = Sh(base + "export site --out " + tmp.File("site.las") + " --json");
+  ASSERT_EQ(las.code, 0) << las.out;
+  ReadReport rep;
+  auto back = ReadLas(tmp.File("site.las"), &rep);
+  ASSERT_TRUE(back.ok()) << back.status().ToString();
+  EXPECT_EQ(rep.crs_wkt, wkt);
+  ASSERT_EQ(back->size(), map.size());
+  std::map<uint16_t, size_t> classes;
+  for (uint16_t l : back->label) ++classes[l];
+  EXPECT_EQ(classes[50], 1500u);
+  EXPECT_EQ(classes[72], 1500u);
+  // Bad requests are clear errors.
+  auto bad = Sh(base + "export site --format autoware --grid 0 --out " + tmp.File("aw0"));
+  EXPECT_NE(bad.code, 0);
+  EXPECT_NE(bad.out.find("--grid"), std::string::npos) << bad.out;
+  bad = Sh(base + "export site --format shp --out " + tmp.File("x.shp"));
+  EXPECT_NE(bad.code, 0);
+  EXPECT_NE(bad.out.find("--format must be"), std::string::npos) << bad.out;
 }
 
 }  // namespace
