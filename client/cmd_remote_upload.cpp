@@ -11,6 +11,8 @@
 #include "client/bag_db3.h"
 #include "client/cmd_remote_client.h"
 #include "core/io/rosbag.h"
+#include "core/io/session.h"
+#include "core/io/trajectory.h"
 #include "proto/checksum.h"
 #include "proto/session_archive.h"
 
@@ -92,6 +94,19 @@ int Run(const Opts& o, const Globals& g) {
     dir = tmpl + "/session";
     auto rep = ConvertBag(o.session, o.bag, dir, g);
     if (!rep.ok()) return PrintError(g, rep.status());
+  }
+  if (converted.path.empty() && fs::is_directory(dir, ec) && !fs::exists(dir + "/session.json", ec) &&
+      fs::is_directory(dir + "/Scans", ec)) {
+    // The SC-LIO-SAM / LT-mapper saver layout: mapkeepd reads mapkeep sessions, so convert.
+    auto session = io::OpenSession(dir);
+    if (!session.ok()) return PrintError(g, session.status());
+    std::string tmpl = (fs::temp_directory_path(ec) / "mapkeep-saver-XXXXXX").string();
+    if (!mkdtemp(tmpl.data()))
+      return PrintError(g, Status::IoError("cannot create a temporary directory for the session"));
+    converted.path = tmpl;
+    dir = tmpl + "/session";
+    const Status st = io::CopyAsSessionDirectory(*session, dir);
+    if (!st.ok()) return PrintError(g, st);
   }
   if (fs::is_directory(dir, ec)) {
     auto packed = proto::PackSessionDirectory(dir);

@@ -127,4 +127,38 @@ Result<size_t> ImportScansWithPoses(const ImportScansParams& p, const std::strin
   return scans.size();
 }
 
+Status CopyAsSessionDirectory(const Session& s, const std::string& out_dir) {
+  if (s.single_map) return Status::InvalidArgument(s.path + ": a single-map session is not a directory of scans");
+  std::error_code ec;
+  for (const char* sub : {"/scans", "/labels", "/scores"}) {
+    fs::create_directories(out_dir + sub, ec);
+    if (ec) return Status::IoError(out_dir + sub + ": cannot create: " + ec.message());
+  }
+  auto copy = [](const std::string& from, const std::string& to) -> Status {
+    MAPKEEP_ASSIGN_OR_RETURN(auto bytes, ReadFileBytes(from));
+    return WriteFileAtomic(to, bytes.data(), bytes.size());
+  };
+  for (size_t i = 0; i < s.num_scans(); ++i) {
+    char stem[32];
+    std::snprintf(stem, sizeof(stem), "%06zu", i);
+    const std::string ext = internal::Lower(fs::path(s.scan_files[i]).extension().string());
+    MAPKEEP_RETURN_IF_ERROR(copy(s.scan_files[i], out_dir + "/scans/" + stem + ext));
+    if (!s.label_files[i].empty())
+      MAPKEEP_RETURN_IF_ERROR(copy(s.label_files[i], out_dir + "/labels/" + stem + ".label"));
+    if (!s.score_files[i].empty())
+      MAPKEEP_RETURN_IF_ERROR(copy(s.score_files[i], out_dir + "/scores/" + stem + ".bin"));
+  }
+  MAPKEEP_RETURN_IF_ERROR(WriteKittiPoses(out_dir + "/poses.txt", s.T_session_scan));
+  if (!s.scan_times_s.empty()) {
+    std::string text;
+    char buf[40];
+    for (double t : s.scan_times_s) {
+      std::snprintf(buf, sizeof(buf), "%.9f\n", t);
+      text += buf;
+    }
+    MAPKEEP_RETURN_IF_ERROR(WriteFileAtomic(out_dir + "/times.txt", text.data(), text.size()));
+  }
+  return WriteSessionJson(out_dir + "/session.json", s.meta);
+}
+
 }  // namespace mapkeep::io

@@ -38,4 +38,10 @@ struct ImportScansParams {
 /// equal the number of scans (the error says both). Returns the number of scans.
 Result<size_t> ImportScansWithPoses(const ImportScansParams& params, const std::string& out_dir);
 
+struct Session;  // session.h
+/// Writes `session` (e.g. one opened from the SC-LIO-SAM saver layout) as a mapkeep session
+/// directory at out_dir: scan, label and score files copied as they are, poses.txt, times.txt,
+/// session.json. For uploading layouts that mapkeepd does not open itself.
+Status CopyAsSessionDirectory(const Session& session, const std::string& out_dir);
+
 }  // namespace mapkeep::io

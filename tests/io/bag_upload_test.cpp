@@ -205,8 +205,21 @@ TEST(BagUpload, ImportAndUploadMatchTheDirectorySession) {
       for (int k = 0; k < 3; ++k) worst = std::max(worst, static_cast<double>(std::fabs(got[i][k] - want[i][k])));
     EXPECT_LT(worst, 1e-4) << name;  // float32 map coordinates of poses equal within 1e-6
   }
-  // The version of the bag upload carries the converted session's metadata: a bag that is not
-  // a recording is a clear error and no upload.
+  // The same drive in the SC-LIO-SAM saver layout (Scans/, optimized_poses.txt, absolute
+  // times.txt) uploads to the same map too.
+  fs::create_directories(tmp.File("sc_lio_sam/Scans"));
+  std::ofstream sc_times(tmp.File("sc_lio_sam/times.txt"));
+  for (size_t i = 0; i < scans.size(); ++i) {
+    char name[32];
+    std::snprintf(name, sizeof(name), "%06zu.pcd", i);
+    ASSERT_TRUE(WritePcd(tmp.File(std::string("sc_lio_sam/Scans/") + name), scans[i]).ok());
+    sc_times << std::to_string(static_cast<double>(truth.stamps_ns[i]) * 1e-9) << "\n";
+  }
+  sc_times.close();
+  ASSERT_TRUE(WriteKittiPoses(tmp.File("sc_lio_sam/optimized_poses.txt"), truth.T_odom_base).ok());
+  const PointCloud from_sc = upload_and_export("site_sc", tmp.File("sc_lio_sam"));
+  EXPECT_EQ(Sorted(from_sc), want);
+  // A file that is not a recording is a clear error and no upload.
   std::ofstream(tmp.File("junk.mcap")) << "junk";
   auto bad = Sh(base + "upload --map site_dir " + tmp.File("junk.mcap") + " --json");
   EXPECT_NE(bad.code, 0);

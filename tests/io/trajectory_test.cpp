@@ -134,6 +134,20 @@ TEST(Trajectory, ScLioSamSaverLayoutOpensAsASession) {
   auto all = AccumulateSession(*s);
   ASSERT_TRUE(all.ok());
   EXPECT_EQ(all->size(), 10u + 11u + 12u);
+  // As a mapkeep session directory (what `upload` sends): the same session.
+  ASSERT_TRUE(CopyAsSessionDirectory(*s, dir.File("copy")).ok());
+  auto c = OpenSession(dir.File("copy"));
+  ASSERT_TRUE(c.ok()) << c.status().ToString();
+  EXPECT_TRUE(std::filesystem::exists(dir.File("copy/session.json")));
+  ASSERT_EQ(c->num_scans(), 3u);
+  EXPECT_EQ(c->meta.started_at, s->meta.started_at);
+  for (size_t i = 0; i < 3; ++i) {
+    EXPECT_TRUE(c->T_session_scan[i].isApprox(poses[i], 1e-9));
+    EXPECT_NEAR(c->scan_times_s[i], s->scan_times_s[i], 1e-9);
+  }
+  auto all_copy = AccumulateSession(*c);
+  ASSERT_TRUE(all_copy.ok());
+  EXPECT_EQ(all_copy->points, all->points);
   // Counts that disagree are named.
   std::ofstream(d + "/optimized_poses.txt", std::ios::app) << "1 0 0 0 0 1 0 0 0 0 1 0\n";
   auto bad = OpenSession(d);
