@@ -220,42 +220,193 @@ bool LooksLikeBag(const std::string& path) {
   return false;
 }
 
-Result<io::bag::Bag> OpenBag(const std::string& path_in) {
-  std::string path = path_in;
-  while (path.size() > 1 && path.back() == '/') path.pop_back();
+namespace {
+
+// The files of a bag (a directory with metadata.yaml or *.db3 / *.mcap, or one file).
+Result<std::vector<std::string>> BagFiles(const std::string& path) {
   std::error_code ec;
   std::vector<std::string> files;
   if (fs::is_regular_file(path, ec)) {
     files.push_back(path);
-  } else if (fs::is_directory(path, ec)) {
-    const std::string meta = path + "/metadata.yaml";
-    if (fs::is_regular_file(meta, ec)) {
-      MAPKEEP_ASSIGN_OR_RETURN(BagMetadata m, ReadBagMetadata(meta));
-      if (!m.storage.empty() && m.storage != "sqlite3" && m.storage != "mcap")
-        return Status::Unsupported(meta + ": storage_identifier '" + m.storage +
-                                   "' (supported: sqlite3, mcap)");
-      for (const auto& f : m.files) files.push_back(path + "/" + f);
-    }
-    if (files.empty()) {
-      for (auto it = fs::directory_iterator(path, ec); !ec && it != fs::directory_iterator(); it.increment(ec)) {
-        const std::string e = Ext(it->path().string());
-        if (e == ".db3" || e == ".mcap") files.push_back(it->path().string());
-      }
-      std::sort(files.begin(), files.end());
-    }
-    if (files.empty())
-      return Status::InvalidArgument(path + ": not a rosbag2 directory (no metadata.yaml, .db3 or .mcap)");
-  } else {
-    return Status::NotFound(path + ": no such bag directory or file");
+    return files;
   }
+  if (!fs::is_directory(path, ec)) return Status::NotFound(path + ": no such bag directory or file");
+  const std::string meta = path + "/metadata.yaml";
+  if (fs::is_regular_file(meta, ec)) {
+    MAPKEEP_ASSIGN_OR_RETURN(BagMetadata m, ReadBagMetadata(meta));
+    if (!m.storage.empty() && m.storage != "sqlite3" && m.storage != "mcap")
+      return Status::Unsupported(meta + ": storage_identifier '" + m.storage +
+                                 "' (supported: sqlite3, mcap)");
+    for (const auto& f : m.files) files.push_back(path + "/" + f);
+  }
+  if (files.empty()) {
+    for (auto it = fs::directory_iterator(path, ec); !ec && it != fs::directory_iterator(); it.increment(ec)) {
+      const std::string e = Ext(it->path().string());
+      if (e == ".db3" || e == ".mcap") files.push_back(it->path().string());
+    }
+    std::sort(files.begin(), files.end());
+  }
+  if (files.empty())
+    return Status::InvalidArgument(path + ": not a rosbag2 directory (no metadata.yaml, .db3 or .mcap)");
+  for (const auto& f : files) {
+    const std::string e = Ext(f);
+    if (e != ".db3" && e != ".mcap")
+      return Status::Unsupported(f + ": unknown bag file type (expected .db3 or .mcap)");
+  }
+  return files;
+}
+
+class Db3Source : public io::bag::MessageSource {
+ public:
+  Db3Source(std::string path, Db db) : path_(std::move(path)), db_(std::move(db)) {}
+  Status Index() {
+    int version = 0;
+    (void)version;
+    if (!HasTable(db_.get(), "topics") || !HasTable(db_.get(), "messages"))
+      return Status::InvalidArgument(path_ + ": not a rosbag2 sqlite3 bag (no topics and messages tables)");
+    MAPKEEP_ASSIGN_OR_RETURN(Stmt s, Prepare(db_.get(), path_, "SELECT id, name, type, serialization_format, "
+                                             "(SELECT COUNT(*) FROM messages WHERE topic_id = topics.id) FROM topics ORDER BY id"));
+    int rc;
+    while ((rc = sqlite3_step(s.get())) == SQLITE_ROW) {
+      io::bag::Topic t;
+      t.name = Text(s.get(), 1);
+      t.type = Text(s.get(), 2);
+      t.serialization = Text(s.get(), 3);
+      t.message_count = static_cast<size_t>(sqlite3_column_int64(s.get(), 4));
+      ids_.push_back(sqlite3_column_int64(s.get(), 0));
+      topics_.push_back(std::move(t));
+    }
+    if (rc != SQLITE_DONE) return SqlError(path_, db_.get(), "reading topics");
+    return Status::Ok();
+  }
+  const std::string& path() const override { return path_; }
+  const std::string& storage() const override { return storage_; }
+  const std::vector<io::bag::Topic>& topics() const override { return topics_; }
+  Status ForEach(const std::vector<bool>& wanted, const io::bag::MessageFn& fn) const override {
+    std::string in;
+    for (size_t i = 0; i < topics_.size(); ++i)
+      if (i < wanted.size() && wanted[i]) in += (in.empty() ? "" : ",") + std::to_string(ids_[i]);
+    if (in.empty()) return Status::Ok();
+    MAPKEEP_ASSIGN_OR_RETURN(Stmt s, Prepare(db_.get(), path_, "SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN (" +
+                                             in + ") ORDER BY timestamp, id"));
+    int rc;
+    while ((rc = sqlite3_step(s.get())) == SQLITE_ROW) {
+      const int64_t tid = sqlite3_column_int64(s.get(), 0);
+      const auto it = std::find(ids_.begin(), ids_.end(), tid);
+      if (it == ids_.end()) continue;
+      io::bag::MessageView m;
+      m.topic = static_cast<uint32_t>(it - ids_.begin());
+      m.log_time_ns = sqlite3_column_int64(s.get(), 1);
+      m.data = static_cast<const uint8_t*>(sqlite3_column_blob(s.get(), 2));
+      m.size = static_cast<size_t>(sqlite3_column_bytes(s.get(), 2));
+      MAPKEEP_RETURN_IF_ERROR(fn(m));
+    }
+    if (rc != SQLITE_DONE) return SqlError(path_, db_.get(), "reading messages");
+    return Status::Ok();
+  }
+
+ private:
+  std::string path_, storage_ = "sqlite3";
+  Db db_;
+  std::vector<io::bag::Topic> topics_;
+  std::vector<int64_t> ids_;
+};
+
+// The files of one bag as one source: topics merged by name.
+class MultiSource : public io::bag::MessageSource {
+ public:
+  MultiSource(std::string path, std::vector<std::unique_ptr<io::bag::MessageSource>> parts)
+      : path_(std::move(path)), parts_(std::move(parts)) {
+    for (const auto& p : parts_) {
+      storage_ = p->storage();
+      std::vector<uint32_t> map;
+      for (const auto& t : p->topics()) {
+        int at = -1;
+        for (size_t i = 0; i < topics_.size(); ++i)
+          if (topics_[i].name == t.name) at = static_cast<int>(i);
+        if (at < 0) {
+          at = static_cast<int>(topics_.size());
+          topics_.push_back(t);
+          topics_.back().message_count = 0;
+        }
+        topics_[static_cast<size_t>(at)].message_count += t.message_count;
+        map.push_back(static_cast<uint32_t>(at));
+      }
+      maps_.push_back(std::move(map));
+    }
+  }
+  const std::string& path() const override { return path_; }
+  const std::string& storage() const override { return storage_; }
+  const std::vector<io::bag::Topic>& topics() const override { return topics_; }
+  Status ForEach(const std::vector<bool>& wanted, const io::bag::MessageFn& fn) const override {
+    for (size_t k = 0; k < parts_.size(); ++k) {
+      const auto& map = maps_[k];
+      std::vector<bool> w(map.size(), false);
+      for (size_t i = 0; i < map.size(); ++i) w[i] = map[i] < wanted.size() && wanted[map[i]];
+      MAPKEEP_RETURN_IF_ERROR(parts_[k]->ForEach(w, [&](const io::bag::MessageView& m) {
+        io::bag::MessageView v = m;
+        v.topic = map[m.topic];
+        return fn(v);
+      }));
+    }
+    return Status::Ok();
+  }
+
+ private:
+  std::string path_, storage_;
+  std::vector<std::unique_ptr<io::bag::MessageSource>> parts_;
+  std::vector<std::vector<uint32_t>> maps_;
+  std::vector<io::bag::Topic> topics_;
+};
+
+}  // namespace
+
+Result<std::unique_ptr<io::bag::MessageSource>> OpenDb3Source(const std::string& path) {
+  std::error_code ec;
+  if (!fs::is_regular_file(path, ec)) return Status::NotFound(path + ": no such file");
+  sqlite3* raw = nullptr;
+  const int rc = sqlite3_open_v2(path.c_str(), &raw, SQLITE_OPEN_READONLY, nullptr);
+  Db db(raw);
+  if (rc != SQLITE_OK) return SqlError(path, raw, "cannot open");
+  int version = 0;
+  {
+    // Validates the schema version exactly as ReadDb3 does.
+    if (HasTable(db.get(), "schema")) {
+      MAPKEEP_ASSIGN_OR_RETURN(Stmt s, Prepare(db.get(), path, "SELECT schema_version FROM schema"));
+      if (sqlite3_step(s.get()) == SQLITE_ROW) version = sqlite3_column_int(s.get(), 0);
+      if (version < 1 || version > 4)
+        return Status::Unsupported(path + ": rosbag2 sqlite3 schema version " + std::to_string(version) +
+                                   " (supported: 1-4)");
+    }
+  }
+  auto src = std::make_unique<Db3Source>(path, std::move(db));
+  MAPKEEP_RETURN_IF_ERROR(src->Index());
+  return std::unique_ptr<io::bag::MessageSource>(std::move(src));
+}
+
+Result<std::unique_ptr<io::bag::MessageSource>> OpenBagSource(const std::string& path_in) {
+  std::string path = path_in;
+  while (path.size() > 1 && path.back() == '/') path.pop_back();
+  MAPKEEP_ASSIGN_OR_RETURN(auto files, BagFiles(path));
+  std::vector<std::unique_ptr<io::bag::MessageSource>> parts;
+  for (const auto& f : files) {
+    Result<std::unique_ptr<io::bag::MessageSource>> one =
+        Ext(f) == ".mcap" ? io::mcap::OpenMcapSource(f) : OpenDb3Source(f);
+    if (!one.ok()) return one.status();
+    parts.push_back(std::move(*one));
+  }
+  return std::unique_ptr<io::bag::MessageSource>(new MultiSource(path, std::move(parts)));
+}
+
+Result<io::bag::Bag> OpenBag(const std::string& path_in) {
+  std::string path = path_in;
+  while (path.size() > 1 && path.back() == '/') path.pop_back();
+  MAPKEEP_ASSIGN_OR_RETURN(auto files, BagFiles(path));
   io::bag::Bag all;
   all.path = path;
   for (const auto& f : files) {
     const std::string e = Ext(f);
-    Result<io::bag::Bag> one = e == ".mcap" ? io::mcap::ReadMcap(f)
-                               : e == ".db3" ? ReadDb3(f)
-                                             : Result<io::bag::Bag>(Status::Unsupported(
-                                                   f + ": unknown bag file type (expected .db3 or .mcap)"));
+    Result<io::bag::Bag> one = e == ".mcap" ? io::mcap::ReadMcap(f) : ReadDb3(f);
     if (!one.ok()) return one.status();
     all.storage = one->storage;
     // Merge topics by name (split bags repeat them).

@@ -8,6 +8,7 @@
 // This lives in client/ because core may not link SQLite (docs/ARCHITECTURE.md).
 
 #include <cstdint>
+#include <memory>
 #include <string>
 
 #include "core/common/status.h"
@@ -22,10 +23,16 @@ Result<io::bag::Bag> ReadDb3(const std::string& path, int* schema_version = null
 Result<io::bag::Bag> ParseDb3(const uint8_t* data, size_t size, const std::string& name,
                               int* schema_version = nullptr);
 
+/// A .db3 file as a MessageSource: topics and counts read once; each pass is one query.
+Result<std::unique_ptr<io::bag::MessageSource>> OpenDb3Source(const std::string& path);
+
 /// True when `path` looks like a bag: a directory with metadata.yaml or *.db3 / *.mcap files,
 /// or a .db3 / .mcap file.
 bool LooksLikeBag(const std::string& path);
 /// Opens a bag directory or file (see above). Errors name the file.
 Result<io::bag::Bag> OpenBag(const std::string& path);
+/// The same without loading the messages: every file of the bag as one MessageSource (topics
+/// merged by name, files in metadata.yaml order). What import-bag and upload use.
+Result<std::unique_ptr<io::bag::MessageSource>> OpenBagSource(const std::string& path);
 
 }  // namespace mapkeep::cli

@@ -17,9 +17,9 @@ Result<io::bag::ImportReport> ConvertBag(const std::string& bag_path, const io::
                                          const std::string& out_dir, const Globals& g) {
   ProgressBar bar(g, "import " + std::filesystem::path(bag_path).filename().string());
   bar.Update(0.0, "reading bag");
-  MAPKEEP_ASSIGN_OR_RETURN(io::bag::Bag bag, OpenBag(bag_path));
+  MAPKEEP_ASSIGN_OR_RETURN(auto source, OpenBagSource(bag_path));
   io::bag::ImportReport rep;
-  MAPKEEP_RETURN_IF_ERROR(io::bag::ImportToSession(bag, p, out_dir, &rep,
+  MAPKEEP_RETURN_IF_ERROR(io::bag::ImportToSession(*source, p, out_dir, &rep,
                                                    [&](double f) { bar.Update(f, "writing scans"); }));
   bar.Finish();
   return rep;

@@ -97,7 +97,8 @@ class Cursor {
 
 struct Parser {
   std::string name;
-  bag::Bag bag;
+  std::vector<bag::Topic>* topics = nullptr;
+  const bag::MessageFn* fn = nullptr;
   struct Schema {
     std::string name, encoding;
   };
@@ -187,8 +188,8 @@ struct Parser {
                                 ", which was not declared before it");
           t.type = it->second.name;
         }
-        channel_topic[id] = static_cast<uint32_t>(bag.topics.size());
-        bag.topics.push_back(std::move(t));
+        channel_topic[id] = static_cast<uint32_t>(topics->size());
+        topics->push_back(std::move(t));
         return Status::Ok();
       }
       case kMessage: {
@@ -203,12 +204,12 @@ struct Parser {
         if (it == channel_topic.end())
           return Bad(off, "Message on channel " + std::to_string(channel) +
                               ", which was not declared before it");
-        bag::Message m;
+        bag::MessageView m;
         m.topic = it->second;
         m.log_time_ns = static_cast<int64_t>(log_time);
-        m.data.assign(cur.rest(), cur.rest() + cur.rest_size());
-        bag.messages.push_back(std::move(m));
-        return Status::Ok();
+        m.data = cur.rest();
+        m.size = cur.rest_size();
+        return (*fn)(m);
       }
       case kChunk: return Chunk(cur, off);
       default:
@@ -316,7 +317,8 @@ uint32_t Crc32(const uint8_t* data, size_t size, uint32_t crc) {
   return ~crc;
 }
 
-Result<bag::Bag> ParseMcap(const uint8_t* d, size_t size, const std::string& name) {
+Status ForEachMessage(const uint8_t* d, size_t size, const std::string& name,
+                      std::vector<bag::Topic>* topics, const bag::MessageFn& fn) {
   if (size < 8 || std::memcmp(d, kMagic, 8) != 0)
     return Status::InvalidArgument(name + ": not an MCAP file (no MCAP magic at the start)");
   // Smallest file: magic, Header (9 + 8), Footer (9 + 20), magic.
@@ -326,8 +328,8 @@ Result<bag::Bag> ParseMcap(const uint8_t* d, size_t size, const std::string& nam
                                           "such files)");
   Parser p;
   p.name = name;
-  p.bag.path = name;
-  p.bag.storage = "mcap";
+  p.topics = topics;
+  p.fn = &fn;
   // Walk the top-level records, checking the data-section CRC at Data End.
   size_t at = 8;
   const size_t end = size - 8;
@@ -376,13 +378,65 @@ Result<bag::Bag> ParseMcap(const uint8_t* d, size_t size, const std::string& nam
   }
   if (!footer) return p.Bad(at, "no Footer record before the end magic (truncated file)");
   if (at != end) return p.Bad(at, "bytes after the Footer record before the end magic");
-  p.bag.Finish();
-  return std::move(p.bag);
+  return Status::Ok();
+}
+
+Result<bag::Bag> ParseMcap(const uint8_t* d, size_t size, const std::string& name) {
+  bag::Bag b;
+  b.path = name;
+  b.storage = "mcap";
+  MAPKEEP_RETURN_IF_ERROR(ForEachMessage(d, size, name, &b.topics, [&](const bag::MessageView& m) {
+    bag::Message msg;
+    msg.topic = m.topic;
+    msg.log_time_ns = m.log_time_ns;
+    msg.data.assign(m.data, m.data + m.size);
+    b.messages.push_back(std::move(msg));
+    return Status::Ok();
+  }));
+  b.Finish();
+  return b;
 }
 
 Result<bag::Bag> ReadMcap(const std::string& path) {
   MAPKEEP_ASSIGN_OR_RETURN(auto file, internal::MapFile(path));
   return ParseMcap(file.data(), file.size(), path);
+}
+
+namespace {
+
+class McapSource : public bag::MessageSource {
+ public:
+  McapSource(std::string path, internal::MappedFile file) : path_(std::move(path)), file_(std::move(file)) {}
+  Status Index() {
+    return ForEachMessage(file_.data(), file_.size(), path_, &topics_, [&](const bag::MessageView& m) {
+      ++topics_[m.topic].message_count;
+      return Status::Ok();
+    });
+  }
+  const std::string& path() const override { return path_; }
+  const std::string& storage() const override { return storage_; }
+  const std::vector<bag::Topic>& topics() const override { return topics_; }
+  Status ForEach(const std::vector<bool>& wanted, const bag::MessageFn& fn) const override {
+    std::vector<bag::Topic> again;
+    return ForEachMessage(file_.data(), file_.size(), path_, &again, [&](const bag::MessageView& m) {
+      if (m.topic < wanted.size() && wanted[m.topic]) return fn(m);
+      return Status::Ok();
+    });
+  }
+
+ private:
+  std::string path_, storage_ = "mcap";
+  internal::MappedFile file_;
+  std::vector<bag::Topic> topics_;
+};
+
+}  // namespace
+
+Result<std::unique_ptr<bag::MessageSource>> OpenMcapSource(const std::string& path) {
+  MAPKEEP_ASSIGN_OR_RETURN(auto file, internal::MapFile(path));
+  auto src = std::make_unique<McapSource>(path, std::move(file));
+  MAPKEEP_RETURN_IF_ERROR(src->Index());
+  return std::unique_ptr<bag::MessageSource>(std::move(src));
 }
 
 }  // namespace mapkeep::io::mcap

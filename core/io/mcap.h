@@ -11,7 +11,9 @@
 // undeclared channel.
 
 #include <cstdint>
+#include <memory>
 #include <string>
+#include <vector>
 
 #include "core/common/status.h"
 #include "core/io/rosbag.h"
@@ -30,6 +32,15 @@ enum Opcode : uint8_t {
 /// Parses a whole MCAP file held in memory; `name` is used in messages.
 Result<bag::Bag> ParseMcap(const uint8_t* data, size_t size, const std::string& name);
 Result<bag::Bag> ReadMcap(const std::string& path);
+
+/// Streams the file's messages: topics (channels, in declaration order) are appended to
+/// *topics as they are declared, and fn is called for each message in file order, its data
+/// valid during the call (chunks are decompressed one at a time). The same checks as ParseMcap.
+Status ForEachMessage(const uint8_t* data, size_t size, const std::string& name,
+                      std::vector<bag::Topic>* topics, const bag::MessageFn& fn);
+
+/// An MCAP file as a MessageSource (mapped once; every pass re-reads and re-checks it).
+Result<std::unique_ptr<bag::MessageSource>> OpenMcapSource(const std::string& path);
 
 /// CRC-32 (ISO-HDLC / zlib polynomial 0xEDB88320), as MCAP uses; `crc` continues a running value.
 uint32_t Crc32(const uint8_t* data, size_t size, uint32_t crc = 0);

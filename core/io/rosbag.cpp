@@ -193,9 +193,9 @@ class TfTree {
   std::map<std::string, Edge> edges_;
 };
 
-std::string ListTopics(const Bag& bag, bool (*pred)(const std::string&)) {
+std::string ListTopics(const MessageSource& bag, bool (*pred)(const std::string&)) {
   std::string s;
-  for (const auto& t : bag.topics)
+  for (const auto& t : bag.topics())
     if (pred(t.type)) s += "\n  " + t.name + " (" + t.type + ", " + std::to_string(t.message_count) + " messages)";
   return s;
 }
@@ -260,8 +260,35 @@ std::string IsoUtc(int64_t stamp_ns) {
   return buf;
 }
 
+int MessageSource::FindTopic(const std::string& name) const {
+  const auto& t = topics();
+  for (size_t i = 0; i < t.size(); ++i)
+    if (t[i].name == name) return static_cast<int>(i);
+  return -1;
+}
+
+Status BagSource::ForEach(const std::vector<bool>& wanted, const MessageFn& fn) const {
+  for (const auto& m : bag_.messages) {
+    if (m.topic >= wanted.size() || !wanted[m.topic]) continue;
+    MAPKEEP_RETURN_IF_ERROR(fn(MessageView{m.topic, m.log_time_ns, m.data.data(), m.data.size()}));
+  }
+  return Status::Ok();
+}
+
 Status ImportToSession(const Bag& bag, const ImportParams& params, const std::string& out_dir,
                        ImportReport* report, const std::function<void(double)>& progress) {
+  return ImportToSession(BagSource(bag), params, out_dir, report, progress);
+}
+
+Status ImportToSession(const MessageSource& src, const ImportParams& params,
+                       const std::string& out_dir, ImportReport* report,
+                       const std::function<void(double)>& progress) {
+  struct Names {  // what the checks below print
+    const MessageSource& s;
+    const std::string& path;
+    const std::vector<Topic>& topics;
+    int FindTopic(const std::string& n) const { return s.FindTopic(n); }
+  } bag{src, src.path(), src.topics()};
   ImportReport local;
   ImportReport& rep = report ? *report : local;
   rep = ImportReport{};
@@ -281,11 +308,11 @@ Status ImportToSession(const Bag& bag, const ImportParams& params, const std::st
       if (bag.topics[i].type == ros::kPointCloud2Type) clouds.push_back(static_cast<int>(i));
     if (clouds.empty())
       return Status::InvalidArgument(bag.path + ": no sensor_msgs/msg/PointCloud2 topic (topics:" +
-                                     ListTopics(bag, [](const std::string&) { return true; }) + ")");
+                                     ListTopics(src, [](const std::string&) { return true; }) + ")");
     if (clouds.size() > 1)
       return Status::InvalidArgument(
           bag.path + ": several PointCloud2 topics; choose one with --points-topic:" +
-          ListTopics(bag, [](const std::string& t) { return t == ros::kPointCloud2Type; }));
+          ListTopics(src, [](const std::string& t) { return t == ros::kPointCloud2Type; }));
     points = clouds[0];
   }
   rep.points_topic = bag.topics[points].name;
@@ -324,7 +351,7 @@ Status ImportToSession(const Bag& bag, const ImportParams& params, const std::st
           bag.path + (cands.empty() ? ": no nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped topic"
                                     : ": several pose topics") +
           "; choose the pose source with --pose-topic or --frame-pair:" +
-          ListTopics(bag, [](const std::string& t) { return IsPoseType(t); }) + tf);
+          ListTopics(src, [](const std::string& t) { return IsPoseType(t); }) + tf);
     }
     pose = cands[0];
   }
@@ -335,23 +362,27 @@ Status ImportToSession(const Bag& bag, const ImportParams& params, const std::st
   std::string series_parent, series_child;
   const int tf_topic = bag.FindTopic("/tf"), tf_static_topic = bag.FindTopic("/tf_static");
   const bool pose_is_tf = pose < 0 || bag.topics[pose].type == ros::kTfMessageType;
-  for (size_t k = 0; k < bag.messages.size(); ++k) {
-    const Message& m = bag.messages[k];
+  std::vector<bool> wanted(bag.topics.size(), false);
+  for (int t : {tf_topic, tf_static_topic, pose})
+    if (t >= 0) wanted[static_cast<size_t>(t)] = true;
+  std::vector<size_t> seen(bag.topics.size(), 0);
+  MAPKEEP_RETURN_IF_ERROR(src.ForEach(wanted, [&](const MessageView& m) -> Status {
     const int t = static_cast<int>(m.topic);
-    const std::string where = bag.path + ": " + bag.topics[m.topic].name + " message " + std::to_string(k);
+    const std::string where = bag.path + ": " + bag.topics[m.topic].name + " message " + std::to_string(seen[m.topic]++);
     if (t == tf_topic || t == tf_static_topic || (pose_is_tf && t == pose)) {
-      if (bag.topics[m.topic].type != ros::kTfMessageType) continue;
-      MAPKEEP_ASSIGN_OR_RETURN(auto ts, ros::DecodeTfMessage(m.data.data(), m.data.size(), where));
+      if (bag.topics[m.topic].type != ros::kTfMessageType) return Status::Ok();
+      MAPKEEP_ASSIGN_OR_RETURN(auto ts, ros::DecodeTfMessage(m.data, m.size, where));
       for (const auto& x : ts) tf.Add(x, t == tf_static_topic);
     } else if (t == pose) {
       Result<StampedTransform> st = bag.topics[m.topic].type == ros::kOdometryType
-                                        ? ros::DecodeOdometry(m.data.data(), m.data.size(), where)
-                                        : ros::DecodePoseStamped(m.data.data(), m.data.size(), where);
+                                        ? ros::DecodeOdometry(m.data, m.size, where)
+                                        : ros::DecodePoseStamped(m.data, m.size, where);
       if (!st.ok()) return st.status();
       series.Add(st->stamp_ns, st->T_parent_child);
       if (series_parent.empty()) series_parent = st->parent_frame, series_child = st->child_frame;
     }
-  }
+    return Status::Ok();
+  }));
   tf.Finish();
   series.Finish();
   if (pose_is_tf) {
@@ -377,14 +408,15 @@ Status ImportToSession(const Bag& bag, const ImportParams& params, const std::st
   int64_t first_stamp = 0;
   std::optional<Isometry3d> T_child_sensor;
   size_t cloud_index = 0;
-  for (size_t k = 0; k < bag.messages.size(); ++k) {
-    const Message& m = bag.messages[k];
-    if (static_cast<int>(m.topic) != points) continue;
+  std::vector<bool> want_points(bag.topics.size(), false);
+  want_points[static_cast<size_t>(points)] = true;
+  const size_t total_clouds = std::max<size_t>(1, bag.topics[points].message_count);
+  MAPKEEP_RETURN_IF_ERROR(src.ForEach(want_points, [&](const MessageView& m) -> Status {
     const size_t this_cloud = cloud_index++;
     ++rep.clouds_in_bag;
-    if (this_cloud % static_cast<size_t>(params.every) != 0) continue;
+    if (this_cloud % static_cast<size_t>(params.every) != 0) return Status::Ok();
     const std::string where = bag.path + ": " + rep.points_topic + " message " + std::to_string(this_cloud);
-    MAPKEEP_ASSIGN_OR_RETURN(ros::CloudMessage cm, ros::DecodePointCloud2(m.data.data(), m.data.size(), where));
+    MAPKEEP_ASSIGN_OR_RETURN(ros::CloudMessage cm, ros::DecodePointCloud2(m.data, m.size, where));
     // T_parent_child at the cloud's stamp.
     std::string why;
     std::optional<Isometry3d> T_pc =
@@ -421,8 +453,9 @@ Status ImportToSession(const Bag& bag, const ImportParams& params, const std::st
     rep.dropped_non_finite += cm.dropped_non_finite;
     rep.has_ring |= !cm.ring.empty();
     rep.has_point_time |= cm.cloud.has_timestamp();
-    if (progress) progress(static_cast<double>(k + 1) / static_cast<double>(bag.messages.size()));
-  }
+    if (progress) progress(static_cast<double>(cloud_index) / static_cast<double>(total_clouds));
+    return Status::Ok();
+  }));
   if (poses.empty())
     return Status::InvalidArgument(bag.path + ": topic '" + rep.points_topic + "' has no messages");
   rep.scans_written = poses.size();
@@ -437,7 +470,7 @@ Status ImportToSession(const Bag& bag, const ImportParams& params, const std::st
   SessionMeta meta;
   meta.robot = params.robot.empty() ? fs::path(bag.path).filename().string() : params.robot;
   meta.started_at = IsoUtc(first_stamp);
-  nlohmann::json source = {{"bag", bag.path}, {"storage", bag.storage},
+  nlohmann::json source = {{"bag", bag.path}, {"storage", src.storage()},
                             {"points_topic", rep.points_topic}, {"pose_topic", rep.pose_topic},
                             {"session_frame", parent}, {"sensor_frame", rep.sensor_frame}};
   meta.extra_json = nlohmann::json{{"source", source}}.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);

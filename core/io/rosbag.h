@@ -39,6 +39,43 @@ struct Bag {
   void Finish();
 };
 
+/// One message as a source streams it (data valid only during the callback).
+struct MessageView {
+  uint32_t topic = 0;  // index into MessageSource::topics()
+  int64_t log_time_ns = 0;
+  const uint8_t* data = nullptr;
+  size_t size = 0;
+};
+using MessageFn = std::function<Status(const MessageView&)>;
+
+/// A recording read in passes without holding its messages in memory (a recording of an hour
+/// holds tens of GB of clouds): topics() with message counts are known up front; ForEach
+/// streams the messages of the topics with wanted[i] set, in file order (rosbag2 writes in
+/// receive order). An error returned by `fn` stops the pass and is returned.
+class MessageSource {
+ public:
+  virtual ~MessageSource() = default;
+  virtual const std::string& path() const = 0;
+  virtual const std::string& storage() const = 0;
+  virtual const std::vector<Topic>& topics() const = 0;
+  virtual Status ForEach(const std::vector<bool>& wanted, const MessageFn& fn) const = 0;
+  /// Index of `name` in topics(), or -1.
+  int FindTopic(const std::string& name) const;
+};
+
+/// A MessageSource over a Bag held in memory.
+class BagSource : public MessageSource {
+ public:
+  explicit BagSource(const Bag& bag) : bag_(bag) {}
+  const std::string& path() const override { return bag_.path; }
+  const std::string& storage() const override { return bag_.storage; }
+  const std::vector<Topic>& topics() const override { return bag_.topics; }
+  Status ForEach(const std::vector<bool>& wanted, const MessageFn& fn) const override;
+
+ private:
+  const Bag& bag_;
+};
+
 // ---- conversion to a session ----
 
 struct ImportParams {
@@ -77,6 +114,11 @@ inline constexpr double kMinPoseGapS = 0.2;
 /// Errors name the problem: no PointCloud2 topic, several candidates (listed), a cloud with no
 /// pose within the window (with its stamp and the nearest poses), undecodable messages (topic,
 /// index and byte offset). `progress` (optional) gets the fraction done.
+/// Three passes over the source (poses and /tf, then the clouds one at a time), so memory
+/// stays at one cloud plus the pose streams.
+Status ImportToSession(const MessageSource& source, const ImportParams& params,
+                       const std::string& out_dir, ImportReport* report,
+                       const std::function<void(double)>& progress = nullptr);
 Status ImportToSession(const Bag& bag, const ImportParams& params, const std::string& out_dir,
                        ImportReport* report,
                        const std::function<void(double)>& progress = nullptr);

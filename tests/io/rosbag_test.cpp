@@ -138,6 +138,14 @@ TEST(BagImport, McapAndDb3DirectoriesGiveTheTruth) {
     EXPECT_TRUE(rep.has_point_time);
     EXPECT_EQ(rep.scans_written, 6u);
     ExpectSessionMatchesTruth(out, truth);
+    // Streamed from the files (what import-bag does): the same session.
+    auto src = mapkeep::cli::OpenBagSource(b);
+    ASSERT_TRUE(src.ok()) << src.status().ToString();
+    const int pts = (*src)->FindTopic("/points");
+    ASSERT_GE(pts, 0);
+    EXPECT_EQ((*src)->topics()[static_cast<size_t>(pts)].message_count, 6u);
+    ASSERT_TRUE(ImportToSession(**src, {}, out + "_streamed", nullptr).ok()) << b;
+    ExpectSessionMatchesTruth(out + "_streamed", truth);
     // The per-point time and ring are kept in the scan files.
     const auto pcd = *ReadFileBytes(out + "/scans/000000.pcd");
     const std::string header(pcd.begin(), pcd.end());
