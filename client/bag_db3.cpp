@@ -66,7 +66,8 @@ bool HasColumn(sqlite3* db, const char* table, const char* column) {
 
 std::string Text(sqlite3_stmt* s, int col) {
   const auto* t = sqlite3_column_text(s, col);
-  return t ? std::string(reinterpret_cast<const char*>(t), static_cast<size_t>(sqlite3_column_bytes(s, col)))
+  return t ? std::string(reinterpret_cast<const char*>(t),
+                         static_cast<size_t>(sqlite3_column_bytes(s, col)))
            : std::string();
 }
 
@@ -75,8 +76,9 @@ Result<io::bag::Bag> ReadOpenDb(sqlite3* db, const std::string& name, int* schem
     // A page-level problem shows up as an error on the first query; report it as such.
     if (sqlite3_errcode(db) == SQLITE_NOTADB || sqlite3_errcode(db) == SQLITE_CORRUPT)
       return SqlError(name, db, "reading the schema");
-    return Status::InvalidArgument(name + ": not a rosbag2 sqlite3 bag (no topics and messages "
-                                          "tables)");
+    return Status::InvalidArgument(name +
+                                   ": not a rosbag2 sqlite3 bag (no topics and messages "
+                                   "tables)");
   }
   int version = HasColumn(db, "topics", "offered_qos_profiles") ? 2 : 1;
   if (HasTable(db, "schema")) {
@@ -85,14 +87,16 @@ Result<io::bag::Bag> ReadOpenDb(sqlite3* db, const std::string& name, int* schem
   }
   if (schema_version) *schema_version = version;
   if (version < 1 || version > 4)
-    return Status::Unsupported(name + ": rosbag2 sqlite3 schema version " + std::to_string(version) +
-                               " (supported: 1-4)");
+    return Status::Unsupported(name + ": rosbag2 sqlite3 schema version " +
+                               std::to_string(version) + " (supported: 1-4)");
   io::bag::Bag bag;
   bag.path = name;
   bag.storage = "sqlite3";
   std::vector<std::pair<int64_t, uint32_t>> ids;  // db topic id -> index
   {
-    MAPKEEP_ASSIGN_OR_RETURN(Stmt s, Prepare(db, name, "SELECT id, name, type, serialization_format FROM topics ORDER BY id"));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Stmt s,
+        Prepare(db, name, "SELECT id, name, type, serialization_format FROM topics ORDER BY id"));
     int rc;
     while ((rc = sqlite3_step(s.get())) == SQLITE_ROW) {
       io::bag::Topic t;
@@ -105,7 +109,9 @@ Result<io::bag::Bag> ReadOpenDb(sqlite3* db, const std::string& name, int* schem
     if (rc != SQLITE_DONE) return SqlError(name, db, "reading topics");
   }
   std::sort(ids.begin(), ids.end());
-  MAPKEEP_ASSIGN_OR_RETURN(Stmt s, Prepare(db, name, "SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id"));
+  MAPKEEP_ASSIGN_OR_RETURN(
+      Stmt s,
+      Prepare(db, name, "SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id"));
   int rc;
   size_t row = 0;
   while ((rc = sqlite3_step(s.get())) == SQLITE_ROW) {
@@ -199,7 +205,8 @@ Result<io::bag::Bag> ParseDb3(const uint8_t* data, size_t size, const std::strin
   std::memcpy(copy, data, size);
   if (sqlite3_deserialize(db.get(), "main", copy, static_cast<sqlite3_int64>(size),
                           static_cast<sqlite3_int64>(size),
-                          SQLITE_DESERIALIZE_FREEONCLOSE | SQLITE_DESERIALIZE_READONLY) != SQLITE_OK)
+                          SQLITE_DESERIALIZE_FREEONCLOSE | SQLITE_DESERIALIZE_READONLY) !=
+      SQLITE_OK)
     return SqlError(name, db.get(), "cannot load");
   return ReadOpenDb(db.get(), name, schema_version);
 }
@@ -213,7 +220,8 @@ bool LooksLikeBag(const std::string& path) {
   if (!fs::is_directory(path, ec)) return false;
   if (fs::is_regular_file(fs::path(path) / "session.json", ec)) return false;
   if (fs::is_regular_file(fs::path(path) / "metadata.yaml", ec)) return true;
-  for (auto it = fs::directory_iterator(path, ec); !ec && it != fs::directory_iterator(); it.increment(ec)) {
+  for (auto it = fs::directory_iterator(path, ec); !ec && it != fs::directory_iterator();
+       it.increment(ec)) {
     const std::string e = Ext(it->path().string());
     if (e == ".db3" || e == ".mcap") return true;
   }
@@ -230,7 +238,8 @@ Result<std::vector<std::string>> BagFiles(const std::string& path) {
     files.push_back(path);
     return files;
   }
-  if (!fs::is_directory(path, ec)) return Status::NotFound(path + ": no such bag directory or file");
+  if (!fs::is_directory(path, ec))
+    return Status::NotFound(path + ": no such bag directory or file");
   const std::string meta = path + "/metadata.yaml";
   if (fs::is_regular_file(meta, ec)) {
     MAPKEEP_ASSIGN_OR_RETURN(BagMetadata m, ReadBagMetadata(meta));
@@ -240,14 +249,16 @@ Result<std::vector<std::string>> BagFiles(const std::string& path) {
     for (const auto& f : m.files) files.push_back(path + "/" + f);
   }
   if (files.empty()) {
-    for (auto it = fs::directory_iterator(path, ec); !ec && it != fs::directory_iterator(); it.increment(ec)) {
+    for (auto it = fs::directory_iterator(path, ec); !ec && it != fs::directory_iterator();
+         it.increment(ec)) {
       const std::string e = Ext(it->path().string());
       if (e == ".db3" || e == ".mcap") files.push_back(it->path().string());
     }
     std::sort(files.begin(), files.end());
   }
   if (files.empty())
-    return Status::InvalidArgument(path + ": not a rosbag2 directory (no metadata.yaml, .db3 or .mcap)");
+    return Status::InvalidArgument(path +
+                                   ": not a rosbag2 directory (no metadata.yaml, .db3 or .mcap)");
   for (const auto& f : files) {
     const std::string e = Ext(f);
     if (e != ".db3" && e != ".mcap")
@@ -263,9 +274,14 @@ class Db3Source : public io::bag::MessageSource {
     int version = 0;
     (void)version;
     if (!HasTable(db_.get(), "topics") || !HasTable(db_.get(), "messages"))
-      return Status::InvalidArgument(path_ + ": not a rosbag2 sqlite3 bag (no topics and messages tables)");
-    MAPKEEP_ASSIGN_OR_RETURN(Stmt s, Prepare(db_.get(), path_, "SELECT id, name, type, serialization_format, "
-                                             "(SELECT COUNT(*) FROM messages WHERE topic_id = topics.id) FROM topics ORDER BY id"));
+      return Status::InvalidArgument(path_ +
+                                     ": not a rosbag2 sqlite3 bag (no topics and messages tables)");
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Stmt s,
+        Prepare(
+            db_.get(), path_,
+            "SELECT id, name, type, serialization_format, "
+            "(SELECT COUNT(*) FROM messages WHERE topic_id = topics.id) FROM topics ORDER BY id"));
     int rc;
     while ((rc = sqlite3_step(s.get())) == SQLITE_ROW) {
       io::bag::Topic t;
@@ -287,8 +303,10 @@ class Db3Source : public io::bag::MessageSource {
     for (size_t i = 0; i < topics_.size(); ++i)
       if (i < wanted.size() && wanted[i]) in += (in.empty() ? "" : ",") + std::to_string(ids_[i]);
     if (in.empty()) return Status::Ok();
-    MAPKEEP_ASSIGN_OR_RETURN(Stmt s, Prepare(db_.get(), path_, "SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN (" +
-                                             in + ") ORDER BY timestamp, id"));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Stmt s, Prepare(db_.get(), path_,
+                        "SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN (" + in +
+                            ") ORDER BY timestamp, id"));
     int rc;
     while ((rc = sqlite3_step(s.get())) == SQLITE_ROW) {
       const int64_t tid = sqlite3_column_int64(s.get(), 0);
@@ -372,11 +390,12 @@ Result<std::unique_ptr<io::bag::MessageSource>> OpenDb3Source(const std::string&
   {
     // Validates the schema version exactly as ReadDb3 does.
     if (HasTable(db.get(), "schema")) {
-      MAPKEEP_ASSIGN_OR_RETURN(Stmt s, Prepare(db.get(), path, "SELECT schema_version FROM schema"));
+      MAPKEEP_ASSIGN_OR_RETURN(Stmt s,
+                               Prepare(db.get(), path, "SELECT schema_version FROM schema"));
       if (sqlite3_step(s.get()) == SQLITE_ROW) version = sqlite3_column_int(s.get(), 0);
       if (version < 1 || version > 4)
-        return Status::Unsupported(path + ": rosbag2 sqlite3 schema version " + std::to_string(version) +
-                                   " (supported: 1-4)");
+        return Status::Unsupported(path + ": rosbag2 sqlite3 schema version " +
+                                   std::to_string(version) + " (supported: 1-4)");
     }
   }
   auto src = std::make_unique<Db3Source>(path, std::move(db));

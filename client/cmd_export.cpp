@@ -43,8 +43,8 @@ std::string CrsWkt(MapService& s, const std::string& map) {
 }  // namespace
 
 Result<json> ExportAs(MapService& s, const std::string& map, std::optional<uint32_t> version,
-                      std::optional<BBox2> bbox, const std::string& out, const std::string& format_in,
-                      int grid_m, ProgressBar* bar) {
+                      std::optional<BBox2> bbox, const std::string& out,
+                      const std::string& format_in, int grid_m, ProgressBar* bar) {
   std::string format = format_in;
   if (format.empty()) {
     const std::string e = LowerExt(out);
@@ -52,19 +52,24 @@ Result<json> ExportAs(MapService& s, const std::string& map, std::optional<uint3
     if (format.empty())
       return Status::InvalidArgument(out + ": no extension; give --format pcd|ply|las|autoware");
   }
-  if (format != "pcd" && format != "ply" && format != "bin" && format != "las" && format != "autoware")
-    return Status::InvalidArgument("--format must be pcd, ply, las or autoware (got '" + format + "')");
+  if (format != "pcd" && format != "ply" && format != "bin" && format != "las" &&
+      format != "autoware")
+    return Status::InvalidArgument("--format must be pcd, ply, las or autoware (got '" + format +
+                                   "')");
   if (format == "pcd" || format == "ply" || format == "bin") {
     if (LowerExt(out) != "." + format)
-      return Status::InvalidArgument(out + ": --format " + format + " needs a ." + format + " file name");
+      return Status::InvalidArgument(out + ": --format " + format + " needs a ." + format +
+                                     " file name");
     return s.Export(map, version, bbox, out, bar);
   }
   if (format == "autoware" && grid_m < 1)
-    return Status::InvalidArgument("--grid must be a whole number of metres >= 1 (got " + std::to_string(grid_m) + ")");
+    return Status::InvalidArgument("--grid must be a whole number of metres >= 1 (got " +
+                                   std::to_string(grid_m) + ")");
   // Export the version as PCD into a temporary directory, then convert.
   std::error_code ec;
   std::string tmpl = (fs::temp_directory_path(ec) / "mapkeep-export-XXXXXX").string();
-  if (!mkdtemp(tmpl.data())) return Status::IoError("cannot create a temporary directory for the export");
+  if (!mkdtemp(tmpl.data()))
+    return Status::IoError("cannot create a temporary directory for the export");
   struct Cleanup {
     std::string dir;
     ~Cleanup() {
@@ -87,7 +92,8 @@ Result<json> ExportAs(MapService& s, const std::string& map, std::optional<uint3
     MAPKEEP_ASSIGN_OR_RETURN(io::AutowareExport ex, io::WriteAutowareMap(out, cloud, grid_m));
     json tiles = json::array();
     for (const auto& t : ex.tiles)
-      tiles.push_back({{"file", t.file}, {"x_min", t.x_min}, {"y_min", t.y_min}, {"points", t.points}});
+      tiles.push_back(
+          {{"file", t.file}, {"x_min", t.x_min}, {"y_min", t.y_min}, {"points", t.points}});
     doc["grid_m"] = grid_m;
     doc["tiles"] = tiles;
     doc["metadata"] = out + "/pointcloud_map_metadata.yaml";

@@ -26,7 +26,9 @@ std::string Trim(std::string_view s) {
 
 Result<AutowareExport> WriteAutowareMap(const std::string& dir, const PointCloud& cloud,
                                         int grid_m) {
-  if (grid_m < 1) return Status::InvalidArgument("autoware grid must be at least 1 m (got " + std::to_string(grid_m) + ")");
+  if (grid_m < 1)
+    return Status::InvalidArgument("autoware grid must be at least 1 m (got " +
+                                   std::to_string(grid_m) + ")");
   const std::string problem = cloud.Validate();
   if (!problem.empty()) return Status::InvalidArgument(dir + ": inconsistent map: " + problem);
   // Tile key -> point indices.
@@ -43,8 +45,8 @@ Result<AutowareExport> WriteAutowareMap(const std::string& dir, const PointCloud
   if (ec) return Status::IoError(dir + ": cannot create: " + ec.message());
   AutowareExport out;
   out.grid_m = grid_m;
-  std::string yaml = "x_resolution: " + std::to_string(grid_m) + "\ny_resolution: " +
-                     std::to_string(grid_m) + "\n";
+  std::string yaml = "x_resolution: " + std::to_string(grid_m) +
+                     "\ny_resolution: " + std::to_string(grid_m) + "\n";
   for (const auto& [key, idx] : tiles) {
     AutowareTile t;
     t.x_min = key.first * grid_m;
@@ -86,7 +88,8 @@ Result<AutowareMetadata> ReadAutowareMetadata(const std::string& path) {
     if (line.empty()) continue;
     const std::string where = path + ":" + std::to_string(line_no);
     const size_t colon = line.find(':');
-    if (colon == std::string::npos) return Status::InvalidArgument(where + ": expected 'key: value'");
+    if (colon == std::string::npos)
+      return Status::InvalidArgument(where + ": expected 'key: value'");
     const std::string key = Trim(std::string_view(line).substr(0, colon));
     const std::string value = Trim(std::string_view(line).substr(colon + 1));
     if (key == "x_resolution" || key == "y_resolution") {

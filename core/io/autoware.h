@@ -20,7 +20,7 @@
 namespace mapkeep::io {
 
 struct AutowareTile {
-  std::string file;        // relative to the output directory
+  std::string file;  // relative to the output directory
   int64_t x_min = 0, y_min = 0;
   size_t points = 0;
 };

@@ -5,6 +5,7 @@
 
 #include "core/io/cdr.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 
@@ -30,14 +31,14 @@ class CdrReader {
     if (d_[0] != 0)
       return Err(0, "not a CDR encapsulation header (first byte " + std::to_string(d_[0]) + ")");
     if (kind == 0x00)
-      return Status::Unsupported(where_ + ": big-endian CDR (CDR_BE) is not supported; rosbag2 "
+      return Status::Unsupported(where_ +
+                                 ": big-endian CDR (CDR_BE) is not supported; rosbag2 "
                                  "records little-endian CDR");
     if (kind >= 0x06 && kind <= 0x0b)
       return Status::Unsupported(where_ + ": XCDR2 encoding (encapsulation kind " +
                                  std::to_string(kind) +
                                  ") is not supported; only XCDR1 little-endian (CDR_LE) is read");
-    if (kind != 0x01)
-      return Err(0, "unknown CDR encapsulation kind " + std::to_string(kind));
+    if (kind != 0x01) return Err(0, "unknown CDR encapsulation kind " + std::to_string(kind));
     pos_ = 4;
     return Status::Ok();
   }
@@ -58,7 +59,8 @@ class CdrReader {
     // The length counts the terminating NUL; 0 is tolerated (some writers emit it for "").
     size_t len = n;
     if (n > 0) {
-      if (d_[pos_ + n - 1] != 0) return Err(pos_, std::string(what) + ": string not NUL-terminated");
+      if (d_[pos_ + n - 1] != 0)
+        return Err(pos_, std::string(what) + ": string not NUL-terminated");
       len = n - 1;
     }
     s->assign(reinterpret_cast<const char*>(d_ + pos_), len);
@@ -148,15 +150,32 @@ class CdrReader {
 // PointField datatypes (sensor_msgs/PointField).
 bool ScalarFor(uint8_t datatype, Scalar* s) {
   switch (datatype) {
-    case 1: *s = Scalar::kI8; return true;
-    case 2: *s = Scalar::kU8; return true;
-    case 3: *s = Scalar::kI16; return true;
-    case 4: *s = Scalar::kU16; return true;
-    case 5: *s = Scalar::kI32; return true;
-    case 6: *s = Scalar::kU32; return true;
-    case 7: *s = Scalar::kF32; return true;
-    case 8: *s = Scalar::kF64; return true;
-    default: return false;
+    case 1:
+      *s = Scalar::kI8;
+      return true;
+    case 2:
+      *s = Scalar::kU8;
+      return true;
+    case 3:
+      *s = Scalar::kI16;
+      return true;
+    case 4:
+      *s = Scalar::kU16;
+      return true;
+    case 5:
+      *s = Scalar::kI32;
+      return true;
+    case 6:
+      *s = Scalar::kU32;
+      return true;
+    case 7:
+      *s = Scalar::kF32;
+      return true;
+    case 8:
+      *s = Scalar::kF64;
+      return true;
+    default:
+      return false;
   }
 }
 
@@ -174,16 +193,26 @@ T LoadAs(const uint8_t* p, bool big_endian) {
 // One value of any PointField type as double.
 double LoadScalar(const uint8_t* p, Scalar s, bool be) {
   switch (s) {
-    case Scalar::kI8: return static_cast<int8_t>(p[0]);
-    case Scalar::kU8: return p[0];
-    case Scalar::kI16: return LoadAs<int16_t>(p, be);
-    case Scalar::kU16: return LoadAs<uint16_t>(p, be);
-    case Scalar::kI32: return LoadAs<int32_t>(p, be);
-    case Scalar::kU32: return LoadAs<uint32_t>(p, be);
-    case Scalar::kI64: return static_cast<double>(LoadAs<int64_t>(p, be));
-    case Scalar::kU64: return static_cast<double>(LoadAs<uint64_t>(p, be));
-    case Scalar::kF32: return LoadAs<float>(p, be);
-    case Scalar::kF64: return LoadAs<double>(p, be);
+    case Scalar::kI8:
+      return static_cast<int8_t>(p[0]);
+    case Scalar::kU8:
+      return p[0];
+    case Scalar::kI16:
+      return LoadAs<int16_t>(p, be);
+    case Scalar::kU16:
+      return LoadAs<uint16_t>(p, be);
+    case Scalar::kI32:
+      return LoadAs<int32_t>(p, be);
+    case Scalar::kU32:
+      return LoadAs<uint32_t>(p, be);
+    case Scalar::kI64:
+      return static_cast<double>(LoadAs<int64_t>(p, be));
+    case Scalar::kU64:
+      return static_cast<double>(LoadAs<uint64_t>(p, be));
+    case Scalar::kF32:
+      return LoadAs<float>(p, be);
+    case Scalar::kF64:
+      return LoadAs<double>(p, be);
   }
   return 0.0;
 }
@@ -277,13 +306,12 @@ Result<CloudMessage> DecodePointCloud2(const uint8_t* data, size_t size, const s
   }
   if (!seen[static_cast<int>(Target::kX)] || !seen[static_cast<int>(Target::kY)] ||
       !seen[static_cast<int>(Target::kZ)])
-    return r.Err(data_at, "PointCloud2 has no x, y and z fields (fields: " +
-                              [&] {
-                                std::string s;
-                                for (const auto& f : fields) s += (s.empty() ? "" : " ") + f.name;
-                                return s.empty() ? std::string("none") : s;
-                              }() +
-                              ")");
+    return r.Err(
+        data_at, "PointCloud2 has no x, y and z fields (fields: " + [&] {
+          std::string s;
+          for (const auto& f : fields) s += (s.empty() ? "" : " ") + f.name;
+          return s.empty() ? std::string("none") : s;
+        }() + ")");
   PointCloud& c = m.cloud;
   c.points.resize(n);
   c.intensity.resize(seen[static_cast<int>(Target::kIntensity)] ? n : 0);
@@ -334,7 +362,8 @@ Result<CloudMessage> DecodePointCloud2(const uint8_t* data, size_t size, const s
   return m;
 }
 
-Result<StampedTransform> DecodeOdometry(const uint8_t* data, size_t size, const std::string& where) {
+Result<StampedTransform> DecodeOdometry(const uint8_t* data, size_t size,
+                                        const std::string& where) {
   CdrReader r(data, size, where);
   MAPKEEP_RETURN_IF_ERROR(r.Start());
   StampedTransform t;

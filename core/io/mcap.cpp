@@ -30,22 +30,38 @@ std::string Hex(uint32_t v) {
 
 const char* OpName(uint8_t op) {
   switch (op) {
-    case kHeader: return "Header";
-    case kFooter: return "Footer";
-    case kSchema: return "Schema";
-    case kChannel: return "Channel";
-    case kMessage: return "Message";
-    case kChunk: return "Chunk";
-    case kMessageIndex: return "Message Index";
-    case kChunkIndex: return "Chunk Index";
-    case kAttachment: return "Attachment";
-    case kAttachmentIndex: return "Attachment Index";
-    case kStatistics: return "Statistics";
-    case kMetadata: return "Metadata";
-    case kMetadataIndex: return "Metadata Index";
-    case kSummaryOffset: return "Summary Offset";
-    case kDataEnd: return "Data End";
-    default: return "unknown";
+    case kHeader:
+      return "Header";
+    case kFooter:
+      return "Footer";
+    case kSchema:
+      return "Schema";
+    case kChannel:
+      return "Channel";
+    case kMessage:
+      return "Message";
+    case kChunk:
+      return "Chunk";
+    case kMessageIndex:
+      return "Message Index";
+    case kChunkIndex:
+      return "Chunk Index";
+    case kAttachment:
+      return "Attachment";
+    case kAttachmentIndex:
+      return "Attachment Index";
+    case kStatistics:
+      return "Statistics";
+    case kMetadata:
+      return "Metadata";
+    case kMetadataIndex:
+      return "Metadata Index";
+    case kSummaryOffset:
+      return "Summary Offset";
+    case kDataEnd:
+      return "Data End";
+    default:
+      return "unknown";
   }
 }
 
@@ -145,8 +161,9 @@ struct Parser {
       return Bad(off, std::string(OpName(op)) + " record: truncated field " + f);
     };
     if (in_chunk && op != kSchema && op != kChannel && op != kMessage)
-      return Bad(off, std::string(OpName(op)) + " record inside a chunk (only Schema, Channel "
-                      "and Message may be chunked)");
+      return Bad(off, std::string(OpName(op)) +
+                          " record inside a chunk (only Schema, Channel "
+                          "and Message may be chunked)");
     switch (op) {
       case kHeader: {
         std::string profile, library;
@@ -183,9 +200,8 @@ struct Parser {
         if (schema_id != 0) {
           auto it = schemas.find(schema_id);
           if (it == schemas.end())
-            return Bad(off, "Channel " + std::to_string(id) + " (" + topic +
-                                ") refers to schema " + std::to_string(schema_id) +
-                                ", which was not declared before it");
+            return Bad(off, "Channel " + std::to_string(id) + " (" + topic + ") refers to schema " +
+                                std::to_string(schema_id) + ", which was not declared before it");
           t.type = it->second.name;
         }
         channel_topic[id] = static_cast<uint32_t>(topics->size());
@@ -211,7 +227,8 @@ struct Parser {
         m.size = cur.rest_size();
         return (*fn)(m);
       }
-      case kChunk: return Chunk(cur, off);
+      case kChunk:
+        return Chunk(cur, off);
       default:
         // Footer content is checked by the caller's position logic; index, summary, attachment
         // and metadata records are not needed to read the messages. Unknown opcodes: skipped.
@@ -274,9 +291,8 @@ struct Parser {
       }
       LZ4F_freeDecompressionContext(ctx);
       if (hint != 0)
-        return Bad(off, "truncated lz4 chunk: the LZ4 frame ends early (" +
-                            std::to_string(out_at) + " of " + std::to_string(uncompressed_size) +
-                            " bytes)");
+        return Bad(off, "truncated lz4 chunk: the LZ4 frame ends early (" + std::to_string(out_at) +
+                            " of " + std::to_string(uncompressed_size) + " bytes)");
       if (out_at != uncompressed_size)
         return Bad(off, "lz4 chunk decompressed to " + std::to_string(out_at) +
                             " bytes, header says " + std::to_string(uncompressed_size));
@@ -323,9 +339,10 @@ Status ForEachMessage(const uint8_t* d, size_t size, const std::string& name,
     return Status::InvalidArgument(name + ": not an MCAP file (no MCAP magic at the start)");
   // Smallest file: magic, Header (9 + 8), Footer (9 + 20), magic.
   if (size < 8 + 17 + 29 + 8 || std::memcmp(d + size - 8, kMagic, 8) != 0)
-    return Status::InvalidArgument(name + ": truncated MCAP file (no MCAP magic at the end; "
-                                          "was the recording interrupted? `mcap recover` repairs "
-                                          "such files)");
+    return Status::InvalidArgument(name +
+                                   ": truncated MCAP file (no MCAP magic at the end; "
+                                   "was the recording interrupted? `mcap recover` repairs "
+                                   "such files)");
   Parser p;
   p.name = name;
   p.topics = topics;
@@ -347,8 +364,9 @@ Status ForEachMessage(const uint8_t* d, size_t size, const std::string& name,
     if (at == 8 && op != kHeader) return p.Bad(at, "the first record is not a Header");
     if (op == kDataEnd) saw_data_end = true;
     if (op == kFooter && !saw_data_end)
-      return p.Bad(at, "Footer without a Data End record before it (the data section must end "
-                       "with one)");
+      return p.Bad(at,
+                   "Footer without a Data End record before it (the data section must end "
+                   "with one)");
     if (op == kDataEnd && len >= 4) {
       const uint32_t want = LoadLe<uint32_t>(d + at + 9);
       // The spec's data section starts after the leading magic; some writers include the magic.
@@ -363,8 +381,8 @@ Status ForEachMessage(const uint8_t* d, size_t size, const std::string& name,
       const uint64_t summary_start = LoadLe<uint64_t>(d + at + 9);
       const uint32_t want = LoadLe<uint32_t>(d + at + 9 + 16);
       if (summary_start > at)
-        return p.Bad(at, "Footer summary_start " + std::to_string(summary_start) +
-                             " lies past the footer");
+        return p.Bad(
+            at, "Footer summary_start " + std::to_string(summary_start) + " lies past the footer");
       const size_t from = summary_start != 0 ? static_cast<size_t>(summary_start) : at;
       const uint32_t got = Crc32(d + from, at + 9 + 16 - from);
       if (want != 0 && got != want)
@@ -406,22 +424,25 @@ namespace {
 
 class McapSource : public bag::MessageSource {
  public:
-  McapSource(std::string path, internal::MappedFile file) : path_(std::move(path)), file_(std::move(file)) {}
+  McapSource(std::string path, internal::MappedFile file)
+      : path_(std::move(path)), file_(std::move(file)) {}
   Status Index() {
-    return ForEachMessage(file_.data(), file_.size(), path_, &topics_, [&](const bag::MessageView& m) {
-      ++topics_[m.topic].message_count;
-      return Status::Ok();
-    });
+    return ForEachMessage(file_.data(), file_.size(), path_, &topics_,
+                          [&](const bag::MessageView& m) {
+                            ++topics_[m.topic].message_count;
+                            return Status::Ok();
+                          });
   }
   const std::string& path() const override { return path_; }
   const std::string& storage() const override { return storage_; }
   const std::vector<bag::Topic>& topics() const override { return topics_; }
   Status ForEach(const std::vector<bool>& wanted, const bag::MessageFn& fn) const override {
     std::vector<bag::Topic> again;
-    return ForEachMessage(file_.data(), file_.size(), path_, &again, [&](const bag::MessageView& m) {
-      if (m.topic < wanted.size() && wanted[m.topic]) return fn(m);
-      return Status::Ok();
-    });
+    return ForEachMessage(file_.data(), file_.size(), path_, &again,
+                          [&](const bag::MessageView& m) {
+                            if (m.topic < wanted.size() && wanted[m.topic]) return fn(m);
+                            return Status::Ok();
+                          });
   }
 
  private:

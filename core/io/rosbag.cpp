@@ -3,15 +3,14 @@
 #include "core/io/rosbag.h"
 
 #include <algorithm>
-#include <cstring>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <ctime>
 #include <filesystem>
 #include <map>
-#include <optional>
-
 #include <nlohmann/json.hpp>
+#include <optional>
 
 #include "core/io/io_internal.h"
 
@@ -196,7 +195,8 @@ class TfTree {
 std::string ListTopics(const MessageSource& bag, bool (*pred)(const std::string&)) {
   std::string s;
   for (const auto& t : bag.topics())
-    if (pred(t.type)) s += "\n  " + t.name + " (" + t.type + ", " + std::to_string(t.message_count) + " messages)";
+    if (pred(t.type))
+      s += "\n  " + t.name + " (" + t.type + ", " + std::to_string(t.message_count) + " messages)";
   return s;
 }
 
@@ -204,7 +204,8 @@ std::string ListTopics(const MessageSource& bag, bool (*pred)(const std::string&
 Status WriteScanPcd(const std::string& path, const ros::CloudMessage& m) {
   const PointCloud& c = m.cloud;
   const bool has_t = c.has_timestamp(), has_ring = !m.ring.empty();
-  std::string header = "# .PCD v0.7 - written by mapkeep import-bag\nVERSION 0.7\nFIELDS x y z intensity";
+  std::string header =
+      "# .PCD v0.7 - written by mapkeep import-bag\nVERSION 0.7\nFIELDS x y z intensity";
   std::string size = "SIZE 4 4 4 4", type = "TYPE F F F F", count = "COUNT 1 1 1 1";
   size_t rec = 16;
   if (has_t) header += " t", size += " 8", type += " F", count += " 1", rec += 8;
@@ -240,8 +241,9 @@ int Bag::FindTopic(const std::string& name) const {
 }
 
 void Bag::Finish() {
-  std::stable_sort(messages.begin(), messages.end(),
-                   [](const Message& a, const Message& b) { return a.log_time_ns < b.log_time_ns; });
+  std::stable_sort(messages.begin(), messages.end(), [](const Message& a, const Message& b) {
+    return a.log_time_ns < b.log_time_ns;
+  });
   for (auto& t : topics) t.message_count = 0;
   for (const auto& m : messages)
     if (m.topic < topics.size()) ++topics[m.topic].message_count;
@@ -293,12 +295,14 @@ Status ImportToSession(const MessageSource& src, const ImportParams& params,
   ImportReport& rep = report ? *report : local;
   rep = ImportReport{};
   if (params.every < 1)
-    return Status::InvalidArgument("--every must be at least 1 (got " + std::to_string(params.every) + ")");
+    return Status::InvalidArgument("--every must be at least 1 (got " +
+                                   std::to_string(params.every) + ")");
   // ---- the point topic ----
   int points = -1;
   if (!params.points_topic.empty()) {
     points = bag.FindTopic(params.points_topic);
-    if (points < 0) return Status::InvalidArgument(bag.path + ": no topic '" + params.points_topic + "'");
+    if (points < 0)
+      return Status::InvalidArgument(bag.path + ": no topic '" + params.points_topic + "'");
     if (bag.topics[points].type != ros::kPointCloud2Type)
       return Status::InvalidArgument(bag.path + ": topic '" + params.points_topic + "' is " +
                                      bag.topics[points].type + ", not " + ros::kPointCloud2Type);
@@ -308,7 +312,8 @@ Status ImportToSession(const MessageSource& src, const ImportParams& params,
       if (bag.topics[i].type == ros::kPointCloud2Type) clouds.push_back(static_cast<int>(i));
     if (clouds.empty())
       return Status::InvalidArgument(bag.path + ": no sensor_msgs/msg/PointCloud2 topic (topics:" +
-                                     ListTopics(src, [](const std::string&) { return true; }) + ")");
+                                     ListTopics(src, [](const std::string&) { return true; }) +
+                                     ")");
     if (clouds.size() > 1)
       return Status::InvalidArgument(
           bag.path + ": several PointCloud2 topics; choose one with --points-topic:" +
@@ -327,13 +332,15 @@ Status ImportToSession(const MessageSource& src, const ImportParams& params,
   if (!params.frame_pair.empty()) {
     const size_t colon = params.frame_pair.find(':');
     if (colon == std::string::npos || colon == 0 || colon + 1 == params.frame_pair.size())
-      return Status::InvalidArgument("--frame-pair must be PARENT:CHILD (got '" + params.frame_pair + "')");
+      return Status::InvalidArgument("--frame-pair must be PARENT:CHILD (got '" +
+                                     params.frame_pair + "')");
     parent = params.frame_pair.substr(0, colon);
     child = params.frame_pair.substr(colon + 1);
   }
   if (!params.pose_topic.empty()) {
     pose = bag.FindTopic(params.pose_topic);
-    if (pose < 0) return Status::InvalidArgument(bag.path + ": no topic '" + params.pose_topic + "'");
+    if (pose < 0)
+      return Status::InvalidArgument(bag.path + ": no topic '" + params.pose_topic + "'");
     const std::string& ty = bag.topics[pose].type;
     if (!IsPoseType(ty) && ty != ros::kTfMessageType)
       return Status::InvalidArgument(bag.path + ": topic '" + params.pose_topic + "' is " + ty +
@@ -346,10 +353,13 @@ Status ImportToSession(const MessageSource& src, const ImportParams& params,
     for (size_t i = 0; i < bag.topics.size(); ++i)
       if (IsPoseType(bag.topics[i].type)) cands.push_back(static_cast<int>(i));
     if (cands.size() != 1) {
-      std::string tf = bag.FindTopic("/tf") >= 0 ? "\n  /tf with --frame-pair PARENT:CHILD (e.g. odom:base_link)" : "";
+      std::string tf = bag.FindTopic("/tf") >= 0
+                           ? "\n  /tf with --frame-pair PARENT:CHILD (e.g. odom:base_link)"
+                           : "";
       return Status::InvalidArgument(
-          bag.path + (cands.empty() ? ": no nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped topic"
-                                    : ": several pose topics") +
+          bag.path +
+          (cands.empty() ? ": no nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped topic"
+                         : ": several pose topics") +
           "; choose the pose source with --pose-topic or --frame-pair:" +
           ListTopics(src, [](const std::string& t) { return IsPoseType(t); }) + tf);
     }
@@ -368,7 +378,8 @@ Status ImportToSession(const MessageSource& src, const ImportParams& params,
   std::vector<size_t> seen(bag.topics.size(), 0);
   MAPKEEP_RETURN_IF_ERROR(src.ForEach(wanted, [&](const MessageView& m) -> Status {
     const int t = static_cast<int>(m.topic);
-    const std::string where = bag.path + ": " + bag.topics[m.topic].name + " message " + std::to_string(seen[m.topic]++);
+    const std::string where =
+        bag.path + ": " + bag.topics[m.topic].name + " message " + std::to_string(seen[m.topic]++);
     if (t == tf_topic || t == tf_static_topic || (pose_is_tf && t == pose)) {
       if (bag.topics[m.topic].type != ros::kTfMessageType) return Status::Ok();
       MAPKEEP_ASSIGN_OR_RETURN(auto ts, ros::DecodeTfMessage(m.data, m.size, where));
@@ -393,7 +404,8 @@ Status ImportToSession(const MessageSource& src, const ImportParams& params,
     rep.pose_topic = "/tf " + parent + ":" + child;
   } else {
     if (series.empty())
-      return Status::InvalidArgument(bag.path + ": pose topic '" + bag.topics[pose].name + "' has no messages");
+      return Status::InvalidArgument(bag.path + ": pose topic '" + bag.topics[pose].name +
+                                     "' has no messages");
     rep.pose_topic = bag.topics[pose].name;
     parent = series_parent;
     child = series_child;
@@ -415,16 +427,18 @@ Status ImportToSession(const MessageSource& src, const ImportParams& params,
     const size_t this_cloud = cloud_index++;
     ++rep.clouds_in_bag;
     if (this_cloud % static_cast<size_t>(params.every) != 0) return Status::Ok();
-    const std::string where = bag.path + ": " + rep.points_topic + " message " + std::to_string(this_cloud);
+    const std::string where =
+        bag.path + ": " + rep.points_topic + " message " + std::to_string(this_cloud);
     MAPKEEP_ASSIGN_OR_RETURN(ros::CloudMessage cm, ros::DecodePointCloud2(m.data, m.size, where));
     // T_parent_child at the cloud's stamp.
     std::string why;
-    std::optional<Isometry3d> T_pc =
-        pose_is_tf ? tf.Lookup(parent, child, cm.stamp_ns, false, &why) : series.At(cm.stamp_ns, &why);
+    std::optional<Isometry3d> T_pc = pose_is_tf ? tf.Lookup(parent, child, cm.stamp_ns, false, &why)
+                                                : series.At(cm.stamp_ns, &why);
     if (!T_pc)
-      return Status::InvalidArgument(where + ": no pose within the interpolation window for the cloud "
-                                     "stamped " + Seconds(cm.stamp_ns) + " s (" + rep.pose_topic +
-                                     "): " + why);
+      return Status::InvalidArgument(where +
+                                     ": no pose within the interpolation window for the cloud "
+                                     "stamped " +
+                                     Seconds(cm.stamp_ns) + " s (" + rep.pose_topic + "): " + why);
     if (!T_child_sensor) {
       rep.sensor_frame = cm.frame_id;
       if (cm.frame_id.empty() || cm.frame_id == child || child.empty()) {
@@ -470,10 +484,14 @@ Status ImportToSession(const MessageSource& src, const ImportParams& params,
   SessionMeta meta;
   meta.robot = params.robot.empty() ? fs::path(bag.path).filename().string() : params.robot;
   meta.started_at = IsoUtc(first_stamp);
-  nlohmann::json source = {{"bag", bag.path}, {"storage", src.storage()},
-                            {"points_topic", rep.points_topic}, {"pose_topic", rep.pose_topic},
-                            {"session_frame", parent}, {"sensor_frame", rep.sensor_frame}};
-  meta.extra_json = nlohmann::json{{"source", source}}.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+  nlohmann::json source = {{"bag", bag.path},
+                           {"storage", src.storage()},
+                           {"points_topic", rep.points_topic},
+                           {"pose_topic", rep.pose_topic},
+                           {"session_frame", parent},
+                           {"sensor_frame", rep.sensor_frame}};
+  meta.extra_json = nlohmann::json{{"source", source}}.dump(
+      -1, ' ', false, nlohmann::json::error_handler_t::replace);
   return WriteSessionJson(out_dir + "/session.json", meta);
 }
 

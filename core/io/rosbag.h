@@ -16,21 +16,21 @@
 namespace mapkeep::io::bag {
 
 struct Topic {
-  std::string name;                  // "/ouster/points"
-  std::string type;                  // "sensor_msgs/msg/PointCloud2"
+  std::string name;  // "/ouster/points"
+  std::string type;  // "sensor_msgs/msg/PointCloud2"
   std::string serialization = "cdr";
   size_t message_count = 0;
 };
 
 struct Message {
-  uint32_t topic = 0;     // index into Bag::topics
+  uint32_t topic = 0;  // index into Bag::topics
   int64_t log_time_ns = 0;
   std::vector<uint8_t> data;  // serialized (CDR) bytes
 };
 
 struct Bag {
   std::string path;
-  std::string storage;          // "mcap" or "sqlite3"
+  std::string storage;  // "mcap" or "sqlite3"
   std::vector<Topic> topics;
   std::vector<Message> messages;  // sorted by log_time_ns (stable)
   /// Index of `name` in topics, or -1.
@@ -84,8 +84,8 @@ struct ImportParams {
   /// "PARENT:CHILD": poses are T_PARENT_CHILD looked up through /tf (+ /tf_static) at each
   /// cloud's stamp; required when the bag has no Odometry/PoseStamped topic.
   std::string frame_pair;
-  int every = 1;             // keep every N-th cloud (recordings at 10-20 Hz are dense)
-  std::string robot;         // session.json "robot" ("" = the bag's directory name)
+  int every = 1;      // keep every N-th cloud (recordings at 10-20 Hz are dense)
+  std::string robot;  // session.json "robot" ("" = the bag's directory name)
 };
 
 struct ImportReport {
@@ -95,15 +95,17 @@ struct ImportReport {
   size_t points_written = 0;
   size_t dropped_non_finite = 0;
   bool has_ring = false, has_point_time = false;
-  std::string sensor_frame;      // the clouds' frame_id
+  std::string sensor_frame;        // the clouds' frame_id
   bool extrinsic_from_tf = false;  // T_child_sensor came from /tf_static (else identity)
   std::vector<std::string> warnings;
 };
 
 /// The scans' pose source time window: a cloud gets a pose when its stamp lies between two
-/// poses of the stream that are at most max(kMinPoseGapS, 5 x the median pose interval) apart,
-/// or within one median interval of the stream's first or last pose (clouds stamped at scan
-/// start often precede the first odometry message by part of a sweep).
+/// poses of the stream that are at most max(kMinPoseGapS, 5 x the median pose interval) apart
+/// (a few dropped messages are bridged, a stalled odometry is not), or within one median
+/// interval of the stream's first or last pose (clouds stamped at scan start often precede the
+/// first odometry message by part of a sweep). The floor of 0.2 s is two sweeps of a 10 Hz
+/// lidar: interpolating over more than that on a turning robot is no longer a pose.
 inline constexpr double kMinPoseGapS = 0.2;
 
 /// Writes a session directory at out_dir: scans/NNNNNN.pcd (binary: x y z intensity, plus `t`
@@ -120,8 +122,7 @@ Status ImportToSession(const MessageSource& source, const ImportParams& params,
                        const std::string& out_dir, ImportReport* report,
                        const std::function<void(double)>& progress = nullptr);
 Status ImportToSession(const Bag& bag, const ImportParams& params, const std::string& out_dir,
-                       ImportReport* report,
-                       const std::function<void(double)>& progress = nullptr);
+                       ImportReport* report, const std::function<void(double)>& progress = nullptr);
 
 /// "2023-05-04T12:34:56.789012345Z" for nanoseconds since the epoch.
 std::string IsoUtc(int64_t stamp_ns);

@@ -39,8 +39,10 @@ Result<Trajectory> ReadTrajectory(const std::string& path, TrajectoryFormat form
     if (toks.empty() || toks[0][0] == '#') continue;
     const std::string where = path + ":" + std::to_string(line_no);
     if (format == TrajectoryFormat::kAuto) {
-      if (toks.size() == 8) format = TrajectoryFormat::kTum;
-      else if (toks.size() == 12) format = TrajectoryFormat::kKitti;
+      if (toks.size() == 8)
+        format = TrajectoryFormat::kTum;
+      else if (toks.size() == 12)
+        format = TrajectoryFormat::kKitti;
       else
         return Status::InvalidArgument(where + ": " + std::to_string(toks.size()) +
                                        " numbers; a TUM line has 8 (t x y z qx qy qz qw), a "
@@ -67,8 +69,7 @@ Result<Trajectory> ReadTrajectory(const std::string& path, TrajectoryFormat form
       return Status::InvalidArgument(where + ": quaternion (qx qy qz qw) has norm " +
                                      std::to_string(norm) + ", not 1");
     if (!out.times_s.empty() && v[0] < out.times_s.back())
-      return Status::InvalidArgument(where + ": time " + std::string(toks[0]) +
-                                     " goes backwards");
+      return Status::InvalidArgument(where + ": time " + std::string(toks[0]) + " goes backwards");
     q.normalize();
     Isometry3d T = Isometry3d::Identity();
     T.linear() = q.toRotationMatrix();
@@ -93,7 +94,8 @@ Result<size_t> ImportScansWithPoses(const ImportScansParams& p, const std::strin
     if (e == ".bin" || e == ".pcd" || e == ".ply") scans.push_back(it->path());
   }
   if (ec) return Status::IoError(p.scans_dir + ": cannot list: " + ec.message());
-  if (scans.empty()) return Status::InvalidArgument(p.scans_dir + ": holds no .bin/.pcd/.ply scans");
+  if (scans.empty())
+    return Status::InvalidArgument(p.scans_dir + ": holds no .bin/.pcd/.ply scans");
   std::sort(scans.begin(), scans.end());
   MAPKEEP_ASSIGN_OR_RETURN(Trajectory traj, ReadTrajectory(p.poses_path, p.format));
   if (traj.poses.size() != scans.size())
@@ -105,7 +107,8 @@ Result<size_t> ImportScansWithPoses(const ImportScansParams& p, const std::strin
   for (size_t i = 0; i < scans.size(); ++i) {
     char stem[32];
     std::snprintf(stem, sizeof(stem), "%06zu", i);
-    const std::string dst = out_dir + "/scans/" + stem + internal::Lower(scans[i].extension().string());
+    const std::string dst =
+        out_dir + "/scans/" + stem + internal::Lower(scans[i].extension().string());
     MAPKEEP_ASSIGN_OR_RETURN(auto bytes, ReadFileBytes(scans[i].string()));
     MAPKEEP_RETURN_IF_ERROR(WriteFileAtomic(dst, bytes.data(), bytes.size()));
   }
@@ -121,14 +124,16 @@ Result<size_t> ImportScansWithPoses(const ImportScansParams& p, const std::strin
       text += buf;
     }
     MAPKEEP_RETURN_IF_ERROR(WriteFileAtomic(out_dir + "/times.txt", text.data(), text.size()));
-    if (t0 > kEpochThresholdS) meta.started_at = bag::IsoUtc(static_cast<int64_t>(std::llround(t0 * 1e9)));
+    if (t0 > kEpochThresholdS)
+      meta.started_at = bag::IsoUtc(static_cast<int64_t>(std::llround(t0 * 1e9)));
   }
   MAPKEEP_RETURN_IF_ERROR(WriteSessionJson(out_dir + "/session.json", meta));
   return scans.size();
 }
 
 Status CopyAsSessionDirectory(const Session& s, const std::string& out_dir) {
-  if (s.single_map) return Status::InvalidArgument(s.path + ": a single-map session is not a directory of scans");
+  if (s.single_map)
+    return Status::InvalidArgument(s.path + ": a single-map session is not a directory of scans");
   std::error_code ec;
   for (const char* sub : {"/scans", "/labels", "/scores"}) {
     fs::create_directories(out_dir + sub, ec);

@@ -16,7 +16,7 @@
 namespace mapkeep::io {
 
 struct Trajectory {
-  std::vector<double> times_s;   // one per pose (TUM), or empty (KITTI)
+  std::vector<double> times_s;    // one per pose (TUM), or empty (KITTI)
   std::vector<Isometry3d> poses;  // T_world_sensor
 };
 
@@ -27,7 +27,7 @@ Result<Trajectory> ReadTrajectory(const std::string& path,
                                   TrajectoryFormat format = TrajectoryFormat::kAuto);
 
 struct ImportScansParams {
-  std::string scans_dir;    // .bin / .pcd / .ply, sorted by name
+  std::string scans_dir;  // .bin / .pcd / .ply, sorted by name
   std::string poses_path;
   TrajectoryFormat format = TrajectoryFormat::kAuto;
   std::string robot;

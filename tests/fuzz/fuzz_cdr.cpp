@@ -12,12 +12,17 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   switch (data[0] % 4) {
     case 0: {
       auto c = ros::DecodePointCloud2(m, n, "cloud");
-      if (c.ok() && (!c->cloud.Validate().empty() || (!c->ring.empty() && c->ring.size() != c->cloud.size())))
+      if (c.ok() &&
+          (!c->cloud.Validate().empty() || (!c->ring.empty() && c->ring.size() != c->cloud.size())))
         __builtin_trap();
       break;
     }
-    case 1: (void)ros::DecodeOdometry(m, n, "odom"); break;
-    case 2: (void)ros::DecodePoseStamped(m, n, "pose"); break;
+    case 1:
+      (void)ros::DecodeOdometry(m, n, "odom");
+      break;
+    case 2:
+      (void)ros::DecodePoseStamped(m, n, "pose");
+      break;
     default: {
       auto tf = ros::DecodeTfMessage(m, n, "tf");
       if (tf.ok())

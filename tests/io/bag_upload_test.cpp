@@ -4,6 +4,7 @@
 // -> a committed version whose map equals the same session uploaded as a directory. And
 // `mapkeep export --format autoware|las` from a local store.
 #pragma GCC diagnostic ignored "-Wrestrict"  // GCC 12 false positive (PR 105329)
+#include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -15,8 +16,6 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
-
-#include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
 #include "core/io/autoware.h"
@@ -70,12 +69,14 @@ class Daemon {
   explicit Daemon(const std::string& dir) {
     const std::string bin = testing::BinaryDir() + "/daemon/mapkeepd";
     const std::string cfg = dir + "/mapkeepd.json";
-    std::ofstream(cfg) << json{{"store", dir + "/store"},
-                               {"endpoints", {{"frontend", "tcp://127.0.0.1:0"}, {"events", "tcp://127.0.0.1:0"}}},
-                               {"workers", 1},
-                               {"limits", {{"min_free_disk_bytes", 0}}},
-                               {"pipeline", {{"runner", "as_is"}}},
-                               {"log", {{"level", "warn"}}}}.dump();
+    std::ofstream(cfg) << json{
+        {"store", dir + "/store"},
+        {"endpoints", {{"frontend", "tcp://127.0.0.1:0"}, {"events", "tcp://127.0.0.1:0"}}},
+        {"workers", 1},
+        {"limits", {{"min_free_disk_bytes", 0}}},
+        {"pipeline", {{"runner", "as_is"}}},
+        {"log",
+         {{"level", "warn"}}}}.dump();
     int out[2];
     if (pipe(out) != 0) return;
     pid_ = fork();
@@ -112,7 +113,8 @@ class Daemon {
 
 TEST(BagUpload, ImportAndUploadMatchTheDirectorySession) {
   const std::string cli = testing::BinaryDir() + "/client/mapkeep";
-  if (!fs::exists(cli) || !fs::exists(testing::BinaryDir() + "/daemon/mapkeepd")) GTEST_SKIP() << "binaries not built";
+  if (!fs::exists(cli) || !fs::exists(testing::BinaryDir() + "/daemon/mapkeepd"))
+    GTEST_SKIP() << "binaries not built";
   testing::TempDir tmp;
   tb::Truth truth;
   const auto msgs = tb::MakeDrive(5, 400, 21, &truth);
@@ -127,7 +129,8 @@ TEST(BagUpload, ImportAndUploadMatchTheDirectorySession) {
     scans.push_back(pc);
   }
   std::vector<double> times;
-  for (int64_t t : truth.stamps_ns) times.push_back(static_cast<double>(t - truth.stamps_ns[0]) * 1e-9);
+  for (int64_t t : truth.stamps_ns)
+    times.push_back(static_cast<double>(t - truth.stamps_ns[0]) * 1e-9);
   SessionMeta meta;
   meta.robot = "drive";
   meta.started_at = "2023-11-14T22:13:20.005Z";
@@ -144,7 +147,9 @@ TEST(BagUpload, ImportAndUploadMatchTheDirectorySession) {
     const auto file = tb::WriteMcap(msgs, o);
     const std::string name = *comp ? comp : "none";
     const std::string path = tmp.File("drive_" + name + ".mcap");
-    std::ofstream(path, std::ios::binary).write(reinterpret_cast<const char*>(file.data()), static_cast<std::streamsize>(file.size()));
+    std::ofstream(path, std::ios::binary)
+        .write(reinterpret_cast<const char*>(file.data()),
+               static_cast<std::streamsize>(file.size()));
     bags.push_back({name, path});
   }
 
@@ -162,7 +167,9 @@ TEST(BagUpload, ImportAndUploadMatchTheDirectorySession) {
     ASSERT_TRUE(s.ok()) << s.status().ToString();
     ASSERT_EQ(s->num_scans(), ref->num_scans());
     for (size_t i = 0; i < s->num_scans(); ++i) {
-      EXPECT_LT((s->T_session_scan[i].matrix() - ref->T_session_scan[i].matrix()).cwiseAbs().maxCoeff(), 1e-6)
+      EXPECT_LT(
+          (s->T_session_scan[i].matrix() - ref->T_session_scan[i].matrix()).cwiseAbs().maxCoeff(),
+          1e-6)
           << name << " scan " << i;
       EXPECT_NEAR(s->scan_times_s[i], ref->scan_times_s[i], 1e-9);
     }
@@ -172,7 +179,8 @@ TEST(BagUpload, ImportAndUploadMatchTheDirectorySession) {
     EXPECT_EQ(Sorted(*pts), Sorted(*ref_points)) << name;
   }
   // A second import into the same directory is refused.
-  EXPECT_NE(Sh(cli + " import-bag " + bags[0].second + " --out " + tmp.File("imported_db3")).code, 0);
+  EXPECT_NE(Sh(cli + " import-bag " + bags[0].second + " --out " + tmp.File("imported_db3")).code,
+            0);
 
   // upload BAG -> committed version equal to the directory upload.
   Daemon d(tmp.path());
@@ -202,7 +210,8 @@ TEST(BagUpload, ImportAndUploadMatchTheDirectorySession) {
     ASSERT_EQ(got.size(), want.size());
     double worst = 0;
     for (size_t i = 0; i < got.size(); ++i)
-      for (int k = 0; k < 3; ++k) worst = std::max(worst, static_cast<double>(std::fabs(got[i][k] - want[i][k])));
+      for (int k = 0; k < 3; ++k)
+        worst = std::max(worst, static_cast<double>(std::fabs(got[i][k] - want[i][k])));
     EXPECT_LT(worst, 1e-4) << name;  // float32 map coordinates of poses equal within 1e-6
   }
   // The same drive in the SC-LIO-SAM saver layout (Scans/, optimized_poses.txt, absolute
@@ -232,7 +241,8 @@ TEST(CliExport, AutowareAndLasFromALocalStoreWithTheMapsCrs) {
   testing::TempDir tmp;
   PointCloud map;
   for (int i = 0; i < 3000; ++i) {
-    map.points.emplace_back(static_cast<float>(i % 60) - 30.5f, static_cast<float>(i / 60) - 10.25f, 1.0f);
+    map.points.emplace_back(static_cast<float>(i % 60) - 30.5f, static_cast<float>(i / 60) - 10.25f,
+                            1.0f);
     map.intensity.push_back(static_cast<float>(i % 7));
     map.label.push_back(i % 2 ? 50 : 72);  // building, terrain
   }
@@ -242,7 +252,8 @@ TEST(CliExport, AutowareAndLasFromALocalStoreWithTheMapsCrs) {
   auto imp = Sh(base + "import site " + tmp.File("map.pcd") + " --metadata '" +
                 json{{"crs_wkt", wkt}}.dump() + "' --json");
   ASSERT_EQ(imp.code, 0) << imp.out;
-  auto aw = Sh(base + "export site --format autoware --grid 10 --out " + tmp.File("aw") + " --json");
+  auto aw =
+      Sh(base + "export site --format autoware --grid 10 --out " + tmp.File("aw") + " --json");
   ASSERT_EQ(aw.code, 0) << aw.out;
   auto meta = ReadAutowareMetadata(tmp.File("aw/pointcloud_map_metadata.yaml"));
   ASSERT_TRUE(meta.ok()) << meta.status().ToString();
@@ -252,7 +263,9 @@ TEST(CliExport, AutowareAndLasFromALocalStoreWithTheMapsCrs) {
     auto c = ReadPcd(tmp.File("aw/" + t.file));
     ASSERT_TRUE(c.ok());
     for (const auto& p : c->points) {
-      EXPECT_TRUE(p.x() >= t.x_min && p.x() < t.x_min + 10 && p.y() >= t.y_min && p.y() < t.y_min + 10) << t.file;
+      EXPECT_TRUE(p.x() >= t.x_min && p.x() < t.x_min + 10 && p.y() >= t.y_min &&
+                  p.y() < t.y_min + 10)
+          << t.file;
     }
     total += c->size();
   }

@@ -1,20 +1,21 @@
 // Test bag writer (bag_writer.h). Independent of core/io's readers: it writes bytes from the
 // specs (MCAP spec, rosbag2_storage_sqlite3 schemas, DDS-XTypes XCDR1).
 
-#pragma GCC diagnostic ignored "-Wnonnull"  // GCC 12 false positive on vector::insert of byte ranges
+// GCC 12 false positive on vector::insert of byte ranges.
+#pragma GCC diagnostic ignored "-Wnonnull"
 #include "tests/io/bag_writer.h"
 
 #include <lz4frame.h>
 #include <sqlite3.h>
 #include <zstd.h>
 
+#include <algorithm>
 #include <array>
+#include <cmath>
 #include <cstring>
 #include <fstream>
 #include <map>
 #include <random>
-#include <algorithm>
-#include <cmath>
 #include <stdexcept>
 
 namespace mapkeep::testing::bag {
@@ -78,7 +79,8 @@ std::vector<uint8_t> Compress(const std::string& how, const std::vector<uint8_t>
 
 const char* Definition(const std::string& type) {
   if (type == "sensor_msgs/msg/PointCloud2")
-    return "std_msgs/Header header\nuint32 height\nuint32 width\nPointField[] fields\nbool is_bigendian\n"
+    return "std_msgs/Header header\nuint32 height\nuint32 width\nPointField[] fields\nbool "
+           "is_bigendian\n"
            "uint32 point_step\nuint32 row_step\nuint8[] data\nbool is_dense\n";
   return "# definition omitted in the test writer\n";
 }
@@ -179,7 +181,8 @@ std::vector<uint8_t> Odometry(int64_t stamp_ns, const std::string& parent, const
   return w.bytes;
 }
 
-std::vector<uint8_t> PoseStamped(int64_t stamp_ns, const std::string& frame, const Eigen::Isometry3d& T) {
+std::vector<uint8_t> PoseStamped(int64_t stamp_ns, const std::string& frame,
+                                 const Eigen::Isometry3d& T) {
   CdrWriter w;
   w.Header(stamp_ns, frame);
   w.Pose(T);
@@ -272,7 +275,8 @@ std::vector<uint8_t> WriteMcap(const std::vector<Msg>& msgs, const McapOptions& 
       uint64_t t0 = UINT64_MAX, t1 = 0;
       for (size_t i = first; i < last; ++i) {
         declare(msgs[i], &plain);
-        index[channel_ids[msgs[i].topic]].push_back({static_cast<uint64_t>(msgs[i].log_time_ns), plain.b.size()});
+        index[channel_ids[msgs[i].topic]].push_back(
+            {static_cast<uint64_t>(msgs[i].log_time_ns), plain.b.size()});
         plain.Record(0x05, message_rec(msgs[i], static_cast<uint32_t>(i)));
         t0 = std::min<uint64_t>(t0, msgs[i].log_time_ns);
         t1 = std::max<uint64_t>(t1, msgs[i].log_time_ns);
@@ -375,20 +379,23 @@ std::vector<Msg> MakeDrive(int clouds, int points, uint32_t seed, Truth* truth, 
   const int64_t odom_period = 20000000, cloud_period = 100000000, cloud_offset = 5000000;
   const int64_t end = kT0 + int64_t{clouds} * cloud_period + odom_period;
   for (int64_t t = kT0; t <= end; t += odom_period)
-    msgs.push_back({"/odom", "nav_msgs/msg/Odometry", t,
-                    Odometry(t, "odom", "base_link", DrivePose(static_cast<double>(t - kT0) * 1e-9))});
+    msgs.push_back(
+        {"/odom", "nav_msgs/msg/Odometry", t,
+         Odometry(t, "odom", "base_link", DrivePose(static_cast<double>(t - kT0) * 1e-9))});
   for (int j = 0; j < clouds; ++j) {
     const int64_t t = kT0 + cloud_offset + int64_t{j} * cloud_period;
     std::vector<Eigen::Vector4f> pts(static_cast<size_t>(points));
     for (auto& p : pts) p = Eigen::Vector4f(u(rng), u(rng), h(rng), std::floor(in(rng)));
-    msgs.push_back({"/points", "sensor_msgs/msg/PointCloud2", t + 3000000, SimpleCloud(t, "base_link", pts, extras)});
+    msgs.push_back({"/points", "sensor_msgs/msg/PointCloud2", t + 3000000,
+                    SimpleCloud(t, "base_link", pts, extras)});
     if (truth) {
       truth->clouds.push_back(pts);
       truth->stamps_ns.push_back(t);
       truth->T_odom_base.push_back(DrivePose(static_cast<double>(t - kT0) * 1e-9));
     }
   }
-  std::stable_sort(msgs.begin(), msgs.end(), [](const Msg& a, const Msg& b) { return a.log_time_ns < b.log_time_ns; });
+  std::stable_sort(msgs.begin(), msgs.end(),
+                   [](const Msg& a, const Msg& b) { return a.log_time_ns < b.log_time_ns; });
   return msgs;
 }
 
@@ -417,32 +424,40 @@ void WriteDb3(const std::string& path, const std::vector<Msg>& msgs, int v) {
   };
   // rosbag2_storage_sqlite3 schemas: v1 (Foxy) topics without QoS; v2 + offered_qos_profiles;
   // v3 + schema table; v4 + type_description_hash and the metadata table.
-  std::string topics = "CREATE TABLE topics(id INTEGER PRIMARY KEY, name TEXT NOT NULL, type TEXT NOT NULL, "
-                       "serialization_format TEXT NOT NULL";
+  std::string topics =
+      "CREATE TABLE topics(id INTEGER PRIMARY KEY, name TEXT NOT NULL, type TEXT NOT NULL, "
+      "serialization_format TEXT NOT NULL";
   if (v >= 2) topics += ", offered_qos_profiles TEXT NOT NULL";
   if (v >= 4) topics += ", type_description_hash TEXT NOT NULL";
   exec(topics + ")");
-  exec("CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER NOT NULL, timestamp INTEGER NOT NULL, "
-       "data BLOB NOT NULL)");
+  exec(
+      "CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER NOT NULL, timestamp INTEGER "
+      "NOT NULL, "
+      "data BLOB NOT NULL)");
   exec("CREATE INDEX timestamp_idx ON messages (timestamp ASC)");
   if (v >= 3) {
     exec("CREATE TABLE schema(schema_version INTEGER PRIMARY KEY, ros_distro TEXT NOT NULL)");
     exec("INSERT INTO schema VALUES(" + std::to_string(v) + ", 'humble')");
   }
-  if (v >= 4) exec("CREATE TABLE metadata(id INTEGER PRIMARY KEY, metadata_version INTEGER NOT NULL, metadata TEXT NOT NULL)");
+  if (v >= 4)
+    exec(
+        "CREATE TABLE metadata(id INTEGER PRIMARY KEY, metadata_version INTEGER NOT NULL, metadata "
+        "TEXT NOT NULL)");
   std::map<std::string, int> ids;
   exec("BEGIN");
   for (const auto& m : msgs) {
     if (ids.count(m.topic)) continue;
     const int id = static_cast<int>(ids.size()) + 1;
     ids[m.topic] = id;
-    std::string sql = "INSERT INTO topics VALUES(" + std::to_string(id) + ", '" + m.topic + "', '" + m.type + "', 'cdr'";
+    std::string sql = "INSERT INTO topics VALUES(" + std::to_string(id) + ", '" + m.topic + "', '" +
+                      m.type + "', 'cdr'";
     if (v >= 2) sql += ", ''";
     if (v >= 4) sql += ", 'RIHS01_00'";
     exec(sql + ")");
   }
   sqlite3_stmt* st = nullptr;
-  sqlite3_prepare_v2(db, "INSERT INTO messages(topic_id, timestamp, data) VALUES(?, ?, ?)", -1, &st, nullptr);
+  sqlite3_prepare_v2(db, "INSERT INTO messages(topic_id, timestamp, data) VALUES(?, ?, ?)", -1, &st,
+                     nullptr);
   for (const auto& m : msgs) {
     sqlite3_bind_int(st, 1, ids[m.topic]);
     sqlite3_bind_int64(st, 2, m.log_time_ns);
@@ -455,7 +470,8 @@ void WriteDb3(const std::string& path, const std::vector<Msg>& msgs, int v) {
   sqlite3_close(db);
 }
 
-void WriteMetadataYaml(const std::string& dir, const std::string& storage, const std::string& file) {
+void WriteMetadataYaml(const std::string& dir, const std::string& storage,
+                       const std::string& file) {
   std::ofstream(dir + "/metadata.yaml")
       << "rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: " << storage
       << "\n  duration:\n    nanoseconds: 0\n  relative_file_paths:\n    - " << file

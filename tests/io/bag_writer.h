@@ -4,11 +4,10 @@
 // an MCAP writer (chunked with zstd / lz4 / none, or unchunked; Message Index, Chunk Index and
 // Statistics in the summary optional) and a rosbag2 sqlite3 writer (schema versions 1-4).
 
+#include <Eigen/Geometry>
 #include <cstdint>
 #include <string>
 #include <vector>
-
-#include <Eigen/Geometry>
 
 namespace mapkeep::testing::bag {
 
@@ -49,7 +48,8 @@ std::vector<uint8_t> SimpleCloud(int64_t stamp_ns, const std::string& frame,
                                  const std::vector<Eigen::Vector4f>& xyzi, bool extras);
 std::vector<uint8_t> Odometry(int64_t stamp_ns, const std::string& parent, const std::string& child,
                               const Eigen::Isometry3d& T);
-std::vector<uint8_t> PoseStamped(int64_t stamp_ns, const std::string& frame, const Eigen::Isometry3d& T);
+std::vector<uint8_t> PoseStamped(int64_t stamp_ns, const std::string& frame,
+                                 const Eigen::Isometry3d& T);
 struct Tf {
   int64_t stamp_ns;
   std::string parent, child;
@@ -67,9 +67,9 @@ struct Msg {
 struct McapOptions {
   std::string compression = "zstd";  // "zstd", "lz4", "" (none)
   bool chunked = true;
-  size_t chunk_messages = 4;          // messages per chunk
-  bool summary = true;                // Schema/Channel/Chunk Index/Statistics after Data End
-  bool crc = true;                    // chunk and data-section CRCs
+  size_t chunk_messages = 4;  // messages per chunk
+  bool summary = true;        // Schema/Channel/Chunk Index/Statistics after Data End
+  bool crc = true;            // chunk and data-section CRCs
 };
 std::vector<uint8_t> WriteMcap(const std::vector<Msg>& msgs, const McapOptions& o = {});
 

@@ -3,11 +3,12 @@
 // truncation and byte flips giving errors (never crashes).
 
 #pragma GCC diagnostic ignored "-Wrestrict"  // GCC 12 false positive (PR 105329)
+#include "core/io/cdr.h"
+
 #include <gtest/gtest.h>
 
 #include <cstring>
 
-#include "core/io/cdr.h"
 #include "tests/io/bag_writer.h"
 
 namespace mapkeep::io::ros {
@@ -92,8 +93,9 @@ TEST(Cdr, TfMessageEmptyAndSeveral) {
 TEST(Cdr, PointCloudUnalignedFieldsAndDoubles) {
   // point_step 28: x float64 at 1, y float32 at 9, z float32 at 13, intensity uint16 at 17,
   // time float64 at 19 (seconds), ring uint8 at 27 -- nothing aligned.
-  const std::vector<tb::PointField> fields = {{"x", 1, 8}, {"y", 9, 7}, {"z", 13, 7},
-                                              {"intensity", 17, 4}, {"time", 19, 8}, {"ring", 27, 2}};
+  const std::vector<tb::PointField> fields = {{"x", 1, 8},     {"y", 9, 7},
+                                              {"z", 13, 7},    {"intensity", 17, 4},
+                                              {"time", 19, 8}, {"ring", 27, 2}};
   const uint32_t step = 28;
   std::vector<uint8_t> rec(3 * step, 0);
   for (int i = 0; i < 3; ++i) {
@@ -126,7 +128,8 @@ TEST(Cdr, PointCloudUnalignedFieldsAndDoubles) {
 
 TEST(Cdr, OrganisedCloudWithRowPaddingAndHoles) {
   // 2 rows x 3 columns, 8 padding bytes per row, the middle of row 0 a NaN hole.
-  const std::vector<tb::PointField> fields = {{"x", 0, 7}, {"y", 4, 7}, {"z", 8, 7}, {"t", 12, 6}, {"ring", 16, 4}};
+  const std::vector<tb::PointField> fields = {
+      {"x", 0, 7}, {"y", 4, 7}, {"z", 8, 7}, {"t", 12, 6}, {"ring", 16, 4}};
   const uint32_t step = 18;
   std::vector<uint8_t> rec(6 * step, 0);
   for (int i = 0; i < 6; ++i) {
@@ -144,8 +147,8 @@ TEST(Cdr, OrganisedCloudWithRowPaddingAndHoles) {
   EXPECT_EQ(r->height, 2u);
   EXPECT_EQ(r->dropped_non_finite, 1u);
   ASSERT_EQ(r->cloud.size(), 5u);
-  EXPECT_FLOAT_EQ(r->cloud.points[1].x(), 2.0f);   // the hole is gone
-  EXPECT_FLOAT_EQ(r->cloud.points[4].y(), 50.0f);  // row 1 read with row_step
+  EXPECT_FLOAT_EQ(r->cloud.points[1].x(), 2.0f);       // the hole is gone
+  EXPECT_FLOAT_EQ(r->cloud.points[4].y(), 50.0f);      // row 1 read with row_step
   EXPECT_NEAR(r->cloud.timestamp[4], 2500e-9, 1e-15);  // uint32 ns -> s
   EXPECT_EQ(r->ring[1], 0);
   EXPECT_EQ(r->ring[2], 1);
@@ -158,16 +161,20 @@ TEST(Cdr, EmptyCloudAndMissingXyz) {
   ASSERT_TRUE(r.ok()) << r.status().ToString();
   EXPECT_EQ(r->cloud.size(), 0u);
   // Width 0 with a huge height and row_step 0 (found by fuzz_cdr: it looped over the rows).
-  auto tall = tb::PointCloud2(1, "l", 4000000000u, 0, {{"x", 0, 7}, {"y", 4, 7}, {"z", 8, 7}}, 12, {});
+  auto tall =
+      tb::PointCloud2(1, "l", 4000000000u, 0, {{"x", 0, 7}, {"y", 4, 7}, {"z", 8, 7}}, 12, {});
   auto rt = DecodePointCloud2(tall.data(), tall.size(), "c");
   ASSERT_TRUE(rt.ok()) << rt.status().ToString();
   EXPECT_EQ(rt->cloud.size(), 0u);
-  auto noz = tb::PointCloud2(1, "l", 1, 1, {{"x", 0, 7}, {"y", 4, 7}}, 8, std::vector<uint8_t>(8, 0));
+  auto noz =
+      tb::PointCloud2(1, "l", 1, 1, {{"x", 0, 7}, {"y", 4, 7}}, 8, std::vector<uint8_t>(8, 0));
   auto rz = DecodePointCloud2(noz.data(), noz.size(), "c");
   ASSERT_FALSE(rz.ok());
-  EXPECT_NE(rz.status().message().find("no x, y and z"), std::string::npos) << rz.status().message();
+  EXPECT_NE(rz.status().message().find("no x, y and z"), std::string::npos)
+      << rz.status().message();
   // A field past point_step.
-  auto past = tb::PointCloud2(1, "l", 1, 1, {{"x", 0, 7}, {"y", 4, 7}, {"z", 10, 7}}, 12, std::vector<uint8_t>(12, 0));
+  auto past = tb::PointCloud2(1, "l", 1, 1, {{"x", 0, 7}, {"y", 4, 7}, {"z", 10, 7}}, 12,
+                              std::vector<uint8_t>(12, 0));
   auto rp = DecodePointCloud2(past.data(), past.size(), "c");
   ASSERT_FALSE(rp.ok());
   EXPECT_NE(rp.status().message().find("does not fit in point_step"), std::string::npos);
@@ -218,7 +225,8 @@ TEST(Cdr, EveryTruncationIsAnErrorAndFlipsNeverCrash) {
   }
   // A flip in the quaternion makes it non-unit: named.
   auto bad = odom;
-  bad[bad.size() - 78 * 8 - 1] ^= 0x01;  // top byte of qw (before 78 covariance/twist doubles): halves it
+  bad[bad.size() - 78 * 8 - 1] ^=
+      0x01;  // top byte of qw (before 78 covariance/twist doubles): halves it
   auto r = DecodeOdometry(bad.data(), bad.size(), "odom");
   ASSERT_FALSE(r.ok());
   EXPECT_NE(r.status().message().find("quaternion"), std::string::npos) << r.status().message();

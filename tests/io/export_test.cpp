@@ -26,7 +26,8 @@ PointCloud RandomMap(size_t n, uint32_t seed, double x0, double x1, double y0, d
   std::uniform_real_distribution<double> ux(x0, x1), uy(y0, y1), uz(-2, 10), ui(0, 1000);
   PointCloud c;
   for (size_t i = 0; i < n; ++i) {
-    c.points.emplace_back(static_cast<float>(ux(rng)), static_cast<float>(uy(rng)), static_cast<float>(uz(rng)));
+    c.points.emplace_back(static_cast<float>(ux(rng)), static_cast<float>(uy(rng)),
+                          static_cast<float>(uz(rng)));
     c.intensity.push_back(static_cast<float>(std::floor(ui(rng))));
   }
   return c;
@@ -103,13 +104,14 @@ TEST(AutowareExport, MetadataErrorsNameTheLine) {
 TEST(LasExport, RoundTripWithClassesAndWkt) {
   TempDir dir;
   PointCloud map = RandomMap(2000, 11, -50, 50, -50, 50);
-  const std::vector<uint16_t> classes = {semantic::kTerrain, semantic::kVegetation, semantic::kBuilding,
-                                         semantic::kRoad, semantic::kPole, semantic::kOutlier,
-                                         semantic::kOtherGround, semantic::kOtherStructure,
-                                         semantic::kUnlabeled};
+  const std::vector<uint16_t> classes = {
+      semantic::kTerrain,     semantic::kVegetation,     semantic::kBuilding,
+      semantic::kRoad,        semantic::kPole,           semantic::kOutlier,
+      semantic::kOtherGround, semantic::kOtherStructure, semantic::kUnlabeled};
   for (size_t i = 0; i < map.size(); ++i) map.label.push_back(classes[i % classes.size()]);
   map.timestamp.assign(map.size(), 0.0);
-  for (size_t i = 0; i < map.size(); ++i) map.timestamp[i] = 1000.0 + 0.001 * static_cast<double>(i);
+  for (size_t i = 0; i < map.size(); ++i)
+    map.timestamp[i] = 1000.0 + 0.001 * static_cast<double>(i);
   LasWriteOptions o;
   o.crs_wkt = "PROJCS[\"ETRS89 / UTM zone 32N\",GEOGCS[\"ETRS89\"],AUTHORITY[\"EPSG\",\"25832\"]]";
   o.origin = Eigen::Vector3d(500000.0, 5400000.0, 100.0);  // georeferenced far from zero

@@ -2,11 +2,12 @@
 // and without the summary; every truncation and a byte flip in each record is an error.
 
 #pragma GCC diagnostic ignored "-Wrestrict"  // GCC 12 false positive (PR 105329)
+#include "core/io/mcap.h"
+
 #include <gtest/gtest.h>
 
 #include <cstring>
 
-#include "core/io/mcap.h"
 #include "tests/io/bag_writer.h"
 
 namespace mapkeep::io::mcap {
@@ -23,7 +24,8 @@ std::vector<tb::Msg> SmallRecording() {
     msgs.push_back({"/odom", "nav_msgs/msg/Odometry", t, tb::Odometry(t, "odom", "base_link", T)});
     if (i % 2 == 0) {
       std::vector<Eigen::Vector4f> pts = {{1, 2, 3, 4}, {5, 6, 7, 8}};
-      msgs.push_back({"/points", "sensor_msgs/msg/PointCloud2", t + 1, tb::SimpleCloud(t + 1, "base_link", pts, false)});
+      msgs.push_back({"/points", "sensor_msgs/msg/PointCloud2", t + 1,
+                      tb::SimpleCloud(t + 1, "base_link", pts, false)});
     }
   }
   return msgs;
@@ -57,7 +59,8 @@ TEST(Mcap, ReadsEveryCompressionChunkedOrNot) {
         o.chunk_messages = 3;
         const auto file = tb::WriteMcap(msgs, o);
         auto b = ParseMcap(file.data(), file.size(), "rec.mcap");
-        ASSERT_TRUE(b.ok()) << comp << " " << chunked << " " << summary << ": " << b.status().ToString();
+        ASSERT_TRUE(b.ok()) << comp << " " << chunked << " " << summary << ": "
+                            << b.status().ToString();
         EXPECT_EQ(b->storage, "mcap");
         ExpectSame(*b, msgs);
       }
@@ -102,7 +105,8 @@ TEST(Mcap, AByteFlipInEachRecordIsAnError) {
           auto bad = file;
           bad[at] ^= 0x5A;
           auto b = ParseMcap(bad.data(), bad.size(), "flip.mcap");
-          EXPECT_FALSE(b.ok()) << comp << " chunked " << chunked << ": op " << int(r.op) << " flip at " << at;
+          EXPECT_FALSE(b.ok()) << comp << " chunked " << chunked << ": op " << int(r.op)
+                               << " flip at " << at;
         }
       }
       // Magic at both ends.
@@ -134,7 +138,8 @@ TEST(Mcap, NamedErrors) {
   plain.compression = "";
   const auto file = tb::WriteMcap(msgs, plain);
   const auto recs = tb::McapRecords(file);
-  const auto chunk = std::find_if(recs.begin(), recs.end(), [](const auto& r) { return r.op == 0x06; });
+  const auto chunk =
+      std::find_if(recs.begin(), recs.end(), [](const auto& r) { return r.op == 0x06; });
   ASSERT_NE(chunk, recs.end());
   // CRC mismatch: a flipped byte inside an uncompressed chunk's records.
   {
@@ -143,13 +148,16 @@ TEST(Mcap, NamedErrors) {
     auto b = ParseMcap(bad.data(), bad.size(), "m");
     ASSERT_FALSE(b.ok());
     EXPECT_EQ(b.status().code(), StatusCode::kCorruption);
-    EXPECT_NE(b.status().message().find("Chunk CRC mismatch"), std::string::npos) << b.status().message();
-    EXPECT_NE(b.status().message().find("byte " + std::to_string(chunk->offset)), std::string::npos);
+    EXPECT_NE(b.status().message().find("Chunk CRC mismatch"), std::string::npos)
+        << b.status().message();
+    EXPECT_NE(b.status().message().find("byte " + std::to_string(chunk->offset)),
+              std::string::npos);
   }
   // Truncated chunk: the records length claims more than the record holds.
   {
     auto bad = file;
-    // Chunk content: start, end, uncompressed_size (8 each), crc (4), compression "" (4), records length.
+    // Chunk content: start, end, uncompressed_size (8 each), crc (4), compression "" (4), records
+    // length.
     const size_t len_at = chunk->offset + 9 + 8 + 8 + 8 + 4 + 4;
     uint64_t len;
     std::memcpy(&len, bad.data() + len_at, 8);
@@ -157,7 +165,8 @@ TEST(Mcap, NamedErrors) {
     std::memcpy(bad.data() + len_at, &len, 8);
     auto b = ParseMcap(bad.data(), bad.size(), "m");
     ASSERT_FALSE(b.ok());
-    EXPECT_NE(b.status().message().find("truncated chunk"), std::string::npos) << b.status().message();
+    EXPECT_NE(b.status().message().find("truncated chunk"), std::string::npos)
+        << b.status().message();
   }
   // A corrupt zstd payload.
   {
@@ -177,7 +186,8 @@ TEST(Mcap, NamedErrors) {
     recl -= 5;
     std::memcpy(zf.data() + len_at, &rl, 8);
     std::memcpy(zf.data() + zc->offset + 1, &recl, 8);
-    zf.erase(zf.begin() + static_cast<long>(zc->offset + zc->length - 5), zf.begin() + static_cast<long>(zc->offset + zc->length));
+    zf.erase(zf.begin() + static_cast<long>(zc->offset + zc->length - 5),
+             zf.begin() + static_cast<long>(zc->offset + zc->length));
     auto b = ParseMcap(zf.data(), zf.size(), "m");
     ASSERT_FALSE(b.ok());
     EXPECT_NE(b.status().message().find("zstd chunk"), std::string::npos) << b.status().message();

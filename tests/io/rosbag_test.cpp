@@ -3,6 +3,8 @@
 // auto-detection and its errors, /tf frame pairs, /tf_static extrinsics, --every.
 
 #pragma GCC diagnostic ignored "-Wrestrict"  // GCC 12 false positive (PR 105329)
+#include "core/io/rosbag.h"
+
 #include <gtest/gtest.h>
 
 #include <cstring>
@@ -11,7 +13,6 @@
 
 #include "client/bag_db3.h"
 #include "core/io/mcap.h"
-#include "core/io/rosbag.h"
 #include "core/io/session.h"
 #include "tests/common/test_support.h"
 #include "tests/io/bag_writer.h"
@@ -36,7 +37,8 @@ void ExpectSessionMatchesTruth(const std::string& dir, const tb::Truth& truth, s
   for (size_t i = 0; i < n; ++i) {
     const size_t j = i * every;
     EXPECT_LT(MaxPoseError(s->T_session_scan[i], truth.T_odom_base[j]), 1e-6) << "scan " << i;
-    EXPECT_NEAR(s->scan_times_s[i], static_cast<double>(truth.stamps_ns[j] - truth.stamps_ns[0]) * 1e-9, 1e-9);
+    EXPECT_NEAR(s->scan_times_s[i],
+                static_cast<double>(truth.stamps_ns[j] - truth.stamps_ns[0]) * 1e-9, 1e-9);
     auto scan = LoadScan(*s, i);
     ASSERT_TRUE(scan.ok()) << scan.status().ToString();
     ASSERT_EQ(scan->size(), truth.clouds[j].size());
@@ -79,9 +81,11 @@ TEST(Db3, GarbageAndFlipsAreErrorsNotCrashes) {
   tb::WriteDb3(path, tb::MakeDrive(2, 20, 2, nullptr), 3);
   const std::vector<uint8_t> bytes = *ReadFileBytes(path);
   const std::string text = "not a database, just some text that is long enough to look like a file";
-  auto g = mapkeep::cli::ParseDb3(reinterpret_cast<const uint8_t*>(text.data()), text.size(), "t.db3");
+  auto g =
+      mapkeep::cli::ParseDb3(reinterpret_cast<const uint8_t*>(text.data()), text.size(), "t.db3");
   ASSERT_FALSE(g.ok());
-  EXPECT_NE(g.status().message().find("not an SQLite database"), std::string::npos) << g.status().message();
+  EXPECT_NE(g.status().message().find("not an SQLite database"), std::string::npos)
+      << g.status().message();
   // Truncations at page boundaries and inside the header, and flips across the file.
   for (size_t len : {size_t{0}, size_t{50}, size_t{100}, bytes.size() / 2, bytes.size() - 1}) {
     auto r = mapkeep::cli::ParseDb3(bytes.data(), len, "cut.db3");
@@ -99,9 +103,7 @@ TEST(Db3, GarbageAndFlipsAreErrorsNotCrashes) {
   }
   // An SQLite file that is not a bag.
   const std::string other = tmp.File("other.db3");
-  {
-    std::ofstream(other) << "";
-  }
+  { std::ofstream(other) << ""; }
   auto e = mapkeep::cli::ReadDb3(other);
   ASSERT_FALSE(e.ok());
 }
@@ -121,7 +123,9 @@ TEST(BagImport, McapAndDb3DirectoriesGiveTheTruth) {
     tb::McapOptions o;
     o.compression = comp;
     const auto file = tb::WriteMcap(msgs, o);
-    std::ofstream(dir + "/rec_0.mcap", std::ios::binary).write(reinterpret_cast<const char*>(file.data()), static_cast<std::streamsize>(file.size()));
+    std::ofstream(dir + "/rec_0.mcap", std::ios::binary)
+        .write(reinterpret_cast<const char*>(file.data()),
+               static_cast<std::streamsize>(file.size()));
     tb::WriteMetadataYaml(dir, "mcap", "rec_0.mcap");
     bags.push_back(dir);
   }
@@ -180,7 +184,8 @@ TEST(BagImport, EveryNthAndInterpolationWindow) {
   ASSERT_TRUE(b.ok());
   auto st = ImportToSession(*b, {}, tmp.File("gap"), nullptr);
   ASSERT_FALSE(st.ok());
-  EXPECT_NE(st.message().find("no pose within the interpolation window"), std::string::npos) << st.message();
+  EXPECT_NE(st.message().find("no pose within the interpolation window"), std::string::npos)
+      << st.message();
   EXPECT_NE(st.message().find("message 2"), std::string::npos) << st.message();
 }
 
@@ -199,7 +204,8 @@ TEST(BagImport, TopicChoicesAndErrors) {
     if (m.topic == "/odom") odom_only.push_back(m);
   auto st = ImportToSession(parse(odom_only), {}, tmp.File("a"), nullptr);
   ASSERT_FALSE(st.ok());
-  EXPECT_NE(st.message().find("no sensor_msgs/msg/PointCloud2 topic"), std::string::npos) << st.message();
+  EXPECT_NE(st.message().find("no sensor_msgs/msg/PointCloud2 topic"), std::string::npos)
+      << st.message();
   EXPECT_NE(st.message().find("/odom"), std::string::npos);
   // Two cloud topics: the error lists both; --points-topic picks one.
   auto two = msgs;
@@ -241,14 +247,19 @@ TEST(BagImport, TfFramePairAndStaticExtrinsic) {
   T_base_lidar.translation() = Eigen::Vector3d(0.3, 0.0, 1.8);
   T_base_lidar.linear() = Eigen::AngleAxisd(0.1, Eigen::Vector3d::UnitY()).toRotationMatrix();
   std::vector<tb::Msg> msgs;
-  msgs.push_back({"/tf_static", "tf2_msgs/msg/TFMessage", tb::kT0, tb::TfMessage({{tb::kT0, "base_link", "lidar", T_base_lidar}})});
+  msgs.push_back({"/tf_static", "tf2_msgs/msg/TFMessage", tb::kT0,
+                  tb::TfMessage({{tb::kT0, "base_link", "lidar", T_base_lidar}})});
   size_t cloud = 0;
   for (const auto& m : drive) {
     if (m.topic == "/odom") {
-      const Eigen::Isometry3d T = tb::DrivePose(static_cast<double>(m.log_time_ns - tb::kT0) * 1e-9);
-      msgs.push_back({"/tf", "tf2_msgs/msg/TFMessage", m.log_time_ns, tb::TfMessage({{m.log_time_ns, "odom", "base_link", T}})});
+      const Eigen::Isometry3d T =
+          tb::DrivePose(static_cast<double>(m.log_time_ns - tb::kT0) * 1e-9);
+      msgs.push_back({"/tf", "tf2_msgs/msg/TFMessage", m.log_time_ns,
+                      tb::TfMessage({{m.log_time_ns, "odom", "base_link", T}})});
     } else {
-      msgs.push_back({"/points", m.type, m.log_time_ns, tb::SimpleCloud(truth.stamps_ns[cloud], "lidar", truth.clouds[cloud], false)});
+      msgs.push_back(
+          {"/points", m.type, m.log_time_ns,
+           tb::SimpleCloud(truth.stamps_ns[cloud], "lidar", truth.clouds[cloud], false)});
       ++cloud;
     }
   }
@@ -275,7 +286,8 @@ TEST(BagImport, TfFramePairAndStaticExtrinsic) {
   ASSERT_TRUE(ImportToSession(*b, p, tmp.File("s2"), nullptr).ok());
   auto s2 = OpenSession(tmp.File("s2"));
   ASSERT_TRUE(s2.ok());
-  for (size_t i = 0; i < 4; ++i) EXPECT_LT(MaxPoseError(s2->T_session_scan[i], s->T_session_scan[i]), 1e-9);
+  for (size_t i = 0; i < 4; ++i)
+    EXPECT_LT(MaxPoseError(s2->T_session_scan[i], s->T_session_scan[i]), 1e-9);
   p.frame_pair = "odom:nosuchframe";
   st = ImportToSession(*b, p, tmp.File("s3"), nullptr);
   ASSERT_FALSE(st.ok());

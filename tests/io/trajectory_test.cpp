@@ -2,6 +2,8 @@
 // as a session.
 
 #pragma GCC diagnostic ignored "-Wrestrict"  // GCC 12 false positive (PR 105329)
+#include "core/io/trajectory.h"
+
 #include <gtest/gtest.h>
 
 #include <cstdio>
@@ -10,7 +12,6 @@
 
 #include "core/io/cloud_io.h"
 #include "core/io/session.h"
-#include "core/io/trajectory.h"
 #include "tests/common/test_support.h"
 
 namespace mapkeep::io {
@@ -20,14 +21,16 @@ using testing::TempDir;
 
 Isometry3d Pose(double x, double y, double z, double yaw) { return MakeTransform(x, y, z, yaw); }
 
-void WriteTum(const std::string& path, const std::vector<double>& t, const std::vector<Isometry3d>& T) {
+void WriteTum(const std::string& path, const std::vector<double>& t,
+              const std::vector<Isometry3d>& T) {
   std::ofstream f(path);
   f << "# timestamp tx ty tz qx qy qz qw\n";
   char buf[256];
   for (size_t i = 0; i < t.size(); ++i) {
     const Eigen::Quaterniond q(T[i].linear());
     std::snprintf(buf, sizeof(buf), "%.9f %.9f %.9f %.9f %.12f %.12f %.12f %.12f\n", t[i],
-                  T[i].translation().x(), T[i].translation().y(), T[i].translation().z(), q.x(), q.y(), q.z(), q.w());
+                  T[i].translation().x(), T[i].translation().y(), T[i].translation().z(), q.x(),
+                  q.y(), q.z(), q.w());
     f << buf;
   }
 }
@@ -65,7 +68,8 @@ TEST(Trajectory, TumAndKittiImportAsSessionPoses) {
     ASSERT_TRUE(s.ok()) << s.status().ToString();
     ASSERT_EQ(s->num_scans(), 4u);
     for (size_t i = 0; i < 4; ++i) {
-      EXPECT_LT((s->T_session_scan[i].matrix() - poses[i].matrix()).cwiseAbs().maxCoeff(), 1e-8) << file << " " << i;
+      EXPECT_LT((s->T_session_scan[i].matrix() - poses[i].matrix()).cwiseAbs().maxCoeff(), 1e-8)
+          << file << " " << i;
       auto c = LoadScan(*s, i);
       ASSERT_TRUE(c.ok());
       EXPECT_EQ(c->size(), Scan(static_cast<int>(i)).size());
@@ -90,7 +94,8 @@ TEST(Trajectory, ErrorsNameFileAndLine) {
   std::ofstream(dir.File("seven.txt")) << "0 1 2 3 0 0 0\n";
   r = ReadTrajectory(dir.File("seven.txt"));
   ASSERT_FALSE(r.ok());
-  EXPECT_NE(r.status().message().find("seven.txt:1: 7 numbers"), std::string::npos) << r.status().message();
+  EXPECT_NE(r.status().message().find("seven.txt:1: 7 numbers"), std::string::npos)
+      << r.status().message();
   std::ofstream(dir.File("back.txt")) << "1 0 0 0 0 0 0 1\n0.5 0 0 0 0 0 0 1\n";
   r = ReadTrajectory(dir.File("back.txt"));
   ASSERT_FALSE(r.ok());
@@ -152,7 +157,8 @@ TEST(Trajectory, ScLioSamSaverLayoutOpensAsASession) {
   std::ofstream(d + "/optimized_poses.txt", std::ios::app) << "1 0 0 0 0 1 0 0 0 0 1 0\n";
   auto bad = OpenSession(d);
   ASSERT_FALSE(bad.ok());
-  EXPECT_NE(bad.status().message().find("optimized_poses.txt has 4 poses, Scans/ has 3"), std::string::npos)
+  EXPECT_NE(bad.status().message().find("optimized_poses.txt has 4 poses, Scans/ has 3"),
+            std::string::npos)
       << bad.status().message();
 }
 
