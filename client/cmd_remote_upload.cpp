@@ -82,6 +82,9 @@ int Run(const Opts& o, const Globals& g) {
   namespace fs = std::filesystem;
   std::string archive;
   json session_json = json::object();
+  // Options (--server, keys) are checked before a bag is converted, not after.
+  auto conn = ConnectRemote(g);
+  if (!conn.ok()) return PrintError(g, conn.status());
   std::error_code ec;
   std::string dir = o.session;
   TempSessionDir converted;
@@ -123,8 +126,6 @@ int Run(const Opts& o, const Globals& g) {
   } else {
     return PrintError(g, Status::InvalidArgument(o.session + ": not a session directory or a ROS 2 bag"));
   }
-  auto conn = ConnectRemote(g);
-  if (!conn.ok()) return PrintError(g, conn.status());
   auto& c = **conn;
   ProgressBar bar(g, "upload " + fs::path(o.session).filename().string());
   Result<json> done = Status::Internal("not started");
