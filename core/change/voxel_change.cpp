@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <bitset>
 #include <cmath>
+#include <limits>
 
 #include "core/common/kdtree.h"
 #include "core/common/parallel.h"
@@ -176,7 +177,7 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
                           VoxelChangeResult& r) {
   const SemanticVoxelGrid& g = r.session_grid;
   // Ground-like voxels: flat (normal within 45 deg of vertical, or none) and within 0.5 m of the
-  // lowest session voxel of their column. New ground is
+  // lowest session voxel within 2 m. New ground is
   // emerging only where the prior saw something standing on it (a column of the prior reaching
   // more than 0.5 m above it: a demolished house, a container taken away); otherwise it is
   // ground the prior's rays never reached, and it does not link the things standing on it.
@@ -190,6 +191,10 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
     col_min_z[id] = std::min(col_min_z[id], g.centroids[v].z());
   }
   const float inv_voxel = 1.0f / g.voxel_size_m;
+  // 2 m: half the width of the widest thing a sensor on the street sees the roof of (a van, a
+  // container, a shed), so its roof's neighbourhood reaches the ground beside it.
+  constexpr float kGroundRadius = 2.0f;
+  const int ground_cells = static_cast<int>(std::ceil(kGroundRadius * inv_voxel));
   VoxelMap prior_column(prior.size() / 8 + 16);
   std::vector<float> prior_col_max_z;
   for (const auto& q : prior.points) {
@@ -207,7 +212,16 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
     const float z = g.centroids[v].z();
     const Eigen::Vector3f& n = g.normals[v];
     const bool flat = n.isZero() || std::abs(n.z()) >= 0.7f;  // a wall's foot is not ground
-    if (flat && z <= col_min_z[column_min.Find({k.x, k.y, 0})] + kGroundBand) {
+    // The ground near it: the lowest voxel of the columns within kGroundRadius (a roof is the
+    // lowest voxel of its own column: the ground under a shed or a car is hidden).
+    float ground = std::numeric_limits<float>::infinity();
+    if (flat)
+      for (int dy = -ground_cells; dy <= ground_cells; ++dy)
+        for (int dx = -ground_cells; dx <= ground_cells; ++dx) {
+          const uint32_t c = column_min.Find({k.x + dx, k.y + dy, 0});
+          if (c != VoxelMap::kEmpty) ground = std::min(ground, col_min_z[c]);
+        }
+    if (flat && z <= ground + kGroundBand) {
       const uint32_t pc = prior_column.Find({k.x, k.y, 0});
       if (pc == VoxelMap::kEmpty || prior_col_max_z[pc] <= z + kGroundBand) {
         r.session_in_overlap[v] = 0;  // newly explored ground
@@ -229,17 +243,26 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
   ParallelFor(cand.size(), [&](size_t b, size_t e) {
     for (size_t k = b; k < e; ++k) {
       const Eigen::Vector3f c = g.centroids[cand[k]];
-      uint32_t j;
-      float d2;
-      if (!origin_tree.Nearest(c, &j, &d2) || d2 <= 0) continue;
-      const float dist = std::sqrt(d2);
-      const Eigen::Vector3f u = (c - origins[j]) / dist;
-      for (float t = 0.5f * g.voxel_size_m + kCell; t <= p.emerging_behind_m && !behind[k]; t += kStep) {
-        const VoxelKey key = ToVoxelKey(c + t * u, inv);
-        for (int dz = -1; dz <= 1 && !behind[k]; ++dz)
-          for (int dy = -1; dy <= 1 && !behind[k]; ++dy)
-            for (int dx = -1; dx <= 1 && !behind[k]; ++dx)
-              if (occupied.Find({key.x + dx, key.y + dy, key.z + dz}) != VoxelMap::kEmpty) behind[k] = 1;
+      const size_t want = static_cast<size_t>(std::clamp(p.emerging_origins, 1, 64));
+      uint32_t near[64];
+      float near_d2[64];
+      const size_t found = origin_tree.Knn(c, want, near, near_d2);
+      for (size_t n = 0; n < found; ++n) {
+        const uint32_t j = near[n];
+        const float dist = (c - origins[j]).norm();
+        if (!(dist > 0)) continue;
+        const Eigen::Vector3f u = (c - origins[j]) / dist;
+        // Behind it (what it now hides) or just in front of it (what stood before it and is
+        // gone: boards taken off a facade, a house demolished before what it hid).
+        for (float t = -p.emerging_behind_m; t <= p.emerging_behind_m && !behind[k]; t += kStep) {
+          if (std::abs(t) < 0.5f * g.voxel_size_m + kCell || t < 1.0f - dist) continue;
+          const VoxelKey key = ToVoxelKey(c + t * u, inv);
+          for (int dz = -1; dz <= 1 && !behind[k]; ++dz)
+            for (int dy = -1; dy <= 1 && !behind[k]; ++dy)
+              for (int dx = -1; dx <= 1 && !behind[k]; ++dx)
+                if (occupied.Find({key.x + dx, key.y + dy, key.z + dz}) != VoxelMap::kEmpty) behind[k] = 1;
+        }
+        if (behind[k]) break;
       }
     }
   }, p.num_threads);

@@ -112,10 +112,21 @@ struct VoxelChangeParams {
   /// newly explored. 2 m: boards stand 0.5 m and containers a metre or two in front of what
   /// they hide; a building's back wall, seen by the prior from another street, is 8 m and
   /// more behind its front (0 = off: every new voxel in the prior's footprint is emerging).
+  /// The sight line is also searched up to the same distance in front of the voxel (boards
+  /// taken off a facade: the prior's surface stood before it).
   /// New ground (within 0.5 m of the lowest voxel of its column) is emerging only where the
   /// prior's points stand more than 0.5 m above it in the same column (a house demolished, a
   /// container taken away), and it does not link the voxels standing on it.
-  float emerging_behind_m = 2.0f;
+  /// OFF by default: on the held-out town worlds it raised delta precision (seed 101, vlp32c:
+  /// 0.68 -> 0.84, 0.57 -> 0.68, 0.22 -> 0.25 over three sessions) but cut the recall of the
+  /// added surface far more (0.64 -> 0.27, 0.98 -> 0.36, 0.80 -> 0.02): most added surface there
+  /// is the ground a demolished house exposed, in columns where the prior held nothing (its
+  /// roof was never seen), which this rule calls first reached. BENCHMARK.md, "Issue 21,
+  /// seventh session".
+  float emerging_behind_m = 0.0f;
+  /// Sight lines of the emerging_origins nearest scans are tried (any one with the prior behind
+  /// will do): the nearest scan alone may not have seen the voxel (occluded, out of its FOV).
+  int emerging_origins = 1;
   int completion_min_obsolete = 2;       // obsolete voxels a component must touch
   float completion_max_unchanged = 0.25f;  // unchanged contacts per obsolete contact, at most
   CoexistPolicy coexist = CoexistPolicy::kMergeByDensity;

@@ -268,6 +268,9 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
     const Epoch& x = ep[static_cast<size_t>(e)];
     const Truth truth = MakeTruth(*world, ep, e, static_returns, all[static_cast<size_t>(e)]);
     pipeline::ProcessParams pp;
+    // Experiments with change step 7 (VoxelChangeParams::emerging_behind_m / emerging_origins).
+    if (const char* ev = std::getenv("HB_BEHIND_M")) pp.voxel.emerging_behind_m = std::strtof(ev, nullptr);
+    if (const char* ev = std::getenv("HB_BEHIND_K")) pp.voxel.emerging_origins = std::atoi(ev);
     persistence::PersistenceHistory next;
     pp.history = have_history ? &history : nullptr;
     pp.history_out = &next;

@@ -678,7 +678,8 @@ TEST(VoxelChangeTest, EmergingNeedsThePriorBehindItFirstReachedSurfaceIsNewlyExp
     EXPECT_GT(n, 200u);
     return n ? static_cast<double>(k) / n : 0.0;
   };
-  const VoxelChangeParams now;
+  VoxelChangeParams now;
+  now.emerging_behind_m = 2.0f;  // step 7 on (off by default, see the parameter)
   VoxelChangeParams before;
   before.emerging_behind_m = 0.0f;
   // Before step 7 the first-reached facade in the prior's footprint was called emerging.
