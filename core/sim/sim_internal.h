@@ -98,4 +98,18 @@ uint16_t TownGroundClass(const World& w, double x, double y);
 /// Samples the surface of one primitive at `spacing_m` (map frame).
 void SamplePrimSurface(const WorldPrim& p, double spacing_m, std::vector<Eigen::Vector3d>& out);
 
+/// Appends a new object (id = its 1-based index; present, static, at the identity in each of
+/// the world's epochs) and returns it: the generators' common start of every object.
+inline Object& NewObject(World& w, ObjectKind kind, uint16_t semantic_class) {
+  Object o;
+  o.id = static_cast<uint32_t>(w.objects.size() + 1);
+  o.kind = kind;
+  o.semantic_class = semantic_class;
+  o.exists.assign(w.num_epochs, 1);
+  o.T_map_object.assign(w.num_epochs, Isometry3d::Identity());
+  o.state.assign(w.num_epochs, State::kStatic);
+  w.objects.push_back(std::move(o));
+  return w.objects.back();
+}
+
 }  // namespace mapkeep::sim::internal

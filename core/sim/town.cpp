@@ -119,17 +119,7 @@ struct Town {
 
   double H(const Vec2& p) const { return w.GroundHeight(p.x(), p.y()); }
 
-  Object& NewObject(ObjectKind kind, uint16_t cls) {
-    Object o;
-    o.id = static_cast<uint32_t>(w.objects.size() + 1);
-    o.kind = kind;
-    o.semantic_class = cls;
-    o.exists.assign(K, 1);
-    o.T_map_object.assign(K, Isometry3d::Identity());
-    o.state.assign(K, State::kStatic);
-    w.objects.push_back(std::move(o));
-    return w.objects.back();
-  }
+  Object& NewObject(ObjectKind kind, uint16_t cls) { return internal::NewObject(w, kind, cls); }
 
   // Pose on the ground; with a footprint, the origin sinks to its lowest corner (nothing floats).
   Isometry3d Pose(const Vec2& p, double yaw, double hx = 0.0, double hy = 0.0) const {

@@ -223,17 +223,7 @@ struct Builder {
 
   double H(double lx, double ly) const { return w.GroundHeight(lx + c.x(), ly + c.y()); }
 
-  Object& NewObject(ObjectKind kind, uint16_t cls) {
-    Object o;
-    o.id = static_cast<uint32_t>(w.objects.size() + 1);
-    o.kind = kind;
-    o.semantic_class = cls;
-    o.exists.assign(K, 1);
-    o.T_map_object.assign(K, Isometry3d::Identity());
-    o.state.assign(K, State::kStatic);
-    w.objects.push_back(std::move(o));
-    return w.objects.back();
-  }
+  Object& NewObject(ObjectKind kind, uint16_t cls) { return internal::NewObject(w, kind, cls); }
 
   // Pose on the ground at local (lx, ly); `sink` lowers the origin to the lowest corner of a
   // footprint of half extents (hx, hy) so that nothing floats on a slope.
