@@ -454,7 +454,8 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   // A prior of scans is a raw session: its own moving objects go before it serves as the map
   // (issue 21), exactly as the first session of a map in mapkeepd (FirstSession).
   MapInput cleaned;
-  const bool prior_is_session = !prior_input.single_map && !prior_input.T_frame_scan.empty();
+  const bool prior_is_session =
+      params.clean_prior_session && !prior_input.single_map && !prior_input.T_frame_scan.empty();
   if (prior_is_session) {
     tick(0.01, "prior");
     const auto tp = Clock::now();

@@ -102,6 +102,10 @@ struct ProcessParams {
   /// removes (quasi-static by the survival model alone) are kept when they lie outside the
   /// session's observed region; they go once a session looks at them.
   bool keep_unobserved_prior = true;
+  /// A prior given as a session of scans is cleaned of its own moving objects first
+  /// (CleanPriorSession). false: it is taken as it is (a session known to hold nothing that
+  /// moves; benchmarks that isolate the cleaning).
+  bool clean_prior_session = true;
   const persistence::PersistenceHistory* history = nullptr;
   /// When set: receives `history` (or an empty one) updated with this session's evidence
   /// (persistence::UpdateHistory) — what the daemon stores with the new version.

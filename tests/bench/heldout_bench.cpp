@@ -271,6 +271,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
     // Experiments with change step 7 (VoxelChangeParams::emerging_behind_m / emerging_origins).
     if (const char* ev = std::getenv("HB_BEHIND_M")) pp.voxel.emerging_behind_m = std::strtof(ev, nullptr);
     if (const char* ev = std::getenv("HB_BEHIND_K")) pp.voxel.emerging_origins = std::atoi(ev);
+    if (std::getenv("HB_NO_PRIOR_CLEAN")) pp.clean_prior_session = false;  // isolate the cleaning
     persistence::PersistenceHistory next;
     pp.history = have_history ? &history : nullptr;
     pp.history_out = &next;

@@ -141,7 +141,17 @@ TEST(PriorSession, ItsOwnMovingObjectsAndALeadCarAreRemovedWithoutLabels) {
     if (is_car[i] && lifelong.AnyWithin(prior.cloud.points[i], 0.02f)) ++car_in_map;
   EXPECT_LE(car_in_map, car_kept)
       << car_in_map << " of " << car << " lead-car points in the lifelong map";
-}
+
+  // Taken as it is (clean_prior_session off), the prior keeps the car for the lifelong map.
+  pp.clean_prior_session = false;
+  auto raw = RunProcess(prior, session, pp);
+  ASSERT_TRUE(raw.ok()) << raw.status().ToString();
+  EXPECT_EQ(raw->report.prior_in_session_removed, 0u);
+  KdTree3f raw_map(raw->lifelong_map.points);
+  size_t car_in_raw = 0;
+  for (size_t i = 0; i < is_car.size(); ++i)
+    if (is_car[i] && raw_map.AnyWithin(prior.cloud.points[i], 0.02f)) ++car_in_raw;
+  EXPECT_GT(car_in_raw, car_in_map);}
 
 }  // namespace
 }  // namespace mapkeep::pipeline
