@@ -11,6 +11,10 @@ namespace mapkeep::change {
 namespace {
 
 // One thread's partial grid: key -> index into bits.
+inline uint16_t SaturatingAdd(uint32_t a, uint32_t b) {
+  return static_cast<uint16_t>(std::min<uint32_t>(65535, a + b));
+}
+
 struct PartialGrid {
   VoxelMap index;
   std::vector<VoxelKey> keys;
@@ -52,119 +56,160 @@ size_t ObservationGrid::num_hit() const {
                                            [](uint8_t s) { return (s & kObservedHit) != 0; }));
 }
 
-Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_map,
-                                 const std::vector<uint32_t>& scan_index,
-                                 const std::vector<Eigen::Vector3f>& origins_map,
-                                 const RayCastParams& params) {
+namespace {
+
+// Checks the arguments of CastRays / CastRaysAt and sorts the returns by scan (counting sort),
+// so that each worker takes whole scans.
+Status SortByScan(const std::vector<Eigen::Vector3f>& endpoints_map, const std::vector<uint32_t>& scan_index,
+                  size_t num_scans, const RayCastParams& params, std::vector<uint32_t>& scan_offsets,
+                  std::vector<uint32_t>& order) {
   if (params.voxel_size_m <= 0.0f)
     return Status::InvalidArgument("ray casting: voxel_size_m must be > 0");
   if (scan_index.size() != endpoints_map.size())
     return Status::InvalidArgument("ray casting: " + std::to_string(endpoints_map.size()) +
                                    " endpoints but " + std::to_string(scan_index.size()) +
                                    " scan indices");
-  const size_t num_scans = origins_map.size();
   for (size_t i = 0; i < scan_index.size(); ++i)
     if (scan_index[i] >= num_scans)
       return Status::InvalidArgument("ray casting: point " + std::to_string(i) + " has scan index " +
                                      std::to_string(scan_index[i]) + " but only " +
                                      std::to_string(num_scans) + " scan origins are given");
-  // Counting sort of the returns by scan, so each worker takes whole scans.
-  std::vector<uint32_t> scan_offsets(num_scans + 1, 0);
+  scan_offsets.assign(num_scans + 1, 0);
   for (uint32_t s : scan_index) ++scan_offsets[s + 1];
   for (size_t s = 0; s < num_scans; ++s) scan_offsets[s + 1] += scan_offsets[s];
-  std::vector<uint32_t> order(endpoints_map.size());
-  {
-    std::vector<uint32_t> cursor(scan_offsets.begin(), scan_offsets.end() - 1);
-    for (size_t i = 0; i < scan_index.size(); ++i) order[cursor[scan_index[i]]++] = static_cast<uint32_t>(i);
-  }
+  order.resize(endpoints_map.size());
+  std::vector<uint32_t> cursor(scan_offsets.begin(), scan_offsets.end() - 1);
+  for (size_t i = 0; i < scan_index.size(); ++i) order[cursor[scan_index[i]]++] = static_cast<uint32_t>(i);
+  return Status::Ok();
+}
+
+// The rays of scan s: one per return (deduplicated per endpoint voxel) and the no-return rays
+// (RayCastParams). walker.Return(o, p, end_key, t_stop) walks a return's ray (voxels entered
+// before t_stop are free, end_key is the hit); walker.Free(o, q) walks a no-return ray.
+template <typename Walker>
+void CastScan(const std::vector<Eigen::Vector3f>& endpoints_map, const std::vector<uint32_t>& order,
+              uint32_t b, uint32_t e, const Eigen::Vector3f& o, const RayCastParams& params, VoxelMap& seen,
+              std::vector<uint8_t>& occupied, Walker& walker) {
   const float inv = 1.0f / params.voxel_size_m;
   const double min_r2 = double(params.min_range_m) * params.min_range_m;
   const double max_r2 = params.max_range_m > 0 ? double(params.max_range_m) * params.max_range_m : 1e300;
+  if (params.dedupe_per_scan) {
+    seen.Clear();
+    seen.Reserve(e - b);
+  }
+  for (uint32_t k = b; k < e; ++k) {
+    const Eigen::Vector3f& p = endpoints_map[order[k]];
+    const double r2 = (p - o).cast<double>().squaredNorm();
+    if (r2 < min_r2 || r2 > max_r2) continue;
+    const VoxelKey end_key = ToVoxelKey(p, inv);
+    if (params.dedupe_per_scan) {
+      if (seen.Find(end_key) != VoxelMap::kEmpty) continue;
+      seen.Insert(end_key, 1);
+    }
+    const double len_vox = std::sqrt(r2) * inv;
+    const double t_stop = len_vox > 0 ? 1.0 - params.free_margin_voxels / len_vox : 0.0;
+    walker.Return(o, p, end_key, t_stop);
+  }
+  if (!(params.cast_no_return_rays && params.no_return_bin_deg > 0 && params.no_return_range_m > 0)) return;
+  // Direction bins of this scan's returns (map frame, about the origin).
+  const double bin = params.no_return_bin_deg * M_PI / 180.0;
+  const int n_az = std::max(1, static_cast<int>(std::ceil(2 * M_PI / bin)));
+  const int n_el = std::max(1, static_cast<int>(std::ceil(M_PI / bin)));
+  occupied.assign(static_cast<size_t>(n_az) * n_el, 0);
+  int el_lo = n_el, el_hi = -1;
+  double r_max = 0.0;
+  for (uint32_t k = b; k < e; ++k) {
+    const Eigen::Vector3d d = (endpoints_map[order[k]] - o).cast<double>();
+    const double r = d.norm();
+    if (r < 1e-6) continue;
+    r_max = std::max(r_max, r);
+    const int ia = std::clamp(static_cast<int>((std::atan2(d.y(), d.x()) + M_PI) / bin), 0, n_az - 1);
+    const int ie = std::clamp(static_cast<int>((std::asin(std::clamp(d.z() / r, -1.0, 1.0)) + M_PI / 2) / bin), 0, n_el - 1);
+    occupied[static_cast<size_t>(ie) * n_az + ia] = 1;
+    el_lo = std::min(el_lo, ie);
+    el_hi = std::max(el_hi, ie);
+  }
+  // Never longer than this scan's longest return (beyond it "no return" may mean "out of
+  // range").
+  float range = std::min(params.no_return_range_m, static_cast<float>(0.95 * r_max));
+  if (params.max_range_m > 0) range = std::min(range, params.max_range_m);
+  // Bins strictly inside the returns' elevation span (the edge bins are partly outside
+  // the field of view) and wholly above the horizon: a downward beam without a return
+  // more likely left the sensor's range or met an absorbing surface than open space.
+  const int el_first_up = static_cast<int>(std::ceil((M_PI / 2) / bin));
+  for (int ie = std::max(el_lo + 1, el_first_up); ie < el_hi; ++ie)
+    for (int ia = 0; ia < n_az; ++ia) {
+      if (occupied[static_cast<size_t>(ie) * n_az + ia]) continue;
+      const double az = (ia + 0.5) * bin - M_PI, el = (ie + 0.5) * bin - M_PI / 2;
+      const Eigen::Vector3f dir(static_cast<float>(std::cos(el) * std::cos(az)),
+                                static_cast<float>(std::cos(el) * std::sin(az)),
+                                static_cast<float>(std::sin(el)));
+      walker.Free(o, Eigen::Vector3f(o + range * dir));
+    }
+}
 
+// Runs work(t) on `threads` threads (t = 0 on the caller's).
+template <typename Work>
+void RunOnThreads(size_t threads, Work&& work) {
+  std::vector<std::thread> pool;
+  for (size_t t = 1; t < threads; ++t) pool.emplace_back(work, t);
+  work(0);
+  for (auto& th : pool) th.join();
+}
+
+size_t CastThreads(const RayCastParams& params, size_t num_scans) {
   size_t threads = params.num_threads > 0 ? static_cast<size_t>(params.num_threads)
                                           : std::max(1u, std::thread::hardware_concurrency());
-  threads = std::max<size_t>(1, std::min(threads, num_scans));
+  return std::max<size_t>(1, std::min(threads, num_scans));
+}
+
+}  // namespace
+
+Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_map,
+                                 const std::vector<uint32_t>& scan_index,
+                                 const std::vector<Eigen::Vector3f>& origins_map,
+                                 const RayCastParams& params) {
+  const size_t num_scans = origins_map.size();
+  std::vector<uint32_t> scan_offsets, order;
+  MAPKEEP_RETURN_IF_ERROR(SortByScan(endpoints_map, scan_index, num_scans, params, scan_offsets, order));
+  const float inv = 1.0f / params.voxel_size_m;
+  const size_t threads = CastThreads(params, num_scans);
   std::vector<PartialGrid> parts(threads);
-  std::vector<std::thread> pool;
-  auto work = [&](size_t t) {
+  struct Walker {
+    PartialGrid& g;
+    float inv;
+    uint32_t scan = 0;
+    void Return(const Eigen::Vector3f& o, const Eigen::Vector3f& p, const VoxelKey& end_key, double t_stop) {
+      ++g.rays;
+      TraverseVoxels(o, p, inv, [&](const VoxelKey& key, double t_enter) {
+        ++g.traversed;
+        if (key == end_key) return;
+        if (t_enter < t_stop) g.Mark(key, kObservedFree, scan);
+      });
+      g.Mark(end_key, kObservedHit, scan);
+    }
+    void Free(const Eigen::Vector3f& o, const Eigen::Vector3f& q) {
+      ++g.rays;
+      ++g.no_return_rays;
+      TraverseVoxels(o, q, inv, [&](const VoxelKey& key, double) {
+        ++g.traversed;
+        g.Mark(key, kObservedFree, scan);
+      });
+    }
+  };
+  RunOnThreads(threads, [&](size_t t) {
     PartialGrid& g = parts[t];
     g.index.Reserve(1 << 16);
     VoxelMap seen;
     std::vector<uint8_t> occupied;
+    Walker walker{g, inv};
     for (size_t s = t; s < num_scans; s += threads) {  // interleaved: balances near/far scans
       const uint32_t b = scan_offsets[s], e = scan_offsets[s + 1];
       if (b == e) continue;
-      const Eigen::Vector3f o = origins_map[s];
-      if (params.dedupe_per_scan) {
-        seen.Clear();
-        seen.Reserve(e - b);
-      }
-      for (uint32_t k = b; k < e; ++k) {
-        const Eigen::Vector3f& p = endpoints_map[order[k]];
-        const double r2 = (p - o).cast<double>().squaredNorm();
-        if (r2 < min_r2 || r2 > max_r2) continue;
-        const VoxelKey end_key = ToVoxelKey(p, inv);
-        if (params.dedupe_per_scan) {
-          if (seen.Find(end_key) != VoxelMap::kEmpty) continue;
-          seen.Insert(end_key, 1);
-        }
-        const double len_vox = std::sqrt(r2) * inv;
-        const double t_stop = len_vox > 0 ? 1.0 - params.free_margin_voxels / len_vox : 0.0;
-        ++g.rays;
-        TraverseVoxels(o, p, inv, [&](const VoxelKey& key, double t_enter) {
-          ++g.traversed;
-          if (key == end_key) return;
-          if (t_enter < t_stop) g.Mark(key, kObservedFree, static_cast<uint32_t>(s));
-        });
-        g.Mark(end_key, kObservedHit, static_cast<uint32_t>(s));
-      }
-      if (params.cast_no_return_rays && params.no_return_bin_deg > 0 && params.no_return_range_m > 0) {
-        // Direction bins of this scan's returns (map frame, about the origin).
-        const double bin = params.no_return_bin_deg * M_PI / 180.0;
-        const int n_az = std::max(1, static_cast<int>(std::ceil(2 * M_PI / bin)));
-        const int n_el = std::max(1, static_cast<int>(std::ceil(M_PI / bin)));
-        occupied.assign(static_cast<size_t>(n_az) * n_el, 0);
-        int el_lo = n_el, el_hi = -1;
-        double r_max = 0.0;
-        for (uint32_t k = b; k < e; ++k) {
-          const Eigen::Vector3d d = (endpoints_map[order[k]] - o).cast<double>();
-          const double r = d.norm();
-          if (r < 1e-6) continue;
-          r_max = std::max(r_max, r);
-          const int ia = std::clamp(static_cast<int>((std::atan2(d.y(), d.x()) + M_PI) / bin), 0, n_az - 1);
-          const int ie = std::clamp(static_cast<int>((std::asin(std::clamp(d.z() / r, -1.0, 1.0)) + M_PI / 2) / bin), 0, n_el - 1);
-          occupied[static_cast<size_t>(ie) * n_az + ia] = 1;
-          el_lo = std::min(el_lo, ie);
-          el_hi = std::max(el_hi, ie);
-        }
-        // Never longer than this scan's longest return (beyond it "no return" may mean "out of
-        // range").
-        float range = std::min(params.no_return_range_m, static_cast<float>(0.95 * r_max));
-        if (params.max_range_m > 0) range = std::min(range, params.max_range_m);
-        // Bins strictly inside the returns' elevation span (the edge bins are partly outside
-        // the field of view) and wholly above the horizon: a downward beam without a return
-        // more likely left the sensor's range or met an absorbing surface than open space.
-        const int el_first_up = static_cast<int>(std::ceil((M_PI / 2) / bin));
-        for (int ie = std::max(el_lo + 1, el_first_up); ie < el_hi; ++ie)
-          for (int ia = 0; ia < n_az; ++ia) {
-            if (occupied[static_cast<size_t>(ie) * n_az + ia]) continue;
-            const double az = (ia + 0.5) * bin - M_PI, el = (ie + 0.5) * bin - M_PI / 2;
-            const Eigen::Vector3f dir(static_cast<float>(std::cos(el) * std::cos(az)),
-                                      static_cast<float>(std::cos(el) * std::sin(az)),
-                                      static_cast<float>(std::sin(el)));
-            ++g.rays;
-            ++g.no_return_rays;
-            TraverseVoxels(o, Eigen::Vector3f(o + range * dir), inv, [&](const VoxelKey& key, double) {
-              ++g.traversed;
-              g.Mark(key, kObservedFree, static_cast<uint32_t>(s));
-            });
-          }
-      }
+      walker.scan = static_cast<uint32_t>(s);
+      CastScan(endpoints_map, order, b, e, origins_map[s], params, seen, occupied, walker);
     }
-  };
-  for (size_t t = 1; t < threads; ++t) pool.emplace_back(work, t);
-  work(0);
-  for (auto& th : pool) th.join();
+  });
 
   ObservationGrid grid;
   grid.voxel_size_m_ = params.voxel_size_m;
@@ -186,7 +231,6 @@ Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_m
   grid.state_.reserve(total);
   grid.free_count_.reserve(total);
   grid.hit_count_.reserve(total);
-  auto sat = [](uint32_t a, uint32_t b) { return static_cast<uint16_t>(std::min<uint32_t>(65535, a + b)); };
   for (const auto& p : parts) {
     grid.rays_cast_ += p.rays;
     grid.no_return_rays_ += p.no_return_rays;
@@ -201,11 +245,175 @@ Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_m
         grid.hit_count_.push_back(p.hit_count[i]);
       } else {
         grid.state_[j] |= p.bits[i];
-        grid.free_count_[j] = sat(grid.free_count_[j], p.free_count[i]);
-        grid.hit_count_[j] = sat(grid.hit_count_[j], p.hit_count[i]);
+        grid.free_count_[j] = SaturatingAdd(grid.free_count_[j], p.free_count[i]);
+        grid.hit_count_[j] = SaturatingAdd(grid.hit_count_[j], p.hit_count[i]);
       }
     }
   }
+  return grid;
+}
+
+namespace {
+
+// Per-thread tallies over the query voxels of CastRaysAt (indexed like its query keys).
+struct QueryTally {
+  std::vector<uint8_t> bits;
+  std::vector<uint16_t> free_count, hit_count;
+  std::vector<uint32_t> last_free_scan, last_hit_scan;  // scan + 1 that last counted (0 none)
+  size_t rays = 0, no_return_rays = 0, traversed = 0;
+  explicit QueryTally(size_t n)
+      : bits(n, 0), free_count(n, 0), hit_count(n, 0), last_free_scan(n, 0), last_hit_scan(n, 0) {}
+  void Mark(uint32_t i, uint8_t b, uint32_t scan) {
+    bits[i] |= b;
+    uint32_t& last = b == kObservedFree ? last_free_scan[i] : last_hit_scan[i];
+    uint16_t& count = b == kObservedFree ? free_count[i] : hit_count[i];
+    if (last != scan + 1 && count < 65535) ++count;
+    last = scan + 1;
+  }
+};
+
+// Voxels of the segment pa -> pb (voxel units, double) in order, as TraverseVoxels, but only
+// inside the blocks of kBlock^3 voxels that `blocks` holds: a coarse walk over blocks skips
+// empty space (sky, air over roads) in one step per block, and inside a held block the fine
+// walk starts from the exact voxel boundaries of the whole segment, so that the voxels and
+// their entry parameters are those of the full walk. visit(key, t_enter).
+constexpr int kBlockShift = 3;  // 8^3 voxels per block: 2 m blocks at 0.25 m voxels
+template <typename Visit>
+void TraverseHeldBlocks(const Eigen::Vector3d& pa, const Eigen::Vector3d& pb, const VoxelMap& blocks,
+                        size_t& traversed, Visit&& visit) {
+  constexpr double kB = 1 << kBlockShift;
+  const Eigen::Vector3d d = pb - pa;
+  const int32_t kend[3] = {static_cast<int32_t>(std::floor(pb.x())), static_cast<int32_t>(std::floor(pb.y())),
+                           static_cast<int32_t>(std::floor(pb.z()))};
+  int step[3];
+  double t_delta[3];
+  for (int i = 0; i < 3; ++i) {
+    step[i] = d[i] > 0 ? 1 : (d[i] < 0 ? -1 : 0);
+    t_delta[i] = d[i] != 0 ? 1.0 / std::abs(d[i]) : 1e300;
+  }
+  TraverseUnitVoxels(pa / kB, pb / kB, [&](const VoxelKey& bk, double tb) {
+    ++traversed;
+    if (blocks.Find(bk) == VoxelMap::kEmpty) return;
+    const int32_t lo[3] = {bk.x << kBlockShift, bk.y << kBlockShift, bk.z << kBlockShift};
+    int32_t k[3];
+    double t_max[3];
+    for (int i = 0; i < 3; ++i) {
+      const double q = pa[i] + tb * d[i];
+      k[i] = std::clamp(static_cast<int32_t>(std::floor(q)), lo[i], lo[i] + (1 << kBlockShift) - 1);
+      t_max[i] = step[i] > 0 ? (k[i] + 1 - pa[i]) / d[i] : (step[i] < 0 ? (k[i] - pa[i]) / d[i] : 1e300);
+    }
+    double t_enter = tb;
+    for (int guard = 0; guard < 3 * (1 << kBlockShift) + 3; ++guard) {
+      ++traversed;
+      visit(VoxelKey{k[0], k[1], k[2]}, t_enter);
+      if (k[0] == kend[0] && k[1] == kend[1] && k[2] == kend[2]) return;
+      const int axis = (t_max[0] < t_max[1]) ? (t_max[0] < t_max[2] ? 0 : 2) : (t_max[1] < t_max[2] ? 1 : 2);
+      t_enter = t_max[axis];
+      if (t_enter > 1.0) return;
+      k[axis] += step[axis];
+      if (k[axis] < lo[axis] || k[axis] >= lo[axis] + (1 << kBlockShift)) return;  // left the block
+      t_max[axis] += t_delta[axis];
+    }
+  });
+}
+
+}  // namespace
+
+Result<ObservationGrid> CastRaysAt(const std::vector<Eigen::Vector3f>& endpoints_map,
+                                   const std::vector<uint32_t>& scan_index,
+                                   const std::vector<Eigen::Vector3f>& origins_map,
+                                   const std::vector<Eigen::Vector3f>& query_points,
+                                   const RayCastParams& params) {
+  const size_t num_scans = origins_map.size();
+  std::vector<uint32_t> scan_offsets, order;
+  MAPKEEP_RETURN_IF_ERROR(SortByScan(endpoints_map, scan_index, num_scans, params, scan_offsets, order));
+  const float inv = 1.0f / params.voxel_size_m;
+  // The query voxels and the blocks that hold them.
+  VoxelMap query(query_points.size() / 4 + 16), blocks;
+  std::vector<VoxelKey> qkeys;
+  for (const Eigen::Vector3f& p : query_points) {
+    if (!p.allFinite()) continue;
+    const VoxelKey k = ToVoxelKey(p, inv);
+    if (query.Insert(k, static_cast<uint32_t>(qkeys.size())) == qkeys.size()) qkeys.push_back(k);
+  }
+  blocks.Reserve(qkeys.size() / 16 + 16);
+  for (const VoxelKey& k : qkeys) blocks.Insert({k.x >> kBlockShift, k.y >> kBlockShift, k.z >> kBlockShift}, 1);
+
+  const size_t threads = CastThreads(params, num_scans);
+  std::vector<QueryTally> parts;
+  parts.reserve(threads);
+  for (size_t t = 0; t < threads; ++t) parts.emplace_back(qkeys.size());
+  struct Walker {
+    QueryTally& g;
+    const VoxelMap& query;
+    const VoxelMap& blocks;
+    float inv;
+    uint32_t scan = 0;
+    void Return(const Eigen::Vector3f& o, const Eigen::Vector3f& p, const VoxelKey& end_key, double t_stop) {
+      ++g.rays;
+      TraverseHeldBlocks(o.cast<double>() * inv, p.cast<double>() * inv, blocks, g.traversed,
+                         [&](const VoxelKey& key, double t_enter) {
+                           if (key == end_key || !(t_enter < t_stop)) return;
+                           const uint32_t i = query.Find(key);
+                           if (i != VoxelMap::kEmpty) g.Mark(i, kObservedFree, scan);
+                         });
+      const uint32_t i = query.Find(end_key);
+      if (i != VoxelMap::kEmpty) g.Mark(i, kObservedHit, scan);
+    }
+    void Free(const Eigen::Vector3f& o, const Eigen::Vector3f& q) {
+      ++g.rays;
+      ++g.no_return_rays;
+      TraverseHeldBlocks(o.cast<double>() * inv, q.cast<double>() * inv, blocks, g.traversed,
+                         [&](const VoxelKey& key, double) {
+                           const uint32_t i = query.Find(key);
+                           if (i != VoxelMap::kEmpty) g.Mark(i, kObservedFree, scan);
+                         });
+    }
+  };
+  RunOnThreads(threads, [&](size_t t) {
+    VoxelMap seen;
+    std::vector<uint8_t> occupied;
+    Walker walker{parts[t], query, blocks, inv};
+    for (size_t s = t; s < num_scans; s += threads) {  // interleaved: balances near/far scans
+      const uint32_t b = scan_offsets[s], e = scan_offsets[s + 1];
+      if (b == e) continue;
+      walker.scan = static_cast<uint32_t>(s);
+      CastScan(endpoints_map, order, b, e, origins_map[s], params, seen, occupied, walker);
+    }
+  });
+
+  ObservationGrid grid;
+  grid.voxel_size_m_ = params.voxel_size_m;
+  QueryTally& all = parts[0];
+  for (size_t t = 1; t < threads; ++t) {
+    const QueryTally& p = parts[t];
+    for (size_t i = 0; i < qkeys.size(); ++i) {
+      all.bits[i] |= p.bits[i];
+      all.free_count[i] = SaturatingAdd(all.free_count[i], p.free_count[i]);
+      all.hit_count[i] = SaturatingAdd(all.hit_count[i], p.hit_count[i]);
+    }
+    all.rays += p.rays;
+    all.no_return_rays += p.no_return_rays;
+    all.traversed += p.traversed;
+  }
+  size_t observed = 0;
+  for (uint8_t b : all.bits) observed += b != 0;
+  grid.index_.Reserve(observed);
+  grid.keys_.reserve(observed);
+  grid.state_.reserve(observed);
+  grid.free_count_.reserve(observed);
+  grid.hit_count_.reserve(observed);
+  for (size_t i = 0; i < qkeys.size(); ++i) {
+    if (!all.bits[i]) continue;
+    grid.index_.Insert(qkeys[i], static_cast<uint32_t>(grid.keys_.size()));
+    grid.keys_.push_back(qkeys[i]);
+    grid.state_.push_back(all.bits[i]);
+    grid.free_count_.push_back(all.free_count[i]);
+    grid.hit_count_.push_back(all.hit_count[i]);
+  }
+  grid.rays_cast_ = all.rays;
+  grid.no_return_rays_ = all.no_return_rays;
+  grid.voxels_traversed_ = all.traversed;
   return grid;
 }
 

@@ -88,6 +88,11 @@ class ObservationGrid {
                                           const std::vector<uint32_t>&,
                                           const std::vector<Eigen::Vector3f>&,
                                           const RayCastParams&);
+  friend Result<ObservationGrid> CastRaysAt(const std::vector<Eigen::Vector3f>&,
+                                            const std::vector<uint32_t>&,
+                                            const std::vector<Eigen::Vector3f>&,
+                                            const std::vector<Eigen::Vector3f>&,
+                                            const RayCastParams&);
   float voxel_size_m_ = 0.5f;
   VoxelMap index_;
   std::vector<VoxelKey> keys_;
@@ -105,11 +110,27 @@ Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_m
                                  const std::vector<Eigen::Vector3f>& origins_map,
                                  const RayCastParams& params = {});
 
+/// CastRays for the voxels that hold one of `query_points` only: the grid holds those of them
+/// that some ray observed, with the same bits and counts as CastRays gives them, and nothing
+/// else (a point elsewhere reads as never observed). What the pipeline asks of the session's
+/// observed region is asked at the prior map's points, so this is all it needs; the rays skip
+/// every 2 m block without a query voxel in one step (sky, the air over the road), which makes
+/// the cost follow the map's surface near the session rather than the rays' length.
+/// voxels_traversed() counts block steps and the voxel steps inside held blocks.
+Result<ObservationGrid> CastRaysAt(const std::vector<Eigen::Vector3f>& endpoints_map,
+                                   const std::vector<uint32_t>& scan_index,
+                                   const std::vector<Eigen::Vector3f>& origins_map,
+                                   const std::vector<Eigen::Vector3f>& query_points,
+                                   const RayCastParams& params = {});
+
 /// Calls visit(key, t_enter) for each voxel the segment a -> b traverses, in order, including
 /// a's and b's voxels; t_enter in [0,1] is where the segment enters the voxel. Exposed for tests.
 template <typename Visit>
 void TraverseVoxels(const Eigen::Vector3f& a, const Eigen::Vector3f& b, float inv_voxel_size,
                     Visit&& visit);
+/// The same walk for a segment given in voxel units (voxels of size 1).
+template <typename Visit>
+void TraverseUnitVoxels(const Eigen::Vector3d& pa, const Eigen::Vector3d& pb, Visit&& visit);
 
 /// xy columns (cell_size_m) holding points, dilated by `dilate_cells`.
 class Footprint2D {
@@ -235,8 +256,11 @@ Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>& endpoints_m
 template <typename Visit>
 void TraverseVoxels(const Eigen::Vector3f& a, const Eigen::Vector3f& b, float inv_voxel_size,
                     Visit&& visit) {
-  const Eigen::Vector3d pa = a.cast<double>() * inv_voxel_size;
-  const Eigen::Vector3d pb = b.cast<double>() * inv_voxel_size;
+  TraverseUnitVoxels(a.cast<double>() * inv_voxel_size, b.cast<double>() * inv_voxel_size, visit);
+}
+
+template <typename Visit>
+void TraverseUnitVoxels(const Eigen::Vector3d& pa, const Eigen::Vector3d& pb, Visit&& visit) {
   const Eigen::Vector3d d = pb - pa;
   int32_t k[3] = {static_cast<int32_t>(std::floor(pa.x())), static_cast<int32_t>(std::floor(pa.y())),
                   static_cast<int32_t>(std::floor(pa.z()))};

@@ -274,25 +274,33 @@ Result<align::AlignResult> AlignStage(const MapInput& prior, const MapInput& ses
   return align::AlignSession(prior.cloud, session.cloud, ap, guess);
 }
 
-Result<SessionMap> BuildSessionMap(const MapInput& session, const Isometry3d& T_map_session,
-                                   const ProcessParams& params) {
+Result<SessionMap> SessionInMapFrame(const MapInput& session, const Isometry3d& T_map_session) {
   SessionMap sm;
   sm.cloud_map = Transformed(session.cloud, T_map_session);
   sm.scan_times_s = session.scan_times_s;
-  if (session.single_map || session.T_frame_scan.empty()) {
+  if (session.single_map || session.T_frame_scan.empty()) return sm;
+  sm.T_map_scan = align::ComposeScanPoses(T_map_session, session.T_frame_scan);
+  if (sm.cloud_map.scan_index.size() != sm.cloud_map.size())
+    return Status::InvalidArgument(session.source + ": session points carry no scan index");
+  return sm;
+}
+
+Result<SessionMap> BuildSessionMap(const MapInput& session, const Isometry3d& T_map_session,
+                                   const ProcessParams& params, const std::vector<Eigen::Vector3f>* observed_at) {
+  MAPKEEP_ASSIGN_OR_RETURN(SessionMap sm, SessionInMapFrame(session, T_map_session));
+  if (sm.T_map_scan.empty()) {
     sm.observed = change::ObservedRegion::FromFootprint(
         change::Footprint2D(sm.cloud_map.points, params.prior_footprint_cell_m, params.prior_footprint_dilate_cells));
     return sm;
   }
-  sm.T_map_scan = align::ComposeScanPoses(T_map_session, session.T_frame_scan);
-  if (sm.cloud_map.scan_index.size() != sm.cloud_map.size())
-    return Status::InvalidArgument(session.source + ": session points carry no scan index");
   std::vector<Eigen::Vector3f> origins(sm.T_map_scan.size());
   for (size_t i = 0; i < origins.size(); ++i) origins[i] = sm.T_map_scan[i].translation().cast<float>();
   change::RayCastParams rp = params.rays;
   if (rp.num_threads == 0) rp.num_threads = params.num_threads;
-  MAPKEEP_ASSIGN_OR_RETURN(change::ObservationGrid grid,
-                           change::CastRays(sm.cloud_map.points, sm.cloud_map.scan_index, origins, rp));
+  MAPKEEP_ASSIGN_OR_RETURN(
+      change::ObservationGrid grid,
+      observed_at ? change::CastRaysAt(sm.cloud_map.points, sm.cloud_map.scan_index, origins, *observed_at, rp)
+                  : change::CastRays(sm.cloud_map.points, sm.cloud_map.scan_index, origins, rp));
   sm.observed = change::ObservedRegion::FromRays(std::move(grid));
   change::ScanViewParams vp = params.views;
   if (vp.num_threads == 0) vp.num_threads = params.num_threads;
@@ -382,9 +390,11 @@ Result<ProcessOutput> FirstSession(const MapInput& session, const ProcessParams&
   rep.alignment.path = "first session";
   tick(0.1, "session map");
   auto t = Clock::now();
-  MAPKEEP_ASSIGN_OR_RETURN(SessionMap sm, BuildSessionMap(session, rep.T_map_session, params));
+  // Persistence needs the scans in the map frame; the observed region and the sight lines serve
+  // the change detection against a prior, which a first session has not.
+  MAPKEEP_ASSIGN_OR_RETURN(SessionMap sm, SessionInMapFrame(session, rep.T_map_session));
   AddTiming(rep, "session map", Since(t), session.cloud.size());
-  rep.session_observed_region = sm.observed.KindName();
+  rep.session_observed_region = "none";
   if (!sm.T_map_scan.empty()) {
     tick(0.5, "persistence");
     t = Clock::now();
@@ -475,7 +485,9 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
 
   tick(0.35, "session map");
   t = Clock::now();
-  MAPKEEP_ASSIGN_OR_RETURN(SessionMap sm, BuildSessionMap(session, rep.T_map_session, params));
+  // The observed region is only ever asked at the prior's points (restoring unobserved prior
+  // points below, the change detection's overlap): the rays are cast for their voxels only.
+  MAPKEEP_ASSIGN_OR_RETURN(SessionMap sm, BuildSessionMap(session, rep.T_map_session, params, &prior.cloud.points));
   AddTiming(rep, "session map", Since(t), session.cloud.size());
   rep.session_observed_region = sm.observed.KindName();
 

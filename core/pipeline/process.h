@@ -154,7 +154,7 @@ struct ProcessReport {
   /// (CleanPriorSession): its points removed by in-session evidence.
   size_t prior_in_session_removed = 0;
   std::string detector = "voxel";
-  std::string session_observed_region;      // "rays" | "footprint"
+  std::string session_observed_region;      // "rays" | "footprint" | "none" (first session: no prior to compare)
   change::ClassCounts prior_voxel_counts{}, session_voxel_counts{};
   change::ClassCounts lifelong_point_counts{}, delta_point_counts{};
   double change_area_ratio = 0.0;           // CAR (image detector; voxel: changed / overlap voxels)
@@ -200,8 +200,14 @@ struct SessionMap {
   change::ObservedRegion observed;       // rays (scans) or footprint (single map)
   change::ScanViews views;               // per-scan range images (empty for a single map)
 };
+/// With `observed_at`, the observed region is known at those points only (change::CastRaysAt:
+/// the pipeline asks it at the prior map's points); without, everywhere the rays went.
 Result<SessionMap> BuildSessionMap(const MapInput& session, const Isometry3d& T_map_session,
-                                   const ProcessParams& params);
+                                   const ProcessParams& params,
+                                   const std::vector<Eigen::Vector3f>* observed_at = nullptr);
+/// The session in the map frame (cloud, scan poses, times) without its observed region or sight
+/// lines: what persistence needs on its own (a first session). Fails when scans lack indices.
+Result<SessionMap> SessionInMapFrame(const MapInput& session, const Isometry3d& T_map_session);
 
 /// Persistence (core/persistence): static prior and static session maps + cluster decisions.
 Result<persistence::PersistenceResult> PersistenceStage(const PointCloud& prior_map,

@@ -1,5 +1,6 @@
 // Voxel change detection on ray-cast synthetic worlds: a box removed, a box added, a box that
 // stays, and a region behind a wall that the session never saw.
+#include <random>
 #include <set>
 
 #include <gtest/gtest.h>
@@ -162,6 +163,57 @@ Scene MakeScene() {
 const Scene& GetScene() {
   static const Scene scene = MakeScene();
   return scene;
+}
+
+// CastRaysAt is CastRays asked at the query points only: same bits and counts there, nothing
+// elsewhere, and far fewer voxel steps (empty blocks are skipped). Queries on the prior's
+// surface, on points in the air, in sky above the scene and behind the wall.
+TEST(CastRaysAtTest, SameBitsAndCountsAsTheFullCastAtTheQueryPoints) {
+  const Scene& s = GetScene();
+  std::vector<Eigen::Vector3f> query = s.prior_map.points;
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> u(-24.0f, 24.0f), h(0.0f, 12.0f);
+  for (int i = 0; i < 20000; ++i) query.emplace_back(u(rng), u(rng), h(rng));
+  for (int threads : {1, 2}) {
+    RayCastParams rp;
+    rp.num_threads = threads;
+    rp.no_return_range_m = 30.0f;
+    auto full = CastRays(s.session_map.points, s.session_map.scan_index, s.session_origins, rp);
+    auto at = CastRaysAt(s.session_map.points, s.session_map.scan_index, s.session_origins, query, rp);
+    ASSERT_TRUE(full.ok() && at.ok());
+    size_t observed = 0, differ = 0;
+    for (const Eigen::Vector3f& q : query) {
+      const uint8_t a = full->StateAt(q), b = at->StateAt(q);
+      observed += a != 0;
+      const bool d = a != b || full->FreeCountAt(q) != at->FreeCountAt(q) || full->HitCountAt(q) != at->HitCountAt(q);
+      differ += d;
+    }
+    EXPECT_GT(observed, query.size() / 4) << "the scene is mostly observed";
+    // Both walks are exact DDAs; where a ray passes within rounding of a voxel edge or of the
+    // free margin's end the two may step differently (10 of 292 k points here).
+    EXPECT_LE(differ, query.size() / 10000) << "of " << query.size() << " query points, threads " << threads;
+    EXPECT_EQ(at->rays_cast(), full->rays_cast());
+    EXPECT_LE(at->size(), full->size());
+    EXPECT_EQ(at->StateAt({0.1f, 0.1f, 40.0f}), 0) << "no query voxel there";
+  }
+  // Where the queries are few, the rays step over the empty blocks: the kept box alone.
+  std::vector<Eigen::Vector3f> box_only;
+  for (const Eigen::Vector3f& p : s.prior_map.points)
+    if (InBox(p, s.kept, 0.05f) && p.z() > 0.3f) box_only.push_back(p);
+  ASSERT_GT(box_only.size(), 100u);
+  auto full = CastRays(s.session_map.points, s.session_map.scan_index, s.session_origins);
+  auto few = CastRaysAt(s.session_map.points, s.session_map.scan_index, s.session_origins, box_only);
+  ASSERT_TRUE(full.ok() && few.ok());
+  EXPECT_LT(few->voxels_traversed() * 4, full->voxels_traversed());
+  size_t seen = 0;
+  for (const Eigen::Vector3f& q : box_only) {
+    EXPECT_EQ(few->StateAt(q), full->StateAt(q));
+    seen += few->StateAt(q) != 0;
+  }
+  EXPECT_GT(seen, box_only.size() / 2);
+  auto bad = CastRaysAt(s.session_map.points, {0}, s.session_origins, query);
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().message().find("scan indices"), std::string::npos);
 }
 
 struct Detection {

@@ -266,7 +266,7 @@ TEST(ProcessTest, FirstSessionRemovesInSessionDynamicPoints) {
   params.T_map_session = f.s1.T_map_session;  // the map frame of the truth, for the check
   auto out = FirstSession(*session, params);
   ASSERT_TRUE(out.ok()) << out.status().ToString();
-  EXPECT_EQ(out->report.session_observed_region, "rays");
+  EXPECT_EQ(out->report.session_observed_region, "none");
   EXPECT_EQ(out->lifelong_map.size(), out->static_session.size());
   EXPECT_GT(out->report.dynamic_removed + out->report.moving_class_removed, 0u);
   std::vector<uint8_t> states;
