@@ -2,8 +2,10 @@
 
 #include <array>
 #include <cmath>
+#include <cstdlib>
 #include <limits>
 #include <numeric>
+#include <tuple>
 #include <string>
 
 #include "core/common/kdtree.h"  // ParallelFor
@@ -83,18 +85,61 @@ Result<DbscanResult> Dbscan(const std::vector<Eigen::Vector3f>& points, const Db
     }
   }, 0);
 
-  // 2. Connected components of core points (union-find).
+  // 2. Connected components of core points (union-find, root = smallest index, so the labels do
+  //    not depend on the order of the unions). On sub-cells of side eps / sqrt(3) shrunk by
+  //    kSubMargin, any two points of one sub-cell are within eps of each other (also in float
+  //    arithmetic: the margin is far above its rounding), so a sub-cell's core points are one
+  //    component at once; two sub-cells are joined when some pair of their core points is within
+  //    eps — checked once per pair of sub-cells and skipped when they are joined already. The
+  //    same components as linking every pair within eps, without visiting every pair: a dense
+  //    aggregated session holds ~100 points per eps-cell, and the pairwise pass was most of the
+  //    persistence stage's clustering time (1.0 of 1.4 s on a 60-scan 32-beam session).
   std::vector<uint32_t> parent(n);
   std::iota(parent.begin(), parent.end(), 0u);
-  for (size_t i = 0; i < n; ++i) {
-    if (!out.is_core[i]) continue;
-    for_neighbours(i, [&](uint32_t j, float) {
-      if (j > i && out.is_core[j]) {
-        const uint32_t a = FindRoot(parent, static_cast<uint32_t>(i)), b = FindRoot(parent, j);
-        if (a != b) parent[std::max(a, b)] = std::min(a, b);  // root = smallest index
+  auto unite = [&](uint32_t a, uint32_t b) {
+    a = FindRoot(parent, a);
+    b = FindRoot(parent, b);
+    if (a != b) parent[std::max(a, b)] = std::min(a, b);
+  };
+  std::vector<uint32_t> core_idx;
+  std::vector<Eigen::Vector3f> core_pts;
+  for (size_t i = 0; i < n; ++i)
+    if (out.is_core[i]) {
+      core_idx.push_back(static_cast<uint32_t>(i));
+      core_pts.push_back(points[i]);
+    }
+  constexpr float kSubMargin = 1e-3f;
+  const float sub_m = params.eps_m / std::sqrt(3.0f) * (1.0f - kSubMargin);
+  const VoxelGrouping sub = GroupByVoxel(core_pts, sub_m);
+  for (size_t c = 0; c < sub.num_voxels(); ++c)
+    for (uint32_t k = sub.offsets[c] + 1; k < sub.offsets[c + 1]; ++k)
+      unite(core_idx[sub.order[sub.offsets[c]]], core_idx[sub.order[k]]);
+  // Sub-cells that can hold a pair within eps: offsets up to 2 per axis (eps < 2 sub-cells),
+  // not 2 on all three axes (their nearest corners are sqrt(3) sub-cells = eps apart, beyond it
+  // after the margin). Each unordered pair once: offsets lexicographically after (0, 0, 0).
+  std::vector<std::array<int, 3>> offsets;
+  for (int dx = -2; dx <= 2; ++dx)
+    for (int dy = -2; dy <= 2; ++dy)
+      for (int dz = -2; dz <= 2; ++dz) {
+        if (std::abs(dx) == 2 && std::abs(dy) == 2 && std::abs(dz) == 2) continue;
+        if (std::make_tuple(dx, dy, dz) > std::make_tuple(0, 0, 0)) offsets.push_back({dx, dy, dz});
       }
-      return true;
-    });
+  for (size_t c = 0; c < sub.num_voxels(); ++c) {
+    const VoxelKey k = sub.keys[c];
+    const uint32_t first_c = core_idx[sub.order[sub.offsets[c]]];
+    for (const auto& o : offsets) {
+      const uint32_t v = sub.index.Find({k.x + o[0], k.y + o[1], k.z + o[2]});
+      if (v == VoxelMap::kEmpty) continue;
+      if (FindRoot(parent, first_c) == FindRoot(parent, core_idx[sub.order[sub.offsets[v]]])) continue;
+      bool joined = false;
+      for (uint32_t a = sub.offsets[c]; a < sub.offsets[c + 1] && !joined; ++a)
+        for (uint32_t b = sub.offsets[v]; b < sub.offsets[v + 1]; ++b)
+          if ((core_pts[sub.order[a]] - core_pts[sub.order[b]]).squaredNorm() <= eps_sq) {
+            unite(first_c, core_idx[sub.order[sub.offsets[v]]]);
+            joined = true;
+            break;
+          }
+    }
   }
   std::vector<int32_t> root_label(n, -1);
   for (size_t i = 0; i < n; ++i) {
@@ -105,20 +150,25 @@ Result<DbscanResult> Dbscan(const std::vector<Eigen::Vector3f>& points, const Db
   }
 
   // 3. Border points: the cluster of the nearest core point within eps (ties: smaller index).
-  for (size_t i = 0; i < n; ++i) {
-    if (out.is_core[i]) continue;
-    float best = std::numeric_limits<float>::infinity();
-    uint32_t best_j = std::numeric_limits<uint32_t>::max();
-    for_neighbours(i, [&](uint32_t j, float d) {
-      if (out.is_core[j] && (d < best || (d == best && j < best_j))) {
-        best = d;
-        best_j = j;
-      }
-      return true;
-    });
-    if (best_j != std::numeric_limits<uint32_t>::max()) out.labels[i] = out.labels[best_j];
-    else ++out.num_noise;
-  }
+  //    Each reads only core points' labels: independent, in parallel.
+  std::vector<uint8_t> noise(n, 0);
+  ParallelFor(n, [&](size_t b, size_t e) {
+    for (size_t i = b; i < e; ++i) {
+      if (out.is_core[i]) continue;
+      float best = std::numeric_limits<float>::infinity();
+      uint32_t best_j = std::numeric_limits<uint32_t>::max();
+      for_neighbours(i, [&](uint32_t j, float d) {
+        if (out.is_core[j] && (d < best || (d == best && j < best_j))) {
+          best = d;
+          best_j = j;
+        }
+        return true;
+      });
+      if (best_j != std::numeric_limits<uint32_t>::max()) out.labels[i] = out.labels[best_j];
+      else noise[i] = 1;
+    }
+  }, 0);
+  for (uint8_t z : noise) out.num_noise += z;
   return out;
 }
 

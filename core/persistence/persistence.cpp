@@ -6,6 +6,7 @@
 #include <limits>
 #include <map>
 #include <mutex>
+#include <unordered_map>
 #include <tuple>
 #include <numeric>
 #include <optional>
@@ -383,6 +384,20 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     for (size_t v = 0; v < nv; ++v)
       coarse.Insert({g.keys[v].x >= 0 ? g.keys[v].x / 4 : (g.keys[v].x - 3) / 4, g.keys[v].y >= 0 ? g.keys[v].y / 4 : (g.keys[v].y - 3) / 4,
                      g.keys[v].z >= 0 ? g.keys[v].z / 4 : (g.keys[v].z - 3) / 4}, 1);
+    // Lowest occupied z layer per xy column; voxels within ground_layers of it are never called
+    // dynamic (below), so rays do not count passes through them (most grazing checks are there).
+    std::unordered_map<uint64_t, int32_t> column_min;
+    auto column = [](const VoxelKey& k) {
+      return (static_cast<uint64_t>(static_cast<uint32_t>(k.x)) << 32) | static_cast<uint32_t>(k.y);
+    };
+    column_min.reserve(nv / 4 + 16);
+    for (size_t v = 0; v < nv; ++v) {
+      auto [it, fresh] = column_min.emplace(column(g.keys[v]), g.keys[v].z);
+      if (!fresh) it->second = std::min(it->second, g.keys[v].z);
+    }
+    std::vector<uint8_t> above_ground(nv);
+    for (size_t v = 0; v < nv; ++v)
+      above_ground[v] = g.keys[v].z - column_min.at(column(g.keys[v])) > p.ground_layers;
     std::vector<std::vector<uint32_t>> pass_parts;
     std::mutex mu;
     const float clear_sq = p.ray_clearance_m * p.ray_clearance_m;
@@ -395,7 +410,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
           ForEachRayVoxel(o, session.points[pts[k]], p, inv_voxel, inv_coarse, coarse,
                           [&](const VoxelKey& key, const Eigen::Vector3f& u, float t_end) {
             const uint32_t v = g.index.Find(key);
-            if (v == VoxelMap::kEmpty || mark[v] == s) return;
+            if (v == VoxelMap::kEmpty || !above_ground[v] || mark[v] == s) return;
             // The ray must pass where a point of the voxel was, not merely through its cube.
             for (uint32_t k2 = g.offsets[v]; k2 < g.offsets[v + 1]; ++k2) {
               const Eigen::Vector3f w = session.points[g.order[k2]] - o;
@@ -412,14 +427,8 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       std::lock_guard<std::mutex> lock(mu);
       pass_parts.push_back(std::move(pass));
     }, p.num_threads);
-    // Lowest occupied z layer per xy column.
-    std::map<std::pair<int32_t, int32_t>, int32_t> column_min;
     for (size_t v = 0; v < nv; ++v) {
-      auto [it, fresh] = column_min.emplace(std::make_pair(g.keys[v].x, g.keys[v].y), g.keys[v].z);
-      if (!fresh) it->second = std::min(it->second, g.keys[v].z);
-    }
-    for (size_t v = 0; v < nv; ++v) {
-      if (g.keys[v].z - column_min.at({g.keys[v].x, g.keys[v].y}) <= p.ground_layers) continue;
+      if (!above_ground[v]) continue;
       uint32_t pass = 0;
       for (const auto& part : pass_parts) pass += part[v];
       if (static_cast<int>(pass) >= p.dynamic_min_pass_scans && pass > p.dynamic_pass_ratio * hit_scans[v])

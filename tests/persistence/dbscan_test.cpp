@@ -4,6 +4,7 @@
 #include <random>
 #include <set>
 
+#include <Eigen/Geometry>
 #include <gtest/gtest.h>
 
 namespace mapkeep::persistence {
@@ -102,6 +103,54 @@ TEST(Dbscan, MatchesBruteForceUpToPermutation) {
       }
     }
     EXPECT_EQ(r->num_noise, noise);
+  }
+}
+
+// Components are joined on sub-cells of eps / sqrt(3) and sub-cell pairs (dbscan.cpp step 2): chains
+// in random directions whose steps lie just under and just over eps, dense clumps, far from the
+// origin, must give the components of linking every pair.
+TEST(Dbscan, ChainsAtTheEpsDistanceMatchBruteForceFarFromTheOrigin) {
+  std::mt19937 rng(23);
+  std::uniform_real_distribution<float> u(-1.0f, 1.0f);
+  for (int trial = 0; trial < 6; ++trial) {
+    const float eps = 0.25f + 0.15f * trial;
+    const Eigen::Vector3f origin(850.0f + 37.0f * trial, -420.0f, 12.0f);
+    std::vector<Eigen::Vector3f> pts;
+    for (int chain = 0; chain < 8; ++chain) {
+      const Eigen::Vector3f dir = Eigen::Vector3f(u(rng), u(rng), u(rng)).normalized();
+      const Eigen::Vector3f start = origin + 6.0f * Eigen::Vector3f(u(rng), u(rng), 0.3f * u(rng));
+      // Even chains step 0.995 eps (one component at min_points 2), odd ones 1.01 eps (noise
+      // at min_points 2 unless another chain passes by); each has a twin 1.02-1.3 eps beside it
+      // stepping 0.4 eps (core points apart from the chain's: two components).
+      const float step = (chain % 2 == 0 ? 0.995f : 1.01f) * eps;
+      const Eigen::Vector3f side = dir.unitOrthogonal() * (eps * (1.02f + 0.14f * (u(rng) + 1.0f)));
+      for (int k = 0; k < 25; ++k) pts.push_back(start + dir * (step * k));
+      for (int k = 0; k < 60; ++k) pts.push_back(start + side + dir * (0.4f * eps * k));
+    }
+    std::normal_distribution<float> g(0.0f, 0.2f * eps);
+    for (int clump = 0; clump < 4; ++clump) {
+      const Eigen::Vector3f c = origin + 6.0f * Eigen::Vector3f(u(rng), u(rng), 0.3f * u(rng));
+      for (int k = 0; k < 200; ++k) pts.push_back(c + Eigen::Vector3f(g(rng), g(rng), g(rng)));
+    }
+    std::shuffle(pts.begin(), pts.end(), rng);
+    for (int min_points : {2, 3, 12}) {
+      auto r = Dbscan(pts, {eps, min_points});
+      ASSERT_TRUE(r.ok()) << r.status().ToString();
+      const BruteForce bf = BruteForceDbscan(pts, eps, min_points);
+      std::map<int, int> ours_to_bf, bf_to_ours;
+      for (size_t i = 0; i < pts.size(); ++i) {
+        ASSERT_EQ(r->is_core[i], bf.core[i]) << "trial " << trial << " point " << i;
+        if (!bf.core[i]) continue;
+        auto [a, ia] = ours_to_bf.emplace(r->labels[i], bf.core_label[i]);
+        auto [b, ib] = bf_to_ours.emplace(bf.core_label[i], r->labels[i]);
+        ASSERT_EQ(a->second, bf.core_label[i]) << "trial " << trial << " min_points " << min_points;
+        ASSERT_EQ(b->second, r->labels[i]) << "trial " << trial << " min_points " << min_points;
+      }
+      EXPECT_EQ(static_cast<size_t>(r->num_clusters), bf_to_ours.size());
+      if (min_points == 2) {
+        EXPECT_GE(r->num_clusters, 4) << "the even chains are clusters of their own";
+      }
+    }
   }
 }
 
