@@ -1,18 +1,16 @@
-// Generalized-ICP through PCL (Segal et al. 2009), multi-resolution. The only TU of mapkeep that
-// includes pcl/registration headers (see docs BUILD-NOTES: ~20 s per TU).
+// Generalized-ICP (Segal et al. 2009), multi-resolution, solved by Gauss-Newton in parallel (it
+// replaced PCL's GICP, whose BFGS ran single-threaded and rebuilt a KD-tree per stage: issue 22).
 
 #include "core/align/gicp.h"
 
 #include <algorithm>
 #include <cmath>
-#include <exception>
+#include <limits>
 #include <memory>
 #include <string>
 
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
-#include <pcl/point_cloud.h>
-#include <pcl/point_types.h>
-#include <pcl/registration/gicp.h>
 
 #include "core/common/cloud.h"
 #include "core/common/kdtree.h"
@@ -22,12 +20,6 @@ namespace mapkeep::align {
 namespace {
 
 constexpr size_t kMinPoints = 30;
-
-// Exposes the iteration count PCL keeps protected.
-class CountingGicp : public pcl::GeneralizedIterativeClosestPoint<pcl::PointXYZ, pcl::PointXYZ> {
- public:
-  int iterations() const { return nr_iterations_; }
-};
 
 std::vector<Eigen::Vector3f> Downsample(const std::vector<Eigen::Vector3f>& pts, float voxel_m) {
   if (voxel_m <= 0.0f) return pts;
@@ -74,22 +66,24 @@ RegistrationQuality Measure(const std::vector<Eigen::Vector3f>& src,
   return q;
 }
 
-using Covariances = CountingGicp::MatricesVector;
+using Covariances = std::vector<Eigen::Matrix3d>;
 
 /// GICP's per-point covariances as PCL computes them (k nearest neighbours, the point itself
 /// included; eigenvalues replaced by 1, 1, kGicpEpsilon), but in parallel on our KD-tree and
 /// with coordinates relative to the query point (PCL 1.13 sums float products of absolute
 /// coordinates, which loses precision far from the origin) and not on one thread: on the 10 M
-/// map of align_bench they were most of the 0.1 m stage's time (PCL: ~5 s of 7.9 s).
-std::shared_ptr<Covariances> ComputeCovariances(const std::vector<Eigen::Vector3f>& pts, int k,
-                                                int num_threads) {
+/// map of align_bench they were most of the 0.1 m stage's time (PCL: ~5 s of 7.9 s). On the
+/// caller's KD-tree of `pts` (the target's also serves the correspondence search).
+/// Fills out[i] for every i of `which` (covariances are computed where a pair needs them: at
+/// the 0.1 m stage a third of the target's points are ever matched).
+void ComputeCovariances(const std::vector<Eigen::Vector3f>& pts, const KdTree3f& tree, int k,
+                        const std::vector<uint32_t>& which, int num_threads, Covariances& out) {
   constexpr double kGicpEpsilon = 0.001;  // PCL's gicp_epsilon_ default
-  auto out = std::make_shared<Covariances>(pts.size());
-  const KdTree3f tree(pts);
-  ParallelFor(pts.size(), [&](size_t begin, size_t end) {
+  ParallelFor(which.size(), [&](size_t begin, size_t end) {
     std::vector<uint32_t> idx(static_cast<size_t>(k));
     std::vector<float> d2(static_cast<size_t>(k));
-    for (size_t i = begin; i < end; ++i) {
+    for (size_t w = begin; w < end; ++w) {
+      const uint32_t i = which[w];
       const size_t n = tree.Knn(pts[i], static_cast<size_t>(k), idx.data(), d2.data());
       Eigen::Vector3d mean = Eigen::Vector3d::Zero();
       Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
@@ -106,19 +100,180 @@ std::shared_ptr<Covariances> ComputeCovariances(const std::vector<Eigen::Vector3
       Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig;
       eig.computeDirect(cov);
       const Eigen::Vector3d normal = eig.eigenvectors().col(0);
-      (*out)[i] = Eigen::Matrix3d::Identity() - (1.0 - kGicpEpsilon) * normal * normal.transpose();
+      out[i] = Eigen::Matrix3d::Identity() - (1.0 - kGicpEpsilon) * normal * normal.transpose();
     }
   }, num_threads);
-  return out;
 }
 
-pcl::PointCloud<pcl::PointXYZ>::Ptr ToPcl(const std::vector<Eigen::Vector3f>& pts) {
-  pcl::PointCloud<pcl::PointXYZ>::Ptr out(new pcl::PointCloud<pcl::PointXYZ>);
-  out->resize(pts.size());
-  for (size_t i = 0; i < pts.size(); ++i) (*out)[i] = pcl::PointXYZ(pts[i].x(), pts[i].y(), pts[i].z());
-  out->width = static_cast<uint32_t>(pts.size());
-  out->height = 1;
-  out->is_dense = true;
+/// Covariances of one cloud computed on first use (same values as computing them all).
+class LazyCovariances {
+ public:
+  LazyCovariances(const std::vector<Eigen::Vector3f>& pts, const KdTree3f& tree, int k, int num_threads)
+      : pts_(pts), tree_(tree), k_(k), num_threads_(num_threads), cov_(pts.size()), have_(pts.size(), 0) {}
+  /// Makes every covariance of `indices` available (indices may repeat).
+  void Require(const std::vector<uint32_t>& indices) {
+    std::vector<uint32_t> missing;
+    for (uint32_t i : indices)
+      if (!have_[i]) {
+        have_[i] = 1;
+        missing.push_back(i);
+      }
+    if (!missing.empty()) ComputeCovariances(pts_, tree_, k_, missing, num_threads_, cov_);
+  }
+  const Eigen::Matrix3d& operator[](size_t i) const { return cov_[i]; }
+
+ private:
+  const std::vector<Eigen::Vector3f>& pts_;
+  const KdTree3f& tree_;
+  int k_, num_threads_;
+  Covariances cov_;
+  std::vector<uint8_t> have_;
+};
+
+struct StageResult {
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  int iterations = 0;
+  bool converged = false;
+  double fitness = 0.0;
+};
+
+Eigen::Matrix3d Skew(const Eigen::Vector3d& v) {
+  Eigen::Matrix3d m;
+  m << 0, -v.z(), v.y(), v.z(), 0, -v.x(), -v.y(), v.x(), 0;
+  return m;
+}
+
+// Sums of one block of correspondences. Blocks have a fixed size and are summed in order, so the
+// result does not depend on the number of threads.
+struct Linearisation {
+  Eigen::Matrix<double, 6, 6> H = Eigen::Matrix<double, 6, 6>::Zero();
+  Eigen::Matrix<double, 6, 1> g = Eigen::Matrix<double, 6, 1>::Zero();
+  double cost = 0.0;
+};
+constexpr size_t kBlock = 4096;
+
+/// One resolution stage of GICP (Segal et al. 2009) by Gauss-Newton, as small_gicp and
+/// fast_gicp solve it: each iteration finds the nearest target point of every source point
+/// within max_corr_m, fixes the combined covariances C_t + R C_s R^T of the pairs, and takes
+/// Gauss-Newton steps on sum r^T (C_t + R C_s R^T)^-1 r (r = q - T p, perturbation T exp(d),
+/// d = (rotation, translation)) until the step is below the convergence thresholds or
+/// kInnerSteps were taken. Every pass over the points runs in parallel. Convergence as PCL's:
+/// no rotation-matrix entry moved by rotation_epsilon and no translation by
+/// transformation_epsilon in one iteration.
+StageResult Optimise(const std::vector<Eigen::Vector3f>& src, LazyCovariances& src_cov,
+                     const std::vector<Eigen::Vector3f>& tgt, const KdTree3f& tgt_tree,
+                     LazyCovariances& tgt_cov, double max_corr_m, const GicpParams& params,
+                     const Eigen::Isometry3d& T0) {
+  // Steps per correspondence set: the cost is nearly quadratic once the pairs are fixed, so a
+  // second step already moves little; a third is a guard for large rotations at coarse stages.
+  constexpr int kInnerSteps = 3;
+  StageResult out;
+  out.T = T0;
+  const size_t n = src.size();
+  const size_t blocks = (n + kBlock - 1) / kBlock;
+  const float max_sq = static_cast<float>(max_corr_m * max_corr_m);
+  std::vector<uint32_t> corr(n);
+  std::vector<Eigen::Matrix3d> info(n);  // (C_t + R C_s R^T)^-1 of the pair
+  std::vector<Linearisation> parts(blocks);
+  constexpr uint32_t kNone = std::numeric_limits<uint32_t>::max();
+  auto linearise = [&](const Eigen::Isometry3d& T) {
+    const Eigen::Matrix3d R = T.linear();
+    ParallelFor(blocks, [&](size_t b, size_t e) {
+      for (size_t blk = b; blk < e; ++blk) {
+        Linearisation L;
+        for (size_t i = blk * kBlock; i < std::min(n, (blk + 1) * kBlock); ++i) {
+          if (corr[i] == kNone) continue;
+          const Eigen::Vector3d p = src[i].cast<double>();
+          const Eigen::Vector3d r = tgt[corr[i]].cast<double>() - T * p;
+          Eigen::Matrix<double, 3, 6> J;
+          J.leftCols<3>() = R * Skew(p);
+          J.rightCols<3>() = -R;
+          const Eigen::Matrix<double, 6, 3> JtM = J.transpose() * info[i];
+          L.H.noalias() += JtM * J;
+          L.g.noalias() += JtM * r;
+          L.cost += r.dot(info[i] * r);
+        }
+        parts[blk] = L;
+      }
+    }, static_cast<int>(std::min<size_t>(params.num_threads > 0 ? params.num_threads : 64, blocks)));
+    Linearisation sum;
+    for (const auto& L : parts) {
+      sum.H += L.H;
+      sum.g += L.g;
+      sum.cost += L.cost;
+    }
+    return sum;
+  };
+  auto small = [&](const Eigen::Isometry3d& a, const Eigen::Isometry3d& b) {
+    return (a.linear() - b.linear()).cwiseAbs().maxCoeff() < params.rotation_epsilon &&
+           (a.translation() - b.translation()).cwiseAbs().maxCoeff() < params.transformation_epsilon;
+  };
+  for (int it = 0; it < params.max_iterations; ++it) {
+    const Eigen::Isometry3d T_prev = out.T;
+    const Eigen::Isometry3f Tf = out.T.cast<float>();
+    const Eigen::Matrix3d R = out.T.linear();
+    ParallelFor(n, [&](size_t b, size_t e) {
+      for (size_t i = b; i < e; ++i) {
+        uint32_t j;
+        float d2;
+        corr[i] = tgt_tree.Nearest(Tf * src[i], &j, &d2) && d2 <= max_sq ? j : kNone;
+      }
+    }, params.num_threads);
+    std::vector<uint32_t> matched_src, matched_tgt;
+    for (size_t i = 0; i < n; ++i)
+      if (corr[i] != kNone) {
+        matched_src.push_back(static_cast<uint32_t>(i));
+        matched_tgt.push_back(corr[i]);
+      }
+    const size_t pairs = matched_src.size();
+    src_cov.Require(matched_src);
+    tgt_cov.Require(matched_tgt);
+    ParallelFor(n, [&](size_t b, size_t e) {
+      for (size_t i = b; i < e; ++i)
+        if (corr[i] != kNone) info[i] = (tgt_cov[corr[i]] + R * src_cov[i] * R.transpose()).inverse();
+    }, params.num_threads);
+    ++out.iterations;
+    if (pairs < 6) break;  // nothing to align on: not converged
+    for (int step = 0; step < kInnerSteps; ++step) {
+      const Linearisation L = linearise(out.T);
+      const Eigen::Matrix<double, 6, 1> d = L.H.ldlt().solve(-L.g);
+      if (!d.allFinite()) break;
+      Eigen::Isometry3d T_new = out.T;
+      const double angle = d.head<3>().norm();
+      if (angle > 0) T_new.linear() = out.T.linear() * Eigen::AngleAxisd(angle, d.head<3>() / angle).toRotationMatrix();
+      T_new.translation() = out.T.translation() + out.T.linear() * d.tail<3>();
+      const bool tiny = small(T_new, out.T);
+      out.T = T_new;
+      if (tiny) break;
+    }
+    if (small(out.T, T_prev)) {
+      out.converged = true;
+      break;
+    }
+  }
+  // Fitness: mean squared distance of the source points to their nearest target point, over
+  // those within the stage's correspondence distance.
+  const Eigen::Isometry3f Tf = out.T.cast<float>();
+  std::vector<double> sq(blocks, 0.0);
+  std::vector<size_t> cnt(blocks, 0);
+  ParallelFor(blocks, [&](size_t b, size_t e) {
+    for (size_t blk = b; blk < e; ++blk)
+      for (size_t i = blk * kBlock; i < std::min(n, (blk + 1) * kBlock); ++i) {
+        uint32_t j;
+        float d2;
+        if (tgt_tree.Nearest(Tf * src[i], &j, &d2) && d2 <= max_sq) {
+          sq[blk] += d2;
+          ++cnt[blk];
+        }
+      }
+  }, static_cast<int>(std::min<size_t>(params.num_threads > 0 ? params.num_threads : 64, blocks)));
+  double sum = 0;
+  size_t total = 0;
+  for (size_t b = 0; b < blocks; ++b) {
+    sum += sq[b];
+    total += cnt[b];
+  }
+  out.fitness = total ? sum / static_cast<double>(total) : 0.0;
   return out;
 }
 
@@ -159,70 +314,46 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
   if (schedule.empty()) schedule.push_back(0.0f);
 
   GicpResult result;
-  // PCL rotates about the target frame's origin: with the clouds ~100 m from it, rotation and
-  // translation are so coupled that BFGS stops a tenth of a degree short (roll/pitch 0.12-0.18
-  // deg on change_bench campus s12, left there by every later stage). The target is shifted so
-  // that the origin is the guessed source centroid, and the shift undone at the end.
+  // Rotations are solved about the guessed source centroid: with the clouds ~100 m from the
+  // target frame's origin, rotation and translation are so coupled that the optimiser stops a
+  // tenth of a degree short (roll/pitch 0.12-0.18 deg on change_bench campus s12, with PCL's
+  // GICP). The target is shifted so that the origin is that centroid, and the shift undone at
+  // the end.
   Eigen::Vector3d centre = Eigen::Vector3d::Zero();
   for (const auto& p : source) centre += T_target_source_guess * p.cast<double>();
   centre /= static_cast<double>(source.size());
   const Eigen::Vector3f centre_f = centre.cast<float>();
-  Eigen::Matrix4d T0 = T_target_source_guess.matrix();
-  T0.block<3, 1>(0, 3) -= centre;
-  Eigen::Matrix4f T = T0.cast<float>();
+  Eigen::Isometry3d T = T_target_source_guess;
+  T.translation() -= centre;
   std::vector<Eigen::Vector3f> src_stage, tgt_stage;
-  try {
-    for (size_t s = 0; s < schedule.size(); ++s) {
-      const float voxel = schedule[s];
-      src_stage = Thin(Downsample(source, voxel), params.max_source_points);
-      tgt_stage = Downsample(target, voxel);
-      for (auto& p : tgt_stage) p -= centre_f;
-      if (src_stage.size() < kMinPoints || tgt_stage.size() < kMinPoints) {
-        if (s + 1 < schedule.size()) continue;  // too coarse for this cloud: skip the stage
-        return Status::InvalidArgument("GICP: fewer than 30 points after " +
-                                       std::to_string(voxel) + " m downsampling");
-      }
-      CountingGicp gicp;
-      gicp.setInputSource(ToPcl(src_stage));
-      gicp.setInputTarget(ToPcl(tgt_stage));
-      const int k = std::max(5, params.k_correspondences);
-      gicp.setSourceCovariances(ComputeCovariances(src_stage, k, params.num_threads));
-      gicp.setTargetCovariances(ComputeCovariances(tgt_stage, k, params.num_threads));
-      gicp.setMaxCorrespondenceDistance(
-          std::max(params.max_correspondence_m, 3.0 * static_cast<double>(voxel)));
-      gicp.setMaximumIterations(params.max_iterations);
-      gicp.setTransformationEpsilon(params.transformation_epsilon);
-      gicp.setRotationEpsilon(params.rotation_epsilon);
-      gicp.setMaximumOptimizerIterations(20);
-      gicp.setCorrespondenceRandomness(std::max(5, params.k_correspondences));
-      pcl::PointCloud<pcl::PointXYZ> aligned;
-      gicp.align(aligned, T);
-      result.iterations += gicp.iterations();
-      result.converged = gicp.hasConverged();
-      const Eigen::Matrix4f T_new = gicp.getFinalTransformation();
-      if (!T_new.allFinite()) return Status::Internal("GICP produced a non-finite transform");
-      T = T_new;
-      result.fitness = gicp.getFitnessScore(std::max(params.max_correspondence_m,
-                                                     3.0 * static_cast<double>(voxel)));
+  for (size_t s = 0; s < schedule.size(); ++s) {
+    const float voxel = schedule[s];
+    src_stage = Thin(Downsample(source, voxel), params.max_source_points);
+    tgt_stage = Downsample(target, voxel);
+    for (auto& p : tgt_stage) p -= centre_f;
+    if (src_stage.size() < kMinPoints || tgt_stage.size() < kMinPoints) {
+      if (s + 1 < schedule.size()) continue;  // too coarse for this cloud: skip the stage
+      return Status::InvalidArgument("GICP: fewer than 30 points after " + std::to_string(voxel) +
+                                     " m downsampling");
     }
-  } catch (const std::exception& e) {
-    return Status::Internal(std::string("GICP (PCL) failed: ") + e.what());
-  } catch (...) {
-    return Status::Internal("GICP (PCL) failed with an unknown exception");
+    const double max_corr = std::max(params.max_correspondence_m, 3.0 * static_cast<double>(voxel));
+    const int k = std::max(5, params.k_correspondences);
+    // One KD-tree per cloud and stage: the target's serves the covariances and every
+    // correspondence search.
+    const KdTree3f tgt_tree(tgt_stage);
+    const KdTree3f src_tree(src_stage);
+    LazyCovariances src_cov(src_stage, src_tree, k, params.num_threads);
+    LazyCovariances tgt_cov(tgt_stage, tgt_tree, k, params.num_threads);
+    const StageResult st = Optimise(src_stage, src_cov, tgt_stage, tgt_tree, tgt_cov, max_corr, params, T);
+    T = st.T;
+    result.iterations += st.iterations;
+    result.converged = st.converged;
+    result.fitness = st.fitness;
   }
 
-  Eigen::Matrix4d Td = T.cast<double>();
-  Td.block<3, 1>(0, 3) += centre;
-  // Re-orthonormalise the float rotation.
-  Eigen::JacobiSVD<Eigen::Matrix3d> svd(Td.block<3, 3>(0, 0), Eigen::ComputeFullU | Eigen::ComputeFullV);
-  Eigen::Matrix3d R = svd.matrixU() * svd.matrixV().transpose();
-  if (R.determinant() < 0) {
-    Eigen::Matrix3d U = svd.matrixU();
-    U.col(2) *= -1.0;
-    R = U * svd.matrixV().transpose();
-  }
-  result.T_target_source.linear() = R;
-  result.T_target_source.translation() = Td.block<3, 1>(0, 3);
+  Eigen::Isometry3d Td = T;
+  Td.translation() += centre;
+  result.T_target_source = Td;
   result.source_points = src_stage.size();
   result.target_points = tgt_stage.size();
   if (!params.measure_quality) return result;
