@@ -1,7 +1,7 @@
 #pragma once
-// Fine registration: Generalized-ICP (PCL underneath, hidden in one .cpp so that only one TU
-// pays for pcl/registration/gicp.h). Contract shared by alignment, evaluation and the
-// pipeline. Owned by the alignment module (issue 5).
+// Fine registration: Generalized-ICP (Segal et al. 2009), multi-resolution, Gauss-Newton on
+// mapkeep's KD-trees, every pass over the points in parallel. Contract shared by alignment,
+// evaluation and the pipeline. Owned by the alignment module (issue 5).
 
 #include <vector>
 
@@ -16,8 +16,9 @@ struct GicpParams {
   double max_correspondence_m = 0.5;   // final stage correspondence distance
   int max_iterations = 50;             // per resolution stage
   double transformation_epsilon = 1e-6;
-  /// Convergence on the rotation change (PCL's GICP default, 2e-3 rad = 0.11 deg, stops early
-  /// enough to leave ~0.5 deg errors on real scans).
+  /// Convergence: no rotation-matrix entry moved by more than this in one iteration (and no
+  /// translation by transformation_epsilon, metres), PCL's GICP rule. PCL's default 2e-3
+  /// stops early enough to leave ~0.5 deg errors on real scans.
   double rotation_epsilon = 1e-5;
   /// Multi-resolution schedule: voxel sizes (m) from coarse to fine; each stage's
   /// correspondence distance is max(max_correspondence_m, 3 * voxel). Empty = single stage on
@@ -40,7 +41,7 @@ struct GicpResult {
   Eigen::Isometry3d T_target_source = Eigen::Isometry3d::Identity();
   bool converged = false;
   int iterations = 0;            // total over stages
-  double fitness = 0.0;          // PCL fitness score (mean squared correspondence distance)
+  double fitness = 0.0;          // mean squared distance of the finest stage's pairs (m^2)
   double inlier_ratio = 0.0;     // share of source points within inlier_distance_m of target
   double rmse_m = 0.0;           // RMSE over those inliers
   size_t source_points = 0;      // after the finest stage's downsampling
@@ -61,11 +62,11 @@ RegistrationQuality MeasureRegistration(const std::vector<Eigen::Vector3f>& sour
                                         double inlier_distance_m, int num_threads = 0);
 
 /// Registers source onto target starting from `T_target_source_guess`. Fails with
-/// InvalidArgument when either cloud has fewer than 30 points (PCL GICP crashes below ~20).
-/// PCL runs on the target shifted to the guessed source centroid (rotations about a far-away
-/// origin left 0.15 deg of roll/pitch on change_bench campus s12, clouds ~110 m from the map
-/// origin; re-centred: 0.001 deg), with covariances computed by mapkeep in parallel (same
-/// definition as PCL's).
+/// InvalidArgument when either cloud has fewer than 30 points. Solved about the guessed source
+/// centroid (rotations about a far-away origin left 0.15 deg of roll/pitch on change_bench
+/// campus s12 with PCL's GICP, clouds ~110 m from the map origin; re-centred: 0.001 deg), with
+/// PCL's covariance definition (k nearest neighbours, eigenvalues 1, 1, 0.001). Replaced PCL's
+/// GICP (issue 22): same error on the real Velodyne pair, a third of the time.
 Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
                            const std::vector<Eigen::Vector3f>& target,
                            const Eigen::Isometry3d& T_target_source_guess,
