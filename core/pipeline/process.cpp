@@ -255,11 +255,26 @@ Result<align::AlignResult> AlignStage(const MapInput& prior, const MapInput& ses
     return r;
   }
   std::optional<Isometry3d> guess = session.initial_guess ? session.initial_guess : params.guess;
-  LocateSummary sum;
-  if (!guess && params.locate_if_no_guess) guess = LocateWithoutGuess(prior, session, params, sum);
-  if (locate) *locate = sum;
   align::AlignParams ap = params.align;
   if (ap.num_threads == 0) ap.num_threads = params.num_threads;
+  LocateSummary sum;
+  // Without a place database the global coarse search goes first (ProcessParams::
+  // locate_if_no_guess); place recognition only when it is refused.
+  std::optional<align::AlignResult> coarse_first;
+  if (!guess && params.locate_if_no_guess && params.place_db == nullptr && !session.single_map &&
+      !session.T_frame_scan.empty()) {
+    MAPKEEP_ASSIGN_OR_RETURN(align::AlignResult r, align::AlignSession(prior.cloud, session.cloud, ap, std::nullopt));
+    if (r.accepted) {
+      sum.note = "not tried: the global coarse search placed the session";
+      if (locate) *locate = sum;
+      return r;
+    }
+    coarse_first = std::move(r);
+  }
+  if (!guess && params.locate_if_no_guess) guess = LocateWithoutGuess(prior, session, params, sum);
+  if (locate) *locate = sum;
+  if (coarse_first && !guess) return *coarse_first;  // refused by both: the coarse search's reasons
+  if (coarse_first) ap.coarse_if_guess_fails = false;  // it ran already
   if (guess && params.align_prior_crop_margin_m > 0) {
     // Only the prior around the guessed session footprint (the daemon loads tiles likewise).
     Eigen::AlignedBox3f box = TransformedBox(session.cloud.Bounds(), *guess);

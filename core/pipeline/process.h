@@ -81,8 +81,12 @@ struct ProcessParams {
   float align_prior_crop_margin_m = 40.0f;  // prior cropped to the guessed session box + margin
   /// No guess at all (neither session.json's initial_guess nor `guess`) and a session of
   /// scans: place recognition (core/place, issue 9) locates the session in the prior, verified
-  /// by its strict gate, and the located pose is the alignment's guess. When it refuses (or the
-  /// session is a single map), the alignment's global coarse search runs as before.
+  /// by its strict gate, and the located pose is the alignment's guess. With a place database
+  /// at hand (`place_db`, e.g. the store's) it runs first, and when it refuses (or the session
+  /// is a single map) the alignment's global coarse search runs. Without one, the global coarse
+  /// search runs first and place recognition (building the database) only when the coarse
+  /// search is refused: on a 60-scan 32-beam block session the coarse path places it in 5.8 s,
+  /// place recognition with its database build took 12.9 s before the same alignment (issue 22).
   bool locate_if_no_guess = true;
   /// The prior's place database (e.g. the store attachment "place_db"); built from the prior
   /// with place_db_params when null (~1.6 s for a 1.2 M-point campus).

@@ -63,17 +63,48 @@ TEST_F(LocatePipeline, SessionWithoutGuessIsLocatedThenAligned) {
   for (const auto& s : scans) points += s.size();
   EXPECT_EQ(points, in->cloud.size());
 
-  ProcessParams params;
-  LocateSummary loc;
-  auto a = AlignStage(prior, *in, params, &loc);
-  ASSERT_TRUE(a.ok()) << a.status().ToString();
-  EXPECT_TRUE(loc.tried);
-  EXPECT_TRUE(loc.accepted) << loc.note;
-  EXPECT_GT(loc.places, 20u);
-  ASSERT_TRUE(a->accepted) << a->rejection_reason;
-  EXPECT_LT(TranslationError(a->T_map_session, session->T_map_session), 0.2);
-  EXPECT_LT(RotationErrorDeg(a->T_map_session, session->T_map_session), 1.0);
-
+  auto placed = [&](const Result<align::AlignResult>& a) {
+    ASSERT_TRUE(a.ok()) << a.status().ToString();
+    ASSERT_TRUE(a->accepted) << a->rejection_reason;
+    EXPECT_LT(TranslationError(a->T_map_session, session->T_map_session), 0.2);
+    EXPECT_LT(RotationErrorDeg(a->T_map_session, session->T_map_session), 1.0);
+  };
+  // No place database at hand: the global coarse search goes first and places the session, so
+  // no database is built and place recognition is not tried.
+  {
+    ProcessParams params;
+    LocateSummary loc;
+    auto a = AlignStage(prior, *in, params, &loc);
+    placed(a);
+    EXPECT_FALSE(loc.tried);
+    EXPECT_NE(loc.note.find("coarse search placed"), std::string::npos) << loc.note;
+    EXPECT_EQ(a->path.rfind("coarse", 0), 0u) << a->path;
+  }
+  // The coarse search refused (no hypothesis can reach the inlier count): place recognition
+  // builds the database, locates the session, and GICP from the located pose places it.
+  {
+    ProcessParams params;
+    params.align.coarse.min_inliers = 1000000;
+    LocateSummary loc;
+    auto a = AlignStage(prior, *in, params, &loc);
+    placed(a);
+    EXPECT_TRUE(loc.tried);
+    EXPECT_TRUE(loc.accepted) << loc.note;
+    EXPECT_GT(loc.places, 20u);
+    EXPECT_EQ(a->path, "guess");
+  }
+  // A database at hand (the store's): place recognition goes first.
+  {
+    ProcessParams params;
+    const place::PlaceDatabase db = place::PlaceDatabase::Build(prior.cloud, params.place_db_params);
+    params.place_db = &db;
+    LocateSummary loc;
+    auto a = AlignStage(prior, *in, params, &loc);
+    placed(a);
+    EXPECT_TRUE(loc.tried);
+    EXPECT_TRUE(loc.accepted) << loc.note;
+    EXPECT_EQ(a->path, "guess");
+  }
 }
 
 TEST_F(LocatePipeline, SingleMapSessionIsNotLocated) {
