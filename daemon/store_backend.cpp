@@ -1,6 +1,7 @@
 // StoreBackend: the daemon's Backend over storage::MapStore (jobs table, sessions, versions)
 // with the JSON documents of storage/store_json.h, so remote replies equal LocalMapService's.
 #include <filesystem>
+#include <limits>
 #include <span>
 
 #include "core/io/cloud_io.h"
@@ -11,6 +12,7 @@
 #include "storage/store_json.h"
 #ifdef MAPKEEP_DAEMON_HAVE_PIPELINE
 #include "core/pipeline/process.h"
+#include "core/pipeline/region.h"
 #include "proto/session_archive.h"
 #include "storage/place_db.h"
 #endif
@@ -206,15 +208,14 @@ class StoreBackend final : public Backend {
 constexpr const char* kHistoryAttachment = "persistence_history";  // persistence::PersistenceHistory
 constexpr const char* kTimeAttachment = "session_time";            // JSON {"session_start_s": t}
 
-// The newest persistence history at or below `head` (a crash between a commit and its
-// attachment loses one session's evidence, not the history).
-std::optional<persistence::PersistenceHistory> LoadHistory(storage::MapStore& store, const std::string& map,
-                                                           uint32_t head) {
+// The newest persistence history at or below `head`, serialised (a crash between a commit and
+// its attachment loses one session's evidence, not the history). Checked (checksum, layout),
+// not decoded: a region-scoped job decodes only its region's cells (pipeline::HistoryInRegion).
+std::optional<std::vector<uint8_t>> LoadHistoryBytes(storage::MapStore& store, const std::string& map, uint32_t head) {
   for (uint32_t v = head; v >= 1 && v + 32 > head; --v) {
     auto bytes = store.GetAttachment(map, v, kHistoryAttachment);
     if (!bytes.ok()) continue;
-    auto h = persistence::PersistenceHistory::Deserialize(*bytes);
-    if (h.ok()) return std::move(*h);
+    if (pipeline::HistoryInRegion(*bytes, Eigen::AlignedBox2d()).ok()) return std::move(*bytes);  // empty box: check only
   }
   return std::nullopt;
 }
@@ -255,34 +256,80 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
     ctx.Progress(stage ? stage : "", f);
     if (ctx.Cancelled()) cancelled = true;
   };
+  // Region-scoped jobs (issue 22): a job reads only the tiles around where the session is
+  // (its guess, a pose kept from an earlier attempt, or the pose place recognition found), runs
+  // every stage on them and commits only them; the whole map is read only when the session
+  // could not be placed at all (the global coarse alignment needs all of it).
+  const float min_margin_m = params.align_prior_crop_margin_m;
+  bool located_once = false;
   for (int attempt = 0; attempt < 5; ++attempt) {
     if (ctx.Cancelled()) return Status::Cancelled("job cancelled");
     MAPKEEP_ASSIGN_OR_RETURN(uint32_t head, store.Head(ctx.job.map));
-    std::optional<persistence::PersistenceHistory> history;
-    persistence::PersistenceHistory history_out;
     params.history = nullptr;
+    persistence::PersistenceHistory history_in, history_out;
     params.history_out = &history_out;
     pipeline::ProcessOutput out;
+    storage::RegionRead region_read;
     if (head == 0) {
       // The first session of a map becomes its version 1 (in the session's guessed frame), with
       // the in-session dynamic points removed.
       MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::FirstSession(session, params, progress));
+      region_read.whole_map = true;
     } else {
-      MAPKEEP_ASSIGN_OR_RETURN(PointCloud prior_cloud, store.ReadVersion(ctx.job.map, head));
-      pipeline::MapInput prior = pipeline::MapInputFromCloud(std::move(prior_cloud), "store");
-      prior.start_time_s = HeadTime(store, ctx.job.map, head);
-      history = LoadHistory(store, ctx.job.map, head);
-      if (history) params.history = &*history;
-      // A session without any guess is located against the head's place database: the
-      // attachment shared with `mapkeep locate`, else built from the head and stored for the next.
-      std::optional<storage::VersionPlaceDb> place_db;
-      params.place_db = nullptr;
-      if (!session.initial_guess && !params.guess && params.locate_if_no_guess && !session.single_map) {
-        place_db = storage::LoadOrBuildPlaceDb(store, ctx.job.map, head, prior.cloud, params.place_db_params);
-        ctx.result["place_db"] = place_db->source;
-        if (!place_db->db.places().empty()) params.place_db = &place_db->db;
+      std::optional<Isometry3d> where = params.T_map_session;
+      if (!where) where = session.initial_guess ? session.initial_guess : params.guess;
+      if (!where && !located_once && params.locate_if_no_guess && !session.single_map) {
+        // No guess: place recognition against the head's place database (the attachment shared
+        // with `mapkeep locate`, else built from the head and stored for the next). Its
+        // verification needs the map's points: the whole head is read for it and dropped after.
+        located_once = true;
+        MAPKEEP_ASSIGN_OR_RETURN(PointCloud whole, store.ReadVersion(ctx.job.map, head));
+        storage::VersionPlaceDb place_db =
+            storage::LoadOrBuildPlaceDb(store, ctx.job.map, head, whole, params.place_db_params);
+        ctx.result["place_db"] = place_db.source;
+        if (!place_db.db.places().empty()) {
+          const pipeline::LocateSummary loc = pipeline::LocateInMap(whole, place_db.db, session, params);
+          ctx.result["located"] = loc.accepted;
+          ctx.result["locate_seconds"] = loc.seconds;
+          if (!loc.note.empty()) ctx.result["locate_note"] = loc.note;
+          if (loc.accepted) {
+            where = loc.T_map_session;
+            params.guess = loc.T_map_session;
+          }
+        }
+        params.locate_if_no_guess = false;  // tried once; RunProcess must not try again
       }
+      std::optional<storage::BBox2d> box;
+      Eigen::AlignedBox2d region;
+      if (where) {
+        region = pipeline::SessionRegion(session, *where, min_margin_m);
+        box = storage::BBox2d{region.min().x(), region.min().y(), region.max().x(), region.max().y()};
+      } else {
+        region = Eigen::AlignedBox2d(Eigen::Vector2d::Constant(-std::numeric_limits<double>::infinity()),
+                                     Eigen::Vector2d::Constant(std::numeric_limits<double>::infinity()));
+      }
+      MAPKEEP_ASSIGN_OR_RETURN(region_read, store.ReadRegion(ctx.job.map, head, box));
+      MAPKEEP_ASSIGN_OR_RETURN(storage::VersionRecord head_rec, store.GetVersion(ctx.job.map, head));
+      ctx.result["region"] = {{"box", box ? json{box->x0, box->y0, box->x1, box->y1} : json(nullptr)},
+                              {"tiles_read", region_read.tiles.size()}, {"map_tiles", head_rec.num_tiles},
+                              {"bytes_read", region_read.bytes}, {"points_read", region_read.cloud.size()},
+                              {"map_points", head_rec.num_points}};
+      pipeline::MapInput prior = pipeline::MapInputFromCloud(std::move(region_read.cloud), "store");
+      region_read.cloud = PointCloud();
+      prior.start_time_s = HeadTime(store, ctx.job.map, head);
+      if (auto bytes = LoadHistoryBytes(store, ctx.job.map, head)) {
+        MAPKEEP_ASSIGN_OR_RETURN(history_in, pipeline::HistoryInRegion(*bytes, region));
+        params.history = &history_in;
+      }
+      ctx.result["history_cells_read"] = history_in.num_cells();
       MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::RunProcess(prior, session, params, progress));
+      if (where && !pipeline::BoxContains(region, pipeline::SessionReach(session, out.report.T_map_session))) {
+        // The alignment moved the session so far from where it was assumed that it can see
+        // beyond the tiles read: read again around the aligned pose.
+        params.T_map_session = out.report.T_map_session;
+        ctx.result["region_reread"] = ctx.result.value("region_reread", 0) + 1;
+        continue;
+      }
     }
     if (cancelled || ctx.Cancelled()) return Status::Cancelled("job cancelled");
     ctx.Progress("commit", 0.0);
@@ -301,21 +348,32 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
       for (size_t i = 0; i < out.lifelong_map.size(); ++i)
         added_mask[i] = out.lifelong_map.change[i] == static_cast<uint8_t>(ChangeClass::kEmerging) ||
                         out.lifelong_map.change[i] == static_cast<uint8_t>(ChangeClass::kNewlyExplored);
-    auto commit = store.CommitCloud(ctx.job.map, head, out.lifelong_map, meta, out.delta_map.Filter(removed_mask),
-                                    out.lifelong_map.Filter(added_mask));
+    // Only the tiles read are rewritten; the head may have moved elsewhere in the map meanwhile
+    // (CommitRegion: a conflict only when a tile read has moved on).
+    auto commit = head == 0 ? store.CommitCloud(ctx.job.map, 0, out.lifelong_map, meta, out.delta_map.Filter(removed_mask),
+                                                out.lifelong_map.Filter(added_mask))
+                            : store.CommitRegion(ctx.job.map, region_read, out.lifelong_map, meta,
+                                                 out.delta_map.Filter(removed_mask), out.lifelong_map.Filter(added_mask));
     if (!commit.ok() && commit.status().code() == StatusCode::kFailedPrecondition) {
-      // The head moved while we ran: keep the alignment, redo persistence/change/update on the
-      // new head.
+      // A tile we read moved on while we ran: keep the alignment, redo persistence/change/update
+      // on the new head.
       if (head != 0) params.T_map_session = out.report.T_map_session;
       ctx.result["redone_on_new_head"] = ctx.result.value("redone_on_new_head", 0) + 1;
+      ctx.result["redo_reason"] = commit.status().message();
       continue;
     }
     if (!commit.ok()) return commit.status();
     ctx.version = commit->version;
-    // The evidence of this session for the next ones (best effort: the version is committed).
-    const std::vector<uint8_t> hist_bytes = history_out.Serialize();
+    // The evidence of this session for the next ones, appended to the newest history below the
+    // new version (other jobs' regions may have committed since this one read; best effort: the
+    // version is committed).
+    std::optional<std::vector<uint8_t>> newest;
+    if (ctx.version > 1) newest = LoadHistoryBytes(store, ctx.job.map, ctx.version - 1);
+    auto hist_bytes = pipeline::AppendHistoryEvidence(newest ? std::span<const uint8_t>(*newest) : std::span<const uint8_t>(),
+                                                      history_in, history_out);
     const std::string time_doc = nlohmann::json{{"session_start_s", *session.start_time_s}}.dump();
-    Status a1 = store.PutAttachment(ctx.job.map, ctx.version, kHistoryAttachment, hist_bytes);
+    Status a1 = hist_bytes.ok() ? store.PutAttachment(ctx.job.map, ctx.version, kHistoryAttachment, *hist_bytes)
+                                : hist_bytes.status();
     Status a2 = store.PutAttachment(ctx.job.map, ctx.version, kTimeAttachment,
                                     std::span<const uint8_t>(reinterpret_cast<const uint8_t*>(time_doc.data()),
                                                              time_doc.size()));

@@ -351,7 +351,86 @@ Result<std::vector<TileContent>> MapStore::ReadEntries(const MapRecord& map, uin
     out[i].cloud = std::move(cloud).value();
     return Status::Ok();
   }));
+  uint64_t bytes = 0;
+  for (const auto& e : entries) bytes += e.bytes;
+  tiles_read_.fetch_add(entries.size(), std::memory_order_relaxed);
+  bytes_read_.fetch_add(bytes, std::memory_order_relaxed);
   return out;
+}
+
+Result<PointCloud> MapStore::ReadConcatenated(const MapRecord& map, uint32_t v,
+                                              const std::vector<ManifestEntry>& entries) {
+  // Pass 1 reads each blob's header (field mask, point count); pass 2 reads
+  // it again into a re-used per-thread buffer, verifies it fully and decodes it straight into
+  // its slice of one pre-sized cloud (no per-tile clouds, no concatenation copy, no fresh
+  // pages per tile; first touch of memory is expensive on VMs).
+  std::vector<FieldMask> masks(entries.size(), 0);
+  const std::string prefix = "map " + map.name + " v" + std::to_string(v) + " tile ";
+  MAPKEEP_RETURN_IF_ERROR(ParallelTasks(entries.size(), options_.read_threads, [&](size_t i) {
+    thread_local std::vector<uint8_t> buf;
+    const ManifestEntry& e = entries[i];
+    const std::string what = prefix + TileName(e.key);
+    Status rs = ReadBlobInto(e.blob, what, /*verify_name=*/false, &buf);
+    if (!rs.ok()) return rs;
+    auto h = ParseBlobHeader(buf.data(), buf.size(), options_.limits);
+    if (!h.ok()) return h.status().WithContext(what + ": blob " + e.blob);
+    if (h->kind != BlobKind::kPoints || h->point_count != e.points) {
+      return Status::Corruption(what + ": blob " + e.blob + " has " +
+                                std::to_string(h->point_count) + " points, manifest says " +
+                                std::to_string(e.points));
+    }
+    masks[i] = h->field_mask;
+    return Status::Ok();
+  }));
+  FieldMask mask = 0;
+  size_t total = 0;
+  std::vector<size_t> offsets(entries.size());
+  for (size_t i = 0; i < entries.size(); ++i) {
+    mask |= masks[i];
+    offsets[i] = total;
+    total += entries[i].points;
+  }
+  PointCloud out(total);
+  out.AddFields(mask);
+  MAPKEEP_RETURN_IF_ERROR(ParallelTasks(entries.size(), options_.read_threads, [&](size_t i) {
+    thread_local std::vector<uint8_t> buf;
+    const std::string what = prefix + TileName(entries[i].key);
+    Status rs = ReadBlobInto(entries[i].blob, what, /*verify_name=*/true, &buf);
+    if (!rs.ok()) return rs;
+    auto h = ParseBlobHeader(buf.data(), buf.size(), options_.limits);
+    if (!h.ok() || h->point_count != entries[i].points || h->field_mask != masks[i]) {
+      return Status::Corruption(what + ": blob " + entries[i].blob + " changed while reading");
+    }
+    Status st = DecodePointBlobInto(buf.data(), buf.size(), options_.limits, &out, offsets[i]);
+    if (!st.ok()) return st.WithContext(what + ": blob " + entries[i].blob);
+    return Status::Ok();
+  }));
+  uint64_t bytes = 0;
+  for (const auto& e : entries) bytes += e.bytes;
+  tiles_read_.fetch_add(entries.size(), std::memory_order_relaxed);
+  bytes_read_.fetch_add(bytes, std::memory_order_relaxed);
+  return out;
+}
+
+Result<RegionRead> MapStore::ReadRegion(const std::string& map, uint32_t version,
+                                        std::optional<BBox2d> bbox) {
+  MAPKEEP_ASSIGN_OR_RETURN(MapRecord m, meta_->GetMap(map));
+  MAPKEEP_ASSIGN_OR_RETURN(uint32_t v, ResolveNumber(m, version));
+  MAPKEEP_RETURN_IF_ERROR(meta_->GetVersion(m.id, v).status().WithContext("map '" + map + "'"));
+  RegionRead r;
+  r.version = v;
+  r.whole_map = !bbox;
+  std::optional<TileRange> range;
+  if (bbox) {
+    for (double c : {bbox->x0, bbox->y0, bbox->x1, bbox->y1})
+      if (!std::isfinite(c)) return Status::InvalidArgument("map '" + map + "': region box is not finite");
+    r.range = RangeOf(*bbox, m.tile_size_m);
+    range = r.range;
+  }
+  MAPKEEP_ASSIGN_OR_RETURN(r.tiles, meta_->GetManifest(m.id, v, range));
+  MAPKEEP_ASSIGN_OR_RETURN(r.cloud, ReadConcatenated(m, v, r.tiles));
+  for (const auto& e : r.tiles) r.bytes += e.bytes;
+  return r;
 }
 
 Result<PointCloud> MapStore::ReadVersion(const std::string& map, uint32_t version,
@@ -362,54 +441,7 @@ Result<PointCloud> MapStore::ReadVersion(const std::string& map, uint32_t versio
   std::optional<TileRange> range;
   if (bbox) range = RangeOf(*bbox, m.tile_size_m);
   MAPKEEP_ASSIGN_OR_RETURN(auto entries, meta_->GetManifest(m.id, v, range));
-  if (!bbox) {
-    // Whole version: pass 1 reads each blob's header (field mask, point count); pass 2 reads
-    // it again into a re-used per-thread buffer, verifies it fully and decodes it straight into
-    // its slice of one pre-sized cloud (no per-tile clouds, no concatenation copy, no fresh
-    // pages per tile; first touch of memory is expensive on VMs).
-    std::vector<FieldMask> masks(entries.size(), 0);
-    const std::string prefix = "map " + map + " v" + std::to_string(v) + " tile ";
-    MAPKEEP_RETURN_IF_ERROR(ParallelTasks(entries.size(), options_.read_threads, [&](size_t i) {
-      thread_local std::vector<uint8_t> buf;
-      const ManifestEntry& e = entries[i];
-      const std::string what = prefix + TileName(e.key);
-      Status rs = ReadBlobInto(e.blob, what, /*verify_name=*/false, &buf);
-      if (!rs.ok()) return rs;
-      auto h = ParseBlobHeader(buf.data(), buf.size(), options_.limits);
-      if (!h.ok()) return h.status().WithContext(what + ": blob " + e.blob);
-      if (h->kind != BlobKind::kPoints || h->point_count != e.points) {
-        return Status::Corruption(what + ": blob " + e.blob + " has " +
-                                  std::to_string(h->point_count) + " points, manifest says " +
-                                  std::to_string(e.points));
-      }
-      masks[i] = h->field_mask;
-      return Status::Ok();
-    }));
-    FieldMask mask = 0;
-    size_t total = 0;
-    std::vector<size_t> offsets(entries.size());
-    for (size_t i = 0; i < entries.size(); ++i) {
-      mask |= masks[i];
-      offsets[i] = total;
-      total += entries[i].points;
-    }
-    PointCloud out(total);
-    out.AddFields(mask);
-    MAPKEEP_RETURN_IF_ERROR(ParallelTasks(entries.size(), options_.read_threads, [&](size_t i) {
-      thread_local std::vector<uint8_t> buf;
-      const std::string what = prefix + TileName(entries[i].key);
-      Status rs = ReadBlobInto(entries[i].blob, what, /*verify_name=*/true, &buf);
-      if (!rs.ok()) return rs;
-      auto h = ParseBlobHeader(buf.data(), buf.size(), options_.limits);
-      if (!h.ok() || h->point_count != entries[i].points || h->field_mask != masks[i]) {
-        return Status::Corruption(what + ": blob " + entries[i].blob + " changed while reading");
-      }
-      Status st = DecodePointBlobInto(buf.data(), buf.size(), options_.limits, &out, offsets[i]);
-      if (!st.ok()) return st.WithContext(what + ": blob " + entries[i].blob);
-      return Status::Ok();
-    }));
-    return out;
-  }
+  if (!bbox) return ReadConcatenated(m, v, entries);
   MAPKEEP_ASSIGN_OR_RETURN(auto tiles, ReadEntries(m, v, entries));
   // Concatenate (fields: union; tiles of one map normally share their field set).
   PointCloud out;
@@ -725,6 +757,89 @@ Result<CommitResult> MapStore::CommitCloud(const std::string& map, uint32_t expe
     if (!groups.count(key)) update.tiles.emplace(key, PointCloud());
   }
   return CommitLocked(m, expected_parent, update);
+}
+
+Result<CommitResult> MapStore::CommitRegion(const std::string& map, const RegionRead& base,
+                                            const PointCloud& region_cloud, const VersionMeta& meta,
+                                            const PointCloud& delta_removed,
+                                            const PointCloud& delta_added) {
+  MAPKEEP_ASSIGN_OR_RETURN(MapRecord m, meta_->GetMap(map));
+  const std::string problem = region_cloud.Validate();
+  if (!problem.empty()) return Status::InvalidArgument("region cloud: " + problem);
+  auto range_text = [&] {
+    return "tiles (" + std::to_string(base.range.ix0) + ".." + std::to_string(base.range.ix1) + ", " +
+           std::to_string(base.range.iy0) + ".." + std::to_string(base.range.iy1) + ")";
+  };
+  // Group by tile, keeping the input order within each tile; every tile must be owned.
+  std::map<TileKey, std::vector<uint32_t>> groups;
+  for (size_t i = 0; i < region_cloud.size(); ++i) {
+    const auto& p = region_cloud.points[i];
+    if (!p.allFinite()) {
+      return Status::InvalidArgument("region cloud: point " + std::to_string(i) + " is not finite");
+    }
+    const TileKey k = TileOf(p.x(), p.y(), m.tile_size_m);
+    if (!base.Owns(k)) {
+      return Status::InvalidArgument("map '" + map + "': region commit: point (" + std::to_string(p.x()) + ", " +
+                                     std::to_string(p.y()) + ") lies in tile " + TileName(k) +
+                                     ", outside the region read (" + range_text() + ")");
+    }
+    groups[k].push_back(static_cast<uint32_t>(i));
+  }
+  std::map<TileKey, std::string> base_blobs;
+  for (const auto& e : base.tiles) {
+    if (!base.Owns(e.key)) return Status::InvalidArgument("region commit: the read holds tile " + TileName(e.key) + " outside its range");
+    base_blobs[e.key] = e.blob;
+  }
+  VersionUpdate update;
+  update.meta = meta;
+  update.delta_removed = delta_removed;
+  update.delta_added = delta_added;
+  for (auto& [key, idx] : groups) {
+    PointCloud tile = region_cloud.Select(std::span<const uint32_t>(idx));
+    auto it = base_blobs.find(key);
+    if (it != base_blobs.end()) {
+      MAPKEEP_ASSIGN_OR_RETURN(auto enc, EncodePointBlob(tile, TileOrigin(key, m.tile_size_m), options_.encode));
+      if (HashToHex(Hash64(enc.data(), enc.size())) == it->second) continue;  // unchanged
+    }
+    update.tiles.emplace(key, std::move(tile));
+  }
+  for (const auto& [key, blob] : base_blobs) {
+    if (!groups.count(key)) update.tiles.emplace(key, PointCloud());
+  }
+  std::lock_guard lock(MapMutex(m.id));
+  // Another process may commit between the check and the metadata transaction (which checks
+  // the parent atomically): then the check runs again on the newer head. Bounded: each retry
+  // means some other commit succeeded.
+  constexpr int kMaxRaces = 16;
+  for (int attempt = 0;; ++attempt) {
+    MAPKEEP_ASSIGN_OR_RETURN(uint32_t head, meta_->Head(m.id));
+    if (head < base.version) {
+      return Status::FailedPrecondition("map '" + map + "': the region was read at version " +
+                                        std::to_string(base.version) + " but the head is " + std::to_string(head));
+    }
+    if (head != base.version) {
+      std::optional<TileRange> range;
+      if (!base.whole_map) range = base.range;
+      MAPKEEP_ASSIGN_OR_RETURN(auto now, meta_->GetManifest(m.id, head, range));
+      std::map<TileKey, std::string> now_blobs;
+      for (auto& e : now) now_blobs[e.key] = e.blob;
+      if (now_blobs != base_blobs) {
+        std::optional<TileKey> moved;
+        for (const auto& [k, b] : now_blobs) {
+          auto it = base_blobs.find(k);
+          if (!moved && (it == base_blobs.end() || it->second != b)) moved = k;
+        }
+        for (const auto& [k, b] : base_blobs) {
+          if (!moved && !now_blobs.count(k)) moved = k;
+        }
+        return Status::FailedPrecondition("map '" + map + "': tile " + TileName(moved.value_or(TileKey{})) + " read at version " +
+                                          std::to_string(base.version) + " has moved on by version " +
+                                          std::to_string(head));
+      }
+    }
+    auto c = CommitLocked(m, head, update);
+    if (c.ok() || c.status().code() != StatusCode::kFailedPrecondition || attempt >= kMaxRaces) return c;
+  }
 }
 
 Result<CommitResult> MapStore::ImportMap(const std::string& name, const PointCloud& cloud_map,

@@ -27,6 +27,7 @@
 // different maps proceed in parallel up to the metadata transaction. Several processes may open
 // the same store.
 
+#include <atomic>
 #include <cstdint>
 #include <map>
 #include <memory>
@@ -89,6 +90,26 @@ struct CommitResult {
   uint64_t blobs_written = 0;   // new blob files (tiles + delta logs)
   uint64_t blobs_reused = 0;    // content already in the store (deduplicated)
   uint64_t bytes_written = 0;   // bytes of the new blob files
+};
+
+/// What a region-scoped job read (MapStore::ReadRegion, issue 22): the version, the tiles it
+/// owns (the tile range of its box, whether a tile exists there or not), their manifest entries
+/// at that version and all their points. CommitRegion commits against exactly this.
+struct RegionRead {
+  uint32_t version = 0;
+  bool whole_map = false;            // read without a box: every tile of the map is owned
+  TileRange range;                   // the owned tiles (whole_map: unused)
+  std::vector<ManifestEntry> tiles;  // manifest of the owned tiles at `version`, sorted by key
+  PointCloud cloud;                  // every point of those tiles (whole tiles), map frame
+  uint64_t bytes = 0;                // blob bytes of those tiles
+  bool Owns(const TileKey& k) const { return whole_map || range.Contains(k); }
+};
+
+/// Tile reads of a MapStore since it was opened (every ReadVersion / ReadTiles / ReadRegion /
+/// Rollback tile; not delta logs or attachments): what tests and benches assert on.
+struct TileReadCounters {
+  uint64_t tiles = 0;
+  uint64_t bytes = 0;  // blob file bytes
 };
 
 struct TileContent {
@@ -184,6 +205,11 @@ class MapStore {
   /// The given tiles of a version (0 = head); tiles absent from the version are omitted.
   Result<std::vector<TileContent>> ReadTiles(const std::string& map, uint32_t version,
                                              const std::vector<TileKey>& keys);
+  /// The tiles of a version (0 = head) whose range overlaps bbox (the whole version without
+  /// bbox), whole (points are not cropped to the box: a region commit rewrites whole tiles),
+  /// decoded in parallel into one cloud, with the manifest entries they came from.
+  Result<RegionRead> ReadRegion(const std::string& map, uint32_t version,
+                                std::optional<BBox2d> bbox);
   /// The delta log of one version.
   Result<PointCloud> ReadDeltaAdded(const std::string& map, uint32_t version);
   Result<PointCloud> ReadDeltaRemoved(const std::string& map, uint32_t version);
@@ -200,6 +226,18 @@ class MapStore {
                                    const PointCloud& cloud_map, const VersionMeta& meta,
                                    const PointCloud& delta_removed = {},
                                    const PointCloud& delta_added = {});
+  /// Region-scoped commit (issue 22): `region_cloud` is the new content of the tiles `base`
+  /// owns (every point must lie in an owned tile: InvalidArgument otherwise); only owned tiles
+  /// whose content differs from `base` are written (an owned tile without points is deleted),
+  /// every other tile of the manifest is left as it is. Optimistic concurrency per tile: when
+  /// the head moved since base.version, the commit goes on the new head as long as every owned
+  /// tile's manifest entry there equals base's (no tile added, removed or rewritten in the
+  /// owned range); otherwise FailedPrecondition naming the tile (the caller redoes its work on
+  /// the new head). Crash safety and the delta logs as CommitVersion.
+  Result<CommitResult> CommitRegion(const std::string& map, const RegionRead& base,
+                                    const PointCloud& region_cloud, const VersionMeta& meta,
+                                    const PointCloud& delta_removed = {},
+                                    const PointCloud& delta_added = {});
   /// Creates map `name` and commits `cloud_map` as version 1 (delta added = the cloud, change
   /// class newly_explored unless it has a change field). An existing map without versions (a
   /// failed earlier import) is re-used; AlreadyExists when the map has versions.
@@ -266,6 +304,10 @@ class MapStore {
                                              const std::string& name);
   Result<std::vector<AttachmentRecord>> ListAttachments(const std::string& map, uint32_t version);
 
+  TileReadCounters tile_reads() const {
+    return {tiles_read_.load(std::memory_order_relaxed), bytes_read_.load(std::memory_order_relaxed)};
+  }
+
   /// Path of a blob file (blobs/<2 hex>/<16 hex>.blob).
   std::string BlobPath(const std::string& blob_id) const;
 
@@ -288,6 +330,9 @@ class MapStore {
   Result<PointCloud> ReadPointBlob(const std::string& blob_id, const std::string& what);
   Result<std::vector<TileContent>> ReadEntries(const MapRecord& map, uint32_t version,
                                                const std::vector<ManifestEntry>& entries);
+  /// Reads `entries` (tiles of one version) straight into one pre-sized cloud.
+  Result<PointCloud> ReadConcatenated(const MapRecord& map, uint32_t version,
+                                      const std::vector<ManifestEntry>& entries);
   Result<uint32_t> ResolveNumber(const MapRecord& map, uint32_t version);
   std::mutex& MapMutex(int64_t map_id);
   Result<CommitResult> CommitLocked(const MapRecord& map, uint32_t expected_parent,
@@ -310,6 +355,7 @@ class MapStore {
   std::shared_mutex gc_mu_;  // commits shared, gc exclusive
   std::mutex tmp_mu_;
   uint64_t tmp_counter_ = 0;
+  std::atomic<uint64_t> tiles_read_{0}, bytes_read_{0};
 };
 
 /// Points of `a` whose exact position (float bits) is not in `b` (multiset semantics).
