@@ -1,5 +1,5 @@
 mapkeep_add_test(storage_test
-  SOURCES blob_format_test.cpp map_store_test.cpp
+  SOURCES blob_format_test.cpp map_store_test.cpp region_commit_test.cpp
   DEPS mapkeep_storage)
 # The kill -9 test forks children that commit in a loop and SIGKILLs them.
 mapkeep_add_test(storage_crash_test
