@@ -12,6 +12,7 @@
 #include "client/map_source.h"
 #include "core/io/cloud_io.h"
 #include "core/pipeline/process.h"
+#include "core/pipeline/region.h"
 
 namespace mapkeep::cli {
 namespace {
@@ -48,10 +49,14 @@ constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key op
              "learned_threshold"},
    "num_threads": 0}
 Outputs in --out: lifelong_map.pcd (x y z label change), delta_map.pcd (obsolete + emerging
-points, x y z label change), static_prior.pcd, static_session.pcd (map frame), report.json.)";
+points, x y z label change), static_prior.pcd, static_session.pcd (map frame), report.json.
+With an initial guess, only the region the session can observe (its footprint grown by its sensor
+range, report.json "region") is read from a store version or a map file, processed and written;
+--whole-prior processes and writes the whole prior.)";
 
 struct ProcessOpts {
   std::string prior, session, out, config, detector, prior_time;
+  bool whole_prior = false;
 };
 
 // Reads `obj` into a params struct: fn(key, value) returns false for unknown keys.
@@ -290,19 +295,68 @@ int RunProcessCmd(const ProcessOpts& o, const Globals& g) {
   if (ec) return PrintError(g, Status::IoError(o.out + ": cannot create (" + ec.message() + ")"));
   ProgressBar bar(g, "process");
   const auto t0 = std::chrono::steady_clock::now();
-  bar.Update(0.0, "ingest prior");
-  auto prior = pipeline::LoadMapInput(o.prior, params.ingest);
-  if (!prior.ok()) return PrintError(g, prior.status().WithContext("prior"));
-  bar.Update(0.01, "ingest session");
+  bar.Update(0.0, "ingest session");
   auto session = pipeline::LoadMapInput(o.session, params.ingest);
   if (!session.ok()) return PrintError(g, session.status().WithContext("session"));
-  const double ingest_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  auto out = pipeline::RunProcess(*prior, *session, params,
-                                  [&bar](double f, const char* stage) { bar.Update(0.02 + 0.9 * f, stage); });
-  if (!out.ok()) {
-    bar.Finish();
-    return PrintError(g, out.status());
+  auto since = [](std::chrono::steady_clock::time_point t) {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t).count();
+  };
+  double ingest_s = since(t0);
+  // Region-scoped processing (issue 22): with a guess, only the prior's part the session can
+  // observe is read (a store version: only the tiles overlapping the region; a map file: cropped
+  // right after it is read) — the session's footprint grown by its sensor range
+  // (pipeline::SessionRegion, the daemon's rule). A prior session directory (one session, its
+  // scans needed whole for its cleaning) and a session without a guess (the global search needs
+  // the whole map) read everything, as does --whole-prior.
+  std::error_code ec_dir;
+  const bool prior_is_dir = fs::is_directory(o.prior, ec_dir);
+  std::optional<Isometry3d> where = session->initial_guess;
+  json region_doc = nullptr;
+  Result<pipeline::MapInput> prior = Status::Internal("prior not read");
+  std::optional<pipeline::ProcessOutput> processed;
+  for (int attempt = 0; attempt < 2 && !processed; ++attempt) {
+    std::optional<Eigen::AlignedBox2d> region;
+    if (where && !o.whole_prior && !prior_is_dir)
+      region = pipeline::SessionRegion(*session, *where, params.align_prior_crop_margin_m);
+    bar.Update(0.01, "ingest prior");
+    std::optional<BBox2> bbox;
+    if (region) bbox = BBox2{region->min().x(), region->min().y(), region->max().x(), region->max().y()};
+    const auto tp = std::chrono::steady_clock::now();
+    auto src = MapSource::Resolve(g, o.prior, "--prior", bbox);
+    if (!src.ok()) return PrintError(g, src.status());
+    prior = pipeline::LoadMapInput(src->path(), params.ingest);
+    if (!prior.ok()) return PrintError(g, prior.status().WithContext("prior"));
+    const size_t loaded = prior->cloud.size();
+    if (region && !src->ref()) prior->cloud = pipeline::CropToRegion(prior->cloud, *region);
+    ingest_s += since(tp);
+    if (region)
+      region_doc = {{"box", {region->min().x(), region->min().y(), region->max().x(), region->max().y()}},
+                    {"source", src->ref() ? "store tiles overlapping the box" : "map file cropped after reading"},
+                    {"prior_points_loaded", loaded}, {"prior_points_in_region", prior->cloud.size()},
+                    {"reread", attempt}};
+    else
+      region_doc = {{"box", nullptr},
+                    {"why", o.whole_prior ? "--whole-prior"
+                            : prior_is_dir ? "the prior is a session directory"
+                                           : "the session has no initial guess"}};
+    auto out = pipeline::RunProcess(*prior, *session, params,
+                                    [&bar](double f, const char* stage) { bar.Update(0.02 + 0.9 * f, stage); });
+    if (!out.ok()) {
+      bar.Finish();
+      return PrintError(g, out.status());
+    }
+    if (region && attempt == 0 &&
+        !pipeline::BoxContains(*region, pipeline::SessionReach(*session, out->report.T_map_session))) {
+      // The alignment moved the session so far that it sees beyond the region read: read again
+      // around the aligned pose, keep the alignment.
+      where = out->report.T_map_session;
+      params.T_map_session = out->report.T_map_session;
+      continue;
+    }
+    processed = std::move(*out);
   }
+  if (!processed) return PrintError(g, Status::Internal("process: the region was read twice and still did not hold the session"));
+  pipeline::ProcessOutput* out = &*processed;
   auto& rep = out->report;
   const size_t ingested = prior->points_read + session->points_read;
   rep.timings.insert(rep.timings.begin(), {"ingest", ingest_s, ingested, ingest_s > 0 ? ingested / ingest_s : 0.0});
@@ -329,6 +383,7 @@ int RunProcessCmd(const ProcessOpts& o, const Globals& g) {
   rep.total_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   rep.peak_rss_bytes = pipeline::PeakRssBytes();
   json j = ReportJson(rep, params);
+  j["region"] = region_doc;
   j["inputs"] = {{"prior", o.prior}, {"session", o.session},
                  {"prior_dropped_invalid", prior->dropped_invalid}, {"session_dropped_invalid", session->dropped_invalid}};
   const std::string text = j.dump(2) + "\n";
@@ -377,12 +432,15 @@ void Setup(CLI::App& app, Globals& g) {
                   "when the prior was observed (ISO-8601, e.g. 2026-01-01T00:00:00Z); a prior session directory's "
                   "started_at is used otherwise. Persistence needs the prior's age: without it every parked car "
                   "of the session stays");
+  cmd->add_flag("--whole-prior", o->whole_prior,
+                "process the whole prior, not only the region the session can observe (its footprint under its "
+                "initial guess grown by its sensor range); the output maps then cover the whole prior");
   cmd->add_flag("--json", g.json, "print report.json on stdout, no progress bar");
   cmd->footer(kConfigHelp);
   cmd->callback([o, &g] {
     auto r = *o;
     std::vector<MapSource> keep;  // store:NAME[@VERSION] exports live until the command ends
-    ResolveOrExit(g, &r.prior, "--prior", &keep);
+    // The prior is resolved in RunProcessCmd, once the session says which region to read.
     ResolveOrExit(g, &r.session, "--session", &keep);
     Exit(RunProcessCmd(r, g));
   });

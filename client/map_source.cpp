@@ -38,6 +38,7 @@ MapSource& MapSource::operator=(MapSource&& o) noexcept {
   std::swap(path_, o.path_);
   std::swap(temp_dir_, o.temp_dir_);
   std::swap(ref_, o.ref_);
+  std::swap(exported_points_, o.exported_points_);
   return *this;
 }
 MapSource::~MapSource() {
@@ -47,7 +48,8 @@ MapSource::~MapSource() {
   }
 }
 
-Result<MapSource> MapSource::Resolve(const Globals& g, const std::string& arg, const std::string& what) {
+Result<MapSource> MapSource::Resolve(const Globals& g, const std::string& arg, const std::string& what,
+                                     std::optional<BBox2> bbox) {
   MapSource s;
   auto ref = ParseStoreRef(arg);
   if (!ref.ok()) return ref.status().WithContext(what);
@@ -82,9 +84,10 @@ Result<MapSource> MapSource::Resolve(const Globals& g, const std::string& arg, c
   fs::create_directories(s.temp_dir_, ec);
   if (ec) return Status::IoError(s.temp_dir_ + ": " + ec.message());
   s.path_ = s.temp_dir_ + "/" + r.map + ".pcd";
-  auto done = (*service)->Export(r.map, version, std::nullopt, s.path_, nullptr);
+  auto done = (*service)->Export(r.map, version, bbox, s.path_, nullptr);
   if (!done.ok()) return done.status().WithContext(what + " " + arg);
   r.version = std::to_string((*done)["version"].get<uint32_t>());
+  s.exported_points_ = done->value("points", uint64_t{0});
   s.ref_ = r;
   return s;
 }

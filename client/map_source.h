@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "client/cli.h"
+#include "client/map_service.h"
 #include "core/common/status.h"
 
 namespace mapkeep::cli {
@@ -27,8 +28,11 @@ Result<std::optional<StoreRef>> ParseStoreRef(const std::string& arg);
 /// A resolved --map/--prior/--session value: path() is a file or directory to read.
 class MapSource {
  public:
-  /// `what` names the option in errors ("--prior").
-  static Result<MapSource> Resolve(const Globals& g, const std::string& arg, const std::string& what);
+  /// `what` names the option in errors ("--prior"). With `bbox` (map-frame x-y, metres), a
+  /// store version is read only where its tiles overlap the box and exported cropped to it
+  /// (region-scoped `process`, issue 22); files and directories are returned as they are.
+  static Result<MapSource> Resolve(const Globals& g, const std::string& arg, const std::string& what,
+                                   std::optional<BBox2> bbox = std::nullopt);
   MapSource(MapSource&&) noexcept;
   MapSource& operator=(MapSource&&) noexcept;
   ~MapSource();
@@ -36,12 +40,15 @@ class MapSource {
   const std::string& path() const { return path_; }
   /// The store reference when the argument was store:..., with the resolved version number.
   const std::optional<StoreRef>& ref() const { return ref_; }
+  /// Points exported from the store version (0 for a file or directory).
+  uint64_t exported_points() const { return exported_points_; }
 
  private:
   MapSource() = default;
   std::string path_;
   std::string temp_dir_;  // removed with the MapSource
   std::optional<StoreRef> ref_;
+  uint64_t exported_points_ = 0;
 };
 
 /// Resolves `*arg` in place for a command about to run: a store version becomes the path of

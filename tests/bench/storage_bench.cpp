@@ -11,6 +11,16 @@
 //   region      ReadVersion of a 50 m x 50 m square, ms (mean of 20 random squares)
 //   size        store size after 10 versions (each 5% of tiles changed) vs 10 full copies
 // Prints a markdown section on stdout.
+//
+//   storage_bench --region-maps SESSION_DIR OUT_DIR [--copies 16] [--tile 25]
+//
+// Inputs of the region-scoped job sweep (issue 22, BENCHMARK.md "Region-scoped jobs"): the
+// simulated session SESSION_DIR accumulated in the site (world) frame with its true poses
+// (gt/T_map_session.txt, gt/poses_true.txt) as OUT_DIR/map_1x.ply, and the same map tiled
+// into a square grid of `copies` copies (copy (0,0) = the original, the others shifted by a
+// pitch of the map's extent + twice the session's longest return, rounded up to whole tiles) as
+// OUT_DIR/map_<copies>x.ply. A session of the same site with an initial guess (site frame)
+// then touches copy (0,0) only. Prints the points and the pitch.
 
 #include <sys/stat.h>
 #include <time.h>
@@ -23,7 +33,9 @@
 #include <random>
 #include <string>
 
+#include "core/common/transform.h"
 #include "core/io/cloud_io.h"
+#include "core/io/session.h"
 #include "storage/map_store.h"
 
 namespace {
@@ -73,9 +85,64 @@ PointCloud MakeTile(TileKey k, double tile, size_t n, uint32_t gen) {
   return c;
 }
 
+// storage_bench --region-maps (see the header).
+int MakeRegionMaps(const std::string& session_dir, const std::string& out_dir, int copies, double tile) {
+  auto fail = [](const Status& st) {
+    std::fprintf(stderr, "storage_bench --region-maps: %s\n", st.ToString().c_str());
+    return 1;
+  };
+  const int side = static_cast<int>(std::lround(std::sqrt(static_cast<double>(copies))));
+  if (copies < 1 || side * side != copies) return fail(Status::InvalidArgument("--copies must be a square (1, 4, 16, ...)"));
+  auto session = io::OpenSession(session_dir);
+  if (!session.ok()) return fail(session.status());
+  auto T_map_session = io::ReadKittiPoses(session_dir + "/gt/T_map_session.txt");
+  if (!T_map_session.ok()) return fail(T_map_session.status());
+  auto poses = io::ReadKittiPoses(session_dir + "/gt/poses_true.txt");
+  if (!poses.ok()) return fail(poses.status());
+  if (T_map_session->size() != 1 || poses->size() != session->num_scans())
+    return fail(Status::InvalidArgument(session_dir + "/gt: one T_map_session and one true pose per scan expected"));
+  PointCloud map;
+  double range_m = 0;
+  for (size_t i = 0; i < session->num_scans(); ++i) {
+    auto scan = io::LoadScan(*session, i);
+    if (!scan.ok()) return fail(scan.status());
+    for (const auto& p : scan->points) range_m = std::max(range_m, static_cast<double>(p.norm()));
+    const Isometry3d T = (*T_map_session)[0] * (*poses)[i];
+    for (auto& p : scan->points) p = (T * p.cast<double>()).cast<float>();
+    map.Append(*scan);
+  }
+  fs::create_directories(out_dir);
+  if (Status st = io::WritePly(out_dir + "/map_1x.ply", map); !st.ok()) return fail(st);
+  const Eigen::AlignedBox3f b = map.Bounds();
+  const double extent = std::max(b.sizes().x(), b.sizes().y());
+  const double pitch = std::ceil((extent + 2 * range_m) / tile) * tile;
+  PointCloud all;
+  for (int i = 0; i < side; ++i)
+    for (int j = 0; j < side; ++j) {
+      PointCloud c = map;
+      const Eigen::Vector3f shift(static_cast<float>(i * pitch), static_cast<float>(j * pitch), 0.f);
+      for (auto& p : c.points) p += shift;
+      all.Append(c);
+    }
+  const std::string name = out_dir + "/map_" + std::to_string(copies) + "x.ply";
+  if (Status st = io::WritePly(name, all); !st.ok()) return fail(st);
+  std::printf("map_1x.ply: %zu points, extent %.1f m, longest return %.1f m; %s: %zu points, %dx%d copies, pitch %.0f m\n",
+              map.size(), extent, range_m, name.c_str(), all.size(), side, side, pitch);
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
+  if (argc >= 4 && !std::strcmp(argv[1], "--region-maps")) {
+    int copies = 16;
+    double tile = 25.0;
+    for (int i = 4; i + 1 < argc; i += 2) {
+      if (!std::strcmp(argv[i], "--copies")) copies = std::atoi(argv[i + 1]);
+      else if (!std::strcmp(argv[i], "--tile")) tile = std::stod(argv[i + 1]);
+    }
+    return MakeRegionMaps(argv[2], argv[3], copies, tile);
+  }
   size_t points = 20'000'000;
   double tile = 25.0;
   std::string dir = (fs::temp_directory_path() / "mapkeep_storage_bench").string();

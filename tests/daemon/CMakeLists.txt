@@ -11,3 +11,9 @@ if(TARGET mapkeep)
     DEPS mapkeep_proto TIMEOUT 120)
   add_dependencies(daemon_cli_test mapkeep mapkeepd)
 endif()
+# Region-scoped pipeline jobs (issue 22): simulated site copies, the job runner in process.
+if(TARGET mapkeep_pipeline AND TARGET mapkeep_sim)
+  mapkeep_add_test(daemon_region_test
+    SOURCES region_job_test.cpp
+    DEPS mapkeep_daemon mapkeep_pipeline mapkeep_sim TIMEOUT 600)
+endif()

@@ -1,0 +1,213 @@
+// Region-scoped `mapkeep process` and `mapkeep update` (issue 22), run as a user runs them: a
+// map of three copies of one simulated site laid far apart along x (a map file and a store
+// version), the session placed by its initial guess on copy 0. Only the region the session can
+// observe is read and written, and what is computed there equals the run on the one-copy map.
+
+#include <sys/wait.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "core/io/cloud_io.h"
+#include "core/pipeline/process.h"
+#include "core/pipeline/region.h"
+#include "core/sim/simulator.h"
+#include "tests/common/test_support.h"
+
+namespace mapkeep {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+struct RunResult {
+  int code = -1;
+  std::string out;
+};
+
+RunResult RunCli(const std::string& args) {
+  const std::string cmd = testing::BinaryDir() + "/client/mapkeep " + args + " 2>&1";
+  RunResult r;
+  FILE* p = popen(cmd.c_str(), "r");
+  if (!p) return r;
+  std::array<char, 4096> buf;
+  size_t n;
+  while ((n = fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
+  const int status = pclose(p);
+  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return r;
+}
+
+json ReadJson(const std::string& path) { return json::parse(std::ifstream(path)); }
+
+std::vector<uint8_t> FileBytes(const std::string& path) {
+  auto b = io::ReadFileBytes(path);
+  EXPECT_TRUE(b.ok()) << b.status().ToString();
+  return b.ok() ? *b : std::vector<uint8_t>();
+}
+
+struct Site {
+  testing::TempDir tmp;
+  std::string one, three;  // map files: one copy, three copies along x
+  std::string session;     // epoch 1 on copy 0 (world frame = copy 0's frame)
+  size_t one_points = 0;
+  double pitch_m = 0;
+};
+
+const Site& Get() {
+  static Site* s = [] {
+    auto* x = new Site;
+    sim::WorldParams wp;
+    wp.preset = sim::SitePreset::kBlock;
+    wp.seed = 5;
+    wp.num_epochs = 2;
+    auto w = sim::GenerateWorld(wp);
+    EXPECT_TRUE(w.ok()) << w.status().ToString();
+    sim::SessionParams sp;
+    sp.num_scans = 8;
+    sp.epoch = 0;
+    sp.seed = 11;
+    auto s0 = sim::SimulateSession(*w, sp);
+    EXPECT_TRUE(s0.ok()) << s0.status().ToString();
+    PointCloud site = sim::SessionCloudMap(*s0);  // world frame
+    site.RemoveFields(static_cast<FieldMask>(Field::kInstance));
+    sp.epoch = 1;
+    sp.seed = 12;
+    auto s1 = sim::SimulateSession(*w, sp);
+    EXPECT_TRUE(s1.ok()) << s1.status().ToString();
+    x->session = x->tmp.File("session1");
+    sim::WriteParams wr;
+    wr.write_static_map = false;
+    wr.write_changed_surfaces = false;
+    EXPECT_TRUE(sim::WriteSimulatedSession(x->session, *w, *s1, wr).ok());
+    auto in = pipeline::LoadMapInput(x->session);
+    EXPECT_TRUE(in.ok());
+    const float range_m = pipeline::SessionSensorRangeM(*in);
+    const Eigen::AlignedBox3f b = site.Bounds();
+    x->pitch_m = std::max(b.sizes().x(), b.sizes().y()) + 3.0 * range_m + 100.0;
+    PointCloud all = site;
+    for (int i = 1; i < 3; ++i) {
+      PointCloud c = site;
+      for (auto& p : c.points) p.x() += float(i * x->pitch_m);
+      all.Append(c);
+    }
+    x->one_points = site.size();
+    x->one = x->tmp.File("one.ply");
+    x->three = x->tmp.File("three.ply");
+    EXPECT_TRUE(io::WritePly(x->one, site).ok());
+    EXPECT_TRUE(io::WritePly(x->three, all).ok());
+    return x;
+  }();
+  return *s;
+}
+
+TEST(ProcessRegion, MapFilePriorIsCroppedToTheRegionAndGivesTheOneCopyResult) {
+  const Site& s = Get();
+  const std::string o1 = s.tmp.File("out-one-whole"), o3 = s.tmp.File("out-three");
+  auto whole = RunCli("process --prior " + s.one + " --session " + s.session + " --out " + o1 + " --whole-prior --json");
+  ASSERT_EQ(whole.code, 0) << whole.out;
+  auto region = RunCli("process --prior " + s.three + " --session " + s.session + " --out " + o3 + " --json");
+  ASSERT_EQ(region.code, 0) << region.out;
+  const json r1 = ReadJson(o1 + "/report.json"), r3 = ReadJson(o3 + "/report.json");
+  EXPECT_TRUE(r1["region"]["box"].is_null());
+  EXPECT_EQ(r1["region"]["why"], "--whole-prior");
+  ASSERT_TRUE(r3["region"]["box"].is_array()) << r3["region"].dump();
+  EXPECT_EQ(r3["region"]["prior_points_loaded"].get<size_t>(), 3 * s.one_points);
+  const size_t in_region = r3["region"]["prior_points_in_region"].get<size_t>();
+  EXPECT_GT(in_region, 0u);
+  EXPECT_LE(in_region, s.one_points);
+  // Nothing of the other copies reaches the pipeline or the output.
+  EXPECT_LT(r3["region"]["box"][2].get<double>(), s.pitch_m / 2);
+  auto life = io::ReadCloud(o3 + "/lifelong_map.pcd");
+  ASSERT_TRUE(life.ok());
+  for (const auto& p : life->points) ASSERT_LT(p.x(), s.pitch_m / 2);
+  // The region holds every point of copy 0 this session can observe: the change figures equal
+  // the run on the one-copy map.
+  EXPECT_EQ(r3["change"]["session_voxels"], r1["change"]["session_voxels"]);
+  EXPECT_EQ(r3["change"]["delta_points"], r1["change"]["delta_points"]);
+  EXPECT_EQ(r3["T_map_session"], r1["T_map_session"]);
+  std::printf("region: %zu of the copy's %zu points\n", in_region, s.one_points);
+  if (in_region == s.one_points) {
+    // The whole copy lies in the region (and in file order): byte-identical outputs.
+    EXPECT_EQ(FileBytes(o3 + "/lifelong_map.pcd"), FileBytes(o1 + "/lifelong_map.pcd"));
+    EXPECT_EQ(FileBytes(o3 + "/delta_map.pcd"), FileBytes(o1 + "/delta_map.pcd"));
+  }
+}
+
+TEST(ProcessRegion, StoreVersionPriorReadsOnlyTheRegionsTiles) {
+  const Site& s = Get();
+  const std::string store = " --store " + s.tmp.File("store-process") + " ";
+  ASSERT_EQ(RunCli(store + "import site " + s.three).code, 0);
+  ASSERT_EQ(RunCli(store + "import one " + s.one).code, 0);
+  const std::string o = s.tmp.File("out-store"), o1 = s.tmp.File("out-store-one-whole");
+  auto r = RunCli(store + "process --prior store:site@1 --session " + s.session + " --out " + o + " --json");
+  ASSERT_EQ(r.code, 0) << r.out;
+  auto one = RunCli(store + "process --prior store:one --whole-prior --session " + s.session + " --out " + o1 + " --json");
+  ASSERT_EQ(one.code, 0) << one.out;
+  const json rs = ReadJson(o + "/report.json"), r1 = ReadJson(o1 + "/report.json");
+  ASSERT_TRUE(rs["region"]["box"].is_array()) << rs["region"].dump();
+  EXPECT_EQ(rs["region"]["source"], "store tiles overlapping the box");
+  // Exported from the store: only the box's points (the store crops its tiles to the box).
+  const size_t loaded = rs["region"]["prior_points_loaded"].get<size_t>();
+  EXPECT_GT(loaded, 0u);
+  EXPECT_LE(loaded, s.one_points);
+  EXPECT_EQ(rs["points"]["prior"].get<size_t>(), loaded);
+  EXPECT_EQ(r1["points"]["prior"].get<size_t>(), s.one_points);
+  auto life = io::ReadCloud(o + "/lifelong_map.pcd");
+  ASSERT_TRUE(life.ok());
+  for (const auto& p : life->points) ASSERT_LT(p.x(), s.pitch_m / 2);
+  // Against the whole one-copy version (same tiles, same order): the same figures, and the
+  // same files when the whole copy lies in the region.
+  EXPECT_EQ(rs["T_map_session"], r1["T_map_session"]);
+  EXPECT_EQ(rs["change"]["session_voxels"], r1["change"]["session_voxels"]);
+  EXPECT_EQ(rs["change"]["delta_points"], r1["change"]["delta_points"]);
+  std::printf("region: %zu of the copy's %zu points\n", loaded, s.one_points);
+  if (loaded == s.one_points) {
+    EXPECT_EQ(rs["points"]["lifelong"], r1["points"]["lifelong"]);
+    EXPECT_EQ(FileBytes(o + "/lifelong_map.pcd"), FileBytes(o1 + "/lifelong_map.pcd"));
+  }
+  // Bad input: a version the map does not have is a clear error naming it.
+  auto bad = RunCli(store + "process --prior store:site@7 --session " + s.session + " --out " + s.tmp.File("bad"));
+  EXPECT_NE(bad.code, 0);
+  EXPECT_NE(bad.out.find("store:site@7"), std::string::npos) << bad.out;
+}
+
+TEST(ProcessRegion, UpdateReadsAndRewritesOnlyTheRegionsTiles) {
+  const Site& s = Get();
+  const std::string store = " --store " + s.tmp.File("store-update") + " ";
+  ASSERT_EQ(RunCli(store + "import site " + s.three).code, 0);
+  auto u = RunCli(store + "update site " + s.session + " --json");
+  ASSERT_EQ(u.code, 0) << u.out;
+  const json j = json::parse(u.out.substr(u.out.find('{')));
+  const json& reg = j["result"]["region"];
+  ASSERT_TRUE(reg["box"].is_array()) << j.dump();
+  const uint64_t read = reg["tiles_read"].get<uint64_t>(), total = reg["map_tiles"].get<uint64_t>();
+  EXPECT_GT(read, 0u);
+  EXPECT_LE(read * 3, total + 3) << reg.dump();
+  EXPECT_LT(reg["bytes_read"].get<uint64_t>() * 2, FileBytes(s.three).size());
+  // Tiles changed (rewritten, deleted or new) all lie in the box's tile range.
+  const auto& box = reg["box"];
+  const double tile = 25.0;  // the store's default
+  const uint64_t range_tiles =
+      uint64_t(std::floor(box[2].get<double>() / tile) - std::floor(box[0].get<double>() / tile) + 1) *
+      uint64_t(std::floor(box[3].get<double>() / tile) - std::floor(box[1].get<double>() / tile) + 1);
+  EXPECT_GT(j["result"]["tiles_changed"].get<uint64_t>(), 0u);
+  EXPECT_LE(j["result"]["tiles_changed"].get<uint64_t>(), range_tiles);
+  // The new version kept the other copies' tiles as they were: their points are all still there.
+  const std::string v2 = s.tmp.File("v2.ply");
+  ASSERT_EQ(RunCli(store + "export site --out " + v2).code, 0);
+  auto cloud = io::ReadCloud(v2);
+  ASSERT_TRUE(cloud.ok());
+  size_t others = 0;
+  for (const auto& p : cloud->points) others += p.x() > s.pitch_m / 2;
+  EXPECT_EQ(others, 2 * s.one_points);
+}
+
+}  // namespace
+}  // namespace mapkeep
