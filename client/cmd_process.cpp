@@ -324,15 +324,28 @@ int RunProcessCmd(const ProcessOpts& o, const Globals& g) {
     const auto tp = std::chrono::steady_clock::now();
     auto src = MapSource::Resolve(g, o.prior, "--prior", bbox);
     if (!src.ok()) return PrintError(g, src.status());
-    prior = pipeline::LoadMapInput(src->path(), params.ingest);
-    if (!prior.ok()) return PrintError(g, prior.status().WithContext("prior"));
-    const size_t loaded = prior->cloud.size();
-    if (region && !src->ref()) prior->cloud = pipeline::CropToRegion(prior->cloud, *region);
+    std::string how = "store tiles overlapping the box";
+    size_t loaded = 0;
+    if (region && !src->ref()) {
+      // A map file: streamed when its format allows (only the region's points are kept), else
+      // read whole and cropped at once.
+      auto in_box = ReadMapFileInBox(src->path(), *bbox);
+      if (!in_box.ok()) return PrintError(g, in_box.status().WithContext("prior"));
+      how = in_box->streamed ? "map file streamed, only the region's points kept"
+                             : "map file read whole (" + in_box->why_whole + "), cropped after reading";
+      loaded = in_box->points_in_file;
+      prior = pipeline::MapInputFromCloud(std::move(in_box->cloud), src->path());
+      prior->points_read = in_box->points_in_file;
+      prior->dropped_invalid = in_box->dropped_non_finite;
+    } else {
+      prior = pipeline::LoadMapInput(src->path(), params.ingest);
+      if (!prior.ok()) return PrintError(g, prior.status().WithContext("prior"));
+      loaded = prior->cloud.size();
+    }
     ingest_s += since(tp);
     if (region)
       region_doc = {{"box", {region->min().x(), region->min().y(), region->max().x(), region->max().y()}},
-                    {"source", src->ref() ? "store tiles overlapping the box" : "map file cropped after reading"},
-                    {"prior_points_loaded", loaded}, {"prior_points_in_region", prior->cloud.size()},
+                    {"source", how}, {"prior_points_loaded", loaded}, {"prior_points_in_region", prior->cloud.size()},
                     {"reread", attempt}};
     else
       region_doc = {{"box", nullptr},

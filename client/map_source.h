@@ -12,6 +12,7 @@
 
 #include "client/cli.h"
 #include "client/map_service.h"
+#include "core/common/cloud.h"
 #include "core/common/status.h"
 
 namespace mapkeep::cli {
@@ -55,6 +56,21 @@ class MapSource {
 /// its temporary export, kept alive in `keep`; an empty value is left alone (an unset
 /// option). On error prints it and ends the command (cli::Exit).
 void ResolveOrExit(const Globals& g, std::string* arg, const std::string& what, std::vector<MapSource>* keep);
+
+/// The points of map file `path` inside `box` (x-y, inclusive, map frame), for a region-scoped
+/// `process` (issue 22). Binary little-endian PLY (a vertex element of scalar properties) and
+/// binary PCD are read in chunks of `chunk_points` records, each parsed by core/io and cropped
+/// before the next is read: memory is the region's points plus one chunk, whatever the file's
+/// size. Any other file (ASCII, binary_compressed PCD, big-endian PLY, LAS, KITTI .bin) is read
+/// whole and cropped after. Errors as io::ReadCloud (a truncated file is Corruption).
+struct MapFileRegion {
+  PointCloud cloud;               // the points inside the box, in file order
+  size_t points_in_file = 0;
+  size_t dropped_non_finite = 0;
+  bool streamed = false;          // false: read whole (why_whole says why)
+  std::string why_whole;
+};
+Result<MapFileRegion> ReadMapFileInBox(const std::string& path, const BBox2& box, size_t chunk_points = size_t{1} << 18);
 
 /// The map name of a target --map (upload, update): "site" or "store:site".
 Result<std::string> TargetMapName(const std::string& arg);

@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <string>
 
 #include <gtest/gtest.h>
@@ -138,6 +139,44 @@ TEST(ProcessRegion, MapFilePriorIsCroppedToTheRegionAndGivesTheOneCopyResult) {
     EXPECT_EQ(FileBytes(o3 + "/lifelong_map.pcd"), FileBytes(o1 + "/lifelong_map.pcd"));
     EXPECT_EQ(FileBytes(o3 + "/delta_map.pcd"), FileBytes(o1 + "/delta_map.pcd"));
   }
+}
+
+TEST(ProcessRegion, MapFilesAreStreamedWhereTheFormatAllowsAndGiveTheSameRegion) {
+  const Site& s = Get();
+  auto three = io::ReadCloud(s.three);
+  ASSERT_TRUE(three.ok());
+  const std::string pcd = s.tmp.File("three.pcd"), packed = s.tmp.File("three_compressed.pcd");
+  ASSERT_TRUE(io::WritePcd(pcd, *three, io::PcdEncoding::kBinary).ok());
+  ASSERT_TRUE(io::WritePcd(packed, *three, io::PcdEncoding::kBinaryCompressed).ok());
+  std::map<std::string, json> reports;
+  std::map<std::string, std::vector<uint8_t>> lifelong;
+  for (const std::string& f : {s.three, pcd, packed}) {
+    const std::string o = s.tmp.File("out-format-" + fs::path(f).filename().string());
+    auto r = RunCli("process --prior " + f + " --session " + s.session + " --out " + o + " --json");
+    ASSERT_EQ(r.code, 0) << f << ": " << r.out;
+    reports[f] = ReadJson(o + "/report.json");
+    lifelong[f] = FileBytes(o + "/lifelong_map.pcd");
+    EXPECT_EQ(reports[f]["region"]["prior_points_loaded"].get<size_t>(), 3 * s.one_points) << f;
+  }
+  // Binary PLY and PCD are read in chunks (the 3-copy file is several chunks long); a
+  // compressed PCD is read whole. All three give the same region and the same result.
+  EXPECT_EQ(reports[s.three]["region"]["source"], "map file streamed, only the region's points kept");
+  EXPECT_EQ(reports[pcd]["region"]["source"], "map file streamed, only the region's points kept");
+  EXPECT_NE(reports[packed]["region"]["source"].get<std::string>().find("read whole (not DATA binary)"), std::string::npos)
+      << reports[packed]["region"].dump();
+  EXPECT_GT(3 * s.one_points, size_t{1} << 18);
+  for (const std::string& f : {pcd, packed}) {
+    EXPECT_EQ(reports[f]["region"]["prior_points_in_region"], reports[s.three]["region"]["prior_points_in_region"]) << f;
+    EXPECT_EQ(reports[f]["change"], reports[s.three]["change"]) << f;
+    EXPECT_TRUE(lifelong[f] == lifelong[s.three]) << f;
+  }
+  // A truncated file is a clear error, not a short map.
+  const std::string cut = s.tmp.File("cut.ply");
+  fs::copy_file(s.three, cut);
+  fs::resize_file(cut, fs::file_size(cut) / 2);
+  auto bad = RunCli("process --prior " + cut + " --session " + s.session + " --out " + s.tmp.File("out-cut"));
+  EXPECT_NE(bad.code, 0);
+  EXPECT_NE(bad.out.find("truncated"), std::string::npos) << bad.out;
 }
 
 TEST(ProcessRegion, StoreVersionPriorReadsOnlyTheRegionsTiles) {
