@@ -136,6 +136,8 @@ ChunkedLayout PcdLayout(std::ifstream& f) {
   auto lines = HeaderLines(f, &l.header_bytes, [](const auto& t) { return !t.empty() && t[0] == "DATA"; });
   if (!lines) return NotChunked("no PCD header");
   std::vector<size_t> sizes, counts;
+  bool have_points = false;
+  uint64_t width = 0, height = 1;
   for (const auto& line : *lines) {
     const auto t = Split(line);
     if (t.empty()) continue;
@@ -143,9 +145,15 @@ ChunkedLayout PcdLayout(std::ifstream& f) {
       for (size_t i = 1; i < t.size(); ++i) sizes.push_back(std::strtoull(t[i].c_str(), nullptr, 10));
     if (t[0] == "COUNT")
       for (size_t i = 1; i < t.size(); ++i) counts.push_back(std::strtoull(t[i].c_str(), nullptr, 10));
-    if (t[0] == "POINTS" && t.size() == 2) l.records = std::strtoull(t[1].c_str(), nullptr, 10);
+    if (t[0] == "POINTS" && t.size() == 2) {
+      have_points = true;
+      l.records = std::strtoull(t[1].c_str(), nullptr, 10);
+    }
+    if (t[0] == "WIDTH" && t.size() == 2) width = std::strtoull(t[1].c_str(), nullptr, 10);
+    if (t[0] == "HEIGHT" && t.size() == 2) height = std::strtoull(t[1].c_str(), nullptr, 10);
     if (t[0] == "DATA" && (t.size() != 2 || t[1] != "binary")) return NotChunked("not DATA binary");
   }
+  if (!have_points) l.records = width * height;  // POINTS is optional (PCD 0.7: WIDTH x HEIGHT)
   if (counts.empty()) counts.assign(sizes.size(), 1);
   if (sizes.empty() || counts.size() != sizes.size()) return NotChunked("malformed SIZE/COUNT");
   for (size_t i = 0; i < sizes.size(); ++i) l.record_bytes += sizes[i] * counts[i];
