@@ -4,6 +4,7 @@
 // when the quality gate rejects the session.
 
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
 #include <iostream>
 #include <memory>
@@ -44,7 +45,13 @@ std::string Fmt(double v, const char* f = "%.3f") {
 }
 
 int RunAlign(const AlignOpts& o, const Globals& g) {
-  auto map = io::ReadCloud(o.map);
+  // A session directory as the map: its accumulated points, in its own frame (the map frame).
+  std::error_code ec;
+  auto map = std::filesystem::is_directory(o.map, ec) ? [&]() -> Result<PointCloud> {
+    auto dir = io::OpenSession(o.map);
+    if (!dir.ok()) return dir.status();
+    return io::AccumulateSession(*dir, io::AccumulateOptions{});
+  }() : io::ReadCloud(o.map);
   if (!map.ok()) return PrintError(g, map.status());
   auto session = io::OpenSession(o.session);
   if (!session.ok()) return PrintError(g, session.status());

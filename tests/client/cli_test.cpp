@@ -3,13 +3,16 @@
 #include <sys/wait.h>
 
 #include <array>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
 #include <string>
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include "core/common/transform.h"
 #include "core/io/session.h"
 #include "tests/common/test_support.h"
 
@@ -70,6 +73,42 @@ TEST(Cli, SimulateWritesReadableSessions) {
   const auto ij = nlohmann::json::parse(info.out, nullptr, false);
   ASSERT_FALSE(ij.is_discarded());
   EXPECT_EQ(ij.value("scans", 0), 6);
+}
+
+// align --map accepts a session directory (its accumulated scans, its frame = the map frame):
+// epoch 1 placed in epoch 0's frame from the true relative pose moved 0.5 m / 2 deg.
+TEST(Cli, AlignTakesASessionDirectoryAsTheMap) {
+  testing::TempDir dir;
+  ASSERT_EQ(RunCli("simulate --preset block --seed 3 --epochs 2 --scans 6 --surface-spacing 0.5 --json --out " +
+                   dir.path()).code, 0);
+  auto read_gt = [&](const char* epoch) {
+    std::ifstream f(dir.path() + "/" + epoch + "/gt/T_map_session.txt");
+    Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 4; ++c) f >> m(r, c);
+    Isometry3d T;
+    T.matrix() = m;
+    return T;
+  };
+  const Isometry3d truth = read_gt("epoch_00").inverse() * read_gt("epoch_01");
+  Isometry3d guess = truth;
+  guess.translation() += Eigen::Vector3d(0.5, 0.0, 0.0);
+  guess.linear() = Eigen::AngleAxisd(2.0 * M_PI / 180.0, Eigen::Vector3d::UnitZ()).toRotationMatrix() * guess.linear();
+  std::string g;
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) g += std::to_string(guess.matrix()(r, c)) + " ";
+  const RunResult r = RunCli("align --json --map " + dir.path() + "/epoch_00 --session " + dir.path() +
+                             "/epoch_01 --guess \"" + g + "\"");
+  const auto j = nlohmann::json::parse(r.out, nullptr, false);
+  ASSERT_FALSE(j.is_discarded()) << r.out;
+  ASSERT_TRUE(j.value("accepted", false)) << r.out;
+  const auto v = j["T_map_session"].get<std::vector<double>>();
+  ASSERT_EQ(v.size(), 16u);
+  Isometry3d T;
+  for (int k = 0; k < 16; ++k) T.matrix()(k / 4, k % 4) = v[k];
+  EXPECT_LT(TranslationError(T, truth), 0.1);
+  EXPECT_LT(RotationErrorDeg(T, truth), 0.3);
+  EXPECT_GT(j["points"].value("map", 0), 10000);
 }
 
 TEST(Cli, SimulateNoGuessDropsTheInitialGuessAfterTheFirstEpoch) {
