@@ -14,7 +14,9 @@
 // confidence fields removed. Every figure is a core/eval metric (docs/metrics.md).
 
 #include <algorithm>
+#include <array>
 #include <chrono>
+#include <map>
 #include <cstdio>
 #include <cstdlib>
 #include <optional>
@@ -209,6 +211,107 @@ Row Measure(const std::string& method, const PointCloud& map, const Truth& t) {
   return r;
 }
 
+// HB_DIAG=1 (development seeds only): where the parked (quasi-static) points the lifelong map
+// keeps come from. Per epoch of origin: the share kept in the lifelong map, in persistence's
+// static prior / static session (r_keep 0.1 m); per parked object of the session with more than
+// half its points kept: the nearest session cluster's decision (class, posterior, observations).
+void Diagnose(const sim::World& world, const std::vector<Epoch>& ep, int e, const pipeline::ProcessOutput& out) {
+  const KdTree3f life(out.lifelong_map.points), sp(out.static_prior.points), ss(out.static_session.points);
+  const float r = 0.1f;
+  for (int k = 0; k <= e; ++k) {
+    const Epoch& x = ep[static_cast<size_t>(k)];
+    size_t n = 0, in_life = 0, in_sp = 0, in_ss = 0, life_not_persist = 0;
+    for (size_t i = 0; i < x.cloud_map.size(); ++i) {
+      if (x.states[i] != 1) continue;
+      const Eigen::Vector3f& q = x.cloud_map.points[i];
+      ++n;
+      const bool l = life.AnyWithin(q, r), a = sp.AnyWithin(q, r), b = ss.AnyWithin(q, r);
+      in_life += l;
+      in_sp += a;
+      in_ss += b;
+      life_not_persist += l && !a && !b;
+    }
+    std::printf("DIAG session %d: parked points of epoch %d: %zu, in lifelong %.3f, static prior %.3f, "
+                "static session %.3f, lifelong but in neither %.3f\n",
+                e, k, n, n ? double(in_life) / n : 0.0, n ? double(in_sp) / n : 0.0, n ? double(in_ss) / n : 0.0,
+                n ? double(life_not_persist) / n : 0.0);
+  }
+  // The prior session's cleaning (CleanPriorSession = FirstSession's persistence): why the
+  // persistent vehicles' points of epoch 0 go (removal reasons per object).
+  if (e == 1 && std::getenv("HB_DIAG_CLEAN")) {
+    pipeline::ProcessParams p;
+    p.session_start_s = p.prior_time_s = ep[0].input.start_time_s.value_or(0.0);
+    auto sm = pipeline::SessionInMapFrame(ep[0].input, Isometry3d::Identity());
+    PointCloud empty;
+    auto pr = sm.ok() ? pipeline::PersistenceStage(empty, *sm, p) : Result<persistence::PersistenceResult>(sm.status());
+    if (pr.ok() && pr->session_reason.size() == ep[0].cloud_map.size()) {
+      std::map<uint32_t, std::array<size_t, 6>> per;
+      for (size_t i = 0; i < ep[0].cloud_map.size(); ++i) {
+        if (ep[0].states[i] != 0 || ep[0].instance[i] == 0) continue;
+        const sim::Object* o = world.FindObject(ep[0].instance[i]);
+        if (!o || !semantic::IsMovableClass(o->semantic_class)) continue;
+        ++per[ep[0].instance[i]][std::min<size_t>(pr->session_reason[i], 4)];
+        ++per[ep[0].instance[i]][5];
+      }
+      for (const auto& [id, n] : per) {
+        const sim::Object* o = world.FindObject(id);
+        std::printf("DIAG clean: persistent object %u (%s) %zu pts: kept %zu, free space %zu, moving class %zu, "
+                    "quasi-static %zu, isolated %zu\n",
+                    id, o->note.c_str(), n[5], n[0], n[1], n[2], n[3], n[4]);
+      }
+      for (const auto& cl : pr->clusters)
+        if (cl.mpe_state == 0 && cl.num_points >= 50)
+          std::printf("DIAG clean: removed cluster %d class %u pts %zu at (%.1f %.1f) post %.3f scans h/p/n %d/%d/%d nobs %zu\n",
+                      cl.id, cl.semantic_class, cl.num_points, cl.centroid_m.x(), cl.centroid_m.y(), cl.posterior,
+                      cl.scan_hits, cl.scan_passes, cl.scan_none, cl.observations.size());
+    }
+  }
+  // Per object of the session (and of the previous epochs): kept share and the nearest cluster.
+  // Parked objects (state 1) printed when mostly kept, persistent vehicles (state 0, movable
+  // class) when mostly removed.
+  for (int k = 0; k <= e; ++k)
+    for (int parked = 1; parked >= 0; --parked) {
+    const Epoch& x = ep[static_cast<size_t>(k)];
+    std::map<uint32_t, std::vector<Eigen::Vector3f>> objects;
+    for (size_t i = 0; i < x.cloud_map.size(); ++i) {
+      if (x.instance[i] == 0) continue;
+      if (parked && x.states[i] == 1) objects[x.instance[i]].push_back(x.cloud_map.points[i]);
+      if (!parked && x.states[i] == 0) {
+        const sim::Object* o = world.FindObject(x.instance[i]);
+        if (o && semantic::IsMovableClass(o->semantic_class)) objects[x.instance[i]].push_back(x.cloud_map.points[i]);
+      }
+    }
+    for (const auto& [id, pts] : objects) {
+      size_t kept = 0, kept_ss = 0, kept_sp = 0;
+      Eigen::Vector3f c = Eigen::Vector3f::Zero();
+      for (const auto& q : pts) {
+        kept += life.AnyWithin(q, r);
+        kept_ss += ss.AnyWithin(q, r);
+        kept_sp += sp.AnyWithin(q, r);
+        c += q;
+      }
+      c /= static_cast<float>(pts.size());
+      if (pts.size() < 30 || (parked ? 2 * kept <= pts.size() : 2 * kept > pts.size())) continue;
+      const sim::Object* o = world.FindObject(id);
+      std::printf("DIAG   s%d epoch %d %s object %u (%s, class %u, %s) %zu pts at (%.1f %.1f): kept %.2f (static session %.2f, "
+                  "static prior %.2f)\n",
+                  e, k, parked ? "parked" : "PERSISTENT", id, o ? o->note.c_str() : "?", o ? o->semantic_class : 0,
+                  o ? (o->ExistsIn(e) ? "exists now" : "gone now") : "?", pts.size(), c.x(), c.y(),
+                  double(kept) / pts.size(), double(kept_ss) / pts.size(), double(kept_sp) / pts.size());
+      for (const auto& cl : out.report.clusters) {
+        if ((cl.centroid_m.head<2>() - c.head<2>()).norm() > 2.5f) continue;
+        std::printf("DIAG      cluster %d %s class %u geo %d pts %zu at (%.1f %.1f) post %.3f mpe %d hist %d assoc %d "
+                    "overlap %.2f shift %.2f scans h/p/n %d/%d/%d obs",
+                    cl.id, cl.in_prior ? "prior" : "session", cl.semantic_class, cl.geometric, cl.num_points,
+                    cl.centroid_m.x(), cl.centroid_m.y(), cl.posterior, cl.mpe_state, cl.history_entries,
+                    cl.associated, cl.overlap, cl.shift_m, cl.scan_hits, cl.scan_passes, cl.scan_none);
+        for (const auto& ob : cl.observations) std::printf(" %.0fd:%d", ob.time_s / 86400.0, ob.z);
+        std::printf("\n");
+      }
+    }
+  }
+}
+
 std::vector<std::string> Split(const std::string& s) {
   std::vector<std::string> out;
   std::stringstream ss(s);
@@ -288,6 +391,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
                     a.rotation_error_deg, process_s);
       r.align = buf;
       if (auto d = eval::EvaluateDeltaMap(out->delta_map, truth.change, {.tau_m = 0.2f}); d.ok()) r.delta = *d;
+      if (std::getenv("HB_DIAG")) Diagnose(*world, ep, e, *out);
       prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");
       prior.start_time_s = x.input.start_time_s;
       history = std::move(next);
