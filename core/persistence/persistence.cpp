@@ -509,11 +509,27 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   }
   // ---- 4. association: greedy one-to-one on sorted centroid distances within the gate ----
   {
+    // Candidates: centroids within the gate, or (as for the history, step 5) one cluster's
+    // centroid inside the other's footprint: a partial view's centroid lies off the whole
+    // object's (a car's near side seen by the session, its whole outline in the prior), and a
+    // prior cluster left unassociated would take the session's hits on the other view as its
+    // own sighting, whatever moved.
+    std::vector<ObjectFootprint> foot;
+    foot.reserve(nc);
+    for (size_t c = 0; c < nc; ++c) {
+      const PointCloud& cloud = clusters[c].in_prior ? prior : session;
+      std::vector<Eigen::Vector3f> pts;
+      pts.reserve(clusters[c].points.size());
+      for (uint32_t i : clusters[c].points) pts.push_back(cloud.points[i]);
+      foot.emplace_back(pts, 0.0f);
+    }
+    const float reach = 0.5f * p.max_object_length_m;
     std::vector<std::tuple<float, uint32_t, uint32_t>> pairs;
     for (size_t a = 0; a < num_prior_clusters; ++a)
       for (size_t b = num_prior_clusters; b < nc; ++b) {
         const float d = (clusters[a].centroid - clusters[b].centroid).norm();
-        if (d <= p.association_gate_m) pairs.emplace_back(d, static_cast<uint32_t>(a), static_cast<uint32_t>(b));
+        const bool inside = d <= reach && (foot[a].Contains(clusters[b].centroid) || foot[b].Contains(clusters[a].centroid));
+        if (d <= p.association_gate_m || inside) pairs.emplace_back(d, static_cast<uint32_t>(a), static_cast<uint32_t>(b));
       }
     std::sort(pairs.begin(), pairs.end());
     for (const auto& [d, a, b] : pairs) {
@@ -568,8 +584,13 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     // partial view drags the other).
     const SurfaceMotion m1 = EstimateSurfaceMotion(other, mine, 0.4f, 20, 0.02, &mine_tree),
                         m2 = EstimateSurfaceMotion(mine, other, 0.4f, 20, 0.02, &other_tree);
+    // Dense on both sides: the planes a view is moved onto are fitted to the other view, and a
+    // sparse partial view's planes (a few scan lines of a far trailer) give a dense view's
+    // points many constraints and a significant false motion (town seed 12: a trailer's
+    // 1 058-point prior view against its 78-point session view, 0.08 m "moved").
     const size_t dense = static_cast<size_t>(p.min_shift_constraints);
-    const bool dense1 = m1.constraints >= dense, dense2 = m2.constraints >= dense;
+    const bool dense1 = m1.constraints >= dense && mine.size() >= dense,
+               dense2 = m2.constraints >= dense && other.size() >= dense;
     if (!dense1 && !dense2) return true;
     const SurfaceMotion& m = dense1 && (!dense2 || m1.shift_m <= m2.shift_m) ? m1 : m2;
     if (shift) *shift = static_cast<float>(std::max(d, m.shift_m));
@@ -786,6 +807,18 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       // No history: what the prior map holds at the place (prior_time_s) is the only past.
       if (rep.in_prior) obs.push_back(session_level(in.prior_time_s, 1));
       else if (other >= 0) obs.push_back(sighting(in.prior_time_s, same_as_associated[c]));
+    } else if (!rep.in_prior && other >= 0 && same_as_associated[c]) {
+      // The associated prior cluster is the same surface unmoved: the prior's session saw this
+      // object. Its whole cluster is better evidence than the history's <= 512-point sample of it
+      // (a 19-point partial view of a trailer can miss the sample and match the full cluster),
+      // so it decides the prior's session: that session's observation becomes a sighting.
+      bool replaced = false;
+      for (Observation& o : obs)
+        if (std::abs(o.time_s - in.prior_time_s) < 1.0) {
+          o = sighting(o.time_s, true);
+          replaced = true;
+        }
+      if (!replaced) obs.push_back(sighting(in.prior_time_s, true));
     }
     // A session cluster whose surface the prior map already holds (kept as static before, e.g.
     // structure whose labels are confused in this session) was there at prior_time_s.
@@ -931,11 +964,37 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       if (r.clusters[c].mpe_state == 1)
         for (uint32_t i : clusters[c].points) kept_pts.push_back(session.points[i]);
     const KdTree3f kept_tree(kept_pts);
+    // ... or another scan of the session hit the same spot (a candidate point of another scan
+    // within the clustering radius): a static object is hit from every scan that sees it, at
+    // the same place, while a moving object's returns at one place come from the scans of one
+    // moment. Far objects are this sparse for the sensor, not for moving: their points are
+    // spaced by the beam and azimuth steps at their range (a VLP-32C's 0.8 deg at 40 m: 0.56 m,
+    // above DBSCAN's eps), so they never make a cluster (town seed 12: the prior session's
+    // cleaning dropped 108 of a never-moving container's 116 points as isolated, and the next
+    // session took the container for new).
+    std::vector<Eigen::Vector3f> cand_pts;
+    std::vector<uint32_t> cand_scan;
+    if (has_scans)
+      for (uint32_t i : session_cand) {
+        cand_pts.push_back(session.points[i]);
+        cand_scan.push_back(session.scan_index[i]);
+      }
+    const KdTree3f cand_tree(cand_pts);
+    auto hit_by_another_scan = [&](uint32_t i, std::vector<std::pair<uint32_t, float>>& near) {
+      if (!has_scans) return false;
+      near.clear();
+      cand_tree.Radius(session.points[i], p.dbscan.eps_m, near);
+      for (const auto& [j, d2] : near)
+        if (cand_scan[j] != session.scan_index[i]) return true;
+      return false;
+    };
     std::vector<uint8_t> remove(isolated.size(), 0);
     ParallelFor(isolated.size(), [&](size_t b, size_t e) {
+      std::vector<std::pair<uint32_t, float>> near;
       for (size_t k = b; k < e; ++k) {
         const Eigen::Vector3f& q = session.points[isolated[k]];
-        remove[k] = !prior_tree.AnyWithin(q, kHeld) && !on_remembered_surface(q) && !kept_tree.AnyWithin(q, kKeptReach);
+        remove[k] = !prior_tree.AnyWithin(q, kHeld) && !on_remembered_surface(q) &&
+                    !kept_tree.AnyWithin(q, kKeptReach) && !hit_by_another_scan(isolated[k], near);
       }
     }, p.num_threads);
     for (size_t k = 0; k < isolated.size(); ++k) {

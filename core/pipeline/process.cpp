@@ -510,8 +510,23 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   out.static_prior = std::move(pr.static_prior);
   if (params.keep_unobserved_prior && pr.prior_keep.size() == prior.cloud.size()) {
     std::vector<uint8_t> keep = pr.prior_keep;
+    // The unit of persistence evidence is the object: a prior cluster the session gave a
+    // verdict on (a scan hit or saw through it, or a session cluster took its place) was seen,
+    // also where the session's rays did not reach each of its points (its back, the part a
+    // car re-parked 0.3 m further along its bay now hides). Only the points of clusters the
+    // session did not see at all are restored.
+    std::vector<uint8_t> cluster_seen(pr.clusters.size(), 0);
+    for (size_t c = 0; c < pr.clusters.size(); ++c) {
+      const persistence::ClusterReport& cl = pr.clusters[c];
+      cluster_seen[c] = cl.in_prior && (cl.scan_hits + cl.scan_passes > 0 || cl.associated >= 0);
+    }
+    auto seen_object = [&](size_t i) {
+      if (pr.prior_reason[i] != static_cast<uint8_t>(persistence::RemovalReason::kQuasiStatic)) return false;
+      const int32_t c = i < pr.prior_cluster.size() ? pr.prior_cluster[i] : -1;
+      return c >= 0 && static_cast<size_t>(c) < cluster_seen.size() && cluster_seen[static_cast<size_t>(c)];
+    };
     for (size_t i = 0; i < keep.size(); ++i)
-      if (!keep[i] && !sm.observed.Contains(prior.cloud.points[i])) {
+      if (!keep[i] && !seen_object(i) && !sm.observed.Contains(prior.cloud.points[i])) {
         keep[i] = 1;
         ++rep.prior_unobserved_restored;
       }

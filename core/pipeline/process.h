@@ -100,7 +100,9 @@ struct ProcessParams {
   bool times_from_inputs = true;
   /// A session never erases what it did not see (METRICS.md 4): prior points that persistence
   /// removes (quasi-static by the survival model alone) are kept when they lie outside the
-  /// session's observed region; they go once a session looks at them.
+  /// session's observed region; they go once a session looks at them. Seen is decided per
+  /// object: the points of a prior cluster the session gave a verdict on (scan hits or passes,
+  /// or a session cluster in its place) go with it, also those its rays did not reach.
   bool keep_unobserved_prior = true;
   /// A prior given as a session of scans is cleaned of its own moving objects first
   /// (CleanPriorSession). false: it is taken as it is (a session known to hold nothing that

@@ -236,6 +236,22 @@ void Diagnose(const sim::World& world, const std::vector<Epoch>& ep, int e, cons
                 e, k, n, n ? double(in_life) / n : 0.0, n ? double(in_sp) / n : 0.0, n ? double(in_ss) / n : 0.0,
                 n ? double(life_not_persist) / n : 0.0);
   }
+  // The session's own parked points kept in the static session, by their (noisy) input label.
+  {
+    const Epoch& x = ep[static_cast<size_t>(e)];
+    std::map<uint16_t, std::array<size_t, 2>> by_label;  // label -> {parked points, kept}
+    if (x.input.cloud.has_label() && x.input.cloud.size() == x.cloud_map.size())
+      for (size_t i = 0; i < x.cloud_map.size(); ++i) {
+        if (x.states[i] != 1) continue;
+        auto& n = by_label[x.input.cloud.label[i]];
+        ++n[0];
+        n[1] += ss.AnyWithin(x.cloud_map.points[i], r);
+      }
+    std::printf("DIAG session %d: own parked points kept in the static session by input label:", e);
+    for (const auto& [l, n] : by_label)
+      if (n[1] >= 50) std::printf(" %u: %zu/%zu", l, n[1], n[0]);
+    std::printf("\n");
+  }
   // The prior session's cleaning (CleanPriorSession = FirstSession's persistence): why the
   // persistent vehicles' points of epoch 0 go (removal reasons per object).
   if (e == 1 && std::getenv("HB_DIAG_CLEAN")) {
