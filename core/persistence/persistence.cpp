@@ -964,24 +964,28 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       if (r.clusters[c].mpe_state == 1)
         for (uint32_t i : clusters[c].points) kept_pts.push_back(session.points[i]);
     const KdTree3f kept_tree(kept_pts);
-    // ... or another scan of the session hit the same spot (a candidate point of another scan
-    // within the clustering radius): a static object is hit from every scan that sees it, at
-    // the same place, while a moving object's returns at one place come from the scans of one
-    // moment. Far objects are this sparse for the sensor, not for moving: their points are
-    // spaced by the beam and azimuth steps at their range (a VLP-32C's 0.8 deg at 40 m: 0.56 m,
-    // above DBSCAN's eps), so they never make a cluster (town seed 12: the prior session's
-    // cleaning dropped 108 of a never-moving container's 116 points as isolated, and the next
-    // session took the container for new).
+    // ... or, in a map's first session (no prior map, no history: nothing else can vouch for
+    // a sparse return), another scan of the session hit the same spot (a candidate point of
+    // another scan within the clustering radius): a static object is hit from every scan that
+    // sees it, at the same place. Far objects are sparse for the sensor, not for moving: their
+    // points are spaced by the beam and azimuth steps at their range (a VLP-32C's 0.8 deg at
+    // 40 m: 0.56 m, above DBSCAN's eps), so they never make a cluster (town seed 12: the prior
+    // session's cleaning dropped 108 of a never-moving container's 116 points as isolated, and
+    // the next session, with nothing of it in the prior, took the container for new). Not
+    // with a prior: the prior and the history vouch for such returns there (above), and objects
+    // moving back and forth on a lane pass one spot in several scans (campus s1 5 %: DA
+    // 0.9931 -> 0.9874 when applied to every session).
+    const bool first_session = prior.empty() && (!p.use_history || in.history == nullptr || in.history->num_entries() == 0);
     std::vector<Eigen::Vector3f> cand_pts;
     std::vector<uint32_t> cand_scan;
-    if (has_scans)
+    if (has_scans && first_session)
       for (uint32_t i : session_cand) {
         cand_pts.push_back(session.points[i]);
         cand_scan.push_back(session.scan_index[i]);
       }
     const KdTree3f cand_tree(cand_pts);
     auto hit_by_another_scan = [&](uint32_t i, std::vector<std::pair<uint32_t, float>>& near) {
-      if (!has_scans) return false;
+      if (!has_scans || !first_session) return false;
       near.clear();
       cand_tree.Radius(session.points[i], p.dbscan.eps_m, near);
       for (const auto& [j, d2] : near)

@@ -253,28 +253,11 @@ TEST_F(PersistenceWorld, IsolatedMovablePointsGoLabelNoiseInStructureStays) {
   map.scan_index.push_back(5);
   map.confidence.push_back(0.9f);
   state.push_back(0);
-  // A far parked car's sparse returns: 6 points 0.35 m apart (too few for a cluster), hit by
-  // two scans in turn (the same spot seen again: static), and the same pattern at another
-  // place from one scan only (the returns of one moment: removed).
-  const size_t sparse_begin = map.size();
-  for (int twice = 1; twice >= 0; --twice)
-    for (int j = 0; j < 6; ++j) {
-      map.points.emplace_back((twice ? 20.0f : 28.0f) + 0.35f * j, -20.0f, 0.35f);
-      map.label.push_back(sem::kCar);
-      map.scan_index.push_back(twice ? static_cast<uint32_t>(2 + j % 2) : 3u);
-      map.confidence.push_back(0.9f);
-      state.push_back(twice ? 0 : 2);
-    }
   input_.prior_map = &prior;
   input_.session_map = &map;
   auto r = RunPersistence(input_, PersistenceParams{});
   ASSERT_TRUE(r.ok()) << r.status().ToString();
-  for (size_t i = sparse_begin; i < sparse_begin + 12; ++i) {
-    const bool seen_twice = i < sparse_begin + 6;
-    EXPECT_EQ(r->session_keep[i], seen_twice ? 1 : 0) << "sparse returns " << i - sparse_begin << " (reason "
-                                                       << int(r->session_reason[i]) << ")";
-  }
-  for (size_t i = held_begin; i < sparse_begin; ++i) {
+  for (size_t i = held_begin; i < map.size(); ++i) {
     if (i >= feet_begin && i < feet_begin + 12) continue;
     EXPECT_TRUE(r->session_keep[i]) << "held by the prior or a kept cluster: " << i << " (reason " << int(r->session_reason[i]) << ")";
   }
@@ -292,7 +275,7 @@ TEST_F(PersistenceWorld, IsolatedMovablePointsGoLabelNoiseInStructureStays) {
   size_t noise_kept = 0;
   for (size_t i : noise_idx) noise_kept += r->session_keep[i];
   EXPECT_GE(noise_kept, noise * 95 / 100) << noise_kept << " of " << noise;
-  EXPECT_GE(r->num_isolated_movable, 30u);
+  EXPECT_GE(r->num_isolated_movable, 24u);
   const Outcome ss = Score(state, r->session_keep);
   EXPECT_GE(ss.sa, 0.98);
   // Switched off, the smear stays.
@@ -302,15 +285,47 @@ TEST_F(PersistenceWorld, IsolatedMovablePointsGoLabelNoiseInStructureStays) {
   ASSERT_TRUE(k.ok());
   for (size_t i = smear_begin; i < held_begin; ++i) EXPECT_TRUE(k->session_keep[i]) << i;
   EXPECT_EQ(k->num_isolated_movable, 0u);
-  // Without the neighbours' vote much of the wall's noise would go too (some of it is kept
-  // anyway: the wall is hit by every scan, so noise of other scans lies next to it).
+  // Without the neighbours' vote the wall's noise would go too.
   PersistenceParams no_vote;
   no_vote.isolated_vote_ratio = 0.0;
   auto nv = RunPersistence(input_, no_vote);
   ASSERT_TRUE(nv.ok());
   size_t noise_kept_nv = 0;
   for (size_t i : noise_idx) noise_kept_nv += nv->session_keep[i];
-  EXPECT_LT(noise_kept_nv, noise * 3 / 4) << noise_kept_nv << " of " << noise;
+  EXPECT_LT(noise_kept_nv, noise / 2) << noise_kept_nv << " of " << noise;
+}
+
+// A far parked car's sparse returns in a map's first session (no prior, no history): 6 points
+// 0.35 m apart, too few for a cluster, confidently labelled car. Hit by two scans in turn (the
+// same spot seen again) they stay; the same pattern from one scan only (the returns of one
+// moment) goes. With a prior map the prior and the history vouch for sparse returns instead,
+// and both patterns go (nothing of the prior lies there).
+TEST_F(PersistenceWorld, SparseReturnsHitByTwoScansStayInAFirstSession) {
+  PointCloud map = session_.map;
+  map.AddFields(static_cast<FieldMask>(Field::kConfidence));
+  std::fill(map.confidence.begin(), map.confidence.end(), 0.9f);
+  const size_t sparse_begin = map.size();
+  for (int twice = 1; twice >= 0; --twice)
+    for (int j = 0; j < 6; ++j) {
+      map.points.emplace_back((twice ? 20.0f : 28.0f) + 0.35f * j, -20.0f, 0.35f);
+      map.label.push_back(sem::kCar);
+      map.scan_index.push_back(twice ? static_cast<uint32_t>(2 + j % 2) : 3u);
+      map.confidence.push_back(0.9f);
+    }
+  PointCloud empty;
+  empty.AddFields(static_cast<FieldMask>(Field::kLabel));
+  input_.session_map = &map;
+  for (bool first : {true, false}) {
+    input_.prior_map = first ? &empty : &prior_.map;
+    auto r = RunPersistence(input_, PersistenceParams{});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    for (size_t i = sparse_begin; i < sparse_begin + 12; ++i) {
+      const bool seen_twice = i < sparse_begin + 6;
+      EXPECT_EQ(r->session_keep[i], first && seen_twice ? 1 : 0)
+          << (first ? "first session" : "with a prior") << ", sparse return " << i - sparse_begin << " (reason "
+          << int(r->session_reason[i]) << ")";
+    }
+  }
 }
 
 // Rays that graze a staying object's surface: after the usual 12 scans the robot drives past
