@@ -12,8 +12,9 @@
 //     and in the session (V.C.1); session candidates left in no cluster that carry a confident
 //     movable label (after neighbours outvoted isolated label noise) are removed: the smear of
 //     a moving object across scans;
-//  4. associates prior and session clusters one-to-one by centroid distance with a gate (greedy
-//     on sorted distances);
+//  4. associates prior and session clusters one-to-one (greedy on sorted centroid distances):
+//     centroids within a gate, or one cluster's centroid inside the other's footprint (a
+//     partial view's centroid lies off the whole object's);
 //  5. builds each cluster's observations. Its feature is its surface at its place. Per session
 //     scan: Z = 1 when the scan's points land in the cluster's voxels, 0 when its rays pass within
 //     ray_clearance_m of the cluster's points before they end (grazing a surface voxel is not
@@ -131,7 +132,10 @@ struct PersistenceParams {
   /// or walker leaves across scans, which never gathers into a cluster; kept where the prior map
   /// has a point within 0.15 m or a remembered present surface (history) one within 0.2 m (a
   /// parked car seen before, from afar), or within 2 m of a session cluster kept as static (the
-  /// sparse far side of a staying object). Confident candidate
+  /// sparse far side of a staying object); in a map's first session (no prior, no history)
+  /// also where a candidate point of another scan lies within the DBSCAN radius (a far object's
+  /// returns, spaced by the sensor's steps at range, are hit again by the next scans; a moving
+  /// object's at one place come from one moment). Confident candidate
   /// labels inside static structure (isolated label noise) are first outvoted by their
   /// neighbours (isolated_vote_ratio); false keeps every unclustered point.
   bool remove_isolated_movable = true;
@@ -167,7 +171,9 @@ struct PersistenceParams {
   /// surface). Agreement >= same_object_overlap: the same object unmoved (z = 1, P_F =
   /// same_object_p_false: another object in exactly its pose); below: another object, or this one
   /// moved (z = 0 for the feature, P_M = different_object_p_miss: one object whose views share
-  /// too little surface). overlap_distance_m sits at the sensor's noise level (core/sim: 0.02 m
+  /// too little surface). A session cluster associated with a prior cluster of the same surface
+  /// counts that as the prior session's sighting, whatever the history's sample of it said.
+  /// overlap_distance_m sits at the sensor's noise level (core/sim: 0.02 m
   /// range noise; a noisier sensor needs more): a car moved or replaced by another shifts most
   /// of its surface by more. The plane matters because two sessions' scan lines cross one
   /// surface at different heights: point-to-point agreement (surface_plane_radius_m = 0) needs
@@ -192,7 +198,8 @@ struct PersistenceParams {
   /// ... nor, where a view has >= min_shift_constraints points on the other's vertical planes,
   /// more than min_object_shift_m with a significance (EstimateSurfaceMotion: squared
   /// Mahalanobis norm of the estimated yaw and translation) above shift_significance_chi2
-  /// (chi-square, 3 dof, 0.999): a car re-parked 7 cm off, or another car of nearly the same
+  /// (chi-square, 3 dof, 0.999; both views need that many points, the planes are fitted to
+  /// the other view): a car re-parked 7 cm off, or another car of nearly the same
   /// size in the same bay. Point-to-point ICP stops short of such small motions (campus s7: it
   /// measured 0.067 m for a re-park by 0.07 m and 0.025 rad, 0.079 m for a look-alike car
   /// 0.047 m / 0.024 rad off the earlier one, both < max_object_shift_m); point-to-plane on sparse
