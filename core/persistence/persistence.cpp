@@ -509,27 +509,11 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   }
   // ---- 4. association: greedy one-to-one on sorted centroid distances within the gate ----
   {
-    // Candidates: centroids within the gate, or (as for the history, step 5) one cluster's
-    // centroid inside the other's footprint: a partial view's centroid lies off the whole
-    // object's (a car's near side seen by the session, its whole outline in the prior), and a
-    // prior cluster left unassociated would take the session's hits on the other view as its
-    // own sighting, whatever moved.
-    std::vector<ObjectFootprint> foot;
-    foot.reserve(nc);
-    for (size_t c = 0; c < nc; ++c) {
-      const PointCloud& cloud = clusters[c].in_prior ? prior : session;
-      std::vector<Eigen::Vector3f> pts;
-      pts.reserve(clusters[c].points.size());
-      for (uint32_t i : clusters[c].points) pts.push_back(cloud.points[i]);
-      foot.emplace_back(pts, 0.0f);
-    }
-    const float reach = 0.5f * p.max_object_length_m;
     std::vector<std::tuple<float, uint32_t, uint32_t>> pairs;
     for (size_t a = 0; a < num_prior_clusters; ++a)
       for (size_t b = num_prior_clusters; b < nc; ++b) {
         const float d = (clusters[a].centroid - clusters[b].centroid).norm();
-        const bool inside = d <= reach && (foot[a].Contains(clusters[b].centroid) || foot[b].Contains(clusters[a].centroid));
-        if (d <= p.association_gate_m || inside) pairs.emplace_back(d, static_cast<uint32_t>(a), static_cast<uint32_t>(b));
+        if (d <= p.association_gate_m) pairs.emplace_back(d, static_cast<uint32_t>(a), static_cast<uint32_t>(b));
       }
     std::sort(pairs.begin(), pairs.end());
     for (const auto& [d, a, b] : pairs) {

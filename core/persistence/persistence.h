@@ -12,9 +12,8 @@
 //     and in the session (V.C.1); session candidates left in no cluster that carry a confident
 //     movable label (after neighbours outvoted isolated label noise) are removed: the smear of
 //     a moving object across scans;
-//  4. associates prior and session clusters one-to-one (greedy on sorted centroid distances):
-//     centroids within a gate, or one cluster's centroid inside the other's footprint (a
-//     partial view's centroid lies off the whole object's);
+//  4. associates prior and session clusters one-to-one by centroid distance with a gate (greedy
+//     on sorted distances);
 //  5. builds each cluster's observations. Its feature is its surface at its place. Per session
 //     scan: Z = 1 when the scan's points land in the cluster's voxels, 0 when its rays pass within
 //     ray_clearance_m of the cluster's points before they end (grazing a surface voxel is not
