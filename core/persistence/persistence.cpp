@@ -577,8 +577,13 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     // partial view drags the other).
     const SurfaceMotion m1 = EstimateSurfaceMotion(other, mine, 0.4f, 20, 0.02, &mine_tree),
                         m2 = EstimateSurfaceMotion(mine, other, 0.4f, 20, 0.02, &other_tree);
+    // Dense on both sides: the planes a view is moved onto are fitted to the other view, and a
+    // sparse partial view's planes (a few scan lines of a far trailer) give a dense view's
+    // points many constraints and a significant false motion (town seed 12: a trailer's
+    // 1 058-point prior view against its 78-point session view, 0.08 m "moved").
     const size_t dense = static_cast<size_t>(p.min_shift_constraints);
-    const bool dense1 = m1.constraints >= dense, dense2 = m2.constraints >= dense;
+    const bool dense1 = m1.constraints >= dense && mine.size() >= dense,
+               dense2 = m2.constraints >= dense && other.size() >= dense;
     if (!dense1 && !dense2) return true;
     const SurfaceMotion& m = dense1 && (!dense2 || m1.shift_m <= m2.shift_m) ? m1 : m2;
     if (shift) *shift = static_cast<float>(std::max(d, m.shift_m));
@@ -795,6 +800,18 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       // No history: what the prior map holds at the place (prior_time_s) is the only past.
       if (rep.in_prior) obs.push_back(session_level(in.prior_time_s, 1));
       else if (other >= 0) obs.push_back(sighting(in.prior_time_s, same_as_associated[c]));
+    } else if (!rep.in_prior && other >= 0 && same_as_associated[c]) {
+      // The associated prior cluster is the same surface unmoved: the prior's session saw this
+      // object. Its whole cluster is better evidence than the history's <= 512-point sample of it
+      // (a 19-point partial view of a trailer can miss the sample and match the full cluster),
+      // so it decides the prior's session: that session's observation becomes a sighting.
+      bool replaced = false;
+      for (Observation& o : obs)
+        if (std::abs(o.time_s - in.prior_time_s) < 1.0) {
+          o = sighting(o.time_s, true);
+          replaced = true;
+        }
+      if (!replaced) obs.push_back(sighting(in.prior_time_s, true));
     }
     // A session cluster whose surface the prior map already holds (kept as static before, e.g.
     // structure whose labels are confused in this session) was there at prior_time_s.
@@ -940,11 +957,41 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       if (r.clusters[c].mpe_state == 1)
         for (uint32_t i : clusters[c].points) kept_pts.push_back(session.points[i]);
     const KdTree3f kept_tree(kept_pts);
+    // ... or, in a map's first session (no prior map, no history: nothing else can vouch for
+    // a sparse return), another scan of the session hit the same spot (a candidate point of
+    // another scan within the clustering radius): a static object is hit from every scan that
+    // sees it, at the same place. Far objects are sparse for the sensor, not for moving: their
+    // points are spaced by the beam and azimuth steps at their range (a VLP-32C's 0.8 deg at
+    // 40 m: 0.56 m, above DBSCAN's eps), so they never make a cluster (town seed 12: the prior
+    // session's cleaning dropped 108 of a never-moving container's 116 points as isolated, and
+    // the next session, with nothing of it in the prior, took the container for new). Not
+    // with a prior: the prior and the history vouch for such returns there (above), and objects
+    // moving back and forth on a lane pass one spot in several scans (campus s1 5 %: DA
+    // 0.9931 -> 0.9874 when applied to every session).
+    const bool first_session = prior.empty() && (!p.use_history || in.history == nullptr || in.history->num_entries() == 0);
+    std::vector<Eigen::Vector3f> cand_pts;
+    std::vector<uint32_t> cand_scan;
+    if (has_scans && first_session)
+      for (uint32_t i : session_cand) {
+        cand_pts.push_back(session.points[i]);
+        cand_scan.push_back(session.scan_index[i]);
+      }
+    const KdTree3f cand_tree(cand_pts);
+    auto hit_by_another_scan = [&](uint32_t i, std::vector<std::pair<uint32_t, float>>& near) {
+      if (!has_scans || !first_session) return false;
+      near.clear();
+      cand_tree.Radius(session.points[i], p.dbscan.eps_m, near);
+      for (const auto& [j, d2] : near)
+        if (cand_scan[j] != session.scan_index[i]) return true;
+      return false;
+    };
     std::vector<uint8_t> remove(isolated.size(), 0);
     ParallelFor(isolated.size(), [&](size_t b, size_t e) {
+      std::vector<std::pair<uint32_t, float>> near;
       for (size_t k = b; k < e; ++k) {
         const Eigen::Vector3f& q = session.points[isolated[k]];
-        remove[k] = !prior_tree.AnyWithin(q, kHeld) && !on_remembered_surface(q) && !kept_tree.AnyWithin(q, kKeptReach);
+        remove[k] = !prior_tree.AnyWithin(q, kHeld) && !on_remembered_surface(q) &&
+                    !kept_tree.AnyWithin(q, kKeptReach) && !hit_by_another_scan(isolated[k], near);
       }
     }, p.num_threads);
     for (size_t k = 0; k < isolated.size(); ++k) {

@@ -295,6 +295,39 @@ TEST_F(PersistenceWorld, IsolatedMovablePointsGoLabelNoiseInStructureStays) {
   EXPECT_LT(noise_kept_nv, noise / 2) << noise_kept_nv << " of " << noise;
 }
 
+// A far parked car's sparse returns in a map's first session (no prior, no history): 6 points
+// 0.35 m apart, too few for a cluster, confidently labelled car. Hit by two scans in turn (the
+// same spot seen again) they stay; the same pattern from one scan only (the returns of one
+// moment) goes. With a prior map the prior and the history vouch for sparse returns instead,
+// and both patterns go (nothing of the prior lies there).
+TEST_F(PersistenceWorld, SparseReturnsHitByTwoScansStayInAFirstSession) {
+  PointCloud map = session_.map;
+  map.AddFields(static_cast<FieldMask>(Field::kConfidence));
+  std::fill(map.confidence.begin(), map.confidence.end(), 0.9f);
+  const size_t sparse_begin = map.size();
+  for (int twice = 1; twice >= 0; --twice)
+    for (int j = 0; j < 6; ++j) {
+      map.points.emplace_back((twice ? 20.0f : 28.0f) + 0.35f * j, -20.0f, 0.35f);
+      map.label.push_back(sem::kCar);
+      map.scan_index.push_back(twice ? static_cast<uint32_t>(2 + j % 2) : 3u);
+      map.confidence.push_back(0.9f);
+    }
+  PointCloud empty;
+  empty.AddFields(static_cast<FieldMask>(Field::kLabel));
+  input_.session_map = &map;
+  for (bool first : {true, false}) {
+    input_.prior_map = first ? &empty : &prior_.map;
+    auto r = RunPersistence(input_, PersistenceParams{});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    for (size_t i = sparse_begin; i < sparse_begin + 12; ++i) {
+      const bool seen_twice = i < sparse_begin + 6;
+      EXPECT_EQ(r->session_keep[i], first && seen_twice ? 1 : 0)
+          << (first ? "first session" : "with a prior") << ", sparse return " << i - sparse_begin << " (reason "
+          << int(r->session_reason[i]) << ")";
+    }
+  }
+}
+
 // Rays that graze a staying object's surface: after the usual 12 scans the robot drives past
 // again with the sensor 3 cm above the permanent car's roof, 26 scans whose horizontal beam
 // skims the roof (rays within ray_clearance_m of its points) while their other beams hit the
