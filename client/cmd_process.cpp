@@ -259,8 +259,11 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
                  {"static_prior", r.static_prior_points}, {"static_session", r.static_session_points},
                  {"lifelong", r.lifelong_points}, {"delta", r.delta_points}};
   json stages = json::array();
-  for (const auto& t : r.timings)
-    stages.push_back({{"stage", t.stage}, {"seconds", t.seconds}, {"points", t.points}, {"points_per_s", t.points_per_s}});
+  for (const auto& t : r.timings) {
+    json st = {{"stage", t.stage}, {"seconds", t.seconds}, {"points", t.points}, {"points_per_s", t.points_per_s}};
+    if (t.cpu_seconds >= 0) st["cpu_seconds"] = t.cpu_seconds;
+    stages.push_back(std::move(st));
+  }
   j["timings"] = {{"stages", stages}, {"total_seconds", r.total_seconds}, {"points_per_s", r.points_per_s}};
   j["peak_rss_bytes"] = r.peak_rss_bytes;
   j["timeline"] = {{"prior_time_s", r.prior_time_s}, {"session_start_s", r.session_start_s}};
@@ -418,12 +421,13 @@ int RunProcessCmd(const ProcessOpts& o, const Globals& g) {
            std::to_string(rep.session_voxel_counts[k]), std::to_string(rep.lifelong_point_counts[k]),
            std::to_string(rep.delta_point_counts[k])});
   t.Print();
-  Table ts({"stage", "seconds", "points/s"});
+  Table ts({"stage", "seconds", "cores busy", "points/s"});
   for (const auto& s : rep.timings) {
-    char a[32], b[32];
+    char a[32], b[32], c[32] = "";
     std::snprintf(a, sizeof a, "%.2f", s.seconds);
     std::snprintf(b, sizeof b, "%s", HumanCount(s.points_per_s).c_str());
-    ts.Row({s.stage, a, b});
+    if (s.cpu_seconds >= 0 && s.seconds > 0) std::snprintf(c, sizeof c, "%.2f", s.cpu_seconds / s.seconds);
+    ts.Row({s.stage, a, c, b});
   }
   ts.Print();
   std::printf("CAR %.4f, %zu clusters, lifelong %s points, delta %s points, peak RSS %s\n", rep.change_area_ratio,

@@ -1,6 +1,7 @@
 #include "core/pipeline/process.h"
 
 #include <chrono>
+#include <ctime>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -18,8 +19,16 @@ double Since(Clock::time_point t0) {
   return std::chrono::duration<double>(Clock::now() - t0).count();
 }
 
-void AddTiming(ProcessReport& rep, const char* stage, double s, size_t points) {
-  rep.timings.push_back({stage, s, points, s > 0 ? points / s : 0.0});
+// Wall and process CPU time at a stage's start (CPU / wall of a stage = cores it kept busy).
+struct Tick {
+  Clock::time_point wall = Clock::now();
+  std::clock_t cpu = std::clock();
+};
+
+void AddTiming(ProcessReport& rep, const char* stage, const Tick& t0, size_t points) {
+  const double s = Since(t0.wall);
+  const double cpu = static_cast<double>(std::clock() - t0.cpu) / CLOCKS_PER_SEC;
+  rep.timings.push_back({stage, s, points, s > 0 ? points / s : 0.0, cpu});
 }
 
 // The cluster decisions and removals of the persistence stage, into the report.
@@ -404,15 +413,15 @@ Result<ProcessOutput> FirstSession(const MapInput& session, const ProcessParams&
   rep.alignment.accepted = true;
   rep.alignment.path = "first session";
   tick(0.1, "session map");
-  auto t = Clock::now();
+  Tick t;
   // Persistence needs the scans in the map frame; the observed region and the sight lines serve
   // the change detection against a prior, which a first session has not.
   MAPKEEP_ASSIGN_OR_RETURN(SessionMap sm, SessionInMapFrame(session, rep.T_map_session));
-  AddTiming(rep, "session map", Since(t), session.cloud.size());
+  AddTiming(rep, "session map", t, session.cloud.size());
   rep.session_observed_region = "none";
   if (!sm.T_map_scan.empty()) {
     tick(0.5, "persistence");
-    t = Clock::now();
+    t = Tick();
     PointCloud empty_prior;
     ProcessParams p = params;
     if (p.times_from_inputs && session.start_time_s && p.session_start_s == 0.0) {
@@ -422,7 +431,7 @@ Result<ProcessOutput> FirstSession(const MapInput& session, const ProcessParams&
     rep.prior_time_s = p.prior_time_s;
     rep.session_start_s = p.session_start_s;
     MAPKEEP_ASSIGN_OR_RETURN(persistence::PersistenceResult pr, PersistenceStage(empty_prior, sm, p));
-    AddTiming(rep, "persistence", Since(t), session.cloud.size());
+    AddTiming(rep, "persistence", t, session.cloud.size());
     ReportPersistence(rep, pr);
     out.static_session = std::move(pr.static_session);
   } else {
@@ -483,31 +492,31 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
       params.clean_prior_session && !prior_input.single_map && !prior_input.T_frame_scan.empty();
   if (prior_is_session) {
     tick(0.01, "prior");
-    const auto tp = Clock::now();
+    const Tick tp;
     auto c = CleanPriorSession(prior_input, params, &rep.prior_in_session_removed);
     if (!c.ok()) return Status(c.status().code(), "process: prior session: " + c.status().message());
     cleaned = std::move(c).value();
-    AddTiming(rep, "prior session", Since(tp), prior_input.cloud.size());
+    AddTiming(rep, "prior session", tp, prior_input.cloud.size());
   }
   const MapInput& prior = prior_is_session ? cleaned : prior_input;
 
   tick(0.02, "align");
-  auto t = Clock::now();
+  Tick t;
   MAPKEEP_ASSIGN_OR_RETURN(rep.alignment, AlignStage(prior, session, params, &rep.locate));
-  AddTiming(rep, "align", Since(t), prior.cloud.size() + session.cloud.size());
+  AddTiming(rep, "align", t, prior.cloud.size() + session.cloud.size());
   MAPKEEP_RETURN_IF_ERROR(align::GateStatus(rep.alignment));
   rep.T_map_session = rep.alignment.T_map_session;
 
   tick(0.35, "session map");
-  t = Clock::now();
+  t = Tick();
   // The observed region is only ever asked at the prior's points (restoring unobserved prior
   // points below, the change detection's overlap): the rays are cast for their voxels only.
   MAPKEEP_ASSIGN_OR_RETURN(SessionMap sm, BuildSessionMap(session, rep.T_map_session, params, &prior.cloud.points));
-  AddTiming(rep, "session map", Since(t), session.cloud.size());
+  AddTiming(rep, "session map", t, session.cloud.size());
   rep.session_observed_region = sm.observed.KindName();
 
   tick(0.5, "persistence");
-  t = Clock::now();
+  t = Tick();
   ProcessParams timed = params;
   if (params.times_from_inputs && params.prior_time_s == 0.0 && params.session_start_s == 0.0 &&
       prior.start_time_s && session.start_time_s) {
@@ -520,7 +529,7 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   rep.prior_time_s = timed.prior_time_s;
   rep.session_start_s = timed.session_start_s;
   MAPKEEP_ASSIGN_OR_RETURN(persistence::PersistenceResult pr, PersistenceStage(prior.cloud, sm, timed));
-  AddTiming(rep, "persistence", Since(t), prior.cloud.size() + session.cloud.size());
+  AddTiming(rep, "persistence", t, prior.cloud.size() + session.cloud.size());
   ReportPersistence(rep, pr);
   out.static_prior = std::move(pr.static_prior);
   if (params.keep_unobserved_prior && pr.prior_keep.size() == prior.cloud.size()) {
@@ -556,9 +565,9 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   rep.static_session_points = out.static_session.size();
 
   tick(0.75, "change");
-  t = Clock::now();
+  t = Tick();
   MAPKEEP_ASSIGN_OR_RETURN(ChangeOutput ch, ChangeAndUpdateStage(out.static_prior, out.static_session, sm, params));
-  AddTiming(rep, "change+update", Since(t), out.static_prior.size() + out.static_session.size());
+  AddTiming(rep, "change+update", t, out.static_prior.size() + out.static_session.size());
   rep.prior_voxel_counts = ch.prior_voxel_counts;
   rep.session_voxel_counts = ch.session_voxel_counts;
   rep.lifelong_point_counts = ch.lifelong_point_counts;

@@ -132,6 +132,7 @@ struct StageTiming {
   double seconds = 0.0;
   size_t points = 0;            // points the stage consumed
   double points_per_s = 0.0;
+  double cpu_seconds = -1.0;    // process CPU time over the stage (/ seconds = cores busy); -1 unknown
 };
 
 /// What place recognition did in the align stage (ProcessParams::locate_if_no_guess).
