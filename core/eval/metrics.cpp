@@ -7,6 +7,8 @@
 #include <limits>
 #include <mutex>
 #include <numbers>
+#include <thread>
+#include <tuple>
 
 #include <Eigen/Eigenvalues>
 
@@ -26,12 +28,162 @@ double SecondsSince(Clock::time_point t0) {
   return std::chrono::duration<double>(Clock::now() - t0).count();
 }
 
-std::vector<Eigen::Vector3f> Downsampled(const std::vector<Eigen::Vector3f>& points,
-                                         float voxel_m) {
+// Voxel (m) of the spatial order of the KD-trees' points when AWD's voxel is not given.
+constexpr float kOrderVoxelM = 3.0f;
+
+size_t Threads(int num_threads) {
+  return num_threads > 0 ? static_cast<size_t>(num_threads)
+                         : std::max(1u, std::thread::hardware_concurrency());
+}
+
+// Runs a() on a second thread and b() on this one (both on this one when threads < 2).
+template <typename A, typename B>
+void RunBoth(A&& a, B&& b, size_t threads) {
+  if (threads < 2) {
+    a();
+    b();
+    return;
+  }
+  std::thread t([&a] { a(); });
+  b();
+  t.join();
+}
+
+// The same points as VoxelDownsample(cloud, voxel_m).points, without copying the input into a
+// PointCloud: one centroid per occupied voxel, voxels in the order of their first point, each
+// centroid summed in double in point order. The voxels are split over `threads` shards by the
+// high bits of the key's hash (VoxelMap probes with the low bits); every shard scans all points
+// and keeps its own, so the sums keep the point order; the shards' voxel lists (ascending by
+// first point) are merged at the end.
+std::vector<Eigen::Vector3f> Downsampled(const std::vector<Eigen::Vector3f>& points, float voxel_m,
+                                         size_t threads) {
   if (voxel_m <= 0.0f) return points;
-  PointCloud cloud;
-  cloud.points = points;
-  return VoxelDownsample(cloud, voxel_m).points;
+  const float inv = 1.0f / voxel_m;
+  const size_t n = points.size();
+  const size_t shards = std::max<size_t>(1, std::min<size_t>(threads, n / 65536 + 1));
+  struct Shard {
+    std::vector<uint32_t> first;  // first point of each voxel, ascending
+    std::vector<uint32_t> count;
+    std::vector<Eigen::Vector3d> sum;
+  };
+  std::vector<Shard> sh(shards);
+  auto run = [&](size_t s) {
+    Shard& out = sh[s];
+    VoxelMap map(n / shards + 16);
+    out.first.reserve(n / shards + 16);
+    out.count.reserve(n / shards + 16);
+    out.sum.reserve(n / shards + 16);
+    for (size_t i = 0; i < n; ++i) {
+      const VoxelKey k = ToVoxelKey(points[i], inv);
+      if (shards > 1 && (HashVoxelKey(k) >> 40) % shards != s) continue;
+      const uint32_t next = static_cast<uint32_t>(out.first.size());
+      const uint32_t v = map.Insert(k, next);
+      if (v == next) {
+        out.first.push_back(static_cast<uint32_t>(i));
+        out.count.push_back(1);
+        out.sum.push_back(points[i].cast<double>());
+      } else {
+        ++out.count[v];
+        out.sum[v] += points[i].cast<double>();
+      }
+    }
+  };
+  std::vector<std::thread> pool;
+  for (size_t s = 1; s < shards; ++s) pool.emplace_back(run, s);
+  run(0);
+  for (auto& t : pool) t.join();
+  size_t total = 0;
+  for (const Shard& s : sh) total += s.first.size();
+  std::vector<Eigen::Vector3f> out;
+  out.reserve(total);
+  std::vector<size_t> pos(shards, 0);
+  for (size_t k = 0; k < total; ++k) {
+    size_t best = shards;
+    for (size_t s = 0; s < shards; ++s)
+      if (pos[s] < sh[s].first.size() && (best == shards || sh[s].first[pos[s]] < sh[best].first[pos[best]]))
+        best = s;
+    const size_t v = pos[best]++;
+    out.push_back((sh[best].sum[v] / static_cast<double>(sh[best].count[v])).cast<float>());
+  }
+  return out;
+}
+
+// GroupByVoxel's result (same keys, offsets and order) with its index grown as voxels appear
+// instead of presized for a quarter of the points: AWD's 3 m voxels are few, and a table that
+// stays in cache is several times faster to fill than a sparse one of n/2 slots.
+VoxelGrouping GroupByCoarseVoxel(const std::vector<Eigen::Vector3f>& points, float voxel_m) {
+  VoxelGrouping g;
+  const float inv = 1.0f / voxel_m;
+  std::vector<uint32_t> voxel_of(points.size());
+  std::vector<uint32_t> counts;
+  for (size_t i = 0; i < points.size(); ++i) {
+    const VoxelKey k = ToVoxelKey(points[i], inv);
+    const uint32_t next = static_cast<uint32_t>(g.keys.size());
+    const uint32_t v = g.index.Insert(k, next);
+    if (v == next) {
+      g.keys.push_back(k);
+      counts.push_back(0);
+    }
+    voxel_of[i] = v;
+    ++counts[v];
+  }
+  g.offsets.assign(g.keys.size() + 1, 0);
+  for (size_t v = 0; v < counts.size(); ++v) g.offsets[v + 1] = g.offsets[v] + counts[v];
+  std::vector<uint32_t> cursor(g.offsets.begin(), g.offsets.end() - 1);
+  g.order.resize(points.size());
+  for (size_t i = 0; i < points.size(); ++i) g.order[cursor[voxel_of[i]]++] = static_cast<uint32_t>(i);
+  return g;
+}
+
+// Point indices voxel by voxel, voxels sorted by key: nearby queries follow each other, so a
+// KD-tree walk finds the nodes of the previous query still in cache.
+std::vector<uint32_t> SpatialOrder(const VoxelGrouping& g) {
+  std::vector<uint32_t> voxels(g.num_voxels());
+  for (uint32_t v = 0; v < voxels.size(); ++v) voxels[v] = v;
+  std::sort(voxels.begin(), voxels.end(), [&](uint32_t a, uint32_t b) {
+    const VoxelKey& ka = g.keys[a];
+    const VoxelKey& kb = g.keys[b];
+    return std::tie(ka.x, ka.y, ka.z) < std::tie(kb.x, kb.y, kb.z);
+  });
+  std::vector<uint32_t> order;
+  order.reserve(g.order.size());
+  for (uint32_t v : voxels)
+    order.insert(order.end(), g.order.begin() + g.offsets[v], g.order.begin() + g.offsets[v + 1]);
+  return order;
+}
+
+// A KD-tree over a copy of the points in SpatialOrder: a leaf's points are contiguous in memory
+// and the tree is built and walked with few cache misses. The tree's nodes and leaves hold the
+// same point sets as a tree over the points in their own order (nanoflann splits by bounding
+// boxes and counts), so nearest distances are the same to the bit.
+struct OrderedTree {
+  std::vector<uint32_t> order;          // position j holds point order[j]
+  std::vector<Eigen::Vector3f> points;  // points[j] = input[order[j]]
+  KdTree3f tree;
+};
+
+void BuildOrderedTree(const std::vector<Eigen::Vector3f>& input, const VoxelGrouping& g, OrderedTree* t) {
+  t->order = SpatialOrder(g);
+  t->points.resize(t->order.size());
+  for (size_t j = 0; j < t->order.size(); ++j) t->points[j] = input[t->order[j]];
+  t->tree.Build(t->points);
+}
+
+// nn distance (unbounded) of every point of `query` to `reference`, indexed as query's input.
+std::vector<float> NearestDistances(const OrderedTree& query, const OrderedTree& reference, int num_threads) {
+  std::vector<float> d(query.points.size(), std::numeric_limits<float>::infinity());
+  if (reference.tree.size() == 0) return d;
+  ParallelFor(
+      query.points.size(),
+      [&](size_t b, size_t e) {
+        for (size_t j = b; j < e; ++j) {
+          uint32_t idx;
+          float dsq;
+          if (reference.tree.Nearest(query.points[j], &idx, &dsq)) d[query.order[j]] = std::sqrt(dsq);
+        }
+      },
+      num_threads);
+  return d;
 }
 
 // Accumulates per-chunk partial sums under one lock per chunk (never per point).
@@ -84,55 +236,71 @@ bool RegistrationAvailable() {
 
 // ---------------------------------------------------------------------------------- MME --
 
+namespace {
+
+// MME over the points of `t` (input indices i = q * stride are the queries). Each point's
+// neighbours are summed in input order and the per-point terms are summed in input order, so the
+// result depends neither on the threads nor on the tree's layout.
+double MeanMapEntropyWithTree(const OrderedTree& t, float radius_m, int min_neighbors, size_t* used_points,
+                              size_t max_points, int num_threads) {
+  if (used_points) *used_points = 0;
+  const size_t n_points = t.points.size();
+  if (n_points == 0 || radius_m <= 0.0f) return 0.0;
+  const size_t stride =
+      (max_points > 0 && n_points > max_points) ? (n_points + max_points - 1) / max_points : 1;
+  const size_t queries = (n_points + stride - 1) / stride;
+  const double k2PiE = 2.0 * std::numbers::pi * std::numbers::e;
+  std::vector<double> term(queries, std::numeric_limits<double>::quiet_NaN());
+  ParallelFor(
+      n_points,
+      [&](size_t b, size_t e) {
+        std::vector<std::pair<uint32_t, float>> nbrs;
+        std::vector<std::pair<uint32_t, uint32_t>> by_input;  // (input index, position)
+        for (size_t j = b; j < e; ++j) {
+          const uint32_t i = t.order[j];
+          if (i % stride != 0) continue;
+          nbrs.clear();
+          t.tree.Radius(t.points[j], radius_m, nbrs);
+          by_input.clear();
+          for (const auto& [k, d2] : nbrs)
+            if (k != j) by_input.emplace_back(t.order[k], k);
+          const size_t n = by_input.size();
+          if (n < static_cast<size_t>(std::max(min_neighbors, 2))) continue;
+          std::sort(by_input.begin(), by_input.end());
+          Eigen::Vector3d s = Eigen::Vector3d::Zero();
+          for (const auto& [in, k] : by_input) s += t.points[k].cast<double>();
+          const Eigen::Vector3d mu = s / static_cast<double>(n);
+          Eigen::Matrix3d c = Eigen::Matrix3d::Zero();
+          for (const auto& [in, k] : by_input) {
+            const Eigen::Vector3d d = t.points[k].cast<double>() - mu;
+            c.noalias() += d * d.transpose();
+          }
+          c /= static_cast<double>(n - 1);
+          const double det = c.determinant();
+          if (!(det > 0.0)) continue;
+          // MapEval's form: 0.5 ln(2 pi e det(Sigma)) (not (2 pi e)^3, see docs/metrics.md).
+          term[i / stride] = 0.5 * std::log(k2PiE * det);
+        }
+      },
+      num_threads);
+  double sum = 0.0;
+  size_t used = 0;
+  for (double v : term)
+    if (!std::isnan(v)) sum += v, ++used;
+  if (used_points) *used_points = used;
+  return used ? sum / static_cast<double>(used) : 0.0;
+}
+
+}  // namespace
+
 double MeanMapEntropy(const std::vector<Eigen::Vector3f>& points, float radius_m,
                       int min_neighbors, size_t* used_points, size_t max_points,
                       int num_threads) {
   if (used_points) *used_points = 0;
   if (points.empty() || radius_m <= 0.0f) return 0.0;
-  const KdTree3f tree(points);
-  const size_t stride =
-      (max_points > 0 && points.size() > max_points) ? (points.size() + max_points - 1) / max_points
-                                                     : 1;
-  const size_t queries = (points.size() + stride - 1) / stride;
-  const double k2PiE = 2.0 * std::numbers::pi * std::numbers::e;
-  Sums sums;
-  ParallelFor(
-      queries,
-      [&](size_t b, size_t e) {
-        std::vector<std::pair<uint32_t, float>> nbrs;
-        double sum = 0.0;
-        size_t used = 0;
-        for (size_t q = b; q < e; ++q) {
-          const size_t i = q * stride;
-          nbrs.clear();
-          tree.Radius(points[i], radius_m, nbrs);
-          size_t n = 0;
-          Eigen::Vector3d s = Eigen::Vector3d::Zero();
-          for (const auto& [j, d2] : nbrs)
-            if (j != i) {
-              s += points[j].cast<double>();
-              ++n;
-            }
-          if (n < static_cast<size_t>(std::max(min_neighbors, 2))) continue;
-          const Eigen::Vector3d mu = s / static_cast<double>(n);
-          Eigen::Matrix3d c = Eigen::Matrix3d::Zero();
-          for (const auto& [j, d2] : nbrs)
-            if (j != i) {
-              const Eigen::Vector3d d = points[j].cast<double>() - mu;
-              c.noalias() += d * d.transpose();
-            }
-          c /= static_cast<double>(n - 1);
-          const double det = c.determinant();
-          if (!(det > 0.0)) continue;
-          // MapEval's form: 0.5 ln(2 pi e det(Sigma)) (not (2 pi e)^3, see docs/metrics.md).
-          sum += 0.5 * std::log(k2PiE * det);
-          ++used;
-        }
-        sums.Add(sum, 0.0, used, 0);
-      },
-      num_threads);
-  if (used_points) *used_points = sums.n;
-  return sums.n ? sums.a / static_cast<double>(sums.n) : 0.0;
+  OrderedTree t;
+  BuildOrderedTree(points, GroupByCoarseVoxel(points, kOrderVoxelM), &t);
+  return MeanMapEntropyWithTree(t, radius_m, min_neighbors, used_points, max_points, num_threads);
 }
 
 // ---------------------------------------------------------------------------- AWD / SCS --
@@ -145,13 +313,13 @@ double GaussianW2(const Eigen::Vector3d& mu_a, const Eigen::Matrix3d& S_a,
   return std::sqrt(std::max(0.0, w2));
 }
 
-AwdResult AverageWassersteinDistance(const std::vector<Eigen::Vector3f>& map,
-                                     const std::vector<Eigen::Vector3f>& gt, float voxel_m,
-                                     int min_points, int scs_window_voxels, int num_threads) {
+namespace {
+
+// AWD / SCS with both maps already grouped by voxel_m (GroupByVoxel).
+AwdResult AwdFromGroupings(const std::vector<Eigen::Vector3f>& map, const VoxelGrouping& gm,
+                           const std::vector<Eigen::Vector3f>& gt, const VoxelGrouping& gg,
+                           int min_points, int scs_window_voxels, int num_threads) {
   AwdResult out;
-  if (map.empty() || gt.empty() || voxel_m <= 0.0f) return out;
-  const VoxelGrouping gm = GroupByVoxel(map, voxel_m);
-  const VoxelGrouping gg = GroupByVoxel(gt, voxel_m);
   const size_t need = static_cast<size_t>(std::max(min_points, 2));
   // Candidate voxels: enough points in both maps.
   std::vector<std::pair<uint32_t, uint32_t>> pairs;
@@ -226,6 +394,17 @@ AwdResult AverageWassersteinDistance(const std::vector<Eigen::Vector3f>& map,
   return out;
 }
 
+}  // namespace
+
+AwdResult AverageWassersteinDistance(const std::vector<Eigen::Vector3f>& map,
+                                     const std::vector<Eigen::Vector3f>& gt, float voxel_m,
+                                     int min_points, int scs_window_voxels, int num_threads) {
+  if (map.empty() || gt.empty() || voxel_m <= 0.0f) return {};
+  const VoxelGrouping gm = GroupByVoxel(map, voxel_m);
+  const VoxelGrouping gg = GroupByVoxel(gt, voxel_m);
+  return AwdFromGroupings(map, gm, gt, gg, min_points, scs_window_voxels, num_threads);
+}
+
 // -------------------------------------------------------------------------- map quality --
 
 Result<MapQualityResult> EvaluateMapQuality(const std::vector<Eigen::Vector3f>& map_in,
@@ -248,10 +427,20 @@ Result<MapQualityResult> EvaluateMapQuality(const std::vector<Eigen::Vector3f>& 
   MapQualityResult r;
   r.map_points_input = map_in.size();
   r.gt_points_input = gt_in.size();
+  const size_t threads = Threads(params.num_threads);
   auto t0 = Clock::now();
-  std::vector<Eigen::Vector3f> E = Downsampled(map_in, params.downsample_voxel_m);
-  const std::vector<Eigen::Vector3f> G = Downsampled(gt_in, params.downsample_voxel_m);
-  r.map_points = E.size();
+  // E and G as evaluated: the inputs themselves when nothing changes them (no copy).
+  std::vector<Eigen::Vector3f> E_own, G_own;
+  const std::vector<Eigen::Vector3f>* Ep = &map_in;
+  const std::vector<Eigen::Vector3f>* Gp = &gt_in;
+  if (params.downsample_voxel_m > 0.0f) {
+    E_own = Downsampled(map_in, params.downsample_voxel_m, threads);
+    G_own = Downsampled(gt_in, params.downsample_voxel_m, threads);
+    Ep = &E_own;
+    Gp = &G_own;
+  }
+  const std::vector<Eigen::Vector3f>& G = *Gp;
+  r.map_points = Ep->size();
   r.gt_points = G.size();
   r.seconds_prepare = SecondsSince(t0);
 
@@ -261,7 +450,7 @@ Result<MapQualityResult> EvaluateMapQuality(const std::vector<Eigen::Vector3f>& 
     align::GicpParams gp;
     gp.max_correspondence_m = params.gicp_max_correspondence_m;
     gp.num_threads = params.num_threads;
-    auto reg = align::RunGicp(E, G, params.T_gt_map_guess, gp);
+    auto reg = align::RunGicp(*Ep, G, params.T_gt_map_guess, gp);
     if (!reg.ok()) return reg.status().WithContext("evaluate: registering E to G");
     r.registered = true;
     r.registration_converged = reg->converged;
@@ -276,22 +465,38 @@ Result<MapQualityResult> EvaluateMapQuality(const std::vector<Eigen::Vector3f>& 
     r.T_gt_map = params.T_gt_map_guess;
   }
   if (!r.T_gt_map.isApprox(Eigen::Isometry3d::Identity())) {
+    if (Ep != &E_own) E_own = map_in;
+    Ep = &E_own;
     const Eigen::Isometry3f T = r.T_gt_map.cast<float>();
-    for (auto& p : E) p = T * p;
+    ParallelFor(
+        E_own.size(),
+        [&](size_t b, size_t e) {
+          for (size_t i = b; i < e; ++i) E_own[i] = T * E_own[i];
+        },
+        params.num_threads);
   }
+  const std::vector<Eigen::Vector3f>& E = *Ep;
   r.seconds_register = SecondsSince(t0);
 
-  // Nearest distances both ways (unbounded: CD needs every distance).
+  // Both KD-trees built once (E's serves the G -> E distances and MME), one per thread, and
+  // both maps grouped by AWD voxels (AWD itself and a cache-friendly query order).
   t0 = Clock::now();
-  std::vector<float> d_eg, d_ge;
-  {
-    const KdTree3f tree_g(G);
-    d_eg = NearestDistances(E, tree_g, 0.0f, params.num_threads);
-  }
-  {
-    const KdTree3f tree_e(E);
-    d_ge = NearestDistances(G, tree_e, 0.0f, params.num_threads);
-  }
+  const float group_voxel_m = params.awd_voxel_m > 0.0f ? params.awd_voxel_m : kOrderVoxelM;
+  VoxelGrouping group_g, group_e;
+  OrderedTree tree_g, tree_e;
+  RunBoth(
+      [&] {
+        group_g = GroupByCoarseVoxel(G, group_voxel_m);
+        BuildOrderedTree(G, group_g, &tree_g);
+      },
+      [&] {
+        group_e = GroupByCoarseVoxel(E, group_voxel_m);
+        BuildOrderedTree(E, group_e, &tree_e);
+      },
+      threads);
+  // Nearest distances both ways (unbounded: CD needs every distance).
+  const std::vector<float> d_ge = NearestDistances(tree_g, tree_e, params.num_threads);
+  std::vector<float> d_eg = NearestDistances(tree_e, tree_g, params.num_threads);
   r.seconds_distances = SecondsSince(t0);
 
   const size_t nt = params.taus_m.size();
@@ -341,16 +546,17 @@ Result<MapQualityResult> EvaluateMapQuality(const std::vector<Eigen::Vector3f>& 
 
   t0 = Clock::now();
   if (params.compute_mme)
-    r.mme = MeanMapEntropy(E, params.mme_radius_m, params.mme_min_neighbors, &r.mme_points,
-                           params.mme_max_points, params.num_threads);
+    r.mme = MeanMapEntropyWithTree(tree_e, params.mme_radius_m, params.mme_min_neighbors, &r.mme_points,
+                                   params.mme_max_points, params.num_threads);
   r.seconds_mme = SecondsSince(t0);
   t0 = Clock::now();
-  if (params.compute_awd)
-    r.awd = AverageWassersteinDistance(E, G, params.awd_voxel_m, params.awd_min_points,
-                                       params.scs_window_voxels, params.num_threads);
+  if (params.compute_awd && params.awd_voxel_m > 0.0f)
+    r.awd = AwdFromGroupings(E, group_e, G, group_g, params.awd_min_points, params.scs_window_voxels,
+                             params.num_threads);
   r.seconds_awd = SecondsSince(t0);
   if (params.keep_distances) {
-    r.map_points_evaluated = std::move(E);
+    if (Ep == &E_own) r.map_points_evaluated = std::move(E_own);
+    else r.map_points_evaluated = map_in;
     r.map_to_gt_m = std::move(d_eg);
   }
   return r;

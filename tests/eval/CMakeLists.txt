@@ -1,4 +1,4 @@
-set(_eval_test_sources metrics_test.cpp)
+set(_eval_test_sources metrics_test.cpp fast_path_test.cpp)
 set(_eval_test_deps mapkeep_eval)
 if(TARGET mapkeep_io)
   list(APPEND _eval_test_sources real_data_test.cpp)
