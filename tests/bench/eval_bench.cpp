@@ -9,6 +9,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <functional>
 #include <random>
 #include <sstream>
@@ -131,6 +132,19 @@ void BenchEvalSpeed(bool quick, std::ostream& out) {
   std::normal_distribution<float> noise(0.f, 0.03f);
   for (auto& p : E) p += Eigen::Vector3f(noise(rng), noise(rng), noise(rng));
   const double t_gen = Now() - t0;
+#ifdef MAPKEEP_BENCH_HAVE_IO
+  // MAPKEEP_BENCH_EVAL_PAIR_DIR=DIR: also write the pair (DIR/E.pcd, DIR/G.pcd) so that the CLI
+  // (`mapkeep evaluate --map DIR/E.pcd --gt DIR/G.pcd`) can be timed on the same input.
+  if (const char* dir = std::getenv("MAPKEEP_BENCH_EVAL_PAIR_DIR"); dir && *dir) {
+    PointCloud ce, cg;
+    ce.points = E;
+    cg.points = G;
+    const Status se = io::WriteCloud(std::string(dir) + "/E.pcd", ce);
+    const Status sg = io::WriteCloud(std::string(dir) + "/G.pcd", cg);
+    out << "Pair written to " << dir << "/{E,G}.pcd: " << (se.ok() && sg.ok() ? "ok" : (se.ok() ? sg : se).ToString())
+        << ".\n\n";
+  }
+#endif
   out << "Inputs: synthetic town surfaces (ground with relief + building walls), " << F(extent, 0)
       << " m square; E = G + 3 cm Gaussian noise per axis. Generated in "
       << F(t_gen, 2) << " s.\n\n";
