@@ -7,7 +7,9 @@
 // Conventions: E = the estimated map, G = the ground truth, distances in metres, nn(p, X) =
 // distance from p to its nearest neighbour in X. All functions are pure (no I/O, no logging),
 // return Result/Status and are thread-safe for concurrent calls on different inputs. Work is
-// spread with ParallelFor over `num_threads` (0 = hardware concurrency).
+// spread with ParallelFor / std::thread over `num_threads` (0 = hardware concurrency); the
+// figures are the same to the bit for any thread count (sums are taken in point order; GICP
+// registration, owned by core/align, aside).
 
 #include <array>
 #include <cstdint>
