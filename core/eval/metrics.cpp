@@ -5,7 +5,6 @@
 #include <chrono>
 #include <cmath>
 #include <limits>
-#include <mutex>
 #include <numbers>
 #include <thread>
 #include <tuple>
@@ -30,6 +29,8 @@ double SecondsSince(Clock::time_point t0) {
 
 // Voxel (m) of the spatial order of the KD-trees' points when AWD's voxel is not given.
 constexpr float kOrderVoxelM = 3.0f;
+// KD-tree leaf size (points): only speed depends on it, never a result (exact searches).
+constexpr int kLeafSize = 32;
 
 size_t Threads(int num_threads) {
   return num_threads > 0 ? static_cast<size_t>(num_threads)
@@ -166,7 +167,7 @@ void BuildOrderedTree(const std::vector<Eigen::Vector3f>& input, const VoxelGrou
   t->order = SpatialOrder(g);
   t->points.resize(t->order.size());
   for (size_t j = 0; j < t->order.size(); ++j) t->points[j] = input[t->order[j]];
-  t->tree.Build(t->points);
+  t->tree.Build(t->points, kLeafSize);
 }
 
 // nn distance (unbounded) of every point of `query` to `reference`, indexed as query's input.
@@ -185,20 +186,6 @@ std::vector<float> NearestDistances(const OrderedTree& query, const OrderedTree&
       num_threads);
   return d;
 }
-
-// Accumulates per-chunk partial sums under one lock per chunk (never per point).
-struct Sums {
-  std::mutex mutex;
-  double a = 0, b = 0;
-  size_t n = 0, m = 0;
-  void Add(double da, double db, size_t dn, size_t dm) {
-    std::lock_guard<std::mutex> lock(mutex);
-    a += da;
-    b += db;
-    n += dn;
-    m += dm;
-  }
-};
 
 double Ratio(size_t num, size_t den, double if_empty) {
   return den == 0 ? if_empty : static_cast<double>(num) / static_cast<double>(den);
