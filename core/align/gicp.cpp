@@ -4,6 +4,7 @@
 #include "core/align/gicp.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <memory>
@@ -28,6 +29,22 @@ std::vector<Eigen::Vector3f> Downsample(const std::vector<Eigen::Vector3f>& pts,
   return VoxelDownsample(cloud, voxel_m).points;
 }
 
+// The points ordered by the 4 m cell they lie in (x, then y, then z): a voxel filter returns
+// them in hash order, and a KD-tree built and searched over spatially scattered memory was most
+// of the registration time on a 10 M-point map (the same finding as core/eval's trees).
+std::vector<Eigen::Vector3f> SpatiallyOrdered(std::vector<Eigen::Vector3f> pts) {
+  constexpr float kCell = 4.0f;
+  std::vector<std::pair<std::array<int32_t, 3>, uint32_t>> keys(pts.size());
+  for (size_t i = 0; i < pts.size(); ++i)
+    keys[i] = {{static_cast<int32_t>(std::floor(pts[i].x() / kCell)), static_cast<int32_t>(std::floor(pts[i].y() / kCell)),
+                static_cast<int32_t>(std::floor(pts[i].z() / kCell))},
+               static_cast<uint32_t>(i)};
+  std::sort(keys.begin(), keys.end());
+  std::vector<Eigen::Vector3f> out(pts.size());
+  for (size_t i = 0; i < keys.size(); ++i) out[i] = pts[keys[i].second];
+  return out;
+}
+
 // Every k-th point (k = ceil(n / max_points)) when there are more than max_points (> 0).
 std::vector<Eigen::Vector3f> Thin(std::vector<Eigen::Vector3f> pts, int max_points) {
   if (max_points <= 0 || pts.size() <= static_cast<size_t>(max_points)) return pts;
@@ -40,14 +57,13 @@ std::vector<Eigen::Vector3f> Thin(std::vector<Eigen::Vector3f> pts, int max_poin
 }
 
 RegistrationQuality Measure(const std::vector<Eigen::Vector3f>& src,
-                            const std::vector<Eigen::Vector3f>& tgt,
+                            const std::vector<Eigen::Vector3f>& tgt, const KdTree3f& tree,
                             const Eigen::Isometry3d& T_target_source, double inlier_distance_m,
                             int num_threads) {
   RegistrationQuality q;
   q.source_points = src.size();
   q.target_points = tgt.size();
   if (src.empty() || tgt.empty()) return q;
-  KdTree3f tree(tgt);
   std::vector<Eigen::Vector3f> moved(src.size());
   const Eigen::Isometry3f Tf = T_target_source.cast<float>();
   for (size_t i = 0; i < src.size(); ++i) moved[i] = Tf * src[i];
@@ -289,8 +305,8 @@ RegistrationQuality MeasureRegistration(const std::vector<Eigen::Vector3f>& sour
                                         const std::vector<Eigen::Vector3f>& target,
                                         const Eigen::Isometry3d& T_target_source, float voxel_m,
                                         double inlier_distance_m, int num_threads) {
-  return Measure(Downsample(source, voxel_m), Downsample(target, voxel_m), T_target_source,
-                 inlier_distance_m, num_threads);
+  const std::vector<Eigen::Vector3f> src = Downsample(source, voxel_m), tgt = Downsample(target, voxel_m);
+  return Measure(src, tgt, KdTree3f(tgt), T_target_source, inlier_distance_m, num_threads);
 }
 
 Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
@@ -326,10 +342,11 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
   Eigen::Isometry3d T = T_target_source_guess;
   T.translation() -= centre;
   std::vector<Eigen::Vector3f> src_stage, tgt_stage;
+  std::unique_ptr<KdTree3f> tgt_tree;  // of the last stage's target, kept for the quality measure
   for (size_t s = 0; s < schedule.size(); ++s) {
     const float voxel = schedule[s];
     src_stage = Thin(Downsample(source, voxel), params.max_source_points);
-    tgt_stage = Downsample(target, voxel);
+    tgt_stage = SpatiallyOrdered(Downsample(target, voxel));
     for (auto& p : tgt_stage) p -= centre_f;
     if (src_stage.size() < kMinPoints || tgt_stage.size() < kMinPoints) {
       if (s + 1 < schedule.size()) continue;  // too coarse for this cloud: skip the stage
@@ -340,11 +357,11 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
     const int k = std::max(5, params.k_correspondences);
     // One KD-tree per cloud and stage: the target's serves the covariances and every
     // correspondence search.
-    const KdTree3f tgt_tree(tgt_stage);
+    tgt_tree = std::make_unique<KdTree3f>(tgt_stage);
     const KdTree3f src_tree(src_stage);
     LazyCovariances src_cov(src_stage, src_tree, k, params.num_threads);
-    LazyCovariances tgt_cov(tgt_stage, tgt_tree, k, params.num_threads);
-    const StageResult st = Optimise(src_stage, src_cov, tgt_stage, tgt_tree, tgt_cov, max_corr, params, T);
+    LazyCovariances tgt_cov(tgt_stage, *tgt_tree, k, params.num_threads);
+    const StageResult st = Optimise(src_stage, src_cov, tgt_stage, *tgt_tree, tgt_cov, max_corr, params, T);
     T = st.T;
     result.iterations += st.iterations;
     result.converged = st.converged;
@@ -359,7 +376,7 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
   if (!params.measure_quality) return result;
   // Inlier ratio / RMSE on the finest stage's clouds with our KD-tree.
   const RegistrationQuality q =
-      Measure(src_stage, tgt_stage, Eigen::Translation3d(-centre) * result.T_target_source,
+      Measure(src_stage, tgt_stage, *tgt_tree, Eigen::Translation3d(-centre) * result.T_target_source,
               params.inlier_distance_m, params.num_threads);
   result.inlier_ratio = q.inlier_ratio;
   result.rmse_m = q.rmse_m;

@@ -437,6 +437,7 @@ Result<MapQualityResult> EvaluateMapQuality(const std::vector<Eigen::Vector3f>& 
     align::GicpParams gp;
     gp.max_correspondence_m = params.gicp_max_correspondence_m;
     gp.num_threads = params.num_threads;
+    gp.max_source_points = params.gicp_max_source_points;
     auto reg = align::RunGicp(*Ep, G, params.T_gt_map_guess, gp);
     if (!reg.ok()) return reg.status().WithContext("evaluate: registering E to G");
     r.registered = true;

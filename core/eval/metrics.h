@@ -35,6 +35,11 @@ struct MapQualityParams {
   /// without mapkeep_align the call fails with kUnsupported unless this is false.
   bool register_to_gt = true;
   double gicp_max_correspondence_m = 1.0;
+  /// Source (E) points per GICP stage: above this every k-th is kept (align::GicpParams::
+  /// max_source_points, deterministic; 0 = all). A pose needs far fewer points than a 10 M map
+  /// holds: on eval_bench's 10 M pair all points took 251 s on 2 cores, 200 k per stage gave
+  /// the figures in BENCHMARK.md "Evaluation speed" (a pose within a millimetre).
+  int gicp_max_source_points = 200000;
   /// Initial guess for the registration (T_gt_map).
   Eigen::Isometry3d T_gt_map_guess = Eigen::Isometry3d::Identity();
   /// MapEval's correspondence set C: e with nn(e, G) <= this.
