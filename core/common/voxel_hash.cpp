@@ -2,10 +2,11 @@
 
 namespace mapkeep {
 
-VoxelGrouping GroupByVoxel(const std::vector<Eigen::Vector3f>& points, float voxel_size_m) {
+VoxelGrouping GroupByVoxel(const std::vector<Eigen::Vector3f>& points, float voxel_size_m,
+                           size_t reserve_voxels) {
   VoxelGrouping g;
   const float inv = 1.0f / voxel_size_m;
-  g.index.Reserve(points.size() / 4 + 16);
+  g.index.Reserve(reserve_voxels > 0 ? reserve_voxels : points.size() / 4 + 16);
   std::vector<uint32_t> voxel_of(points.size());
   std::vector<uint32_t> counts;
   for (size_t i = 0; i < points.size(); ++i) {

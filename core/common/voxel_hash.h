@@ -121,6 +121,10 @@ struct VoxelGrouping {
   VoxelMap index;                 // key -> voxel id
   size_t num_voxels() const { return keys.size(); }
 };
-VoxelGrouping GroupByVoxel(const std::vector<Eigen::Vector3f>& points, float voxel_size_m);
+/// `reserve_voxels`: the index's initial size (0 = a quarter of the points, for fine voxels).
+/// Coarse voxels are few: a small index that grows as voxels appear stays in cache and fills
+/// several times faster than a sparse one of n/4 slots (core/eval's 3 m AWD voxels).
+VoxelGrouping GroupByVoxel(const std::vector<Eigen::Vector3f>& points, float voxel_size_m,
+                           size_t reserve_voxels = 0);
 
 }  // namespace mapkeep

@@ -109,33 +109,6 @@ std::vector<Eigen::Vector3f> Downsampled(const std::vector<Eigen::Vector3f>& poi
   return out;
 }
 
-// GroupByVoxel's result (same keys, offsets and order) with its index grown as voxels appear
-// instead of presized for a quarter of the points: AWD's 3 m voxels are few, and a table that
-// stays in cache is several times faster to fill than a sparse one of n/2 slots.
-VoxelGrouping GroupByCoarseVoxel(const std::vector<Eigen::Vector3f>& points, float voxel_m) {
-  VoxelGrouping g;
-  const float inv = 1.0f / voxel_m;
-  std::vector<uint32_t> voxel_of(points.size());
-  std::vector<uint32_t> counts;
-  for (size_t i = 0; i < points.size(); ++i) {
-    const VoxelKey k = ToVoxelKey(points[i], inv);
-    const uint32_t next = static_cast<uint32_t>(g.keys.size());
-    const uint32_t v = g.index.Insert(k, next);
-    if (v == next) {
-      g.keys.push_back(k);
-      counts.push_back(0);
-    }
-    voxel_of[i] = v;
-    ++counts[v];
-  }
-  g.offsets.assign(g.keys.size() + 1, 0);
-  for (size_t v = 0; v < counts.size(); ++v) g.offsets[v + 1] = g.offsets[v] + counts[v];
-  std::vector<uint32_t> cursor(g.offsets.begin(), g.offsets.end() - 1);
-  g.order.resize(points.size());
-  for (size_t i = 0; i < points.size(); ++i) g.order[cursor[voxel_of[i]]++] = static_cast<uint32_t>(i);
-  return g;
-}
-
 // Point indices voxel by voxel, voxels sorted by key: nearby queries follow each other, so a
 // KD-tree walk finds the nodes of the previous query still in cache.
 std::vector<uint32_t> SpatialOrder(const VoxelGrouping& g) {
@@ -286,7 +259,7 @@ double MeanMapEntropy(const std::vector<Eigen::Vector3f>& points, float radius_m
   if (used_points) *used_points = 0;
   if (points.empty() || radius_m <= 0.0f) return 0.0;
   OrderedTree t;
-  BuildOrderedTree(points, GroupByCoarseVoxel(points, kOrderVoxelM), &t);
+  BuildOrderedTree(points, GroupByVoxel(points, kOrderVoxelM, 16), &t);
   return MeanMapEntropyWithTree(t, radius_m, min_neighbors, used_points, max_points, num_threads);
 }
 
@@ -474,11 +447,11 @@ Result<MapQualityResult> EvaluateMapQuality(const std::vector<Eigen::Vector3f>& 
   OrderedTree tree_g, tree_e;
   RunBoth(
       [&] {
-        group_g = GroupByCoarseVoxel(G, group_voxel_m);
+        group_g = GroupByVoxel(G, group_voxel_m, 16);
         BuildOrderedTree(G, group_g, &tree_g);
       },
       [&] {
-        group_e = GroupByCoarseVoxel(E, group_voxel_m);
+        group_e = GroupByVoxel(E, group_voxel_m, 16);
         BuildOrderedTree(E, group_e, &tree_e);
       },
       threads);

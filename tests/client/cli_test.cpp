@@ -19,23 +19,8 @@
 namespace mapkeep {
 namespace {
 
-struct RunResult {
-  int code = -1;
-  std::string out;
-};
-
-RunResult RunCli(const std::string& args) {
-  const std::string cmd = testing::BinaryDir() + "/client/mapkeep " + args + " 2>/dev/null";
-  RunResult r;
-  FILE* p = popen(cmd.c_str(), "r");
-  if (!p) return r;
-  std::array<char, 4096> buf;
-  size_t n;
-  while ((n = fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
-  const int status = pclose(p);
-  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  return r;
-}
+using RunResult = testing::CliRun;
+RunResult RunCli(const std::string& args) { return testing::RunMapkeep(args, /*merge_stderr=*/false); }
 
 TEST(Cli, InfoOnRealFileAsJson) {
   const RunResult r = RunCli("info --json " + testing::DataPath("real/velodyne_pair/target.pcd"));

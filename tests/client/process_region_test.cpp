@@ -3,9 +3,7 @@
 // version), the session placed by its initial guess on copy 0. Only the region the session can
 // observe is read and written, and what is computed there equals the run on the one-copy map.
 
-#include <sys/wait.h>
 
-#include <array>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -27,23 +25,8 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-struct RunResult {
-  int code = -1;
-  std::string out;
-};
-
-RunResult RunCli(const std::string& args) {
-  const std::string cmd = testing::BinaryDir() + "/client/mapkeep " + args + " 2>&1";
-  RunResult r;
-  FILE* p = popen(cmd.c_str(), "r");
-  if (!p) return r;
-  std::array<char, 4096> buf;
-  size_t n;
-  while ((n = fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
-  const int status = pclose(p);
-  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  return r;
-}
+using RunResult = testing::CliRun;
+RunResult RunCli(const std::string& args) { return testing::RunMapkeep(args); }
 
 json ReadJson(const std::string& path) { return json::parse(std::ifstream(path)); }
 

@@ -1,5 +1,9 @@
 #include "tests/common/test_support.h"
 
+#include <sys/wait.h>
+
+#include <array>
+#include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <random>
@@ -12,6 +16,19 @@ std::string DataPath(const std::string& relative) {
 }
 
 std::string BinaryDir() { return MAPKEEP_BINARY_DIR; }
+
+CliRun RunMapkeep(const std::string& args, bool merge_stderr) {
+  const std::string cmd = BinaryDir() + "/client/mapkeep " + args + (merge_stderr ? " 2>&1" : " 2>/dev/null");
+  CliRun r;
+  FILE* p = popen(cmd.c_str(), "r");
+  if (!p) return r;
+  std::array<char, 4096> buf;
+  size_t n;
+  while ((n = fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
+  const int status = pclose(p);
+  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return r;
+}
 
 TempDir::TempDir() {
   namespace fs = std::filesystem;

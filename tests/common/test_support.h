@@ -25,4 +25,13 @@ class TempDir {
 /// The build directory (to find built executables such as bin `mapkeep`).
 std::string BinaryDir();
 
+/// What a command printed and its exit code (-1: did not exit).
+struct CliRun {
+  int code = -1;
+  std::string out;
+};
+/// Runs the built `mapkeep` with `args` (a shell command line after the program name); `out`
+/// holds stdout and, with merge_stderr, stderr too (else stderr is discarded: --json output).
+CliRun RunMapkeep(const std::string& args, bool merge_stderr = true);
+
 }  // namespace mapkeep::testing
