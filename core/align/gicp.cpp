@@ -211,7 +211,7 @@ StageResult Optimise(const std::vector<Eigen::Vector3f>& src, LazyCovariances& s
         }
         parts[blk] = L;
       }
-    }, static_cast<int>(std::min<size_t>(params.num_threads > 0 ? params.num_threads : 64, blocks)));
+    }, params.num_threads, /*min_per_thread=*/1);
     Linearisation sum;
     for (const auto& L : parts) {
       sum.H += L.H;
@@ -282,7 +282,7 @@ StageResult Optimise(const std::vector<Eigen::Vector3f>& src, LazyCovariances& s
           ++cnt[blk];
         }
       }
-  }, static_cast<int>(std::min<size_t>(params.num_threads > 0 ? params.num_threads : 64, blocks)));
+  }, params.num_threads, /*min_per_thread=*/1);
   double sum = 0;
   size_t total = 0;
   for (size_t b = 0; b < blocks; ++b) {

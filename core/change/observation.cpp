@@ -547,7 +547,7 @@ Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>& endpoints_m
         }
       }
     }
-  }, params.num_threads);
+  }, params.num_threads, /*min_per_thread=*/1);
   return sv;
 }
 

@@ -426,7 +426,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       }
       std::lock_guard<std::mutex> lock(mu);
       pass_parts.push_back(std::move(pass));
-    }, p.num_threads);
+    }, p.num_threads, /*min_per_thread=*/1);
     for (size_t v = 0; v < nv; ++v) {
       if (!above_ground[v]) continue;
       uint32_t pass = 0;
@@ -618,7 +618,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         const KdTree3f tc(surface[c]);
         held_by_prior[c] = same_object(with_prior_points, tc, surface[c], down.points, nullptr, nullptr);
       }
-    }, p.num_threads);
+    }, p.num_threads, /*min_per_thread=*/1);
   }
   std::vector<uint8_t> same_as_associated(nc, 0);
   for (size_t a = 0; a < num_prior_clusters; ++a) {
@@ -700,7 +700,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
           ForEachRayVoxel(o, session.points[ray], p, inv_voxel, inv_coarse, coarse, fine);
         }
       }
-    }, std::min<int>(p.num_threads > 0 ? p.num_threads : 64, static_cast<int>(std::max<size_t>(1, num_scans))));
+    }, std::min<int>(p.num_threads > 0 ? p.num_threads : 64, static_cast<int>(std::max<size_t>(1, num_scans))), /*min_per_thread=*/1);
   }
   const double horizon_s = p.horizon_s >= 0 ? p.horizon_s : std::max(0.0, in.session_start_s - in.prior_time_s);
   const double query_s = session_end_s + horizon_s;
