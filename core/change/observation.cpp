@@ -148,9 +148,25 @@ void CastScan(const std::vector<Eigen::Vector3f>& endpoints_map, const std::vect
     }
 }
 
-// Runs work(t) on `threads` threads (t = 0 on the caller's).
-template <typename Work>
-void RunOnThreads(size_t threads, Work&& work) {
+// Casts every scan on `threads` threads (t = 0 on the caller's), each with the walker
+// make_walker(t) and scans t, t + threads, ... (interleaved: balances near and far scans).
+template <typename MakeWalker>
+void CastScansOnThreads(size_t threads, const std::vector<Eigen::Vector3f>& endpoints_map,
+                        const std::vector<uint32_t>& order, const std::vector<uint32_t>& scan_offsets,
+                        const std::vector<Eigen::Vector3f>& origins_map, const RayCastParams& params,
+                        MakeWalker&& make_walker) {
+  const size_t num_scans = origins_map.size();
+  auto work = [&](size_t t) {
+    VoxelMap seen;
+    std::vector<uint8_t> occupied;
+    auto walker = make_walker(t);
+    for (size_t s = t; s < num_scans; s += threads) {
+      const uint32_t b = scan_offsets[s], e = scan_offsets[s + 1];
+      if (b == e) continue;
+      walker.scan = static_cast<uint32_t>(s);
+      CastScan(endpoints_map, order, b, e, origins_map[s], params, seen, occupied, walker);
+    }
+  };
   std::vector<std::thread> pool;
   for (size_t t = 1; t < threads; ++t) pool.emplace_back(work, t);
   work(0);
@@ -197,18 +213,9 @@ Result<ObservationGrid> CastRays(const std::vector<Eigen::Vector3f>& endpoints_m
       });
     }
   };
-  RunOnThreads(threads, [&](size_t t) {
-    PartialGrid& g = parts[t];
-    g.index.Reserve(1 << 16);
-    VoxelMap seen;
-    std::vector<uint8_t> occupied;
-    Walker walker{g, inv};
-    for (size_t s = t; s < num_scans; s += threads) {  // interleaved: balances near/far scans
-      const uint32_t b = scan_offsets[s], e = scan_offsets[s + 1];
-      if (b == e) continue;
-      walker.scan = static_cast<uint32_t>(s);
-      CastScan(endpoints_map, order, b, e, origins_map[s], params, seen, occupied, walker);
-    }
+  CastScansOnThreads(threads, endpoints_map, order, scan_offsets, origins_map, params, [&](size_t t) {
+    parts[t].index.Reserve(1 << 16);
+    return Walker{parts[t], inv};
   });
 
   ObservationGrid grid;
@@ -370,17 +377,8 @@ Result<ObservationGrid> CastRaysAt(const std::vector<Eigen::Vector3f>& endpoints
                          });
     }
   };
-  RunOnThreads(threads, [&](size_t t) {
-    VoxelMap seen;
-    std::vector<uint8_t> occupied;
-    Walker walker{parts[t], query, blocks, inv};
-    for (size_t s = t; s < num_scans; s += threads) {  // interleaved: balances near/far scans
-      const uint32_t b = scan_offsets[s], e = scan_offsets[s + 1];
-      if (b == e) continue;
-      walker.scan = static_cast<uint32_t>(s);
-      CastScan(endpoints_map, order, b, e, origins_map[s], params, seen, occupied, walker);
-    }
-  });
+  CastScansOnThreads(threads, endpoints_map, order, scan_offsets, origins_map, params,
+                     [&](size_t t) { return Walker{parts[t], query, blocks, inv}; });
 
   ObservationGrid grid;
   grid.voxel_size_m_ = params.voxel_size_m;

@@ -108,4 +108,13 @@ std::string ToString(const Isometry3d& T) {
   return os.str();
 }
 
+Eigen::AlignedBox3f TransformedBox(const Eigen::AlignedBox3f& b, const Isometry3d& T) {
+  Eigen::AlignedBox3f out;
+  for (int k = 0; k < 8; ++k) {
+    const Eigen::Vector3f corner = b.corner(static_cast<Eigen::AlignedBox3f::CornerType>(k));
+    out.extend((T * corner.cast<double>()).cast<float>());
+  }
+  return out;
+}
+
 }  // namespace mapkeep

@@ -29,6 +29,9 @@ Isometry3d MakeTransform(double x, double y, double z, double yaw_rad, double pi
                          double roll_rad = 0.0);
 double YawOf(const Isometry3d& T);
 
+/// The axis-aligned box holding box `b` after T (its 8 corners transformed).
+Eigen::AlignedBox3f TransformedBox(const Eigen::AlignedBox3f& b, const Isometry3d& T);
+
 /// |t_a - t_b| in metres.
 double TranslationError(const Isometry3d& a, const Isometry3d& b);
 /// Angle of R_a^T R_b in degrees.

@@ -121,15 +121,6 @@ std::vector<uint8_t> Write(float cell_m, const std::map<std::pair<int32_t, int32
   return out;
 }
 
-Eigen::AlignedBox3f TransformedBox(const Eigen::AlignedBox3f& b, const Isometry3d& T) {
-  Eigen::AlignedBox3f out;
-  for (int c = 0; c < 8; ++c) {
-    const Eigen::Vector3f corner = b.corner(static_cast<Eigen::AlignedBox3f::CornerType>(c));
-    out.extend((T * corner.cast<double>()).cast<float>());
-  }
-  return out;
-}
-
 }  // namespace
 
 float SessionSensorRangeM(const MapInput& session) {

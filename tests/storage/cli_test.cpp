@@ -3,7 +3,6 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
-#include <array>
 #include <cstdio>
 #include <filesystem>
 #include <random>
@@ -22,16 +21,8 @@ struct Out {
 };
 
 Out RunCli(const std::string& args) {
-  const std::string cmd = mapkeep::testing::BinaryDir() + "/client/mapkeep -q " + args + " 2>&1";
-  Out o;
-  FILE* p = popen(cmd.c_str(), "r");
-  if (!p) return o;
-  std::array<char, 4096> buf;
-  size_t n;
-  while ((n = fread(buf.data(), 1, buf.size(), p)) > 0) o.text.append(buf.data(), n);
-  const int st = pclose(p);
-  o.rc = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-  return o;
+  const mapkeep::testing::CliRun r = mapkeep::testing::RunMapkeep("-q " + args);
+  return {r.code, r.out};
 }
 
 json RunJson(const std::string& args) {
