@@ -317,6 +317,8 @@ int RunQuality(const Opts& o, const Globals& g) {
     if (r->registered) {
       j["registration"] = {{"converged", r->registration_converged},
                            {"fitness", r->registration_fitness},
+                           {"map_points", r->registration_map_points},
+                           {"gt_points", r->registration_gt_points},
                            {"T_gt_map", ToRowMajor16(r->T_gt_map)}};
     }
     j["correspondences"] = r->correspondences;
@@ -341,7 +343,8 @@ int RunQuality(const Opts& o, const Globals& g) {
             << "G: " << o.gt << " (" << r->gt_points_input << " points, " << r->gt_points << ")\n";
   if (r->registered)
     std::cout << "registered E to G by GICP: " << (r->registration_converged ? "converged" : "NOT converged")
-              << ", T_gt_map = " << ToString(r->T_gt_map) << "\n";
+              << " on " << r->registration_map_points << " / " << r->registration_gt_points
+              << " points, T_gt_map = " << ToString(r->T_gt_map) << "\n";
   else
     std::cout << "not registered (--no-register)\n";
   Table t({"tau (m)", "AC (m)", "COM", "coverage", "ghost_ratio", "RMSE (m)"});

@@ -9,12 +9,14 @@
 #include <limits>
 #include <memory>
 #include <string>
+#include <thread>
 
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 
 #include "core/common/cloud.h"
 #include "core/common/kdtree.h"
+#include "core/common/parallel.h"
 #include "core/common/voxel_hash.h"
 
 namespace mapkeep::align {
@@ -22,24 +24,32 @@ namespace {
 
 constexpr size_t kMinPoints = 30;
 
-std::vector<Eigen::Vector3f> Downsample(const std::vector<Eigen::Vector3f>& pts, float voxel_m) {
-  if (voxel_m <= 0.0f) return pts;
-  PointCloud cloud;
-  cloud.points = pts;
-  return VoxelDownsample(cloud, voxel_m).points;
-}
-
 // The points ordered by the 4 m cell they lie in (x, then y, then z): a voxel filter returns
 // them in hash order, and a KD-tree built and searched over spatially scattered memory was most
 // of the registration time on a 10 M-point map (the same finding as core/eval's trees).
-std::vector<Eigen::Vector3f> SpatiallyOrdered(std::vector<Eigen::Vector3f> pts) {
+// The keys are unique (the index breaks ties), so sorting chunks on threads and merging them
+// gives exactly the one-thread order.
+std::vector<Eigen::Vector3f> SpatiallyOrdered(std::vector<Eigen::Vector3f> pts, int num_threads) {
   constexpr float kCell = 4.0f;
-  std::vector<std::pair<std::array<int32_t, 3>, uint32_t>> keys(pts.size());
-  for (size_t i = 0; i < pts.size(); ++i)
-    keys[i] = {{static_cast<int32_t>(std::floor(pts[i].x() / kCell)), static_cast<int32_t>(std::floor(pts[i].y() / kCell)),
-                static_cast<int32_t>(std::floor(pts[i].z() / kCell))},
-               static_cast<uint32_t>(i)};
-  std::sort(keys.begin(), keys.end());
+  using Key = std::pair<std::array<int32_t, 3>, uint32_t>;
+  std::vector<Key> keys(pts.size());
+  ParallelFor(pts.size(), [&](size_t b, size_t e) {
+    for (size_t i = b; i < e; ++i)
+      keys[i] = {{static_cast<int32_t>(std::floor(pts[i].x() / kCell)), static_cast<int32_t>(std::floor(pts[i].y() / kCell)),
+                  static_cast<int32_t>(std::floor(pts[i].z() / kCell))},
+                 static_cast<uint32_t>(i)};
+  }, num_threads);
+  const size_t threads = num_threads > 0 ? static_cast<size_t>(num_threads)
+                                         : std::max(1u, std::thread::hardware_concurrency());
+  const size_t chunks = std::max<size_t>(1, std::min(threads, keys.size() / 65536));
+  const size_t len = (keys.size() + chunks - 1) / chunks;
+  ParallelFor(chunks, [&](size_t b, size_t e) {
+    for (size_t c = b; c < e; ++c)
+      std::sort(keys.begin() + std::min(keys.size(), c * len), keys.begin() + std::min(keys.size(), (c + 1) * len));
+  }, static_cast<int>(chunks), 1);
+  for (size_t c = 1; c < chunks; ++c)
+    std::inplace_merge(keys.begin(), keys.begin() + std::min(keys.size(), c * len),
+                       keys.begin() + std::min(keys.size(), (c + 1) * len));
   std::vector<Eigen::Vector3f> out(pts.size());
   for (size_t i = 0; i < keys.size(); ++i) out[i] = pts[keys[i].second];
   return out;
@@ -305,7 +315,8 @@ RegistrationQuality MeasureRegistration(const std::vector<Eigen::Vector3f>& sour
                                         const std::vector<Eigen::Vector3f>& target,
                                         const Eigen::Isometry3d& T_target_source, float voxel_m,
                                         double inlier_distance_m, int num_threads) {
-  const std::vector<Eigen::Vector3f> src = Downsample(source, voxel_m), tgt = Downsample(target, voxel_m);
+  const std::vector<Eigen::Vector3f> src = VoxelDownsamplePoints(source, voxel_m, num_threads),
+                                     tgt = VoxelDownsamplePoints(target, voxel_m, num_threads);
   return Measure(src, tgt, KdTree3f(tgt), T_target_source, inlier_distance_m, num_threads);
 }
 
@@ -345,8 +356,8 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
   std::unique_ptr<KdTree3f> tgt_tree;  // of the last stage's target, kept for the quality measure
   for (size_t s = 0; s < schedule.size(); ++s) {
     const float voxel = schedule[s];
-    src_stage = Thin(Downsample(source, voxel), params.max_source_points);
-    tgt_stage = SpatiallyOrdered(Downsample(target, voxel));
+    src_stage = Thin(VoxelDownsamplePoints(source, voxel, params.num_threads), params.max_source_points);
+    tgt_stage = SpatiallyOrdered(VoxelDownsamplePoints(target, voxel, params.num_threads), params.num_threads);
     for (auto& p : tgt_stage) p -= centre_f;
     if (src_stage.size() < kMinPoints || tgt_stage.size() < kMinPoints) {
       if (s + 1 < schedule.size()) continue;  // too coarse for this cloud: skip the stage

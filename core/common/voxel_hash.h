@@ -112,6 +112,15 @@ class VoxelMap {
 /// point nearest the centroid's voxel-first point, i.e. the first point seen in the voxel).
 PointCloud VoxelDownsample(const PointCloud& cloud, float voxel_size_m);
 
+/// The same points as VoxelDownsample(cloud, voxel_m).points (bit for bit) on `num_threads`
+//// threads (0 = hardware concurrency), without copying the input into a PointCloud: one centroid per occupied voxel, voxels in the order of their first point, each
+/// centroid summed in double in point order. The voxels are split over `threads` shards by the
+/// high bits of the key's hash (VoxelMap probes with the low bits); every shard scans all points
+/// and keeps its own, so the sums keep the point order; the shards' voxel lists (ascending by
+/// first point) are merged at the end.
+std::vector<Eigen::Vector3f> VoxelDownsamplePoints(const std::vector<Eigen::Vector3f>& points,
+                                                   float voxel_m, int num_threads = 0);
+
 /// Indices of points grouped by voxel: for voxel v (0..num_voxels-1), points
 /// order[offsets[v] .. offsets[v+1]) fall in it; keys[v] is its key.
 struct VoxelGrouping {

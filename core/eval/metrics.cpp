@@ -50,62 +50,12 @@ void RunBoth(A&& a, B&& b, size_t threads) {
   t.join();
 }
 
-// The same points as VoxelDownsample(cloud, voxel_m).points, without copying the input into a
-// PointCloud: one centroid per occupied voxel, voxels in the order of their first point, each
-// centroid summed in double in point order. The voxels are split over `threads` shards by the
-// high bits of the key's hash (VoxelMap probes with the low bits); every shard scans all points
-// and keeps its own, so the sums keep the point order; the shards' voxel lists (ascending by
-// first point) are merged at the end.
-std::vector<Eigen::Vector3f> Downsampled(const std::vector<Eigen::Vector3f>& points, float voxel_m,
-                                         size_t threads) {
-  if (voxel_m <= 0.0f) return points;
-  const float inv = 1.0f / voxel_m;
-  const size_t n = points.size();
-  const size_t shards = std::max<size_t>(1, std::min<size_t>(threads, n / 65536 + 1));
-  struct Shard {
-    std::vector<uint32_t> first;  // first point of each voxel, ascending
-    std::vector<uint32_t> count;
-    std::vector<Eigen::Vector3d> sum;
-  };
-  std::vector<Shard> sh(shards);
-  auto run = [&](size_t s) {
-    Shard& out = sh[s];
-    VoxelMap map(n / shards + 16);
-    out.first.reserve(n / shards + 16);
-    out.count.reserve(n / shards + 16);
-    out.sum.reserve(n / shards + 16);
-    for (size_t i = 0; i < n; ++i) {
-      const VoxelKey k = ToVoxelKey(points[i], inv);
-      if (shards > 1 && (HashVoxelKey(k) >> 40) % shards != s) continue;
-      const uint32_t next = static_cast<uint32_t>(out.first.size());
-      const uint32_t v = map.Insert(k, next);
-      if (v == next) {
-        out.first.push_back(static_cast<uint32_t>(i));
-        out.count.push_back(1);
-        out.sum.push_back(points[i].cast<double>());
-      } else {
-        ++out.count[v];
-        out.sum[v] += points[i].cast<double>();
-      }
-    }
-  };
-  std::vector<std::thread> pool;
-  for (size_t s = 1; s < shards; ++s) pool.emplace_back(run, s);
-  run(0);
-  for (auto& t : pool) t.join();
-  size_t total = 0;
-  for (const Shard& s : sh) total += s.first.size();
+// Every k-th point, k = ceil(n / max_points) (deterministic).
+std::vector<Eigen::Vector3f> EveryKth(const std::vector<Eigen::Vector3f>& pts, size_t max_points) {
+  const size_t k = (pts.size() + max_points - 1) / max_points;
   std::vector<Eigen::Vector3f> out;
-  out.reserve(total);
-  std::vector<size_t> pos(shards, 0);
-  for (size_t k = 0; k < total; ++k) {
-    size_t best = shards;
-    for (size_t s = 0; s < shards; ++s)
-      if (pos[s] < sh[s].first.size() && (best == shards || sh[s].first[pos[s]] < sh[best].first[pos[best]]))
-        best = s;
-    const size_t v = pos[best]++;
-    out.push_back((sh[best].sum[v] / static_cast<double>(sh[best].count[v])).cast<float>());
-  }
+  out.reserve(pts.size() / k + 1);
+  for (size_t i = 0; i < pts.size(); i += k) out.push_back(pts[i]);
   return out;
 }
 
@@ -394,8 +344,8 @@ Result<MapQualityResult> EvaluateMapQuality(const std::vector<Eigen::Vector3f>& 
   const std::vector<Eigen::Vector3f>* Ep = &map_in;
   const std::vector<Eigen::Vector3f>* Gp = &gt_in;
   if (params.downsample_voxel_m > 0.0f) {
-    E_own = Downsampled(map_in, params.downsample_voxel_m, threads);
-    G_own = Downsampled(gt_in, params.downsample_voxel_m, threads);
+    E_own = VoxelDownsamplePoints(map_in, params.downsample_voxel_m, static_cast<int>(threads));
+    G_own = VoxelDownsamplePoints(gt_in, params.downsample_voxel_m, static_cast<int>(threads));
     Ep = &E_own;
     Gp = &G_own;
   }
@@ -411,7 +361,16 @@ Result<MapQualityResult> EvaluateMapQuality(const std::vector<Eigen::Vector3f>& 
     gp.max_correspondence_m = params.gicp_max_correspondence_m;
     gp.num_threads = params.num_threads;
     gp.max_source_points = params.gicp_max_source_points;
-    auto reg = align::RunGicp(*Ep, G, params.T_gt_map_guess, gp);
+    // Every k-th point of each cloud (k = ceil(n / registration_max_points)) before GICP: its
+    // stage filters and target trees then cost O(budget), not O(map).
+    const size_t budget = params.registration_max_points > 0 ? params.registration_max_points : 0;
+    std::vector<Eigen::Vector3f> E_reg, G_reg;
+    const bool thin_e = budget && Ep->size() > budget, thin_g = budget && G.size() > budget;
+    if (thin_e) E_reg = EveryKth(*Ep, budget);
+    if (thin_g) G_reg = EveryKth(G, budget);
+    r.registration_map_points = thin_e ? E_reg.size() : Ep->size();
+    r.registration_gt_points = thin_g ? G_reg.size() : G.size();
+    auto reg = align::RunGicp(thin_e ? E_reg : *Ep, thin_g ? G_reg : G, params.T_gt_map_guess, gp);
     if (!reg.ok()) return reg.status().WithContext("evaluate: registering E to G");
     r.registered = true;
     r.registration_converged = reg->converged;

@@ -40,6 +40,13 @@ struct MapQualityParams {
   /// holds: on eval_bench's 10 M pair all points took 251 s on 2 cores, 200 k per stage gave
   /// the figures in BENCHMARK.md "Evaluation speed" (a pose within a millimetre).
   int gicp_max_source_points = 200000;
+  /// Points of each cloud handed to GICP: above this every k-th point is kept first
+  /// (deterministic; 0 = all), so that GICP's stage filters and target KD-trees cost O(budget)
+  /// instead of O(map). 2.5x the source budget above, so the target stays denser than the
+  /// source. Measured on eval_bench's 10 M pair (BENCHMARK.md "Evaluation speed"): the pose
+  /// within 1.3 mm of the all-points registration (its own error vs the truth: 0.9 mm), the
+  /// figures within 1e-3; registration 29.5 s -> 2.4 s.
+  size_t registration_max_points = 500000;
   /// Initial guess for the registration (T_gt_map).
   Eigen::Isometry3d T_gt_map_guess = Eigen::Isometry3d::Identity();
   /// MapEval's correspondence set C: e with nn(e, G) <= this.
@@ -88,7 +95,8 @@ struct MapQualityResult {
   // Registration (E -> G). registered is false with --no-register.
   bool registered = false;
   bool registration_converged = false;
-  double registration_fitness = 0.0;
+  double registration_fitness = 0.0;     // GICP's, on the points it registered (thinned)
+  size_t registration_map_points = 0, registration_gt_points = 0;  // handed to GICP
   Eigen::Isometry3d T_gt_map = Eigen::Isometry3d::Identity();
   // MapEval-compatible
   size_t correspondences = 0;            // |C|

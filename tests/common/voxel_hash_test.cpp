@@ -55,5 +55,28 @@ TEST(VoxelDownsample, CentroidPerVoxel) {
   EXPECT_TRUE(found);
 }
 
+// The threaded filter is the one-thread VoxelDownsample bit for bit (voxel order and centroid
+// sums), for any thread count: GICP's stages and the evaluation's prepare step rely on it.
+TEST(VoxelDownsamplePoints, BitIdenticalToVoxelDownsampleForAnyThreadCount) {
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(-20.0f, 20.0f);
+  std::normal_distribution<float> noise(0.0f, 0.02f);
+  PointCloud c(0);
+  // 300 k points (enough for 4 shards of >= 64 Ki): surface-like with many points per voxel.
+  for (int i = 0; i < 300000; ++i) {
+    const float x = u(rng), y = u(rng);
+    c.points.emplace_back(x, y, 0.05f * x + noise(rng));
+  }
+  for (float voxel : {0.05f, 0.5f, 3.0f}) {
+    const std::vector<Eigen::Vector3f> ref = VoxelDownsample(c, voxel).points;
+    for (int threads : {1, 2, 3, 4}) {
+      const std::vector<Eigen::Vector3f> got = VoxelDownsamplePoints(c.points, voxel, threads);
+      ASSERT_EQ(got.size(), ref.size()) << "voxel " << voxel << " threads " << threads;
+      EXPECT_TRUE(got == ref) << "voxel " << voxel << " threads " << threads;
+    }
+  }
+  EXPECT_EQ(VoxelDownsamplePoints(c.points, 0.0f, 2), c.points);  // 0 = as given
+}
+
 }  // namespace
 }  // namespace mapkeep

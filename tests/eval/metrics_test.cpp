@@ -201,6 +201,26 @@ TEST(MapQuality, RegistrationRemovesAKnownMisalignment) {
   EXPECT_GT(r->per_tau[0].com, unregistered->per_tau[0].com + 0.3);
 }
 
+// Above registration_max_points every k-th point goes to GICP: the known misalignment is still
+// removed, and the registration reports the thinned counts.
+TEST(MapQuality, RegistrationOnAThinnedCopyRemovesAKnownMisalignment) {
+  if (!RegistrationAvailable()) GTEST_SKIP() << "built without mapkeep_align (GICP)";
+  const Points g = Corner(6000, 16);  // 24 k points
+  const Isometry3d T_map_gt = MakeTransform(0.25, -0.15, 0.1, 3.0 * std::numbers::pi / 180);
+  Points e = Corner(6000, 17);
+  for (auto& p : e) p = (T_map_gt.cast<float>() * p).eval();
+  MapQualityParams params = PlainParams({0.05f});
+  params.register_to_gt = true;
+  params.registration_max_points = 5000;  // every 5th point
+  auto r = EvaluateMapQuality(e, g, params);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  EXPECT_EQ(r->registration_map_points, 4800u);
+  EXPECT_EQ(r->registration_gt_points, 4800u);
+  EXPECT_LT(TranslationError(r->T_gt_map, T_map_gt.inverse()), 0.03);
+  EXPECT_LT(RotationErrorDeg(r->T_gt_map, T_map_gt.inverse()), 0.5);
+  EXPECT_EQ(r->map_points, e.size());  // the metrics still count every point
+}
+
 // -------------------------------------------------------------------------------- MME --
 
 TEST(MeanMapEntropy, MatchesBruteForce) {
