@@ -253,6 +253,8 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
                  {"voxels_completed", r.voxels_completed},
                  {"changed_without_sight", r.changed_without_sight},
                  {"emerging_without_prior_behind", r.emerging_without_prior_behind},
+                 {"emerging_seen_free", r.emerging_seen_free},
+                 {"emerging_exposed", r.emerging_exposed},
                  {"voxel_size_m", p.voxel.voxel_size_m},
                  {"coexist_policy", change::CoexistPolicyName(p.voxel.coexist)}};
   j["points"] = {{"prior", r.prior_points}, {"session", r.session_points},

@@ -549,7 +549,8 @@ Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>& endpoints_m
   return sv;
 }
 
-SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n) const {
+SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n,
+                           std::vector<Eigen::Vector3f>* occluders) const {
   SightTally t;
   const double pix_rad = 1.0 / inv_pixel_rad_;
   const double sin_min = std::sin(params_.min_incidence_deg * M_PI / 180.0);
@@ -572,7 +573,13 @@ SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n) c
     double spread = pix_rad / 0.3;
     if (has_n) {
       const double sin_a = std::abs(d.dot(n.cast<double>())) / r;
-      if (sin_a < sin_min) continue;  // grazing: no evidence either way
+      if (sin_a < sin_min) {
+        // Grazing: no evidence either way about p; but a return well in front of it (beyond
+        // the margin of a line without a normal) still names what hid p from this scan.
+        if (occluders && !no_return && R < r - (params_.range_margin_m + r * spread))
+          occluders->push_back(v.origin + (d * (R / r)).cast<float>());
+        continue;
+      }
       spread = pix_rad * std::sqrt(std::max(0.0, 1.0 - sin_a * sin_a)) / sin_a;
     }
     const double margin = params_.range_margin_m + r * spread;
@@ -591,8 +598,9 @@ SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n) c
       if (t.through < 65535) ++t.through;
     } else if (R >= r - margin) {
       if (t.hit < 65535) ++t.hit;
-    } else if (t.occluded < 65535) {
-      ++t.occluded;
+    } else {
+      if (t.occluded < 65535) ++t.occluded;
+      if (occluders) occluders->push_back(v.origin + (d * (R / r)).cast<float>());
     }
   }
   return t;

@@ -217,8 +217,11 @@ class ScanViews {
   ScanViews() = default;
   size_t num_scans() const { return views_.size(); }
   bool empty() const { return views_.empty(); }
-  /// Tally over all scans for point p with surface normal n (zero = unknown).
-  SightTally Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n) const;
+  /// Tally over all scans for point p with surface normal n (zero = unknown). With
+  /// `occluders`, the return in front of p of every scan that counted `occluded` is appended
+  /// (map frame: the scan's origin plus that pixel's range along the line to p).
+  SightTally Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n,
+                  std::vector<Eigen::Vector3f>* occluders = nullptr) const;
   size_t memory_bytes() const;
   /// The sensor origin of each scan (map frame).
   std::vector<Eigen::Vector3f> Origins() const {

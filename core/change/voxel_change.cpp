@@ -170,18 +170,12 @@ void CompleteObjects(const PointCloud& prior, const ScanViews& views, const Voxe
   }
 }
 
-// Step 7: session voxels the comparison calls new become newly explored unless, for one voxel
-// of their 26-connected set, the prior holds surface just behind it along the sight line from
-// the nearest scan (VoxelChangeParams::emerging_behind_m). Returns the voxels moved.
-size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const VoxelChangeParams& p,
-                          VoxelChangeResult& r) {
-  const SemanticVoxelGrid& g = r.session_grid;
-  // Ground-like voxels: flat (normal within 45 deg of vertical, or none) and within 0.5 m of the
-  // lowest session voxel within 2 m. New ground is
-  // emerging only where the prior saw something standing on it (a column of the prior reaching
-  // more than 0.5 m above it: a demolished house, a container taken away); otherwise it is
-  // ground the prior's rays never reached, and it does not link the things standing on it.
-  constexpr float kGroundBand = 0.5f;
+// Ground-like voxels among those flagged in `want`: flat (normal within 45 deg of vertical, or
+// none; a wall's foot is not ground) and within kGroundBand of the ground near it, the lowest
+// voxel of the columns within kGroundRadius (a roof is the lowest voxel of its own column: the
+// ground under a shed or a car is hidden).
+constexpr float kGroundBand = 0.5f;
+std::vector<uint8_t> GroundLikeVoxels(const SemanticVoxelGrid& g, const std::vector<uint8_t>& want) {
   VoxelMap column_min(g.size() / 4 + 16);
   std::vector<float> col_min_z;
   for (size_t v = 0; v < g.size(); ++v) {
@@ -190,11 +184,41 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
     if (id == col_min_z.size()) col_min_z.push_back(g.centroids[v].z());
     col_min_z[id] = std::min(col_min_z[id], g.centroids[v].z());
   }
-  const float inv_voxel = 1.0f / g.voxel_size_m;
   // 2 m: half the width of the widest thing a sensor on the street sees the roof of (a van, a
   // container, a shed), so its roof's neighbourhood reaches the ground beside it.
   constexpr float kGroundRadius = 2.0f;
-  const int ground_cells = static_cast<int>(std::ceil(kGroundRadius * inv_voxel));
+  const int ground_cells = static_cast<int>(std::ceil(kGroundRadius / g.voxel_size_m));
+  std::vector<uint8_t> out(g.size(), 0);
+  for (size_t v = 0; v < g.size(); ++v) {
+    if (!want[v]) continue;
+    const Eigen::Vector3f& n = g.normals[v];
+    if (!(n.isZero() || std::abs(n.z()) >= 0.7f)) continue;
+    const VoxelKey k = g.key(v);
+    float ground = std::numeric_limits<float>::infinity();
+    for (int dy = -ground_cells; dy <= ground_cells; ++dy)
+      for (int dx = -ground_cells; dx <= ground_cells; ++dx) {
+        const uint32_t c = column_min.Find({k.x + dx, k.y + dy, 0});
+        if (c != VoxelMap::kEmpty) ground = std::min(ground, col_min_z[c]);
+      }
+    out[v] = g.centroids[v].z() <= ground + kGroundBand;
+  }
+  return out;
+}
+
+// Step 7: session voxels the comparison calls new become newly explored unless, for one voxel
+// of their 26-connected set, the prior holds surface just behind it along the sight line from
+// the nearest scan (VoxelChangeParams::emerging_behind_m). Returns the voxels moved.
+size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const VoxelChangeParams& p,
+                          VoxelChangeResult& r) {
+  const SemanticVoxelGrid& g = r.session_grid;
+  // New ground is emerging only where the prior saw something standing on it (a column of the
+  // prior reaching more than kGroundBand above it: a demolished house, a container taken away);
+  // otherwise it is ground the prior's rays never reached, and it does not link the things
+  // standing on it.
+  std::vector<uint8_t> new_voxel(g.size(), 0);
+  for (size_t v = 0; v < g.size(); ++v) new_voxel[v] = r.session_in_overlap[v] && r.A_session[v];
+  const std::vector<uint8_t> ground_like = GroundLikeVoxels(g, new_voxel);
+  const float inv_voxel = 1.0f / g.voxel_size_m;
   VoxelMap prior_column(prior.size() / 8 + 16);
   std::vector<float> prior_col_max_z;
   for (const auto& q : prior.points) {
@@ -210,18 +234,7 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
     if (!r.session_in_overlap[v] || !r.A_session[v]) continue;
     const VoxelKey k = g.key(v);
     const float z = g.centroids[v].z();
-    const Eigen::Vector3f& n = g.normals[v];
-    const bool flat = n.isZero() || std::abs(n.z()) >= 0.7f;  // a wall's foot is not ground
-    // The ground near it: the lowest voxel of the columns within kGroundRadius (a roof is the
-    // lowest voxel of its own column: the ground under a shed or a car is hidden).
-    float ground = std::numeric_limits<float>::infinity();
-    if (flat)
-      for (int dy = -ground_cells; dy <= ground_cells; ++dy)
-        for (int dx = -ground_cells; dx <= ground_cells; ++dx) {
-          const uint32_t c = column_min.Find({k.x + dx, k.y + dy, 0});
-          if (c != VoxelMap::kEmpty) ground = std::min(ground, col_min_z[c]);
-        }
-    if (flat && z <= ground + kGroundBand) {
+    if (ground_like[v]) {
       const uint32_t pc = prior_column.Find({k.x, k.y, 0});
       if (pc == VoxelMap::kEmpty || prior_col_max_z[pc] <= z + kGroundBand) {
         r.session_in_overlap[v] = 0;  // newly explored ground
@@ -299,6 +312,102 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
   return moved;
 }
 
+// Step 7 with the prior's own sight lines (a prior that is a session of scans): a session voxel
+// the comparison calls new is emerging only where the prior's beams reached its space — one went
+// through it (free space then) or ended in it (another surface then) — or where what hid it from
+// the prior is obsolete now (ground that a demolished house or a container taken away exposes:
+// the prior's return in front of it lies in an obsolete prior voxel). Anything else is surface
+// the prior never reached: newly explored (issue 21). Returns the voxels moved.
+size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views, int num_threads,
+                         VoxelChangeResult& r) {
+  const SemanticVoxelGrid& g = r.session_grid;
+  const SemanticVoxelGrid& pg = r.prior_grid;
+  const float inv_prior = pg.voxel_size_m > 0 ? 1.0f / pg.voxel_size_m : 0.0f;
+  const auto obsolete = static_cast<uint8_t>(ChangeClass::kObsolete);
+  std::vector<uint8_t> want(g.size(), 0);
+  for (size_t v = 0; v < g.size(); ++v) want[v] = r.session_in_overlap[v] && r.A_session[v];
+  const std::vector<uint8_t> ground_like = GroundLikeVoxels(g, want);
+  // Connected sets (26-neighbourhood) of obsolete prior voxels and their xy extent: what a
+  // removal exposes is the ground it stood on, inside that extent (a house's interior behind
+  // its front wall), not the ground far behind a pole or a canopy voxel gone.
+  std::vector<int32_t> set_of(pg.size(), -1);
+  std::vector<Eigen::AlignedBox2f> set_box;
+  {
+    std::vector<uint32_t> stack;
+    for (size_t v0 = 0; v0 < pg.size(); ++v0) {
+      if (r.prior_class[v0] != obsolete || set_of[v0] >= 0) continue;
+      const int32_t id = static_cast<int32_t>(set_box.size());
+      set_box.emplace_back();
+      set_of[v0] = id;
+      stack.assign(1, static_cast<uint32_t>(v0));
+      while (!stack.empty()) {
+        const uint32_t u = stack.back();
+        stack.pop_back();
+        set_box[id].extend(pg.centroids[u].head<2>());
+        const VoxelKey k = pg.key(u);
+        for (int dz = -1; dz <= 1; ++dz)
+          for (int dy = -1; dy <= 1; ++dy)
+            for (int dx = -1; dx <= 1; ++dx) {
+              const uint32_t n = pg.groups.index.Find({k.x + dx, k.y + dy, k.z + dz});
+              if (n == VoxelMap::kEmpty || set_of[n] >= 0 || r.prior_class[n] != obsolete) continue;
+              set_of[n] = id;
+              stack.push_back(n);
+            }
+      }
+    }
+  }
+  const float reach_m = pg.voxel_size_m;  // the extent grown by a voxel: the walls' own voxels
+  std::vector<uint8_t> first_reached(g.size(), 0), seen_free(g.size(), 0);
+  ParallelFor(g.size(), [&](size_t b, size_t e) {
+    std::vector<Eigen::Vector3f> occluders;
+    for (size_t v = b; v < e; ++v) {
+      if (!want[v]) continue;
+      occluders.clear();
+      // Was the space free? Asked at each of the voxel's points: a beam must pass within
+      // through_radius_m of the point asked, and beam rows leave most pixels of a range image
+      // empty, so the centroid alone misses the beams that crossed a container's face. A beam
+      // passing a thing's top or side counts whatever the angle (no normal: the margin of a
+      // line without one); only for ground the normal stays, as a grazing beam that ends on
+      // the ground a little further says nothing about this spot.
+      const Eigen::Vector3f n = ground_like[v] ? g.normals[v] : Eigen::Vector3f::Zero();
+      bool reached = false;
+      for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1] && !reached; ++k) {
+        const SightTally t = prior_views.Look(session.points[g.groups.order[k]], n, &occluders);
+        reached = t.through > 0;
+      }
+      if (reached) seen_free[v] = 1;
+      // Exposed: ground only, within the removed set's extent. The ground a removed house or
+      // container stood on is new surface; a facade behind boards taken off, or a wall behind
+      // a container taken away, stood there before, hidden: surface first reached.
+      // The occluding return is where the pixel's nearest return fell: within a voxel of it.
+      for (size_t o = 0; o < occluders.size() && !reached && inv_prior > 0 && ground_like[v]; ++o) {
+        const VoxelKey k = ToVoxelKey(occluders[o], inv_prior);
+        for (int dz = -1; dz <= 1 && !reached; ++dz)
+          for (int dy = -1; dy <= 1 && !reached; ++dy)
+            for (int dx = -1; dx <= 1 && !reached; ++dx) {
+              const uint32_t id = pg.groups.index.Find({k.x + dx, k.y + dy, k.z + dz});
+              if (id == VoxelMap::kEmpty || r.prior_class[id] != obsolete) continue;
+              const Eigen::AlignedBox2f& box = set_box[static_cast<size_t>(set_of[id])];
+              const Eigen::Vector2f c = g.centroids[v].head<2>();
+              reached = (box.min().array() - reach_m <= c.array()).all() &&
+                        (c.array() <= box.max().array() + reach_m).all();
+            }
+      }
+      first_reached[v] = !reached;
+    }
+  }, num_threads, 64);
+  size_t moved = 0;
+  for (size_t v = 0; v < g.size(); ++v) {
+    if (first_reached[v]) {
+      r.session_in_overlap[v] = 0;  // newly explored
+      ++moved;
+    } else if (want[v]) {
+      ++(seen_free[v] ? r.emerging_seen_free : r.emerging_exposed);
+    }
+  }
+  return moved;
+}
+
 }  // namespace
 
 Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
@@ -306,7 +415,8 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
                                              const ObservedRegion& session_observed,
                                              const ObservedRegion& prior_observed,
                                              const VoxelChangeParams& params,
-                                             const ScanViews* session_views) {
+                                             const ScanViews* session_views,
+                                             const ScanViews* prior_views) {
   MAPKEEP_RETURN_IF_ERROR(CheckParams(params));
   if (std::string err = prior_static_map.Validate(); !err.empty())
     return Status::InvalidArgument("change: prior map: " + err);
@@ -394,7 +504,9 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
     Classify(r.prior_in_overlap, r.A_prior, ChangeClass::kPreviouslyExplored, ChangeClass::kObsolete,
              r.prior_class, r.prior_voxel_counts);
   }
-  if (sight && params.emerging_behind_m > 0)
+  if (prior_views != nullptr && !prior_views->empty())
+    r.emerging_without_prior_behind = RequirePriorSight(session_static_map, *prior_views, params.num_threads, r);
+  else if (sight && params.emerging_behind_m > 0)
     r.emerging_without_prior_behind = RequirePriorBehind(prior_static_map, *session_views, params, r);
   Classify(r.session_in_overlap, r.A_session, ChangeClass::kNewlyExplored, ChangeClass::kEmerging,
            r.session_class, r.session_voxel_counts);

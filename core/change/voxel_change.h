@@ -52,7 +52,8 @@
 //     wall's foot shares the wall's voxels). The unseen top of a standing wall touches the
 //     wall's seen, unchanged part and stays.
 //
-//  7. Emerging needs the prior behind it (with views; emerging_behind_m): see the parameter.
+//  7. Emerging needs the prior to have reached its space (with the prior's own views), or
+//     the prior behind it (with session views; emerging_behind_m): see DetectVoxelChanges.
 //
 // Update (VI.D): lifelong map M_t = points of all voxels except obsolete ones; delta map =
 // points of obsolete voxels (and, with delta_includes_emerging, those of emerging voxels, so a
@@ -150,6 +151,9 @@ struct VoxelChangeResult {
   /// Empty without views: every point of an obsolete voxel is removed.
   std::vector<uint8_t> prior_point_removed;
   size_t emerging_without_prior_behind = 0;  // step 7: new session voxels made newly explored
+  /// Step 7 with the prior's views: emerging voxels whose space a prior beam went through, and
+  /// those exposed by a removal (the prior's return in front of them is obsolete).
+  size_t emerging_seen_free = 0, emerging_exposed = 0;
   ClassCounts prior_voxel_counts{}, session_voxel_counts{};
   size_t candidates_without_sight = 0;  // changed prior voxels kept for want of line of sight
   /// Per prior voxel with line of sight: 0 unchanged, 1 changed but not seen through, 2 obsolete,
@@ -158,13 +162,18 @@ struct VoxelChangeResult {
   size_t voxels_completed = 0, objects_completed = 0;  // step 6
 };
 
-/// Steps 1-6 above (5 and 6 with session_views). Fails on invalid clouds or parameters.
+/// Steps 1-6 above (5 and 6 with session_views), and step 7: with `prior_views` (the prior's
+/// own scans, when the prior is a session of scans) a new session voxel is emerging only where
+/// the prior's beams went through or ended in its space, or where the prior's return in front
+/// of it is obsolete now (exposed by a removal); otherwise it is newly explored. Without them,
+/// step 7 is emerging_behind_m's rule (off by default). Fails on invalid clouds or parameters.
 Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
                                              const PointCloud& session_static_map,
                                              const ObservedRegion& session_observed,
                                              const ObservedRegion& prior_observed,
                                              const VoxelChangeParams& params = {},
-                                             const ScanViews* session_views = nullptr);
+                                             const ScanViews* session_views = nullptr,
+                                             const ScanViews* prior_views = nullptr);
 
 struct MapUpdate {
   PointCloud lifelong_map;  // M_t, with `change`

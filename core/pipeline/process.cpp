@@ -346,7 +346,8 @@ Result<persistence::PersistenceResult> PersistenceStage(const PointCloud& prior_
 
 Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
                                           const PointCloud& static_session,
-                                          const SessionMap& session, const ProcessParams& params) {
+                                          const SessionMap& session, const ProcessParams& params,
+                                          const change::ScanViews* prior_views) {
   const change::ObservedRegion prior_observed = change::ObservedRegion::FromFootprint(
       change::Footprint2D(static_prior.points, params.prior_footprint_cell_m, params.prior_footprint_dilate_cells));
   ChangeOutput out;
@@ -356,7 +357,7 @@ Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
     if (vp.num_threads == 0) vp.num_threads = params.num_threads;
     MAPKEEP_ASSIGN_OR_RETURN(change::VoxelChangeResult ch,
                              change::DetectVoxelChanges(static_prior, static_session, session.observed,
-                                                        prior_observed, vp, &session.views));
+                                                        prior_observed, vp, &session.views, prior_views));
     out.prior_voxel_counts = ch.prior_voxel_counts;
     out.session_voxel_counts = ch.session_voxel_counts;
     // CAR for the voxel detector: changed voxels / overlap voxels.
@@ -369,6 +370,8 @@ Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
     out.voxels_completed = ch.voxels_completed;
     out.changed_without_sight = ch.candidates_without_sight;
     out.emerging_without_prior_behind = ch.emerging_without_prior_behind;
+    out.emerging_seen_free = ch.emerging_seen_free;
+    out.emerging_exposed = ch.emerging_exposed;
     MAPKEEP_ASSIGN_OR_RETURN(update, change::UpdateMap(static_prior, static_session, ch, vp));
   } else {
     MAPKEEP_ASSIGN_OR_RETURN(change::ImageChangeResult ch,
@@ -490,6 +493,19 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
     AddTiming(rep, "prior session", tp, prior_input.cloud.size());
   }
   const MapInput& prior = prior_is_session ? cleaned : prior_input;
+  // The prior's own sight lines (map frame = the prior's frame), for the change detection's
+  // emerging test: built from the raw prior scans, whose beams are what the prior saw.
+  change::ScanViews prior_views;
+  if (prior_is_session && params.detector == Detector::kVoxel) {
+    const Tick tv;
+    MAPKEEP_ASSIGN_OR_RETURN(SessionMap psm, SessionInMapFrame(prior_input, Isometry3d::Identity()));
+    std::vector<Eigen::Vector3f> origins(psm.T_map_scan.size());
+    for (size_t i = 0; i < origins.size(); ++i) origins[i] = psm.T_map_scan[i].translation().cast<float>();
+    change::ScanViewParams vp = params.views;
+    if (vp.num_threads == 0) vp.num_threads = params.num_threads;
+    MAPKEEP_ASSIGN_OR_RETURN(prior_views, change::BuildScanViews(psm.cloud_map.points, psm.cloud_map.scan_index, origins, vp));
+    AddTiming(rep, "prior views", tv, prior_input.cloud.size());
+  }
 
   tick(0.02, "align");
   Tick t;
@@ -557,7 +573,8 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
 
   tick(0.75, "change");
   t = Tick();
-  MAPKEEP_ASSIGN_OR_RETURN(ChangeOutput ch, ChangeAndUpdateStage(out.static_prior, out.static_session, sm, params));
+  MAPKEEP_ASSIGN_OR_RETURN(ChangeOutput ch, ChangeAndUpdateStage(out.static_prior, out.static_session, sm, params,
+                                                                        prior_views.empty() ? nullptr : &prior_views));
   AddTiming(rep, "change+update", t, out.static_prior.size() + out.static_session.size());
   rep.prior_voxel_counts = ch.prior_voxel_counts;
   rep.session_voxel_counts = ch.session_voxel_counts;
@@ -568,6 +585,8 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   rep.voxels_completed = ch.voxels_completed;
   rep.changed_without_sight = ch.changed_without_sight;
   rep.emerging_without_prior_behind = ch.emerging_without_prior_behind;
+  rep.emerging_seen_free = ch.emerging_seen_free;
+  rep.emerging_exposed = ch.emerging_exposed;
   out.lifelong_map = std::move(ch.lifelong_map);
   out.delta_map = std::move(ch.delta_map);
   rep.lifelong_points = out.lifelong_map.size();

@@ -168,6 +168,9 @@ struct ProcessReport {
   size_t objects_completed = 0, voxels_completed = 0;  // voxel detector, step 6 (object completion)
   size_t changed_without_sight = 0;         // changed prior voxels kept: no beam saw through them
   size_t emerging_without_prior_behind = 0;  // new session voxels called newly explored (step 7)
+  /// With a session-directory prior (its sight lines): emerging voxels whose space a prior beam
+  /// went through / that a removal exposed.
+  size_t emerging_seen_free = 0, emerging_exposed = 0;
   double prior_time_s = 0.0, session_start_s = 0.0;  // the timeline persistence used
   size_t prior_points = 0, session_points = 0;
   size_t static_prior_points = 0, static_session_points = 0;
@@ -229,10 +232,14 @@ struct ChangeOutput {
   double change_area_ratio = 0.0;
   size_t objects_completed = 0, voxels_completed = 0, changed_without_sight = 0;
   size_t emerging_without_prior_behind = 0;  // voxel detector, step 7
+  size_t emerging_seen_free = 0, emerging_exposed = 0;
 };
+/// `prior_views`: the prior's own sight lines when it is a session of scans (step 7 of the
+/// voxel detector: emerging needs the prior to have reached the space); null for a map prior.
 Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
                                           const PointCloud& static_session,
-                                          const SessionMap& session, const ProcessParams& params);
+                                          const SessionMap& session, const ProcessParams& params,
+                                          const change::ScanViews* prior_views = nullptr);
 
 /// The first session of a map (no prior): its frame becomes the map frame through
 /// T_map_session = the given one, else the session's initial_guess, else identity; the

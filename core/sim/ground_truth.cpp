@@ -23,9 +23,12 @@ using internal::WorldPrim;
 
 namespace {
 
+// obs: 1 = some position sees the sample; with `exposed_by` (sorted object ids), 2 = no position
+// sees it but one's line to it first meets one of those objects.
 void ComputeObservability(const World& world, int epoch, const SurfaceParams& params,
                           const std::vector<const SimSession*>& sessions,
-                          const std::vector<Eigen::Vector3d>& samples, std::vector<uint8_t>& obs) {
+                          const std::vector<Eigen::Vector3d>& samples, std::vector<uint8_t>& obs,
+                          const std::vector<uint32_t>* exposed_by = nullptr) {
   obs.assign(samples.size(), 0);
   struct Pos {
     Eigen::Vector3d p;
@@ -78,6 +81,8 @@ void ComputeObservability(const World& world, int epoch, const SurfaceParams& pa
               obs[i] = 1;
               break;
             }
+            if (exposed_by && std::binary_search(exposed_by->begin(), exposed_by->end(), hit->instance))
+              obs[i] = 2;
           }
         }
       },
@@ -196,6 +201,17 @@ SurfaceSamples StaticSurface(const World& world, int epoch, const SurfaceParams&
   for (size_t i = 0; i < pts.size(); ++i) pts[i] = out.cloud.points[i].cast<double>();
   ComputeObservability(world, epoch, params, sessions, pts, out.observable);
   return out;
+}
+
+std::vector<uint8_t> VisibleFrom(const World& world, int epoch, const std::vector<Eigen::Vector3f>& points,
+                                 const SurfaceParams& params, const std::vector<const SimSession*>& sessions,
+                                 std::vector<uint32_t> exposed_by) {
+  std::vector<Eigen::Vector3d> samples(points.size());
+  for (size_t i = 0; i < points.size(); ++i) samples[i] = points[i].cast<double>();
+  std::sort(exposed_by.begin(), exposed_by.end());
+  std::vector<uint8_t> obs;
+  ComputeObservability(world, epoch, params, sessions, samples, obs, exposed_by.empty() ? nullptr : &exposed_by);
+  return obs;
 }
 
 SurfaceChange ChangedSurface(const World& world, int epoch_before, int epoch_after,

@@ -348,6 +348,15 @@ struct SurfaceParams {
 SurfaceSamples StaticSurface(const World& world, int epoch, const SurfaceParams& params,
                              const std::vector<const SimSession*>& sessions = {});
 
+/// Per point (map frame): 1 when some sensor position of `sessions` could see that place in
+/// `epoch`'s scene — within range and vertical FOV and the segment to it free (continuous
+/// beams, as StaticSurface's `observable`; the point itself need not be a surface of `epoch`);
+/// 2 when none could but one's segment first meets an object of `exposed_by` (ids; e.g. the
+/// objects removed after `epoch`, whose removal exposes the place); 0 otherwise.
+std::vector<uint8_t> VisibleFrom(const World& world, int epoch, const std::vector<Eigen::Vector3f>& points,
+                                 const SurfaceParams& params, const std::vector<const SimSession*>& sessions,
+                                 std::vector<uint32_t> exposed_by = {});
+
 /// Surface removed and added between epoch_before and epoch_after: static-surface samples of
 /// one epoch farther than `tolerance_m` (0 = 2 * spacing) from the other epoch's static surface.
 struct SurfaceChange {

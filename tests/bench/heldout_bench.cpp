@@ -117,6 +117,12 @@ struct Truth {
   std::vector<uint8_t> transient_states;
   std::vector<Eigen::Vector3f> persistent;  // points of static-by-persistence movable objects
   eval::ChangeTruth change;                 // removed/added, unobserved prior, 5-class flags
+  /// `change` with every added sample the session hit: precision is judged against it, and the
+  /// recall against it is printed beside (in parentheses). `change` keeps only the added samples
+  /// whose place the earlier sessions could see in the previous epoch's scene (free then, or
+  /// another surface within a change voxel of it): the contract of issue 21, "surface first
+  /// reached where the prior's rays never reached is newly explored, not emerging".
+  eval::ChangeTruth change_all;
 };
 
 Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
@@ -152,9 +158,32 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
   // Removed: in the prior (hit by an earlier session) and where the session could look.
   for (const auto& p : ch.removed.points)
     if (t_prev.AnyWithin(p, 0.2f) && hit(p, 0, e - 1)) t.change.removed_surface.push_back(p);
-  // Added: hit by the session.
+  // Added: hit by the session; for the recall and the classes, also where the prior could see.
+  std::vector<Eigen::Vector3f> added_hit;
   for (const auto& p : ch.added.points)
-    if (hit(p, e, e)) t.change.added_surface.push_back(p);
+    if (hit(p, e, e)) added_hit.push_back(p);
+  std::vector<const sim::SimSession*> earlier;
+  for (int k = 0; k < e; ++k) earlier.push_back(&ep[static_cast<size_t>(k)].sim);
+  sim::SurfaceParams vis = surf;
+  vis.max_positions = 64;       // every 4th scan position of up to three 16-scan sessions
+  vis.los_tolerance_m = 0.5f;   // the change detector's voxel: "another surface there"
+  // The objects removed from epoch e - 1 to e (their removal may expose the place).
+  std::vector<uint32_t> removed_ids(ch.removed.instance.begin(), ch.removed.instance.end());
+  std::sort(removed_ids.begin(), removed_ids.end());
+  removed_ids.erase(std::unique(removed_ids.begin(), removed_ids.end()), removed_ids.end());
+  std::erase(removed_ids, 0u);
+  const std::vector<uint8_t> seen_place = sim::VisibleFrom(world, e - 1, added_hit, vis, earlier, removed_ids);
+  t.change_all.added_surface = added_hit;
+  if (std::getenv("HB_DEBUG_VIS")) {
+    size_t n = 0, x = 0;
+    for (uint8_t f : seen_place) n += f == 1, x += f == 2;
+    const std::vector<uint8_t> now = sim::VisibleFrom(world, e, added_hit, vis, {&ep[static_cast<size_t>(e)].sim});
+    size_t m = 0;
+    for (uint8_t f : now) m += f;
+    std::fprintf(stderr, "vis: %zu added hit, %zu seen by earlier in e-1, %zu exposed, %zu by session in e, %zu earlier\n", added_hit.size(), n, x, m, earlier.size());
+  }
+  for (size_t i = 0; i < added_hit.size(); ++i)
+    if (seen_place[i]) t.change.added_surface.push_back(added_hit[i]);  // seen, or exposed by a removal
   // Prior surface (hit by earlier sessions) the session could not observe, not removed: stays.
   for (size_t i = 0; i < prev_by_s.cloud.size(); ++i) {
     const Eigen::Vector3f& p = prev_by_s.cloud.points[i];
@@ -169,6 +198,11 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
     t.change.observed_by_session[i] = hit(cur_all.cloud.points[i], e, e);
     t.change.observed_by_prior[i] = hit(cur_all.cloud.points[i], 0, e - 1);
   }
+  t.change_all.removed_surface = t.change.removed_surface;
+  t.change_all.prior_unobserved = t.change.prior_unobserved;
+  t.change_all.static_surface = t.change.static_surface;
+  t.change_all.observed_by_session = t.change.observed_by_session;
+  t.change_all.observed_by_prior = t.change.observed_by_prior;
   return t;
 }
 
@@ -177,6 +211,7 @@ struct Row {
   double parked = 0, moving = 0, residue = 0, ghost = 0, coverage = 0, removed = 0, unobserved = 0,
          persistent = 0;
   std::optional<eval::DeltaResult> delta;
+  double recall_all_added = 0;  // delta recall over every added sample the session hit
   std::optional<eval::ChangeResult> change;
   std::string align;  // mapkeep only
   size_t points = 0;
@@ -371,7 +406,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
   for (const Epoch& x : ep) std::printf(" %zu", x.input.cloud.size());
   std::printf("; simulation + truth %.0f s.\n\n", Since(t0));
   std::printf("| session | method | parked+moving residue | parked / moving | ghost_ratio | coverage (hit) | "
-              "removed residue (obs.) | unobserved kept | persistent vehicles | delta P / R | alignment | points |\n"
+              "removed residue (obs.) | unobserved kept | persistent vehicles | delta P / R (R of all added) | alignment | points |\n"
               "|---|---|---|---|---|---|---|---|---|---|---|---|\n");
   // mapkeep, chained as mapkeepd does.
   pipeline::MapInput prior = ep[0].input;
@@ -391,6 +426,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
     if (const char* ev = std::getenv("HB_BEHIND_M")) pp.voxel.emerging_behind_m = std::strtof(ev, nullptr);
     if (const char* ev = std::getenv("HB_BEHIND_K")) pp.voxel.emerging_origins = std::atoi(ev);
     if (std::getenv("HB_NO_PRIOR_CLEAN")) pp.clean_prior_session = false;  // isolate the cleaning
+    if (std::getenv("HB_NO_CHANGE_LABELS")) pp.voxel.use_labels = false;  // experiment
     persistence::PersistenceHistory next;
     pp.history = have_history ? &history : nullptr;
     pp.history_out = &next;
@@ -406,8 +442,15 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
       std::snprintf(buf, sizeof buf, "accepted, %.3f m / %.3f deg, %.0f s", a.translation_error_m,
                     a.rotation_error_deg, process_s);
       r.align = buf;
-      if (auto d = eval::EvaluateDeltaMap(out->delta_map, truth.change, {.tau_m = 0.2f}); d.ok()) r.delta = *d;
+      if (auto d = eval::EvaluateDeltaMap(out->delta_map, truth.change, truth.change_all, {.tau_m = 0.2f}); d.ok())
+        r.delta = *d;
+      if (auto d = eval::EvaluateDeltaMap(out->delta_map, truth.change_all, {.tau_m = 0.2f}); d.ok())
+        r.recall_all_added = d->recall_added;
       if (std::getenv("HB_DIAG")) Diagnose(*world, ep, e, *out);
+      if (std::getenv("HB_DEBUG_VIS"))
+        std::fprintf(stderr, "step 7: %zu voxels newly explored, %zu emerging seen free, %zu exposed\n",
+                     out->report.emerging_without_prior_behind, out->report.emerging_seen_free,
+                     out->report.emerging_exposed);
       prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");
       prior.start_time_s = x.input.start_time_s;
       history = std::move(next);
@@ -427,7 +470,8 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
                   cell(row.residue).c_str(), cell(row.parked).c_str(), cell(row.moving).c_str(), cell(row.ghost).c_str(),
                   cell(row.coverage).c_str(), cell(row.removed).c_str(), cell(row.unobserved).c_str(),
                   cell(row.persistent).c_str(),
-                  row.delta ? (cell(row.delta->precision) + " / " + cell(row.delta->recall_added)).c_str() : "",
+                  row.delta ? (cell(row.delta->precision) + " / " + cell(row.delta->recall_added) + " (" +
+                               cell(row.recall_all_added) + ")").c_str() : "",
                   row.align.c_str(), row.points);
     };
     print(r);

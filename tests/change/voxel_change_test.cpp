@@ -740,5 +740,80 @@ TEST(VoxelChangeTest, EmergingNeedsThePriorBehindItFirstReachedSurfaceIsNewlyExp
   EXPECT_GT(share(now, container, ChangeClass::kEmerging), 0.9);
 }
 
+// Step 7 with the prior's own sight lines (issue 21, contract 2): a container set where the
+// prior's beams passed is emerging; a facade the prior's beams never reached is newly explored,
+// also inside the prior's footprint; the ground a demolished house exposes (the prior's beams
+// ended on the house, which the session finds obsolete) is emerging.
+TEST(VoxelChangeTest, WithThePriorsViewsEmergingNeedsThePriorToHaveReachedTheSpace) {
+  World prior_world;
+  prior_world.ground_half_extent_m = 45.0f;
+  const Box wall{{-35.0f, 8.0f, 0.0f}, {-15.0f, 8.5f, 4.0f}, semantic::kBuilding, 0};
+  const Box facade{{8.0f, -10.0f, 0.0f}, {16.0f, 10.0f, 8.0f}, semantic::kBuilding, 1};
+  const Box container{{-27.0f, 5.0f, 0.0f}, {-23.0f, 7.0f, 2.6f}, semantic::kOtherStructure, 2};
+  const Box house{{-14.0f, -11.0f, 0.0f}, {-8.0f, -5.0f, 3.0f}, semantic::kBuilding, 3};
+  prior_world.boxes = {wall, facade, house};
+  World session_world;
+  session_world.ground_half_extent_m = prior_world.ground_half_extent_m;
+  session_world.boxes = {wall, facade, container};  // the house is gone, the container is new
+  testworld::Lidar short_range;
+  short_range.max_range_m = 26.0f;
+  std::vector<Eigen::Vector3f> prior_origins, session_origins;
+  for (float x = -30.0f; x <= -20.0f; x += 2.0f) prior_origins.emplace_back(x, 0.0f, 1.8f);
+  for (float x = -30.0f; x <= 5.0f; x += 2.5f) session_origins.emplace_back(x, 0.0f, 1.8f);
+  const PointCloud prior = testworld::ScanAll(prior_world, prior_origins, short_range);
+  const PointCloud session = testworld::ScanAll(session_world, session_origins, testworld::Lidar{});
+  size_t prior_on_facade = 0, prior_on_house = 0;
+  for (const auto& p : prior.points) {
+    prior_on_facade += InBox(p, facade, 0.05f);
+    prior_on_house += InBox(p, house, 0.05f);
+  }
+  ASSERT_EQ(prior_on_facade, 0u) << "the prior must not have seen the facade";
+  ASSERT_GT(prior_on_house, 200u);
+
+  auto rays = CastRays(session.points, session.scan_index, session_origins, {.voxel_size_m = 0.25f});
+  ASSERT_TRUE(rays.ok());
+  const ObservedRegion session_observed = ObservedRegion::FromRays(std::move(rays).value());
+  const ObservedRegion prior_observed = ObservedRegion::FromFootprint(Footprint2D(prior.points, 2.0f, 3));
+  auto views = BuildScanViews(session.points, session.scan_index, session_origins);
+  auto prior_views = BuildScanViews(prior.points, prior.scan_index, prior_origins);
+  ASSERT_TRUE(views.ok() && prior_views.ok());
+  auto ch = DetectVoxelChanges(prior, session, session_observed, prior_observed, {}, &*views, &*prior_views);
+  ASSERT_TRUE(ch.ok()) << ch.status().ToString();
+  const auto cls = PointClasses(ch->session_grid, ch->session_class, session.size());
+  auto share = [&](auto&& select, ChangeClass c) {
+    size_t n = 0, k = 0;
+    for (size_t i = 0; i < session.size(); ++i)
+      if (select(i)) {
+        ++n;
+        k += cls[i] == static_cast<uint8_t>(c);
+      }
+    EXPECT_GT(n, 100u);
+    return n ? static_cast<double>(k) / n : 0.0;
+  };
+  auto of = [&](const Box& b) { return [&, id = static_cast<uint32_t>(b.id + 1)](size_t i) { return session.instance[i] == id; }; };
+  // The house's footprint, 0.6 m inside its walls (their foot shares the walls' voxels).
+  auto house_ground = [&](size_t i) {
+    const Eigen::Vector3f& p = session.points[i];
+    return p.z() < 0.2f && p.x() > house.lo.x() + 0.6f && p.x() < house.hi.x() - 0.6f &&
+           p.y() > house.lo.y() + 0.6f && p.y() < house.hi.y() - 0.6f;
+  };
+  EXPECT_LT(share(of(facade), ChangeClass::kEmerging), 0.05);
+  EXPECT_GT(share(of(facade), ChangeClass::kNewlyExplored), 0.9);
+  EXPECT_GT(share(of(container), ChangeClass::kEmerging), 0.9);
+  EXPECT_GT(share(house_ground, ChangeClass::kEmerging), 0.5);
+  EXPECT_GT(ch->emerging_without_prior_behind, 0u);
+  // Without the prior's views (a map prior), everything new in the footprint is emerging.
+  auto no_views = DetectVoxelChanges(prior, session, session_observed, prior_observed, {}, &*views);
+  ASSERT_TRUE(no_views.ok());
+  const auto cls0 = PointClasses(no_views->session_grid, no_views->session_class, session.size());
+  size_t facade_emerging = 0, facade_n = 0;
+  for (size_t i = 0; i < session.size(); ++i)
+    if (of(facade)(i)) {
+      ++facade_n;
+      facade_emerging += cls0[i] == static_cast<uint8_t>(ChangeClass::kEmerging);
+    }
+  EXPECT_GT(facade_emerging, facade_n * 3 / 10);
+}
+
 }  // namespace
 }  // namespace mapkeep::change
