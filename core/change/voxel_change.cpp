@@ -205,6 +205,53 @@ std::vector<uint8_t> GroundLikeVoxels(const SemanticVoxelGrid& g, const std::vec
   return out;
 }
 
+// Connected sets (26-neighbourhood) of obsolete prior voxels and their xy extent: what a removal
+// exposes is the ground it stood on, inside that extent (a house's floor behind its front
+// wall), not the ground far behind a pole or a canopy voxel gone.
+struct ObsoleteSets {
+  std::vector<int32_t> set_of;  // per prior voxel, -1 = not obsolete
+  std::vector<Eigen::AlignedBox2f> box;
+  bool Covers(size_t set, const Eigen::Vector3f& p, float grow_m) const {
+    const Eigen::Vector2f c = p.head<2>();
+    return (box[set].min().array() - grow_m <= c.array()).all() && (c.array() <= box[set].max().array() + grow_m).all();
+  }
+  bool AnyCovers(const Eigen::Vector3f& p, float grow_m) const {
+    for (size_t k = 0; k < box.size(); ++k)
+      if (Covers(k, p, grow_m)) return true;
+    return false;
+  }
+};
+
+ObsoleteSets FindObsoleteSets(const VoxelChangeResult& r) {
+  const SemanticVoxelGrid& pg = r.prior_grid;
+  const auto obsolete = static_cast<uint8_t>(ChangeClass::kObsolete);
+  ObsoleteSets out;
+  out.set_of.assign(pg.size(), -1);
+  std::vector<uint32_t> stack;
+  for (size_t v0 = 0; v0 < pg.size(); ++v0) {
+    if (r.prior_class[v0] != obsolete || out.set_of[v0] >= 0) continue;
+    const int32_t id = static_cast<int32_t>(out.box.size());
+    out.box.emplace_back();
+    out.set_of[v0] = id;
+    stack.assign(1, static_cast<uint32_t>(v0));
+    while (!stack.empty()) {
+      const uint32_t u = stack.back();
+      stack.pop_back();
+      out.box[id].extend(pg.centroids[u].head<2>());
+      const VoxelKey k = pg.key(u);
+      for (int dz = -1; dz <= 1; ++dz)
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dx = -1; dx <= 1; ++dx) {
+            const uint32_t n = pg.groups.index.Find({k.x + dx, k.y + dy, k.z + dz});
+            if (n == VoxelMap::kEmpty || out.set_of[n] >= 0 || r.prior_class[n] != obsolete) continue;
+            out.set_of[n] = id;
+            stack.push_back(n);
+          }
+    }
+  }
+  return out;
+}
+
 // Step 7: session voxels the comparison calls new become newly explored unless, for one voxel
 // of their 26-connected set, the prior holds surface just behind it along the sight line from
 // the nearest scan (VoxelChangeParams::emerging_behind_m). Returns the voxels moved.
@@ -218,6 +265,7 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
   std::vector<uint8_t> new_voxel(g.size(), 0);
   for (size_t v = 0; v < g.size(); ++v) new_voxel[v] = r.session_in_overlap[v] && r.A_session[v];
   const std::vector<uint8_t> ground_like = GroundLikeVoxels(g, new_voxel);
+  const ObsoleteSets sets = FindObsoleteSets(r);
   const float inv_voxel = 1.0f / g.voxel_size_m;
   VoxelMap prior_column(prior.size() / 8 + 16);
   std::vector<float> prior_col_max_z;
@@ -236,7 +284,10 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
     const float z = g.centroids[v].z();
     if (ground_like[v]) {
       const uint32_t pc = prior_column.Find({k.x, k.y, 0});
-      if (pc == VoxelMap::kEmpty || prior_col_max_z[pc] <= z + kGroundBand) {
+      // ... or where it lies within a removal's extent (a demolished house's floor, whose
+      // roof the prior never saw: its column held nothing).
+      if ((pc == VoxelMap::kEmpty || prior_col_max_z[pc] <= z + kGroundBand) &&
+          !sets.AnyCovers(g.centroids[v], g.voxel_size_m)) {
         r.session_in_overlap[v] = 0;  // newly explored ground
         ++moved;
       }
@@ -327,35 +378,7 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
   std::vector<uint8_t> want(g.size(), 0);
   for (size_t v = 0; v < g.size(); ++v) want[v] = r.session_in_overlap[v] && r.A_session[v];
   const std::vector<uint8_t> ground_like = GroundLikeVoxels(g, want);
-  // Connected sets (26-neighbourhood) of obsolete prior voxels and their xy extent: what a
-  // removal exposes is the ground it stood on, inside that extent (a house's interior behind
-  // its front wall), not the ground far behind a pole or a canopy voxel gone.
-  std::vector<int32_t> set_of(pg.size(), -1);
-  std::vector<Eigen::AlignedBox2f> set_box;
-  {
-    std::vector<uint32_t> stack;
-    for (size_t v0 = 0; v0 < pg.size(); ++v0) {
-      if (r.prior_class[v0] != obsolete || set_of[v0] >= 0) continue;
-      const int32_t id = static_cast<int32_t>(set_box.size());
-      set_box.emplace_back();
-      set_of[v0] = id;
-      stack.assign(1, static_cast<uint32_t>(v0));
-      while (!stack.empty()) {
-        const uint32_t u = stack.back();
-        stack.pop_back();
-        set_box[id].extend(pg.centroids[u].head<2>());
-        const VoxelKey k = pg.key(u);
-        for (int dz = -1; dz <= 1; ++dz)
-          for (int dy = -1; dy <= 1; ++dy)
-            for (int dx = -1; dx <= 1; ++dx) {
-              const uint32_t n = pg.groups.index.Find({k.x + dx, k.y + dy, k.z + dz});
-              if (n == VoxelMap::kEmpty || set_of[n] >= 0 || r.prior_class[n] != obsolete) continue;
-              set_of[n] = id;
-              stack.push_back(n);
-            }
-      }
-    }
-  }
+  const ObsoleteSets sets = FindObsoleteSets(r);
   const float reach_m = pg.voxel_size_m;  // the extent grown by a voxel: the walls' own voxels
   std::vector<uint8_t> first_reached(g.size(), 0), seen_free(g.size(), 0);
   ParallelFor(g.size(), [&](size_t b, size_t e) {
@@ -387,10 +410,7 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
             for (int dx = -1; dx <= 1 && !reached; ++dx) {
               const uint32_t id = pg.groups.index.Find({k.x + dx, k.y + dy, k.z + dz});
               if (id == VoxelMap::kEmpty || r.prior_class[id] != obsolete) continue;
-              const Eigen::AlignedBox2f& box = set_box[static_cast<size_t>(set_of[id])];
-              const Eigen::Vector2f c = g.centroids[v].head<2>();
-              reached = (box.min().array() - reach_m <= c.array()).all() &&
-                        (c.array() <= box.max().array() + reach_m).all();
+              reached = sets.Covers(static_cast<size_t>(sets.set_of[id]), g.centroids[v], reach_m);
             }
       }
       first_reached[v] = !reached;

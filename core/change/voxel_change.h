@@ -116,15 +116,18 @@ struct VoxelChangeParams {
   /// The sight line is also searched up to the same distance in front of the voxel (boards
   /// taken off a facade: the prior's surface stood before it).
   /// New ground (within 0.5 m of the lowest voxel of its column) is emerging only where the
-  /// prior's points stand more than 0.5 m above it in the same column (a house demolished, a
-  /// container taken away), and it does not link the voxels standing on it.
-  /// OFF by default: on the held-out town worlds it raised delta precision (seed 101, vlp32c:
-  /// 0.68 -> 0.84, 0.57 -> 0.68, 0.22 -> 0.25 over three sessions) but cut the recall of the
-  /// added surface far more (0.64 -> 0.27, 0.98 -> 0.36, 0.80 -> 0.02): most added surface there
-  /// is the ground a demolished house exposed, in columns where the prior held nothing (its
-  /// roof was never seen), which this rule calls first reached. BENCHMARK.md, "Issue 21,
-  /// seventh session".
-  float emerging_behind_m = 0.0f;
+  /// prior's points stand more than 0.5 m above it in the same column (a container taken
+  /// away), or where it lies within the xy extent of a connected set of obsolete prior voxels
+  /// (a demolished house's floor, whose roof the prior never saw), and it does not link the
+  /// voxels standing on it.
+  /// ON by default since the tenth session: off, it had been kept because on the held-out town
+  /// worlds it cut the recall of the added surface (seed 101, vlp32c: 0.64 -> 0.27, 0.98 ->
+  /// 0.36, 0.80 -> 0.02; BENCHMARK.md "Issue 21, seventh session"), most of which is the floor a
+  /// demolished house exposed; the removal-extent rule is for that. Development town seeds 11
+  /// and 12, sessions 2-3 (BENCHMARK.md "Issue 21, tenth session"): delta precision 0.13-0.46 ->
+  /// 0.25-0.65, recall 0.33-0.86 -> 0.28-0.76, F1 better in all eight sessions. Used for a map
+  /// prior; a prior of scans uses its own sight lines instead (DetectVoxelChanges).
+  float emerging_behind_m = 2.0f;
   /// Sight lines of the emerging_origins nearest scans are tried (any one with the prior behind
   /// will do): the nearest scan alone may not have seen the voxel (occluded, out of its FOV).
   int emerging_origins = 1;

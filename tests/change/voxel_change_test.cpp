@@ -731,7 +731,7 @@ TEST(VoxelChangeTest, EmergingNeedsThePriorBehindItFirstReachedSurfaceIsNewlyExp
     return n ? static_cast<double>(k) / n : 0.0;
   };
   VoxelChangeParams now;
-  now.emerging_behind_m = 2.0f;  // step 7 on (off by default, see the parameter)
+  now.emerging_behind_m = 2.0f;  // step 7 (the default)
   VoxelChangeParams before;
   before.emerging_behind_m = 0.0f;
   // Before step 7 the first-reached facade in the prior's footprint was called emerging.
@@ -802,8 +802,28 @@ TEST(VoxelChangeTest, WithThePriorsViewsEmergingNeedsThePriorToHaveReachedTheSpa
   EXPECT_GT(share(of(container), ChangeClass::kEmerging), 0.9);
   EXPECT_GT(share(house_ground, ChangeClass::kEmerging), 0.5);
   EXPECT_GT(ch->emerging_without_prior_behind, 0u);
-  // Without the prior's views (a map prior), everything new in the footprint is emerging.
-  auto no_views = DetectVoxelChanges(prior, session, session_observed, prior_observed, {}, &*views);
+  // A map prior (no views of its own): step 7 by the session's sight lines and the removal's
+  // extent gives the same verdicts here.
+  auto map_prior = DetectVoxelChanges(prior, session, session_observed, prior_observed, {}, &*views);
+  ASSERT_TRUE(map_prior.ok());
+  const auto cls_map = PointClasses(map_prior->session_grid, map_prior->session_class, session.size());
+  auto share_map = [&](auto&& select, ChangeClass c) {
+    size_t n = 0, k = 0;
+    for (size_t i = 0; i < session.size(); ++i)
+      if (select(i)) {
+        ++n;
+        k += cls_map[i] == static_cast<uint8_t>(c);
+      }
+    return n ? static_cast<double>(k) / n : 0.0;
+  };
+  EXPECT_LT(share_map(of(facade), ChangeClass::kEmerging), 0.05);
+  EXPECT_GT(share_map(of(container), ChangeClass::kEmerging), 0.9);
+  EXPECT_GT(share_map(house_ground, ChangeClass::kEmerging), 0.5);
+  // Without the prior's views and step 7's session-sight-line rule, everything new in the
+  // footprint is emerging.
+  VoxelChangeParams off;
+  off.emerging_behind_m = 0.0f;
+  auto no_views = DetectVoxelChanges(prior, session, session_observed, prior_observed, off, &*views);
   ASSERT_TRUE(no_views.ok());
   const auto cls0 = PointClasses(no_views->session_grid, no_views->session_class, session.size());
   size_t facade_emerging = 0, facade_n = 0;
