@@ -2,7 +2,7 @@
 //   change_bench [--quick] [--preset block|campus|district] [--speed-points N] [--no-speed]
 //                [--no-quality] [--seed S]... [--diagnose] [--no-image] [--no-ray-truth]
 //                [--no-return-range M] [--align-prefilter M] [--align-no-full-res] [--align-full-res-cap N]
-//                [--true-pose] [--through-radius M] [--guard-bins N]
+//                [--true-pose] [--through-radius M] [--guard-bins N] [--emerging-behind M]
 // --seed (repeatable; default 7) picks the world; the sessions' seeds follow it.
 // Prints a markdown section on stdout (figures quoted in the issue-7 report).
 #include <algorithm>
@@ -127,6 +127,7 @@ Row Evaluate(const std::string& name, const PointCloud& map, const PointCloud& g
 constexpr float kRaySampleRadius = 0.2f;
 float g_no_return_range_m = 0;  // --no-return-range M (study of the no-return sight range)
 float g_through_radius_m = -1;      // --through-radius M (ScanViewParams::through_radius_m; < 0: default)
+float g_emerging_behind_m = -1;     // --emerging-behind M (VoxelChangeParams::emerging_behind_m; < 0: default)
 int g_guard_bins = -1;              // --guard-bins N (ScanViewParams::no_return_guard_bins; < 0: default)
 float g_align_prefilter_m = 0.3f;  // --align-prefilter M (the pipeline's default is 0.2)
 bool g_true_pose = false;           // --true-pose: T_map_session from the truth (alignment skipped)
@@ -575,6 +576,7 @@ int Quality(sim::SitePreset preset, bool quick, uint64_t seed, bool diagnose, bo
     if (g_true_pose) pp.T_map_session = s1->T_map_session;
     if (g_no_return_range_m > 0) pp.views.no_return_range_m = pp.rays.no_return_range_m = g_no_return_range_m;
     if (g_through_radius_m >= 0) pp.views.through_radius_m = g_through_radius_m;
+    if (g_emerging_behind_m >= 0) pp.voxel.emerging_behind_m = g_emerging_behind_m;
     if (g_guard_bins >= 0) pp.views.no_return_guard_bins = g_guard_bins;
     // The map's timeline: the prior is epoch 0's survey, the session starts an epoch later.
     pp.prior_time_s = 0.0;
@@ -824,6 +826,7 @@ int main(int argc, char** argv) {
     else if (a == "--no-return-range" && i + 1 < argc) mapkeep::g_no_return_range_m = std::stof(argv[++i]);
     else if (a == "--align-prefilter" && i + 1 < argc) mapkeep::g_align_prefilter_m = std::stof(argv[++i]);
     else if (a == "--through-radius" && i + 1 < argc) mapkeep::g_through_radius_m = std::stof(argv[++i]);
+    else if (a == "--emerging-behind" && i + 1 < argc) mapkeep::g_emerging_behind_m = std::stof(argv[++i]);
     else if (a == "--guard-bins" && i + 1 < argc) mapkeep::g_guard_bins = std::stoi(argv[++i]);
     else if (a == "--true-pose") mapkeep::g_true_pose = true;
     else if (a == "--align-no-full-res") mapkeep::g_align_full_res = false;

@@ -685,154 +685,116 @@ TEST(VoxelChangeTest, RejectsBadParamsAndMismatchedUpdate) {
 }
 
 
-// Step 7 (issue 21): surface the session reaches first is newly explored, not emerging, also
-// inside the prior's footprint; a container set in front of a wall the prior saw is emerging.
-TEST(VoxelChangeTest, EmergingNeedsThePriorBehindItFirstReachedSurfaceIsNewlyExplored) {
-  World prior_world;
-  prior_world.ground_half_extent_m = 45.0f;
-  const Box wall{{-35.0f, 8.0f, 0.0f}, {-15.0f, 8.5f, 4.0f}, semantic::kBuilding, 0};
-  const Box facade{{8.0f, -10.0f, 0.0f}, {16.0f, 10.0f, 8.0f}, semantic::kBuilding, 1};
-  const Box container{{-27.0f, 5.0f, 0.0f}, {-23.0f, 7.0f, 2.6f}, semantic::kOtherStructure, 2};
-  prior_world.boxes = {wall, facade};
-  World session_world = prior_world;
-  session_world.boxes.push_back(container);
-  // The prior drove the west end only, with a short-range sensor: it reached the ground up to
-  // x ~ 3.6 but not the facade at x = 8.
+// The street of the step-7 tests (issue 21, contract 2): a wall the prior saw at y = 8, a
+// facade at x = 8 it never reached. The prior drove the west end only, with a short-range
+// sensor (it reached the ground up to x ~ 3.6); the session drove on to x = 5.
+const Box kWall{{-35.0f, 8.0f, 0.0f}, {-15.0f, 8.5f, 4.0f}, semantic::kBuilding, 0};
+const Box kFacade{{8.0f, -10.0f, 0.0f}, {16.0f, 10.0f, 8.0f}, semantic::kBuilding, 1};
+const Box kContainer{{-27.0f, 5.0f, 0.0f}, {-23.0f, 7.0f, 2.6f}, semantic::kOtherStructure, 2};
+
+struct Street {
+  PointCloud prior, session;
+  ObservedRegion session_observed, prior_observed;
+  ScanViews views, prior_views;
+};
+
+Street ScanStreet(const std::vector<Box>& prior_boxes, const std::vector<Box>& session_boxes) {
+  World prior_world, session_world;
+  prior_world.ground_half_extent_m = session_world.ground_half_extent_m = 45.0f;
+  prior_world.boxes = prior_boxes;
+  session_world.boxes = session_boxes;
   testworld::Lidar short_range;
   short_range.max_range_m = 26.0f;
   std::vector<Eigen::Vector3f> prior_origins, session_origins;
   for (float x = -30.0f; x <= -20.0f; x += 2.0f) prior_origins.emplace_back(x, 0.0f, 1.8f);
   for (float x = -30.0f; x <= 5.0f; x += 2.5f) session_origins.emplace_back(x, 0.0f, 1.8f);
-  const PointCloud prior = testworld::ScanAll(prior_world, prior_origins, short_range);
-  const PointCloud session = testworld::ScanAll(session_world, session_origins, testworld::Lidar{});
-  size_t prior_on_facade = 0;
-  for (const auto& p : prior.points) prior_on_facade += InBox(p, facade, 0.05f);
-  ASSERT_EQ(prior_on_facade, 0u) << "the prior must not have seen the facade";
-
-  auto rays = CastRays(session.points, session.scan_index, session_origins, {.voxel_size_m = 0.25f});
-  ASSERT_TRUE(rays.ok());
-  const ObservedRegion session_observed = ObservedRegion::FromRays(std::move(rays).value());
+  Street st;
+  st.prior = testworld::ScanAll(prior_world, prior_origins, short_range);
+  st.session = testworld::ScanAll(session_world, session_origins, testworld::Lidar{});
+  st.session_observed = ObservedRegion::FromRays(
+      CastRays(st.session.points, st.session.scan_index, session_origins, {.voxel_size_m = 0.25f}).value());
   // A footprint that reaches the facade (the prior's ground ends at x ~ 3.6: 3 cells of 2 m
   // more), as sparse far ground does on a real prior.
-  const ObservedRegion prior_observed = ObservedRegion::FromFootprint(Footprint2D(prior.points, 2.0f, 3));
-  auto views = BuildScanViews(session.points, session.scan_index, session_origins);
-  ASSERT_TRUE(views.ok());
-  auto share = [&](const VoxelChangeParams& params, const Box& b, ChangeClass c) {
-    auto ch = DetectVoxelChanges(prior, session, session_observed, prior_observed, params, &*views);
-    EXPECT_TRUE(ch.ok()) << ch.status().ToString();
-    const auto cls = PointClasses(ch->session_grid, ch->session_class, session.size());
-    size_t n = 0, k = 0;
-    for (size_t i = 0; i < session.size(); ++i)
-      if (session.instance[i] == static_cast<uint32_t>(b.id + 1)) {
-        ++n;
-        k += cls[i] == static_cast<uint8_t>(c);
-      }
-    EXPECT_GT(n, 200u);
-    return n ? static_cast<double>(k) / n : 0.0;
-  };
-  VoxelChangeParams now;
-  now.emerging_behind_m = 2.0f;  // step 7 (the default)
-  VoxelChangeParams before;
-  before.emerging_behind_m = 0.0f;
-  // Before step 7 the first-reached facade in the prior's footprint was called emerging.
-  EXPECT_GT(share(before, facade, ChangeClass::kEmerging), 0.3);
-  EXPECT_LT(share(now, facade, ChangeClass::kEmerging), 0.05);
-  EXPECT_GT(share(now, container, ChangeClass::kEmerging), 0.9);
+  st.prior_observed = ObservedRegion::FromFootprint(Footprint2D(st.prior.points, 2.0f, 3));
+  st.views = BuildScanViews(st.session.points, st.session.scan_index, session_origins).value();
+  st.prior_views = BuildScanViews(st.prior.points, st.prior.scan_index, prior_origins).value();
+  return st;
 }
 
-// Step 7 with the prior's own sight lines (issue 21, contract 2): a container set where the
-// prior's beams passed is emerging; a facade the prior's beams never reached is newly explored,
-// also inside the prior's footprint; the ground a demolished house exposes (the prior's beams
-// ended on the house, which the session finds obsolete) is emerging.
-TEST(VoxelChangeTest, WithThePriorsViewsEmergingNeedsThePriorToHaveReachedTheSpace) {
-  World prior_world;
-  prior_world.ground_half_extent_m = 45.0f;
-  const Box wall{{-35.0f, 8.0f, 0.0f}, {-15.0f, 8.5f, 4.0f}, semantic::kBuilding, 0};
-  const Box facade{{8.0f, -10.0f, 0.0f}, {16.0f, 10.0f, 8.0f}, semantic::kBuilding, 1};
-  const Box container{{-27.0f, 5.0f, 0.0f}, {-23.0f, 7.0f, 2.6f}, semantic::kOtherStructure, 2};
-  const Box house{{-14.0f, -11.0f, 0.0f}, {-8.0f, -5.0f, 3.0f}, semantic::kBuilding, 3};
-  prior_world.boxes = {wall, facade, house};
-  World session_world;
-  session_world.ground_half_extent_m = prior_world.ground_half_extent_m;
-  session_world.boxes = {wall, facade, container};  // the house is gone, the container is new
-  testworld::Lidar short_range;
-  short_range.max_range_m = 26.0f;
-  std::vector<Eigen::Vector3f> prior_origins, session_origins;
-  for (float x = -30.0f; x <= -20.0f; x += 2.0f) prior_origins.emplace_back(x, 0.0f, 1.8f);
-  for (float x = -30.0f; x <= 5.0f; x += 2.5f) session_origins.emplace_back(x, 0.0f, 1.8f);
-  const PointCloud prior = testworld::ScanAll(prior_world, prior_origins, short_range);
-  const PointCloud session = testworld::ScanAll(session_world, session_origins, testworld::Lidar{});
-  size_t prior_on_facade = 0, prior_on_house = 0;
-  for (const auto& p : prior.points) {
-    prior_on_facade += InBox(p, facade, 0.05f);
-    prior_on_house += InBox(p, house, 0.05f);
-  }
-  ASSERT_EQ(prior_on_facade, 0u) << "the prior must not have seen the facade";
-  ASSERT_GT(prior_on_house, 200u);
+// Share of the session points `select` picks that the change result puts in class c.
+template <typename Select>
+double ShareOf(const Street& st, const Result<VoxelChangeResult>& ch, Select&& select, ChangeClass c) {
+  EXPECT_TRUE(ch.ok()) << ch.status().ToString();
+  if (!ch.ok()) return 0.0;
+  const auto cls = PointClasses(ch->session_grid, ch->session_class, st.session.size());
+  size_t n = 0, k = 0;
+  for (size_t i = 0; i < st.session.size(); ++i)
+    if (select(i)) {
+      ++n;
+      k += cls[i] == static_cast<uint8_t>(c);
+    }
+  EXPECT_GT(n, 100u);
+  return n ? static_cast<double>(k) / n : 0.0;
+}
 
-  auto rays = CastRays(session.points, session.scan_index, session_origins, {.voxel_size_m = 0.25f});
-  ASSERT_TRUE(rays.ok());
-  const ObservedRegion session_observed = ObservedRegion::FromRays(std::move(rays).value());
-  const ObservedRegion prior_observed = ObservedRegion::FromFootprint(Footprint2D(prior.points, 2.0f, 3));
-  auto views = BuildScanViews(session.points, session.scan_index, session_origins);
-  auto prior_views = BuildScanViews(prior.points, prior.scan_index, prior_origins);
-  ASSERT_TRUE(views.ok() && prior_views.ok());
-  auto ch = DetectVoxelChanges(prior, session, session_observed, prior_observed, {}, &*views, &*prior_views);
-  ASSERT_TRUE(ch.ok()) << ch.status().ToString();
-  const auto cls = PointClasses(ch->session_grid, ch->session_class, session.size());
-  auto share = [&](auto&& select, ChangeClass c) {
-    size_t n = 0, k = 0;
-    for (size_t i = 0; i < session.size(); ++i)
-      if (select(i)) {
-        ++n;
-        k += cls[i] == static_cast<uint8_t>(c);
-      }
-    EXPECT_GT(n, 100u);
-    return n ? static_cast<double>(k) / n : 0.0;
+auto OfBox(const Street& st, const Box& b) {
+  return [&st, id = static_cast<uint32_t>(b.id + 1)](size_t i) { return st.session.instance[i] == id; };
+}
+
+size_t PointsIn(const PointCloud& c, const Box& b) {
+  size_t n = 0;
+  for (const auto& p : c.points) n += InBox(p, b, 0.05f);
+  return n;
+}
+
+// Step 7 with a map prior: surface the session reaches first is newly explored, not emerging,
+// also inside the prior's footprint; a container set in front of a wall the prior saw is
+// emerging.
+TEST(VoxelChangeTest, EmergingNeedsThePriorBehindItFirstReachedSurfaceIsNewlyExplored) {
+  const Street st = ScanStreet({kWall, kFacade}, {kWall, kFacade, kContainer});
+  ASSERT_EQ(PointsIn(st.prior, kFacade), 0u) << "the prior must not have seen the facade";
+  auto run = [&](float behind_m) {
+    VoxelChangeParams p;
+    p.emerging_behind_m = behind_m;
+    return DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, p, &st.views);
   };
-  auto of = [&](const Box& b) { return [&, id = static_cast<uint32_t>(b.id + 1)](size_t i) { return session.instance[i] == id; }; };
-  // The house's footprint, 0.6 m inside its walls (their foot shares the walls' voxels).
-  auto house_ground = [&](size_t i) {
-    const Eigen::Vector3f& p = session.points[i];
+  const auto now = run(2.0f), before = run(0.0f);  // step 7 (the default) / off
+  // Before step 7 the first-reached facade in the prior's footprint was called emerging.
+  EXPECT_GT(ShareOf(st, before, OfBox(st, kFacade), ChangeClass::kEmerging), 0.3);
+  EXPECT_LT(ShareOf(st, now, OfBox(st, kFacade), ChangeClass::kEmerging), 0.05);
+  EXPECT_GT(ShareOf(st, now, OfBox(st, kContainer), ChangeClass::kEmerging), 0.9);
+}
+
+// Step 7 with the prior's own sight lines: a container set where the prior's beams passed is
+// emerging; a facade the prior's beams never reached is newly explored; the floor of a
+// demolished house (the prior's beams ended on the house, which the session finds obsolete) is
+// emerging. A map prior (no views of its own) gets the same verdicts from the session's sight
+// lines and the removal's extent.
+TEST(VoxelChangeTest, WithThePriorsViewsEmergingNeedsThePriorToHaveReachedTheSpace) {
+  const Box house{{-14.0f, -11.0f, 0.0f}, {-8.0f, -5.0f, 3.0f}, semantic::kBuilding, 3};
+  const Street st = ScanStreet({kWall, kFacade, house}, {kWall, kFacade, kContainer});
+  ASSERT_EQ(PointsIn(st.prior, kFacade), 0u) << "the prior must not have seen the facade";
+  ASSERT_GT(PointsIn(st.prior, house), 200u);
+  // The house's floor, 0.6 m inside its walls (their foot shares the walls' voxels).
+  auto floor = [&](size_t i) {
+    const Eigen::Vector3f& p = st.session.points[i];
     return p.z() < 0.2f && p.x() > house.lo.x() + 0.6f && p.x() < house.hi.x() - 0.6f &&
            p.y() > house.lo.y() + 0.6f && p.y() < house.hi.y() - 0.6f;
   };
-  EXPECT_LT(share(of(facade), ChangeClass::kEmerging), 0.05);
-  EXPECT_GT(share(of(facade), ChangeClass::kNewlyExplored), 0.9);
-  EXPECT_GT(share(of(container), ChangeClass::kEmerging), 0.9);
-  EXPECT_GT(share(house_ground, ChangeClass::kEmerging), 0.5);
-  EXPECT_GT(ch->emerging_without_prior_behind, 0u);
-  // A map prior (no views of its own): step 7 by the session's sight lines and the removal's
-  // extent gives the same verdicts here.
-  auto map_prior = DetectVoxelChanges(prior, session, session_observed, prior_observed, {}, &*views);
-  ASSERT_TRUE(map_prior.ok());
-  const auto cls_map = PointClasses(map_prior->session_grid, map_prior->session_class, session.size());
-  auto share_map = [&](auto&& select, ChangeClass c) {
-    size_t n = 0, k = 0;
-    for (size_t i = 0; i < session.size(); ++i)
-      if (select(i)) {
-        ++n;
-        k += cls_map[i] == static_cast<uint8_t>(c);
-      }
-    return n ? static_cast<double>(k) / n : 0.0;
-  };
-  EXPECT_LT(share_map(of(facade), ChangeClass::kEmerging), 0.05);
-  EXPECT_GT(share_map(of(container), ChangeClass::kEmerging), 0.9);
-  EXPECT_GT(share_map(house_ground, ChangeClass::kEmerging), 0.5);
-  // Without the prior's views and step 7's session-sight-line rule, everything new in the
-  // footprint is emerging.
-  VoxelChangeParams off;
-  off.emerging_behind_m = 0.0f;
-  auto no_views = DetectVoxelChanges(prior, session, session_observed, prior_observed, off, &*views);
-  ASSERT_TRUE(no_views.ok());
-  const auto cls0 = PointClasses(no_views->session_grid, no_views->session_class, session.size());
-  size_t facade_emerging = 0, facade_n = 0;
-  for (size_t i = 0; i < session.size(); ++i)
-    if (of(facade)(i)) {
-      ++facade_n;
-      facade_emerging += cls0[i] == static_cast<uint8_t>(ChangeClass::kEmerging);
-    }
-  EXPECT_GT(facade_emerging, facade_n * 3 / 10);
+  const auto with_views =
+      DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, {}, &st.views, &st.prior_views);
+  EXPECT_LT(ShareOf(st, with_views, OfBox(st, kFacade), ChangeClass::kEmerging), 0.05);
+  EXPECT_GT(ShareOf(st, with_views, OfBox(st, kFacade), ChangeClass::kNewlyExplored), 0.9);
+  EXPECT_GT(ShareOf(st, with_views, OfBox(st, kContainer), ChangeClass::kEmerging), 0.9);
+  EXPECT_GT(ShareOf(st, with_views, floor, ChangeClass::kEmerging), 0.5);
+  ASSERT_TRUE(with_views.ok());
+  EXPECT_GT(with_views->emerging_without_prior_behind, 0u);
+  EXPECT_GT(with_views->emerging_seen_free, 0u);
+  EXPECT_GT(with_views->emerging_exposed, 0u);
+  const auto map_prior = DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, {}, &st.views);
+  EXPECT_LT(ShareOf(st, map_prior, OfBox(st, kFacade), ChangeClass::kEmerging), 0.05);
+  EXPECT_GT(ShareOf(st, map_prior, OfBox(st, kContainer), ChangeClass::kEmerging), 0.9);
+  EXPECT_GT(ShareOf(st, map_prior, floor, ChangeClass::kEmerging), 0.5);
 }
 
 }  // namespace
