@@ -47,7 +47,8 @@ constexpr const char* kConfigHelp = R"(Config (--config FILE, JSON; every key op
              "ground_window_px", "morph_kernel_px", "open_kernel_px", "min_area_px",
              "point_height_margin_m", "kind": "classical"|"learned", "onnx_model_path",
              "learned_threshold"},
-   "num_threads": 0}
+   "num_threads": 0,
+   "stream_chunk_points": 5000000}   (longer sessions are processed in chunks of scans; 0 = never)
 Outputs in --out: lifelong_map.pcd (x y z label change), delta_map.pcd (obsolete + emerging
 points, x y z label change), static_prior.pcd, static_session.pcd (map frame), report.json.
 With an initial guess, only the region the session can observe (its footprint grown by its sensor
@@ -94,11 +95,12 @@ Status ParseConfig(const std::string& path, pipeline::ProcessParams& p) {
   }
   if (!root.is_object()) return Status::InvalidArgument(path + ": the config must be a JSON object");
   static const std::vector<std::string> kTop = {"ingest", "align", "persistence", "change", "rays", "views", "image",
-                                                "num_threads"};
+                                                "num_threads", "stream_chunk_points"};
   for (auto it = root.begin(); it != root.end(); ++it)
     if (std::find(kTop.begin(), kTop.end(), it.key()) == kTop.end())
       return Status::InvalidArgument(path + ": unknown key \"" + it.key() + "\"");
   if (root.contains("num_threads")) p.num_threads = root["num_threads"].get<int>();
+  if (root.contains("stream_chunk_points")) p.stream_chunk_points = root["stream_chunk_points"].get<size_t>();
   auto ctx = [&](Status s) { return s.ok() ? s : s.WithContext(path); };
   MAPKEEP_RETURN_IF_ERROR(ctx(Section(root, "ingest", [&](const std::string& k, const json& v) {
     return Set(k, "min_range_m", v, p.ingest.min_range_m) || Set(k, "max_range_m", v, p.ingest.max_range_m) ||
@@ -234,6 +236,10 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
                         {"points", c.num_points}, {"centroid_m", {c.centroid_m.x(), c.centroid_m.y(), c.centroid_m.z()}},
                         {"posterior_static", c.posterior}, {"decision", c.mpe_state ? "static" : "quasi_static"},
                         {"associated", c.associated}});
+  if (r.stream_chunks)
+    j["stream"] = {{"chunks", r.stream_chunks}, {"chunk_points", p.stream_chunk_points},
+                   {"peak_points_held", r.peak_points_held},
+                   {"session_points_removed_later", r.stream_session_points_removed_later}};
   j["persistence"] = {{"clusters", clusters}, {"dynamic_removed", r.dynamic_removed},
                       {"moving_class_removed", r.moving_class_removed},
                       {"isolated_movable_removed", r.isolated_movable_removed},
@@ -299,8 +305,11 @@ int RunProcessCmd(const ProcessOpts& o, const Globals& g) {
   ProgressBar bar(g, "process");
   const auto t0 = std::chrono::steady_clock::now();
   bar.Update(0.0, "ingest session");
-  auto session = pipeline::LoadMapInput(o.session, params.ingest);
-  if (!session.ok()) return PrintError(g, session.status().WithContext("session"));
+  // A session directory is read scan by scan: held whole when it fits in one chunk, else
+  // summarised and processed in chunks (ProcessParams::stream_chunk_points, issue 22).
+  auto streamed = pipeline::LoadSessionForProcess(o.session, params);
+  if (!streamed.ok()) return PrintError(g, streamed.status().WithContext("session"));
+  const pipeline::MapInput* session = &streamed->input;  // whole, or the summary when streamed
   auto since = [](std::chrono::steady_clock::time_point t) {
     return std::chrono::duration<double>(std::chrono::steady_clock::now() - t).count();
   };
@@ -355,7 +364,7 @@ int RunProcessCmd(const ProcessOpts& o, const Globals& g) {
                     {"why", o.whole_prior ? "--whole-prior"
                             : prior_is_dir ? "the prior is a session directory"
                                            : "the session has no initial guess"}};
-    auto out = pipeline::RunProcess(*prior, *session, params,
+    auto out = pipeline::RunProcess(*prior, *streamed, params,
                                     [&bar](double f, const char* stage) { bar.Update(0.02 + 0.9 * f, stage); });
     if (!out.ok()) {
       bar.Finish();

@@ -1,10 +1,13 @@
 #include "core/pipeline/process.h"
 
+#include <algorithm>
 #include <chrono>
 #include <ctime>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <memory>
+#include <unordered_set>
 
 #include "core/common/voxel_hash.h"
 #include "core/io/cloud_io.h"
@@ -56,6 +59,21 @@ size_t FilterRange(PointCloud& c, const Eigen::Vector3f& origin, const IngestPar
   }
   if (dropped) c = c.Filter(keep);
   return dropped;
+}
+
+// Scan i of a session directory as the pipeline ingests it: range-filtered, voxel-filtered
+// (IngestParams), scan_index = i, in the session frame.
+Result<PointCloud> IngestScan(const io::Session& session, size_t i, const IngestParams& params, size_t* read,
+                              size_t* dropped) {
+  io::ReadReport rep;
+  MAPKEEP_ASSIGN_OR_RETURN(PointCloud scan, io::LoadScan(session, i, &rep));
+  *read += rep.points_in_file;
+  *dropped += rep.dropped_non_finite;
+  *dropped += FilterRange(scan, Eigen::Vector3f::Zero(), params);
+  if (params.voxel_size_m > 0) scan = VoxelDownsample(scan, params.voxel_size_m);
+  scan.scan_index.assign(scan.size(), static_cast<uint32_t>(i));
+  TransformInPlace(scan, session.T_session_scan[i]);
+  return scan;
 }
 
 }  // namespace
@@ -180,17 +198,64 @@ Result<MapInput> LoadMapInput(const std::string& path, const IngestParams& param
   in.T_frame_scan = session.T_session_scan;
   in.scan_times_s = session.scan_times_s;
   for (size_t i = 0; i < session.num_scans(); ++i) {
-    io::ReadReport rep;
-    MAPKEEP_ASSIGN_OR_RETURN(PointCloud scan, io::LoadScan(session, i, &rep));
-    in.points_read += rep.points_in_file;
-    in.dropped_invalid += rep.dropped_non_finite;
-    in.dropped_invalid += FilterRange(scan, Eigen::Vector3f::Zero(), params);
-    if (params.voxel_size_m > 0) scan = VoxelDownsample(scan, params.voxel_size_m);
-    scan.scan_index.assign(scan.size(), static_cast<uint32_t>(i));
-    TransformInPlace(scan, session.T_session_scan[i]);
+    MAPKEEP_ASSIGN_OR_RETURN(PointCloud scan, IngestScan(session, i, params, &in.points_read, &in.dropped_invalid));
     in.cloud.Append(scan);
   }
   return in;
+}
+
+Result<SessionStream> OpenSessionStream(const std::string& dir, const IngestParams& params) {
+  std::error_code ec;
+  if (!std::filesystem::is_directory(dir, ec)) return Status::InvalidArgument(dir + ": not a session directory");
+  MAPKEEP_ASSIGN_OR_RETURN(io::Session session, io::OpenSession(dir));
+  if (session.single_map) return Status::InvalidArgument(dir + ": a single-map session has no scans to stream");
+  SessionStream st;
+  st.header.source = dir;
+  st.header.single_map = false;
+  st.header.initial_guess = session.meta.initial_guess;
+  if (!session.meta.started_at.empty()) {
+    Result<double> t = ParseIsoTimeS(session.meta.started_at);
+    if (!t.ok()) return t.status().WithContext(dir + "/session.json started_at");
+    st.header.start_time_s = *t;
+  }
+  st.header.T_frame_scan = session.T_session_scan;
+  st.header.scan_times_s = session.scan_times_s;
+  auto shared = std::make_shared<const io::Session>(std::move(session));
+  st.read = [shared, params](size_t first, size_t last, size_t* read, size_t* dropped) -> Result<PointCloud> {
+    PointCloud out;
+    size_t r = 0, d = 0;
+    for (size_t i = first; i < last && i < shared->num_scans(); ++i) {
+      MAPKEEP_ASSIGN_OR_RETURN(PointCloud scan, IngestScan(*shared, i, params, &r, &d));
+      out.Append(scan);
+    }
+    if (read) *read += r;
+    if (dropped) *dropped += d;
+    return out;
+  };
+  return st;
+}
+
+SessionStream StreamOf(const MapInput& session) {
+  SessionStream st;
+  st.header.source = session.source;
+  st.header.single_map = false;
+  st.header.T_frame_scan = session.T_frame_scan;
+  st.header.scan_times_s = session.scan_times_s;
+  st.header.initial_guess = session.initial_guess;
+  st.header.start_time_s = session.start_time_s;
+  st.header.dropped_invalid = session.dropped_invalid;
+  const MapInput* s = &session;
+  st.read = [s](size_t first, size_t last, size_t* read, size_t*) -> Result<PointCloud> {
+    const PointCloud& c = s->cloud;
+    if (c.scan_index.size() != c.size())
+      return Status::InvalidArgument(s->source + ": session points carry no scan index");
+    std::vector<uint8_t> keep(c.size());
+    size_t n = 0;
+    for (size_t i = 0; i < c.size(); ++i) n += keep[i] = c.scan_index[i] >= first && c.scan_index[i] < last;
+    if (read) *read += n;
+    return c.Filter(keep);
+  };
+  return st;
 }
 
 std::vector<PointCloud> SensorFrameScans(const MapInput& session) {
@@ -573,6 +638,323 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   rep.lifelong_points = out.lifelong_map.size();
   rep.delta_points = out.delta_map.size();
 
+  rep.total_seconds = Since(t_all);
+  rep.points_per_s = rep.total_seconds > 0 ? (rep.prior_points + rep.session_points) / rep.total_seconds : 0.0;
+  rep.peak_rss_bytes = PeakRssBytes();
+  tick(1.0, "done");
+  return out;
+}
+
+float SummaryVoxelM(const ProcessParams& params) {
+  const std::vector<float>& schedule = params.align.fine.voxel_schedule_m;
+  if (schedule.empty()) return std::max(params.align.prefilter_voxel_m, 0.05f);
+  return *std::min_element(schedule.begin(), schedule.end());
+}
+
+Result<StreamedSession> ReadSessionForProcess(SessionStream stream, const ProcessParams& params) {
+  StreamedSession out;
+  out.input = stream.header;
+  out.input.cloud.Clear();
+  const size_t budget = params.stream_chunk_points;
+  const float v = SummaryVoxelM(params);
+  PointCloud& whole = out.input.cloud;
+  PointCloud pending;          // scans not yet summarised (streamed)
+  size_t summary_filtered = 0;  // summary size at its last re-filtering
+  auto summarise_pending = [&]() {
+    if (pending.empty()) return;
+    whole.Append(VoxelDownsample(pending, v));
+    pending.Clear();
+    if (whole.size() > 2 * summary_filtered) {  // chunks of one place overlap: merge them again
+      whole = VoxelDownsample(whole, v);
+      summary_filtered = whole.size();
+    }
+  };
+  for (size_t i = 0; i < stream.num_scans(); ++i) {
+    MAPKEEP_ASSIGN_OR_RETURN(PointCloud scan,
+                             stream.read(i, i + 1, &out.input.points_read, &out.input.dropped_invalid));
+    out.scan_points.push_back(scan.size());
+    out.session_points += scan.size();
+    if (!out.streamed) {
+      whole.Append(scan);
+      if (budget > 0 && whole.size() > budget) {
+        out.streamed = true;
+        pending = std::move(whole);
+        whole = PointCloud();
+        summarise_pending();
+      }
+    } else {
+      pending.Append(scan);
+      if (pending.size() >= budget) summarise_pending();
+    }
+  }
+  if (out.streamed) {
+    summarise_pending();
+    whole = VoxelDownsample(whole, v);
+    out.stream = std::move(stream);
+  }
+  return out;
+}
+
+Result<StreamedSession> LoadSessionForProcess(const std::string& path, const ProcessParams& params) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec)) {
+    Result<SessionStream> st = OpenSessionStream(path, params.ingest);
+    if (st.ok()) return ReadSessionForProcess(std::move(st).value(), params);
+    // single-map session directories: read whole below
+  }
+  StreamedSession out;
+  MAPKEEP_ASSIGN_OR_RETURN(out.input, LoadMapInput(path, params.ingest));
+  out.session_points = out.input.cloud.size();
+  return out;
+}
+
+namespace {
+
+// Positions of prior points, exactly (the running map keeps a prior point's coordinates).
+struct PositionHash {
+  size_t operator()(const Eigen::Vector3f& p) const {
+    uint32_t b[3];
+    std::memcpy(b, p.data(), sizeof b);
+    return (size_t{b[0]} * 0x9E3779B97F4A7C15ull) ^ (size_t{b[1]} * 0xC2B2AE3D27D4EB4Full) ^ (b[2] * 0x165667B19E3779F9ull);
+  }
+};
+struct PositionEqual {
+  bool operator()(const Eigen::Vector3f& a, const Eigen::Vector3f& b) const {
+    return std::memcmp(a.data(), b.data(), 3 * sizeof(float)) == 0;
+  }
+};
+
+// Provenance of the running map's points through the chunks, in first_seen (which no stage
+// reads): a prior point keeps its own value; a point a chunk added is tagged kAdded | its change
+// class at that chunk. Map versions never reach 0xFFFFFF00.
+constexpr uint32_t kAdded = 0xFFFFFF00u;
+constexpr uint32_t kAddedPending = 0xFFFFFFFFu;  // a chunk's session point before its class is known
+bool AddedBySession(uint32_t first_seen) { return first_seen >= kAdded; }
+
+void AddStageTimings(ProcessReport& rep, const std::vector<StageTiming>& chunk) {
+  for (const StageTiming& t : chunk) {
+    auto it = std::find_if(rep.timings.begin(), rep.timings.end(), [&](const StageTiming& r) { return r.stage == t.stage; });
+    if (it == rep.timings.end()) {
+      rep.timings.push_back(t);
+      continue;
+    }
+    it->seconds += t.seconds;
+    it->points += t.points;
+    it->points_per_s = it->seconds > 0 ? it->points / it->seconds : 0.0;
+    if (t.cpu_seconds >= 0 && it->cpu_seconds >= 0) it->cpu_seconds += t.cpu_seconds;
+  }
+}
+
+void AddCounts(change::ClassCounts& a, const change::ClassCounts& b) {
+  for (size_t i = 0; i < a.size(); ++i) a[i] += b[i];
+}
+
+}  // namespace
+
+Result<ProcessOutput> RunProcess(const MapInput& prior_input, const StreamedSession& session,
+                                 const ProcessParams& params, const ProgressFn& progress) {
+  if (!session.streamed) {
+    MAPKEEP_ASSIGN_OR_RETURN(ProcessOutput out, RunProcess(prior_input, session.input, params, progress));
+    out.report.peak_points_held = prior_input.cloud.size() + session.input.cloud.size();
+    return out;
+  }
+  auto tick = [&](double f, const char* stage) {
+    if (progress) progress(f, stage);
+  };
+  const auto t_all = Clock::now();
+  ProcessOutput out;
+  ProcessReport& rep = out.report;
+  rep.detector = DetectorName(params.detector);
+  rep.prior_points = prior_input.cloud.size();
+  rep.session_points = session.session_points;
+  if (prior_input.cloud.empty())
+    return Status::InvalidArgument("process: the prior " + prior_input.source + " has no points");
+  if (session.session_points == 0 || session.input.cloud.empty())
+    return Status::InvalidArgument("process: the session " + session.input.source + " has no points");
+  if (std::string e = prior_input.cloud.Validate(); !e.empty()) return Status::InvalidArgument("process: prior: " + e);
+  if (session.scan_points.size() != session.stream.num_scans() || !session.stream.read)
+    return Status::InvalidArgument("process: the streamed session " + session.input.source + " was not read through");
+
+  MapInput cleaned;
+  const bool prior_is_session =
+      params.clean_prior_session && !prior_input.single_map && !prior_input.T_frame_scan.empty();
+  if (prior_is_session) {
+    tick(0.01, "prior");
+    const Tick tp;
+    auto c = CleanPriorSession(prior_input, params, &rep.prior_in_session_removed);
+    if (!c.ok()) return Status(c.status().code(), "process: prior session: " + c.status().message());
+    cleaned = std::move(c).value();
+    AddTiming(rep, "prior session", tp, prior_input.cloud.size());
+  }
+  const MapInput& prior = prior_is_session ? cleaned : prior_input;
+
+  // One alignment for the whole session, on its summary (the chunks share the session frame).
+  tick(0.02, "align");
+  Tick t;
+  MAPKEEP_ASSIGN_OR_RETURN(rep.alignment, AlignStage(prior, session.input, params, &rep.locate));
+  AddTiming(rep, "align", t, prior.cloud.size() + session.input.cloud.size());
+  MAPKEEP_RETURN_IF_ERROR(align::GateStatus(rep.alignment));
+  rep.T_map_session = rep.alignment.T_map_session;
+
+  // Chunks: consecutive scans, at most stream_chunk_points points each (at least one scan).
+  std::vector<std::pair<size_t, size_t>> chunks;
+  const size_t budget = std::max<size_t>(params.stream_chunk_points, 1);
+  for (size_t a = 0, n = 0, i = 0; i <= session.scan_points.size(); ++i) {
+    const bool end = i == session.scan_points.size();
+    if (end || (i > a && n + session.scan_points[i] > budget)) {
+      if (i > a) chunks.push_back({a, i});
+      a = i;
+      n = 0;
+    }
+    if (!end) n += session.scan_points[i];
+  }
+  rep.stream_chunks = chunks.size();
+
+  MapInput map;  // the running map: the prior, then each chunk's lifelong map
+  map.source = prior.source;
+  map.single_map = true;
+  map.cloud = prior.cloud;
+  map.start_time_s = prior.start_time_s;
+  const bool prior_had_first_seen = !map.cloud.first_seen.empty();
+  if (!prior_had_first_seen) map.cloud.first_seen.assign(map.cloud.size(), 0);
+  std::unordered_set<Eigen::Vector3f, PositionHash, PositionEqual> prior_coexisting;
+  PointCloud delta_prior;  // prior points some chunk called obsolete
+  std::optional<persistence::PersistenceHistory> history;  // this session's evidence so far
+  const auto kCo = static_cast<uint8_t>(ChangeClass::kCoExisting);
+  const auto kOb = static_cast<uint8_t>(ChangeClass::kObsolete);
+  bool first_chunk = true;
+  std::array<FieldMask, 4> fields{};  // of the first chunk's lifelong, delta, static prior, static session
+  for (size_t c = 0; c < chunks.size(); ++c) {
+    const auto [a, b] = chunks[c];
+    tick(0.05 + 0.9 * double(c) / chunks.size(), "chunk");
+    MapInput chunk;
+    chunk.source = session.input.source + " scans " + std::to_string(a) + "-" + std::to_string(b - 1);
+    chunk.single_map = false;
+    size_t read = 0, dropped = 0;
+    MAPKEEP_ASSIGN_OR_RETURN(chunk.cloud, session.stream.read(a, b, &read, &dropped));
+    for (uint32_t& s : chunk.cloud.scan_index) s -= static_cast<uint32_t>(a);
+    chunk.cloud.first_seen.assign(chunk.cloud.size(), kAddedPending);
+    chunk.T_frame_scan.assign(session.stream.header.T_frame_scan.begin() + a,
+                              session.stream.header.T_frame_scan.begin() + b);
+    if (!session.stream.header.scan_times_s.empty())
+      chunk.scan_times_s.assign(session.stream.header.scan_times_s.begin() + a,
+                                session.stream.header.scan_times_s.begin() + b);
+    chunk.start_time_s = session.stream.header.start_time_s;  // one session: one timeline
+    chunk.points_read = read;
+    rep.peak_points_held =
+        std::max(rep.peak_points_held, map.cloud.size() + chunk.cloud.size() + session.input.cloud.size());
+
+    ProcessParams p = params;
+    p.T_map_session = rep.T_map_session;
+    p.clean_prior_session = false;
+    p.stream_chunk_points = 0;
+    // The history's lookups take entries before the session's start only: this session's own
+    // entries (chunk by chunk) are carried to the output, never used as evidence.
+    persistence::PersistenceHistory chunk_history;
+    if (params.history_out) {
+      p.history = history ? &*history : params.history;
+      p.history_out = &chunk_history;
+    }
+    Result<ProcessOutput> r = RunProcess(map, chunk, p);
+    if (!r.ok()) return r.status().WithContext(chunk.source);
+    if (params.history_out) history = std::move(chunk_history);
+    ProcessReport& cr = r->report;
+    AddStageTimings(rep, cr.timings);
+    rep.clusters.insert(rep.clusters.end(), cr.clusters.begin(), cr.clusters.end());
+    rep.dynamic_removed += cr.dynamic_removed;
+    rep.moving_class_removed += cr.moving_class_removed;
+    rep.isolated_movable_removed += cr.isolated_movable_removed;
+    rep.dynamic_restored += cr.dynamic_restored;
+    rep.prior_quasi_static_removed += cr.prior_quasi_static_removed;
+    rep.session_quasi_static_removed += cr.session_quasi_static_removed;
+    rep.prior_unobserved_restored += cr.prior_unobserved_restored;
+    AddCounts(rep.prior_voxel_counts, cr.prior_voxel_counts);
+    AddCounts(rep.session_voxel_counts, cr.session_voxel_counts);
+    rep.objects_completed += cr.objects_completed;
+    rep.voxels_completed += cr.voxels_completed;
+    rep.changed_without_sight += cr.changed_without_sight;
+    rep.emerging_without_prior_behind += cr.emerging_without_prior_behind;
+    if (first_chunk) {  // its prior is the prior: its outputs have the fields an unchunked run's have
+      fields = {r->lifelong_map.fields(), r->delta_map.fields(), r->static_prior.fields(), r->static_session.fields()};
+      rep.session_observed_region = cr.session_observed_region;
+      rep.prior_time_s = cr.prior_time_s;
+      rep.session_start_s = cr.session_start_s;
+      first_chunk = false;
+    }
+    PointCloud& lifelong = r->lifelong_map;
+    if (lifelong.first_seen.size() != lifelong.size() || lifelong.change.size() != lifelong.size())
+      return Status::Internal(chunk.source + ": the lifelong map lost its provenance (first_seen) or change field");
+    for (size_t i = 0; i < lifelong.size(); ++i) {
+      uint32_t& f = lifelong.first_seen[i];
+      if (f == kAddedPending) {
+        f = kAdded | lifelong.change[i];
+        if (i < lifelong.scan_index.size()) lifelong.scan_index[i] += static_cast<uint32_t>(a);  // the session's index
+      } else if (!AddedBySession(f) && lifelong.change[i] == kCo) prior_coexisting.insert(lifelong.points[i]);
+    }
+    const PointCloud& delta = r->delta_map;
+    std::vector<uint8_t> from_prior(delta.size(), 0);
+    for (size_t i = 0; i < delta.size(); ++i) {
+      const bool added = delta.first_seen.size() == delta.size() && AddedBySession(delta.first_seen[i]);
+      if (!added && delta.change[i] == kOb) from_prior[i] = 1;
+      if (added && delta.change[i] == kOb) ++rep.stream_session_points_removed_later;
+    }
+    delta_prior.Append(delta.Filter(from_prior));
+    map.cloud = std::move(lifelong);
+    r = Status::Internal("");  // free the chunk's outputs before the next chunk
+  }
+
+  // The outputs, from the prior's point of view.
+  tick(0.97, "outputs");
+  t = Tick();
+  PointCloud& lifelong = map.cloud;
+  std::vector<uint8_t> added(lifelong.size()), emerging(lifelong.size(), 0);
+  const auto kEm = static_cast<uint8_t>(ChangeClass::kEmerging);
+  for (size_t i = 0; i < lifelong.size(); ++i) {
+    added[i] = AddedBySession(lifelong.first_seen[i]);
+    if (added[i]) lifelong.change[i] = static_cast<uint8_t>(lifelong.first_seen[i] & 0xFFu);
+    else if (lifelong.change[i] != kCo && prior_coexisting.count(lifelong.points[i])) lifelong.change[i] = kCo;
+    emerging[i] = added[i] && lifelong.change[i] == kEm;
+  }
+  prior_coexisting = {};
+  const bool delta_emerging = params.detector == Detector::kVoxel && params.voxel.delta_includes_emerging;
+  out.delta_map = std::move(delta_prior);
+  if (delta_emerging) out.delta_map.Append(lifelong.Filter(emerging));
+  std::vector<uint8_t> from_prior(lifelong.size());
+  for (size_t i = 0; i < lifelong.size(); ++i) from_prior[i] = !added[i];
+  out.static_prior = lifelong.Filter(from_prior);
+  {
+    PointCloud obsolete = out.delta_map;
+    std::vector<uint8_t> ob(obsolete.size());
+    for (size_t i = 0; i < ob.size(); ++i) ob[i] = obsolete.change[i] == kOb;
+    out.static_prior.Append(obsolete.Filter(ob));
+  }
+  out.static_session = lifelong.Filter(added);
+  const std::array<PointCloud*, 4> maps = {&lifelong, &out.delta_map, &out.static_prior, &out.static_session};
+  for (size_t k = 0; k < maps.size(); ++k) {
+    for (uint32_t& f : maps[k]->first_seen)
+      if (AddedBySession(f)) f = 0;  // as an unchunked run's session points (Append's default)
+    FieldMask keep = fields[k];
+    if (!prior_had_first_seen) keep &= ~static_cast<FieldMask>(Field::kFirstSeen);
+    maps[k]->RemoveFields(maps[k]->fields() & ~keep);
+    maps[k]->AddFields(keep);
+  }
+  out.lifelong_map = std::move(lifelong);
+  if (params.history_out) {
+    *params.history_out = history ? std::move(*history)
+                                  : (params.history ? *params.history : persistence::PersistenceHistory());
+  }
+  AddTiming(rep, "stream outputs", t, out.lifelong_map.size());
+  rep.static_prior_points = out.static_prior.size();
+  rep.static_session_points = out.static_session.size();
+  rep.lifelong_points = out.lifelong_map.size();
+  rep.delta_points = out.delta_map.size();
+  rep.lifelong_point_counts = {};
+  rep.delta_point_counts = {};
+  for (uint8_t c : out.lifelong_map.change) ++rep.lifelong_point_counts[c];
+  for (uint8_t c : out.delta_map.change) ++rep.delta_point_counts[c];
+  const double ob = double(rep.prior_voxel_counts[kOb] + rep.session_voxel_counts[kEm]);
+  const double ov = ob + rep.prior_voxel_counts[kCo] + rep.session_voxel_counts[kCo];
+  rep.change_area_ratio = ov > 0 ? ob / ov : 0.0;
   rep.total_seconds = Since(t_all);
   rep.points_per_s = rep.total_seconds > 0 ? (rep.prior_points + rep.session_points) / rep.total_seconds : 0.0;
   rep.peak_rss_bytes = PeakRssBytes();

@@ -18,6 +18,7 @@
 #include <array>
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
@@ -62,6 +63,24 @@ struct IngestParams {
 
 /// Reads a map file (.pcd .ply .las .bin) or a session directory.
 Result<MapInput> LoadMapInput(const std::string& path, const IngestParams& params = {});
+
+/// A session of scans read a range of scans at a time (streaming sessions, issue 22): a long
+/// session is never held whole.
+struct SessionStream {
+  /// Everything but the points: source, single_map = false, T_frame_scan, scan_times_s,
+  /// initial_guess, start_time_s (cloud empty, points_read / dropped_invalid 0).
+  MapInput header;
+  /// Scans [first, last) in the session frame, ingested exactly as LoadMapInput ingests them
+  /// (range and voxel filter, scan_index = the scan's index in the session), in scan order.
+  /// Adds the points read from the files and the points dropped to the two counters.
+  std::function<Result<PointCloud>(size_t first, size_t last, size_t* points_read, size_t* dropped_invalid)> read;
+  size_t num_scans() const { return header.T_frame_scan.size(); }
+};
+/// A session directory of scans, read lazily: one scan file in memory at a time while reading
+/// (io::LoadScan). Fails for a single-map session (a map file is read whole: LoadMapInput).
+Result<SessionStream> OpenSessionStream(const std::string& dir, const IngestParams& params = {});
+/// A view of an in-memory session of scans (scan_index per point); `session` must outlive it.
+SessionStream StreamOf(const MapInput& session);
 /// An in-memory map (e.g. store tiles in the map frame), optionally with scans.
 MapInput MapInputFromCloud(PointCloud cloud, std::string source = "",
                            std::vector<Isometry3d> T_frame_scan = {});
@@ -125,6 +144,18 @@ struct ProcessParams {
   float prior_footprint_cell_m = 2.0f;   // the prior's observed region when it has no scans
   int prior_footprint_dilate_cells = 1;
   int num_threads = 0;                   // 0 = hardware concurrency (passed to every stage)
+  // ---- streaming sessions (issue 22) ----
+  /// A session of scans with more points than this (after ingest) is processed in chunks of
+  /// consecutive scans holding at most this many points (at least one scan each), each chunk as
+  /// a sub-session against the map the previous chunks produced (RunProcess with a
+  /// StreamedSession), so that peak memory is set by the chunk and the session's footprint, not
+  /// by its length. The pipeline holds ~200-250 bytes per session point at its peak (measured:
+  /// 600 scans, 14.0 M points of a 32-beam sensor, 3.4 GB with the benchmark's own copies;
+  /// BENCHMARK.md "Streaming sessions"), so 5 M points keep a chunk near 1.2 GB; 5 M also holds
+  /// a minute of a 32-beam sensor (600 scans at 10 Hz are 14 M) and 6 s of a 128-beam one
+  /// (4.9 M): every session that fit in memory before and that the quality benchmarks use is
+  /// one chunk, processed exactly as before. 0 = never chunk.
+  size_t stream_chunk_points = 5'000'000;
 };
 
 struct StageTiming {
@@ -176,6 +207,14 @@ struct ProcessReport {
   double total_seconds = 0.0;
   double points_per_s = 0.0;                // (prior + session points) / total_seconds
   size_t peak_rss_bytes = 0;                // of the process, at the end (VmHWM)
+  // ---- streaming sessions (RunProcess with a StreamedSession) ----
+  size_t stream_chunks = 0;                 // 0 = not streamed (one RunProcess on the whole session)
+  /// The most points the pipeline held at once: the running map + the chunk in process + the
+  /// session summary (not streamed: prior + session). What the pipeline's big structures (per
+  /// point arrays, voxel hashes, ray grids) scale with; a streamed session's stays bounded by
+  /// its footprint.
+  size_t peak_points_held = 0;
+  size_t stream_session_points_removed_later = 0;  // added by a chunk, obsolete in a later one
 };
 
 struct ProcessOutput {
@@ -253,6 +292,53 @@ Result<MapInput> CleanPriorSession(const MapInput& prior, const ProcessParams& p
 
 /// All stages. `progress` may be empty. A prior of scans is cleaned first (CleanPriorSession).
 Result<ProcessOutput> RunProcess(const MapInput& prior, const MapInput& session,
+                                 const ProcessParams& params, const ProgressFn& progress = {});
+
+/// A session as RunProcess streams it (issue 22). Sessions of at most
+/// ProcessParams::stream_chunk_points points (and single maps) are read whole (`input`, as
+/// LoadMapInput reads them; `streamed` false). Longer ones are `streamed`: `input` then holds
+/// the session's summary instead of its points (every scan voxel-filtered at
+/// SummaryVoxelM into one cloud of the session's footprint, scan_index kept, header data and
+/// counters as LoadMapInput sets them): what alignment, SessionRegion and SessionReach use.
+struct StreamedSession {
+  MapInput input;
+  bool streamed = false;
+  SessionStream stream;            // when streamed
+  size_t session_points = 0;       // all ingested points (streamed: not held)
+  std::vector<size_t> scan_points;  // ingested points per scan (streamed: plans the chunks)
+};
+/// The summary's voxel: the alignment's finest GICP stage (0.1 m by default; the prefilter
+/// when the schedule is empty). That stage voxel-filters the session on the same grid, so it
+/// sees the summary's centroids as it would see the raw points' (the coarser stages and the
+/// gate's 0.2 m prefilter likewise), while the summary stays bounded by the footprint.
+float SummaryVoxelM(const ProcessParams& params);
+/// Reads a session for RunProcess: a session directory through OpenSessionStream (pass one:
+/// every scan once, its points kept while the session fits in one chunk, else summarised),
+/// a map file or single-map session through LoadMapInput.
+Result<StreamedSession> LoadSessionForProcess(const std::string& path, const ProcessParams& params);
+/// The same from a stream (e.g. StreamOf an in-memory session).
+Result<StreamedSession> ReadSessionForProcess(SessionStream stream, const ProcessParams& params);
+
+/// RunProcess on a streamed session: a session read whole goes through RunProcess unchanged
+/// (byte-identical output). A streamed one is aligned once on its summary, then processed
+/// chunk by chunk (ProcessParams::stream_chunk_points) with that alignment, each chunk as a
+/// sub-session against the lifelong map the previous chunks produced (chunk 1: the prior), on
+/// the session's timeline (session_start_s and scan times as in the whole session, so the
+/// persistence history sees one session). The outputs refer to the prior as the unchunked run's
+/// do: lifelong_map = the map after the last chunk, each point's change class taken from the
+/// prior's point of view (a point the session added keeps the class of the chunk that added
+/// it; a prior point is co-existing when any chunk saw it so, else the last chunk's class);
+/// delta_map = the prior points that some chunk called obsolete (+ the session's emerging
+/// points left in the lifelong map, when the voxel detector's delta includes them);
+/// static_prior = the prior's points in the lifelong map and the delta; static_session = the
+/// session's points in the lifelong map. Report counts are sums over the chunks, timings sums
+/// per stage, plus the chunks' counters below.
+/// Known differences from one unchunked run (documented in BENCHMARK.md "Streaming sessions"):
+/// in-session evidence (free-space passes, a cluster's scan sequence) reaches only as far as a
+/// chunk; what a chunk leaves (a moving object at its end) a later chunk may remove as
+/// obsolete: such points are in no output map and counted in
+/// stream_session_points_removed_later.
+Result<ProcessOutput> RunProcess(const MapInput& prior, const StreamedSession& session,
                                  const ProcessParams& params, const ProgressFn& progress = {});
 
 /// Peak resident set size of this process (bytes, from /proc/self/status VmHWM; 0 if unknown).

@@ -7,7 +7,7 @@
 //   throughput_bench [--quick] [--smoke] [--beams 32,64,128] [--scans 60,600,6000]
 //                    [--guess both|yes|no] [--sweep 1,4,16,64] [--sweep-beams B]
 //                    [--sweep-scans N] [--no-baselines] [--no-sweep] [--preset block]
-//                    [--prior-scans N] [--tmp DIR]
+//                    [--prior-scans N] [--tmp DIR] [--on-disk] [--keep-sessions]
 //
 // Real-time factor (RTF) = recording duration (scans / 10 Hz) / processing wall time; > 1 keeps
 // up with the robot. Per stage: recording duration / that stage's wall time. The stage times
@@ -24,7 +24,16 @@
 // scans revisit the prior's path, the rest explore the route beyond it), odometry drift off,
 // a 1 m / 3 deg noisy initial guess or none. The sweep tiles that prior k times side by side (copies 1 km apart) so the map
 // grows while the session and its overlap stay the same. Simulation time is not counted.
+//
+// Sessions of more than ProcessParams::stream_chunk_points points are streamed (issue 22):
+// read through pipeline::StreamOf and processed in chunks. --on-disk writes each session to a
+// session directory under --tmp first (the simulation's copies freed) and RunProcess reads it
+// from there scan by scan (pipeline::LoadSessionForProcess, counted as the stage "read"), as
+// `mapkeep process` does: the peak RSS is then the pipeline's own, not the bench's copies of
+// the session (140 M points for 6000 32-beam scans). No baselines in that mode (they need the
+// session in memory). --keep-sessions leaves the directories (and prior.pcd) under --tmp.
 
+#include <malloc.h>
 #include <sys/resource.h>
 #include <unistd.h>
 
@@ -85,6 +94,8 @@ struct Options {
   bool do_sweep = true;
   double azimuth_deg = 0.4;
   std::string tmp = "";
+  bool on_disk = false;
+  bool keep_sessions = false;
 };
 
 std::vector<std::string> Split(const std::string& s) {
@@ -202,19 +213,45 @@ struct RunResult {
   size_t lifelong_points = 0;
   bool guess_used = false;
   std::string align_path;
+  size_t chunks = 0;             // 0 = not streamed
+  size_t peak_points_held = 0;
 };
 
-RunResult RunMapkeep(const pipeline::MapInput& prior, const pipeline::MapInput& session, const std::string& tmp) {
+// `session` in memory, or (session_dir non-empty) a session directory read as `mapkeep process`
+// reads it; with no guess, `no_guess` drops the session's initial guess.
+RunResult RunMapkeep(const pipeline::MapInput& prior, const pipeline::MapInput& session, const std::string& tmp,
+                     const std::string& session_dir = "", bool no_guess = false) {
   RunResult r;
   pipeline::ProcessParams pp;
   const double cpu0 = CpuSeconds();
   const auto t0 = Clock::now();
   try {
-    auto out = pipeline::RunProcess(prior, session, pp);
+    Result<pipeline::ProcessOutput> out = Status::Internal("not run");
+    double read_s = -1.0;
+    size_t read_points = 0;
+    if (!session_dir.empty()) {
+      auto ss = pipeline::LoadSessionForProcess(session_dir, pp);
+      read_s = Since(t0);
+      if (!ss.ok()) {
+        out = ss.status();
+      } else {
+        read_points = ss->session_points;
+        if (no_guess) ss->input.initial_guess.reset();
+        out = pipeline::RunProcess(prior, *ss, pp);
+      }
+    } else if (pp.stream_chunk_points > 0 && session.cloud.size() > pp.stream_chunk_points) {
+      auto ss = pipeline::ReadSessionForProcess(pipeline::StreamOf(session), pp);
+      out = ss.ok() ? pipeline::RunProcess(prior, *ss, pp) : Result<pipeline::ProcessOutput>(ss.status());
+    } else {
+      out = pipeline::RunProcess(prior, session, pp);
+    }
     if (!out.ok()) {
       r.error = out.status().ToString();
     } else {
-      r.stages = out->report.timings;
+      if (read_s >= 0) r.stages.push_back({"read", read_s, read_points, read_s > 0 ? read_points / read_s : 0.0});
+      r.stages.insert(r.stages.end(), out->report.timings.begin(), out->report.timings.end());
+      r.chunks = out->report.stream_chunks;
+      r.peak_points_held = out->report.peak_points_held;
       const auto tw = Clock::now();
       size_t written = 0;
       Status st;
@@ -366,13 +403,68 @@ int Run(const Options& o) {
     std::vector<BaselineRun> runs;
   };
   std::vector<BaseCase> base_cases;
+  // --on-disk: simulate, write the session directory, free the simulation, process from disk.
+  auto cases_on_disk = [&](int beams, int scans, const sim::LidarParams& lidar, const pipeline::MapInput& prior) {
+    std::fprintf(stderr, "throughput_bench: %d beams, %d scans: simulating and writing\n", beams, scans);
+    const std::string dir = (fs::path(tmp) / ("session_" + std::to_string(beams) + "b_" + std::to_string(scans))).string();
+    size_t points = 0;
+    size_t n = 0;
+    {
+      sim::SessionParams sp;
+      sp.epoch = 1;
+      sp.seed = 8;
+      sp.num_scans = scans;
+      sp.route_start_m = 0.0;
+      auto sim_s = sim::SimulateSession(*world, sp, lidar);
+      if (!sim_s.ok()) {
+        Case c{beams, static_cast<size_t>(scans), 0, prior.cloud.size(), "-", {}};
+        c.r.error = sim_s.status().ToString();
+        cases.push_back(c);
+        return;
+      }
+      for (auto& sc : sim_s->scans) sc.instance.clear();  // a recorded session has no instance ids
+      sim::WriteParams wr;
+      wr.write_static_map = false;
+      wr.write_changed_surfaces = false;
+      const Status st = sim::WriteSimulatedSession(dir, *world, *sim_s, wr);
+      if (!st.ok()) {
+        Case c{beams, static_cast<size_t>(scans), 0, prior.cloud.size(), "-", {}};
+        c.r.error = "write: " + st.ToString();
+        cases.push_back(c);
+        return;
+      }
+      points = sim_s->num_points();
+      n = sim_s->scans.size();
+    }
+    malloc_trim(0);  // the simulation's memory back to the system before the run is measured
+    for (bool g : o.guess) {
+      ResetPeakRss();
+      std::fprintf(stderr, "throughput_bench: %d beams, %d scans, %s guess: RunProcess from %s\n", beams, scans,
+                   g ? "with" : "no", dir.c_str());
+      Case c{beams, n, points, prior.cloud.size(), g ? "yes" : "no", {}};
+      c.r = RunMapkeep(prior, pipeline::MapInput(), tmp, dir, !g);
+      c.guess = std::string(g ? "yes" : "no") + (c.r.ok ? " (" + c.r.align_path + ")" : "") + ", from disk";
+      if (c.r.chunks) c.guess += ", " + std::to_string(c.r.chunks) + " chunks";
+      cases.push_back(std::move(c));
+      malloc_trim(0);
+    }
+    if (!o.keep_sessions) fs::remove_all(dir, ec);
+  };
   for (int beams : o.beams) {
     const sim::LidarParams lidar = Lidar(beams, o);
     auto prior_s = MakeSession(*world, 0, o.prior_scans, lidar, true);
     if (!prior_s.ok()) return std::fprintf(stderr, "prior: %s\n", prior_s.status().ToString().c_str()), 1;
     const pipeline::MapInput prior = PriorMap(*prior_s, 1, tile_step_m);
     prior_s->input.cloud.Clear();
+    if (o.keep_sessions) {
+      const Status st = io::WritePcd((fs::path(tmp) / ("prior_" + std::to_string(beams) + "b.pcd")).string(), prior.cloud);
+      if (!st.ok()) return std::fprintf(stderr, "prior: %s\n", st.ToString().c_str()), 1;
+    }
     for (int scans : o.scans) {
+      if (o.on_disk) {
+        cases_on_disk(beams, scans, lidar, prior);
+        continue;
+      }
       std::fprintf(stderr, "throughput_bench: %d beams, %d scans: simulating\n", beams, scans);
       Result<Session> s = Status::Internal("not run");
       try {
@@ -395,6 +487,7 @@ int Run(const Options& o) {
         Case c{beams, s->scans, in.cloud.size(), prior.cloud.size(), g ? "yes" : "no", {}};
         c.r = RunMapkeep(prior, in, tmp);
         c.guess = std::string(g ? "yes" : "no") + (c.r.ok ? " (" + c.r.align_path + ")" : "");
+        if (c.r.chunks) c.guess += ", " + std::to_string(c.r.chunks) + " chunks";
         cases.push_back(std::move(c));
       }
       if (o.baselines) base_cases.push_back({beams, s->scans, RunBaselines(prior.cloud, *s)});
@@ -467,7 +560,7 @@ int Run(const Options& o) {
     }
     std::printf("\n");
   }
-  fs::remove_all(tmp, ec);
+  if (!o.keep_sessions) fs::remove_all(tmp, ec);
   std::printf("run time %.0f s (simulation included), process peak RSS %.2f GB\n\n", Since(t_all), PeakRssGb());
   return 0;
 }
@@ -534,11 +627,17 @@ int main(int argc, char** argv) {
       o.preset = *p;
     } else if (a == "--tmp") {
       o.tmp = next();
+    } else if (a == "--on-disk") {
+      o.on_disk = true;
+      o.baselines = false;
+    } else if (a == "--keep-sessions") {
+      o.keep_sessions = true;
     } else {
       std::fprintf(stderr,
                    "usage: throughput_bench [--quick] [--smoke] [--beams 32,64,128] [--scans 60,600,6000] "
                    "[--guess both|yes|no] [--sweep 1,4,16,64] [--sweep-beams B] [--sweep-scans N] "
-                   "[--prior-scans N] [--no-sweep] [--no-baselines] [--azimuth DEG] [--preset NAME] [--tmp DIR]\n");
+                   "[--prior-scans N] [--no-sweep] [--no-baselines] [--azimuth DEG] [--preset NAME] [--tmp DIR] "
+                   "[--on-disk] [--keep-sessions]\n");
       return 2;
     }
   }

@@ -10,3 +10,6 @@ mapkeep_add_test(pipeline_prior_session_test
 mapkeep_add_test(pipeline_real_session_test
   SOURCES real_session_test.cpp
   DEPS mapkeep_pipeline mapkeep_io)
+mapkeep_add_test(pipeline_stream_test
+  SOURCES stream_test.cpp
+  DEPS mapkeep_pipeline mapkeep_sim)
