@@ -244,9 +244,14 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
   }
   const std::string dir = ctx.work_dir + "/session";
   MAPKEEP_RETURN_IF_ERROR(proto::UnpackArchiveFile(ctx.session_archive, dir));
-  MAPKEEP_ASSIGN_OR_RETURN(pipeline::MapInput session, pipeline::LoadMapInput(dir, base.ingest));
+  // Read scan by scan: whole when it fits in one chunk, else summarised and processed in chunks
+  // (pipeline::StreamedSession, issue 22); `session` is then the summary.
+  MAPKEEP_ASSIGN_OR_RETURN(pipeline::StreamedSession streamed, pipeline::LoadSessionForProcess(dir, base));
+  pipeline::MapInput& session = streamed.input;
   // A session without started_at was recorded just before its upload.
   if (!session.start_time_s) session.start_time_s = static_cast<double>(ctx.job.created_us) * 1e-6;
+  if (streamed.streamed) streamed.stream.header.start_time_s = session.start_time_s;
+  if (streamed.streamed) ctx.result["stream_session_points"] = streamed.session_points;
   ctx.result["session_points"] = session.points_read;
   ctx.result["dropped_invalid"] = session.dropped_invalid;
   ctx.Progress("ingest", 1.0);
@@ -273,7 +278,13 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
     if (head == 0) {
       // The first session of a map becomes its version 1 (in the session's guessed frame), with
       // the in-session dynamic points removed.
-      MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::FirstSession(session, params, progress));
+      if (streamed.streamed) {  // a map's first session is cleaned whole (not streamed yet)
+        MAPKEEP_ASSIGN_OR_RETURN(pipeline::MapInput whole, pipeline::LoadMapInput(dir, base.ingest));
+        whole.start_time_s = session.start_time_s;
+        MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::FirstSession(whole, params, progress));
+      } else {
+        MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::FirstSession(session, params, progress));
+      }
       region_read.whole_map = true;
     } else {
       std::optional<Isometry3d> where = params.T_map_session;
@@ -322,7 +333,7 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
         params.history = &history_in;
       }
       ctx.result["history_cells_read"] = history_in.num_cells();
-      MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::RunProcess(prior, session, params, progress));
+      MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::RunProcess(prior, streamed, params, progress));
       if (where && !pipeline::BoxContains(region, pipeline::SessionReach(session, out.report.T_map_session))) {
         // The alignment moved the session so far from where it was assumed that it can see
         // beyond the tiles read: read again around the aligned pose.
