@@ -238,7 +238,8 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
                         {"associated", c.associated}});
   if (r.stream_chunks)
     j["stream"] = {{"chunks", r.stream_chunks}, {"chunk_points", p.stream_chunk_points},
-                   {"peak_points_held", r.peak_points_held},
+                   {"peak_points_held", r.peak_points_held}, {"summary_points", r.stream_summary_points},
+                   {"map_points_after_chunk", r.stream_map_points},
                    {"session_points_removed_later", r.stream_session_points_removed_later}};
   j["persistence"] = {{"clusters", clusters}, {"dynamic_removed", r.dynamic_removed},
                       {"moving_class_removed", r.moving_class_removed},

@@ -7,6 +7,7 @@
 #include <cstring>
 #include <filesystem>
 #include <memory>
+#include <unordered_map>
 #include <unordered_set>
 
 #include "core/common/voxel_hash.h"
@@ -809,6 +810,7 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const StreamedSess
     if (!end) n += session.scan_points[i];
   }
   rep.stream_chunks = chunks.size();
+  rep.stream_summary_points = session.input.cloud.size();
 
   MapInput map;  // the running map: the prior, then each chunk's lifelong map
   map.source = prior.source;
@@ -818,6 +820,13 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const StreamedSess
   const bool prior_had_first_seen = !map.cloud.first_seen.empty();
   if (!prior_had_first_seen) map.cloud.first_seen.assign(map.cloud.size(), 0);
   std::unordered_set<Eigen::Vector3f, PositionHash, PositionEqual> prior_coexisting;
+  // static_prior as an unchunked run's: the prior's points that persistence kept. A chunk's
+  // static prior is a subsequence of its input map; the prior points missing from it were
+  // removed by that chunk's persistence (found back in the prior by position).
+  std::unordered_map<Eigen::Vector3f, uint32_t, PositionHash, PositionEqual> prior_index;
+  prior_index.reserve(prior.cloud.size());
+  for (size_t i = 0; i < prior.cloud.size(); ++i) prior_index.emplace(prior.cloud.points[i], static_cast<uint32_t>(i));
+  std::vector<uint8_t> prior_kept(prior.cloud.size(), 1);
   PointCloud delta_prior;  // prior points some chunk called obsolete
   std::optional<persistence::PersistenceHistory> history;  // this session's evidence so far
   const auto kCo = static_cast<uint8_t>(ChangeClass::kCoExisting);
@@ -881,6 +890,20 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const StreamedSess
       rep.session_start_s = cr.session_start_s;
       first_chunk = false;
     }
+    {
+      const PointCloud& kept = r->static_prior;
+      size_t k = 0;
+      for (size_t j = 0; j < map.cloud.size(); ++j) {
+        if (k < kept.size() && PositionEqual()(kept.points[k], map.cloud.points[j])) {
+          ++k;
+        } else if (!AddedBySession(map.cloud.first_seen[j])) {
+          const auto it = prior_index.find(map.cloud.points[j]);
+          if (it != prior_index.end()) prior_kept[it->second] = 0;
+        }
+      }
+      if (k != kept.size())
+        return Status::Internal(chunk.source + ": the static prior is not a subsequence of the chunk's map");
+    }
     PointCloud& lifelong = r->lifelong_map;
     if (lifelong.first_seen.size() != lifelong.size() || lifelong.change.size() != lifelong.size())
       return Status::Internal(chunk.source + ": the lifelong map lost its provenance (first_seen) or change field");
@@ -900,6 +923,7 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const StreamedSess
     }
     delta_prior.Append(delta.Filter(from_prior));
     map.cloud = std::move(lifelong);
+    rep.stream_map_points.push_back(map.cloud.size());
     r = Status::Internal("");  // free the chunk's outputs before the next chunk
   }
 
@@ -919,15 +943,8 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const StreamedSess
   const bool delta_emerging = params.detector == Detector::kVoxel && params.voxel.delta_includes_emerging;
   out.delta_map = std::move(delta_prior);
   if (delta_emerging) out.delta_map.Append(lifelong.Filter(emerging));
-  std::vector<uint8_t> from_prior(lifelong.size());
-  for (size_t i = 0; i < lifelong.size(); ++i) from_prior[i] = !added[i];
-  out.static_prior = lifelong.Filter(from_prior);
-  {
-    PointCloud obsolete = out.delta_map;
-    std::vector<uint8_t> ob(obsolete.size());
-    for (size_t i = 0; i < ob.size(); ++i) ob[i] = obsolete.change[i] == kOb;
-    out.static_prior.Append(obsolete.Filter(ob));
-  }
+  prior_index = {};
+  out.static_prior = prior.cloud.Filter(prior_kept);
   out.static_session = lifelong.Filter(added);
   const std::array<PointCloud*, 4> maps = {&lifelong, &out.delta_map, &out.static_prior, &out.static_session};
   for (size_t k = 0; k < maps.size(); ++k) {

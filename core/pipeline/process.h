@@ -215,6 +215,8 @@ struct ProcessReport {
   /// its footprint.
   size_t peak_points_held = 0;
   size_t stream_session_points_removed_later = 0;  // added by a chunk, obsolete in a later one
+  size_t stream_summary_points = 0;         // the session's summary (alignment, region)
+  std::vector<size_t> stream_map_points;    // the running map after each chunk
 };
 
 struct ProcessOutput {
@@ -330,8 +332,11 @@ Result<StreamedSession> ReadSessionForProcess(SessionStream stream, const Proces
 /// it; a prior point is co-existing when any chunk saw it so, else the last chunk's class);
 /// delta_map = the prior points that some chunk called obsolete (+ the session's emerging
 /// points left in the lifelong map, when the voxel detector's delta includes them);
-/// static_prior = the prior's points in the lifelong map and the delta; static_session = the
-/// session's points in the lifelong map. Report counts are sums over the chunks, timings sums
+/// static_prior = the prior's points that no chunk's persistence removed (as unchunked);
+/// static_session = the session's points in the lifelong map (unchunked it also holds the
+/// session points ceded to the prior in co-existing voxels: a long session's would grow with
+/// its length). Co-existing voxels of two chunks keep the denser chunk's points (the update's
+/// merge by density), so a place seen by many chunks is not stored many times over. Report counts are sums over the chunks, timings sums
 /// per stage, plus the chunks' counters below.
 /// Known differences from one unchunked run (documented in BENCHMARK.md "Streaming sessions"):
 /// in-session evidence (free-space passes, a cluster's scan sequence) reaches only as far as a

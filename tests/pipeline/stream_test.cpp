@@ -232,13 +232,16 @@ TEST(StreamTest, AChunkedRunAgreesWithTheUnchunkedOne) {
   // In-session dynamic removal works within each chunk: at least as many points go (a moving
   // object at a chunk's end is still in the next chunk's view).
   EXPECT_GT(rc.dynamic_removed + rc.moving_class_removed + rc.isolated_movable_removed, 0u);
-  EXPECT_EQ(chunked->static_prior.size() + chunked->static_session.size(),
-            chunked->lifelong_map.size() + rc.delta_point_counts[static_cast<size_t>(ChangeClass::kObsolete)]);
-  std::printf("whole: lifelong %zu, delta %zu, new %.0f, co %.0f; chunked (%zu chunks): lifelong %zu, delta %zu, "
-              "new %.0f, co %.0f, removed later %zu\n",
-              whole->lifelong_map.size(), whole->delta_map.size(), new_w, co_w, rc.stream_chunks,
-              chunked->lifelong_map.size(), chunked->delta_map.size(), new_c, co_c,
-              rc.stream_session_points_removed_later);
+  // The static prior: the prior's points persistence kept, as unchunked (each chunk's
+  // persistence judges the prior objects it sees); it holds every prior point of the lifelong map.
+  EXPECT_LE(chunked->static_prior.size(), s.prior.cloud.size());
+  EXPECT_GE(chunked->static_prior.size(), chunked->lifelong_map.size() - chunked->static_session.size());
+  EXPECT_NEAR(double(chunked->static_prior.size()) / whole->static_prior.size(), 1.0, 0.02);
+  std::printf("whole: lifelong %zu, delta %zu, static prior %zu, new %.0f, co %.0f; chunked (%zu chunks): lifelong "
+              "%zu, delta %zu, static prior %zu, new %.0f, co %.0f, removed later %zu\n",
+              whole->lifelong_map.size(), whole->delta_map.size(), whole->static_prior.size(), new_w, co_w,
+              rc.stream_chunks, chunked->lifelong_map.size(), chunked->delta_map.size(),
+              chunked->static_prior.size(), new_c, co_c, rc.stream_session_points_removed_later);
 }
 
 TEST(StreamTest, MemoryDoesNotGrowWithTheSessionsLength) {
