@@ -924,7 +924,6 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const StreamedSess
     delta_prior.Append(delta.Filter(from_prior));
     map.cloud = std::move(lifelong);
     rep.stream_map_points.push_back(map.cloud.size());
-    r = Status::Internal("");  // free the chunk's outputs before the next chunk
   }
 
   // The outputs, from the prior's point of view.

@@ -149,11 +149,12 @@ struct ProcessParams {
   /// consecutive scans holding at most this many points (at least one scan each), each chunk as
   /// a sub-session against the map the previous chunks produced (RunProcess with a
   /// StreamedSession), so that peak memory is set by the chunk and the session's footprint, not
-  /// by its length. The pipeline holds ~200-250 bytes per session point at its peak (measured:
-  /// 600 scans, 14.0 M points of a 32-beam sensor, 3.4 GB with the benchmark's own copies;
-  /// BENCHMARK.md "Streaming sessions"), so 5 M points keep a chunk near 1.2 GB; 5 M also holds
-  /// a minute of a 32-beam sensor (600 scans at 10 Hz are 14 M) and 6 s of a 128-beam one
-  /// (4.9 M): every session that fit in memory before and that the quality benchmarks use is
+  /// by its length. The pipeline holds ~260 bytes per session point at its peak (measured:
+  /// `mapkeep process` of 600 scans, 14.0 M points of a 32-beam sensor, 3.62 GB; BENCHMARK.md
+  /// "Streaming sessions"), so 5 M points keep a chunk near 1.3 GB. 5 M holds ~20 s of a
+  /// 32-beam sensor at 10 Hz (215 scans; a place within its range stays in view about that
+  /// long at driving speed, so most in-session evidence falls in one chunk) and 6 s of a
+  /// 128-beam one (60 scans, 4.9 M): every session the quality benchmarks use (16-60 scans) is
   /// one chunk, processed exactly as before. 0 = never chunk.
   size_t stream_chunk_points = 5'000'000;
 };

@@ -63,6 +63,7 @@ Site* MakeSite() {
   s->world = std::move(w).value();
   const auto& r = s->world.route_xy_m;
   for (size_t k = 0; k < r.size(); ++k) s->route_m += (r[(k + 1) % r.size()] - r[k]).norm();
+  std::printf("block world seed %llu: route %.0f m\n", static_cast<unsigned long long>(wp.seed), s->route_m);
   auto s0 = Drive(*s, 0, 1);
   EXPECT_TRUE(s0.ok()) << s0.status().ToString();
   PointCloud prior;
