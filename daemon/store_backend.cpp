@@ -427,6 +427,8 @@ Result<JobRunner> MakePipelineRunner(const nlohmann::json& cfg, Backend* backend
     MAPKEEP_ASSIGN_OR_RETURN(params.detector, pipeline::ParseDetector(cfg["detector"].get<std::string>()));
   }
   if (cfg.contains("num_threads") && cfg["num_threads"].is_number_integer()) params.num_threads = cfg["num_threads"].get<int>();
+  if (cfg.contains("stream_chunk_points") && cfg["stream_chunk_points"].is_number_unsigned())
+    params.stream_chunk_points = cfg["stream_chunk_points"].get<size_t>();
   return JobRunner([sb, params](JobContext& ctx) { return RunPipelineJob(ctx, *sb, params); });
 }
 #endif

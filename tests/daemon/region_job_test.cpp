@@ -2,9 +2,12 @@
 // site laid side by side far apart, sessions placed (by their initial guess) on one copy each.
 // A job reads only its copy's tiles, commits only them, two jobs on different copies both commit
 // without a redo, a job whose read tile moved on redoes, and a re-run job commits nothing twice.
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <set>
+#include <tuple>
 
 #include <gtest/gtest.h>
 
@@ -90,7 +93,7 @@ struct Harness {
   JobRunner runner;
   uint64_t map_tiles = 0, map_bytes = 0;
 
-  explicit Harness(int copies_x, int copies_y) {
+  explicit Harness(int copies_x, int copies_y, json runner_cfg = {{"runner", "pipeline"}}) {
     const Fixture& f = Get();
     auto b = OpenStoreBackend(tmp.File("store"), json::object());
     EXPECT_TRUE(b.ok()) << b.status().ToString();
@@ -111,7 +114,7 @@ struct Harness {
     EXPECT_TRUE(man.ok());
     map_tiles = man->size();
     for (const auto& e : *man) map_bytes += e.bytes;
-    auto r = MakeJobRunner({{"runner", "pipeline"}}, backend.get());
+    auto r = MakeJobRunner(runner_cfg, backend.get());
     EXPECT_TRUE(r.ok()) << r.status().ToString();
     if (r.ok()) runner = *r;
   }
@@ -210,6 +213,44 @@ TEST(RegionJob, ReadsOnlyTheTilesAroundTheSession) {
     }
   EXPECT_GT(changed, 0u);
   h.ExpectFsckClean();
+}
+
+// A session longer than the runner's chunk budget is streamed (issue 22): read from the job's
+// directory in chunks of scans and committed as one version, with what a whole job commits.
+TEST(RegionJob, AStreamedSessionIsCommittedLikeAWholeOne) {
+  if (!Ready()) GTEST_SKIP() << "mapkeepd built without the pipeline";
+  auto in = pipeline::LoadMapInput(Get().session_dir);
+  ASSERT_TRUE(in.ok());
+  PointCloud committed[2];
+  for (int streamed = 0; streamed < 2; ++streamed) {
+    json cfg = {{"runner", "pipeline"}};
+    if (streamed) cfg["stream_chunk_points"] = in->cloud.size() / 3 + 1;
+    Harness h(1, 1, cfg);
+    JobContext ctx = h.MakeJob(Get().session_dir, streamed ? "streamed" : "whole");
+    Status st = h.runner(ctx);
+    ASSERT_TRUE(st.ok()) << st.ToString();
+    EXPECT_EQ(ctx.result.contains("stream_session_points"), streamed == 1) << ctx.result.dump();
+    if (streamed) {
+      EXPECT_EQ(ctx.result["stream_session_points"].get<size_t>(), in->cloud.size());
+    }
+    auto v2 = h.store->ReadVersion("site", 2);
+    ASSERT_TRUE(v2.ok()) << v2.status().ToString();
+    committed[streamed] = std::move(*v2);
+    h.ExpectFsckClean();
+  }
+  // The same surface (a place several chunks see is stored once, so fewer points): the 0.2 m
+  // voxels of each version are nearly all occupied in the other.
+  std::set<std::tuple<int, int, int>> voxels[2];
+  for (int k = 0; k < 2; ++k)
+    for (const auto& p : committed[k].points)
+      voxels[k].insert({int(std::floor(p.x() / 0.2f)), int(std::floor(p.y() / 0.2f)), int(std::floor(p.z() / 0.2f))});
+  for (int k = 0; k < 2; ++k) {
+    size_t shared = 0;
+    for (const auto& v : voxels[k]) shared += voxels[1 - k].count(v);
+    EXPECT_GT(double(shared) / double(voxels[k].size()), 0.95) << (k ? "streamed in whole" : "whole in streamed");
+  }
+  std::printf("version 2: %zu points whole, %zu streamed; %zu / %zu voxels\n", committed[0].size(),
+              committed[1].size(), voxels[0].size(), voxels[1].size());
 }
 
 TEST(RegionJob, TwoJobsOnDisjointRegionsBothCommitWithoutRedo) {
