@@ -35,6 +35,8 @@ find_package(cppzmq REQUIRED)
 find_package(CLI11 REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET libzstd)
+# libpq (libpq-dev): the PostgreSQL metadata store of multi-node deployments (issue 25).
+pkg_check_modules(LIBPQ REQUIRED IMPORTED_TARGET libpq)
 find_package(OpenMP)
 
 # PCL exports plain variables; wrap them once in an interface target with SYSTEM includes so

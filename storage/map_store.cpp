@@ -174,9 +174,13 @@ Status MapStore::Init() {
     MAPKEEP_RETURN_IF_ERROR(env_->SyncDir(blobs));
     MAPKEEP_RETURN_IF_ERROR(env_->SyncDir(dir_));
   }
-  SqliteOptions so;
-  so.busy_timeout_ms = options_.busy_timeout_ms;
-  MAPKEEP_ASSIGN_OR_RETURN(meta_, OpenSqliteMetadata(dir_ + "/mapkeep.db", so));
+  if (!options_.postgres_conninfo.empty()) {
+    MAPKEEP_ASSIGN_OR_RETURN(meta_, OpenPostgresMetadata(options_.postgres_conninfo, options_.postgres));
+  } else {
+    SqliteOptions so;
+    so.busy_timeout_ms = options_.busy_timeout_ms;
+    MAPKEEP_ASSIGN_OR_RETURN(meta_, OpenSqliteMetadata(dir_ + "/mapkeep.db", so));
+  }
 
   // Recovery: temp directories whose owner (flock on <dir>.lock) is gone.
   const std::string tmp = dir_ + "/tmp";
@@ -508,6 +512,9 @@ Result<MapStore::WrittenBlob> MapStore::WriteBlob(const std::vector<uint8_t>& en
   w.id = HashToHex(Hash64(encoded.data(), encoded.size()));
   w.bytes = encoded.size();
   const std::string path = BlobPath(w.id);
+  // Several nodes: a gc pass of another node may have marked this blob; the mark goes first
+  // (waiting for a sweep of it in progress, after which the file is gone and written below).
+  if (meta_->HasBlobMarks()) MAPKEEP_RETURN_IF_ERROR(meta_->UnmarkBlob(w.id));
   if (env_->FileExists(path)) {
     auto size = env_->FileSize(path);
     if (size.ok() && *size == encoded.size() && env_->TouchFile(path).ok()) {
@@ -1142,6 +1149,24 @@ Result<GcReport> MapStore::Gc(int64_t grace_s) {
       const std::string id = n.substr(0, 16);
       if (!referenced.count(id)) candidates.push_back(id);
     }
+  }
+  if (meta_->HasBlobMarks()) {
+    // Several nodes: mark now, sweep what an earlier pass (or this one, grace 0) marked at
+    // least grace_s ago and is still unreferenced; a writer re-using a blob drops its mark
+    // first (WriteBlob), so no commit ever references a swept file.
+    MAPKEEP_RETURN_IF_ERROR(meta_->MarkBlobs(candidates));
+    MAPKEEP_ASSIGN_OR_RETURN(uint64_t removed, meta_->SweepBlobs(grace_s, [&](const std::string& blob) -> Status {
+      const std::string path = BlobPath(blob);
+      auto size = env_->FileSize(path);
+      if (!env_->FileExists(path)) return Status::Ok();
+      MAPKEEP_RETURN_IF_ERROR(env_->RemoveFile(path));
+      if (size.ok()) rep.bytes_removed += *size;
+      dirs.insert(DirName(path));
+      return Status::Ok();
+    }));
+    rep.blobs_removed = removed;
+    rep.orphans_kept = candidates.size() >= removed ? candidates.size() - removed : 0;
+    candidates.clear();
   }
   for (const auto& blob : candidates) {
     const std::string path = BlobPath(blob);

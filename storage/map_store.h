@@ -12,6 +12,11 @@
 // and the points it added, each with its change class, so any version is explained and diffed
 // without recomputation.
 //
+// Several nodes (StoreOptions::postgres_conninfo): the metadata is in PostgreSQL and the
+// directory (blobs/, sessions/, tmp/) is shared (NFS, CephFS); blob names are content hashes,
+// so nodes writing the same blob write the same bytes, and every file goes temp -> fsync ->
+// rename -> fsync(dir), which these file systems keep atomic.
+//
 // Crash safety. CommitVersion writes every new blob to tmp/, fsyncs it, renames it into blobs/,
 // fsyncs the directories, and only then runs one metadata transaction (synchronous=FULL); it
 // returns (acknowledges) after that transaction. A crash before the transaction leaves only
@@ -56,6 +61,12 @@ struct StoreOptions {
   int64_t session_retention_s = 0;    // 0 = sessions are kept forever
   uint64_t min_free_bytes = uint64_t{16} << 20;  // commits refuse (ResourceExhausted) below
   int busy_timeout_ms = 10000;        // SQLite busy timeout (other processes writing)
+  /// Non-empty: the metadata lives in PostgreSQL (libpq conninfo) instead of <dir>/mapkeep.db,
+  /// and <dir> is the blob/session directory shared by every node (issue 25). Gc then marks
+  /// unreferenced blobs in the database and removes them at a later pass, once they have been
+  /// marked for gc_grace_s (database clock) and are still unreferenced.
+  std::string postgres_conninfo;
+  PostgresOptions postgres;           // node id, job lease (used with postgres_conninfo only)
 };
 
 /// An axis-aligned box in the map frame's x-y plane (z unbounded), metres, inclusive.

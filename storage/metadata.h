@@ -14,11 +14,13 @@
 //    (to_version = kLiveVersion while it is in the head). A commit therefore touches only the
 //    rows of the tiles it changes.
 //  - Thread-safe: calls may come from any thread (the SQLite implementation serializes them on
-//    one connection; cross-process access is handled by SQLite's locking + busy timeout).
+//    one connection; cross-process access is handled by SQLite's locking + busy timeout; the
+//    PostgreSQL one keeps a connection pool and lets the server's row locks order them).
 //  - Times are microseconds since the Unix epoch.
 
 #include <array>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -220,7 +222,15 @@ class MetadataStore {
   virtual Status UpdateJob(int64_t id, const JobUpdate& update) = 0;
   virtual Result<JobRecord> GetJob(int64_t id) = 0;
   virtual Result<std::vector<JobRecord>> ListJobs(const JobFilter& filter) = 0;
+  /// At a node's start: its jobs left running by its previous run go back to queued (attempts
+  /// kept). SQLite (one machine): every running job. PostgreSQL (several nodes): the jobs this
+  /// node held, and any whose lease expired; never a live node's job.
   virtual Result<int> RequeueRunningJobs() = 0;
+  /// Heartbeat of a running job claimed by this node: extends its lease (PostgreSQL) so that no
+  /// other node re-queues it. FailedPrecondition when the job is no longer this node's running
+  /// job (its lease expired and it was re-queued or claimed elsewhere): the caller must stop
+  /// working on it and not record its end. SQLite has no leases: always Ok.
+  virtual Status RenewJobLease(int64_t /*id*/) { return Status::Ok(); }
 
   // ---- attachments ----
   /// Replaces an attachment of the same (map, version, name).
@@ -235,6 +245,27 @@ class MetadataStore {
   virtual Result<std::vector<BlobReference>> AllBlobReferences() = 0;
   /// Backend self-check (SQLite: PRAGMA integrity_check); empty = fine.
   virtual Result<std::vector<std::string>> CheckIntegrity() = 0;
+
+  // ---- garbage collection across nodes (mark in the database, sweep after a grace period) ----
+  /// True when the blob marks below are implemented (PostgreSQL). Without them (SQLite) MapStore
+  /// collects by file modification time, as it always did.
+  virtual bool HasBlobMarks() const { return false; }
+  /// Records `unreferenced` (blobs on disk that no committed row references) as marked now,
+  /// keeping the time of an existing mark; drops the marks of every other blob.
+  virtual Status MarkBlobs(const std::vector<std::string>& /*unreferenced*/) {
+    return Status::Unsupported("blob marks");
+  }
+  /// For each blob marked at least `grace_s` seconds ago (database clock) and still
+  /// unreferenced: removes its mark and calls remove(blob) in one transaction that holds the
+  /// mark's row lock, so that a concurrent UnmarkBlob (a writer re-using the blob) waits for it
+  /// and then finds the file gone. Returns how many were removed.
+  virtual Result<uint64_t> SweepBlobs(int64_t /*grace_s*/,
+                                      const std::function<Status(const std::string&)>& /*remove*/) {
+    return Status::Unsupported("blob marks");
+  }
+  /// Called by a writer before it writes or re-uses blob `id`: drops its mark (waiting for a
+  /// sweep of it in progress).
+  virtual Status UnmarkBlob(const std::string& /*id*/) { return Status::Ok(); }
 };
 
 struct SqliteOptions {
@@ -245,5 +276,24 @@ struct SqliteOptions {
 /// synchronous=FULL, and migrates its schema (schema_version table).
 Result<std::unique_ptr<MetadataStore>> OpenSqliteMetadata(const std::string& path,
                                                           const SqliteOptions& options = {});
+
+struct PostgresOptions {
+  /// This node's name in the jobs it claims (jobs.owner). It should stay the same across
+  /// restarts of a node (RequeueRunningJobs re-queues its own jobs at once); empty = host name.
+  std::string node_id;
+  /// A claimed job is this node's for lease_s seconds (database clock), renewed by
+  /// RenewJobLease; after that any node's ClaimNextJob re-queues it.
+  double lease_s = 30.0;
+  /// Connections kept open (calls beyond this wait for a free one).
+  int max_connections = 8;
+};
+
+/// Connects to PostgreSQL (libpq conninfo, e.g. "host=db port=5432 dbname=mapkeep user=mapkeep")
+/// and creates or checks the schema (schema_version table; concurrent first starts of several
+/// nodes are serialized by an advisory lock). The same contract as the SQLite store; every call
+/// is one transaction at READ COMMITTED, commits serialized per map by the map row's lock.
+/// Thread-safe (a small connection pool). A lost connection is re-opened on the next call.
+Result<std::unique_ptr<MetadataStore>> OpenPostgresMetadata(const std::string& conninfo,
+                                                            const PostgresOptions& options = {});
 
 }  // namespace mapkeep::storage

@@ -9,6 +9,11 @@ target_compile_definitions(mapkeep_test_support PUBLIC
   MAPKEEP_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/tests/data"
   MAPKEEP_BINARY_DIR="${PROJECT_BINARY_DIR}")
 
+# A private PostgreSQL per test process (initdb + pg_ctl, tests/common/pg_test_server.h).
+mapkeep_add_library(mapkeep_test_pg
+  SOURCES common/pg_test_server.cpp
+  DEPS mapkeep_common)
+
 # Sanitizer builds run several times slower: scripts/sanitize scales every test's timeout.
 set(MAPKEEP_TEST_TIMEOUT_SCALE 1 CACHE STRING "factor applied to every test's TIMEOUT")
 

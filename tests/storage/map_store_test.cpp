@@ -10,6 +10,7 @@
 
 #include "storage/hash.h"
 #include "tests/common/test_support.h"
+#include "tests/storage/store_backends.h"
 
 namespace mapkeep::storage {
 namespace {
@@ -55,11 +56,15 @@ std::vector<std::array<float, 3>> Sorted(const PointCloud& c) {
   return v;
 }
 
+// Opens the store on the current test's metadata backend (store_backends.h).
 std::unique_ptr<MapStore> OpenStore(const std::string& dir, StoreOptions o = {}) {
-  auto s = MapStore::Open(dir, o);
+  auto s = MapStore::Open(dir, BackendOptions(dir, o));
   EXPECT_TRUE(s.ok()) << s.status().ToString();
   return s.ok() ? std::move(s).value() : nullptr;
 }
+
+// Every test runs on SQLite and on PostgreSQL.
+class MapStoreTest : public BackendTest {};
 
 VersionMeta Meta(const std::string& msg) {
   VersionMeta m;
@@ -68,7 +73,7 @@ VersionMeta Meta(const std::string& msg) {
   return m;
 }
 
-TEST(MapStore, CreateListAndValidateMaps) {
+TEST_P(MapStoreTest, CreateListAndValidateMaps) {
   TempDir tmp;
   auto store = OpenStore(tmp.path());
   ASSERT_TRUE(store);
@@ -92,7 +97,7 @@ TEST(MapStore, CreateListAndValidateMaps) {
             StatusCode::kAlreadyExists);
 }
 
-TEST(MapStore, ImportReadBackAndRegionRead) {
+TEST_P(MapStoreTest, ImportReadBackAndRegionRead) {
   TempDir tmp;
   auto store = OpenStore(tmp.path());
   PointCloud map = GridCloud(4, 3, 1);
@@ -131,7 +136,7 @@ TEST(MapStore, ImportReadBackAndRegionRead) {
   EXPECT_EQ(CloudHash((*tiles)[1].cloud), CloudHash(TileCloud({3, 2}, 1)));
 }
 
-TEST(MapStore, CommitSharesUnchangedTilesAndChecksParent) {
+TEST_P(MapStoreTest, CommitSharesUnchangedTilesAndChecksParent) {
   TempDir tmp;
   auto store = OpenStore(tmp.path());
   ASSERT_TRUE(store->ImportMap("m", GridCloud(4, 4, 1), kTile, Meta("v1")).ok());
@@ -192,7 +197,7 @@ TEST(MapStore, CommitSharesUnchangedTilesAndChecksParent) {
   EXPECT_EQ(rc->blobs_written, 1u);
 }
 
-TEST(MapStore, DiffHistoryRollbackTags) {
+TEST_P(MapStoreTest, DiffHistoryRollbackTags) {
   TempDir tmp;
   auto store = OpenStore(tmp.path());
   ASSERT_TRUE(store->ImportMap("m", GridCloud(3, 3, 1), kTile, Meta("v1")).ok());
@@ -259,9 +264,11 @@ TEST(MapStore, DiffHistoryRollbackTags) {
   EXPECT_TRUE(fsck->orphan_blobs.empty());
 }
 
-class CorruptionTest : public ::testing::Test {
+class CorruptionTest : public BackendTest {
  protected:
   void SetUp() override {
+    BackendTest::SetUp();
+    if (IsSkipped()) return;
     store_ = OpenStore(tmp_.path());
     ASSERT_TRUE(store_->ImportMap("m", GridCloud(2, 2, 1), kTile, Meta("v1")).ok());
     auto manifest = store_->GetManifest("m", 1);
@@ -288,7 +295,7 @@ class CorruptionTest : public ::testing::Test {
   std::string victim_;
 };
 
-TEST_F(CorruptionTest, FlippedByteIsDetected) {
+TEST_P(CorruptionTest, FlippedByteIsDetected) {
   std::fstream f(victim_, std::ios::in | std::ios::out | std::ios::binary);
   f.seekg(100);
   char c;
@@ -299,17 +306,17 @@ TEST_F(CorruptionTest, FlippedByteIsDetected) {
   ExpectDetected("corrupt");
 }
 
-TEST_F(CorruptionTest, TruncatedBlobIsDetected) {
+TEST_P(CorruptionTest, TruncatedBlobIsDetected) {
   fs::resize_file(victim_, fs::file_size(victim_) - 7);
   ExpectDetected("truncated");
 }
 
-TEST_F(CorruptionTest, MissingBlobIsDetected) {
+TEST_P(CorruptionTest, MissingBlobIsDetected) {
   fs::remove(victim_);
   ExpectDetected("missing");
 }
 
-TEST(MapStore, DiskFullFailsTheCommitCleanly) {
+TEST_P(MapStoreTest, DiskFullFailsTheCommitCleanly) {
   TempDir tmp;
   FaultInjectionEnv env(DefaultEnv());
   StoreOptions opt;
@@ -351,7 +358,7 @@ TEST(MapStore, DiskFullFailsTheCommitCleanly) {
   ASSERT_TRUE(store->CommitVersion("m", 1, u).ok());
 }
 
-TEST(MapStore, AcknowledgedCommitSurvivesPowerCut) {
+TEST_P(MapStoreTest, AcknowledgedCommitSurvivesPowerCut) {
   TempDir tmp;
   FaultInjectionEnv env(DefaultEnv());
   StoreOptions opt;
@@ -374,7 +381,7 @@ TEST(MapStore, AcknowledgedCommitSurvivesPowerCut) {
   EXPECT_TRUE(store->Fsck()->ok());
 }
 
-TEST(MapStore, GcKeepsReferencedAndYoungBlobs) {
+TEST_P(MapStoreTest, GcKeepsReferencedAndYoungBlobs) {
   TempDir tmp;
   auto store = OpenStore(tmp.path());
   ASSERT_TRUE(store->ImportMap("m", GridCloud(2, 2, 1), kTile, Meta("v1")).ok());
@@ -396,7 +403,7 @@ TEST(MapStore, GcKeepsReferencedAndYoungBlobs) {
   EXPECT_TRUE(store->Fsck()->ok());
 }
 
-TEST(MapStore, RecoveryRemovesTempFilesOfDeadInstances) {
+TEST_P(MapStoreTest, RecoveryRemovesTempFilesOfDeadInstances) {
   TempDir tmp;
   { auto store = OpenStore(tmp.path()); }
   // A dead instance's leftovers: a temp dir with a half-written blob, no lock holder.
@@ -413,7 +420,7 @@ TEST(MapStore, RecoveryRemovesTempFilesOfDeadInstances) {
   EXPECT_TRUE(store->Fsck()->stale_tmp.empty());
 }
 
-TEST(MapStore, SessionsJobsAttachments) {
+TEST_P(MapStoreTest, SessionsJobsAttachments) {
   TempDir tmp;
   StoreOptions opt;
   opt.session_retention_s = 1;
@@ -494,7 +501,7 @@ TEST(MapStore, SessionsJobsAttachments) {
   EXPECT_EQ(store->GetSession(s->id).status().code(), StatusCode::kNotFound);
 }
 
-TEST(MapStore, ReadersSeeWholeVersionsDuringCommits) {
+TEST_P(MapStoreTest, ReadersSeeWholeVersionsDuringCommits) {
   TempDir tmp;
   auto store = OpenStore(tmp.path());
   // Every version v holds 3x3 tiles all generated with seed v: a reader can check that what it
@@ -542,6 +549,9 @@ TEST(MapStore, ReadersSeeWholeVersionsDuringCommits) {
   EXPECT_EQ(won.load(), 1);
   EXPECT_EQ(lost.load(), 1);
 }
+
+MAPKEEP_INSTANTIATE_BACKENDS(MapStoreTest);
+MAPKEEP_INSTANTIATE_BACKENDS(CorruptionTest);
 
 }  // namespace
 }  // namespace mapkeep::storage

@@ -7,11 +7,15 @@
 
 #include "storage/map_store.h"
 #include "tests/common/test_support.h"
+#include "tests/storage/store_backends.h"
 
 namespace mapkeep::storage {
 namespace {
 
 using mapkeep::testing::TempDir;
+
+// Every test runs on SQLite and on PostgreSQL (store_backends.h).
+class RegionCommit : public BackendTest {};
 
 constexpr double kTile = 10.0;
 
@@ -29,7 +33,7 @@ struct Site {
   TempDir tmp;
   std::unique_ptr<MapStore> store;
   Site() {
-    auto s = MapStore::Open(tmp.File("store"));
+    auto s = MapStore::Open(tmp.File("store"), BackendOptions(tmp.File("store")));
     EXPECT_TRUE(s.ok()) << s.status().ToString();
     store = std::move(*s);
     PointCloud all;
@@ -57,7 +61,7 @@ PointCloud Replaced(const RegionRead& r, TileKey k, uint32_t seed) {
   return out;
 }
 
-TEST(RegionCommit, ReadsOnlyTheTilesOfTheBox) {
+TEST_P(RegionCommit, ReadsOnlyTheTilesOfTheBox) {
   Site s;
   const TileReadCounters before = s.store->tile_reads();
   auto r = s.store->ReadRegion("site", 0, BBox2d{1.0, 1.0, 19.0, 9.0});  // tiles x 0..1, y 0
@@ -72,7 +76,7 @@ TEST(RegionCommit, ReadsOnlyTheTilesOfTheBox) {
   EXPECT_FALSE(r->Owns({2, 0}));
 }
 
-TEST(RegionCommit, DisjointRegionsBothCommitAndUntouchedTilesKeepTheirBlobs) {
+TEST_P(RegionCommit, DisjointRegionsBothCommitAndUntouchedTilesKeepTheirBlobs) {
   Site s;
   const auto v1 = s.Manifest(1);
   auto a = s.store->ReadRegion("site", 1, BBox2d{0.5, 0.5, 25.0, 35.0});   // x 0..2
@@ -100,7 +104,7 @@ TEST(RegionCommit, DisjointRegionsBothCommitAndUntouchedTilesKeepTheirBlobs) {
   EXPECT_TRUE(fsck->ok());
 }
 
-TEST(RegionCommit, ATileReadThatMovedOnIsAConflict) {
+TEST_P(RegionCommit, ATileReadThatMovedOnIsAConflict) {
   Site s;
   auto a = s.store->ReadRegion("site", 1, BBox2d{0.5, 0.5, 25.0, 35.0});
   auto b = s.store->ReadRegion("site", 1, BBox2d{20.5, 0.5, 45.0, 35.0});  // shares x = 2
@@ -120,7 +124,7 @@ TEST(RegionCommit, ATileReadThatMovedOnIsAConflict) {
   EXPECT_EQ(cc.status().code(), StatusCode::kFailedPrecondition);
 }
 
-TEST(RegionCommit, PointsOutsideTheRegionReadAreRefused) {
+TEST_P(RegionCommit, PointsOutsideTheRegionReadAreRefused) {
   Site s;
   auto a = s.store->ReadRegion("site", 1, BBox2d{0.5, 0.5, 15.0, 15.0});
   ASSERT_TRUE(a.ok());
@@ -135,7 +139,7 @@ TEST(RegionCommit, PointsOutsideTheRegionReadAreRefused) {
   EXPECT_EQ(*head, 1u);
 }
 
-TEST(RegionCommit, AnOwnedTileWithoutPointsIsDeletedAndTheDeltaLogIsKept) {
+TEST_P(RegionCommit, AnOwnedTileWithoutPointsIsDeletedAndTheDeltaLogIsKept) {
   Site s;
   auto a = s.store->ReadRegion("site", 1, BBox2d{0.5, 0.5, 15.0, 5.0});  // (0,0), (1,0)
   ASSERT_TRUE(a.ok());
@@ -159,6 +163,8 @@ TEST(RegionCommit, AnOwnedTileWithoutPointsIsDeletedAndTheDeltaLogIsKept) {
   EXPECT_EQ(diff->tiles.removed.size(), 1u);
   EXPECT_EQ(diff->points_removed, 100u);
 }
+
+MAPKEEP_INSTANTIATE_BACKENDS(RegionCommit);
 
 }  // namespace
 }  // namespace mapkeep::storage
