@@ -2,7 +2,8 @@
 // Backend: what mapkeepd needs from the map store — the persistent job queue, durable session
 // storage and the map verbs as JSON documents (the reply schemas of docs/protocol.md, equal to
 // LocalMapService's). Two implementations:
-//   - StoreBackend (daemon/store_backend.cpp) over storage::MapStore: the production one.
+//   - StoreBackend (daemon/store_backend.cpp) over storage::MapStore: the production one, on
+//     SQLite (one machine) or on PostgreSQL + a shared directory (several nodes, issue 25).
 //   - DirBackend (daemon/dir_backend.h): a small file-based store (jobs and versions as JSON
 //     records written temp -> fsync -> rename), used when the daemon is built without the map
 //     store and by the daemon's own tests.
@@ -80,6 +81,9 @@ class Backend {
   virtual Result<std::vector<Job>> ListJobs(const JobQuery& q) = 0;
   /// At start: running jobs of a dead process back to queued. Returns how many.
   virtual Result<int> RequeueRunningJobs() = 0;
+  /// Heartbeat of a job this process runs (several nodes: extends its lease). FailedPrecondition
+  /// when the job was taken away (lease expired): stop working on it, do not record its end.
+  virtual Status RenewJobLease(int64_t /*id*/) { return Status::Ok(); }
 
   // ---- sessions ----
   /// Moves/copies the complete archive file into the store durably; returns the session id.

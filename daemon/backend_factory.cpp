@@ -10,6 +10,9 @@ storage::MapStore* StoreOf(Backend*) { return nullptr; }
 Result<std::unique_ptr<Backend>> OpenStoreBackend(const std::string&, const nlohmann::json&) {
   return Status::Unsupported("this mapkeepd was built without the map store (storage/)");
 }
+Result<std::unique_ptr<Backend>> OpenPostgresBackend(const ServerConfig&) {
+  return Status::Unsupported("this mapkeepd was built without the map store (storage/)");
+}
 #endif
 #ifndef MAPKEEP_DAEMON_HAVE_PIPELINE
 bool HavePipelineRunner() { return false; }
@@ -43,6 +46,7 @@ Result<std::unique_ptr<Backend>> OpenBackend(const ServerConfig& config, const s
     if (kind == "dir") log->warn("map store not built in: using the file backend (jobs and versions without point data)");
   }
   if (kind == "store") return OpenStoreBackend(config.store, config.pipeline);
+  if (kind == "postgres") return OpenPostgresBackend(config);
   MAPKEEP_ASSIGN_OR_RETURN(auto b, DirBackend::Open(config.store));
   return std::unique_ptr<Backend>(std::move(b));
 }

@@ -1,5 +1,6 @@
 #pragma once
 // Chooses the Backend from the config: "store" (storage::MapStore, when this build has it),
+// "postgres" (storage::MapStore on PostgreSQL + a shared directory: several nodes),
 // "dir" (DirBackend), "auto" (store when available, else dir, with a warning).
 
 #include <memory>
@@ -21,6 +22,10 @@ Result<std::unique_ptr<Backend>> OpenBackend(const ServerConfig& config, const s
 bool HaveStoreBackend();
 /// StoreBackend over storage::MapStore (store_backend.cpp); Unsupported when not built.
 Result<std::unique_ptr<Backend>> OpenStoreBackend(const std::string& dir, const nlohmann::json& pipeline);
+
+/// StoreBackend over PostgreSQL + the shared directory config.blobs (several nodes); this node's
+/// uploads and scratch in config.store. Unsupported when not built.
+Result<std::unique_ptr<Backend>> OpenPostgresBackend(const ServerConfig& config);
 
 /// The map store under a StoreBackend (the web page renders its tiles from it); nullptr for
 /// other backends. Not owned.

@@ -55,13 +55,39 @@ Status Read(const json& j, const char* key, T* out, const std::string& where) {
 
 Result<ServerConfig> ParseConfig(const json& j) {
   if (!j.is_object()) return Status::InvalidArgument("config: not a JSON object");
-  MAPKEEP_RETURN_IF_ERROR(CheckKeys(j, {"store", "backend", "endpoints", "workers", "limits", "pipeline", "auth", "http", "log"}, ""));
+  MAPKEEP_RETURN_IF_ERROR(CheckKeys(j, {"store", "backend", "postgres", "blobs", "endpoints", "workers", "limits",
+                                        "pipeline", "auth", "http", "log"}, ""));
   ServerConfig c;
   MAPKEEP_RETURN_IF_ERROR(Read(j, "store", &c.store, ""));
   if (c.store.empty()) return Status::InvalidArgument("config: 'store' (the store directory) is required");
   MAPKEEP_RETURN_IF_ERROR(Read(j, "backend", &c.backend, ""));
-  if (c.backend != "auto" && c.backend != "store" && c.backend != "dir")
-    return Status::InvalidArgument("config: 'backend' must be auto, store or dir");
+  if (c.backend != "auto" && c.backend != "store" && c.backend != "dir" && c.backend != "postgres")
+    return Status::InvalidArgument("config: 'backend' must be auto, store, postgres or dir");
+  MAPKEEP_RETURN_IF_ERROR(Read(j, "blobs", &c.blobs, ""));
+  if (j.contains("postgres")) {
+    const json& p = j["postgres"];
+    if (!p.is_object()) return Status::InvalidArgument("config: 'postgres' must be an object");
+    MAPKEEP_RETURN_IF_ERROR(CheckKeys(p, {"conninfo", "node", "lease_s"}, "postgres."));
+    MAPKEEP_RETURN_IF_ERROR(Read(p, "conninfo", &c.postgres.conninfo, "postgres."));
+    MAPKEEP_RETURN_IF_ERROR(Read(p, "node", &c.postgres.node, "postgres."));
+    if (p.contains("lease_s")) {
+      if (!p["lease_s"].is_number() || !(p["lease_s"].get<double>() >= 1.0) || p["lease_s"].get<double>() > 3600)
+        return Status::InvalidArgument("config: 'postgres.lease_s' must be a number of seconds in 1..3600");
+      c.postgres.lease_s = p["lease_s"].get<double>();
+    }
+  }
+  if (c.backend == "postgres") {
+    if (c.postgres.conninfo.empty())
+      return Status::InvalidArgument("config: backend 'postgres' needs 'postgres.conninfo' (a libpq connection string)");
+    if (c.blobs.empty())
+      return Status::InvalidArgument("config: backend 'postgres' needs 'blobs' (the directory shared by every node)");
+    if (c.blobs == c.store)
+      return Status::InvalidArgument("config: 'blobs' (shared by the nodes) and 'store' (this node's uploads and "
+                                     "scratch) must be different directories");
+  } else if (!c.blobs.empty() || j.contains("postgres")) {
+    return Status::InvalidArgument("config: 'blobs' and 'postgres' belong to backend 'postgres' (backend is '" +
+                                   c.backend + "')");
+  }
   if (j.contains("endpoints")) {
     const json& e = j["endpoints"];
     if (!e.is_object()) return Status::InvalidArgument("config: 'endpoints' must be an object");

@@ -49,9 +49,19 @@ struct Limits {
   uint64_t upload_sync_bytes = uint64_t{8} << 20;  // upload state made durable every N bytes (0 = every chunk)
 };
 
+/// The shared store of several nodes (backend "postgres", issue 25, deploy/MULTINODE.md).
+struct PostgresConfig {
+  std::string conninfo;    // libpq connection string (required)
+  std::string node;        // this node's name in the jobs it claims; empty = host name + frontend endpoint
+  double lease_s = 30.0;   // a claimed job's lease, renewed every lease_s / 3 while it runs
+};
+
 struct ServerConfig {
-  std::string store;                                   // store directory (required)
-  std::string backend = "auto";                        // "store", "dir" or "auto"
+  std::string store;                                   // store directory (required); with backend
+                                                       // "postgres": this node's uploads and scratch
+  std::string backend = "auto";                        // "store", "postgres", "dir" or "auto"
+  std::string blobs;                                   // backend "postgres": the shared blob/session directory
+  PostgresConfig postgres;                             // backend "postgres"
   std::string frontend_endpoint = "tcp://127.0.0.1:7450";
   std::string events_endpoint = "tcp://127.0.0.1:7451";
   int workers = 2;

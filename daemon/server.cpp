@@ -4,6 +4,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <condition_variable>
 #include <deque>
 #include <filesystem>
 #include <unordered_map>
@@ -784,8 +785,33 @@ void Server::Impl::RunJob(Job job, zmq::socket_t& push) {
     job.progress = fraction;
     job_event(job);
   };
+  // Several nodes (backend "postgres"): the job is this node's only while its lease is renewed.
+  // A heartbeat thread renews it every lease_s / 3; when the renewal is refused (the lease ran
+  // out, e.g. the node stalled, and another node took the job over) the job stops here and its
+  // end is not recorded by this node.
+  std::atomic<bool> lease_lost{false};
+  std::mutex hb_mu;
+  std::condition_variable hb_cv;
+  bool hb_done = false;
+  std::thread heartbeat;
+  if (config.backend == "postgres") {
+    const auto period = std::chrono::milliseconds(static_cast<int64_t>(config.postgres.lease_s * 1000.0 / 3.0));
+    heartbeat = std::thread([&, period] {
+      std::unique_lock lock(hb_mu);
+      while (!hb_cv.wait_for(lock, period, [&] { return hb_done; })) {
+        lock.unlock();
+        Status r = backend->RenewJobLease(job.id);
+        if (!r.ok()) {
+          if (r.code() == StatusCode::kFailedPrecondition) lease_lost = true;
+          log->warn("job {}: lease renewal failed: {}", job.id, r.ToString());
+        }
+        lock.lock();
+        if (lease_lost.load()) return;
+      }
+    });
+  }
   ctx.cancelled = [&] {
-    if (stop.load()) return true;
+    if (stop.load() || lease_lost.load()) return true;
     std::lock_guard lock(cancel_mu);
     return cancel_requested.count(job.id) > 0;
   };
@@ -802,6 +828,20 @@ void Server::Impl::RunJob(Job job, zmq::socket_t& push) {
     }
   }
   fs::remove_all(ctx.work_dir, ec);
+  if (heartbeat.joinable()) {
+    {
+      std::lock_guard lock(hb_mu);
+      hb_done = true;
+    }
+    hb_cv.notify_all();
+    heartbeat.join();
+  }
+  if (lease_lost.load()) {
+    log->warn("job {} (map '{}') lost its lease: another node runs it now; its end is not recorded here", job.id, job.map);
+    std::lock_guard lock(cancel_mu);
+    cancel_requested.erase(job.id);
+    return;
+  }
   JobPatch p;
   if (st.ok()) {
     p.state = kJobSucceeded;

@@ -1,5 +1,8 @@
 // StoreBackend: the daemon's Backend over storage::MapStore (jobs table, sessions, versions)
 // with the JSON documents of storage/store_json.h, so remote replies equal LocalMapService's.
+#include <unistd.h>
+
+#include <cstring>
 #include <filesystem>
 #include <limits>
 #include <span>
@@ -52,6 +55,10 @@ storage::BBox2d ToBox(const BBox& b) { return {b[0], b[1], b[2], b[3]}; }
 class StoreBackend final : public Backend {
  public:
   explicit StoreBackend(std::unique_ptr<storage::MapStore> s) : store_(std::move(s)), dir_(store_->dir()) {}
+  /// Several nodes: the store's directory is shared; `node_dir` holds this node's uploads and
+  /// job scratch (dir()).
+  StoreBackend(std::unique_ptr<storage::MapStore> s, std::string node_dir)
+      : store_(std::move(s)), dir_(std::move(node_dir)), shared_(true) {}
 
   Result<int64_t> EnqueueJob(const Job& job) override {
     storage::JobRecord r;
@@ -101,6 +108,7 @@ class StoreBackend final : public Backend {
     return out;
   }
   Result<int> RequeueRunningJobs() override { return store_->RequeueRunningJobs(); }
+  Status RenewJobLease(int64_t id) override { return store_->metadata()->RenewJobLease(id); }
 
   Result<std::string> PutSession(const std::string& archive_path, const std::string& robot) override {
     MAPKEEP_ASSIGN_OR_RETURN(auto bytes, ReadWholeFile(archive_path));
@@ -164,7 +172,7 @@ class StoreBackend final : public Backend {
       auto h = store_->Head(m.name);
       if (h.ok()) versions += *h;
     }
-    return json{{"backend", "store"}, {"maps", maps.size()}, {"versions", versions}, {"dir", dir_}};
+    return json{{"backend", shared_ ? "postgres" : "store"}, {"maps", maps.size()}, {"versions", versions}, {"dir", dir_}};
   }
   Result<uint32_t> VersionOfJob(const std::string& map, int64_t job_id) override {
     MAPKEEP_ASSIGN_OR_RETURN(auto vs, store_->ListVersions(map));
@@ -192,6 +200,8 @@ class StoreBackend final : public Backend {
       MAPKEEP_ASSIGN_OR_RETURN(uint32_t head, store_->Head(map));
       auto c = store_->CommitCloud(map, head, cloud, meta, {}, cloud);
       if (c.ok()) return c->version;
+      // Several nodes: this job's lease expired while it ran and another node committed it.
+      if (c.status().code() == StatusCode::kAlreadyExists) return VersionOfJob(map, job_id);
       if (c.status().code() != StatusCode::kFailedPrecondition || attempt >= 16) return c.status();
     }
   }
@@ -201,6 +211,7 @@ class StoreBackend final : public Backend {
  private:
   std::unique_ptr<storage::MapStore> store_;
   std::string dir_;
+  bool shared_ = false;
 };
 
 #ifdef MAPKEEP_DAEMON_HAVE_PIPELINE
@@ -362,6 +373,15 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
       ctx.result["redo_reason"] = commit.status().message();
       continue;
     }
+    if (!commit.ok() && commit.status().code() == StatusCode::kAlreadyExists) {
+      // Several nodes: this job's lease expired while it ran (a stalled node) and the node that
+      // took it over committed first; the database refused a second version of the job.
+      MAPKEEP_ASSIGN_OR_RETURN(uint32_t theirs, b.VersionOfJob(ctx.job.map, ctx.job.id));
+      if (theirs == 0) return commit.status();
+      ctx.version = theirs;
+      ctx.result["recovered_commit"] = true;
+      return Status::Ok();
+    }
     if (!commit.ok()) return commit.status();
     ctx.version = commit->version;
     // The evidence of this session for the next ones, appended to the newest history below the
@@ -423,6 +443,24 @@ Result<JobRunner> MakePipelineRunner(const nlohmann::json& cfg, Backend* backend
 Result<std::unique_ptr<Backend>> OpenStoreBackend(const std::string& dir, const nlohmann::json&) {
   MAPKEEP_ASSIGN_OR_RETURN(auto store, storage::MapStore::Open(dir));
   return std::unique_ptr<Backend>(new StoreBackend(std::move(store)));
+}
+
+Result<std::unique_ptr<Backend>> OpenPostgresBackend(const ServerConfig& config) {
+  storage::StoreOptions o;
+  o.postgres_conninfo = config.postgres.conninfo;
+  o.postgres.node_id = config.postgres.node;
+  if (o.postgres.node_id.empty()) {
+    char host[256] = {0};
+    if (gethostname(host, sizeof(host) - 1) != 0) std::strcpy(host, "node");
+    o.postgres.node_id = std::string(host) + " " + config.frontend_endpoint;
+  }
+  o.postgres.lease_s = config.postgres.lease_s;
+  o.postgres.max_connections = config.workers * 2 + 4;  // workers, their heartbeats, the frontend, the web page
+  MAPKEEP_ASSIGN_OR_RETURN(auto store, storage::MapStore::Open(config.blobs, o));
+  std::error_code ec;
+  std::filesystem::create_directories(config.store + "/tmp", ec);
+  if (ec) return Status::IoError(config.store + ": cannot create this node's directory: " + ec.message());
+  return std::unique_ptr<Backend>(new StoreBackend(std::move(store), config.store));
 }
 
 }  // namespace mapkeep::daemon

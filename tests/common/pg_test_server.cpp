@@ -163,6 +163,18 @@ std::string PgTestServer::FreshDatabase(std::string* why) {
   return CreateDatabase(name, why);
 }
 
+std::string PgTestServer::Query(const std::string& conninfo, const std::string& sql, std::string* why) {
+  const std::string out = dir_ + "/query.out";
+  if (Run(Quote(bin_ + "/psql") + " -X -q -At " + Quote(conninfo) + " -c " + Quote(sql) + " >" + Quote(out) +
+          " 2>&1") != 0) {
+    *why = "psql failed: " + Tail(out);
+    return "";
+  }
+  std::string s = Tail(out, 1 << 20);
+  while (!s.empty() && s.back() == '\n') s.pop_back();
+  return s;
+}
+
 PgTestServer* SharedPgServer(std::string* why) {
   static std::mutex mu;
   static std::unique_ptr<PgTestServer> server;

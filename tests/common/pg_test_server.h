@@ -37,6 +37,9 @@ class PgTestServer {
   std::string CreateDatabase(const std::string& name, std::string* why);
   /// A fresh database with a unique name; its conninfo ("" with *why set).
   std::string FreshDatabase(std::string* why);
+  /// Runs `sql` with psql on `conninfo`: rows as lines, columns separated by '|' (psql -At);
+  /// "" with *why set when psql fails.
+  std::string Query(const std::string& conninfo, const std::string& sql, std::string* why);
 
  private:
   PgTestServer() = default;

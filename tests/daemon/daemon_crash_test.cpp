@@ -25,56 +25,7 @@ namespace {
 
 using nlohmann::json;
 
-class Daemon {
- public:
-  Daemon(const std::string& config_path) {
-    int out[2];
-    EXPECT_EQ(pipe(out), 0);
-    pid_ = fork();
-    if (pid_ == 0) {
-      dup2(out[1], 1);
-      close(out[0]);
-      close(out[1]);
-      std::string bin = testing::BinaryDir() + "/daemon/mapkeepd";
-      execl(bin.c_str(), bin.c_str(), "--config", config_path.c_str(), static_cast<char*>(nullptr));
-      _exit(127);
-    }
-    close(out[1]);
-    FILE* f = fdopen(out[0], "r");
-    char line[512] = {0};
-    // The daemon prints one "mapkeepd ready frontend=... events=..." line when serving.
-    if (fgets(line, sizeof line, f)) {
-      std::string s(line);
-      auto a = s.find("frontend="), b = s.find(" events=");
-      if (a != std::string::npos && b != std::string::npos) {
-        frontend_ = s.substr(a + 9, b - a - 9);
-        events_ = s.substr(b + 8);
-        while (!events_.empty() && (events_.back() == '\n' || events_.back() == '\r')) events_.pop_back();
-      }
-    }
-    out_ = f;
-  }
-  ~Daemon() {
-    if (pid_ > 0) Kill(SIGKILL);
-    if (out_) fclose(out_);
-  }
-  void Kill(int sig) {
-    if (pid_ <= 0) return;
-    kill(pid_, sig);
-    int status = 0;
-    waitpid(pid_, &status, 0);
-    exit_status_ = status;
-    pid_ = -1;
-  }
-  const std::string& frontend() const { return frontend_; }
-  int exit_status() const { return exit_status_; }
-
- private:
-  pid_t pid_ = -1;
-  FILE* out_ = nullptr;
-  std::string frontend_, events_;
-  int exit_status_ = 0;
-};
+using Daemon = testutil::DaemonProcess;
 
 struct CrashSetup {
   testing::TempDir tmp;
