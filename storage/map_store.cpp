@@ -17,8 +17,6 @@
 namespace mapkeep::storage {
 namespace {
 
-constexpr const char* kBlobSuffix = ".blob";
-
 bool ValidName(const std::string& name) {
   if (name.empty() || name.size() > 128) return false;
   for (char c : name) {
@@ -27,11 +25,6 @@ bool ValidName(const std::string& name) {
     }
   }
   return name != "." && name != "..";
-}
-
-std::string Hex2(unsigned v) {
-  static const char* d = "0123456789abcdef";
-  return std::string{d[(v >> 4) & 0xF], d[v & 0xF]};
 }
 
 TileRange RangeOf(const BBox2d& b, double s) {
@@ -161,19 +154,11 @@ Result<std::unique_ptr<MapStore>> MapStore::Open(const std::string& dir,
 
 Status MapStore::Init() {
   MAPKEEP_RETURN_IF_ERROR(env_->CreateDir(dir_));
-  const std::string blobs = dir_ + "/blobs";
-  const bool fresh = !env_->IsDirectory(blobs);
-  MAPKEEP_RETURN_IF_ERROR(env_->CreateDir(blobs));
-  for (unsigned i = 0; i < 256; ++i) {
-    const std::string shard = blobs + "/" + Hex2(i);
-    if (fresh || !env_->IsDirectory(shard)) MAPKEEP_RETURN_IF_ERROR(env_->CreateDir(shard));
-  }
   MAPKEEP_RETURN_IF_ERROR(env_->CreateDir(dir_ + "/sessions"));
   MAPKEEP_RETURN_IF_ERROR(env_->CreateDir(dir_ + "/tmp"));
-  if (fresh) {
-    MAPKEEP_RETURN_IF_ERROR(env_->SyncDir(blobs));
-    MAPKEEP_RETURN_IF_ERROR(env_->SyncDir(dir_));
-  }
+  // Blobs in <dir>/blobs (a fresh layout is synced, with <dir> itself); temp files in this
+  // instance's tmp/ directory (set below, before any write).
+  MAPKEEP_ASSIGN_OR_RETURN(blobs_, OpenDirBlobStore(env_, dir_, [this] { return TmpName(); }));
   if (!options_.postgres_conninfo.empty()) {
     MAPKEEP_ASSIGN_OR_RETURN(meta_, OpenPostgresMetadata(options_.postgres_conninfo, options_.postgres));
   } else {
@@ -223,7 +208,7 @@ std::string MapStore::TmpName() {
 }
 
 std::string MapStore::BlobPath(const std::string& blob_id) const {
-  return dir_ + "/blobs/" + blob_id.substr(0, 2) + "/" + blob_id + kBlobSuffix;
+  return blobs_->Locate(blob_id);
 }
 
 std::mutex& MapStore::MapMutex(int64_t map_id) {
@@ -312,12 +297,10 @@ Status MapStore::ReadBlobInto(const std::string& blob_id, const std::string& wha
   if (!HexToHash(blob_id, &h)) {
     return Status::Corruption(what + ": blob id '" + blob_id + "' is malformed");
   }
-  const std::string path = BlobPath(blob_id);
-  Status st =
-      env_->ReadFileInto(path, options_.limits.max_uncompressed_bytes + kBlobHeaderSize, bytes);
+  Status st = blobs_->ReadInto(blob_id, options_.limits.max_uncompressed_bytes + kBlobHeaderSize, bytes);
   if (!st.ok()) {
     if (st.code() == StatusCode::kNotFound) {
-      return Status::Corruption(what + ": blob " + blob_id + " is missing (" + path + ")");
+      return Status::Corruption(what + ": blob " + blob_id + " is missing (" + blobs_->Locate(blob_id) + ")");
     }
     return st.WithContext(what + ": blob " + blob_id);
   }
@@ -507,27 +490,14 @@ Result<PointCloud> MapStore::ReadDeltaRemoved(const std::string& map, uint32_t v
 // ---- commits ----
 
 Result<MapStore::WrittenBlob> MapStore::WriteBlob(const std::vector<uint8_t>& encoded,
-                                                  std::vector<std::string>* dirs) {
+                                                  BlobWriteBatch* batch) {
   WrittenBlob w;
   w.id = HashToHex(Hash64(encoded.data(), encoded.size()));
   w.bytes = encoded.size();
-  const std::string path = BlobPath(w.id);
   // Several nodes: a gc pass of another node may have marked this blob; the mark goes first
   // (waiting for a sweep of it in progress, after which the file is gone and written below).
   if (meta_->HasBlobMarks()) MAPKEEP_RETURN_IF_ERROR(meta_->UnmarkBlob(w.id));
-  if (env_->FileExists(path)) {
-    auto size = env_->FileSize(path);
-    if (size.ok() && *size == encoded.size() && env_->TouchFile(path).ok()) {
-      w.reused = true;
-      // Its rename may not be durable yet (a crashed earlier writer): sync the shard too.
-      dirs->push_back(DirName(path));
-      return w;
-    }
-    // A damaged leftover with our name: replace it below.
-  }
-  MAPKEEP_RETURN_IF_ERROR(
-      WriteFileDurably(env_, TmpName(), path, encoded.data(), encoded.size(), /*sync_dir=*/false));
-  dirs->push_back(DirName(path));
+  MAPKEEP_ASSIGN_OR_RETURN(w.reused, blobs_->Put(w.id, encoded.data(), encoded.size(), batch));
   return w;
 }
 
@@ -577,7 +547,7 @@ Result<CommitResult> MapStore::CommitChanges(
 
   // Blobs durable first.
   CommitResult result;
-  std::vector<std::string> dirs;
+  BlobWriteBatch batch;
   auto account = [&](const WrittenBlob& w) {
     if (w.reused) result.blobs_reused++;
     else {
@@ -588,7 +558,7 @@ Result<CommitResult> MapStore::CommitChanges(
   size_t next = 0;
   for (TileChange& c : changes) {
     if (!c.blob.empty() || next >= to_encode.size() || !(to_encode[next].first == c.key)) continue;
-    MAPKEEP_ASSIGN_OR_RETURN(WrittenBlob w, WriteBlob(encoded[next], &dirs));
+    MAPKEEP_ASSIGN_OR_RETURN(WrittenBlob w, WriteBlob(encoded[next], &batch));
     account(w);
     c.blob = w.id;
     c.bytes = w.bytes;
@@ -598,18 +568,16 @@ Result<CommitResult> MapStore::CommitChanges(
   if (next != to_encode.size()) return Status::Internal("commit: tile change bookkeeping");
   VersionRecord v;
   if (!enc_removed.empty()) {
-    MAPKEEP_ASSIGN_OR_RETURN(WrittenBlob w, WriteBlob(enc_removed, &dirs));
+    MAPKEEP_ASSIGN_OR_RETURN(WrittenBlob w, WriteBlob(enc_removed, &batch));
     account(w);
     v.delta_removed_blob = w.id;
   }
   if (!enc_added.empty()) {
-    MAPKEEP_ASSIGN_OR_RETURN(WrittenBlob w, WriteBlob(enc_added, &dirs));
+    MAPKEEP_ASSIGN_OR_RETURN(WrittenBlob w, WriteBlob(enc_added, &batch));
     account(w);
     v.delta_added_blob = w.id;
   }
-  std::sort(dirs.begin(), dirs.end());
-  dirs.erase(std::unique(dirs.begin(), dirs.end()), dirs.end());
-  for (const auto& d : dirs) MAPKEEP_RETURN_IF_ERROR(env_->SyncDir(d));
+  MAPKEEP_RETURN_IF_ERROR(blobs_->Sync(&batch));
 
   // Statistics from the parent's rows of the changed tiles.
   std::map<TileKey, ManifestEntry> old;
@@ -1061,20 +1029,8 @@ Result<FsckReport> MapStore::Fsck(bool verify_payloads) {
   std::map<std::string, std::string> first_use;
   for (const auto& r : refs) first_use.emplace(r.blob, r.where);
   // Files on disk.
-  std::set<std::string> on_disk;
-  const std::string blobs = dir_ + "/blobs";
-  MAPKEEP_ASSIGN_OR_RETURN(auto shards, env_->ListDir(blobs));
-  for (const auto& shard : shards) {
-    auto names = env_->ListDir(blobs + "/" + shard);
-    if (!names.ok()) continue;
-    for (const auto& n : *names) {
-      if (n.size() == 16 + 5 && n.compare(16, 5, kBlobSuffix) == 0 && n.compare(0, 2, shard) == 0) {
-        on_disk.insert(n.substr(0, 16));
-      } else {
-        rep.errors.push_back("blobs/" + shard + "/" + n + ": unexpected file");
-      }
-    }
-  }
+  MAPKEEP_ASSIGN_OR_RETURN(auto listed, blobs_->List(&rep.errors));
+  const std::set<std::string> on_disk(listed.begin(), listed.end());
   for (const auto& [blob, where] : first_use) {
     if (!on_disk.count(blob)) {
       rep.errors.push_back(where + ": blob " + blob + " is missing");
@@ -1091,19 +1047,20 @@ Result<FsckReport> MapStore::Fsck(bool verify_payloads) {
       Status v = VerifyBlob(bytes->data(), bytes->size(), options_.limits);
       if (!v.ok()) rep.errors.push_back(where + ": blob " + blob + ": " + v.message());
     } else {
-      auto bytes = env_->ReadFile(BlobPath(blob), options_.limits.max_uncompressed_bytes);
-      if (!bytes.ok()) {
-        rep.errors.push_back(where + ": " + bytes.status().message());
+      std::vector<uint8_t> header_bytes;
+      Status read = blobs_->ReadInto(blob, options_.limits.max_uncompressed_bytes, &header_bytes);
+      if (!read.ok()) {
+        rep.errors.push_back(where + ": " + read.message());
         continue;
       }
-      auto h = ParseBlobHeader(bytes->data(), bytes->size(), options_.limits);
+      auto h = ParseBlobHeader(header_bytes.data(), header_bytes.size(), options_.limits);
       if (!h.ok()) rep.errors.push_back(where + ": blob " + blob + ": " + h.status().message());
     }
   }
   for (const auto& blob : on_disk) {
     if (first_use.count(blob)) continue;
     rep.orphan_blobs.push_back(blob);
-    auto size = env_->FileSize(BlobPath(blob));
+    auto size = blobs_->Size(blob);
     if (size.ok()) rep.orphan_bytes += *size;
   }
   // Sessions.
@@ -1137,53 +1094,38 @@ Result<GcReport> MapStore::Gc(int64_t grace_s) {
   std::unordered_set<std::string> referenced;
   for (const auto& r : refs) referenced.insert(r.blob);
   const int64_t now_s = env_->NowMicros() / 1000000;
-  std::set<std::string> dirs;
-  const std::string blobs_dir = dir_ + "/blobs";
-  MAPKEEP_ASSIGN_OR_RETURN(auto shards, env_->ListDir(blobs_dir));
+  BlobWriteBatch batch;
+  MAPKEEP_ASSIGN_OR_RETURN(auto stored, blobs_->List(nullptr));
   std::vector<std::string> candidates;
-  for (const auto& shard : shards) {
-    auto names = env_->ListDir(blobs_dir + "/" + shard);
-    if (!names.ok()) continue;
-    for (const auto& n : *names) {
-      if (n.size() != 16 + 5 || n.compare(16, 5, kBlobSuffix) != 0) continue;
-      const std::string id = n.substr(0, 16);
-      if (!referenced.count(id)) candidates.push_back(id);
-    }
-  }
+  for (const auto& id : stored)
+    if (!referenced.count(id)) candidates.push_back(id);
+  auto remove = [&](const std::string& blob) -> Status {
+    auto size = blobs_->Size(blob);
+    if (!size.ok()) return Status::Ok();  // gone already
+    MAPKEEP_RETURN_IF_ERROR(blobs_->Remove(blob, &batch));
+    rep.bytes_removed += *size;
+    return Status::Ok();
+  };
   if (meta_->HasBlobMarks()) {
     // Several nodes: mark now, sweep what an earlier pass (or this one, grace 0) marked at
-    // least grace_s ago and is still unreferenced; a writer re-using a blob drops its mark
-    // first (WriteBlob), so no commit ever references a swept file.
+    // least grace_s ago (database clock) and is still unreferenced; a writer re-using a blob
+    // drops its mark first (WriteBlob), so no commit ever references a swept blob.
     MAPKEEP_RETURN_IF_ERROR(meta_->MarkBlobs(candidates));
-    MAPKEEP_ASSIGN_OR_RETURN(uint64_t removed, meta_->SweepBlobs(grace_s, [&](const std::string& blob) -> Status {
-      const std::string path = BlobPath(blob);
-      auto size = env_->FileSize(path);
-      if (!env_->FileExists(path)) return Status::Ok();
-      MAPKEEP_RETURN_IF_ERROR(env_->RemoveFile(path));
-      if (size.ok()) rep.bytes_removed += *size;
-      dirs.insert(DirName(path));
-      return Status::Ok();
-    }));
-    rep.blobs_removed = removed;
-    rep.orphans_kept = candidates.size() >= removed ? candidates.size() - removed : 0;
-    candidates.clear();
-  }
-  for (const auto& blob : candidates) {
-    const std::string path = BlobPath(blob);
-    auto mtime = env_->FileModTime(path);
-    if (!mtime.ok()) continue;
-    if (now_s - *mtime < grace_s) {
-      rep.orphans_kept++;
-      continue;
-    }
-    auto size = env_->FileSize(path);
-    if (env_->RemoveFile(path).ok()) {
-      rep.blobs_removed++;
-      if (size.ok()) rep.bytes_removed += *size;
-      dirs.insert(DirName(path));
+    MAPKEEP_ASSIGN_OR_RETURN(rep.blobs_removed, meta_->SweepBlobs(grace_s, remove));
+    rep.orphans_kept = candidates.size() >= rep.blobs_removed ? candidates.size() - rep.blobs_removed : 0;
+  } else {
+    // One machine: the blob file's age is the grace clock.
+    for (const auto& blob : candidates) {
+      auto mtime = blobs_->ModTimeS(blob);
+      if (!mtime.ok()) continue;
+      if (now_s - *mtime < grace_s) {
+        rep.orphans_kept++;
+        continue;
+      }
+      if (remove(blob).ok()) rep.blobs_removed++;
     }
   }
-  for (const auto& d : dirs) MAPKEEP_RETURN_IF_ERROR(env_->SyncDir(d));
+  MAPKEEP_RETURN_IF_ERROR(blobs_->Sync(&batch));
   // Expired sessions.
   MAPKEEP_ASSIGN_OR_RETURN(auto sessions, meta_->ListSessions());
   const int64_t now_us = env_->NowMicros();
@@ -1313,9 +1255,9 @@ Status MapStore::PutAttachment(const std::string& map, uint32_t version, const s
   MAPKEEP_RETURN_IF_ERROR(meta_->GetVersion(m.id, version).status().WithContext("map '" + map + "'"));
   MAPKEEP_ASSIGN_OR_RETURN(auto enc, EncodeBytesBlob(bytes, options_.encode));
   std::shared_lock gc_lock(gc_mu_);
-  std::vector<std::string> dirs;
-  MAPKEEP_ASSIGN_OR_RETURN(WrittenBlob w, WriteBlob(enc, &dirs));
-  for (const auto& d : dirs) MAPKEEP_RETURN_IF_ERROR(env_->SyncDir(d));
+  BlobWriteBatch batch;
+  MAPKEEP_ASSIGN_OR_RETURN(WrittenBlob w, WriteBlob(enc, &batch));
+  MAPKEEP_RETURN_IF_ERROR(blobs_->Sync(&batch));
   AttachmentRecord a;
   a.name = name;
   a.version = version;

@@ -46,6 +46,7 @@
 #include "core/common/status.h"
 #include "core/common/transform.h"
 #include "storage/blob_format.h"
+#include "storage/blob_store.h"
 #include "storage/env.h"
 #include "storage/metadata.h"
 
@@ -321,6 +322,8 @@ class MapStore {
 
   /// Path of a blob file (blobs/<2 hex>/<16 hex>.blob).
   std::string BlobPath(const std::string& blob_id) const;
+  /// Where the blobs live (the directory implementation of blob_store.h).
+  BlobStore* blobs() { return blobs_.get(); }
 
  private:
   MapStore(std::string dir, const StoreOptions& options, Env* env);
@@ -331,9 +334,9 @@ class MapStore {
     uint64_t bytes = 0;
     bool reused = false;
   };
-  /// Writes an encoded blob durably unless already present (then touches it); the caller
-  /// syncs the shard directories listed in `dirs` before committing metadata.
-  Result<WrittenBlob> WriteBlob(const std::vector<uint8_t>& encoded, std::vector<std::string>* dirs);
+  /// Writes an encoded blob unless already present (then touches it); the caller syncs the
+  /// batch (blobs_->Sync) before committing metadata.
+  Result<WrittenBlob> WriteBlob(const std::vector<uint8_t>& encoded, BlobWriteBatch* batch);
   Result<std::vector<uint8_t>> ReadBlobFile(const std::string& blob_id, const std::string& what);
   /// Reads a blob file into *bytes; verify_name: check XXH64(file) == id (Corruption if not).
   Status ReadBlobInto(const std::string& blob_id, const std::string& what, bool verify_name,
@@ -359,6 +362,7 @@ class MapStore {
   StoreOptions options_;
   Env* env_;
   std::unique_ptr<MetadataStore> meta_;
+  std::unique_ptr<BlobStore> blobs_;  // blobs/ below dir_ (blob_store.h)
   std::unique_ptr<FileLock> instance_lock_;
   std::string tmp_dir_;  // tmp/<instance>
   std::mutex maps_mu_;

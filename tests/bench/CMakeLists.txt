@@ -27,6 +27,6 @@ mapkeep_add_executable(mapkeep_bench
 target_compile_definitions(mapkeep_bench PRIVATE ${MAPKEEP_BENCH_DEFS}
   MAPKEEP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
-foreach(part io sim storage align persistence change pipeline daemon place heldout web throughput)
+foreach(part io sim storage align persistence change pipeline daemon multinode place heldout web throughput)
   include(${CMAKE_CURRENT_SOURCE_DIR}/${part}.cmake OPTIONAL)
 endforeach()

@@ -2,12 +2,12 @@ mapkeep_add_test(daemon_test
   SOURCES daemon_test.cpp store_backend_test.cpp daemon_test_util.cpp
   DEPS mapkeep_daemon TIMEOUT 120)
 mapkeep_add_test(daemon_crash_test
-  SOURCES daemon_crash_test.cpp daemon_test_util.cpp
+  SOURCES daemon_crash_test.cpp daemon_test_util.cpp daemon_process.cpp
   DEPS mapkeep_daemon TIMEOUT 120)
 add_dependencies(daemon_crash_test mapkeepd)
 # Issue 25: 3 mapkeepd nodes on a private PostgreSQL + a shared blob directory, one kill -9.
 mapkeep_add_test(daemon_multinode_test
-  SOURCES multinode_test.cpp daemon_test_util.cpp
+  SOURCES multinode_test.cpp daemon_test_util.cpp daemon_process.cpp
   DEPS mapkeep_daemon mapkeep_test_pg TIMEOUT 180)
 add_dependencies(daemon_multinode_test mapkeepd)
 if(TARGET mapkeep)

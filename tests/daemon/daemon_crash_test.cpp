@@ -18,6 +18,7 @@
 #include "proto/client.h"
 #include "proto/session_archive.h"
 #include "tests/common/test_support.h"
+#include "tests/daemon/daemon_process.h"
 #include "tests/daemon/daemon_test_util.h"
 
 namespace mapkeep::daemon {

@@ -1,9 +1,5 @@
 #include "tests/daemon/daemon_test_util.h"
 
-#include <signal.h>
-#include <sys/wait.h>
-#include <unistd.h>
-
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -12,7 +8,6 @@
 
 #include "proto/checksum.h"
 #include "proto/session_archive.h"
-#include "tests/common/test_support.h"
 
 namespace mapkeep::daemon::testutil {
 namespace fs = std::filesystem;
@@ -79,48 +74,6 @@ Result<UploadOutcome> Upload(proto::Client& c, const std::string& map, const std
         r.status().message().find("incomplete") == std::string::npos)
       return r;
   }
-}
-
-DaemonProcess::DaemonProcess(const std::string& config_path) {
-  int out[2];
-  if (pipe(out) != 0) return;
-  pid_ = fork();
-  if (pid_ == 0) {
-    dup2(out[1], 1);
-    close(out[0]);
-    close(out[1]);
-    std::string bin = testing::BinaryDir() + "/daemon/mapkeepd";
-    execl(bin.c_str(), bin.c_str(), "--config", config_path.c_str(), static_cast<char*>(nullptr));
-    _exit(127);
-  }
-  close(out[1]);
-  FILE* f = fdopen(out[0], "r");
-  char line[512] = {0};
-  // The daemon prints one "mapkeepd ready frontend=... events=..." line when serving.
-  if (fgets(line, sizeof line, f)) {
-    std::string s(line);
-    auto a = s.find("frontend="), b = s.find(" events=");
-    if (a != std::string::npos && b != std::string::npos) {
-      frontend_ = s.substr(a + 9, b - a - 9);
-      events_ = s.substr(b + 8);
-      while (!events_.empty() && (events_.back() == '\n' || events_.back() == '\r')) events_.pop_back();
-    }
-  }
-  out_ = f;
-}
-
-DaemonProcess::~DaemonProcess() {
-  if (pid_ > 0) Kill(SIGKILL);
-  if (out_) fclose(out_);
-}
-
-void DaemonProcess::Kill(int sig) {
-  if (pid_ <= 0) return;
-  kill(pid_, sig);
-  int status = 0;
-  waitpid(pid_, &status, 0);
-  exit_status_ = status;
-  pid_ = -1;
 }
 
 Result<json> WaitJob(proto::Client& c, int64_t job_id, int timeout_ms) {

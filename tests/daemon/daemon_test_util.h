@@ -2,10 +2,7 @@
 // Helpers for the daemon tests: tiny synthetic session directories, uploads through the
 // protocol client, waiting for job states.
 
-#include <sys/types.h>
-
 #include <cstdint>
-#include <cstdio>
 #include <string>
 
 #include "proto/client.h"
@@ -25,28 +22,6 @@ struct UploadOutcome {
 /// stop_after_chunks >= 0, stops after sending that many chunks (no commit; job_id = 0).
 Result<UploadOutcome> Upload(proto::Client& c, const std::string& map, const std::string& archive,
                              uint64_t chunk_bytes, int stop_after_chunks = -1);
-
-/// The built mapkeepd binary run with `--config config_path`; the constructor returns once it
-/// printed its "mapkeepd ready frontend=... events=..." line (frontend() is empty when it did
-/// not). The destructor kills it (SIGKILL) when still running.
-class DaemonProcess {
- public:
-  explicit DaemonProcess(const std::string& config_path);
-  ~DaemonProcess();
-  DaemonProcess(const DaemonProcess&) = delete;
-  DaemonProcess& operator=(const DaemonProcess&) = delete;
-  /// Sends `sig` and waits for the process to end (exit_status() then holds its wait status).
-  void Kill(int sig);
-  const std::string& frontend() const { return frontend_; }
-  int exit_status() const { return exit_status_; }
-  pid_t pid() const { return pid_; }
-
- private:
-  pid_t pid_ = -1;
-  FILE* out_ = nullptr;
-  std::string frontend_, events_;
-  int exit_status_ = 0;
-};
 
 /// Polls job_status until the job reaches a terminal state or timeout_ms passes; returns the
 /// last job document.

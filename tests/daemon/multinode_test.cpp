@@ -26,6 +26,7 @@
 #include "storage/map_store.h"
 #include "tests/common/pg_test_server.h"
 #include "tests/common/test_support.h"
+#include "tests/daemon/daemon_process.h"
 #include "tests/daemon/daemon_test_util.h"
 
 namespace mapkeep::daemon {
