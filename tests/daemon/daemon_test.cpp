@@ -591,6 +591,34 @@ TEST(Daemon, ConfigRejectsTyposAndBadValues) {
   EXPECT_EQ(ok->limits.max_upload_bytes, 10u);
 }
 
+// Backend "postgres" (issue 25): the shared store's settings, each missing or misplaced one named.
+TEST(Daemon, PostgresConfigNeedsConninfoAndASharedDirectory) {
+  auto why = [](const json& j) {
+    auto r = ParseConfig(j);
+    return r.ok() ? std::string("accepted") : r.status().message();
+  };
+  EXPECT_NE(why({{"store", "/n"}, {"backend", "postgres"}, {"blobs", "/s"}}).find("postgres.conninfo"), std::string::npos);
+  EXPECT_NE(why({{"store", "/n"}, {"backend", "postgres"}, {"postgres", {{"conninfo", "host=db"}}}}).find("'blobs'"),
+            std::string::npos);
+  EXPECT_NE(why({{"store", "/s"}, {"backend", "postgres"}, {"blobs", "/s"}, {"postgres", {{"conninfo", "host=db"}}}})
+                .find("different directories"),
+            std::string::npos);
+  EXPECT_NE(why({{"store", "/n"}, {"blobs", "/s"}}).find("belong to backend 'postgres'"), std::string::npos);
+  EXPECT_NE(why({{"store", "/n"}, {"backend", "postgres"}, {"blobs", "/s"}, {"postgres", {{"conninfo", "x"}, {"lease", 3}}}})
+                .find("postgres.lease"),
+            std::string::npos);
+  EXPECT_NE(why({{"store", "/n"}, {"backend", "postgres"}, {"blobs", "/s"}, {"postgres", {{"conninfo", "x"}, {"lease_s", 0}}}})
+                .find("lease_s"),
+            std::string::npos);
+  auto ok = ParseConfig({{"store", "/n"}, {"backend", "postgres"}, {"blobs", "/s"},
+                         {"postgres", {{"conninfo", "host=db dbname=mapkeep"}, {"node", "n1"}, {"lease_s", 10}}}});
+  ASSERT_TRUE(ok.ok()) << ok.status().ToString();
+  EXPECT_EQ(ok->postgres.conninfo, "host=db dbname=mapkeep");
+  EXPECT_EQ(ok->postgres.node, "n1");
+  EXPECT_EQ(ok->postgres.lease_s, 10.0);
+  EXPECT_EQ(ok->blobs, "/s");
+}
+
 // A map's version list outgrows the 64 KiB request-header limit after ~100 versions (found by
 // the soak test: list_versions and history failed with "reply too large"); replies may be larger,
 // and `limit` returns the newest N with the total.
