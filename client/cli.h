@@ -29,6 +29,8 @@ namespace mapkeep::cli {
 
 struct Globals {
   std::string store;        // --store DIR (local store commands)
+  std::string postgres;     // --postgres CONNINFO: the store's metadata is in PostgreSQL (several
+                            // mapkeepd nodes); --store is then the shared blob directory
   std::string server;       // --server tcp://HOST:PORT (remote commands)
   std::string key_file;     // --key FILE (client CURVE key pair)
   std::string server_key;   // --server-key FILE (server public key)

@@ -45,7 +45,10 @@ Status LoadMapAndDb(const LocateOpts& o, const Globals& g, PointCloud& map, plac
                     ProgressBar& bar, std::string& db_source) {
   auto progress = [&](double f) { bar.Update(0.1 + 0.4 * f, "place database"); };
   if (!g.store.empty()) {
-    auto store = storage::MapStore::Open(g.store);
+    storage::StoreOptions so;
+    so.postgres_conninfo = g.postgres;
+    so.postgres.node_id = "mapkeep-cli";
+    auto store = storage::MapStore::Open(g.store, so);
     if (!store.ok()) return store.status();
     uint32_t version = 0;
     if (o.version.empty()) {

@@ -18,7 +18,10 @@ Result<std::unique_ptr<storage::MapStore>> OpenLocal(const Globals& g, const cha
     return Status::InvalidArgument(std::string(verb) +
                                    " works on a local store only: give --store DIR");
   }
-  return storage::MapStore::Open(g.store);
+  storage::StoreOptions o;
+  o.postgres_conninfo = g.postgres;  // a multi-node store: --store is its shared blob directory
+  o.postgres.node_id = "mapkeep-cli";
+  return storage::MapStore::Open(g.store, o);
 }
 
 void SetupFsck(CLI::App& app, Globals& g) {

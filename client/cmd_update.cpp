@@ -73,6 +73,11 @@ int Run(const Opts& o, const Globals& g) {
     out.write(archive->data(), static_cast<std::streamsize>(archive->size()));
     if (!out) return PrintError(g, Status::IoError(archive_path + ": cannot write"));
   }
+  if (!g.postgres.empty()) {
+    return PrintError(g, Status::Unsupported("update runs jobs on a single-machine store; a multi-node store "
+                                             "(--postgres) is updated by its mapkeepd nodes: upload the session "
+                                             "to one of them (mapkeep --server ... upload)"));
+  }
   auto backend = daemon::OpenStoreBackend(g.store, json::object());
   if (!backend.ok()) return PrintError(g, backend.status().WithContext(g.store));
   daemon::Backend& b = **backend;

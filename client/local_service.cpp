@@ -87,8 +87,12 @@ class LocalMapService : public MapService {
 
 }  // namespace
 
-Result<std::unique_ptr<MapService>> OpenLocalMapService(const std::string& store_dir) {
-  MAPKEEP_ASSIGN_OR_RETURN(auto store, storage::MapStore::Open(store_dir));
+Result<std::unique_ptr<MapService>> OpenLocalMapService(const std::string& store_dir,
+                                                        const std::string& postgres_conninfo) {
+  storage::StoreOptions o;
+  o.postgres_conninfo = postgres_conninfo;
+  o.postgres.node_id = "mapkeep-cli";
+  MAPKEEP_ASSIGN_OR_RETURN(auto store, storage::MapStore::Open(store_dir, o));
   return std::unique_ptr<MapService>(new LocalMapService(std::move(store)));
 }
 

@@ -18,6 +18,9 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   mapkeep::cli::Globals globals;
   app.add_option("--store", globals.store, "local map store directory")->envname("MAPKEEP_STORE");
+  app.add_option("--postgres", globals.postgres,
+                 "libpq conninfo of a multi-node store's metadata (then --store is its shared blob directory)")
+      ->envname("MAPKEEP_POSTGRES");
   app.add_option("--server", globals.server, "mapkeepd endpoint, e.g. tcp://127.0.0.1:7600")
       ->envname("MAPKEEP_SERVER");
   app.add_option("--key", globals.key_file, "client key pair file (CURVE)")->envname("MAPKEEP_KEY");

@@ -56,7 +56,9 @@ class MapService {
 /// Local when g.store is set, remote when g.server is set; InvalidArgument when neither.
 Result<std::unique_ptr<MapService>> OpenMapService(const Globals& g);
 
-Result<std::unique_ptr<MapService>> OpenLocalMapService(const std::string& store_dir);
+/// postgres_conninfo non-empty: a multi-node store (metadata in PostgreSQL, store_dir shared).
+Result<std::unique_ptr<MapService>> OpenLocalMapService(const std::string& store_dir,
+                                                        const std::string& postgres_conninfo = "");
 Result<std::unique_ptr<MapService>> OpenRemoteMapService(const Globals& g);
 
 }  // namespace mapkeep::cli

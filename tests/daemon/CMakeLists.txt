@@ -11,6 +11,9 @@ mapkeep_add_test(daemon_multinode_test
   DEPS mapkeep_daemon mapkeep_test_pg TIMEOUT 180)
 add_dependencies(daemon_multinode_test mapkeepd)
 if(TARGET mapkeep)
+  add_dependencies(daemon_multinode_test mapkeep)  # fsck of the shared store with the CLI
+endif()
+if(TARGET mapkeep)
   mapkeep_add_test(daemon_cli_test
     SOURCES cli_remote_test.cpp daemon_test_util.cpp
     DEPS mapkeep_proto TIMEOUT 120)

@@ -268,6 +268,10 @@ TEST(MultiNode, ThreeNodesFiveRobotsTwentySessionsAndAKill9) {
   auto fsck = (*shared)->Fsck();
   ASSERT_TRUE(fsck.ok()) << fsck.status().ToString();
   EXPECT_TRUE(fsck->ok()) << fsck->errors.front();
+  // And as an operator runs it, with the CLI on the shared store.
+  const auto cli = testing::RunMapkeep("--store " + tmp.path() + "/shared --postgres '" + conninfo + "' fsck");
+  EXPECT_EQ(cli.code, 0) << cli.out;
+  EXPECT_EQ(cli.out.rfind("clean", 0), 0u) << cli.out;
   const std::string lease_expiries =
       pg->Query(conninfo, "SELECT COALESCE((SELECT value FROM counters WHERE name = 'lease_expiries'), 0)", &why);
   EXPECT_EQ(lease_expiries, "1") << why;
