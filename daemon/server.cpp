@@ -715,12 +715,18 @@ Handled Server::Impl::HandleStats() {
   q.limit = 1000000;
   MK_TRY_ASSIGN(auto jobs, backend->ListJobs(q));
   json counts = {{kJobQueued, 0}, {kJobRunning, 0}, {kJobSucceeded, 0}, {kJobFailed, 0}, {kJobCancelled, 0}};
-  for (const auto& j : jobs) counts[j.state] = counts.value(j.state, 0) + 1;
+  uint64_t redos = 0;  // commits redone on a moved head (region conflicts), over the listed jobs
+  for (const auto& j : jobs) {
+    counts[j.state] = counts.value(j.state, 0) + 1;
+    if (j.result.contains("redone_on_new_head") && j.result["redone_on_new_head"].is_number_unsigned())
+      redos += j.result["redone_on_new_head"].get<uint64_t>();
+  }
   auto store = backend->Stats();
   auto free_bytes = FreeDiskBytes(backend->dir());
   double uptime = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
   return Ok({{"uptime_s", uptime}, {"requests", requests}, {"errors", errors}, {"jobs", counts},
-             {"queue_depth", counts[kJobQueued]}, {"workers", config.workers}, {"busy_workers", busy_workers.load()},
+             {"queue_depth", counts[kJobQueued]}, {"commit_redos", redos}, {"workers", config.workers},
+             {"busy_workers", busy_workers.load()},
              {"uploads_open", uploads->OpenCount()}, {"store", store.ok() ? *store : json::object()},
              {"free_disk_bytes", free_bytes.ok() ? *free_bytes : 0}, {"curve", !allow.empty()}});
 }

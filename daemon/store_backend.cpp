@@ -172,7 +172,16 @@ class StoreBackend final : public Backend {
       auto h = store_->Head(m.name);
       if (h.ok()) versions += *h;
     }
-    return json{{"backend", shared_ ? "postgres" : "store"}, {"maps", maps.size()}, {"versions", versions}, {"dir", dir_}};
+    json j = {{"backend", shared_ ? "postgres" : "store"}, {"maps", maps.size()}, {"versions", versions}, {"dir", dir_}};
+    if (shared_) {
+      // Several nodes: the cluster's event counters (deploy/MULTINODE.md "What to monitor").
+      j["blobs"] = store_->dir();
+      json counters = {{"lease_expiries", 0}};
+      MAPKEEP_ASSIGN_OR_RETURN(auto cs, store_->metadata()->Counters());
+      for (const auto& [name, value] : cs) counters[name] = value;
+      j["counters"] = counters;
+    }
+    return j;
   }
   Result<uint32_t> VersionOfJob(const std::string& map, int64_t job_id) override {
     MAPKEEP_ASSIGN_OR_RETURN(auto vs, store_->ListVersions(map));

@@ -24,6 +24,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "core/common/cloud.h"
@@ -266,6 +267,12 @@ class MetadataStore {
   /// Called by a writer before it writes or re-uses blob `id`: drops its mark (waiting for a
   /// sweep of it in progress).
   virtual Status UnmarkBlob(const std::string& /*id*/) { return Status::Ok(); }
+
+  // ---- monitoring ----
+  /// Event counters kept by the backend (PostgreSQL: "lease_expiries"); empty for SQLite.
+  virtual Result<std::vector<std::pair<std::string, int64_t>>> Counters() {
+    return std::vector<std::pair<std::string, int64_t>>{};
+  }
 };
 
 struct SqliteOptions {

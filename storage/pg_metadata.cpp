@@ -886,6 +886,13 @@ class PostgresMetadata : public MetadataStore {
     return Query("DELETE FROM gc_marks WHERE blob = $1", Params().Add(id)).status();
   }
 
+  Result<std::vector<std::pair<std::string, int64_t>>> Counters() override {
+    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query("SELECT name, value FROM counters ORDER BY name COLLATE \"C\""));
+    std::vector<std::pair<std::string, int64_t>> out;
+    for (int i = 0; i < r.size(); ++i) out.emplace_back(r.Text(i, 0), r.Int(i, 1));
+    return out;
+  }
+
  private:
   /// One statement in its own (implicit) transaction.
   Result<Rows> Query(const std::string& sql, const Params& p = Params()) {

@@ -275,6 +275,17 @@ TEST(MultiNode, ThreeNodesFiveRobotsTwentySessionsAndAKill9) {
   const std::string lease_expiries =
       pg->Query(conninfo, "SELECT COALESCE((SELECT value FROM counters WHERE name = 'lease_expiries'), 0)", &why);
   EXPECT_EQ(lease_expiries, "1") << why;
+  {
+    // What an operator's monitoring sees on any node (deploy/MULTINODE.md).
+    auto c = Connect(cluster.Endpoint(2), 0);
+    ASSERT_TRUE(c);
+    auto st = c->Call("stats", json::object());
+    ASSERT_TRUE(st.ok()) << st.status().ToString();
+    EXPECT_EQ(st->result["store"]["counters"]["lease_expiries"], 1) << st->result.dump();
+    EXPECT_EQ(st->result["queue_depth"], 0) << st->result.dump();
+    EXPECT_EQ(st->result["jobs"]["succeeded"], kSessions) << st->result.dump();
+    EXPECT_EQ(st->result["commit_redos"], 0) << "uploads per map were sequential: no conflicts";
+  }
 
   // The same uploads, in the same order per map, on a single node with the SQLite store.
   const std::string ref_dir = tmp.path() + "/single";
