@@ -617,6 +617,10 @@ TEST(Daemon, PostgresConfigNeedsConninfoAndASharedDirectory) {
   EXPECT_EQ(ok->postgres.node, "n1");
   EXPECT_EQ(ok->postgres.lease_s, 10.0);
   EXPECT_EQ(ok->blobs, "/s");
+  // The shipped node config (deploy/MULTINODE.md) is valid.
+  auto shipped = LoadConfig(testing::DataPath("../../deploy/mapkeepd-node.json"));
+  ASSERT_TRUE(shipped.ok()) << shipped.status().ToString();
+  EXPECT_EQ(shipped->backend, "postgres");
 }
 
 // A map's version list outgrows the 64 KiB request-header limit after ~100 versions (found by
