@@ -1,17 +1,17 @@
 # daemon: mapkeepd — ZeroMQ front end, event publisher, persistent job queue, workers
-# (docs/protocol.md). The map-store backend (store_backend.cpp) is built when storage/ and
-# core/io exist; without them mapkeepd runs the file backend (DirBackend).
+# (docs/protocol.md), over the map store (store_backend.cpp: storage/ and core/io are needed).
 option(MAPKEEP_DAEMON_PIPELINE "mapkeepd runs core/pipeline jobs (runner \"pipeline\")" ON)
-set(MAPKEEP_DAEMON_SOURCES config.cpp fs_util.cpp dir_backend.cpp uploads.cpp runner.cpp server.cpp backend_factory.cpp)
-set(MAPKEEP_DAEMON_DEPS mapkeep_proto spdlog::spdlog Threads::Threads)
-if(TARGET mapkeep_storage_json AND TARGET mapkeep_io AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/store_backend.cpp)
-  list(APPEND MAPKEEP_DAEMON_SOURCES store_backend.cpp)
-  list(APPEND MAPKEEP_DAEMON_DEPS mapkeep_storage_json mapkeep_storage mapkeep_io)
-  set(MAPKEEP_DAEMON_HAVE_STORE ON)
-  if(TARGET mapkeep_pipeline AND MAPKEEP_DAEMON_PIPELINE)
-    list(APPEND MAPKEEP_DAEMON_DEPS mapkeep_pipeline mapkeep_storage_place)
-    set(MAPKEEP_DAEMON_HAVE_PIPELINE ON)
-  endif()
+if(NOT TARGET mapkeep_storage_json OR NOT TARGET mapkeep_io)
+  message(STATUS "mapkeepd not built: it needs storage/ and core/io")
+  return()
+endif()
+set(MAPKEEP_DAEMON_SOURCES config.cpp fs_util.cpp backend.cpp uploads.cpp runner.cpp server.cpp backend_factory.cpp
+    store_backend.cpp daemon_main.cpp)
+set(MAPKEEP_DAEMON_DEPS mapkeep_proto spdlog::spdlog Threads::Threads mapkeep_storage_json mapkeep_storage mapkeep_io)
+set(MAPKEEP_DAEMON_HAVE_STORE ON)
+if(TARGET mapkeep_pipeline AND MAPKEEP_DAEMON_PIPELINE)
+  list(APPEND MAPKEEP_DAEMON_DEPS mapkeep_pipeline mapkeep_storage_place)
+  set(MAPKEEP_DAEMON_HAVE_PIPELINE ON)
 endif()
 # The operator's web page (daemon/http_server.h): cpp-httplib from Debian (libcpp-httplib-dev),
 # with the page's files (daemon/web/) embedded into a generated .cpp. It needs the map store
@@ -33,9 +33,6 @@ elseif(MAPKEEP_STRICT AND NOT CPP_HTTPLIB_FOUND)
   message(FATAL_ERROR "cpp-httplib not found: install libcpp-httplib-dev (scripts/setup does)")
 endif()
 mapkeep_add_library(mapkeep_daemon SOURCES ${MAPKEEP_DAEMON_SOURCES} DEPS ${MAPKEEP_DAEMON_DEPS})
-if(MAPKEEP_DAEMON_HAVE_STORE)
-  target_compile_definitions(mapkeep_daemon PRIVATE MAPKEEP_DAEMON_HAVE_STORE=1)
-endif()
 if(MAPKEEP_DAEMON_HAVE_HTTP AND TARGET mapkeep_daemon)
   target_sources(mapkeep_daemon PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/web_assets.cpp)  # generated above
   target_compile_definitions(mapkeep_daemon PUBLIC MAPKEEP_DAEMON_HAVE_HTTP=1)

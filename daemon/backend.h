@@ -1,12 +1,9 @@
 #pragma once
 // Backend: what mapkeepd needs from the map store — the persistent job queue, durable session
 // storage and the map verbs as JSON documents (the reply schemas of docs/protocol.md, equal to
-// LocalMapService's). Two implementations:
-//   - StoreBackend (daemon/store_backend.cpp) over storage::MapStore: the production one, on
-//     SQLite (one machine) or on PostgreSQL + a shared directory (several nodes, issue 25).
-//   - DirBackend (daemon/dir_backend.h): a small file-based store (jobs and versions as JSON
-//     records written temp -> fsync -> rename), used when the daemon is built without the map
-//     store and by the daemon's own tests.
+// LocalMapService's). Implemented by StoreBackend (daemon/store_backend.cpp) over
+// storage::MapStore, on SQLite (one machine) or on PostgreSQL + a shared directory (several
+// nodes, issue 25); the daemon's tests run on it too.
 //
 // Thread safety: every method may be called from any thread (the frontend and the workers).
 // Durability: EnqueueJob, PutSession and UpdateJob are durable when they return OK.
@@ -113,7 +110,7 @@ class Backend {
   /// checks this before committing so that it never creates a second version.
   virtual Result<uint32_t> VersionOfJob(const std::string& map, int64_t job_id) = 0;
   /// Commits the session (unpacked in session_dir) as the map's new version, made by job_id,
-  /// without alignment (the synthetic runner; the real pipeline commits through the store).
+  /// without alignment (the as_is runner; the real pipeline commits through the store).
   virtual Result<uint32_t> CommitSessionAsIs(const std::string& map, int64_t job_id,
                                              const std::string& session_dir,
                                              const std::string& author) = 0;

@@ -1,7 +1,7 @@
 #pragma once
-// Chooses the Backend from the config: "store" (storage::MapStore, when this build has it),
-// "postgres" (storage::MapStore on PostgreSQL + a shared directory: several nodes),
-// "dir" (DirBackend), "auto" (store when available, else dir, with a warning).
+// Chooses the Backend from the config: "store" or "auto" (storage::MapStore in the store
+// directory, SQLite), "postgres" (storage::MapStore on PostgreSQL + a shared directory: several
+// nodes).
 
 #include <memory>
 
@@ -18,17 +18,15 @@ class MapStore;
 namespace mapkeep::daemon {
 
 Result<std::unique_ptr<Backend>> OpenBackend(const ServerConfig& config, const std::shared_ptr<spdlog::logger>& log);
-/// True when this build links the map store (StoreBackend).
-bool HaveStoreBackend();
-/// StoreBackend over storage::MapStore (store_backend.cpp); Unsupported when not built.
+/// StoreBackend over storage::MapStore (store_backend.cpp).
 Result<std::unique_ptr<Backend>> OpenStoreBackend(const std::string& dir, const nlohmann::json& pipeline);
 
 /// StoreBackend over PostgreSQL + the shared directory config.blobs (several nodes); this node's
-/// uploads and scratch in config.store. Unsupported when not built.
+/// uploads and scratch in config.store.
 Result<std::unique_ptr<Backend>> OpenPostgresBackend(const ServerConfig& config);
 
 /// The map store under a StoreBackend (the web page renders its tiles from it); nullptr for
-/// other backends. Not owned.
+/// other Backend implementations (test doubles). Not owned.
 storage::MapStore* StoreOf(Backend* backend);
 
 /// True when this build has core/pipeline (and the store): runner "pipeline" is available.
@@ -36,7 +34,7 @@ bool HavePipelineRunner();
 /// The job runner of the config's pipeline object: "pipeline" (core/pipeline against the map
 /// store's head: ingest, align, session map, persistence, change, update, commit; head moved
 /// -> change/update redone on the new head), "auto" (pipeline when available, else as_is),
-/// or the ones of MakeRunner (as_is, synthetic). `backend` must outlive the runner.
+/// or the ones of MakeRunner (as_is). `backend` must outlive the runner.
 Result<JobRunner> MakeJobRunner(const nlohmann::json& pipeline, Backend* backend);
 
 }  // namespace mapkeep::daemon

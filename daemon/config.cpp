@@ -61,8 +61,11 @@ Result<ServerConfig> ParseConfig(const json& j) {
   MAPKEEP_RETURN_IF_ERROR(Read(j, "store", &c.store, ""));
   if (c.store.empty()) return Status::InvalidArgument("config: 'store' (the store directory) is required");
   MAPKEEP_RETURN_IF_ERROR(Read(j, "backend", &c.backend, ""));
-  if (c.backend != "auto" && c.backend != "store" && c.backend != "dir" && c.backend != "postgres")
-    return Status::InvalidArgument("config: 'backend' must be auto, store, postgres or dir");
+  if (c.backend == "dir")
+    return Status::InvalidArgument("config: backend 'dir' (a file-based test store) was removed: use 'store' "
+                                   "(one machine) or 'postgres' (several nodes)");
+  if (c.backend != "auto" && c.backend != "store" && c.backend != "postgres")
+    return Status::InvalidArgument("config: 'backend' must be auto, store or postgres");
   MAPKEEP_RETURN_IF_ERROR(Read(j, "blobs", &c.blobs, ""));
   if (j.contains("postgres")) {
     const json& p = j["postgres"];

@@ -59,14 +59,14 @@ struct PostgresConfig {
 struct ServerConfig {
   std::string store;                                   // store directory (required); with backend
                                                        // "postgres": this node's uploads and scratch
-  std::string backend = "auto";                        // "store", "postgres", "dir" or "auto"
+  std::string backend = "auto";                        // "store" (= "auto") or "postgres"
   std::string blobs;                                   // backend "postgres": the shared blob/session directory
   PostgresConfig postgres;                             // backend "postgres"
   std::string frontend_endpoint = "tcp://127.0.0.1:7450";
   std::string events_endpoint = "tcp://127.0.0.1:7451";
   int workers = 2;
   Limits limits;
-  nlohmann::json pipeline = nlohmann::json::object();  // {"runner": "pipeline"|"synthetic"|"as_is", ...}
+  nlohmann::json pipeline = nlohmann::json::object();  // {"runner": "auto"|"pipeline"|"as_is", ...}
   std::string server_key_file;                         // empty = no CURVE (loopback only)
   std::vector<AllowedClient> clients;                  // CURVE allow-list (+ web tokens)
   HttpConfig http;

@@ -1,18 +1,13 @@
 #include "daemon/runner.h"
 
-#include <chrono>
 #include <filesystem>
-#include <thread>
 
 #include "proto/session_archive.h"
 
 namespace mapkeep::daemon {
 namespace fs = std::filesystem;
 
-namespace {
-
-// ingest: unpack and validate the archive (session.json present, paths safe).
-Status Ingest(JobContext& ctx, std::string* session_dir) {
+Status IngestSession(JobContext& ctx, std::string* session_dir) {
   ctx.Progress("ingest", 0.0);
   *session_dir = ctx.work_dir + "/session";
   MAPKEEP_RETURN_IF_ERROR(proto::UnpackArchiveFile(ctx.session_archive, *session_dir));
@@ -23,7 +18,7 @@ Status Ingest(JobContext& ctx, std::string* session_dir) {
   return Status::Ok();
 }
 
-Status CommitOnce(JobContext& ctx, const std::string& session_dir) {
+Status CommitSessionOnce(JobContext& ctx, const std::string& session_dir) {
   ctx.Progress("commit", 0.0);
   MAPKEEP_ASSIGN_OR_RETURN(uint32_t existing, ctx.backend->VersionOfJob(ctx.job.map, ctx.job.id));
   if (existing != 0) {
@@ -38,29 +33,13 @@ Status CommitOnce(JobContext& ctx, const std::string& session_dir) {
   return Status::Ok();
 }
 
+namespace {
+
 Status RunAsIs(JobContext& ctx) {
   std::string dir;
-  MAPKEEP_RETURN_IF_ERROR(Ingest(ctx, &dir));
+  MAPKEEP_RETURN_IF_ERROR(IngestSession(ctx, &dir));
   if (ctx.Cancelled()) return Status::Cancelled("job cancelled");
-  return CommitOnce(ctx, dir);
-}
-
-Status RunSynthetic(JobContext& ctx, int stage_ms) {
-  std::string dir;
-  MAPKEEP_RETURN_IF_ERROR(Ingest(ctx, &dir));
-  for (const char* stage : kStages) {
-    std::string s = stage;
-    if (s == "ingest" || s == "commit") continue;
-    if (ctx.Cancelled()) return Status::Cancelled("job cancelled before stage " + s);
-    for (int step = 0; step < 4; ++step) {
-      ctx.Progress(s, step / 4.0);
-      // Simulated work, not synchronization.
-      std::this_thread::sleep_for(std::chrono::milliseconds(stage_ms / 4));
-    }
-    ctx.Progress(s, 1.0);
-  }
-  if (ctx.Cancelled()) return Status::Cancelled("job cancelled before commit");
-  return CommitOnce(ctx, dir);
+  return CommitSessionOnce(ctx, dir);
 }
 
 }  // namespace
@@ -73,15 +52,10 @@ Result<JobRunner> MakeRunner(const nlohmann::json& pipeline) {
   }
   if (name == "as_is") return JobRunner(RunAsIs);
   if (name == "synthetic") {
-    int ms = 100;
-    if (pipeline.contains("stage_ms")) {
-      if (!pipeline["stage_ms"].is_number_integer() || pipeline["stage_ms"].get<int64_t>() < 0 ||
-          pipeline["stage_ms"].get<int64_t>() > 3600000) return Status::InvalidArgument("pipeline.stage_ms must be a non-negative integer");
-      ms = pipeline["stage_ms"].get<int>();
-    }
-    return JobRunner([ms](JobContext& ctx) { return RunSynthetic(ctx, ms); });
+    return Status::InvalidArgument("pipeline.runner 'synthetic' (a sleeping test runner) was removed from mapkeepd: "
+                                   "use 'pipeline' or 'as_is'");
   }
-  return Status::InvalidArgument("pipeline.runner '" + name + "' is not known (as_is, synthetic)");
+  return Status::InvalidArgument("pipeline.runner '" + name + "' is not known (pipeline, as_is, auto)");
 }
 
 }  // namespace mapkeep::daemon

@@ -41,10 +41,17 @@ struct JobContext {
 using JobRunner = std::function<Status(JobContext&)>;
 
 /// From the config's "pipeline" object: {"runner": "as_is"} (ingest = unpack + validate, then
-/// commit the session as the new version; "pipeline"/"auto" are in backend_factory.h) or
-/// {"runner": "synthetic", "stage_ms": N} (every stage takes N ms of simulated work; for tests
-/// and benchmarks). Unknown runner names are an InvalidArgument.
+/// commit the session as the new version; "pipeline"/"auto" are in backend_factory.h).
+/// Unknown runner names are an InvalidArgument. (Test doubles, e.g. a runner whose stages take
+/// a set time, live under tests/daemon and are given to DaemonMain or Server::Start directly.)
 Result<JobRunner> MakeRunner(const nlohmann::json& pipeline);
+
+/// The as_is runner's steps, for runners built on them: ingest unpacks ctx.session_archive
+/// into work_dir/session and checks it is a session (stage "ingest"); commit commits it as the
+/// map's new version exactly once per job (stage "commit"; a version of this job already in the
+/// store is returned instead).
+Status IngestSession(JobContext& ctx, std::string* session_dir);
+Status CommitSessionOnce(JobContext& ctx, const std::string& session_dir);
 
 /// The stages every runner reports, in order.
 inline constexpr const char* kStages[] = {"ingest", "align", "session_map", "persistence", "change", "update", "commit"};

@@ -428,8 +428,6 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
 
 }  // namespace
 
-bool HaveStoreBackend() { return true; }
-
 storage::MapStore* StoreOf(Backend* backend) {
   auto* sb = dynamic_cast<StoreBackend*>(backend);
   return sb ? &sb->store() : nullptr;

@@ -20,11 +20,12 @@
 #include <spdlog/sinks/null_sink.h>
 #include <spdlog/spdlog.h>
 
-#include "daemon/dir_backend.h"
+#include "daemon/backend_factory.h"
 #include "daemon/server.h"
 #include "proto/checksum.h"
 #include "proto/client.h"
 #include "proto/session_archive.h"
+#include "tests/daemon/slow_runner.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -66,9 +67,8 @@ int main(int argc, char** argv) {
   cfg.workers = 1;
   cfg.limits.min_free_disk_bytes = 0;
   cfg.limits.max_upload_bytes = uint64_t{1} << 32;
-  cfg.pipeline = {{"runner", "synthetic"}, {"stage_ms", 4000}};
-  auto backend = std::move(daemon::DirBackend::Open(cfg.store).value());
-  auto runner = daemon::MakeRunner(cfg.pipeline).value();
+  auto backend = std::move(daemon::OpenStoreBackend(cfg.store, cfg.pipeline).value());
+  auto runner = daemon::testutil::MakeSlowRunner(4000);  // a job that runs ~20 s (the test double)
   auto log = std::make_shared<spdlog::logger>("b", std::make_shared<spdlog::sinks::null_sink_mt>());
   auto server = std::move(daemon::Server::Start(cfg, backend.get(), runner, log).value());
   zmq::context_t ctx(2);

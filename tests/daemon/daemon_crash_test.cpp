@@ -9,14 +9,15 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <thread>
 
 #include <gtest/gtest.h>
 
-#include "daemon/dir_backend.h"
 #include "proto/checksum.h"
 #include "proto/client.h"
 #include "proto/session_archive.h"
+#include "storage/map_store.h"
 #include "tests/common/test_support.h"
 #include "tests/daemon/daemon_process.h"
 #include "tests/daemon/daemon_test_util.h"
@@ -28,6 +29,28 @@ using nlohmann::json;
 
 using Daemon = testutil::DaemonProcess;
 
+// The store after the kills: fsck clean (versions a gap-free line, every blob intact) and no job
+// committed twice.
+std::vector<std::string> StoreProblems(const std::string& dir) {
+  auto store = storage::MapStore::Open(dir);
+  if (!store.ok()) return {store.status().ToString()};
+  auto fsck = (*store)->Fsck();
+  if (!fsck.ok()) return {fsck.status().ToString()};
+  std::vector<std::string> problems = fsck->errors;
+  auto maps = (*store)->ListMaps();
+  if (!maps.ok()) return {maps.status().ToString()};
+  for (const auto& m : *maps) {
+    std::map<int64_t, int> by_job;
+    auto versions = (*store)->ListVersions(m.name);
+    if (!versions.ok()) return {versions.status().ToString()};
+    for (const auto& v : *versions) {
+      if (v.job_id != 0 && ++by_job[v.job_id] == 2)
+        problems.push_back(m.name + ": job " + std::to_string(v.job_id) + " committed twice");
+    }
+  }
+  return problems;
+}
+
 struct CrashSetup {
   testing::TempDir tmp;
   std::string store, config;
@@ -35,11 +58,11 @@ struct CrashSetup {
     store = tmp.path() + "/store";
     config = tmp.path() + "/mapkeepd.json";
     json c = {{"store", store},
-              {"backend", "dir"},
+              {"backend", "store"},
               {"endpoints", {{"frontend", "tcp://127.0.0.1:0"}, {"events", "tcp://127.0.0.1:0"}}},
               {"workers", 2},
               {"limits", {{"chunk_bytes", chunk_bytes}, {"min_free_disk_bytes", 0}, {"upload_sync_bytes", upload_sync_bytes}}},
-              {"pipeline", {{"runner", "synthetic"}, {"stage_ms", stage_ms}}},
+              {"pipeline", {{"runner", "slow"}, {"stage_ms", stage_ms}}},  // tests/daemon/slow_runner.h
               {"log", {{"file", tmp.path() + "/mapkeepd.log"}, {"level", "warn"}}}};
     std::ofstream(config) << c.dump(2);
   }
@@ -91,9 +114,8 @@ TEST(DaemonCrash, KillDuringJobCompletesExactlyOnce) {
     d.Kill(SIGTERM);
     EXPECT_TRUE(WIFEXITED(d.exit_status()) && WEXITSTATUS(d.exit_status()) == 0) << d.exit_status();
   }
-  auto b = DirBackend::Open(s.store);
-  ASSERT_TRUE(b.ok());
-  EXPECT_TRUE((*b)->Check().empty());
+  auto problems = StoreProblems(s.store);
+  EXPECT_TRUE(problems.empty()) << problems.front();
 }
 
 TEST(DaemonCrash, KillAtRandomMomentsNeverDuplicatesAVersion) {
@@ -131,9 +153,7 @@ TEST(DaemonCrash, KillAtRandomMomentsNeverDuplicatesAVersion) {
   EXPECT_EQ(versions->result["versions"].size(), jobs.size());
   c.reset();
   d.Kill(SIGKILL);
-  auto b = DirBackend::Open(s.store);
-  ASSERT_TRUE(b.ok());
-  auto problems = (*b)->Check();
+  auto problems = StoreProblems(s.store);
   EXPECT_TRUE(problems.empty()) << problems.front();
 }
 
@@ -201,9 +221,8 @@ TEST(DaemonCrash, UnsyncedChunksLostByAKillAreSentAgain) {
   EXPECT_EQ((*j)["state"], "succeeded");
   c.reset();
   d.Kill(SIGTERM);
-  auto b = DirBackend::Open(s.store);
-  ASSERT_TRUE(b.ok());
-  EXPECT_TRUE((*b)->Check().empty());
+  auto problems = StoreProblems(s.store);
+  EXPECT_TRUE(problems.empty()) << problems.front();
 }
 
 }  // namespace

@@ -8,7 +8,8 @@
 
 namespace mapkeep::daemon::testutil {
 
-DaemonProcess::DaemonProcess(const std::string& config_path) {
+DaemonProcess::DaemonProcess(const std::string& config_path, const std::string& binary) {
+  const std::string bin = binary.empty() ? testing::BinaryDir() + "/tests/daemon/mapkeepd_testnode" : binary;
   int out[2];
   if (pipe(out) != 0) return;
   pid_ = fork();
@@ -16,7 +17,6 @@ DaemonProcess::DaemonProcess(const std::string& config_path) {
     dup2(out[1], 1);
     close(out[0]);
     close(out[1]);
-    std::string bin = testing::BinaryDir() + "/daemon/mapkeepd";
     execl(bin.c_str(), bin.c_str(), "--config", config_path.c_str(), static_cast<char*>(nullptr));
     _exit(127);
   }

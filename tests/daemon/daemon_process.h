@@ -9,12 +9,13 @@
 
 namespace mapkeep::daemon::testutil {
 
-/// The built mapkeepd binary run with `--config config_path`; the constructor returns once it
-/// printed its "mapkeepd ready frontend=... events=..." line (frontend() is empty when it did
-/// not). The destructor kills it (SIGKILL) when still running.
+/// The tests' mapkeepd (build/tests/daemon/mapkeepd_testnode: mapkeepd + the slow runner
+/// double, slow_runner.h), or `binary`, run with `--config config_path`; the constructor returns
+/// once it printed its "mapkeepd ready frontend=... events=..." line (frontend() is empty when
+/// it did not). The destructor kills it (SIGKILL) when still running.
 class DaemonProcess {
  public:
-  explicit DaemonProcess(const std::string& config_path);
+  explicit DaemonProcess(const std::string& config_path, const std::string& binary = "");
   ~DaemonProcess();
   DaemonProcess(const DaemonProcess&) = delete;
   DaemonProcess& operator=(const DaemonProcess&) = delete;

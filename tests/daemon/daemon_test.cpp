@@ -18,7 +18,8 @@
 #include <spdlog/sinks/null_sink.h>
 #include <spdlog/spdlog.h>
 
-#include "daemon/dir_backend.h"
+#include "daemon/backend_factory.h"
+#include "storage/map_store.h"
 #include "daemon/server.h"
 #include "proto/checksum.h"
 #include "proto/client.h"
@@ -26,6 +27,7 @@
 #include "proto/session_archive.h"
 #include "tests/common/test_support.h"
 #include "tests/daemon/daemon_test_util.h"
+#include "tests/daemon/slow_runner.h"
 
 namespace mapkeep::daemon {
 namespace {
@@ -42,7 +44,7 @@ std::shared_ptr<spdlog::logger> QuietLog() {
 
 struct Fixture {
   testing::TempDir tmp;
-  std::unique_ptr<DirBackend> backend;
+  std::unique_ptr<Backend> backend;  // the real store (StoreBackend, SQLite)
   std::unique_ptr<Server> server;
   ServerConfig config;
 
@@ -54,12 +56,12 @@ struct Fixture {
     config.limits.chunk_bytes = 16 * 1024;
     config.limits.min_free_disk_bytes = 0;
     config.limits.upload_sync_bytes = 0;  // every acknowledged chunk durable (resume tests)
-    config.pipeline = {{"runner", "synthetic"}, {"stage_ms", stage_ms}};
+    config.pipeline = {{"runner", "slow"}, {"stage_ms", stage_ms}};  // tests/daemon/slow_runner.h
   }
   void Start() {
-    if (!backend) backend = std::move(DirBackend::Open(config.store).value());
-    auto runner = MakeRunner(config.pipeline);
-    ASSERT_TRUE(runner.ok());
+    if (!backend) backend = std::move(OpenStoreBackend(config.store, config.pipeline).value());
+    auto runner = testutil::SlowRunnerOverride(config.pipeline, backend.get()).value_or(MakeJobRunner(config.pipeline, backend.get()));
+    ASSERT_TRUE(runner.ok()) << runner.status().ToString();
     auto s = Server::Start(config, backend.get(), *runner, QuietLog());
     ASSERT_TRUE(s.ok()) << s.status().ToString();
     server = std::move(s).value();
@@ -177,7 +179,9 @@ TEST(Daemon, EndToEndThreeClientsTwoMapsEventsInOrder) {
   auto stats = admin->Call("stats");
   ASSERT_TRUE(stats.ok());
   EXPECT_EQ(stats->result["jobs"]["succeeded"], 6);
-  EXPECT_TRUE(f.backend->Check().empty());
+  auto fsck = StoreOf(f.backend.get())->Fsck();
+  ASSERT_TRUE(fsck.ok()) << fsck.status().ToString();
+  EXPECT_TRUE(fsck->ok()) << fsck->errors.front();
 }
 
 TEST(Daemon, RetriesAreIdempotentAndDuplicateChunksHarmless) {
@@ -256,7 +260,7 @@ TEST(Daemon, LimitsAndBadInputAreClearErrors) {
   f.config.limits.max_upload_bytes = 100000;
   f.config.limits.max_queued_jobs = 1;
   f.config.workers = 1;
-  f.config.pipeline = {{"runner", "synthetic"}, {"stage_ms", 400}};
+  f.config.pipeline = {{"runner", "slow"}, {"stage_ms", 400}};
   f.Start();
   auto c = f.Connect("c");
   ASSERT_TRUE(c->Call("create_map", {{"name", "m"}}).ok());
@@ -589,6 +593,19 @@ TEST(Daemon, ConfigRejectsTyposAndBadValues) {
   auto ok = ParseConfig({{"store", "/x"}, {"limits", {{"max_upload_bytes", 10}}}});
   ASSERT_TRUE(ok.ok());
   EXPECT_EQ(ok->limits.max_upload_bytes, 10u);
+}
+
+// The file-based test backend and the sleeping runner left mapkeepd (issue 25): an old config
+// naming them fails at start, saying what to use instead.
+TEST(Daemon, RemovedBackendAndRunnerAreClearErrors) {
+  auto dir = ParseConfig({{"store", "/x"}, {"backend", "dir"}});
+  ASSERT_FALSE(dir.ok());
+  EXPECT_NE(dir.status().message().find("'store'"), std::string::npos) << dir.status().message();
+  auto runner = MakeRunner({{"runner", "synthetic"}, {"stage_ms", 10}});
+  ASSERT_FALSE(runner.ok());
+  EXPECT_EQ(runner.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(runner.status().message().find("removed"), std::string::npos) << runner.status().message();
+  EXPECT_TRUE(MakeRunner({{"runner", "as_is"}}).ok());
 }
 
 // Backend "postgres" (issue 25): the shared store's settings, each missing or misplaced one named.

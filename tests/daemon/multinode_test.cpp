@@ -54,7 +54,7 @@ json NodeConfig(const std::string& dir, const std::string& backend, int stage_ms
           {"endpoints", {{"frontend", "tcp://127.0.0.1:0"}, {"events", "tcp://127.0.0.1:0"}}},
           {"workers", 1},
           {"limits", {{"chunk_bytes", kChunk}, {"min_free_disk_bytes", 0}, {"upload_sync_bytes", 0}}},
-          {"pipeline", {{"runner", "synthetic"}, {"stage_ms", stage_ms}}},
+          {"pipeline", {{"runner", "slow"}, {"stage_ms", stage_ms}}},  // tests/daemon/slow_runner.h
           {"log", {{"file", dir + ".log"}, {"level", "warn"}}}};
 }
 

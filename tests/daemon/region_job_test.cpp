@@ -161,7 +161,7 @@ struct Harness {
   }
 };
 
-bool Ready() { return HavePipelineRunner() && HaveStoreBackend(); }
+bool Ready() { return HavePipelineRunner(); }
 
 TEST(RegionJob, ReadsOnlyTheTilesAroundTheSession) {
   if (!Ready()) GTEST_SKIP() << "mapkeepd built without the pipeline";

@@ -23,7 +23,6 @@ namespace {
 using nlohmann::json;
 
 TEST(StoreBackend, UploadsBecomeVersionsAndEveryVerbWorksRemotely) {
-  if (!HaveStoreBackend()) GTEST_SKIP() << "mapkeepd built without the map store";
   testing::TempDir tmp;
   ServerConfig config;
   config.store = tmp.path() + "/store";

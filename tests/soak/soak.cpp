@@ -14,7 +14,7 @@
 //
 // Usage: mapkeep_soak [--seconds 600] [--clients 3] [--kill-min 5] [--kill-max 25] [--seed 1]
 //                     [--max-rss-mb 1024] [--rss-csv FILE] [--report FILE] [--dir DIR]
-//                     [--daemon PATH/TO/mapkeepd] [--keep]
+//                     [--daemon PATH/TO/mapkeepd_testnode] [--keep]
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <signal.h>
@@ -303,7 +303,7 @@ int Run(const Options& opt) {
       {"endpoints", {{"frontend", endpoint}, {"events", "tcp://127.0.0.1:" + std::to_string(events_port)}}},
       {"workers", 2},
       {"limits", {{"chunk_bytes", chunk_bytes}, {"min_free_disk_bytes", 0}, {"max_queued_jobs", 64}}},
-      {"pipeline", {{"runner", "synthetic"}, {"stage_ms", 40}}},
+      {"pipeline", {{"runner", "slow"}, {"stage_ms", 40}}},  // tests/daemon/slow_runner.h (mapkeepd_testnode)
       {"log", {{"file", root + "/mapkeepd.log"}, {"level", "warn"}}}}.dump(2);
   std::printf("soak: %d s, %d upload clients, kill -9 every %.0f-%.0f s, store %s\n", opt.seconds, opt.clients,
               opt.kill_min_s, opt.kill_max_s, store.c_str());
@@ -577,7 +577,7 @@ int Run(const Options& opt) {
       }
     }
   }
-  auto backend = daemon::OpenStoreBackend(store, json{{"runner", "synthetic"}});
+  auto backend = daemon::OpenStoreBackend(store, json::object());
   if (!backend.ok()) {
     ledger.Fail("store backend does not open: " + backend.status().ToString());
   } else {
@@ -718,10 +718,11 @@ int main(int argc, char** argv) {
     return 2;
   }
   if (o.daemon.empty()) {
-    // Next to this binary's build tree: <build>/tests/soak/mapkeep_soak -> <build>/daemon/mapkeepd.
+    // Next to this binary's build tree: <build>/tests/soak/mapkeep_soak ->
+    // <build>/tests/daemon/mapkeepd_testnode (mapkeepd + the slow runner double).
     std::error_code ec;
     auto self = std::filesystem::read_symlink("/proc/self/exe", ec);
-    o.daemon = (self.parent_path().parent_path().parent_path() / "daemon" / "mapkeepd").string();
+    o.daemon = (self.parent_path().parent_path() / "daemon" / "mapkeepd_testnode").string();
   }
   if (!std::filesystem::exists(o.daemon)) {
     std::fprintf(stderr, "mapkeep_soak: %s not found (give --daemon PATH)\n", o.daemon.c_str());
