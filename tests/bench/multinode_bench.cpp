@@ -29,6 +29,7 @@
 #include "proto/session_archive.h"
 #include "storage/metadata.h"
 #include "tests/common/pg_test_server.h"
+#include "tests/common/test_support.h"
 #include "tests/daemon/daemon_process.h"
 #include "tests/daemon/daemon_test_util.h"
 
@@ -93,7 +94,8 @@ JobsResult RunJobs(testing::PgTestServer& pg, const std::string& tmp, int nodes,
               {"log", {{"file", dir + ".log"}, {"level", "warn"}}}};
     fs::create_directories(root);
     std::ofstream(dir + ".json") << c.dump(2);
-    procs.push_back(std::make_unique<daemon::testutil::DaemonProcess>(dir + ".json"));
+    // The production binary (runner as_is is mapkeepd's own).
+    procs.push_back(std::make_unique<daemon::testutil::DaemonProcess>(dir + ".json", testing::BinaryDir() + "/daemon/mapkeepd"));
     endpoints.push_back(procs.back()->frontend());
     if (endpoints.back().empty()) {
       std::fprintf(stderr, "node %d did not start (see %s.log)\n", i, dir.c_str());
