@@ -1,11 +1,13 @@
 // multinode_bench [--quick]: several mapkeepd nodes on one PostgreSQL (issue 25); prints a
 // markdown section.
 //  1. Jobs per hour for 1, 2 and 3 nodes: a private PostgreSQL (initdb + pg_ctl, fsync on), a
-//     shared blob directory, N mapkeepd processes (1 worker each, runner as_is: unpack, check
-//     and commit the session through the real store, so the figure is the cost of the queue,
-//     the uploads and the commits, not of the pipeline's algorithms). M sessions are uploaded
-//     round-robin through the nodes to 3 maps; the clock runs from the first upload until the
-//     last job has ended.
+//     shared blob directory, N mapkeepd processes (1 worker each). (a) runner as_is: unpack,
+//     check and commit the session through the real store, so the figure is the cost of the
+//     queue, the uploads and the commits, not of the pipeline's algorithms; (b) without --quick,
+//     runner pipeline on simulated sessions (mapkeep simulate --preset block, 4 epochs of 6
+//     16-beam scans, each epoch uploaded to 3 maps: 12 jobs). Sessions are uploaded round-robin
+//     through the nodes, all at once; the clock runs from the first upload until the last job
+//     has ended.
 //  2. Queue-claim latency under 50 polling clients: 50 threads, each its own connection and node
 //     id, call ClaimNextJob (SELECT ... FOR UPDATE SKIP LOCKED) in a loop: (a) draining a
 //     backlog (claim, then mark succeeded), (b) polling an empty queue every 20 ms while a
@@ -19,6 +21,7 @@
 #include <atomic>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -66,10 +69,17 @@ std::unique_ptr<proto::Client> Connect(const std::string& endpoint) {
 
 struct JobsResult {
   int nodes = 0, jobs = 0, succeeded = 0;
+  uint64_t redos = 0;
   double seconds = 0;
 };
 
-JobsResult RunJobs(testing::PgTestServer& pg, const std::string& tmp, int nodes, const std::vector<std::string>& archives) {
+struct Upload {
+  std::string map;
+  std::string archive;
+};
+
+JobsResult RunJobs(testing::PgTestServer& pg, const std::string& tmp, int nodes, const std::string& runner,
+                   const std::vector<Upload>& uploads) {
   JobsResult r;
   r.nodes = nodes;
   std::string why;
@@ -78,7 +88,7 @@ JobsResult RunJobs(testing::PgTestServer& pg, const std::string& tmp, int nodes,
     std::fprintf(stderr, "%s\n", why.c_str());
     return r;
   }
-  const std::string root = Cat(tmp + "/cluster", nodes);
+  const std::string root = Cat(tmp + "/cluster-" + runner + "-", nodes);
   std::vector<std::unique_ptr<daemon::testutil::DaemonProcess>> procs;
   std::vector<std::string> endpoints;
   for (int i = 0; i < nodes; ++i) {
@@ -90,7 +100,7 @@ JobsResult RunJobs(testing::PgTestServer& pg, const std::string& tmp, int nodes,
               {"endpoints", {{"frontend", "tcp://127.0.0.1:0"}, {"events", "tcp://127.0.0.1:0"}}},
               {"workers", 1},
               {"limits", {{"min_free_disk_bytes", 0}, {"max_queued_jobs", 100000}}},
-              {"pipeline", {{"runner", "as_is"}}},
+              {"pipeline", {{"runner", runner}}},
               {"log", {{"file", dir + ".log"}, {"level", "warn"}}}};
     fs::create_directories(root);
     std::ofstream(dir + ".json") << c.dump(2);
@@ -107,9 +117,9 @@ JobsResult RunJobs(testing::PgTestServer& pg, const std::string& tmp, int nodes,
   for (const char* m : {"m0", "m1", "m2"}) (void)clients[0]->Call("create_map", {{"name", m}});
   const auto t0 = Clock::now();
   std::vector<std::pair<size_t, int64_t>> jobs;  // (client, job)
-  for (size_t i = 0; i < archives.size(); ++i) {
+  for (size_t i = 0; i < uploads.size(); ++i) {
     const size_t n = i % clients.size();
-    auto up = daemon::testutil::Upload(*clients[n], Cat("m", static_cast<int>(i % 3)), archives[i], uint64_t{1} << 20);
+    auto up = daemon::testutil::Upload(*clients[n], uploads[i].map, uploads[i].archive, uint64_t{1} << 20);
     if (!up.ok()) {
       std::fprintf(stderr, "upload %zu failed: %s\n", i, up.status().ToString().c_str());
       continue;
@@ -117,11 +127,13 @@ JobsResult RunJobs(testing::PgTestServer& pg, const std::string& tmp, int nodes,
     jobs.emplace_back(n, up->job_id);
   }
   for (const auto& [n, id] : jobs) {
-    auto j = daemon::testutil::WaitJob(*clients[n], id, 600000);
+    auto j = daemon::testutil::WaitJob(*clients[n], id, 1800000);
     if (j.ok() && (*j)["state"] == "succeeded") r.succeeded++;
+    else if (j.ok()) std::fprintf(stderr, "job %lld: %s\n", static_cast<long long>(id), j->dump().c_str());
   }
   r.seconds = Seconds(Clock::now() - t0);
-  r.jobs = static_cast<int>(archives.size());
+  r.jobs = static_cast<int>(uploads.size());
+  if (auto st = clients[0]->Call("stats", json::object()); st.ok()) r.redos = st->result.value("commit_redos", uint64_t{0});
   for (auto& p : procs) p->Kill(SIGTERM);
   return r;
 }
@@ -246,13 +258,34 @@ int main(int argc, char** argv) {
   const std::string tmp = (fs::temp_directory_path() / Cat("mapkeep-multinode-bench-", static_cast<int>(getpid()))).string();
   fs::create_directories(tmp);
   const int sessions = quick ? 24 : 90;
-  std::vector<std::string> archives;
+  std::vector<Upload> small;
   for (int i = 0; i < sessions; ++i) {
     const std::string dir = daemon::testutil::MakeSessionDir(tmp + "/sessions", Cat("s", i), 4, 5000, static_cast<uint32_t>(i + 1));
-    archives.push_back(proto::PackSessionDirectory(dir).value());
+    small.push_back({Cat("m", i % 3), proto::PackSessionDirectory(dir).value()});
   }
   std::vector<JobsResult> jobs;
-  for (int n = 1; n <= 3; ++n) jobs.push_back(RunJobs(*pg, tmp, n, archives));
+  for (int n = 1; n <= 3; ++n) jobs.push_back(RunJobs(*pg, tmp, n, "as_is", small));
+  // The real pipeline on simulated sessions (their ground truth, gt/, is not uploaded).
+  std::vector<Upload> simulated;
+  std::vector<JobsResult> pipeline_jobs;
+  if (!quick) {
+    const std::string sim = tmp + "/sim";
+    const std::string cmd = testing::BinaryDir() + "/client/mapkeep simulate --preset block --epochs 4 --scans 6 --beams 16 --out " +
+                            sim + " -q >/dev/null 2>&1";
+    if (std::system(cmd.c_str()) == 0) {
+      for (int e = 0; e < 4; ++e) {
+        const std::string src = Cat(sim + "/epoch_0", e), dst = Cat(tmp + "/upload/epoch_0", e);
+        fs::create_directories(dst);
+        for (const auto& entry : fs::directory_iterator(src))
+          if (entry.path().filename() != "gt") fs::copy(entry.path(), dst / entry.path().filename(), fs::copy_options::recursive);
+        const std::string archive = proto::PackSessionDirectory(dst).value();
+        for (int m = 0; m < 3; ++m) simulated.push_back({Cat("m", m), archive});
+      }
+      for (int n = 1; n <= 3; ++n) pipeline_jobs.push_back(RunJobs(*pg, tmp, n, "pipeline", simulated));
+    } else {
+      std::fprintf(stderr, "mapkeep simulate failed: no pipeline rows\n");
+    }
+  }
   const ClaimResult claims = RunClaims(*pg, quick);
 
   utsname u{};
@@ -261,12 +294,20 @@ int main(int argc, char** argv) {
   std::printf("Machine: %s %s, %u hardware threads; PostgreSQL from %s (fsync on), private to the "
               "benchmark, on the same machine.\n\n", u.sysname, u.machine, std::thread::hardware_concurrency(),
               pg->dir().c_str());
-  std::printf("### Jobs per hour (runner as_is, %d sessions of 4 scans x 5000 points, %zu KiB each, 3 maps)\n\n",
-              sessions, archives[0].size() / 1024);
-  std::printf("| nodes | jobs succeeded | wall s | jobs per hour |\n|---|---|---|---|\n");
-  for (const auto& j : jobs)
-    std::printf("| %d | %d / %d | %.1f | %.0f |\n", j.nodes, j.succeeded, j.jobs, j.seconds,
-                j.seconds > 0 ? j.succeeded / j.seconds * 3600.0 : 0.0);
+  auto table = [](const std::vector<JobsResult>& rows) {
+    std::printf("| nodes | jobs succeeded | wall s | jobs per hour | commit redos |\n|---|---|---|---|---|\n");
+    for (const auto& j : rows)
+      std::printf("| %d | %d / %d | %.1f | %.0f | %llu |\n", j.nodes, j.succeeded, j.jobs, j.seconds,
+                  j.seconds > 0 ? j.succeeded / j.seconds * 3600.0 : 0.0, static_cast<unsigned long long>(j.redos));
+  };
+  std::printf("### Jobs per hour, runner as_is (%d sessions of 4 scans x 5000 points, %zu KiB each, 3 maps)\n\n",
+              sessions, small[0].archive.size() / 1024);
+  table(jobs);
+  if (!pipeline_jobs.empty()) {
+    std::printf("\n### Jobs per hour, runner pipeline (simulated block site: 4 epochs x 3 maps = %zu jobs, %zu KiB "
+                "sessions)\n\n", simulated.size(), simulated[0].archive.size() / 1024);
+    table(pipeline_jobs);
+  }
   std::printf("\n### Queue claims, 50 clients (one connection each)\n\n");
   std::printf("| phase | claim calls | median ms | p99 ms | max ms |\n|---|---|---|---|---|\n");
   std::printf("| backlog of %d jobs drained (claim + mark succeeded), %.1f s = %.0f jobs/s, %d claimed twice | %zu | %.2f | %.2f | %.2f |\n",
