@@ -121,6 +121,7 @@ std::unique_ptr<PgTestServer> PgTestServer::Start(std::string* why, const PgTest
     if (!options.fsync) opts += " -c fsync=off -c full_page_writes=off";
     if (Run(prefix + Quote(s->bin_ + "/pg_ctl") + " -D " + Quote(data) + " -l " + Quote(log) + " -w -t 60 -o " +
             Quote(opts) + " start >/dev/null 2>&1") == 0) {
+      s->start_options_ = opts;
       return s;
     }
   }
@@ -161,6 +162,18 @@ std::string PgTestServer::FreshDatabase(std::string* why) {
   std::string name = "t";
   name.append(std::to_string(::getpid())).append("_").append(std::to_string(++next_db_));
   return CreateDatabase(name, why);
+}
+
+bool PgTestServer::Restart(std::string* why) {
+  const std::string prefix = as_user_.empty() ? "" : "runuser -u " + as_user_ + " -- ";
+  const std::string data = dir_ + "/data", log = dir_ + "/server.log";
+  if (Run(prefix + Quote(bin_ + "/pg_ctl") + " -D " + Quote(data) + " -m fast -w -t 60 stop >/dev/null 2>&1") != 0 ||
+      Run(prefix + Quote(bin_ + "/pg_ctl") + " -D " + Quote(data) + " -l " + Quote(log) + " -w -t 60 -o " +
+          Quote(start_options_) + " start >/dev/null 2>&1") != 0) {
+    *why = "pg_ctl restart failed: " + Tail(log);
+    return false;
+  }
+  return true;
 }
 
 std::string PgTestServer::Query(const std::string& conninfo, const std::string& sql, std::string* why) {

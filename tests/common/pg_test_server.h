@@ -37,13 +37,16 @@ class PgTestServer {
   std::string CreateDatabase(const std::string& name, std::string* why);
   /// A fresh database with a unique name; its conninfo ("" with *why set).
   std::string FreshDatabase(std::string* why);
+  /// Stops the server (fast: open connections are closed) and starts it again on the same port;
+  /// false with *why set when it does not come back.
+  bool Restart(std::string* why);
   /// Runs `sql` with psql on `conninfo`: rows as lines, columns separated by '|' (psql -At);
   /// "" with *why set when psql fails.
   std::string Query(const std::string& conninfo, const std::string& sql, std::string* why);
 
  private:
   PgTestServer() = default;
-  std::string bin_, dir_, as_user_;
+  std::string bin_, dir_, as_user_, start_options_;
   int port_ = 0;
   int next_db_ = 0;
 };

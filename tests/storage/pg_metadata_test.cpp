@@ -83,6 +83,37 @@ TEST_F(PgMetadata, BadConninfoIsAClearError) {
   EXPECT_EQ(OpenPostgresMetadata("").status().code(), StatusCode::kInvalidArgument);
 }
 
+// The database restarts under an open store (failover, upgrade): the calls in flight fail with a
+// clear error, later calls reconnect; nothing committed is lost.
+TEST_F(PgMetadata, AServerRestartCostsAtMostOneFailedCallPerPooledConnection) {
+  TempDir tmp;
+  auto store = Store(tmp.path(), "node-a");
+  ASSERT_TRUE(store->ImportMap("m", TileCloud({0, 0}, 1), kTile, {}).ok());
+  // The process's server comes back on the same port, so later tests of this process still find it.
+  std::string why;
+  ASSERT_TRUE(pg_->Restart(&why)) << why;
+  int failures = 0;
+  Result<uint32_t> head = Status::Internal("not called");
+  for (int i = 0; i < 10; ++i) {
+    head = store->Head("m");
+    if (head.ok()) break;
+    ++failures;
+    EXPECT_EQ(head.status().code(), StatusCode::kIoError);
+    EXPECT_NE(head.status().message().find("postgres"), std::string::npos) << head.status().message();
+  }
+  ASSERT_TRUE(head.ok()) << head.status().ToString();
+  EXPECT_EQ(*head, 1u);
+  EXPECT_LE(failures, 8) << "more failed calls than pooled connections";
+  VersionUpdate u;
+  u.tiles[{0, 0}] = TileCloud({0, 0}, 2);
+  // Commits run in a transaction whose BEGIN finds a dead connection and takes a fresh one.
+  auto c = store->CommitVersion("m", 1, u);
+  ASSERT_TRUE(c.ok()) << c.status().ToString();
+  auto f = store->Fsck();
+  ASSERT_TRUE(f.ok()) << f.status().ToString();
+  EXPECT_TRUE(f->ok()) << f->errors.front();
+}
+
 TEST_F(PgMetadata, AnExpiredLeaseIsRequeuedAndTheOldOwnerLosesTheJob) {
   auto a = Node("node-a", /*lease_s=*/1.0);
   auto b = Node("node-b", /*lease_s=*/1.0);
