@@ -24,10 +24,12 @@ int DaemonMain(int argc, char** argv, const RunnerOverride& runner_override) {
     if ((a == "--config" || a == "-c") && i + 1 < argc) {
       config_path = argv[++i];
     } else if (a == "--help" || a == "-h") {
-      std::printf("usage: mapkeepd --config FILE\n  FILE: JSON config (see deploy/mapkeepd.json)\n");
+      std::printf(
+          "usage: mapkeepd --config FILE\n  FILE: JSON config (see deploy/mapkeepd.json)\n");
       return 0;
     } else {
-      std::fprintf(stderr, "mapkeepd: unknown argument '%s' (usage: mapkeepd --config FILE)\n", a.c_str());
+      std::fprintf(stderr, "mapkeepd: unknown argument '%s' (usage: mapkeepd --config FILE)\n",
+                   a.c_str());
       return 2;
     }
   }
@@ -58,7 +60,8 @@ int DaemonMain(int argc, char** argv, const RunnerOverride& runner_override) {
   }
   std::optional<mapkeep::Result<JobRunner>> overridden;
   if (runner_override) overridden = runner_override(config->pipeline, backend->get());
-  auto runner = overridden ? std::move(*overridden) : MakeJobRunner(config->pipeline, backend->get());
+  auto runner =
+      overridden ? std::move(*overridden) : MakeJobRunner(config->pipeline, backend->get());
   if (!runner.ok()) {
     log->critical("{}", runner.status().ToString());
     return 2;
@@ -82,15 +85,18 @@ int DaemonMain(int argc, char** argv, const RunnerOverride& runner_override) {
     http_url = http->url();
   }
 #else
-  if (!config->http.listen.empty()) log->warn("http.listen is set but this mapkeepd was built without cpp-httplib: no web page");
+  if (!config->http.listen.empty())
+    log->warn("http.listen is set but this mapkeepd was built without cpp-httplib: no web page");
 #endif
   // Machine-readable line for scripts and tests that start mapkeepd on port 0.
   std::printf("mapkeepd ready frontend=%s events=%s%s%s\n", (*server)->frontend_endpoint().c_str(),
-              (*server)->events_endpoint().c_str(), http_url.empty() ? "" : " http=", http_url.c_str());
+              (*server)->events_endpoint().c_str(),
+              http_url.empty() ? "" : " http=", http_url.c_str());
   std::fflush(stdout);
   int sig = 0;
   sigwait(&set, &sig);
-  log->info("signal {} received: shutting down (running jobs are re-queued at their next stage)", sig);
+  log->info("signal {} received: shutting down (running jobs are re-queued at their next stage)",
+            sig);
 #ifdef MAPKEEP_DAEMON_HAVE_HTTP
   if (http) http->Stop();
 #endif

@@ -8,16 +8,16 @@
 // MakeJobRunner are used.
 
 #include <functional>
-#include <optional>
-
 #include <nlohmann/json.hpp>
+#include <optional>
 
 #include "daemon/backend.h"
 #include "daemon/runner.h"
 
 namespace mapkeep::daemon {
 
-using RunnerOverride = std::function<std::optional<Result<JobRunner>>(const nlohmann::json& pipeline, Backend* backend)>;
+using RunnerOverride = std::function<std::optional<Result<JobRunner>>(
+    const nlohmann::json& pipeline, Backend* backend)>;
 
 int DaemonMain(int argc, char** argv, const RunnerOverride& runner_override = {});
 

@@ -15,7 +15,8 @@ std::string Hex2(unsigned v) {
 
 bool IsHexId(const std::string& s) {
   if (s.size() != kIdLength) return false;
-  return std::all_of(s.begin(), s.end(), [](char c) { return (c >= '0' && c <= '9') || (c >= 'a' && c <= 'f'); });
+  return std::all_of(s.begin(), s.end(),
+                     [](char c) { return (c >= '0' && c <= '9') || (c >= 'a' && c <= 'f'); });
 }
 
 std::string ParentDir(const std::string& path) {
@@ -42,7 +43,8 @@ class DirBlobStore final : public BlobStore {
     return Status::Ok();
   }
 
-  Result<bool> Put(const std::string& id, const uint8_t* data, size_t size, BlobWriteBatch* batch) override {
+  Result<bool> Put(const std::string& id, const uint8_t* data, size_t size,
+                   BlobWriteBatch* batch) override {
     if (!IsHexId(id)) return Status::InvalidArgument("blob id '" + id + "' is not 16 hex digits");
     const std::string path = Locate(id);
     if (env_->FileExists(path)) {
@@ -54,7 +56,8 @@ class DirBlobStore final : public BlobStore {
       }
       // A damaged leftover with our name: replaced below.
     }
-    MAPKEEP_RETURN_IF_ERROR(WriteFileDurably(env_, tmp_name_(), path, data, size, /*sync_dir=*/false));
+    MAPKEEP_RETURN_IF_ERROR(
+        WriteFileDurably(env_, tmp_name_(), path, data, size, /*sync_dir=*/false));
     batch->dirs.push_back(ParentDir(path));
     return false;
   }
@@ -83,8 +86,8 @@ class DirBlobStore final : public BlobStore {
       if (!names.ok()) continue;
       for (const auto& n : *names) {
         const std::string id = n.size() == kIdLength + 5 ? n.substr(0, kIdLength) : std::string();
-        if (n.size() == kIdLength + 5 && n.compare(kIdLength, 5, kBlobSuffix) == 0 && n.compare(0, 2, shard) == 0 &&
-            IsHexId(id)) {
+        if (n.size() == kIdLength + 5 && n.compare(kIdLength, 5, kBlobSuffix) == 0 &&
+            n.compare(0, 2, shard) == 0 && IsHexId(id)) {
           ids.push_back(id);
         } else if (unexpected) {
           unexpected->push_back("blobs/" + shard + "/" + n + ": unexpected file");

@@ -35,11 +35,13 @@ class BlobStore {
   virtual ~BlobStore() = default;
   /// Stores `data` under `id` unless a complete copy is there (then its age is refreshed:
   /// returns true, "re-used"). Durable after Sync(batch).
-  virtual Result<bool> Put(const std::string& id, const uint8_t* data, size_t size, BlobWriteBatch* batch) = 0;
+  virtual Result<bool> Put(const std::string& id, const uint8_t* data, size_t size,
+                           BlobWriteBatch* batch) = 0;
   /// Makes the batch's writes and removals durable.
   [[nodiscard]] virtual Status Sync(BlobWriteBatch* batch) = 0;
   /// The blob's bytes into *out (NotFound when absent; ResourceExhausted above max_bytes).
-  [[nodiscard]] virtual Status ReadInto(const std::string& id, uint64_t max_bytes, std::vector<uint8_t>* out) = 0;
+  [[nodiscard]] virtual Status ReadInto(const std::string& id, uint64_t max_bytes,
+                                        std::vector<uint8_t>* out) = 0;
   virtual bool Exists(const std::string& id) = 0;
   virtual Result<uint64_t> Size(const std::string& id) = 0;
   /// Seconds since the epoch of the blob's last Put (the SQLite store's gc grace clock).

@@ -19,15 +19,15 @@
 // each other. Text ordering uses COLLATE "C" (byte order, as SQLite).
 
 #include <libpq-fe.h>
+#include <unistd.h>
 
-#include <chrono>
 #include <cctype>
+#include <chrono>
 #include <condition_variable>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <mutex>
-#include <unistd.h>
 
 #include "storage/metadata.h"
 
@@ -194,8 +194,12 @@ class Rows {
     return std::string(PQgetvalue(r_.get(), row, col),
                        static_cast<size_t>(PQgetlength(r_.get(), row, col)));
   }
-  int64_t Int(int row, int col) const { return std::strtoll(PQgetvalue(r_.get(), row, col), nullptr, 10); }
-  double Real(int row, int col) const { return std::strtod(PQgetvalue(r_.get(), row, col), nullptr); }
+  int64_t Int(int row, int col) const {
+    return std::strtoll(PQgetvalue(r_.get(), row, col), nullptr, 10);
+  }
+  double Real(int row, int col) const {
+    return std::strtod(PQgetvalue(r_.get(), row, col), nullptr);
+  }
   bool Bool(int row, int col) const { return PQgetvalue(r_.get(), row, col)[0] == 't'; }
   /// Rows changed by an UPDATE/DELETE/INSERT.
   int64_t Affected() const {
@@ -252,7 +256,9 @@ class Pool {
   class Handle {
    public:
     Handle(Pool* pool, PgConn c) : pool_(pool), c_(std::move(c)), conn_(c_.get()) {}
-    Handle(Handle&& o) noexcept : pool_(o.pool_), c_(std::move(o.c_)), conn_(c_.get()) { o.pool_ = nullptr; }
+    Handle(Handle&& o) noexcept : pool_(o.pool_), c_(std::move(o.c_)), conn_(c_.get()) {
+      o.pool_ = nullptr;
+    }
     ~Handle() {
       if (pool_) pool_->Release(std::move(c_));
     }
@@ -286,7 +292,8 @@ class Pool {
       return Status::IoError("postgres: cannot connect (" + Redacted() + "): " + msg);
     }
     // Quiet notices ("relation already exists, skipping") instead of printing them to stderr.
-    PQsetNoticeProcessor(c.get(), [](void*, const char*) {}, nullptr);
+    PQsetNoticeProcessor(
+        c.get(), [](void*, const char*) {}, nullptr);
     return Handle(this, std::move(c));
   }
 
@@ -468,26 +475,36 @@ class PostgresMetadata : public MetadataStore {
 
   Status Init() {
     return InTx([&](Conn& c) -> Status {
-      MAPKEEP_RETURN_IF_ERROR(c.Run("SELECT pg_advisory_xact_lock($1)", Params().Add(kSchemaLockKey)));
-      MAPKEEP_RETURN_IF_ERROR(c.Script(kSchema));
-      MAPKEEP_ASSIGN_OR_RETURN(Rows r, c.Exec("SELECT version FROM schema_version"));
-      if (r.size() == 0) {
-        return c.Run("INSERT INTO schema_version(version) VALUES ($1)", Params().Add(kSchemaVersion));
-      }
-      if (r.Int(0, 0) != kSchemaVersion) {
-        return Status::Unsupported("postgres schema version " + r.Text(0, 0) + " (this build knows " +
-                                   std::to_string(kSchemaVersion) + ")");
-      }
-      return Status::Ok();
-    }).WithContext(pool_.Redacted());
+             MAPKEEP_RETURN_IF_ERROR(
+                 c.Run("SELECT pg_advisory_xact_lock($1)", Params().Add(kSchemaLockKey)));
+             MAPKEEP_RETURN_IF_ERROR(c.Script(kSchema));
+             MAPKEEP_ASSIGN_OR_RETURN(Rows r, c.Exec("SELECT version FROM schema_version"));
+             if (r.size() == 0) {
+               return c.Run("INSERT INTO schema_version(version) VALUES ($1)",
+                            Params().Add(kSchemaVersion));
+             }
+             if (r.Int(0, 0) != kSchemaVersion) {
+               return Status::Unsupported("postgres schema version " + r.Text(0, 0) +
+                                          " (this build knows " + std::to_string(kSchemaVersion) +
+                                          ")");
+             }
+             return Status::Ok();
+           })
+        .WithContext(pool_.Redacted());
   }
 
   // ---- maps ----
   Result<int64_t> CreateMap(const MapRecord& m) override {
     MAPKEEP_ASSIGN_OR_RETURN(auto h, pool_.Acquire());
-    auto r = h->Exec("INSERT INTO maps(name, frame, tile_size_m, created_us, metadata, head) VALUES "
-                     "($1,$2,$3,$4,$5,0) RETURNING id",
-                     Params().Add(m.name).Add(m.frame).Add(m.tile_size_m).Add(m.created_us).Add(m.metadata_json));
+    auto r = h->Exec(
+        "INSERT INTO maps(name, frame, tile_size_m, created_us, metadata, head) VALUES "
+        "($1,$2,$3,$4,$5,0) RETURNING id",
+        Params()
+            .Add(m.name)
+            .Add(m.frame)
+            .Add(m.tile_size_m)
+            .Add(m.created_us)
+            .Add(m.metadata_json));
     if (!r.ok()) {
       if (h->UniqueViolation()) return Status::AlreadyExists("map '" + m.name + "' already exists");
       return r.status();
@@ -496,16 +513,19 @@ class PostgresMetadata : public MetadataStore {
   }
 
   Result<std::vector<MapRecord>> ListMaps() override {
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query("SELECT id, name, frame, tile_size_m, created_us, metadata FROM maps "
-                                           "ORDER BY name COLLATE \"C\""));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows r, Query("SELECT id, name, frame, tile_size_m, created_us, metadata FROM maps "
+                      "ORDER BY name COLLATE \"C\""));
     std::vector<MapRecord> out;
     for (int i = 0; i < r.size(); ++i) out.push_back(ReadMap(r, i));
     return out;
   }
 
   Result<MapRecord> GetMap(const std::string& name) override {
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query("SELECT id, name, frame, tile_size_m, created_us, metadata FROM maps "
-                                           "WHERE name = $1", Params().Add(name)));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows r, Query("SELECT id, name, frame, tile_size_m, created_us, metadata FROM maps "
+                      "WHERE name = $1",
+                      Params().Add(name)));
     if (r.size() == 0) return Status::NotFound("no map named '" + name + "'");
     return ReadMap(r, 0);
   }
@@ -524,12 +544,14 @@ class PostgresMetadata : public MetadataStore {
     MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query(std::string("SELECT ") + kVersionCols +
                                                " FROM versions WHERE map_id = $1 AND version = $2",
                                            Params().Add(map_id).Add(version)));
-    if (r.size() == 0) return Status::NotFound("version " + std::to_string(version) + " does not exist");
+    if (r.size() == 0)
+      return Status::NotFound("version " + std::to_string(version) + " does not exist");
     return ReadVersion(r, 0);
   }
 
   Result<uint32_t> Head(int64_t map_id) override {
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query("SELECT head FROM maps WHERE id = $1", Params().Add(map_id)));
+    MAPKEEP_ASSIGN_OR_RETURN(Rows r,
+                             Query("SELECT head FROM maps WHERE id = $1", Params().Add(map_id)));
     if (r.size() == 0) return Status::NotFound("no map with id " + std::to_string(map_id));
     return static_cast<uint32_t>(r.Int(0, 0));
   }
@@ -537,7 +559,8 @@ class PostgresMetadata : public MetadataStore {
   Result<std::vector<ManifestEntry>> GetManifest(int64_t map_id, uint32_t version,
                                                  std::optional<TileRange> range) override {
     std::string sql =
-        "SELECT tx, ty, blob, points, bytes FROM manifests WHERE map_id = $1 AND from_version <= $2 "
+        "SELECT tx, ty, blob, points, bytes FROM manifests WHERE map_id = $1 AND from_version <= "
+        "$2 "
         "AND to_version > $2";
     Params p;
     p.Add(map_id).Add(version);
@@ -561,7 +584,8 @@ class PostgresMetadata : public MetadataStore {
   Result<std::vector<ManifestRange>> GetManifestRanges(int64_t map_id,
                                                        std::optional<TileRange> range) override {
     std::string sql =
-        "SELECT tx, ty, blob, points, bytes, from_version, to_version FROM manifests WHERE map_id = $1";
+        "SELECT tx, ty, blob, points, bytes, from_version, to_version FROM manifests WHERE map_id "
+        "= $1";
     Params p;
     p.Add(map_id);
     if (range) {
@@ -588,44 +612,65 @@ class PostgresMetadata : public MetadataStore {
     uint32_t number = 0;
     bool job_committed = false;
     Status st = InTx([&](Conn& c) -> Status {
-      MAPKEEP_ASSIGN_OR_RETURN(Rows h, c.Exec("SELECT head FROM maps WHERE id = $1 FOR UPDATE", Params().Add(map_id)));
+      MAPKEEP_ASSIGN_OR_RETURN(
+          Rows h, c.Exec("SELECT head FROM maps WHERE id = $1 FOR UPDATE", Params().Add(map_id)));
       if (h.size() == 0) return Status::NotFound("no map with id " + std::to_string(map_id));
       const auto head = static_cast<uint32_t>(h.Int(0, 0));
       if (head != expected_parent) {
-        return Status::FailedPrecondition("the map's head moved: it is version " + std::to_string(head) +
-                                          ", the commit expected " + std::to_string(expected_parent));
+        return Status::FailedPrecondition("the map's head moved: it is version " +
+                                          std::to_string(head) + ", the commit expected " +
+                                          std::to_string(expected_parent));
       }
       number = head + 1;
       Params p;
-      p.Add(map_id).Add(number).Add(head).Add(v.created_us).Add(v.session_id).Add(v.job_id).Add(v.author);
+      p.Add(map_id)
+          .Add(number)
+          .Add(head)
+          .Add(v.created_us)
+          .Add(v.session_id)
+          .Add(v.job_id)
+          .Add(v.author);
       p.Add(v.message).Add(MatrixText(v.T_map_session)).Add(static_cast<int64_t>(v.num_points));
       p.Add(static_cast<int64_t>(v.num_tiles)).Add(static_cast<int64_t>(v.tiles_changed));
       p.Add(static_cast<int64_t>(v.points_added)).Add(static_cast<int64_t>(v.points_removed));
-      p.Add(CountsText(v.class_counts)).Add(v.delta_added_blob).Add(v.delta_removed_blob).Add(v.rollback_of);
-      auto ins = c.Exec(std::string("INSERT INTO versions(") + kVersionCols +
-                            ") VALUES ($1,$2,$3,$4,$5,$6,$7,$8,$9,$10,$11,$12,$13,$14,$15,$16,$17,$18)",
-                        p);
+      p.Add(CountsText(v.class_counts))
+          .Add(v.delta_added_blob)
+          .Add(v.delta_removed_blob)
+          .Add(v.rollback_of);
+      auto ins =
+          c.Exec(std::string("INSERT INTO versions(") + kVersionCols +
+                     ") VALUES ($1,$2,$3,$4,$5,$6,$7,$8,$9,$10,$11,$12,$13,$14,$15,$16,$17,$18)",
+                 p);
       if (!ins.ok()) {
         if (c.UniqueViolation() && v.job_id != 0) job_committed = true;
         return ins.status();
       }
       for (const TileChange& ch : changes) {
-        MAPKEEP_RETURN_IF_ERROR(c.Run("UPDATE manifests SET to_version = $1 WHERE map_id = $2 AND tx = $3 AND "
-                                      "ty = $4 AND to_version = $5",
-                                      Params().Add(number).Add(map_id).Add(ch.key.ix).Add(ch.key.iy)
-                                          .Add(static_cast<int64_t>(kLiveVersion))));
+        MAPKEEP_RETURN_IF_ERROR(
+            c.Run("UPDATE manifests SET to_version = $1 WHERE map_id = $2 AND tx = $3 AND "
+                  "ty = $4 AND to_version = $5",
+                  Params().Add(number).Add(map_id).Add(ch.key.ix).Add(ch.key.iy).Add(
+                      static_cast<int64_t>(kLiveVersion))));
         if (!ch.blob.empty()) {
-          MAPKEEP_RETURN_IF_ERROR(c.Run("INSERT INTO manifests(map_id, tx, ty, from_version, to_version, blob, "
-                                        "points, bytes) VALUES ($1,$2,$3,$4,$5,$6,$7,$8)",
-                                        Params().Add(map_id).Add(ch.key.ix).Add(ch.key.iy).Add(number)
-                                            .Add(static_cast<int64_t>(kLiveVersion)).Add(ch.blob)
-                                            .Add(static_cast<int64_t>(ch.points)).Add(static_cast<int64_t>(ch.bytes))));
+          MAPKEEP_RETURN_IF_ERROR(
+              c.Run("INSERT INTO manifests(map_id, tx, ty, from_version, to_version, blob, "
+                    "points, bytes) VALUES ($1,$2,$3,$4,$5,$6,$7,$8)",
+                    Params()
+                        .Add(map_id)
+                        .Add(ch.key.ix)
+                        .Add(ch.key.iy)
+                        .Add(number)
+                        .Add(static_cast<int64_t>(kLiveVersion))
+                        .Add(ch.blob)
+                        .Add(static_cast<int64_t>(ch.points))
+                        .Add(static_cast<int64_t>(ch.bytes))));
         }
       }
       return c.Run("UPDATE maps SET head = $1 WHERE id = $2", Params().Add(number).Add(map_id));
     });
     if (job_committed) {
-      return Status::AlreadyExists("job " + std::to_string(v.job_id) + " has committed a version already");
+      return Status::AlreadyExists("job " + std::to_string(v.job_id) +
+                                   " has committed a version already");
     }
     MAPKEEP_RETURN_IF_ERROR(st);
     return number;
@@ -636,31 +681,48 @@ class PostgresMetadata : public MetadataStore {
     MAPKEEP_ASSIGN_OR_RETURN(auto h, pool_.Acquire());
     Status st = h->Run("INSERT INTO tags(map_id, label, version, created_us) VALUES ($1,$2,$3,$4)",
                        Params().Add(map_id).Add(label).Add(version).Add(NowUs()));
-    if (!st.ok() && h->UniqueViolation()) return Status::AlreadyExists("tag '" + label + "' already exists");
+    if (!st.ok() && h->UniqueViolation())
+      return Status::AlreadyExists("tag '" + label + "' already exists");
     return st;
   }
 
   Result<std::vector<TagRecord>> ListTags(int64_t map_id) override {
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query("SELECT label, version, created_us FROM tags WHERE map_id = $1 "
-                                           "ORDER BY version, label COLLATE \"C\"", Params().Add(map_id)));
+    MAPKEEP_ASSIGN_OR_RETURN(Rows r,
+                             Query("SELECT label, version, created_us FROM tags WHERE map_id = $1 "
+                                   "ORDER BY version, label COLLATE \"C\"",
+                                   Params().Add(map_id)));
     std::vector<TagRecord> out;
-    for (int i = 0; i < r.size(); ++i) out.push_back({r.Text(i, 0), static_cast<uint32_t>(r.Int(i, 1)), r.Int(i, 2)});
+    for (int i = 0; i < r.size(); ++i)
+      out.push_back({r.Text(i, 0), static_cast<uint32_t>(r.Int(i, 1)), r.Int(i, 2)});
     return out;
   }
 
   // ---- sessions ----
   Status InsertSession(const SessionRecord& s) override {
-    return Query("INSERT INTO sessions(id, path, is_directory, bytes, checksum, created_us, expires_us, robot) "
-                 "VALUES ($1,$2,$3,$4,$5,$6,$7,$8) ON CONFLICT (id) DO UPDATE SET path = EXCLUDED.path, "
-                 "is_directory = EXCLUDED.is_directory, bytes = EXCLUDED.bytes, checksum = EXCLUDED.checksum, "
-                 "created_us = EXCLUDED.created_us, expires_us = EXCLUDED.expires_us, robot = EXCLUDED.robot",
-                 Params().Add(s.id).Add(s.path).Add(s.is_directory).Add(static_cast<int64_t>(s.bytes))
-                     .Add(static_cast<int64_t>(s.checksum)).Add(s.created_us).Add(s.expires_us).Add(s.robot))
+    return Query(
+               "INSERT INTO sessions(id, path, is_directory, bytes, checksum, created_us, "
+               "expires_us, robot) "
+               "VALUES ($1,$2,$3,$4,$5,$6,$7,$8) ON CONFLICT (id) DO UPDATE SET path = "
+               "EXCLUDED.path, "
+               "is_directory = EXCLUDED.is_directory, bytes = EXCLUDED.bytes, checksum = "
+               "EXCLUDED.checksum, "
+               "created_us = EXCLUDED.created_us, expires_us = EXCLUDED.expires_us, robot = "
+               "EXCLUDED.robot",
+               Params()
+                   .Add(s.id)
+                   .Add(s.path)
+                   .Add(s.is_directory)
+                   .Add(static_cast<int64_t>(s.bytes))
+                   .Add(static_cast<int64_t>(s.checksum))
+                   .Add(s.created_us)
+                   .Add(s.expires_us)
+                   .Add(s.robot))
         .status();
   }
   Result<SessionRecord> GetSession(const std::string& id) override {
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query(std::string("SELECT ") + kSessionCols + " FROM sessions WHERE id = $1",
-                                           Params().Add(id)));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows r, Query(std::string("SELECT ") + kSessionCols + " FROM sessions WHERE id = $1",
+                      Params().Add(id)));
     if (r.size() == 0) return Status::NotFound("no session '" + id + "'");
     return ReadSession(r, 0);
   }
@@ -678,10 +740,12 @@ class PostgresMetadata : public MetadataStore {
   // ---- jobs ----
   Result<int64_t> EnqueueJob(const JobRecord& j) override {
     const int64_t now = NowUs();
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query("INSERT INTO jobs(kind, map, session_id, params, state, stage, progress, "
-                                           "attempts, error, result, version, created_us, updated_us) VALUES "
-                                           "($1,$2,$3,$4,'queued','',0,0,'','',0,$5,$5) RETURNING id",
-                                           Params().Add(j.kind).Add(j.map).Add(j.session_id).Add(j.params_json).Add(now)));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows r,
+        Query("INSERT INTO jobs(kind, map, session_id, params, state, stage, progress, "
+              "attempts, error, result, version, created_us, updated_us) VALUES "
+              "($1,$2,$3,$4,'queued','',0,0,'','',0,$5,$5) RETURNING id",
+              Params().Add(j.kind).Add(j.map).Add(j.session_id).Add(j.params_json).Add(now)));
     return r.Int(0, 0);
   }
 
@@ -690,11 +754,14 @@ class PostgresMetadata : public MetadataStore {
     MAPKEEP_RETURN_IF_ERROR(InTx([&](Conn& c) -> Status {
       MAPKEEP_RETURN_IF_ERROR(RequeueExpired(c));
       MAPKEEP_ASSIGN_OR_RETURN(
-          Rows r, c.Exec(std::string("UPDATE jobs SET state = 'running', attempts = attempts + 1, owner = $1, "
-                                     "lease_until = now() + make_interval(secs => $2), updated_us = $3 WHERE id = "
-                                     "(SELECT id FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1 FOR UPDATE "
-                                     "SKIP LOCKED) RETURNING ") + kJobCols,
-                         Params().Add(node_).Add(lease_s_).Add(NowUs())));
+          Rows r,
+          c.Exec(std::string(
+                     "UPDATE jobs SET state = 'running', attempts = attempts + 1, owner = $1, "
+                     "lease_until = now() + make_interval(secs => $2), updated_us = $3 WHERE id = "
+                     "(SELECT id FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1 FOR UPDATE "
+                     "SKIP LOCKED) RETURNING ") +
+                     kJobCols,
+                 Params().Add(node_).Add(lease_s_).Add(NowUs())));
       if (r.size() > 0) out = ReadJob(r, 0);
       return Status::Ok();
     }));
@@ -707,18 +774,27 @@ class PostgresMetadata : public MetadataStore {
     std::optional<int64_t> version;
     if (u.version) version = int64_t{*u.version};
     Params p;
-    p.AddOpt(state).AddOpt(u.stage).AddOpt(u.progress).AddOpt(u.error).AddOpt(u.result_json).AddOpt(version);
+    p.AddOpt(state)
+        .AddOpt(u.stage)
+        .AddOpt(u.progress)
+        .AddOpt(u.error)
+        .AddOpt(u.result_json)
+        .AddOpt(version);
     p.AddOpt(u.attempts).Add(NowUs()).Add(id);
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query("UPDATE jobs SET state = COALESCE($1, state), stage = COALESCE($2, stage), "
-                                           "progress = COALESCE($3, progress), error = COALESCE($4, error), "
-                                           "result = COALESCE($5, result), version = COALESCE($6, version), "
-                                           "attempts = COALESCE($7, attempts), updated_us = $8 WHERE id = $9", p));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows r, Query("UPDATE jobs SET state = COALESCE($1, state), stage = COALESCE($2, stage), "
+                      "progress = COALESCE($3, progress), error = COALESCE($4, error), "
+                      "result = COALESCE($5, result), version = COALESCE($6, version), "
+                      "attempts = COALESCE($7, attempts), updated_us = $8 WHERE id = $9",
+                      p));
     if (r.Affected() == 0) return Status::NotFound("no job " + std::to_string(id));
     return Status::Ok();
   }
 
   Result<JobRecord> GetJob(int64_t id) override {
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query(std::string("SELECT ") + kJobCols + " FROM jobs WHERE id = $1", Params().Add(id)));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows r,
+        Query(std::string("SELECT ") + kJobCols + " FROM jobs WHERE id = $1", Params().Add(id)));
     if (r.size() == 0) return Status::NotFound("no job " + std::to_string(id));
     return ReadJob(r, 0);
   }
@@ -726,10 +802,11 @@ class PostgresMetadata : public MetadataStore {
   Result<std::vector<JobRecord>> ListJobs(const JobFilter& f) override {
     std::optional<std::string> state;
     if (f.state) state = JobStateName(*f.state);
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query(std::string("SELECT ") + kJobCols +
-                                               " FROM jobs WHERE ($1::text IS NULL OR state = $1) AND ($2::text IS "
-                                               "NULL OR map = $2) ORDER BY id DESC LIMIT $3",
-                                           Params().AddOpt(state).AddOpt(f.map).Add(static_cast<int64_t>(f.limit))));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows r, Query(std::string("SELECT ") + kJobCols +
+                          " FROM jobs WHERE ($1::text IS NULL OR state = $1) AND ($2::text IS "
+                          "NULL OR map = $2) ORDER BY id DESC LIMIT $3",
+                      Params().AddOpt(state).AddOpt(f.map).Add(static_cast<int64_t>(f.limit))));
     std::vector<JobRecord> out;
     for (int i = 0; i < r.size(); ++i) out.push_back(ReadJob(r, i));
     return out;
@@ -739,9 +816,10 @@ class PostgresMetadata : public MetadataStore {
     int n = 0;
     MAPKEEP_RETURN_IF_ERROR(InTx([&](Conn& c) -> Status {
       MAPKEEP_RETURN_IF_ERROR(RequeueExpired(c, &n));
-      MAPKEEP_ASSIGN_OR_RETURN(Rows r, c.Exec("UPDATE jobs SET state = 'queued', stage = '', progress = 0, owner = '', "
-                                              "updated_us = $1 WHERE state = 'running' AND owner = $2",
-                                              Params().Add(NowUs()).Add(node_)));
+      MAPKEEP_ASSIGN_OR_RETURN(
+          Rows r, c.Exec("UPDATE jobs SET state = 'queued', stage = '', progress = 0, owner = '', "
+                         "updated_us = $1 WHERE state = 'running' AND owner = $2",
+                         Params().Add(NowUs()).Add(node_)));
       n += static_cast<int>(r.Affected());
       return Status::Ok();
     }));
@@ -749,11 +827,13 @@ class PostgresMetadata : public MetadataStore {
   }
 
   Status RenewJobLease(int64_t id) override {
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query("UPDATE jobs SET lease_until = now() + make_interval(secs => $1) WHERE "
-                                           "id = $2 AND state = 'running' AND owner = $3",
-                                           Params().Add(lease_s_).Add(id).Add(node_)));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows r, Query("UPDATE jobs SET lease_until = now() + make_interval(secs => $1) WHERE "
+                      "id = $2 AND state = 'running' AND owner = $3",
+                      Params().Add(lease_s_).Add(id).Add(node_)));
     if (r.Affected() == 0) {
-      return Status::FailedPrecondition("job " + std::to_string(id) + " is no longer running on node '" + node_ +
+      return Status::FailedPrecondition("job " + std::to_string(id) +
+                                        " is no longer running on node '" + node_ +
                                         "' (its lease expired)");
     }
     return Status::Ok();
@@ -761,24 +841,36 @@ class PostgresMetadata : public MetadataStore {
 
   // ---- attachments ----
   Status PutAttachment(int64_t map_id, const AttachmentRecord& a) override {
-    return Query("INSERT INTO attachments(map_id, version, name, blob, bytes, created_us) VALUES ($1,$2,$3,$4,$5,$6) "
-                 "ON CONFLICT (map_id, version, name) DO UPDATE SET blob = EXCLUDED.blob, bytes = EXCLUDED.bytes, "
-                 "created_us = EXCLUDED.created_us",
-                 Params().Add(map_id).Add(a.version).Add(a.name).Add(a.blob).Add(static_cast<int64_t>(a.bytes))
-                     .Add(a.created_us))
+    return Query(
+               "INSERT INTO attachments(map_id, version, name, blob, bytes, created_us) VALUES "
+               "($1,$2,$3,$4,$5,$6) "
+               "ON CONFLICT (map_id, version, name) DO UPDATE SET blob = EXCLUDED.blob, bytes = "
+               "EXCLUDED.bytes, "
+               "created_us = EXCLUDED.created_us",
+               Params()
+                   .Add(map_id)
+                   .Add(a.version)
+                   .Add(a.name)
+                   .Add(a.blob)
+                   .Add(static_cast<int64_t>(a.bytes))
+                   .Add(a.created_us))
         .status();
   }
-  Result<AttachmentRecord> GetAttachment(int64_t map_id, uint32_t version, const std::string& name) override {
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query("SELECT name, version, blob, bytes, created_us FROM attachments WHERE "
-                                           "map_id = $1 AND version = $2 AND name = $3",
-                                           Params().Add(map_id).Add(version).Add(name)));
-    if (r.size() == 0) return Status::NotFound("no attachment '" + name + "' on version " + std::to_string(version));
+  Result<AttachmentRecord> GetAttachment(int64_t map_id, uint32_t version,
+                                         const std::string& name) override {
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows r, Query("SELECT name, version, blob, bytes, created_us FROM attachments WHERE "
+                      "map_id = $1 AND version = $2 AND name = $3",
+                      Params().Add(map_id).Add(version).Add(name)));
+    if (r.size() == 0)
+      return Status::NotFound("no attachment '" + name + "' on version " + std::to_string(version));
     return ReadAttachment(r, 0);
   }
   Result<std::vector<AttachmentRecord>> ListAttachments(int64_t map_id, uint32_t version) override {
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query("SELECT name, version, blob, bytes, created_us FROM attachments WHERE "
-                                           "map_id = $1 AND version = $2 ORDER BY name COLLATE \"C\"",
-                                           Params().Add(map_id).Add(version)));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows r, Query("SELECT name, version, blob, bytes, created_us FROM attachments WHERE "
+                      "map_id = $1 AND version = $2 ORDER BY name COLLATE \"C\"",
+                      Params().Add(map_id).Add(version)));
     std::vector<AttachmentRecord> out;
     for (int i = 0; i < r.size(); ++i) out.push_back(ReadAttachment(r, i));
     return out;
@@ -791,23 +883,27 @@ class PostgresMetadata : public MetadataStore {
       // One snapshot for the three queries.
       MAPKEEP_RETURN_IF_ERROR(c.Run("SET TRANSACTION ISOLATION LEVEL REPEATABLE READ"));
       out.clear();
-      MAPKEEP_ASSIGN_OR_RETURN(Rows m, c.Exec("SELECT m.blob, maps.name, m.from_version, m.tx, m.ty FROM manifests m "
-                                              "JOIN maps ON maps.id = m.map_id"));
+      MAPKEEP_ASSIGN_OR_RETURN(
+          Rows m, c.Exec("SELECT m.blob, maps.name, m.from_version, m.tx, m.ty FROM manifests m "
+                         "JOIN maps ON maps.id = m.map_id"));
       for (int i = 0; i < m.size(); ++i) {
-        out.push_back({m.Text(i, 0), "map " + m.Text(i, 1) + " v" + m.Text(i, 2) + " tile (" + m.Text(i, 3) + "," +
-                                         m.Text(i, 4) + ")"});
+        out.push_back({m.Text(i, 0), "map " + m.Text(i, 1) + " v" + m.Text(i, 2) + " tile (" +
+                                         m.Text(i, 3) + "," + m.Text(i, 4) + ")"});
       }
-      MAPKEEP_ASSIGN_OR_RETURN(Rows v, c.Exec("SELECT v.delta_added_blob, v.delta_removed_blob, maps.name, v.version "
-                                              "FROM versions v JOIN maps ON maps.id = v.map_id"));
+      MAPKEEP_ASSIGN_OR_RETURN(
+          Rows v, c.Exec("SELECT v.delta_added_blob, v.delta_removed_blob, maps.name, v.version "
+                         "FROM versions v JOIN maps ON maps.id = v.map_id"));
       for (int i = 0; i < v.size(); ++i) {
         const std::string where = "map " + v.Text(i, 2) + " v" + v.Text(i, 3);
         if (!v.Text(i, 0).empty()) out.push_back({v.Text(i, 0), where + " delta added"});
         if (!v.Text(i, 1).empty()) out.push_back({v.Text(i, 1), where + " delta removed"});
       }
-      MAPKEEP_ASSIGN_OR_RETURN(Rows a, c.Exec("SELECT a.blob, maps.name, a.version, a.name FROM attachments a JOIN "
-                                              "maps ON maps.id = a.map_id"));
+      MAPKEEP_ASSIGN_OR_RETURN(
+          Rows a, c.Exec("SELECT a.blob, maps.name, a.version, a.name FROM attachments a JOIN "
+                         "maps ON maps.id = a.map_id"));
       for (int i = 0; i < a.size(); ++i) {
-        out.push_back({a.Text(i, 0), "map " + a.Text(i, 1) + " v" + a.Text(i, 2) + " attachment " + a.Text(i, 3)});
+        out.push_back({a.Text(i, 0), "map " + a.Text(i, 1) + " v" + a.Text(i, 2) + " attachment " +
+                                         a.Text(i, 3)});
       }
       return Status::Ok();
     }));
@@ -816,22 +912,24 @@ class PostgresMetadata : public MetadataStore {
 
   Result<std::vector<std::string>> CheckIntegrity() override {
     std::vector<std::string> problems;
-    MAPKEEP_ASSIGN_OR_RETURN(Rows q, Query("SELECT maps.name, maps.head, COUNT(v.version), COALESCE(MAX(v.version), 0) "
-                                           "FROM maps LEFT JOIN versions v ON v.map_id = maps.id GROUP BY maps.id"));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows q, Query("SELECT maps.name, maps.head, COUNT(v.version), COALESCE(MAX(v.version), 0) "
+                      "FROM maps LEFT JOIN versions v ON v.map_id = maps.id GROUP BY maps.id"));
     for (int i = 0; i < q.size(); ++i) {
       if (q.Int(i, 1) != q.Int(i, 2) || q.Int(i, 1) != q.Int(i, 3)) {
-        problems.push_back("map " + q.Text(i, 0) + ": head " + q.Text(i, 1) + " but " + q.Text(i, 2) +
-                           " versions (max " + q.Text(i, 3) + ")");
+        problems.push_back("map " + q.Text(i, 0) + ": head " + q.Text(i, 1) + " but " +
+                           q.Text(i, 2) + " versions (max " + q.Text(i, 3) + ")");
       }
     }
     // A tile is live at most once per version: no two overlapping ranges of one tile.
-    MAPKEEP_ASSIGN_OR_RETURN(Rows o, Query("SELECT maps.name, a.tx, a.ty, a.from_version, b.from_version FROM "
-                                           "manifests a JOIN manifests b ON a.map_id = b.map_id AND a.tx = b.tx AND "
-                                           "a.ty = b.ty AND a.from_version < b.from_version AND a.to_version > "
-                                           "b.from_version JOIN maps ON maps.id = a.map_id LIMIT 100"));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows o, Query("SELECT maps.name, a.tx, a.ty, a.from_version, b.from_version FROM "
+                      "manifests a JOIN manifests b ON a.map_id = b.map_id AND a.tx = b.tx AND "
+                      "a.ty = b.ty AND a.from_version < b.from_version AND a.to_version > "
+                      "b.from_version JOIN maps ON maps.id = a.map_id LIMIT 100"));
     for (int i = 0; i < o.size(); ++i) {
-      problems.push_back("map " + o.Text(i, 0) + " tile (" + o.Text(i, 1) + "," + o.Text(i, 2) + "): rows from v" +
-                         o.Text(i, 3) + " and v" + o.Text(i, 4) + " overlap");
+      problems.push_back("map " + o.Text(i, 0) + " tile (" + o.Text(i, 1) + "," + o.Text(i, 2) +
+                         "): rows from v" + o.Text(i, 3) + " and v" + o.Text(i, 4) + " overlap");
     }
     return problems;
   }
@@ -851,28 +949,38 @@ class PostgresMetadata : public MetadataStore {
     }
     array += "}";
     return InTx([&](Conn& c) -> Status {
-      MAPKEEP_RETURN_IF_ERROR(c.Run("DELETE FROM gc_marks WHERE NOT (blob = ANY($1::text[]))", Params().Add(array)));
-      return c.Run("INSERT INTO gc_marks(blob, marked_at) SELECT unnest($1::text[]), now() ON CONFLICT (blob) DO NOTHING",
-                   Params().Add(array));
+      MAPKEEP_RETURN_IF_ERROR(
+          c.Run("DELETE FROM gc_marks WHERE NOT (blob = ANY($1::text[]))", Params().Add(array)));
+      return c.Run(
+          "INSERT INTO gc_marks(blob, marked_at) SELECT unnest($1::text[]), now() ON CONFLICT "
+          "(blob) DO NOTHING",
+          Params().Add(array));
     });
   }
 
-  Result<uint64_t> SweepBlobs(int64_t grace_s, const std::function<Status(const std::string&)>& remove) override {
+  Result<uint64_t> SweepBlobs(int64_t grace_s,
+                              const std::function<Status(const std::string&)>& remove) override {
     const double grace = static_cast<double>(std::max<int64_t>(grace_s, 0));
-    MAPKEEP_ASSIGN_OR_RETURN(Rows due, Query("SELECT blob FROM gc_marks WHERE marked_at <= now() - make_interval(secs => $1) "
-                                             "ORDER BY blob", Params().Add(grace)));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows due,
+        Query("SELECT blob FROM gc_marks WHERE marked_at <= now() - make_interval(secs => $1) "
+              "ORDER BY blob",
+              Params().Add(grace)));
     uint64_t removed = 0;
     for (int i = 0; i < due.size(); ++i) {
       const std::string blob = due.Text(i, 0);
       MAPKEEP_RETURN_IF_ERROR(InTx([&](Conn& c) -> Status {
-        MAPKEEP_ASSIGN_OR_RETURN(Rows d, c.Exec("DELETE FROM gc_marks WHERE blob = $1 AND marked_at <= now() - "
-                                                "make_interval(secs => $2) RETURNING blob",
-                                                Params().Add(blob).Add(grace)));
+        MAPKEEP_ASSIGN_OR_RETURN(
+            Rows d, c.Exec("DELETE FROM gc_marks WHERE blob = $1 AND marked_at <= now() - "
+                           "make_interval(secs => $2) RETURNING blob",
+                           Params().Add(blob).Add(grace)));
         if (d.size() == 0) return Status::Ok();  // re-used meanwhile
-        MAPKEEP_ASSIGN_OR_RETURN(Rows ref, c.Exec("SELECT EXISTS(SELECT 1 FROM manifests WHERE blob = $1) OR EXISTS("
-                                                  "SELECT 1 FROM versions WHERE delta_added_blob = $1 OR "
-                                                  "delta_removed_blob = $1) OR EXISTS(SELECT 1 FROM attachments "
-                                                  "WHERE blob = $1)", Params().Add(blob)));
+        MAPKEEP_ASSIGN_OR_RETURN(
+            Rows ref, c.Exec("SELECT EXISTS(SELECT 1 FROM manifests WHERE blob = $1) OR EXISTS("
+                             "SELECT 1 FROM versions WHERE delta_added_blob = $1 OR "
+                             "delta_removed_blob = $1) OR EXISTS(SELECT 1 FROM attachments "
+                             "WHERE blob = $1)",
+                             Params().Add(blob)));
         if (ref.Bool(0, 0)) return Status::Ok();  // committed since it was marked
         MAPKEEP_RETURN_IF_ERROR(remove(blob));
         ++removed;
@@ -887,7 +995,8 @@ class PostgresMetadata : public MetadataStore {
   }
 
   Result<std::vector<std::pair<std::string, int64_t>>> Counters() override {
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, Query("SELECT name, value FROM counters ORDER BY name COLLATE \"C\""));
+    MAPKEEP_ASSIGN_OR_RETURN(Rows r,
+                             Query("SELECT name, value FROM counters ORDER BY name COLLATE \"C\""));
     std::vector<std::pair<std::string, int64_t>> out;
     for (int i = 0; i < r.size(); ++i) out.emplace_back(r.Text(i, 0), r.Int(i, 1));
     return out;
@@ -924,15 +1033,19 @@ class PostgresMetadata : public MetadataStore {
   /// Running jobs whose lease ran out go back to queued (attempts kept), counted in
   /// counters.lease_expiries. SKIP LOCKED: claimers never wait for each other here.
   Status RequeueExpired(Conn& c, int* count = nullptr) {
-    MAPKEEP_ASSIGN_OR_RETURN(Rows r, c.Exec("UPDATE jobs SET state = 'queued', stage = '', progress = 0, owner = '', "
-                                            "updated_us = $1 WHERE id IN (SELECT id FROM jobs WHERE state = 'running' "
-                                            "AND lease_until < now() FOR UPDATE SKIP LOCKED)",
-                                            Params().Add(NowUs())));
+    MAPKEEP_ASSIGN_OR_RETURN(
+        Rows r, c.Exec("UPDATE jobs SET state = 'queued', stage = '', progress = 0, owner = '', "
+                       "updated_us = $1 WHERE id IN (SELECT id FROM jobs WHERE state = 'running' "
+                       "AND lease_until < now() FOR UPDATE SKIP LOCKED)",
+                       Params().Add(NowUs())));
     const int64_t n = r.Affected();
     if (count) *count += static_cast<int>(n);
     if (n == 0) return Status::Ok();
-    return c.Run("INSERT INTO counters(name, value) VALUES ('lease_expiries', $1) ON CONFLICT (name) DO UPDATE SET "
-                 "value = counters.value + EXCLUDED.value", Params().Add(n));
+    return c.Run(
+        "INSERT INTO counters(name, value) VALUES ('lease_expiries', $1) ON CONFLICT (name) DO "
+        "UPDATE SET "
+        "value = counters.value + EXCLUDED.value",
+        Params().Add(n));
   }
 
   Pool pool_;

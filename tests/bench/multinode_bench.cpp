@@ -78,8 +78,8 @@ struct Upload {
   std::string archive;
 };
 
-JobsResult RunJobs(testing::PgTestServer& pg, const std::string& tmp, int nodes, const std::string& runner,
-                   const std::vector<Upload>& uploads) {
+JobsResult RunJobs(testing::PgTestServer& pg, const std::string& tmp, int nodes,
+                   const std::string& runner, const std::vector<Upload>& uploads) {
   JobsResult r;
   r.nodes = nodes;
   std::string why;
@@ -105,7 +105,8 @@ JobsResult RunJobs(testing::PgTestServer& pg, const std::string& tmp, int nodes,
     fs::create_directories(root);
     std::ofstream(dir + ".json") << c.dump(2);
     // The production binary (runner as_is is mapkeepd's own).
-    procs.push_back(std::make_unique<daemon::testutil::DaemonProcess>(dir + ".json", testing::BinaryDir() + "/daemon/mapkeepd"));
+    procs.push_back(std::make_unique<daemon::testutil::DaemonProcess>(
+        dir + ".json", testing::BinaryDir() + "/daemon/mapkeepd"));
     endpoints.push_back(procs.back()->frontend());
     if (endpoints.back().empty()) {
       std::fprintf(stderr, "node %d did not start (see %s.log)\n", i, dir.c_str());
@@ -119,7 +120,8 @@ JobsResult RunJobs(testing::PgTestServer& pg, const std::string& tmp, int nodes,
   std::vector<std::pair<size_t, int64_t>> jobs;  // (client, job)
   for (size_t i = 0; i < uploads.size(); ++i) {
     const size_t n = i % clients.size();
-    auto up = daemon::testutil::Upload(*clients[n], uploads[i].map, uploads[i].archive, uint64_t{1} << 20);
+    auto up = daemon::testutil::Upload(*clients[n], uploads[i].map, uploads[i].archive,
+                                       uint64_t{1} << 20);
     if (!up.ok()) {
       std::fprintf(stderr, "upload %zu failed: %s\n", i, up.status().ToString().c_str());
       continue;
@@ -128,12 +130,15 @@ JobsResult RunJobs(testing::PgTestServer& pg, const std::string& tmp, int nodes,
   }
   for (const auto& [n, id] : jobs) {
     auto j = daemon::testutil::WaitJob(*clients[n], id, 1800000);
-    if (j.ok() && (*j)["state"] == "succeeded") r.succeeded++;
-    else if (j.ok()) std::fprintf(stderr, "job %lld: %s\n", static_cast<long long>(id), j->dump().c_str());
+    if (j.ok() && (*j)["state"] == "succeeded")
+      r.succeeded++;
+    else if (j.ok())
+      std::fprintf(stderr, "job %lld: %s\n", static_cast<long long>(id), j->dump().c_str());
   }
   r.seconds = Seconds(Clock::now() - t0);
   r.jobs = static_cast<int>(uploads.size());
-  if (auto st = clients[0]->Call("stats", json::object()); st.ok()) r.redos = st->result.value("commit_redos", uint64_t{0});
+  if (auto st = clients[0]->Call("stats", json::object()); st.ok())
+    r.redos = st->result.value("commit_redos", uint64_t{0});
   for (auto& p : procs) p->Kill(SIGTERM);
   return r;
 }
@@ -195,7 +200,9 @@ ClaimResult RunClaims(testing::PgTestServer& pg, bool quick) {
     r.backlog_s = Seconds(Clock::now() - t0);
   }
   std::sort(claimed.begin(), claimed.end());
-  r.duplicates = static_cast<int>(claimed.size() - static_cast<size_t>(std::unique(claimed.begin(), claimed.end()) - claimed.begin()));
+  r.duplicates = static_cast<int>(
+      claimed.size() -
+      static_cast<size_t>(std::unique(claimed.begin(), claimed.end()) - claimed.begin()));
   // (b) An empty queue polled every 20 ms while a producer adds 100 jobs/s.
   const double poll_s = quick ? 3.0 : 10.0;
   std::atomic<bool> stop{false};
@@ -255,12 +262,15 @@ int main(int argc, char** argv) {
     std::printf("## Several nodes on PostgreSQL\n\nnot run: %s\n", why.c_str());
     return 0;
   }
-  const std::string tmp = (fs::temp_directory_path() / Cat("mapkeep-multinode-bench-", static_cast<int>(getpid()))).string();
+  const std::string tmp =
+      (fs::temp_directory_path() / Cat("mapkeep-multinode-bench-", static_cast<int>(getpid())))
+          .string();
   fs::create_directories(tmp);
   const int sessions = quick ? 24 : 90;
   std::vector<Upload> small;
   for (int i = 0; i < sessions; ++i) {
-    const std::string dir = daemon::testutil::MakeSessionDir(tmp + "/sessions", Cat("s", i), 4, 5000, static_cast<uint32_t>(i + 1));
+    const std::string dir = daemon::testutil::MakeSessionDir(tmp + "/sessions", Cat("s", i), 4,
+                                                             5000, static_cast<uint32_t>(i + 1));
     small.push_back({Cat("m", i % 3), proto::PackSessionDirectory(dir).value()});
   }
   std::vector<JobsResult> jobs;
@@ -270,18 +280,22 @@ int main(int argc, char** argv) {
   std::vector<JobsResult> pipeline_jobs;
   if (!quick) {
     const std::string sim = tmp + "/sim";
-    const std::string cmd = testing::BinaryDir() + "/client/mapkeep simulate --preset block --epochs 4 --scans 6 --beams 16 --out " +
-                            sim + " -q >/dev/null 2>&1";
+    const std::string cmd =
+        testing::BinaryDir() +
+        "/client/mapkeep simulate --preset block --epochs 4 --scans 6 --beams 16 --out " + sim +
+        " -q >/dev/null 2>&1";
     if (std::system(cmd.c_str()) == 0) {
       for (int e = 0; e < 4; ++e) {
         const std::string src = Cat(sim + "/epoch_0", e), dst = Cat(tmp + "/upload/epoch_0", e);
         fs::create_directories(dst);
         for (const auto& entry : fs::directory_iterator(src))
-          if (entry.path().filename() != "gt") fs::copy(entry.path(), dst / entry.path().filename(), fs::copy_options::recursive);
+          if (entry.path().filename() != "gt")
+            fs::copy(entry.path(), dst / entry.path().filename(), fs::copy_options::recursive);
         const std::string archive = proto::PackSessionDirectory(dst).value();
         for (int m = 0; m < 3; ++m) simulated.push_back({Cat("m", m), archive});
       }
-      for (int n = 1; n <= 3; ++n) pipeline_jobs.push_back(RunJobs(*pg, tmp, n, "pipeline", simulated));
+      for (int n = 1; n <= 3; ++n)
+        pipeline_jobs.push_back(RunJobs(*pg, tmp, n, "pipeline", simulated));
     } else {
       std::fprintf(stderr, "mapkeep simulate failed: no pipeline rows\n");
     }
@@ -291,33 +305,49 @@ int main(int argc, char** argv) {
   utsname u{};
   uname(&u);
   std::printf("## Several nodes on PostgreSQL (multinode_bench%s)\n\n", quick ? " --quick" : "");
-  std::printf("Machine: %s %s, %u hardware threads; PostgreSQL from %s (fsync on), private to the "
-              "benchmark, on the same machine.\n\n", u.sysname, u.machine, std::thread::hardware_concurrency(),
-              pg->dir().c_str());
+  std::printf(
+      "Machine: %s %s, %u hardware threads; PostgreSQL from %s (fsync on), private to the "
+      "benchmark, on the same machine.\n\n",
+      u.sysname, u.machine, std::thread::hardware_concurrency(), pg->dir().c_str());
   auto table = [](const std::vector<JobsResult>& rows) {
-    std::printf("| nodes | jobs succeeded | wall s | jobs per hour | commit redos |\n|---|---|---|---|---|\n");
+    std::printf(
+        "| nodes | jobs succeeded | wall s | jobs per hour | commit redos "
+        "|\n|---|---|---|---|---|\n");
     for (const auto& j : rows)
-      std::printf("| %d | %d / %d | %.1f | %.0f | %llu |\n", j.nodes, j.succeeded, j.jobs, j.seconds,
-                  j.seconds > 0 ? j.succeeded / j.seconds * 3600.0 : 0.0, static_cast<unsigned long long>(j.redos));
+      std::printf("| %d | %d / %d | %.1f | %.0f | %llu |\n", j.nodes, j.succeeded, j.jobs,
+                  j.seconds, j.seconds > 0 ? j.succeeded / j.seconds * 3600.0 : 0.0,
+                  static_cast<unsigned long long>(j.redos));
   };
-  std::printf("### Jobs per hour, runner as_is (%d sessions of 4 scans x 5000 points, %zu KiB each, 3 maps)\n\n",
-              sessions, small[0].archive.size() / 1024);
+  std::printf(
+      "### Jobs per hour, runner as_is (%d sessions of 4 scans x 5000 points, %zu KiB each, 3 "
+      "maps)\n\n",
+      sessions, small[0].archive.size() / 1024);
   table(jobs);
   if (!pipeline_jobs.empty()) {
-    std::printf("\n### Jobs per hour, runner pipeline (simulated block site: 4 epochs x 3 maps = %zu jobs, %zu KiB "
-                "sessions)\n\n", simulated.size(), simulated[0].archive.size() / 1024);
+    std::printf(
+        "\n### Jobs per hour, runner pipeline (simulated block site: 4 epochs x 3 maps = %zu jobs, "
+        "%zu KiB "
+        "sessions)\n\n",
+        simulated.size(), simulated[0].archive.size() / 1024);
     table(pipeline_jobs);
   }
   std::printf("\n### Queue claims, 50 clients (one connection each)\n\n");
   std::printf("| phase | claim calls | median ms | p99 ms | max ms |\n|---|---|---|---|---|\n");
-  std::printf("| backlog of %d jobs drained (claim + mark succeeded), %.1f s = %.0f jobs/s, %d claimed twice | %zu | %.2f | %.2f | %.2f |\n",
-              claims.backlog_jobs, claims.backlog_s, claims.backlog_s > 0 ? claims.backlog_jobs / claims.backlog_s : 0.0,
-              claims.duplicates, claims.backlog_ms.size(), Pct(claims.backlog_ms, 0.5), Pct(claims.backlog_ms, 0.99),
-              Pct(claims.backlog_ms, 1.0));
-  std::printf("| empty queue polled every 20 ms by 49 clients, 100 jobs/s arriving | %zu | %.2f | %.2f | %.2f |\n",
-              claims.poll_ms.size(), Pct(claims.poll_ms, 0.5), Pct(claims.poll_ms, 0.99), Pct(claims.poll_ms, 1.0));
-  std::printf("| ... enqueue -> claimed delay | %zu jobs | %.2f | %.2f | %.2f |\n", claims.delay_ms.size(),
-              Pct(claims.delay_ms, 0.5), Pct(claims.delay_ms, 0.99), Pct(claims.delay_ms, 1.0));
+  std::printf(
+      "| backlog of %d jobs drained (claim + mark succeeded), %.1f s = %.0f jobs/s, %d claimed "
+      "twice | %zu | %.2f | %.2f | %.2f |\n",
+      claims.backlog_jobs, claims.backlog_s,
+      claims.backlog_s > 0 ? claims.backlog_jobs / claims.backlog_s : 0.0, claims.duplicates,
+      claims.backlog_ms.size(), Pct(claims.backlog_ms, 0.5), Pct(claims.backlog_ms, 0.99),
+      Pct(claims.backlog_ms, 1.0));
+  std::printf(
+      "| empty queue polled every 20 ms by 49 clients, 100 jobs/s arriving | %zu | %.2f | %.2f | "
+      "%.2f |\n",
+      claims.poll_ms.size(), Pct(claims.poll_ms, 0.5), Pct(claims.poll_ms, 0.99),
+      Pct(claims.poll_ms, 1.0));
+  std::printf("| ... enqueue -> claimed delay | %zu jobs | %.2f | %.2f | %.2f |\n",
+              claims.delay_ms.size(), Pct(claims.delay_ms, 0.5), Pct(claims.delay_ms, 0.99),
+              Pct(claims.delay_ms, 1.0));
   std::error_code ec;
   fs::remove_all(tmp, ec);
   return 0;

@@ -28,7 +28,8 @@ std::string FindBinDir() {
   for (const auto& d : fs::directory_iterator("/usr/lib/postgresql", ec)) {
     const std::string name = d.path().filename().string();
     const int major = std::atoi(name.c_str());
-    if (major > best_major && fs::exists(d.path() / "bin" / "initdb") && fs::exists(d.path() / "bin" / "pg_ctl")) {
+    if (major > best_major && fs::exists(d.path() / "bin" / "initdb") &&
+        fs::exists(d.path() / "bin" / "pg_ctl")) {
       best_major = major;
       best = (d.path() / "bin").string();
     }
@@ -80,8 +81,9 @@ std::unique_ptr<PgTestServer> PgTestServer::Start(std::string* why, const PgTest
   std::unique_ptr<PgTestServer> s(new PgTestServer());
   s->bin_ = FindBinDir();
   if (s->bin_.empty()) {
-    *why = "no PostgreSQL binaries (initdb, pg_ctl) in /usr/lib/postgresql/*/bin or $MAPKEEP_PG_BIN: "
-           "install the `postgresql` package (scripts/setup does)";
+    *why =
+        "no PostgreSQL binaries (initdb, pg_ctl) in /usr/lib/postgresql/*/bin or $MAPKEEP_PG_BIN: "
+        "install the `postgresql` package (scripts/setup does)";
     return nullptr;
   }
   std::string tmpl = (fs::temp_directory_path() / "mapkeep-pg-XXXXXX").string();
@@ -94,8 +96,8 @@ std::unique_ptr<PgTestServer> PgTestServer::Start(std::string* why, const PgTest
   if (::geteuid() == 0) {
     // PostgreSQL refuses to run as root: an unprivileged system user owns the cluster.
     if (Run(std::string("id -u ") + kTestUser + " >/dev/null 2>&1") != 0 &&
-        Run(std::string("useradd --system --no-create-home --shell /usr/sbin/nologin ") + kTestUser +
-            " >/dev/null 2>&1") != 0 &&
+        Run(std::string("useradd --system --no-create-home --shell /usr/sbin/nologin ") +
+            kTestUser + " >/dev/null 2>&1") != 0 &&
         Run(std::string("id -u ") + kTestUser + " >/dev/null 2>&1") != 0) {
       *why = std::string("running as root and cannot create the unprivileged user ") + kTestUser;
       return nullptr;
@@ -109,7 +111,8 @@ std::unique_ptr<PgTestServer> PgTestServer::Start(std::string* why, const PgTest
   }
   const std::string data = s->dir_ + "/data", log = s->dir_ + "/server.log";
   if (Run(prefix + Quote(s->bin_ + "/initdb") + " -D " + Quote(data) +
-          " -A trust -U postgres -E UTF8 --locale=C --no-sync >" + Quote(s->dir_ + "/initdb.log") + " 2>&1") != 0) {
+          " -A trust -U postgres -E UTF8 --locale=C --no-sync >" + Quote(s->dir_ + "/initdb.log") +
+          " 2>&1") != 0) {
     *why = "initdb failed: " + Tail(s->dir_ + "/initdb.log");
     return nullptr;
   }
@@ -119,8 +122,8 @@ std::unique_ptr<PgTestServer> PgTestServer::Start(std::string* why, const PgTest
                        " -c listen_addresses=127.0.0.1 -c max_connections=" +
                        std::to_string(options.max_connections);
     if (!options.fsync) opts += " -c fsync=off -c full_page_writes=off";
-    if (Run(prefix + Quote(s->bin_ + "/pg_ctl") + " -D " + Quote(data) + " -l " + Quote(log) + " -w -t 60 -o " +
-            Quote(opts) + " start >/dev/null 2>&1") == 0) {
+    if (Run(prefix + Quote(s->bin_ + "/pg_ctl") + " -D " + Quote(data) + " -l " + Quote(log) +
+            " -w -t 60 -o " + Quote(opts) + " start >/dev/null 2>&1") == 0) {
       s->start_options_ = opts;
       return s;
     }
@@ -132,14 +135,16 @@ std::unique_ptr<PgTestServer> PgTestServer::Start(std::string* why, const PgTest
 PgTestServer::~PgTestServer() {
   if (port_ != 0) {
     const std::string prefix = as_user_.empty() ? "" : "runuser -u " + as_user_ + " -- ";
-    (void)Run(prefix + Quote(bin_ + "/pg_ctl") + " -D " + Quote(dir_ + "/data") + " -m immediate -w stop >/dev/null 2>&1");
+    (void)Run(prefix + Quote(bin_ + "/pg_ctl") + " -D " + Quote(dir_ + "/data") +
+              " -m immediate -w stop >/dev/null 2>&1");
   }
   std::error_code ec;
   if (!dir_.empty()) fs::remove_all(dir_, ec);
 }
 
 std::string PgTestServer::Conninfo(const std::string& db) const {
-  return "host=127.0.0.1 port=" + std::to_string(port_) + " user=postgres dbname=" + db + " connect_timeout=10";
+  return "host=127.0.0.1 port=" + std::to_string(port_) + " user=postgres dbname=" + db +
+         " connect_timeout=10";
 }
 
 std::string PgTestServer::CreateDatabase(const std::string& name, std::string* why) {
@@ -150,8 +155,8 @@ std::string PgTestServer::CreateDatabase(const std::string& name, std::string* w
     }
   }
   const std::string out = dir_ + "/psql.log";
-  if (Run(Quote(bin_ + "/psql") + " -X -q " + Quote(Conninfo()) + " -c " + Quote("CREATE DATABASE " + name) + " >" +
-          Quote(out) + " 2>&1") != 0) {
+  if (Run(Quote(bin_ + "/psql") + " -X -q " + Quote(Conninfo()) + " -c " +
+          Quote("CREATE DATABASE " + name) + " >" + Quote(out) + " 2>&1") != 0) {
     *why = "CREATE DATABASE " + name + " failed: " + Tail(out);
     return "";
   }
@@ -167,19 +172,21 @@ std::string PgTestServer::FreshDatabase(std::string* why) {
 bool PgTestServer::Restart(std::string* why) {
   const std::string prefix = as_user_.empty() ? "" : "runuser -u " + as_user_ + " -- ";
   const std::string data = dir_ + "/data", log = dir_ + "/server.log";
-  if (Run(prefix + Quote(bin_ + "/pg_ctl") + " -D " + Quote(data) + " -m fast -w -t 60 stop >/dev/null 2>&1") != 0 ||
-      Run(prefix + Quote(bin_ + "/pg_ctl") + " -D " + Quote(data) + " -l " + Quote(log) + " -w -t 60 -o " +
-          Quote(start_options_) + " start >/dev/null 2>&1") != 0) {
+  if (Run(prefix + Quote(bin_ + "/pg_ctl") + " -D " + Quote(data) +
+          " -m fast -w -t 60 stop >/dev/null 2>&1") != 0 ||
+      Run(prefix + Quote(bin_ + "/pg_ctl") + " -D " + Quote(data) + " -l " + Quote(log) +
+          " -w -t 60 -o " + Quote(start_options_) + " start >/dev/null 2>&1") != 0) {
     *why = "pg_ctl restart failed: " + Tail(log);
     return false;
   }
   return true;
 }
 
-std::string PgTestServer::Query(const std::string& conninfo, const std::string& sql, std::string* why) {
+std::string PgTestServer::Query(const std::string& conninfo, const std::string& sql,
+                                std::string* why) {
   const std::string out = dir_ + "/query.out";
-  if (Run(Quote(bin_ + "/psql") + " -X -q -At " + Quote(conninfo) + " -c " + Quote(sql) + " >" + Quote(out) +
-          " 2>&1") != 0) {
+  if (Run(Quote(bin_ + "/psql") + " -X -q -At " + Quote(conninfo) + " -c " + Quote(sql) + " >" +
+          Quote(out) + " 2>&1") != 0) {
     *why = "psql failed: " + Tail(out);
     return "";
   }

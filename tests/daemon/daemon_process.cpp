@@ -9,7 +9,8 @@
 namespace mapkeep::daemon::testutil {
 
 DaemonProcess::DaemonProcess(const std::string& config_path, const std::string& binary) {
-  const std::string bin = binary.empty() ? testing::BinaryDir() + "/tests/daemon/mapkeepd_testnode" : binary;
+  const std::string bin =
+      binary.empty() ? testing::BinaryDir() + "/tests/daemon/mapkeepd_testnode" : binary;
   int out[2];
   if (pipe(out) != 0) return;
   pid_ = fork();
@@ -30,7 +31,8 @@ DaemonProcess::DaemonProcess(const std::string& config_path, const std::string& 
     if (a != std::string::npos && b != std::string::npos) {
       frontend_ = s.substr(a + 9, b - a - 9);
       events_ = s.substr(b + 8);
-      while (!events_.empty() && (events_.back() == '\n' || events_.back() == '\r')) events_.pop_back();
+      while (!events_.empty() && (events_.back() == '\n' || events_.back() == '\r'))
+        events_.pop_back();
     }
   }
   out_ = f;

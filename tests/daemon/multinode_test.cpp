@@ -7,6 +7,7 @@
 //
 // Uploads to one map are made one after the other (each waits for its job), so that the order
 // per map is defined; the two maps' uploads and jobs run concurrently on the three nodes.
+#include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
 
@@ -17,8 +18,6 @@
 #include <fstream>
 #include <mutex>
 #include <thread>
-
-#include <gtest/gtest.h>
 
 #include "proto/checksum.h"
 #include "proto/client.h"
@@ -49,13 +48,14 @@ std::string Numbered(const char* prefix, int i) {
 }
 
 json NodeConfig(const std::string& dir, const std::string& backend, int stage_ms) {
-  return {{"store", dir},
-          {"backend", backend},
-          {"endpoints", {{"frontend", "tcp://127.0.0.1:0"}, {"events", "tcp://127.0.0.1:0"}}},
-          {"workers", 1},
-          {"limits", {{"chunk_bytes", kChunk}, {"min_free_disk_bytes", 0}, {"upload_sync_bytes", 0}}},
-          {"pipeline", {{"runner", "slow"}, {"stage_ms", stage_ms}}},  // tests/daemon/slow_runner.h
-          {"log", {{"file", dir + ".log"}, {"level", "warn"}}}};
+  return {
+      {"store", dir},
+      {"backend", backend},
+      {"endpoints", {{"frontend", "tcp://127.0.0.1:0"}, {"events", "tcp://127.0.0.1:0"}}},
+      {"workers", 1},
+      {"limits", {{"chunk_bytes", kChunk}, {"min_free_disk_bytes", 0}, {"upload_sync_bytes", 0}}},
+      {"pipeline", {{"runner", "slow"}, {"stage_ms", stage_ms}}},  // tests/daemon/slow_runner.h
+      {"log", {{"file", dir + ".log"}, {"level", "warn"}}}};
 }
 
 std::unique_ptr<proto::Client> Connect(const std::string& endpoint, int robot) {
@@ -83,7 +83,8 @@ std::vector<VersionSummary> History(storage::MapStore& store, const std::string&
   EXPECT_TRUE(vs.ok()) << vs.status().ToString();
   if (!vs.ok()) return out;
   for (const auto& v : *vs) {
-    VersionSummary s{v.version, v.parent, v.author, v.num_points, v.num_tiles, v.tiles_changed, v.points_added, {}};
+    VersionSummary s{v.version,   v.parent,        v.author,       v.num_points,
+                     v.num_tiles, v.tiles_changed, v.points_added, {}};
     auto manifest = store.GetManifest(map, v.version);
     EXPECT_TRUE(manifest.ok());
     if (manifest.ok())
@@ -138,7 +139,8 @@ class Cluster {
 
 // Uploads `archive` as robot `robot` through node `node` (a failing node: the next one, as a
 // robot that reaches another node) and waits for its job; returns the job document.
-json UploadAndWait(Cluster& cluster, int node, int robot, const std::string& map, const std::string& archive) {
+json UploadAndWait(Cluster& cluster, int node, int robot, const std::string& map,
+                   const std::string& archive) {
   int64_t job_id = 0;
   const auto deadline = Clock::now() + std::chrono::seconds(60);
   for (int attempt = 0; job_id == 0 && Clock::now() < deadline; ++attempt) {
@@ -162,7 +164,8 @@ json UploadAndWait(Cluster& cluster, int node, int robot, const std::string& map
 }
 
 TEST(MultiNode, ThreeNodesFiveRobotsTwentySessionsAndAKill9) {
-  if (!testing::HavePostgresBinaries()) GTEST_SKIP() << "PostgreSQL is not installed: install the `postgresql` package";
+  if (!testing::HavePostgresBinaries())
+    GTEST_SKIP() << "PostgreSQL is not installed: install the `postgresql` package";
   std::string why;
   testing::PgTestServer* pg = testing::SharedPgServer(&why);
   ASSERT_NE(pg, nullptr) << why;
@@ -183,12 +186,14 @@ TEST(MultiNode, ThreeNodesFiveRobotsTwentySessionsAndAKill9) {
   {
     auto c = Connect(cluster.Endpoint(0), 0);
     ASSERT_TRUE(c);
-    for (const char* m : kMaps) ASSERT_TRUE(c->Call("create_map", {{"name", m}, {"tile_size_m", 10.0}}).ok());
+    for (const char* m : kMaps)
+      ASSERT_TRUE(c->Call("create_map", {{"name", m}, {"tile_size_m", 10.0}}).ok());
   }
   std::array<json, kSessions> jobs;
   // Map b: its sessions in order, through nodes 1, 2, 0, ... (and whichever is alive).
   std::thread map_b([&] {
-    for (int i = 1; i < kSessions; i += 2) jobs[i] = UploadAndWait(cluster, i % kNodes, robot_of(i), map_of(i), archives[i]);
+    for (int i = 1; i < kSessions; i += 2)
+      jobs[i] = UploadAndWait(cluster, i % kNodes, robot_of(i), map_of(i), archives[i]);
   });
   // Map a, with the kill: session 6's job runs on some node K; robot 8 starts uploading session
   // 8 to K; K is killed -9; the job is taken over by another node when its lease expires; K
@@ -207,12 +212,18 @@ TEST(MultiNode, ThreeNodesFiveRobotsTwentySessionsAndAKill9) {
       std::string owner;
       const auto deadline = Clock::now() + std::chrono::seconds(30);
       while (owner.empty() && Clock::now() < deadline) {
-        const std::string row = pg->Query(conninfo, Numbered("SELECT owner FROM jobs WHERE id = ", static_cast<int>(killed_job)) +
-                                                        " AND state = 'running' AND stage = 'persistence'", &why);
-        if (!row.empty()) owner = row;
-        else std::this_thread::sleep_for(std::chrono::milliseconds(20));  // polling the job
+        const std::string row =
+            pg->Query(conninfo,
+                      Numbered("SELECT owner FROM jobs WHERE id = ", static_cast<int>(killed_job)) +
+                          " AND state = 'running' AND stage = 'persistence'",
+                      &why);
+        if (!row.empty())
+          owner = row;
+        else
+          std::this_thread::sleep_for(std::chrono::milliseconds(20));  // polling the job
       }
-      ASSERT_EQ(owner.rfind("node-", 0), 0u) << "job " << killed_job << " never ran mid-stage: " << why;
+      ASSERT_EQ(owner.rfind("node-", 0), 0u)
+          << "job " << killed_job << " never ran mid-stage: " << why;
       killed = std::stoi(owner.substr(5));
       // Robot 8 is in the middle of its upload to K.
       auto ck = Connect(cluster.Endpoint(killed), robot_of(8));
@@ -231,7 +242,8 @@ TEST(MultiNode, ThreeNodesFiveRobotsTwentySessionsAndAKill9) {
       // Robot 8 resumes on the restarted node: only the rest is missing.
       auto cr = Connect(cluster.Endpoint(killed), robot_of(8));
       ASSERT_TRUE(cr);
-      auto begin = cr->Call("upload_begin", {{"map", map_of(8)}, {"session", {{"robot", "test"}}},
+      auto begin = cr->Call("upload_begin", {{"map", map_of(8)},
+                                             {"session", {{"robot", "test"}}},
                                              {"total_bytes", archives[8].size()},
                                              {"checksum", proto::Fnv1a64Hex(archives[8])},
                                              {"format", std::string(proto::kArchiveFormat)}});
@@ -269,11 +281,13 @@ TEST(MultiNode, ThreeNodesFiveRobotsTwentySessionsAndAKill9) {
   ASSERT_TRUE(fsck.ok()) << fsck.status().ToString();
   EXPECT_TRUE(fsck->ok()) << fsck->errors.front();
   // And as an operator runs it, with the CLI on the shared store.
-  const auto cli = testing::RunMapkeep("--store " + tmp.path() + "/shared --postgres '" + conninfo + "' fsck");
+  const auto cli =
+      testing::RunMapkeep("--store " + tmp.path() + "/shared --postgres '" + conninfo + "' fsck");
   EXPECT_EQ(cli.code, 0) << cli.out;
   EXPECT_EQ(cli.out.rfind("clean", 0), 0u) << cli.out;
-  const std::string lease_expiries =
-      pg->Query(conninfo, "SELECT COALESCE((SELECT value FROM counters WHERE name = 'lease_expiries'), 0)", &why);
+  const std::string lease_expiries = pg->Query(
+      conninfo, "SELECT COALESCE((SELECT value FROM counters WHERE name = 'lease_expiries'), 0)",
+      &why);
   EXPECT_EQ(lease_expiries, "1") << why;
   {
     // What an operator's monitoring sees on any node (deploy/MULTINODE.md).
@@ -294,7 +308,8 @@ TEST(MultiNode, ThreeNodesFiveRobotsTwentySessionsAndAKill9) {
     testutil::DaemonProcess single(ref_dir + ".json");
     ASSERT_FALSE(single.frontend().empty());
     auto c = Connect(single.frontend(), 0);
-    for (const char* m : kMaps) ASSERT_TRUE(c->Call("create_map", {{"name", m}, {"tile_size_m", 10.0}}).ok());
+    for (const char* m : kMaps)
+      ASSERT_TRUE(c->Call("create_map", {{"name", m}, {"tile_size_m", 10.0}}).ok());
     for (int i = 0; i < kSessions; ++i) {
       auto rc = Connect(single.frontend(), robot_of(i));
       auto up = testutil::Upload(*rc, map_of(i), archives[i], kChunk);
@@ -313,9 +328,9 @@ TEST(MultiNode, ThreeNodesFiveRobotsTwentySessionsAndAKill9) {
     ASSERT_EQ(want.size(), static_cast<size_t>(kSessions / 2)) << m;
     ASSERT_EQ(got.size(), want.size()) << m;
     for (size_t v = 0; v < want.size(); ++v) {
-      EXPECT_TRUE(got[v] == want[v]) << "map " << m << " version " << want[v].version << ": author " << got[v].author
-                                     << " vs " << want[v].author << ", points " << got[v].num_points << " vs "
-                                     << want[v].num_points;
+      EXPECT_TRUE(got[v] == want[v])
+          << "map " << m << " version " << want[v].version << ": author " << got[v].author << " vs "
+          << want[v].author << ", points " << got[v].num_points << " vs " << want[v].num_points;
     }
   }
 }

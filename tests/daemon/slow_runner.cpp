@@ -29,7 +29,8 @@ std::optional<Result<JobRunner>> SlowRunnerOverride(const nlohmann::json& pipeli
   if (!pipeline.is_object() || pipeline.value("runner", "") != "slow") return std::nullopt;
   const nlohmann::json ms = pipeline.value("stage_ms", nlohmann::json(100));
   if (!ms.is_number_integer() || ms.get<int64_t>() < 0 || ms.get<int64_t>() > 3600000)
-    return Result<JobRunner>(Status::InvalidArgument("pipeline.stage_ms must be a non-negative integer"));
+    return Result<JobRunner>(
+        Status::InvalidArgument("pipeline.stage_ms must be a non-negative integer"));
   return Result<JobRunner>(MakeSlowRunner(ms.get<int>()));
 }
 

@@ -5,9 +5,8 @@
 // its stages. It honours the runner contract of daemon/runner.h (cancellation at stage
 // boundaries, one version per job).
 
-#include <optional>
-
 #include <nlohmann/json.hpp>
+#include <optional>
 
 #include "daemon/backend.h"
 #include "daemon/runner.h"
@@ -18,6 +17,7 @@ JobRunner MakeSlowRunner(int stage_ms);
 
 /// For DaemonMain (tests/daemon/mapkeepd_testnode.cpp): {"runner": "slow", "stage_ms": N} ->
 /// MakeSlowRunner(N); any other pipeline object -> nullopt (mapkeepd's own runners).
-std::optional<Result<JobRunner>> SlowRunnerOverride(const nlohmann::json& pipeline, Backend* backend);
+std::optional<Result<JobRunner>> SlowRunnerOverride(const nlohmann::json& pipeline,
+                                                    Backend* backend);
 
 }  // namespace mapkeep::daemon::testutil

@@ -23,7 +23,8 @@ TEST(DirBlobStore, PutReadListRemove) {
   fs::create_directories(tmp.path() + "/tmp");
   std::atomic<int> n{0};
   FaultInjectionEnv env(DefaultEnv());
-  auto store = OpenDirBlobStore(&env, tmp.path(), [&] { return tmp.path() + "/tmp/" + std::to_string(++n) + ".tmp"; });
+  auto store = OpenDirBlobStore(
+      &env, tmp.path(), [&] { return tmp.path() + "/tmp/" + std::to_string(++n) + ".tmp"; });
   ASSERT_TRUE(store.ok()) << store.status().ToString();
   BlobStore& b = **store;
   const std::vector<uint8_t> bytes = {1, 2, 3, 4, 5, 6, 7, 8, 9};

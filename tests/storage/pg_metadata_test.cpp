@@ -31,14 +31,16 @@ PointCloud TileCloud(TileKey k, uint32_t seed, size_t n = 100) {
   std::uniform_real_distribution<float> u(0.01f, 9.99f);
   PointCloud c(n);
   for (size_t i = 0; i < n; ++i)
-    c.points[i] = Eigen::Vector3f(static_cast<float>(k.ix * kTile) + u(rng), static_cast<float>(k.iy * kTile) + u(rng), u(rng));
+    c.points[i] = Eigen::Vector3f(static_cast<float>(k.ix * kTile) + u(rng),
+                                  static_cast<float>(k.iy * kTile) + u(rng), u(rng));
   return c;
 }
 
 class PgMetadata : public ::testing::Test {
  protected:
   void SetUp() override {
-    if (!testing::HavePostgresBinaries()) GTEST_SKIP() << "PostgreSQL is not installed: install the `postgresql` package";
+    if (!testing::HavePostgresBinaries())
+      GTEST_SKIP() << "PostgreSQL is not installed: install the `postgresql` package";
     std::string why;
     pg_ = testing::SharedPgServer(&why);
     ASSERT_NE(pg_, nullptr) << why;
@@ -74,12 +76,14 @@ JobRecord AJob() {
 }
 
 TEST_F(PgMetadata, BadConninfoIsAClearError) {
-  auto m = OpenPostgresMetadata("host=127.0.0.1 port=1 user=postgres password=secret connect_timeout=5");
+  auto m =
+      OpenPostgresMetadata("host=127.0.0.1 port=1 user=postgres password=secret connect_timeout=5");
   ASSERT_FALSE(m.ok());
   EXPECT_EQ(m.status().code(), StatusCode::kIoError);
   EXPECT_NE(m.status().message().find("cannot connect"), std::string::npos) << m.status().message();
   EXPECT_NE(m.status().message().find("port=1"), std::string::npos) << m.status().message();
-  EXPECT_EQ(m.status().message().find("secret"), std::string::npos) << "the password leaked: " << m.status().message();
+  EXPECT_EQ(m.status().message().find("secret"), std::string::npos)
+      << "the password leaked: " << m.status().message();
   EXPECT_EQ(OpenPostgresMetadata("").status().code(), StatusCode::kInvalidArgument);
 }
 
@@ -99,7 +103,8 @@ TEST_F(PgMetadata, AServerRestartCostsAtMostOneFailedCallPerPooledConnection) {
     if (head.ok()) break;
     ++failures;
     EXPECT_EQ(head.status().code(), StatusCode::kIoError);
-    EXPECT_NE(head.status().message().find("postgres"), std::string::npos) << head.status().message();
+    EXPECT_NE(head.status().message().find("postgres"), std::string::npos)
+        << head.status().message();
   }
   ASSERT_TRUE(head.ok()) << head.status().ToString();
   EXPECT_EQ(*head, 1u);
@@ -130,7 +135,8 @@ TEST_F(PgMetadata, AnExpiredLeaseIsRequeuedAndTheOldOwnerLosesTheJob) {
   EXPECT_EQ((*cb)->id, *id2);
   EXPECT_FALSE(b->ClaimNextJob()->has_value());
   EXPECT_TRUE(a->RenewJobLease(*id1).ok());
-  EXPECT_EQ(b->RenewJobLease(*id1).code(), StatusCode::kFailedPrecondition) << "b does not hold job 1";
+  EXPECT_EQ(b->RenewJobLease(*id1).code(), StatusCode::kFailedPrecondition)
+      << "b does not hold job 1";
   // b keeps its lease alive; a stops heartbeating job 1 (as if killed): b takes it over.
   std::optional<JobRecord> taken;
   const auto deadline = Clock::now() + std::chrono::seconds(20);
@@ -138,8 +144,10 @@ TEST_F(PgMetadata, AnExpiredLeaseIsRequeuedAndTheOldOwnerLosesTheJob) {
     ASSERT_TRUE(b->RenewJobLease(*id2).ok());
     auto c = b->ClaimNextJob();
     ASSERT_TRUE(c.ok()) << c.status().ToString();
-    if (c->has_value()) taken = **c;
-    else std::this_thread::sleep_for(std::chrono::milliseconds(100));  // polling the queue
+    if (c->has_value())
+      taken = **c;
+    else
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));  // polling the queue
   }
   ASSERT_TRUE(taken.has_value()) << "the expired job was never re-queued";
   EXPECT_EQ(taken->id, *id1);
@@ -262,7 +270,8 @@ TEST_F(PgMetadata, GcSweepsOnlyBlobsMarkedForTheGracePeriodAndStillUnreferenced)
     EXPECT_TRUE(enc.ok());
     const std::string id = HashToHex(Hash64(enc->data(), enc->size()));
     std::ofstream(a->BlobPath(id), std::ios::binary)
-        .write(reinterpret_cast<const char*>(enc->data()), static_cast<std::streamsize>(enc->size()));
+        .write(reinterpret_cast<const char*>(enc->data()),
+               static_cast<std::streamsize>(enc->size()));
     return id;
   };
   const std::string reused = write_orphan({1, 0}, 5);

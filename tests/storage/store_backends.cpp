@@ -31,8 +31,9 @@ void BackendTest::SetUp() {
   g_backend = GetParam();
   if (g_backend != "postgres") return;
   if (!testing::HavePostgresBinaries()) {
-    GTEST_SKIP() << "PostgreSQL is not installed (no initdb/pg_ctl in /usr/lib/postgresql/*/bin): "
-                    "install the `postgresql` package (scripts/setup does) to run the PostgreSQL variant";
+    GTEST_SKIP()
+        << "PostgreSQL is not installed (no initdb/pg_ctl in /usr/lib/postgresql/*/bin): "
+           "install the `postgresql` package (scripts/setup does) to run the PostgreSQL variant";
   }
   std::string why;
   ASSERT_NE(testing::SharedPgServer(&why), nullptr) << "could not start PostgreSQL: " << why;

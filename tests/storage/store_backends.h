@@ -27,6 +27,6 @@ class BackendTest : public ::testing::TestWithParam<std::string> {
 
 }  // namespace mapkeep::storage
 
-#define MAPKEEP_INSTANTIATE_BACKENDS(fixture)                                                   \
-  INSTANTIATE_TEST_SUITE_P(Backends, fixture, ::testing::Values("sqlite", "postgres"),         \
+#define MAPKEEP_INSTANTIATE_BACKENDS(fixture)                                          \
+  INSTANTIATE_TEST_SUITE_P(Backends, fixture, ::testing::Values("sqlite", "postgres"), \
                            [](const ::testing::TestParamInfo<std::string>& i) { return i.param; })
