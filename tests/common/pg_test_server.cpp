@@ -1,8 +1,10 @@
 #include "tests/common/pg_test_server.h"
 
 #include <arpa/inet.h>
+#include <fcntl.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <cstdlib>
@@ -125,6 +127,7 @@ std::unique_ptr<PgTestServer> PgTestServer::Start(std::string* why, const PgTest
     if (Run(prefix + Quote(s->bin_ + "/pg_ctl") + " -D " + Quote(data) + " -l " + Quote(log) +
             " -w -t 60 -o " + Quote(opts) + " start >/dev/null 2>&1") == 0) {
       s->start_options_ = opts;
+      s->StartWatchdog(prefix);
       return s;
     }
   }
@@ -132,7 +135,42 @@ std::unique_ptr<PgTestServer> PgTestServer::Start(std::string* why, const PgTest
   return nullptr;
 }
 
+// A test process that crashes (or is killed) never runs the destructor: a watchdog process,
+// reading a close-on-exec pipe whose only writer is this process, sees end-of-file when the
+// process is gone and then stops the server and removes its directory.
+void PgTestServer::StartWatchdog(const std::string& prefix) {
+  int p[2];
+  if (pipe2(p, O_CLOEXEC) != 0) return;
+  const std::string script = "while read -r _; do :; done; " + prefix + Quote(bin_ + "/pg_ctl") + " -D " +
+                             Quote(dir_ + "/data") + " -m immediate -w stop >/dev/null 2>&1; rm -rf " +
+                             Quote(dir_);
+  const pid_t pid = fork();
+  if (pid == 0) {
+    dup2(p[0], 0);  // dup2 clears close-on-exec on the copy
+    const int devnull = open("/dev/null", O_WRONLY);
+    if (devnull >= 0) {  // not the test's stdout/stderr: a runner waiting on them must not wait for us
+      dup2(devnull, 1);
+      dup2(devnull, 2);
+    }
+    execl("/bin/sh", "sh", "-c", script.c_str(), static_cast<char*>(nullptr));
+    _exit(127);
+  }
+  close(p[0]);
+  if (pid < 0) {
+    close(p[1]);
+    return;
+  }
+  watchdog_pid_ = pid;
+  watchdog_fd_ = p[1];
+}
+
 PgTestServer::~PgTestServer() {
+  if (watchdog_fd_ >= 0) {
+    close(watchdog_fd_);  // the watchdog stops the server and removes the directory
+    int status = 0;
+    waitpid(watchdog_pid_, &status, 0);
+    return;
+  }
   if (port_ != 0) {
     const std::string prefix = as_user_.empty() ? "" : "runuser -u " + as_user_ + " -- ";
     (void)Run(prefix + Quote(bin_ + "/pg_ctl") + " -D " + Quote(dir_ + "/data") +

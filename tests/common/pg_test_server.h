@@ -7,7 +7,8 @@
 // (Debian's `postgresql` package, installed by scripts/setup).
 //
 // Thread safety: Start/CreateDatabase from one thread; the server itself takes any number of
-// connections. The destructor stops the server (immediate) and removes the directory.
+// connections. The destructor stops the server (immediate) and removes the directory; so does a
+// watchdog process when the test process dies without running it (a crash, kill -9).
 
 #include <memory>
 #include <string>
@@ -46,9 +47,12 @@ class PgTestServer {
 
  private:
   PgTestServer() = default;
+  void StartWatchdog(const std::string& prefix);
   std::string bin_, dir_, as_user_, start_options_;
   int port_ = 0;
   int next_db_ = 0;
+  int watchdog_fd_ = -1;
+  int watchdog_pid_ = -1;
 };
 
 /// One server per test process, started on first use; nullptr (with *why) as Start. Stopped at
