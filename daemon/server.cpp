@@ -4,6 +4,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <condition_variable>
 #include <deque>
 #include <filesystem>
 #include <unordered_map>
@@ -714,12 +715,18 @@ Handled Server::Impl::HandleStats() {
   q.limit = 1000000;
   MK_TRY_ASSIGN(auto jobs, backend->ListJobs(q));
   json counts = {{kJobQueued, 0}, {kJobRunning, 0}, {kJobSucceeded, 0}, {kJobFailed, 0}, {kJobCancelled, 0}};
-  for (const auto& j : jobs) counts[j.state] = counts.value(j.state, 0) + 1;
+  uint64_t redos = 0;  // commits redone on a moved head (region conflicts), over the listed jobs
+  for (const auto& j : jobs) {
+    counts[j.state] = counts.value(j.state, 0) + 1;
+    if (j.result.contains("redone_on_new_head") && j.result["redone_on_new_head"].is_number_unsigned())
+      redos += j.result["redone_on_new_head"].get<uint64_t>();
+  }
   auto store = backend->Stats();
   auto free_bytes = FreeDiskBytes(backend->dir());
   double uptime = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
   return Ok({{"uptime_s", uptime}, {"requests", requests}, {"errors", errors}, {"jobs", counts},
-             {"queue_depth", counts[kJobQueued]}, {"workers", config.workers}, {"busy_workers", busy_workers.load()},
+             {"queue_depth", counts[kJobQueued]}, {"commit_redos", redos}, {"workers", config.workers},
+             {"busy_workers", busy_workers.load()},
              {"uploads_open", uploads->OpenCount()}, {"store", store.ok() ? *store : json::object()},
              {"free_disk_bytes", free_bytes.ok() ? *free_bytes : 0}, {"curve", !allow.empty()}});
 }
@@ -784,8 +791,33 @@ void Server::Impl::RunJob(Job job, zmq::socket_t& push) {
     job.progress = fraction;
     job_event(job);
   };
+  // Several nodes (backend "postgres"): the job is this node's only while its lease is renewed.
+  // A heartbeat thread renews it every lease_s / 3; when the renewal is refused (the lease ran
+  // out, e.g. the node stalled, and another node took the job over) the job stops here and its
+  // end is not recorded by this node.
+  std::atomic<bool> lease_lost{false};
+  std::mutex hb_mu;
+  std::condition_variable hb_cv;
+  bool hb_done = false;
+  std::thread heartbeat;
+  if (config.backend == "postgres") {
+    const auto period = std::chrono::milliseconds(static_cast<int64_t>(config.postgres.lease_s * 1000.0 / 3.0));
+    heartbeat = std::thread([&, period] {
+      std::unique_lock lock(hb_mu);
+      while (!hb_cv.wait_for(lock, period, [&] { return hb_done; })) {
+        lock.unlock();
+        Status r = backend->RenewJobLease(job.id);
+        if (!r.ok()) {
+          if (r.code() == StatusCode::kFailedPrecondition) lease_lost = true;
+          log->warn("job {}: lease renewal failed: {}", job.id, r.ToString());
+        }
+        lock.lock();
+        if (lease_lost.load()) return;
+      }
+    });
+  }
   ctx.cancelled = [&] {
-    if (stop.load()) return true;
+    if (stop.load() || lease_lost.load()) return true;
     std::lock_guard lock(cancel_mu);
     return cancel_requested.count(job.id) > 0;
   };
@@ -802,6 +834,20 @@ void Server::Impl::RunJob(Job job, zmq::socket_t& push) {
     }
   }
   fs::remove_all(ctx.work_dir, ec);
+  if (heartbeat.joinable()) {
+    {
+      std::lock_guard lock(hb_mu);
+      hb_done = true;
+    }
+    hb_cv.notify_all();
+    heartbeat.join();
+  }
+  if (lease_lost.load()) {
+    log->warn("job {} (map '{}') lost its lease: another node runs it now; its end is not recorded here", job.id, job.map);
+    std::lock_guard lock(cancel_mu);
+    cancel_requested.erase(job.id);
+    return;
+  }
   JobPatch p;
   if (st.ok()) {
     p.state = kJobSucceeded;

@@ -12,6 +12,11 @@
 // and the points it added, each with its change class, so any version is explained and diffed
 // without recomputation.
 //
+// Several nodes (StoreOptions::postgres_conninfo): the metadata is in PostgreSQL and the
+// directory (blobs/, sessions/, tmp/) is shared (NFS, CephFS); blob names are content hashes,
+// so nodes writing the same blob write the same bytes, and every file goes temp -> fsync ->
+// rename -> fsync(dir), which these file systems keep atomic.
+//
 // Crash safety. CommitVersion writes every new blob to tmp/, fsyncs it, renames it into blobs/,
 // fsyncs the directories, and only then runs one metadata transaction (synchronous=FULL); it
 // returns (acknowledges) after that transaction. A crash before the transaction leaves only
@@ -41,6 +46,7 @@
 #include "core/common/status.h"
 #include "core/common/transform.h"
 #include "storage/blob_format.h"
+#include "storage/blob_store.h"
 #include "storage/env.h"
 #include "storage/metadata.h"
 
@@ -56,6 +62,12 @@ struct StoreOptions {
   int64_t session_retention_s = 0;    // 0 = sessions are kept forever
   uint64_t min_free_bytes = uint64_t{16} << 20;  // commits refuse (ResourceExhausted) below
   int busy_timeout_ms = 10000;        // SQLite busy timeout (other processes writing)
+  /// Non-empty: the metadata lives in PostgreSQL (libpq conninfo) instead of <dir>/mapkeep.db,
+  /// and <dir> is the blob/session directory shared by every node (issue 25). Gc then marks
+  /// unreferenced blobs in the database and removes them at a later pass, once they have been
+  /// marked for gc_grace_s (database clock) and are still unreferenced.
+  std::string postgres_conninfo;
+  PostgresOptions postgres;           // node id, job lease (used with postgres_conninfo only)
 };
 
 /// An axis-aligned box in the map frame's x-y plane (z unbounded), metres, inclusive.
@@ -310,6 +322,8 @@ class MapStore {
 
   /// Path of a blob file (blobs/<2 hex>/<16 hex>.blob).
   std::string BlobPath(const std::string& blob_id) const;
+  /// Where the blobs live (the directory implementation of blob_store.h).
+  BlobStore* blobs() { return blobs_.get(); }
 
  private:
   MapStore(std::string dir, const StoreOptions& options, Env* env);
@@ -320,9 +334,9 @@ class MapStore {
     uint64_t bytes = 0;
     bool reused = false;
   };
-  /// Writes an encoded blob durably unless already present (then touches it); the caller
-  /// syncs the shard directories listed in `dirs` before committing metadata.
-  Result<WrittenBlob> WriteBlob(const std::vector<uint8_t>& encoded, std::vector<std::string>* dirs);
+  /// Writes an encoded blob unless already present (then touches it); the caller syncs the
+  /// batch (blobs_->Sync) before committing metadata.
+  Result<WrittenBlob> WriteBlob(const std::vector<uint8_t>& encoded, BlobWriteBatch* batch);
   Result<std::vector<uint8_t>> ReadBlobFile(const std::string& blob_id, const std::string& what);
   /// Reads a blob file into *bytes; verify_name: check XXH64(file) == id (Corruption if not).
   Status ReadBlobInto(const std::string& blob_id, const std::string& what, bool verify_name,
@@ -348,6 +362,7 @@ class MapStore {
   StoreOptions options_;
   Env* env_;
   std::unique_ptr<MetadataStore> meta_;
+  std::unique_ptr<BlobStore> blobs_;  // blobs/ below dir_ (blob_store.h)
   std::unique_ptr<FileLock> instance_lock_;
   std::string tmp_dir_;  // tmp/<instance>
   std::mutex maps_mu_;

@@ -9,15 +9,17 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <thread>
 
 #include <gtest/gtest.h>
 
-#include "daemon/dir_backend.h"
 #include "proto/checksum.h"
 #include "proto/client.h"
 #include "proto/session_archive.h"
+#include "storage/map_store.h"
 #include "tests/common/test_support.h"
+#include "tests/daemon/daemon_process.h"
 #include "tests/daemon/daemon_test_util.h"
 
 namespace mapkeep::daemon {
@@ -25,56 +27,29 @@ namespace {
 
 using nlohmann::json;
 
-class Daemon {
- public:
-  Daemon(const std::string& config_path) {
-    int out[2];
-    EXPECT_EQ(pipe(out), 0);
-    pid_ = fork();
-    if (pid_ == 0) {
-      dup2(out[1], 1);
-      close(out[0]);
-      close(out[1]);
-      std::string bin = testing::BinaryDir() + "/daemon/mapkeepd";
-      execl(bin.c_str(), bin.c_str(), "--config", config_path.c_str(), static_cast<char*>(nullptr));
-      _exit(127);
-    }
-    close(out[1]);
-    FILE* f = fdopen(out[0], "r");
-    char line[512] = {0};
-    // The daemon prints one "mapkeepd ready frontend=... events=..." line when serving.
-    if (fgets(line, sizeof line, f)) {
-      std::string s(line);
-      auto a = s.find("frontend="), b = s.find(" events=");
-      if (a != std::string::npos && b != std::string::npos) {
-        frontend_ = s.substr(a + 9, b - a - 9);
-        events_ = s.substr(b + 8);
-        while (!events_.empty() && (events_.back() == '\n' || events_.back() == '\r')) events_.pop_back();
-      }
-    }
-    out_ = f;
-  }
-  ~Daemon() {
-    if (pid_ > 0) Kill(SIGKILL);
-    if (out_) fclose(out_);
-  }
-  void Kill(int sig) {
-    if (pid_ <= 0) return;
-    kill(pid_, sig);
-    int status = 0;
-    waitpid(pid_, &status, 0);
-    exit_status_ = status;
-    pid_ = -1;
-  }
-  const std::string& frontend() const { return frontend_; }
-  int exit_status() const { return exit_status_; }
+using Daemon = testutil::DaemonProcess;
 
- private:
-  pid_t pid_ = -1;
-  FILE* out_ = nullptr;
-  std::string frontend_, events_;
-  int exit_status_ = 0;
-};
+// The store after the kills: fsck clean (versions a gap-free line, every blob intact) and no job
+// committed twice.
+std::vector<std::string> StoreProblems(const std::string& dir) {
+  auto store = storage::MapStore::Open(dir);
+  if (!store.ok()) return {store.status().ToString()};
+  auto fsck = (*store)->Fsck();
+  if (!fsck.ok()) return {fsck.status().ToString()};
+  std::vector<std::string> problems = fsck->errors;
+  auto maps = (*store)->ListMaps();
+  if (!maps.ok()) return {maps.status().ToString()};
+  for (const auto& m : *maps) {
+    std::map<int64_t, int> by_job;
+    auto versions = (*store)->ListVersions(m.name);
+    if (!versions.ok()) return {versions.status().ToString()};
+    for (const auto& v : *versions) {
+      if (v.job_id != 0 && ++by_job[v.job_id] == 2)
+        problems.push_back(m.name + ": job " + std::to_string(v.job_id) + " committed twice");
+    }
+  }
+  return problems;
+}
 
 struct CrashSetup {
   testing::TempDir tmp;
@@ -83,11 +58,11 @@ struct CrashSetup {
     store = tmp.path() + "/store";
     config = tmp.path() + "/mapkeepd.json";
     json c = {{"store", store},
-              {"backend", "dir"},
+              {"backend", "store"},
               {"endpoints", {{"frontend", "tcp://127.0.0.1:0"}, {"events", "tcp://127.0.0.1:0"}}},
               {"workers", 2},
               {"limits", {{"chunk_bytes", chunk_bytes}, {"min_free_disk_bytes", 0}, {"upload_sync_bytes", upload_sync_bytes}}},
-              {"pipeline", {{"runner", "synthetic"}, {"stage_ms", stage_ms}}},
+              {"pipeline", {{"runner", "slow"}, {"stage_ms", stage_ms}}},  // tests/daemon/slow_runner.h
               {"log", {{"file", tmp.path() + "/mapkeepd.log"}, {"level", "warn"}}}};
     std::ofstream(config) << c.dump(2);
   }
@@ -139,9 +114,8 @@ TEST(DaemonCrash, KillDuringJobCompletesExactlyOnce) {
     d.Kill(SIGTERM);
     EXPECT_TRUE(WIFEXITED(d.exit_status()) && WEXITSTATUS(d.exit_status()) == 0) << d.exit_status();
   }
-  auto b = DirBackend::Open(s.store);
-  ASSERT_TRUE(b.ok());
-  EXPECT_TRUE((*b)->Check().empty());
+  auto problems = StoreProblems(s.store);
+  EXPECT_TRUE(problems.empty()) << problems.front();
 }
 
 TEST(DaemonCrash, KillAtRandomMomentsNeverDuplicatesAVersion) {
@@ -179,9 +153,7 @@ TEST(DaemonCrash, KillAtRandomMomentsNeverDuplicatesAVersion) {
   EXPECT_EQ(versions->result["versions"].size(), jobs.size());
   c.reset();
   d.Kill(SIGKILL);
-  auto b = DirBackend::Open(s.store);
-  ASSERT_TRUE(b.ok());
-  auto problems = (*b)->Check();
+  auto problems = StoreProblems(s.store);
   EXPECT_TRUE(problems.empty()) << problems.front();
 }
 
@@ -249,9 +221,8 @@ TEST(DaemonCrash, UnsyncedChunksLostByAKillAreSentAgain) {
   EXPECT_EQ((*j)["state"], "succeeded");
   c.reset();
   d.Kill(SIGTERM);
-  auto b = DirBackend::Open(s.store);
-  ASSERT_TRUE(b.ok());
-  EXPECT_TRUE((*b)->Check().empty());
+  auto problems = StoreProblems(s.store);
+  EXPECT_TRUE(problems.empty()) << problems.front();
 }
 
 }  // namespace
