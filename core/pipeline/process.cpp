@@ -528,6 +528,19 @@ Result<MapInput> CleanPriorSession(const MapInput& prior, const ProcessParams& p
   return out;
 }
 
+namespace {
+
+// The prior session cleaned of its own moving objects (CleanPriorSession), timed in `rep`.
+Result<MapInput> CleanedPrior(const MapInput& prior_input, const ProcessParams& params, ProcessReport& rep) {
+  const Tick tp;
+  auto c = CleanPriorSession(prior_input, params, &rep.prior_in_session_removed);
+  if (!c.ok()) return Status(c.status().code(), "process: prior session: " + c.status().message());
+  AddTiming(rep, "prior session", tp, prior_input.cloud.size());
+  return c;
+}
+
+}  // namespace
+
 Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& session,
                                  const ProcessParams& params, const ProgressFn& progress) {
   auto tick = [&](double f, const char* stage) {
@@ -548,15 +561,10 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   // A prior of scans is a raw session: its own moving objects go before it serves as the map
   // (issue 21), exactly as the first session of a map in mapkeepd (FirstSession).
   MapInput cleaned;
-  const bool prior_is_session =
-      params.clean_prior_session && !prior_input.single_map && !prior_input.T_frame_scan.empty();
+  const bool prior_is_session = params.clean_prior_session && !prior_input.single_map && !prior_input.T_frame_scan.empty();
   if (prior_is_session) {
     tick(0.01, "prior");
-    const Tick tp;
-    auto c = CleanPriorSession(prior_input, params, &rep.prior_in_session_removed);
-    if (!c.ok()) return Status(c.status().code(), "process: prior session: " + c.status().message());
-    cleaned = std::move(c).value();
-    AddTiming(rep, "prior session", tp, prior_input.cloud.size());
+    MAPKEEP_ASSIGN_OR_RETURN(cleaned, CleanedPrior(prior_input, params, rep));
   }
   const MapInput& prior = prior_is_session ? cleaned : prior_input;
   // The prior's own sight lines (map frame = the prior's frame), for the change detection's
@@ -796,15 +804,10 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const StreamedSess
     return Status::InvalidArgument("process: the streamed session " + session.input.source + " was not read through");
 
   MapInput cleaned;
-  const bool prior_is_session =
-      params.clean_prior_session && !prior_input.single_map && !prior_input.T_frame_scan.empty();
+  const bool prior_is_session = params.clean_prior_session && !prior_input.single_map && !prior_input.T_frame_scan.empty();
   if (prior_is_session) {
     tick(0.01, "prior");
-    const Tick tp;
-    auto c = CleanPriorSession(prior_input, params, &rep.prior_in_session_removed);
-    if (!c.ok()) return Status(c.status().code(), "process: prior session: " + c.status().message());
-    cleaned = std::move(c).value();
-    AddTiming(rep, "prior session", tp, prior_input.cloud.size());
+    MAPKEEP_ASSIGN_OR_RETURN(cleaned, CleanedPrior(prior_input, params, rep));
   }
   const MapInput& prior = prior_is_session ? cleaned : prior_input;
 

@@ -1,6 +1,7 @@
 #include "tests/common/test_support.h"
 
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <array>
 #include <cstdio>
@@ -48,6 +49,28 @@ TempDir::TempDir() {
 TempDir::~TempDir() {
   std::error_code ec;
   std::filesystem::remove_all(path_, ec);
+}
+
+Spawned SpawnWithConfig(const std::string& binary, const std::string& config_path, const std::string& cwd) {
+  Spawned sp;
+  int out[2];
+  if (pipe(out) != 0) return sp;
+  sp.pid = fork();
+  if (sp.pid == 0) {
+    dup2(out[1], 1);
+    close(out[0]);
+    close(out[1]);
+    if (!cwd.empty() && chdir(cwd.c_str()) != 0) _exit(126);
+    execl(binary.c_str(), binary.c_str(), "--config", config_path.c_str(), static_cast<char*>(nullptr));
+    _exit(127);
+  }
+  close(out[1]);
+  if (sp.pid < 0) {
+    close(out[0]);
+    return sp;
+  }
+  sp.out = fdopen(out[0], "r");
+  return sp;
 }
 
 }  // namespace mapkeep::testing

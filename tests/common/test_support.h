@@ -1,6 +1,7 @@
 #pragma once
 // Test helpers: a self-deleting temporary directory and paths into tests/data.
 
+#include <cstdio>
 #include <string>
 
 namespace mapkeep::testing {
@@ -33,5 +34,13 @@ struct CliRun {
 /// Runs the built `mapkeep` with `args` (a shell command line after the program name); `out`
 /// holds stdout and, with merge_stderr, stderr too (else stderr is discarded: --json output).
 CliRun RunMapkeep(const std::string& args, bool merge_stderr = true);
+
+/// A child running `binary --config config_path` (in `cwd` when not empty) with its stdout on a
+/// pipe, from which a daemon's test reads its "ready" line. pid -1 / out null when it failed.
+struct Spawned {
+  int pid = -1;
+  FILE* out = nullptr;
+};
+Spawned SpawnWithConfig(const std::string& binary, const std::string& config_path, const std::string& cwd = "");
 
 }  // namespace mapkeep::testing

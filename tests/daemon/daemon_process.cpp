@@ -11,18 +11,10 @@ namespace mapkeep::daemon::testutil {
 DaemonProcess::DaemonProcess(const std::string& config_path, const std::string& binary) {
   const std::string bin =
       binary.empty() ? testing::BinaryDir() + "/tests/daemon/mapkeepd_testnode" : binary;
-  int out[2];
-  if (pipe(out) != 0) return;
-  pid_ = fork();
-  if (pid_ == 0) {
-    dup2(out[1], 1);
-    close(out[0]);
-    close(out[1]);
-    execl(bin.c_str(), bin.c_str(), "--config", config_path.c_str(), static_cast<char*>(nullptr));
-    _exit(127);
-  }
-  close(out[1]);
-  FILE* f = fdopen(out[0], "r");
+  const testing::Spawned sp = testing::SpawnWithConfig(bin, config_path);
+  pid_ = sp.pid;
+  FILE* f = sp.out;
+  if (!f) return;
   char line[512] = {0};
   // The daemon prints one "mapkeepd ready frontend=... events=..." line when serving.
   if (fgets(line, sizeof line, f)) {

@@ -77,18 +77,10 @@ class Daemon {
         {"pipeline", {{"runner", "as_is"}}},
         {"log",
          {{"level", "warn"}}}}.dump();
-    int out[2];
-    if (pipe(out) != 0) return;
-    pid_ = fork();
-    if (pid_ == 0) {
-      dup2(out[1], 1);
-      close(out[0]);
-      close(out[1]);
-      execl(bin.c_str(), bin.c_str(), "--config", cfg.c_str(), static_cast<char*>(nullptr));
-      _exit(127);
-    }
-    close(out[1]);
-    f_ = fdopen(out[0], "r");
+    const testing::Spawned sp = testing::SpawnWithConfig(bin, cfg);
+    pid_ = sp.pid;
+    f_ = sp.out;
+    if (!f_) return;
     char line[512] = {0};
     if (!fgets(line, sizeof line, f_)) return;
     const std::string s(line);

@@ -34,19 +34,9 @@ std::string Field(const std::string& line, const std::string& key) {
 }  // namespace
 
 Daemon::Daemon(const std::string& binary, const std::string& config_path, const std::string& cwd) {
-  int out[2];
-  if (pipe(out) != 0) return;
-  pid_ = fork();
-  if (pid_ == 0) {
-    dup2(out[1], 1);
-    close(out[0]);
-    close(out[1]);
-    if (!cwd.empty() && chdir(cwd.c_str()) != 0) _exit(126);
-    execl(binary.c_str(), binary.c_str(), "--config", config_path.c_str(), static_cast<char*>(nullptr));
-    _exit(127);
-  }
-  close(out[1]);
-  FILE* f = fdopen(out[0], "r");
+  const testing::Spawned sp = testing::SpawnWithConfig(binary, config_path, cwd);
+  pid_ = sp.pid;
+  FILE* f = sp.out;
   char line[1024] = {0};
   if (f && fgets(line, sizeof line, f)) {
     const std::string s(line);
