@@ -14,6 +14,13 @@ mapkeep_add_library(mapkeep_test_pg
   SOURCES common/pg_test_server.cpp
   DEPS mapkeep_common)
 
+# The small simulated block site of the region tests (tests/common/block_site.h).
+if(TARGET mapkeep_pipeline AND TARGET mapkeep_sim)
+  mapkeep_add_library(mapkeep_test_block_site
+    SOURCES common/block_site.cpp
+    DEPS mapkeep_pipeline mapkeep_sim GTest::gtest)
+endif()
+
 # Sanitizer builds run several times slower: scripts/sanitize scales every test's timeout.
 set(MAPKEEP_TEST_TIMEOUT_SCALE 1 CACHE STRING "factor applied to every test's TIMEOUT")
 

@@ -572,12 +572,13 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   change::ScanViews prior_views;
   if (prior_is_session && params.detector == Detector::kVoxel) {
     const Tick tv;
-    MAPKEEP_ASSIGN_OR_RETURN(SessionMap psm, SessionInMapFrame(prior_input, Isometry3d::Identity()));
-    std::vector<Eigen::Vector3f> origins(psm.T_map_scan.size());
-    for (size_t i = 0; i < origins.size(); ++i) origins[i] = psm.T_map_scan[i].translation().cast<float>();
+    // The prior's frame is the map frame: its points and scan origins as given, no copy.
+    std::vector<Eigen::Vector3f> origins(prior_input.T_frame_scan.size());
+    for (size_t i = 0; i < origins.size(); ++i) origins[i] = prior_input.T_frame_scan[i].translation().cast<float>();
     change::ScanViewParams vp = params.views;
     if (vp.num_threads == 0) vp.num_threads = params.num_threads;
-    MAPKEEP_ASSIGN_OR_RETURN(prior_views, change::BuildScanViews(psm.cloud_map.points, psm.cloud_map.scan_index, origins, vp));
+    MAPKEEP_ASSIGN_OR_RETURN(prior_views, change::BuildScanViews(prior_input.cloud.points, prior_input.cloud.scan_index,
+                                                                 origins, vp));
     AddTiming(rep, "prior views", tv, prior_input.cloud.size());
   }
 

@@ -174,14 +174,6 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
   std::erase(removed_ids, 0u);
   const std::vector<uint8_t> seen_place = sim::VisibleFrom(world, e - 1, added_hit, vis, earlier, removed_ids);
   t.change_all.added_surface = added_hit;
-  if (std::getenv("HB_DEBUG_VIS")) {
-    size_t n = 0, x = 0;
-    for (uint8_t f : seen_place) n += f == 1, x += f == 2;
-    const std::vector<uint8_t> now = sim::VisibleFrom(world, e, added_hit, vis, {&ep[static_cast<size_t>(e)].sim});
-    size_t m = 0;
-    for (uint8_t f : now) m += f;
-    std::fprintf(stderr, "vis: %zu added hit, %zu seen by earlier in e-1, %zu exposed, %zu by session in e, %zu earlier\n", added_hit.size(), n, x, m, earlier.size());
-  }
   for (size_t i = 0; i < added_hit.size(); ++i)
     if (seen_place[i]) t.change.added_surface.push_back(added_hit[i]);  // seen, or exposed by a removal
   // Prior surface (hit by earlier sessions) the session could not observe, not removed: stays.
@@ -426,7 +418,6 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
     if (const char* ev = std::getenv("HB_BEHIND_M")) pp.voxel.emerging_behind_m = std::strtof(ev, nullptr);
     if (const char* ev = std::getenv("HB_BEHIND_K")) pp.voxel.emerging_origins = std::atoi(ev);
     if (std::getenv("HB_NO_PRIOR_CLEAN")) pp.clean_prior_session = false;  // isolate the cleaning
-    if (std::getenv("HB_NO_CHANGE_LABELS")) pp.voxel.use_labels = false;  // experiment
     persistence::PersistenceHistory next;
     pp.history = have_history ? &history : nullptr;
     pp.history_out = &next;
@@ -447,10 +438,6 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
       if (auto d = eval::EvaluateDeltaMap(out->delta_map, truth.change_all, {.tau_m = 0.2f}); d.ok())
         r.recall_all_added = d->recall_added;
       if (std::getenv("HB_DIAG")) Diagnose(*world, ep, e, *out);
-      if (std::getenv("HB_DEBUG_VIS"))
-        std::fprintf(stderr, "step 7: %zu voxels newly explored, %zu emerging seen free, %zu exposed\n",
-                     out->report.emerging_without_prior_behind, out->report.emerging_seen_free,
-                     out->report.emerging_exposed);
       prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");
       prior.start_time_s = x.input.start_time_s;
       history = std::move(next);

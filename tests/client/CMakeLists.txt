@@ -10,7 +10,7 @@ endif()
 if(TARGET mapkeep_pipeline AND TARGET mapkeep_sim)
   mapkeep_add_test(client_region_test
     SOURCES process_region_test.cpp
-    DEPS mapkeep_io mapkeep_pipeline mapkeep_sim nlohmann_json::nlohmann_json
+    DEPS mapkeep_io mapkeep_pipeline mapkeep_sim mapkeep_test_block_site nlohmann_json::nlohmann_json
     TIMEOUT 900)
   if(TARGET client_region_test AND TARGET mapkeep)
     add_dependencies(client_region_test mapkeep)

@@ -17,6 +17,7 @@
 #include "core/pipeline/process.h"
 #include "core/pipeline/region.h"
 #include "core/sim/simulator.h"
+#include "tests/common/block_site.h"
 #include "tests/common/test_support.h"
 
 namespace mapkeep {
@@ -47,32 +48,10 @@ struct Site {
 const Site& Get() {
   static Site* s = [] {
     auto* x = new Site;
-    sim::WorldParams wp;
-    wp.preset = sim::SitePreset::kBlock;
-    wp.seed = 5;
-    wp.num_epochs = 2;
-    auto w = sim::GenerateWorld(wp);
-    EXPECT_TRUE(w.ok()) << w.status().ToString();
-    sim::SessionParams sp;
-    sp.num_scans = 8;
-    sp.epoch = 0;
-    sp.seed = 11;
-    auto s0 = sim::SimulateSession(*w, sp);
-    EXPECT_TRUE(s0.ok()) << s0.status().ToString();
-    PointCloud site = sim::SessionCloudMap(*s0);  // world frame
-    site.RemoveFields(static_cast<FieldMask>(Field::kInstance));
-    sp.epoch = 1;
-    sp.seed = 12;
-    auto s1 = sim::SimulateSession(*w, sp);
-    EXPECT_TRUE(s1.ok()) << s1.status().ToString();
-    x->session = x->tmp.File("session1");
-    sim::WriteParams wr;
-    wr.write_static_map = false;
-    wr.write_changed_surfaces = false;
-    EXPECT_TRUE(sim::WriteSimulatedSession(x->session, *w, *s1, wr).ok());
-    auto in = pipeline::LoadMapInput(x->session);
-    EXPECT_TRUE(in.ok());
-    const float range_m = pipeline::SessionSensorRangeM(*in);
+    testing::BlockSite bs = testing::MakeBlockSite(x->tmp.path());
+    const PointCloud& site = bs.prior;  // world frame
+    x->session = bs.session_dir;
+    const float range_m = bs.range_m;
     const Eigen::AlignedBox3f b = site.Bounds();
     x->pitch_m = std::max(b.sizes().x(), b.sizes().y()) + 3.0 * range_m + 100.0;
     PointCloud all = site;

@@ -31,5 +31,5 @@ endif()
 if(TARGET mapkeep_pipeline AND TARGET mapkeep_sim)
   mapkeep_add_test(daemon_region_test
     SOURCES region_job_test.cpp
-    DEPS mapkeep_daemon mapkeep_pipeline mapkeep_sim TIMEOUT 600)
+    DEPS mapkeep_daemon mapkeep_pipeline mapkeep_sim mapkeep_test_block_site TIMEOUT 600)
 endif()

@@ -17,6 +17,7 @@
 #include "daemon/backend_factory.h"
 #include "proto/session_archive.h"
 #include "storage/map_store.h"
+#include "tests/common/block_site.h"
 #include "tests/common/test_support.h"
 
 namespace mapkeep::daemon {
@@ -38,32 +39,10 @@ struct Fixture {
 const Fixture& Get() {
   static Fixture* f = [] {
     auto* x = new Fixture;
-    sim::WorldParams wp;
-    wp.preset = sim::SitePreset::kBlock;
-    wp.seed = 5;
-    wp.num_epochs = 2;
-    auto w = sim::GenerateWorld(wp);
-    EXPECT_TRUE(w.ok()) << w.status().ToString();
-    sim::SessionParams sp;
-    sp.num_scans = 8;
-    sp.epoch = 0;
-    sp.seed = 11;
-    auto s0 = sim::SimulateSession(*w, sp);
-    EXPECT_TRUE(s0.ok()) << s0.status().ToString();
-    x->site = sim::SessionCloudMap(*s0);
-    x->site.RemoveFields(static_cast<FieldMask>(Field::kInstance));
-    sp.epoch = 1;
-    sp.seed = 12;
-    auto s1 = sim::SimulateSession(*w, sp);
-    EXPECT_TRUE(s1.ok()) << s1.status().ToString();
-    x->session_dir = x->tmp.File("session1");
-    sim::WriteParams wr;
-    wr.write_static_map = false;
-    wr.write_changed_surfaces = false;
-    EXPECT_TRUE(sim::WriteSimulatedSession(x->session_dir, *w, *s1, wr).ok());
-    auto in = pipeline::LoadMapInput(x->session_dir);
-    EXPECT_TRUE(in.ok()) << in.status().ToString();
-    x->range_m = pipeline::SessionSensorRangeM(*in);
+    testing::BlockSite bs = testing::MakeBlockSite(x->tmp.path());
+    x->site = std::move(bs.prior);
+    x->session_dir = bs.session_dir;
+    x->range_m = bs.range_m;
     // Copies far enough apart that a session's region (footprint + sensor range) on one copy
     // reaches no other copy.
     const Eigen::AlignedBox3f b = x->site.Bounds();
