@@ -105,7 +105,12 @@ bool IsCandidateClass(uint16_t c, const PersistenceParams& p) {
 // noise of a segmentation network is mostly isolated points). Points without confident
 // neighbours keep their label. Returns the smoothed labels (empty when there are no labels).
 // With outvote_ratio > 0, a confident point whose label is a candidate class takes the
-// non-candidate label its confident neighbours carry outvote_ratio times more often than its own.
+// non-candidate label its confident neighbours carry outvote_ratio times more often than its own,
+// and, the mirror, a confident point of a non-candidate class takes the candidate label its
+// neighbours carry that many times more often (a car's point labelled "building" by the network
+// goes with the car: left behind alone it keeps the car's place in the map; town seed 11, 5 %
+// label noise: the ~200 such points of the session's parked cars held 2.2 k of their 17.6 k
+// points within 0.1 m, the residue's r_keep, after persistence removed 98 % of them).
 // Confidence threshold, radius and threads from p (low_confidence, label_smoothing_radius_m).
 std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<uint16_t>& labels,
                                    const PersistenceParams& p, double outvote_ratio) {
@@ -126,12 +131,28 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
   if (conf_pts.empty()) return labels;
   const VoxelGrouping g = GroupByVoxel(conf_pts, radius_m);
   const float inv = 1.0f / radius_m, r2 = radius_m * radius_m;
+  // Voxels holding a confident candidate-class point: a confident non-candidate point with none
+  // around it has nothing to be outvoted by (most of a map: structure and ground).
+  VoxelMap candidate_voxels;
+  if (outvote_ratio > 0)
+    for (size_t j = 0; j < conf_pts.size(); ++j)
+      if (IsCandidateClass(conf_labels[j], p)) candidate_voxels.Insert(ToVoxelKey(conf_pts[j], inv), 1);
+  auto candidate_near = [&](const VoxelKey& k) {
+    for (int dx = -1; dx <= 1; ++dx)
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dz = -1; dz <= 1; ++dz)
+          if (candidate_voxels.Find({k.x + dx, k.y + dy, k.z + dz}) != VoxelMap::kEmpty) return true;
+    return false;
+  };
   ParallelFor(cloud.size(), [&](size_t b, size_t e) {
     std::vector<std::pair<uint16_t, int>> votes;
     for (size_t i = b; i < e; ++i) {
       const bool confident = cloud.confidence[i] >= low_confidence;
-      if (confident && (outvote_ratio <= 0 || !IsCandidateClass(labels[i], p))) continue;
+      if (confident && outvote_ratio <= 0) continue;
+      const bool own_candidate = IsCandidateClass(labels[i], p);
       const VoxelKey k = ToVoxelKey(cloud.points[i], inv);
+      if (confident && !own_candidate && !candidate_near(k)) continue;
+      const bool own_ground = semantic::IsGroundClass(labels[i]);
       votes.clear();
       int total = 0;
       for (int dx = -1; dx <= 1 && total < kMaxVotes; ++dx)
@@ -144,8 +165,13 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
               if ((conf_pts[j] - cloud.points[i]).squaredNorm() > r2) continue;
               // Ground below a confident candidate point is not a vote against it: a walker's
               // feet stand on the ground (label noise on the ground lies in its surface).
-              if (confident && semantic::IsGroundClass(conf_labels[j]) &&
+              if (confident && own_candidate && semantic::IsGroundClass(conf_labels[j]) &&
                   conf_pts[j].z() < cloud.points[i].z() - kAboveGround_m)
+                continue;
+              // The mirror: an object above a ground point is no vote against the ground (the
+              // ground around a car's wheels; a car's point labelled road lies in its surface).
+              if (confident && own_ground && IsCandidateClass(conf_labels[j], p) &&
+                  conf_pts[j].z() > cloud.points[i].z() + kAboveGround_m)
                 continue;
               auto it = std::find_if(votes.begin(), votes.end(), [&](const auto& x) { return x.first == conf_labels[j]; });
               if (it == votes.end()) votes.emplace_back(conf_labels[j], 1);
@@ -158,7 +184,7 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
         uint16_t best_cls = labels[i];
         for (const auto& [cls, n] : votes) {
           if (cls == labels[i]) own = n;
-          else if (!IsCandidateClass(cls, p) && n > best) best = n, best_cls = cls;
+          else if (IsCandidateClass(cls, p) != own_candidate && n > best) best = n, best_cls = cls;
         }
         if (best > 0 && best >= outvote_ratio * std::max(own, 1)) out[i] = best_cls;
         continue;
@@ -452,7 +478,9 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   t0 = Clock::now();
   // Labels after smoothing; a low-confidence point is a candidate when its smoothed label is a
   // candidate class or when no confident neighbour vouches for another label.
-  const std::vector<uint16_t> prior_smooth = SmoothLabels(prior, r.prior_labels, p, 0.0);
+  // The prior's labels are a network's too (or transferred from this session): the same votes.
+  const std::vector<uint16_t> prior_smooth =
+      SmoothLabels(prior, r.prior_labels, p, p.remove_isolated_movable ? p.isolated_vote_ratio : 0.0);
   const std::vector<uint16_t> session_smooth =
       SmoothLabels(session, session.label, p, p.remove_isolated_movable ? p.isolated_vote_ratio : 0.0);
   auto is_candidate = [&](const std::vector<uint16_t>& raw, const std::vector<uint16_t>& labels,
@@ -575,8 +603,11 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     // same spot): where one view has enough points on the other's vertical planes, the
     // point-to-plane motion tells it; of two such directions the one with the smaller shift (a
     // partial view drags the other).
-    const SurfaceMotion m1 = EstimateSurfaceMotion(other, mine, 0.4f, 20, 0.02, &mine_tree),
-                        m2 = EstimateSurfaceMotion(mine, other, 0.4f, 20, 0.02, &other_tree);
+    // Two sessions' views, each registered with its own error: their offset's sigma is
+    // sqrt(2) times one session's.
+    const double reg = std::sqrt(2.0) * in.registration_sigma_m;
+    const SurfaceMotion m1 = EstimateSurfaceMotion(other, mine, 0.4f, 20, 0.02, &mine_tree, reg),
+                        m2 = EstimateSurfaceMotion(mine, other, 0.4f, 20, 0.02, &other_tree, reg);
     // Dense on both sides: the planes a view is moved onto are fitted to the other view, and a
     // sparse partial view's planes (a few scan lines of a far trailer) give a dense view's
     // points many constraints and a significant false motion (town seed 12: a trailer's
@@ -635,6 +666,9 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   // ---- 5. observations per cluster over the session's scans ----
   t0 = Clock::now();
   std::vector<std::vector<int>> hits(nc, std::vector<int>(num_scans, 0)), passes(nc, std::vector<int>(num_scans, 0));
+  // Per prior cluster: the session clusters sharing one of its voxels (whose points are what the
+  // session's scans hit at its place).
+  std::vector<std::vector<int32_t>> overlapping(nc);
   if (has_scans && nc > 0) {
     // Voxel -> the (prior, session) cluster occupying it and its points there.
     struct Cell {
@@ -654,6 +688,12 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         cells[id].cluster[side] = static_cast<int32_t>(c);
         cells[id].pts[side].push_back(cloud.points[i]);
       }
+    }
+    for (const Cell& cell : cells)
+      if (cell.cluster[0] >= 0 && cell.cluster[1] >= 0) overlapping[cell.cluster[0]].push_back(cell.cluster[1]);
+    for (auto& o : overlapping) {
+      std::sort(o.begin(), o.end());
+      o.erase(std::unique(o.begin(), o.end()), o.end());
     }
     for (size_t s = 0; s < num_scans; ++s)
       for (uint32_t i : points_of_scan[s]) {
@@ -841,6 +881,21 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     const bool seen_before = std::any_of(obs.begin(), obs.end(), [](const Observation& o) { return o.z == 1; });
     if (rep.in_prior && other >= 0) {
       obs.push_back(sighting(in.session_start_s, same_as_associated[c]));
+    } else if (rep.in_prior && has_scans && rep.scan_hits >= rep.scan_passes && rep.scan_hits > 0 &&
+               !overlapping[c].empty()) {
+      // The scans hit its voxels, and what they hit there is a session object that no
+      // association paired with it (a re-parked car's centroid moves with it; a row of cars
+      // makes one larger cluster). Hits in its voxels say "a surface is here", not "this
+      // surface": the session object's surface around it decides, as for an associated pair (a
+      // car re-parked 0.5 m along its bay puts its flanks into the same voxels).
+      const Eigen::AlignedBox2f box = BoxOf(surface[c]);
+      const Eigen::Vector2f grow = Eigen::Vector2f::Constant(p.association_gate_m);
+      const Eigen::AlignedBox2f near_box(box.min() - grow, box.max() + grow);
+      std::vector<Eigen::Vector3f> there;
+      for (int32_t b : overlapping[c])
+        for (const Eigen::Vector3f& x : surface[static_cast<size_t>(b)])
+          if (near_box.contains(x.head<2>())) there.push_back(x);
+      obs.push_back(sighting(in.session_start_s, same_object(between_views, tree, surface[c], there, nullptr, nullptr)));
     } else if (has_scans && rep.scan_hits + rep.scan_passes > 0) {
       Observation o = session_level(in.session_start_s, rep.scan_hits >= rep.scan_passes ? 1 : 0);
       if (o.z && seen_before) o.p_false = p.same_object_p_false;  // the surface matched earlier sightings
@@ -1165,7 +1220,7 @@ double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std:
 
 SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
                                     float max_correspondence_m, int iterations, double noise_floor_m,
-                                    const KdTree3f* fixed_tree) {
+                                    const KdTree3f* fixed_tree, double registration_sigma_m) {
   SurfaceMotion m;
   if (moved.empty() || fixed.empty()) return m;
   constexpr float kNormalRadius = 0.3f, kHuber = 0.05f;
@@ -1248,13 +1303,28 @@ SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, c
   double sum = 0;
   for (const Eigen::Vector3f& q : pts) sum += (apply(q, yaw, t) - q.head<2>().cast<double>()).squaredNorm();
   m.shift_m = std::sqrt(sum / static_cast<double>(pts.size()));
-  // Squared Mahalanobis norm of the motion under covariance sigma^2 H^-1 (constrained directions).
+  // Squared Mahalanobis norm of the motion in the constrained directions V (eigenvectors of H
+  // with eigenvalues L) under the covariance sigma^2 H^-1 of the estimate plus the frames'
+  // registration offset R = diag(0, r^2, r^2): y^T (sigma^2 L^-1 + V^T R V)^-1 y, y = V^T x.
   const double sigma2 = std::max(noise_floor_m * noise_floor_m, sum_wr2 / std::max(1.0, sum_w - 3.0));
   const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(H);
   const Eigen::Vector3d x(yaw, t.x(), t.y());
-  for (int k = 0; k < 3; ++k) {
-    const double l = eig.eigenvalues()(k);
-    if (l > 1e-3 * eig.eigenvalues()(2)) m.significance += l * std::pow(eig.eigenvectors().col(k).dot(x), 2) / sigma2;
+  std::vector<int> dirs;
+  for (int k = 0; k < 3; ++k)
+    if (eig.eigenvalues()(k) > 1e-3 * eig.eigenvalues()(2)) dirs.push_back(k);
+  const int nd = static_cast<int>(dirs.size());
+  if (nd > 0) {
+    Eigen::MatrixXd V(3, nd);
+    Eigen::VectorXd inv_l(nd);
+    for (int j = 0; j < nd; ++j) {
+      V.col(j) = eig.eigenvectors().col(dirs[static_cast<size_t>(j)]);
+      inv_l(j) = 1.0 / eig.eigenvalues()(dirs[static_cast<size_t>(j)]);
+    }
+    const Eigen::Vector3d r_diag(0.0, registration_sigma_m * registration_sigma_m,
+                                 registration_sigma_m * registration_sigma_m);
+    const Eigen::MatrixXd C = Eigen::MatrixXd((sigma2 * inv_l).asDiagonal()) + V.transpose() * r_diag.asDiagonal() * V;
+    const Eigen::VectorXd y = V.transpose() * x;
+    m.significance = y.dot(C.ldlt().solve(y));
   }
   return m;
 }
@@ -1263,7 +1333,38 @@ void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, Persi
   std::vector<std::vector<Eigen::Vector3f>> members(r.clusters.size());
   for (size_t i = 0; i < r.session_cluster.size(); ++i)
     if (r.session_cluster[i] >= 0) members[r.session_cluster[i]].push_back(in.session_map->points[i]);
+  // A prior object removed though the session never looked at it (no scan verdict, no session
+  // cluster in its place: decided by its class's survival alone) leaves the map, so the next
+  // session that sees it would find no earlier sighting, and a vehicle parked for good would be
+  // taken for new every time. Its sighting at the prior's time is remembered, unless the history
+  // already holds one there.
+  std::vector<std::vector<Eigen::Vector3f>> prior_members(r.clusters.size());
+  if (in.prior_map != nullptr && r.prior_cluster.size() == in.prior_map->size())
+    for (size_t i = 0; i < r.prior_cluster.size(); ++i) {
+      const int32_t c = r.prior_cluster[i];
+      if (c < 0 || static_cast<size_t>(c) >= r.clusters.size()) continue;
+      const ClusterReport& cl = r.clusters[static_cast<size_t>(c)];
+      if (cl.mpe_state == 0 && cl.scan_hits + cl.scan_passes == 0 && cl.associated < 0 && r.prior_keep[i] == 0)
+        prior_members[static_cast<size_t>(c)].push_back(in.prior_map->points[i]);
+    }
   for (const ClusterReport& c : r.clusters) {
+    if (c.in_prior && !prior_members[c.id].empty()) {
+      bool known = false;
+      for (const HistoryEntry& e : history.Entries(c.centroid_m, 1.0f, in.prior_time_s + 1.0))
+        known |= e.present != 0;
+      if (!known) {
+        HistoryEntry e;
+        e.centroid_m = c.centroid_m;
+        e.semantic_class = c.semantic_class;
+        e.time_s = in.prior_time_s;
+        e.present = 1;
+        PointCloud cloud;
+        cloud.points = std::move(prior_members[c.id]);
+        e.shape_m = EvenlyThinned(VoxelDownsample(cloud, kShapeVoxel).points, HistoryEntry::kMaxShapePoints);
+        history.Add(e);
+      }
+      continue;
+    }
     HistoryEntry e;
     e.centroid_m = c.centroid_m;
     e.semantic_class = c.semantic_class;

@@ -79,6 +79,12 @@ struct PersistenceInput {
   std::vector<double> scan_times_s;         // per scan, since session_start_s (empty: 0.1 s each)
   double session_start_s = 0.0;
   const PersistenceHistory* history = nullptr;  // optional evidence of past sessions
+  /// How well the session's poses (and those of the prior's and the history's sessions, each
+  /// aligned the same way) are registered to the map frame: the standard deviation of a
+  /// session's translation error per horizontal axis (m). Two sessions' views of one unmoved
+  /// object are then offset by up to ~2 sigma; the surface-motion test (EstimateSurfaceMotion)
+  /// counts that offset as registration, not motion. 0 = exact poses (simulated truth).
+  double registration_sigma_m = 0.0;
 };
 
 struct PersistenceParams {
@@ -290,6 +296,10 @@ double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std:
 /// residuals, never below noise_floor_m, a LiDAR's range noise). An object seen twice unmoved
 /// gives ~0; another object in nearly the same place, or the object moved, its offset,
 /// significant when both views are dense.
+/// registration_sigma_m: the standard deviation per horizontal axis of the translation offset
+/// between the frames of the two views (e.g. two sessions aligned each with its own error): it is
+/// added to the translation part of the motion's covariance, so that an offset the registration
+/// can explain is not significant (0: the views share one exact frame).
 struct SurfaceMotion {
   double shift_m = 0.0;
   double significance = 0.0;
@@ -299,7 +309,8 @@ struct SurfaceMotion {
 SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
                                     float max_correspondence_m = 0.4f, int iterations = 20,
                                     double noise_floor_m = 0.02,
-                                    const KdTree3f* fixed_tree = nullptr);  // over fixed, if built
+                                    const KdTree3f* fixed_tree = nullptr,  // over fixed, if built
+                                    double registration_sigma_m = 0.0);
 
 /// Adds this session's evidence to `history`: every session cluster (present, at its centroid,
 /// with a <= 512-point sample of its surface) and every prior cluster that the session saw empty

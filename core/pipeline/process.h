@@ -114,6 +114,12 @@ struct ProcessParams {
   place::LocateVerifyParams locate;
   // ---- persistence ----
   persistence::PersistenceParams persistence;
+  /// The alignment's accuracy, for persistence's surface-motion test (PersistenceInput::
+  /// registration_sigma_m): a session's map-frame translation error per horizontal axis. The
+  /// fine alignment (GICP on 0.1-0.2 m voxels) lands 0.015-0.021 m from the true pose on the
+  /// simulated worlds (heldout_bench, align_bench), so an object seen unmoved by two sessions
+  /// looks moved by ~3 cm; re-parks of 0.3 m and more stay far above it.
+  double registration_sigma_m = 0.02;
   /// The map's timeline for persistence (survival over the prior's age). When both are 0 and
   /// times_from_inputs, the inputs' start_time_s are used (a session's started_at; a prior map
   /// file has none: give prior_time_s, e.g. `mapkeep process --prior-time`). Without times the
@@ -127,6 +133,11 @@ struct ProcessParams {
   /// object: the points of a prior cluster the session gave a verdict on (scan hits or passes,
   /// or a session cluster in its place) go with it, also those its rays did not reach.
   bool keep_unobserved_prior = true;
+  /// ... except the points of prior clusters of a movable class (by label) that persistence
+  /// decided gone: the survival model decides those at the query time, seen or not (a car parked
+  /// once, months ago). false: they are restored too. A streamed session's chunks run with false:
+  /// a chunk sees part of the session, and an object it does not see a later chunk may.
+  bool remove_unobserved_movable = true;
   /// A prior given as a session of scans is cleaned of its own moving objects first
   /// (CleanPriorSession). false: it is taken as it is (a session known to hold nothing that
   /// moves; benchmarks that isolate the cleaning).

@@ -295,6 +295,57 @@ TEST_F(PersistenceWorld, IsolatedMovablePointsGoLabelNoiseInStructureStays) {
   EXPECT_LT(noise_kept_nv, noise / 2) << noise_kept_nv << " of " << noise;
 }
 
+// The mirror of the vote above: a car's points that the network labelled "building" (confidently,
+// every 25th point) are outvoted by the car around them and go with it, in the session (the new
+// car, seen once) and in the prior (the car gone since). Left behind, each held the car's place:
+// its neighbours within 0.1 m. The road around the wheels is no vote for the car (the car lies
+// above it) and stays, as does every wall point.
+TEST_F(PersistenceWorld, StructureLabelsInsideACarAreOutvotedTheRoadBelowItIsNot) {
+  auto noisy = [](const PointCloud& in, uint16_t car_x_lo_sign, std::vector<size_t>* noise) {
+    PointCloud map = in;
+    map.AddFields(static_cast<FieldMask>(Field::kConfidence));
+    std::fill(map.confidence.begin(), map.confidence.end(), 0.9f);
+    size_t k = 0;
+    for (size_t i = 0; i < map.size(); ++i)
+      if (map.label[i] == sem::kCar && (map.points[i].x() > 0) == (car_x_lo_sign > 0) && k++ % 25 == 0) {
+        map.label[i] = sem::kBuilding;
+        noise->push_back(i);
+      }
+    return map;
+  };
+  std::vector<size_t> session_noise, prior_noise;
+  const PointCloud session = noisy(session_.map, 1, &session_noise);  // kNewCar (x 9..13.5)
+  const PointCloud prior = noisy(prior_.map, 1, &prior_noise);        // kGoneCar (x 2..6.5)
+  ASSERT_GT(session_noise.size(), 20u);
+  ASSERT_GT(prior_noise.size(), 20u);
+  PersistenceInput in = input_;
+  in.session_map = &session;
+  in.prior_map = &prior;
+  auto r = RunPersistence(in, PersistenceParams{});
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  size_t session_kept = 0, prior_kept = 0;
+  for (size_t i : session_noise) session_kept += r->session_keep[i];
+  for (size_t i : prior_noise) prior_kept += r->prior_keep[i];
+  EXPECT_LE(session_kept, session_noise.size() / 10) << "of " << session_noise.size() << " structure-labelled car points";
+  EXPECT_LE(prior_kept, prior_noise.size() / 10) << "of " << prior_noise.size() << " structure-labelled car points";
+  // The road within 0.3 m of the cars' footprints, and the wall, stay.
+  size_t road = 0, road_kept = 0, wall = 0, wall_kept = 0;
+  for (size_t i = 0; i < session.size(); ++i) {
+    const Eigen::Vector3f& q = session.points[i];
+    if (session.label[i] == sem::kRoad && q.x() > 8.7f && q.x() < 13.8f && q.y() > -1.3f && q.y() < 1.1f) {
+      ++road;
+      road_kept += r->session_keep[i];
+    }
+    if (session.label[i] == sem::kBuilding && q.y() > 2.9f) {
+      ++wall;
+      wall_kept += r->session_keep[i];
+    }
+  }
+  ASSERT_GT(road, 10u);
+  EXPECT_EQ(road_kept, road);
+  EXPECT_EQ(wall_kept, wall);
+}
+
 // A far parked car's sparse returns in a map's first session (no prior, no history): 6 points
 // 0.35 m apart, too few for a cluster, confidently labelled car. Hit by two scans in turn (the
 // same spot seen again) they stay; the same pattern from one scan only (the returns of one
@@ -580,6 +631,50 @@ TEST(PersistenceHistoryTest, PartialViewsMatchTheFullViewTheyBelongTo) {
   }
 }
 
+// A vehicle parked for good, seen by epoch 0, out of sight of epoch 1's route, seen again
+// unmoved by epoch 2. Epoch 1 removes it from the map unseen (a car seen once, 30 days ago: its
+// class's survival alone), and remembers the sighting it removed; epoch 2, whose prior no longer
+// holds it, matches that sighting: seen twice, it stays. Without that entry it was new again.
+TEST(PersistenceHistoryTest, AnObjectRemovedUnseenIsRememberedAndKeptWhenSeenAgain) {
+  const Box van{{30, -1, 0}, {34.5f, 0.8f, 1.5f}, sem::kCar, 0};
+  const Box far_wall{{-110, 3, 0}, {-70, 3.5f, 4}, sem::kBuilding, 0};
+  const Scans s0 = Simulate({kWall, van, far_wall}, 8, 20, 44);
+  const Scans s1 = Simulate({kWall, van, far_wall}, 8, -100, -80);  // > 100 m from the van
+  const Scans s2 = Simulate({kWall, van, far_wall}, 8, 20, 44);
+  PersistenceHistory history;
+  // Epoch 1 on epoch 0's map (a first session keeps its parked cars: nothing decides them yet).
+  PointCloud prior = s0.map;
+  prior.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
+  const PersistenceInput in1 = EpochInput(prior, s1, 1, &history);
+  auto r1 = RunPersistence(in1, PersistenceParams{});
+  ASSERT_TRUE(r1.ok()) << r1.status().ToString();
+  const ClusterReport* unseen = ClusterNear(*r1, true, 32.25f);
+  ASSERT_NE(unseen, nullptr);
+  ASSERT_EQ(unseen->scan_hits + unseen->scan_passes, 0) << "epoch 1 must not see the van";
+  EXPECT_EQ(unseen->mpe_state, 0) << "seen once, 30 days ago: decided gone";
+  PersistenceHistory h1 = history;
+  UpdateHistory(in1, *r1, h1);
+  size_t remembered = 0;
+  for (const HistoryEntry& e : h1.Entries(unseen->centroid_m, 1.0f, 1e12))
+    remembered += e.present && !e.shape_m.empty() && std::abs(e.time_s - in1.prior_time_s) < 1.0;
+  EXPECT_EQ(remembered, 1u);
+  // Epoch 2: the prior is epoch 1's static maps, without the van.
+  PointCloud prior2 = r1->static_prior;
+  prior2.Append(r1->static_session);
+  prior2.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
+  for (const auto& q : prior2.points) ASSERT_FALSE(q.x() > 29.5f && q.x() < 35.0f && q.z() > 0.3f && q.y() < 1.0f && q.y() > -1.5f);
+  for (bool with_entry : {true, false}) {
+    const PersistenceHistory h2 = with_entry ? h1 : PersistenceHistory();
+    const PersistenceInput in2 = EpochInput(prior2, s2, 2, &h2);
+    auto r2 = RunPersistence(in2, PersistenceParams{});
+    ASSERT_TRUE(r2.ok()) << r2.status().ToString();
+    const ClusterReport* seen = ClusterNear(*r2, false, 32.25f);
+    ASSERT_NE(seen, nullptr);
+    EXPECT_EQ(seen->mpe_state, with_entry ? 1 : 0) << (with_entry ? "with" : "without") << " the remembered sighting: posterior "
+                                                   << seen->posterior;
+  }
+}
+
 // A car re-parked a few centimetres off in every epoch (0.072 m, then 0.067 m: below
 // max_object_shift_m) is not "the same object unmoved": both views are dense, so the plane fit
 // makes the shift significant, and the car is removed in every epoch while the permanent car is
@@ -608,6 +703,34 @@ TEST(PersistenceHistoryTest, ACarReParkedCentimetresOffIsNotTheSameObjectUnmoved
     UpdateHistory(in, *r, history);
     prior = r->static_session;
     prior.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
+  }
+}
+
+// A prior car whose place the session's scans hit, where the session object there is no
+// association's partner (its centroid is beyond the 1 m gate). Re-parked 1.2 m along its bay, the
+// car's flanks still fall into the prior car's voxels: the hits say only that a surface is
+// there, and the session object's surface there decides, as for an associated pair: not the same
+// object, the prior car goes (with the voxel hits alone it was "seen again" and stayed). The same
+// car unmoved, of which a new wall leaves the session only its -x end (a partial view whose
+// centroid is 1.3 m off): the same surface, seen twice, it stays.
+TEST(PersistenceTest, HitsOnAPriorObjectCountOnlyWhenTheSurfaceThereIsTheSame) {
+  const Box car{{2, -1, 0}, {6.5f, 0.8f, 1.5f}, sem::kCar, 1};
+  const Box moved{{3.2f, -1, 0}, {7.7f, 0.8f, 1.5f}, sem::kCar, 1};
+  const Box hide_plus_x{{3.6f, -1.4f, 0}, {20.0f, -1.2f, 2.5f}, sem::kBuilding, 0};
+  const Scans prior = Simulate({kWall, car}, 10, -15, 15);
+  for (bool reparked : {true, false}) {
+    const Scans session = reparked ? Simulate({kWall, moved}, 12, -15, 15) : Simulate({kWall, car, hide_plus_x}, 12, -15, 15);
+    const PersistenceInput in = EpochInput(prior.map, session, 1, nullptr);
+    auto r = RunPersistence(in, PersistenceParams{});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    const ClusterReport* old_car = ClusterNear(*r, true, 4.25f);
+    ASSERT_NE(old_car, nullptr);
+    ASSERT_LT(old_car->associated, 0) << "the session's cluster must be outside the association gate";
+    ASSERT_GE(old_car->scan_hits, old_car->scan_passes) << "the session's scans must hit its voxels (as often as they pass it)";
+    std::ostringstream obs;
+    for (const Observation& o : old_car->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+    EXPECT_EQ(old_car->mpe_state, reparked ? 0 : 1)
+        << (reparked ? "re-parked" : "unmoved") << ": posterior " << old_car->posterior << " observations" << obs.str();
   }
 }
 
@@ -702,6 +825,23 @@ TEST(SurfaceMotionTest, SmallMotionsAreSignificantOnlyWhereTheViewsAreDense) {
   // 150 on a side: 3 cm is told apart (a moved object is one that moved).
   EXPECT_GT(EstimateSurfaceMotion(CarBoxSurface(0.0f, 0.03f, 0, 17, 2.2f, 0.9f, 150),
                                   CarBoxSurface(0, 0, 0, 18, 2.2f, 0.9f, 150)).significance, 16.27);
+}
+
+// Two sessions, each registered to the map within ~2 cm, see one unmoved car 3 cm apart: with
+// dense views that offset is significant for the motion test alone (its covariance knows only
+// the surface noise), and not once the registration's sigma is added. A turn of 0.025 rad (the
+// re-parked car above) stays significant: the registration offsets the views, it does not turn
+// an object within them.
+TEST(SurfaceMotionTest, AnOffsetTheRegistrationExplainsIsNotSignificant) {
+  const auto a = CarBoxSurface(0, 0, 0, 21);
+  const double reg = std::sqrt(2.0) * 0.02;
+  const SurfaceMotion exact = EstimateSurfaceMotion(CarBoxSurface(0.0f, 0.03f, 0, 22), a);
+  EXPECT_GT(exact.significance, 16.27) << "without the registration term the test must call 3 cm significant";
+  const SurfaceMotion registered = EstimateSurfaceMotion(CarBoxSurface(0.0f, 0.03f, 0, 22), a, 0.4f, 20, 0.02, nullptr, reg);
+  EXPECT_NEAR(registered.shift_m, exact.shift_m, 1e-9) << "the estimate itself does not change";
+  EXPECT_LT(registered.significance, 16.27);
+  const SurfaceMotion turned = EstimateSurfaceMotion(CarBoxSurface(0.02f, 0.07f, 0.025f, 23), a, 0.4f, 20, 0.02, nullptr, reg);
+  EXPECT_GT(turned.significance, 16.27);
 }
 
 TEST(PersistenceHistoryTest, SerialisationRoundTripsAndRejectsCorruption) {
