@@ -1333,38 +1333,7 @@ void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, Persi
   std::vector<std::vector<Eigen::Vector3f>> members(r.clusters.size());
   for (size_t i = 0; i < r.session_cluster.size(); ++i)
     if (r.session_cluster[i] >= 0) members[r.session_cluster[i]].push_back(in.session_map->points[i]);
-  // A prior object removed though the session never looked at it (no scan verdict, no session
-  // cluster in its place: decided by its class's survival alone) leaves the map, so the next
-  // session that sees it would find no earlier sighting, and a vehicle parked for good would be
-  // taken for new every time. Its sighting at the prior's time is remembered, unless the history
-  // already holds one there.
-  std::vector<std::vector<Eigen::Vector3f>> prior_members(r.clusters.size());
-  if (in.prior_map != nullptr && r.prior_cluster.size() == in.prior_map->size())
-    for (size_t i = 0; i < r.prior_cluster.size(); ++i) {
-      const int32_t c = r.prior_cluster[i];
-      if (c < 0 || static_cast<size_t>(c) >= r.clusters.size()) continue;
-      const ClusterReport& cl = r.clusters[static_cast<size_t>(c)];
-      if (cl.mpe_state == 0 && cl.scan_hits + cl.scan_passes == 0 && cl.associated < 0 && r.prior_keep[i] == 0)
-        prior_members[static_cast<size_t>(c)].push_back(in.prior_map->points[i]);
-    }
   for (const ClusterReport& c : r.clusters) {
-    if (c.in_prior && !prior_members[c.id].empty()) {
-      bool known = false;
-      for (const HistoryEntry& e : history.Entries(c.centroid_m, 1.0f, in.prior_time_s + 1.0))
-        known |= e.present != 0;
-      if (!known) {
-        HistoryEntry e;
-        e.centroid_m = c.centroid_m;
-        e.semantic_class = c.semantic_class;
-        e.time_s = in.prior_time_s;
-        e.present = 1;
-        PointCloud cloud;
-        cloud.points = std::move(prior_members[c.id]);
-        e.shape_m = EvenlyThinned(VoxelDownsample(cloud, kShapeVoxel).points, HistoryEntry::kMaxShapePoints);
-        history.Add(e);
-      }
-      continue;
-    }
     HistoryEntry e;
     e.centroid_m = c.centroid_m;
     e.semantic_class = c.semantic_class;

@@ -15,7 +15,10 @@
 //  4. associates prior and session clusters one-to-one by centroid distance with a gate (greedy
 //     on sorted distances);
 //  5. builds each cluster's observations. Its feature is its surface at its place. Per session
-//     scan: Z = 1 when the scan's points land in the cluster's voxels, 0 when its rays pass within
+//     scan: Z = 1 when the scan's points land in the cluster's voxels (for a prior cluster whose
+//     voxels hold an unassociated session cluster, that cluster's surface there must be the
+//     same, as for an associated pair: another car re-parked into its voxels is not it), 0 when
+//     its rays pass within
 //     ray_clearance_m of the cluster's points before they end (grazing a surface voxel is not
 //     seeing through it), none when out of range/occluded; the scans collapse into ONE verdict
 //     of this session (plus scan-level zeros after the last hit: the object left in-session).
@@ -146,7 +149,9 @@ struct PersistenceParams {
   bool remove_isolated_movable = true;
   /// A confident candidate-class point whose confident neighbours within
   /// label_smoothing_radius_m carry one non-candidate label this many times more often than its
-  /// own label takes that label (0 = off). Ground-class neighbours more than 5 cm below the point
+  /// own label takes that label (0 = off); and the mirror, in the session and the prior: a
+  /// confident non-candidate point outvoted by one candidate label takes it (a car's points
+  /// labelled "building" go with the car; a ground point does not count the object above it). Ground-class neighbours more than 5 cm below the point
   /// do not vote: a walker's feet stand on the ground, label noise on the ground lies in it
   /// (campus s8, 5%: 0.61 k of the 1.2 k dynamic points kept were walkers' feet below 0.2 m).
   double isolated_vote_ratio = 3.0;

@@ -10,7 +10,6 @@
 #include <unordered_map>
 #include <unordered_set>
 
-#include "core/common/semantic.h"
 #include "core/common/voxel_hash.h"
 #include "core/io/cloud_io.h"
 #include "core/io/session.h"
@@ -623,21 +622,10 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
     // also where the session's rays did not reach each of its points (its back, the part a
     // car re-parked 0.3 m further along its bay now hides). Only the points of clusters the
     // session did not see at all are restored.
-    // An object of a movable class (its label, not an uncertain or shape-only cluster) is decided
-    // by the survival model at the query time whether or not the session looks at it (ProbPer-
-    // LiLo eq. 1-10: a car parked once, months ago, is predicted gone): its points stay removed
-    // too. Town seed 11 (development), labelled: the prior's parked cars no later session saw were
-    // 0.11 of every parked point, the largest part of the residue.
-    const auto& cand = params.persistence.candidate_classes;
-    auto movable_class = [&](uint16_t c) {
-      return cand.empty() ? semantic::IsMovableClass(c) : std::find(cand.begin(), cand.end(), c) != cand.end();
-    };
     std::vector<uint8_t> cluster_seen(pr.clusters.size(), 0);
     for (size_t c = 0; c < pr.clusters.size(); ++c) {
       const persistence::ClusterReport& cl = pr.clusters[c];
-      cluster_seen[c] = cl.in_prior && (cl.scan_hits + cl.scan_passes > 0 || cl.associated >= 0 ||
-                                        (params.remove_unobserved_movable && !cl.geometric &&
-                                         movable_class(cl.semantic_class)));
+      cluster_seen[c] = cl.in_prior && (cl.scan_hits + cl.scan_passes > 0 || cl.associated >= 0);
     }
     auto seen_object = [&](size_t i) {
       if (pr.prior_reason[i] != static_cast<uint8_t>(persistence::RemovalReason::kQuasiStatic)) return false;
@@ -893,7 +881,6 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const StreamedSess
     p.T_map_session = rep.T_map_session;
     p.clean_prior_session = false;
     p.stream_chunk_points = 0;
-    p.remove_unobserved_movable = false;  // (see ProcessParams)
     // The history's lookups take entries before the session's start only: this session's own
     // entries (chunk by chunk) are carried to the output, never used as evidence.
     persistence::PersistenceHistory chunk_history;

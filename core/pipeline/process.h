@@ -133,11 +133,6 @@ struct ProcessParams {
   /// object: the points of a prior cluster the session gave a verdict on (scan hits or passes,
   /// or a session cluster in its place) go with it, also those its rays did not reach.
   bool keep_unobserved_prior = true;
-  /// ... except the points of prior clusters of a movable class (by label) that persistence
-  /// decided gone: the survival model decides those at the query time, seen or not (a car parked
-  /// once, months ago). false: they are restored too. A streamed session's chunks run with false:
-  /// a chunk sees part of the session, and an object it does not see a later chunk may.
-  bool remove_unobserved_movable = true;
   /// A prior given as a session of scans is cleaned of its own moving objects first
   /// (CleanPriorSession). false: it is taken as it is (a session known to hold nothing that
   /// moves; benchmarks that isolate the cleaning).

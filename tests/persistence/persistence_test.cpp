@@ -631,50 +631,6 @@ TEST(PersistenceHistoryTest, PartialViewsMatchTheFullViewTheyBelongTo) {
   }
 }
 
-// A vehicle parked for good, seen by epoch 0, out of sight of epoch 1's route, seen again
-// unmoved by epoch 2. Epoch 1 removes it from the map unseen (a car seen once, 30 days ago: its
-// class's survival alone), and remembers the sighting it removed; epoch 2, whose prior no longer
-// holds it, matches that sighting: seen twice, it stays. Without that entry it was new again.
-TEST(PersistenceHistoryTest, AnObjectRemovedUnseenIsRememberedAndKeptWhenSeenAgain) {
-  const Box van{{30, -1, 0}, {34.5f, 0.8f, 1.5f}, sem::kCar, 0};
-  const Box far_wall{{-110, 3, 0}, {-70, 3.5f, 4}, sem::kBuilding, 0};
-  const Scans s0 = Simulate({kWall, van, far_wall}, 8, 20, 44);
-  const Scans s1 = Simulate({kWall, van, far_wall}, 8, -100, -80);  // > 100 m from the van
-  const Scans s2 = Simulate({kWall, van, far_wall}, 8, 20, 44);
-  PersistenceHistory history;
-  // Epoch 1 on epoch 0's map (a first session keeps its parked cars: nothing decides them yet).
-  PointCloud prior = s0.map;
-  prior.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
-  const PersistenceInput in1 = EpochInput(prior, s1, 1, &history);
-  auto r1 = RunPersistence(in1, PersistenceParams{});
-  ASSERT_TRUE(r1.ok()) << r1.status().ToString();
-  const ClusterReport* unseen = ClusterNear(*r1, true, 32.25f);
-  ASSERT_NE(unseen, nullptr);
-  ASSERT_EQ(unseen->scan_hits + unseen->scan_passes, 0) << "epoch 1 must not see the van";
-  EXPECT_EQ(unseen->mpe_state, 0) << "seen once, 30 days ago: decided gone";
-  PersistenceHistory h1 = history;
-  UpdateHistory(in1, *r1, h1);
-  size_t remembered = 0;
-  for (const HistoryEntry& e : h1.Entries(unseen->centroid_m, 1.0f, 1e12))
-    remembered += e.present && !e.shape_m.empty() && std::abs(e.time_s - in1.prior_time_s) < 1.0;
-  EXPECT_EQ(remembered, 1u);
-  // Epoch 2: the prior is epoch 1's static maps, without the van.
-  PointCloud prior2 = r1->static_prior;
-  prior2.Append(r1->static_session);
-  prior2.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
-  for (const auto& q : prior2.points) ASSERT_FALSE(q.x() > 29.5f && q.x() < 35.0f && q.z() > 0.3f && q.y() < 1.0f && q.y() > -1.5f);
-  for (bool with_entry : {true, false}) {
-    const PersistenceHistory h2 = with_entry ? h1 : PersistenceHistory();
-    const PersistenceInput in2 = EpochInput(prior2, s2, 2, &h2);
-    auto r2 = RunPersistence(in2, PersistenceParams{});
-    ASSERT_TRUE(r2.ok()) << r2.status().ToString();
-    const ClusterReport* seen = ClusterNear(*r2, false, 32.25f);
-    ASSERT_NE(seen, nullptr);
-    EXPECT_EQ(seen->mpe_state, with_entry ? 1 : 0) << (with_entry ? "with" : "without") << " the remembered sighting: posterior "
-                                                   << seen->posterior;
-  }
-}
-
 // A car re-parked a few centimetres off in every epoch (0.072 m, then 0.067 m: below
 // max_object_shift_m) is not "the same object unmoved": both views are dense, so the plane fit
 // makes the shift significant, and the car is removed in every epoch while the permanent car is

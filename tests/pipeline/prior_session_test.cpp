@@ -132,8 +132,6 @@ TEST(PriorSession, ItsOwnMovingObjectsAndALeadCarAreRemovedWithoutLabels) {
   session.start_time_s = 1.7e9 + 90 * 86400.0;  // three months later
   ProcessParams pp;
   pp.T_map_session = Isometry3d::Identity();
-  persistence::PersistenceHistory history;
-  pp.history_out = &history;
   auto out = RunProcess(prior, session, pp);
   ASSERT_TRUE(out.ok()) << out.status().ToString();
   EXPECT_EQ(out->report.prior_in_session_removed, removed);
@@ -164,11 +162,8 @@ TEST(PriorSession, ItsOwnMovingObjectsAndALeadCarAreRemovedWithoutLabels) {
 // prior's car (the prior map holds all of its faces: an earlier session drove round it), which
 // no ray of the session reaches. Persistence decides the prior's car as an object (another
 // surface in its place: quasi-static), so all of its points go, also those the session's rays
-// did not reach; a wall the session never came near stays (a session never erases structure it
-// did not see). Before the decision was per object, the far face stayed in the map. A car the
-// session never came near goes too: its class's survival over the prior's 90 days decides it
-// (keep_unobserved_prior restores it only with remove_unobserved_movable off), and the history
-// remembers its sighting.
+// did not reach; a car and a wall the session never came near stay (a session never erases
+// what it did not see). Before the decision was per object, the far face stayed in the map.
 TEST(PriorMap, AnObjectTheSessionSawGoesWholeWhatItNeverSawStays) {
   constexpr uint16_t kRoad = 40, kBuilding = 50, kCar = 10;
   // Box faces sampled every 5 cm (an axis-aligned box x0..x1, y0..y1, z 0.2..1.5).
@@ -262,8 +257,6 @@ TEST(PriorMap, AnObjectTheSessionSawGoesWholeWhatItNeverSawStays) {
 
   ProcessParams pp;
   pp.T_map_session = Isometry3d::Identity();
-  persistence::PersistenceHistory history;
-  pp.history_out = &history;
   auto out = RunProcess(prior, session, pp);
   ASSERT_TRUE(out.ok()) << out.status().ToString();
   const KdTree3f life(out->lifelong_map.points);
@@ -285,22 +278,9 @@ TEST(PriorMap, AnObjectTheSessionSawGoesWholeWhatItNeverSawStays) {
   ASSERT_GT(far_face, 500u);
   EXPECT_LT(share_kept(car), 0.02);
   EXPECT_EQ(far_face_kept, 0u);
-  EXPECT_LT(share_kept(far_car), 0.01);  // decided quasi-static by the survival model alone
+  EXPECT_GT(share_kept(far_car), 0.99);  // decided quasi-static by the survival model alone: kept
   EXPECT_GT(share_kept(far_wall), 0.99);
-  size_t remembered = 0;
-  for (const auto& e : history.Entries(Eigen::Vector3f(152.25f, -4.0f, 0.8f), 2.0f, 1e12))
-    remembered += e.present && !e.shape_m.empty();
-  EXPECT_EQ(remembered, 1u) << "the far car's sighting, removed unseen";
-  // Restoring every unobserved prior point keeps it.
-  pp.remove_unobserved_movable = false;
-  pp.history_out = nullptr;
-  auto kept = RunProcess(prior, session, pp);
-  ASSERT_TRUE(kept.ok()) << kept.status().ToString();
-  const KdTree3f life_kept(kept->lifelong_map.points);
-  size_t n = 0;
-  for (const auto& q : far_car) n += life_kept.AnyWithin(q, 0.02f);
-  EXPECT_GT(double(n) / far_car.size(), 0.99);
-  EXPECT_GT(kept->report.prior_unobserved_restored, 0u);
+  EXPECT_GT(out->report.prior_unobserved_restored, 0u);
 }
 
 }  // namespace
