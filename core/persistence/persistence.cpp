@@ -618,7 +618,12 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     if (!dense1 && !dense2) return true;
     const SurfaceMotion& m = dense1 && (!dense2 || m1.shift_m <= m2.shift_m) ? m1 : m2;
     if (shift) *shift = static_cast<float>(std::max(d, m.shift_m));
-    return !(m.shift_m >= p.min_object_shift_m && m.significance > p.shift_significance_chi2);
+    // Both estimates must see a motion: the plane fit refines a small one that the point-to-point
+    // ICP sees short (campus s7: ICP 0.067 m for a 0.07 m re-park), but on curved surfaces (a
+    // bin's cylinder, 0.3 m radius, the planes' own scale) it claims motions alone (town seed 11,
+    // hdl64e: an unmoved bin seen twice, ICP 0.022 m, planes 0.078 m at significance 20).
+    return !(m.shift_m >= p.min_object_shift_m && d >= p.min_object_shift_m &&
+             m.significance > p.shift_significance_chi2);
   };
   // Session clusters whose surface the prior map holds (any prior point, not only clusters).
   std::vector<uint8_t> held_by_prior(nc, 0);
