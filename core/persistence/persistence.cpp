@@ -131,19 +131,22 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
   if (conf_pts.empty()) return labels;
   const VoxelGrouping g = GroupByVoxel(conf_pts, radius_m);
   const float inv = 1.0f / radius_m, r2 = radius_m * radius_m;
-  // Voxels holding a confident candidate-class point: a confident non-candidate point with none
-  // around it has nothing to be outvoted by (most of a map: structure and ground).
-  VoxelMap candidate_voxels;
-  if (outvote_ratio > 0)
-    for (size_t j = 0; j < conf_pts.size(); ++j)
-      if (IsCandidateClass(conf_labels[j], p)) candidate_voxels.Insert(ToVoxelKey(conf_pts[j], inv), 1);
-  auto candidate_near = [&](const VoxelKey& k) {
-    for (int dx = -1; dx <= 1; ++dx)
-      for (int dy = -1; dy <= 1; ++dy)
-        for (int dz = -1; dz <= 1; ++dz)
-          if (candidate_voxels.Find({k.x + dx, k.y + dy, k.z + dz}) != VoxelMap::kEmpty) return true;
-    return false;
-  };
+  // Voxels next to (or holding) a confident candidate-class point: a confident non-candidate
+  // point outside them has nothing to be outvoted by (most of a map: structure and ground).
+  VoxelMap near_candidate;
+  if (outvote_ratio > 0) {
+    VoxelMap seen;
+    for (size_t j = 0; j < conf_pts.size(); ++j) {
+      if (!IsCandidateClass(conf_labels[j], p)) continue;
+      const VoxelKey k = ToVoxelKey(conf_pts[j], inv);
+      if (seen.Find(k) != VoxelMap::kEmpty) continue;  // this voxel's neighbours are in already
+      seen.Insert(k, 1);
+      for (int dx = -1; dx <= 1; ++dx)
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dz = -1; dz <= 1; ++dz) near_candidate.Insert({k.x + dx, k.y + dy, k.z + dz}, 1);
+    }
+  }
+  auto candidate_near = [&](const VoxelKey& k) { return near_candidate.Find(k) != VoxelMap::kEmpty; };
   ParallelFor(cloud.size(), [&](size_t b, size_t e) {
     std::vector<std::pair<uint16_t, int>> votes;
     for (size_t i = b; i < e; ++i) {
