@@ -59,6 +59,7 @@ struct AppendResultSet {
 struct KdTree3f::Impl {
   PointsAdaptor adaptor;
   std::unique_ptr<Tree> tree;
+  std::vector<Eigen::Vector3f> leaf_points;  // points[tree->vAcc[i]]
 };
 
 KdTree3f::KdTree3f() : impl_(std::make_unique<Impl>()) {}
@@ -71,12 +72,75 @@ KdTree3f& KdTree3f::operator=(KdTree3f&&) noexcept = default;
 
 void KdTree3f::Build(const std::vector<Eigen::Vector3f>& points, int leaf_size) {
   impl_->adaptor.pts = &points;
+  // SkipInitialBuildIndex: nanoflann's constructor would otherwise build the index itself
+  // (until issue 22 it did, and the buildIndex() below then built the same tree a second time).
   impl_->tree = std::make_unique<Tree>(
-      3, impl_->adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(static_cast<size_t>(leaf_size)));
-  if (!points.empty()) impl_->tree->buildIndex();
+      3, impl_->adaptor,
+      nanoflann::KDTreeSingleIndexAdaptorParams(
+          static_cast<size_t>(leaf_size), nanoflann::KDTreeSingleIndexAdaptorFlags::SkipInitialBuildIndex));
+  impl_->leaf_points.clear();
+  if (points.empty()) return;
+  impl_->tree->buildIndex();
+  // The leaf-ordered copy InBox scans: points[vAcc[i]], gathered after the build.
+  const auto& vacc = impl_->tree->vAcc;
+  impl_->leaf_points.resize(vacc.size());
+  ParallelFor(vacc.size(), [&](size_t b, size_t e) {
+    for (size_t i = b; i < e; ++i) impl_->leaf_points[i] = points[vacc[i]];
+  });
 }
 
 size_t KdTree3f::size() const { return impl_->adaptor.kdtree_get_point_count(); }
+
+namespace {
+
+// divlow is the largest coordinate (on divfeat) of child1's points and divhigh the smallest of
+// child2's (divideTree sets them from the children's exact bounding boxes), so a subtree is
+// skipped only when none of its points can lie in the box.
+void InBoxLevel(const Tree& tree, const std::vector<Eigen::Vector3f>& leaf_points, const Tree::Node* node,
+                const Eigen::Vector3f& lo, const Eigen::Vector3f& hi, std::vector<uint32_t>& out) {
+  if (node->child1 == nullptr && node->child2 == nullptr) {
+    for (Tree::Offset i = node->node_type.lr.left; i < node->node_type.lr.right; ++i) {
+      const Eigen::Vector3f& p = leaf_points[i];
+      if (lo.x() <= p.x() && p.x() <= hi.x() && lo.y() <= p.y() && p.y() <= hi.y() && lo.z() <= p.z() &&
+          p.z() <= hi.z())
+        out.push_back(tree.vAcc[i]);
+    }
+    return;
+  }
+  const int f = node->node_type.sub.divfeat;
+  if (lo[f] <= node->node_type.sub.divlow) InBoxLevel(tree, leaf_points, node->child1, lo, hi, out);
+  if (hi[f] >= node->node_type.sub.divhigh) InBoxLevel(tree, leaf_points, node->child2, lo, hi, out);
+}
+
+void LeafRangesLevel(const Tree::Node* node, std::vector<std::pair<uint32_t, uint32_t>>& out) {
+  if (node->child1 == nullptr && node->child2 == nullptr) {
+    out.emplace_back(static_cast<uint32_t>(node->node_type.lr.left), static_cast<uint32_t>(node->node_type.lr.right));
+    return;
+  }
+  LeafRangesLevel(node->child1, out);
+  LeafRangesLevel(node->child2, out);
+}
+
+}  // namespace
+
+size_t KdTree3f::InBox(const Eigen::Vector3f& lo, const Eigen::Vector3f& hi, std::vector<uint32_t>& out) const {
+  if (size() == 0) return 0;
+  const size_t before = out.size();
+  InBoxLevel(*impl_->tree, impl_->leaf_points, impl_->tree->root_node, lo, hi, out);
+  return out.size() - before;
+}
+
+std::vector<std::pair<uint32_t, uint32_t>> KdTree3f::LeafRanges() const {
+  std::vector<std::pair<uint32_t, uint32_t>> out;
+  if (size() == 0) return out;
+  LeafRangesLevel(impl_->tree->root_node, out);
+  return out;
+}
+
+std::span<const uint32_t> KdTree3f::LeafOrder() const {
+  if (!impl_->tree || size() == 0) return {};
+  return std::span<const uint32_t>(impl_->tree->vAcc.data(), impl_->tree->vAcc.size());
+}
 
 bool KdTree3f::Nearest(const Eigen::Vector3f& q, uint32_t* index, float* dist_sq) const {
   if (size() == 0) return false;

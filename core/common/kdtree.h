@@ -1,10 +1,13 @@
 #pragma once
 // KdTree3f: a 3-D KD-tree over a borrowed array of points (nanoflann underneath, hidden from
 // callers). The points must outlive the tree and must not change while it is in use.
-// Queries are const and thread-safe; build once, query from many threads.
+// Queries are const and thread-safe; build once, query from many threads. The tree is built by
+// nanoflann's buildIndex() (once) and Nearest/Knn/Radius/AnyWithin are nanoflann's searches.
+// The tree also keeps a leaf-ordered copy of the points (12 bytes a point) that InBox reads.
 
 #include <cstdint>
 #include <memory>
+#include <span>
 #include <utility>
 #include <vector>
 
@@ -23,6 +26,9 @@ class KdTree3f {
   /// (Re)builds over `points` (borrowed).
   void Build(const std::vector<Eigen::Vector3f>& points, int leaf_size = 16);
   size_t size() const;
+  /// The points' indices in the tree's leaf order (leaf by leaf, left to right): a spatially
+  /// coherent order in which to run many queries. Empty before Build.
+  std::span<const uint32_t> LeafOrder() const;
 
   /// Nearest neighbour: returns false when the tree is empty. dist_sq is squared metres.
   bool Nearest(const Eigen::Vector3f& q, uint32_t* index, float* dist_sq) const;
@@ -33,6 +39,11 @@ class KdTree3f {
                 std::vector<std::pair<uint32_t, float>>& out) const;
   /// True if any point lies within `radius_m` (early exit).
   bool AnyWithin(const Eigen::Vector3f& q, float radius_m) const;
+  /// All points p with lo <= p <= hi on every axis (inclusive), appended as indices. Exact:
+  /// only comparisons of coordinates (subtrees are skipped by their points' exact extents).
+  size_t InBox(const Eigen::Vector3f& lo, const Eigen::Vector3f& hi, std::vector<uint32_t>& out) const;
+  /// The leaves as [begin, end) ranges of LeafOrder(), left to right.
+  std::vector<std::pair<uint32_t, uint32_t>> LeafRanges() const;
 
  private:
   struct Impl;

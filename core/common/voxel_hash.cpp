@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <thread>
 
+#include "core/common/parallel.h"
+
 namespace mapkeep {
 
 VoxelGrouping GroupByVoxel(const std::vector<Eigen::Vector3f>& points, float voxel_size_m,
@@ -51,53 +53,79 @@ std::vector<Eigen::Vector3f> VoxelDownsamplePoints(const std::vector<Eigen::Vect
   if (voxel_m <= 0.0f) return points;
   const float inv = 1.0f / voxel_m;
   const size_t n = points.size();
-  const size_t threads = num_threads > 0 ? static_cast<size_t>(num_threads)
-                                       : std::max(1u, std::thread::hardware_concurrency());
-  const size_t shards = std::max<size_t>(1, std::min<size_t>(threads, n / 65536 + 1));
-  struct Shard {
-    std::vector<uint32_t> first;  // first point of each voxel, ascending
-    std::vector<uint32_t> count;
-    std::vector<Eigen::Vector3d> sum;
+  if (n == 0) return {};
+  // Partitions: the top bits of the key's hash (VoxelMap probes with the low bits). A voxel's
+  // points all fall in one partition, in point order; ~4 Ki points per partition keep its
+  // table and sums in cache.
+  int bits = 0;
+  while (bits < 14 && (n >> (bits + 12)) > 0) ++bits;
+  const size_t parts = size_t{1} << bits;
+  const int shift = 64 - bits;
+  auto part_of = [&](const VoxelKey& k) -> uint32_t {
+    return bits == 0 ? 0u : static_cast<uint32_t>(HashVoxelKey(k) >> shift);
   };
-  std::vector<Shard> sh(shards);
-  auto run = [&](size_t s) {
-    Shard& out = sh[s];
-    VoxelMap map(n / shards + 16);
-    out.first.reserve(n / shards + 16);
-    out.count.reserve(n / shards + 16);
-    out.sum.reserve(n / shards + 16);
-    for (size_t i = 0; i < n; ++i) {
-      const VoxelKey k = ToVoxelKey(points[i], inv);
-      if (shards > 1 && (HashVoxelKey(k) >> 40) % shards != s) continue;
-      const uint32_t next = static_cast<uint32_t>(out.first.size());
-      const uint32_t v = map.Insert(k, next);
-      if (v == next) {
-        out.first.push_back(static_cast<uint32_t>(i));
-        out.count.push_back(1);
-        out.sum.push_back(points[i].cast<double>());
-      } else {
-        ++out.count[v];
-        out.sum[v] += points[i].cast<double>();
-      }
-    }
+  // 1. Partition of every point (in parallel), 2. a stable counting sort of (index, point) by
+  // partition: within a partition the points keep their order.
+  std::vector<uint16_t> part(n);
+  ParallelFor(
+      n,
+      [&](size_t b, size_t e) {
+        for (size_t i = b; i < e; ++i) part[i] = static_cast<uint16_t>(part_of(ToVoxelKey(points[i], inv)));
+      },
+      num_threads, 65536);
+  std::vector<uint32_t> offsets(parts + 1, 0);
+  for (size_t i = 0; i < n; ++i) ++offsets[part[i] + 1];
+  for (size_t p = 0; p < parts; ++p) offsets[p + 1] += offsets[p];
+  struct Entry {
+    uint32_t index;
+    Eigen::Vector3f point;
   };
-  std::vector<std::thread> pool;
-  for (size_t s = 1; s < shards; ++s) pool.emplace_back(run, s);
-  run(0);
-  for (auto& t : pool) t.join();
-  size_t total = 0;
-  for (const Shard& s : sh) total += s.first.size();
-  std::vector<Eigen::Vector3f> out;
-  out.reserve(total);
-  std::vector<size_t> pos(shards, 0);
-  for (size_t k = 0; k < total; ++k) {
-    size_t best = shards;
-    for (size_t s = 0; s < shards; ++s)
-      if (pos[s] < sh[s].first.size() && (best == shards || sh[s].first[pos[s]] < sh[best].first[pos[best]]))
-        best = s;
-    const size_t v = pos[best]++;
-    out.push_back((sh[best].sum[v] / static_cast<double>(sh[best].count[v])).cast<float>());
+  std::vector<Entry> sorted(n);
+  {
+    std::vector<uint32_t> cursor(offsets.begin(), offsets.end() - 1);
+    for (size_t i = 0; i < n; ++i) sorted[cursor[part[i]]++] = {static_cast<uint32_t>(i), points[i]};
   }
+  // 3. Per partition: voxels by first point, centroids summed in double in point order; each
+  // centroid is stored at its voxel's first point. 4. Those, in point order, are the output.
+  std::vector<Eigen::Vector3f> at_first(n);
+  std::vector<uint8_t> is_first(n, 0);
+  ParallelFor(
+      parts,
+      [&](size_t pb, size_t pe) {
+        VoxelMap map;
+        std::vector<uint32_t> first, count;
+        std::vector<Eigen::Vector3d> sum;
+        for (size_t p = pb; p < pe; ++p) {
+          const size_t b = offsets[p], e = offsets[p + 1];
+          map.Clear();
+          map.Reserve(e - b);
+          first.clear();
+          count.clear();
+          sum.clear();
+          for (size_t k = b; k < e; ++k) {
+            const Entry& en = sorted[k];
+            const uint32_t next = static_cast<uint32_t>(first.size());
+            const uint32_t v = map.Insert(ToVoxelKey(en.point, inv), next);
+            if (v == next) {
+              first.push_back(en.index);
+              count.push_back(1);
+              sum.push_back(en.point.cast<double>());
+            } else {
+              ++count[v];
+              sum[v] += en.point.cast<double>();
+            }
+          }
+          for (size_t v = 0; v < first.size(); ++v) {
+            at_first[first[v]] = (sum[v] / static_cast<double>(count[v])).cast<float>();
+            is_first[first[v]] = 1;
+          }
+        }
+      },
+      num_threads, 1);
+  std::vector<Eigen::Vector3f> out;
+  out.reserve(n);
+  for (size_t i = 0; i < n; ++i)
+    if (is_first[i]) out.push_back(at_first[i]);
   return out;
 }
 

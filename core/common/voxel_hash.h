@@ -113,11 +113,13 @@ class VoxelMap {
 PointCloud VoxelDownsample(const PointCloud& cloud, float voxel_size_m);
 
 /// The same points as VoxelDownsample(cloud, voxel_m).points (bit for bit) on `num_threads`
-//// threads (0 = hardware concurrency), without copying the input into a PointCloud: one centroid per occupied voxel, voxels in the order of their first point, each
-/// centroid summed in double in point order. The voxels are split over `threads` shards by the
-/// high bits of the key's hash (VoxelMap probes with the low bits); every shard scans all points
-/// and keeps its own, so the sums keep the point order; the shards' voxel lists (ascending by
-/// first point) are merged at the end.
+/// threads (0 = hardware concurrency), without copying the input into a PointCloud: one
+/// centroid per occupied voxel, voxels in the order of their first point, each centroid summed
+/// in double in point order. The points are partitioned by the high bits of their voxel key's
+/// hash (VoxelMap probes with the low bits) by a stable counting sort, so a voxel's points stay
+/// in point order within one partition; partitions (a few thousand points, cache-sized tables)
+/// are reduced in parallel and each centroid is stored at its voxel's first point, which gives
+/// the output order.
 std::vector<Eigen::Vector3f> VoxelDownsamplePoints(const std::vector<Eigen::Vector3f>& points,
                                                    float voxel_m, int num_threads = 0);
 

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <limits>
 #include <numbers>
+#include <span>
 #include <thread>
 #include <tuple>
 
@@ -161,38 +162,74 @@ double MeanMapEntropyWithTree(const OrderedTree& t, float radius_m, int min_neig
   const size_t queries = (n_points + stride - 1) / stride;
   const double k2PiE = 2.0 * std::numbers::pi * std::numbers::e;
   std::vector<double> term(queries, std::numeric_limits<double>::quiet_NaN());
+  // Neighbours leaf by leaf: the points within radius_m of a leaf's points all lie in the leaf's
+  // bounding box grown by `margin` (radius_m plus more than the rounding of these float
+  // differences can take), so one exact box query (KdTree3f::InBox, comparisons only) per leaf
+  // gives candidates, and a candidate k is a neighbour of j exactly when the squared distance
+  // computed as nanoflann's L2 (sum over x, y, z of (p_j - p_k)^2 in float) is < radius_m^2:
+  // the set nanoflann's radius search returns, found without one tree descent per point. Each
+  // term is stored by input index, so neither the leaf order nor the threads change anything.
+  const float r2 = radius_m * radius_m;  // as KdTree3f::Radius
+  const std::span<const uint32_t> leaf_order = t.tree.LeafOrder();
+  const std::vector<std::pair<uint32_t, uint32_t>> leaves = t.tree.LeafRanges();
   ParallelFor(
-      n_points,
-      [&](size_t b, size_t e) {
-        std::vector<std::pair<uint32_t, float>> nbrs;
+      leaves.size(),
+      [&](size_t lb, size_t le) {
+        std::vector<uint32_t> candidates;
         std::vector<std::pair<uint32_t, uint32_t>> by_input;  // (input index, position)
-        for (size_t j = b; j < e; ++j) {
-          const uint32_t i = t.order[j];
-          if (i % stride != 0) continue;
-          nbrs.clear();
-          t.tree.Radius(t.points[j], radius_m, nbrs);
-          by_input.clear();
-          for (const auto& [k, d2] : nbrs)
-            if (k != j) by_input.emplace_back(t.order[k], k);
-          const size_t n = by_input.size();
-          if (n < static_cast<size_t>(std::max(min_neighbors, 2))) continue;
-          std::sort(by_input.begin(), by_input.end());
-          Eigen::Vector3d s = Eigen::Vector3d::Zero();
-          for (const auto& [in, k] : by_input) s += t.points[k].cast<double>();
-          const Eigen::Vector3d mu = s / static_cast<double>(n);
-          Eigen::Matrix3d c = Eigen::Matrix3d::Zero();
-          for (const auto& [in, k] : by_input) {
-            const Eigen::Vector3d d = t.points[k].cast<double>() - mu;
-            c.noalias() += d * d.transpose();
+        for (size_t l = lb; l < le; ++l) {
+          const auto [begin, end] = leaves[l];
+          if (begin == end) continue;
+          bool any_query = false;
+          Eigen::Vector3f lo = t.points[leaf_order[begin]], hi = lo;
+          for (uint32_t jj = begin; jj < end; ++jj) {
+            const uint32_t j = leaf_order[jj];
+            any_query |= t.order[j] % stride == 0;
+            lo = lo.cwiseMin(t.points[j]);
+            hi = hi.cwiseMax(t.points[j]);
           }
-          c /= static_cast<double>(n - 1);
-          const double det = c.determinant();
-          if (!(det > 0.0)) continue;
-          // MapEval's form: 0.5 ln(2 pi e det(Sigma)) (not (2 pi e)^3, see docs/metrics.md).
-          term[i / stride] = 0.5 * std::log(k2PiE * det);
+          if (!any_query) continue;
+          const float extent = std::max(lo.cwiseAbs().maxCoeff(), hi.cwiseAbs().maxCoeff());
+          const float margin = radius_m * 1.01f + extent * 1e-6f;
+          candidates.clear();
+          t.tree.InBox(lo - Eigen::Vector3f::Constant(margin), hi + Eigen::Vector3f::Constant(margin),
+                       candidates);
+          for (uint32_t jj = begin; jj < end; ++jj) {
+            const uint32_t j = leaf_order[jj];
+            const uint32_t i = t.order[j];
+            if (i % stride != 0) continue;
+            const Eigen::Vector3f& q = t.points[j];
+            by_input.clear();
+            for (uint32_t k : candidates) {
+              if (k == j) continue;
+              const Eigen::Vector3f& p = t.points[k];
+              float d2 = 0.0f;
+              for (int a = 0; a < 3; ++a) {
+                const float diff = q[a] - p[a];
+                d2 += diff * diff;
+              }
+              if (d2 < r2) by_input.emplace_back(t.order[k], k);
+            }
+            const size_t n = by_input.size();
+            if (n < static_cast<size_t>(std::max(min_neighbors, 2))) continue;
+            std::sort(by_input.begin(), by_input.end());
+            Eigen::Vector3d s = Eigen::Vector3d::Zero();
+            for (const auto& [in, k] : by_input) s += t.points[k].cast<double>();
+            const Eigen::Vector3d mu = s / static_cast<double>(n);
+            Eigen::Matrix3d c = Eigen::Matrix3d::Zero();
+            for (const auto& [in, k] : by_input) {
+              const Eigen::Vector3d d = t.points[k].cast<double>() - mu;
+              c.noalias() += d * d.transpose();
+            }
+            c /= static_cast<double>(n - 1);
+            const double det = c.determinant();
+            if (!(det > 0.0)) continue;
+            // MapEval's form: 0.5 ln(2 pi e det(Sigma)) (not (2 pi e)^3, see docs/metrics.md).
+            term[i / stride] = 0.5 * std::log(k2PiE * det);
+          }
         }
       },
-      num_threads);
+      num_threads, 64);
   double sum = 0.0;
   size_t used = 0;
   for (double v : term)

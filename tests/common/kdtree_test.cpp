@@ -1,6 +1,8 @@
 #include "core/common/kdtree.h"
 
 #include <algorithm>
+#include <cmath>
+#include <limits>
 #include <random>
 
 #include <gtest/gtest.h>
@@ -61,6 +63,101 @@ TEST(KdTree3f, RadiusAndKnnMatchBruteForce) {
   for (const auto& p : ref) all.push_back((p - q).squaredNorm());
   std::sort(all.begin(), all.end());
   for (int k = 0; k < 5; ++k) EXPECT_NEAR(dsq[k], all[k], 1e-4f);
+}
+
+// Exact nearest distances (squared, bit for bit: the same float expression as nanoflann's L2)
+// against brute force, on clouds that stress the tree: duplicates (shuffled), all points equal,
+// grid-aligned values (ties at the cuts), a plane, a line, sizes around the leaf size; queries
+// on (duplicated) points and outside the root box.
+TEST(KdTree3f, NearestDistanceIsBruteForceBitForBit) {
+  std::mt19937 rng(23);
+  std::uniform_real_distribution<float> u(-10.f, 10.f);
+  std::uniform_int_distribution<int> grid(-4, 4);
+  std::vector<std::vector<Eigen::Vector3f>> clouds;
+  {
+    auto ref = RandomPoints(4000, 21);
+    const auto first = ref;
+    ref.insert(ref.end(), first.begin(), first.begin() + 1000);  // 1000 duplicates
+    ref.insert(ref.end(), first.begin(), first.begin() + 300);   // 300 triplicates
+    std::shuffle(ref.begin(), ref.end(), rng);
+    clouds.push_back(ref);
+  }
+  clouds.push_back({Eigen::Vector3f(1, 2, 3)});
+  clouds.push_back(std::vector<Eigen::Vector3f>(500, Eigen::Vector3f(0.5f, -0.5f, 2.f)));
+  for (size_t n : {15u, 16u, 17u, 33u}) clouds.push_back(RandomPoints(n, static_cast<uint32_t>(n)));
+  {
+    std::vector<Eigen::Vector3f> g, plane, line;
+    for (int i = 0; i < 2000; ++i) {
+      g.emplace_back(grid(rng) * 0.25f, grid(rng) * 0.25f, grid(rng) * 0.25f);
+      plane.emplace_back(u(rng), u(rng), 1.0f);
+      line.emplace_back(u(rng), 0.0f, 0.0f);
+    }
+    clouds.push_back(g);
+    clouds.push_back(plane);
+    clouds.push_back(line);
+  }
+  auto qs = RandomPoints(1500, 22);
+  for (size_t i = 0; i < 500; ++i) qs[i] *= 1.5f;  // some outside the root box
+  for (size_t i = 0; i < 200; ++i) qs.emplace_back(grid(rng) * 0.25f, grid(rng) * 0.125f, 1.0f);  // on ties
+  for (size_t c = 0; c < clouds.size(); ++c) {
+    const auto& ref = clouds[c];
+    auto cq = qs;
+    for (size_t i = 0; i < std::min<size_t>(ref.size(), 200); ++i) cq.push_back(ref[i]);  // on points
+    for (int leaf : {1, 16, 32}) {
+      KdTree3f tree(ref, leaf);
+      for (const auto& q : cq) {
+        auto l2 = [&](const Eigen::Vector3f& p) {
+          float d = 0.0f;
+          for (int k = 0; k < 3; ++k) {
+            const float diff = q[k] - p[k];
+            d += diff * diff;
+          }
+          return d;
+        };
+        float best = std::numeric_limits<float>::max();
+        for (const auto& p : ref) best = std::min(best, l2(p));
+        uint32_t idx;
+        float dsq;
+        ASSERT_TRUE(tree.Nearest(q, &idx, &dsq));
+        ASSERT_LT(idx, ref.size());
+        ASSERT_EQ(dsq, best) << "cloud " << c << " leaf " << leaf;
+        ASSERT_EQ(l2(ref[idx]), best) << "cloud " << c << " leaf " << leaf;
+      }
+    }
+  }
+}
+
+// InBox returns exactly the points inside the box (bounds inclusive), duplicates and points on
+// the box faces included; LeafRanges tile LeafOrder.
+TEST(KdTree3f, InBoxAndLeafRangesMatchBruteForce) {
+  std::mt19937 rng(51);
+  std::uniform_int_distribution<int> grid(-20, 20);
+  std::vector<Eigen::Vector3f> ref = RandomPoints(5000, 52);
+  for (int i = 0; i < 5000; ++i) ref.emplace_back(grid(rng) * 0.5f, grid(rng) * 0.5f, grid(rng) * 0.5f);
+  ref.insert(ref.end(), ref.begin(), ref.begin() + 1000);
+  for (int leaf : {1, 16, 32}) {
+    KdTree3f tree(ref, leaf);
+    const auto ranges = tree.LeafRanges();
+    ASSERT_FALSE(ranges.empty());
+    EXPECT_EQ(ranges.front().first, 0u);
+    EXPECT_EQ(ranges.back().second, ref.size());
+    for (size_t l = 1; l < ranges.size(); ++l) EXPECT_EQ(ranges[l].first, ranges[l - 1].second);
+    for (int t = 0; t < 200; ++t) {
+      const Eigen::Vector3f a(grid(rng) * 0.5f, grid(rng) * 0.5f, grid(rng) * 0.5f);
+      const Eigen::Vector3f b = a + Eigen::Vector3f(grid(rng) + 20, grid(rng) + 20, grid(rng) + 20) * 0.1f;
+      std::vector<uint32_t> got;
+      tree.InBox(a, b, got);
+      std::sort(got.begin(), got.end());
+      std::vector<uint32_t> want;
+      for (uint32_t i = 0; i < ref.size(); ++i)
+        if ((ref[i].array() >= a.array()).all() && (ref[i].array() <= b.array()).all()) want.push_back(i);
+      ASSERT_EQ(got, want) << "leaf " << leaf << " box " << t;
+    }
+  }
+  std::vector<Eigen::Vector3f> none;
+  std::vector<uint32_t> out;
+  EXPECT_EQ(KdTree3f(none).InBox(Eigen::Vector3f::Constant(-1), Eigen::Vector3f::Constant(1), out), 0u);
+  EXPECT_TRUE(KdTree3f(none).LeafRanges().empty());
 }
 
 TEST(KdTree3f, EmptyTreeFindsNothing) {

@@ -1,6 +1,7 @@
 #include "core/common/voxel_hash.h"
 
 #include <map>
+#include <cmath>
 #include <random>
 #include <tuple>
 
@@ -76,6 +77,30 @@ TEST(VoxelDownsamplePoints, BitIdenticalToVoxelDownsampleForAnyThreadCount) {
     }
   }
   EXPECT_EQ(VoxelDownsamplePoints(c.points, 0.0f, 2), c.points);  // 0 = as given
+}
+
+// Partition edge cases (issue 22): empty, tiny (one partition), many points in few voxels
+// (every partition's table reused), duplicates, negative coordinates near voxel borders.
+TEST(VoxelDownsamplePoints, BitIdenticalOnEdgeCases) {
+  std::mt19937 rng(12);
+  std::uniform_real_distribution<float> u(-3.0f, 3.0f);
+  EXPECT_TRUE(VoxelDownsamplePoints({}, 0.1f, 2).empty());
+  std::vector<PointCloud> clouds(4, PointCloud(0));
+  clouds[0].points = {Eigen::Vector3f(-0.0f, 0.0f, -1e-9f)};
+  for (int i = 0; i < 50000; ++i) clouds[1].points.emplace_back(u(rng), u(rng), u(rng));
+  for (int i = 0; i < 100000; ++i) clouds[2].points.push_back(clouds[1].points[i % 7]);  // 7 voxels
+  for (int i = 0; i < 100000; ++i)  // on and around voxel borders of 0.1 m
+    clouds[3].points.emplace_back(std::round(u(rng) * 10.0f) * 0.1f, -0.1f * (i % 3), u(rng));
+  for (size_t c = 0; c < clouds.size(); ++c)
+    for (float voxel : {0.01f, 0.1f, 1.0f}) {
+      const std::vector<Eigen::Vector3f> ref = VoxelDownsample(clouds[c], voxel).points;
+      for (int threads : {1, 2, 3}) {
+        const std::vector<Eigen::Vector3f> got = VoxelDownsamplePoints(clouds[c].points, voxel, threads);
+        ASSERT_EQ(got.size(), ref.size()) << "cloud " << c << " voxel " << voxel;
+        EXPECT_TRUE(got == ref)
+            << "cloud " << c << " voxel " << voxel << " threads " << threads;
+      }
+    }
 }
 
 }  // namespace

@@ -248,6 +248,73 @@ TEST(MeanMapEntropy, MatchesBruteForce) {
   EXPECT_NEAR(mme, sum / n_used, 1e-6);
 }
 
+// MME finds each point's neighbours by one box query per KD-tree leaf (issue 22): bit for bit
+// the brute-force MME with nanoflann's neighbour test (float sum of squared differences <
+// radius^2, the point itself excluded, duplicates included) and input-order sums, on a dense
+// cloud, a clustered one with duplicates, one 5 km from the origin (coarser floats), with a
+// query stride and on 1 to 3 threads.
+TEST(MeanMapEntropy, BitIdenticalToBruteForceNeighbourSets) {
+  auto reference = [](const Points& p, float radius, int min_nb, size_t stride, size_t* used) {
+    const float r2 = radius * radius;
+    double sum = 0.0;
+    *used = 0;
+    for (size_t i = 0; i < p.size(); i += stride) {
+      std::vector<size_t> nb;
+      for (size_t k = 0; k < p.size(); ++k) {
+        if (k == i) continue;
+        float d2 = 0.0f;
+        for (int a = 0; a < 3; ++a) {
+          const float diff = p[i][a] - p[k][a];
+          d2 += diff * diff;
+        }
+        if (d2 < r2) nb.push_back(k);
+      }
+      if (nb.size() < static_cast<size_t>(std::max(min_nb, 2))) continue;
+      Eigen::Vector3d s = Eigen::Vector3d::Zero();
+      for (size_t k : nb) s += p[k].cast<double>();
+      const Eigen::Vector3d mu = s / static_cast<double>(nb.size());
+      Eigen::Matrix3d c = Eigen::Matrix3d::Zero();
+      for (size_t k : nb) {
+        const Eigen::Vector3d d = p[k].cast<double>() - mu;
+        c.noalias() += d * d.transpose();
+      }
+      c /= static_cast<double>(nb.size() - 1);
+      const double det = c.determinant();
+      if (!(det > 0.0)) continue;
+      sum += 0.5 * std::log(2.0 * std::numbers::pi * std::numbers::e * det);
+      ++*used;
+    }
+    return *used ? sum / static_cast<double>(*used) : 0.0;
+  };
+  std::vector<Points> clouds;
+  clouds.push_back(RandomPoints(3000, 41, 0.f, 0.5f));
+  {
+    Points c = RandomPoints(1500, 42, 0.f, 1.0f);
+    for (int i = 0; i < 1500; ++i) c.push_back(c[static_cast<size_t>(i * 7) % 1500]);  // duplicates
+    for (int i = 0; i < 500; ++i) c.push_back(c[static_cast<size_t>(i)] + Eigen::Vector3f(0.0999f, 0.f, 0.f));
+    clouds.push_back(c);
+  }
+  {
+    Points c = RandomPoints(3000, 43, 0.f, 0.6f);
+    for (auto& q : c) q += Eigen::Vector3f(5000.f, -5000.f, 100.f);
+    clouds.push_back(c);
+  }
+  for (size_t c = 0; c < clouds.size(); ++c)
+    for (size_t max_points : {size_t{0}, size_t{700}}) {
+      const size_t n = clouds[c].size();
+      const size_t stride = (max_points > 0 && n > max_points) ? (n + max_points - 1) / max_points : 1;
+      size_t used_ref = 0;
+      const double want = reference(clouds[c], 0.1f, 10, stride, &used_ref);
+      ASSERT_GT(used_ref, 10u) << "cloud " << c;
+      for (int threads : {1, 2, 3}) {
+        size_t used = 0;
+        const double got = MeanMapEntropy(clouds[c], 0.1f, 10, &used, max_points, threads);
+        EXPECT_EQ(used, used_ref) << "cloud " << c << " max_points " << max_points;
+        EXPECT_EQ(got, want) << "cloud " << c << " max_points " << max_points << " threads " << threads;
+      }
+    }
+}
+
 TEST(MeanMapEntropy, CrisperMapHasLowerEntropyAndFlatOneIsSkipped) {
   std::mt19937 rng(9);
   std::uniform_real_distribution<float> u(0.f, 2.f);
