@@ -571,62 +571,14 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     for (uint32_t i : clusters[c].points) pts.points.push_back(cloud.points[i]);
     surface[c] = VoxelDownsample(pts, kShapeVoxel).points;
   }
-  // Surface agreement of two point sets: the larger of the two one-sided shares of points on
-  // the other set's surface (two sightings from different viewpoints see different parts of one
-  // object; one view's surface lies on the other's where they overlap).
-  struct AgreementTest {
-    float distance_m, plane_radius_m;
-    double min_share;
-  };
   const AgreementTest between_views{p.overlap_distance_m, p.surface_plane_radius_m, p.same_object_overlap};
   const AgreementTest with_prior_points{p.prior_overlap_distance_m, 0.0f, p.prior_same_object_overlap};
-  auto agreement = [&](const AgreementTest& t, const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
-                       const KdTree3f& other_tree, const std::vector<Eigen::Vector3f>& other) {
-    if (mine.empty() || other.empty()) return 0.0;
-    return std::max(SurfaceAgreement(other, mine, mine_tree, t.distance_m, t.plane_radius_m),
-                    SurfaceAgreement(mine, other, other_tree, t.distance_m, t.plane_radius_m));
-  };
-  // The same object unmoved: the surfaces agree and neither has to move to lie on the other
-  // (the smaller of the two ICP displacements: a partial view can drag one direction).
+  // Two sessions' views, each registered with its own error: their offset's sigma is sqrt(2)
+  // times one session's.
+  const double views_registration_sigma_m = std::sqrt(2.0) * in.registration_sigma_m;
   auto same_object = [&](const AgreementTest& t, const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
                          const std::vector<Eigen::Vector3f>& other, float* overlap, float* shift) {
-    if (mine.empty() || other.empty()) {
-      if (overlap) *overlap = 0.0f;
-      return false;
-    }
-    const KdTree3f other_tree(other);
-    const double a = agreement(t, mine_tree, mine, other_tree, other);
-    if (overlap) *overlap = static_cast<float>(a);
-    if (a < t.min_share) return false;
-    const double d = std::min(SurfaceDisplacement(other, mine, 0.5f, 20, &mine_tree),
-                              SurfaceDisplacement(mine, other, 0.5f, 20, &other_tree));
-    if (shift) *shift = static_cast<float>(d);
-    if (d >= p.max_object_shift_m) return false;
-    // Moved a little (re-parked a few cm off, or another object of nearly the same shape in the
-    // same spot): where one view has enough points on the other's vertical planes, the
-    // point-to-plane motion tells it; of two such directions the one with the smaller shift (a
-    // partial view drags the other).
-    // Two sessions' views, each registered with its own error: their offset's sigma is
-    // sqrt(2) times one session's.
-    const double reg = std::sqrt(2.0) * in.registration_sigma_m;
-    const SurfaceMotion m1 = EstimateSurfaceMotion(other, mine, 0.4f, 20, 0.02, &mine_tree, reg),
-                        m2 = EstimateSurfaceMotion(mine, other, 0.4f, 20, 0.02, &other_tree, reg);
-    // Dense on both sides: the planes a view is moved onto are fitted to the other view, and a
-    // sparse partial view's planes (a few scan lines of a far trailer) give a dense view's
-    // points many constraints and a significant false motion (town seed 12: a trailer's
-    // 1 058-point prior view against its 78-point session view, 0.08 m "moved").
-    const size_t dense = static_cast<size_t>(p.min_shift_constraints);
-    const bool dense1 = m1.constraints >= dense && mine.size() >= dense,
-               dense2 = m2.constraints >= dense && other.size() >= dense;
-    if (!dense1 && !dense2) return true;
-    const SurfaceMotion& m = dense1 && (!dense2 || m1.shift_m <= m2.shift_m) ? m1 : m2;
-    if (shift) *shift = static_cast<float>(std::max(d, m.shift_m));
-    // Both estimates must see a motion: the plane fit refines a small one that the point-to-point
-    // ICP sees short (campus s7: ICP 0.067 m for a 0.07 m re-park), but on curved surfaces (a
-    // bin's cylinder, 0.3 m radius, the planes' own scale) it claims motions alone (town seed 11,
-    // hdl64e: an unmoved bin seen twice, ICP 0.022 m, planes 0.078 m at significance 20).
-    return !(m.shift_m >= p.min_object_shift_m && d >= p.min_object_shift_m &&
-             m.significance > p.shift_significance_chi2);
+    return SameObjectUnmoved(mine, mine_tree, other, t, p, views_registration_sigma_m, overlap, shift);
   };
   // Session clusters whose surface the prior map holds (any prior point, not only clusters).
   std::vector<uint8_t> held_by_prior(nc, 0);
@@ -1335,6 +1287,51 @@ SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, c
     m.significance = y.dot(C.ldlt().solve(y));
   }
   return m;
+}
+
+bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f& mine_tree,
+                       const std::vector<Eigen::Vector3f>& other, const AgreementTest& t,
+                       const PersistenceParams& p, double registration_sigma_m, float* overlap, float* shift) {
+  if (mine.empty() || other.empty()) {
+    if (overlap) *overlap = 0.0f;
+    return false;
+  }
+  const KdTree3f other_tree(other);
+  // Surface agreement: the larger of the two one-sided shares of points on the other set's
+  // surface (two sightings from different viewpoints see different parts of one object; one
+  // view's surface lies on the other's where they overlap).
+  const double a = std::max(SurfaceAgreement(other, mine, mine_tree, t.distance_m, t.plane_radius_m),
+                            SurfaceAgreement(mine, other, other_tree, t.distance_m, t.plane_radius_m));
+  if (overlap) *overlap = static_cast<float>(a);
+  if (a < t.min_share) return false;
+  // Neither has to move to lie on the other (the smaller of the two ICP displacements: a
+  // partial view can drag one direction).
+  const double d = std::min(SurfaceDisplacement(other, mine, 0.5f, 20, &mine_tree),
+                            SurfaceDisplacement(mine, other, 0.5f, 20, &other_tree));
+  if (shift) *shift = static_cast<float>(d);
+  if (d >= p.max_object_shift_m) return false;
+  // Moved a little (re-parked a few cm off, or another object of nearly the same shape in the
+  // same spot): where one view has enough points on the other's vertical planes, the
+  // point-to-plane motion tells it; of two such directions the one with the smaller shift (a
+  // partial view drags the other).
+  const SurfaceMotion m1 = EstimateSurfaceMotion(other, mine, 0.4f, 20, 0.02, &mine_tree, registration_sigma_m),
+                      m2 = EstimateSurfaceMotion(mine, other, 0.4f, 20, 0.02, &other_tree, registration_sigma_m);
+  // Dense on both sides: the planes a view is moved onto are fitted to the other view, and a
+  // sparse partial view's planes (a few scan lines of a far trailer) give a dense view's
+  // points many constraints and a significant false motion (town seed 12: a trailer's
+  // 1 058-point prior view against its 78-point session view, 0.08 m "moved").
+  const size_t dense = static_cast<size_t>(p.min_shift_constraints);
+  const bool dense1 = m1.constraints >= dense && mine.size() >= dense,
+             dense2 = m2.constraints >= dense && other.size() >= dense;
+  if (!dense1 && !dense2) return true;
+  const SurfaceMotion& m = dense1 && (!dense2 || m1.shift_m <= m2.shift_m) ? m1 : m2;
+  if (shift) *shift = static_cast<float>(std::max(d, m.shift_m));
+  // Both estimates must see a motion: the plane fit refines a small one that the point-to-point
+  // ICP sees short (campus s7: ICP 0.067 m for a 0.07 m re-park), but on curved surfaces (a
+  // bin's cylinder, 0.3 m radius, the planes' own scale) it claims motions alone (town seed 11,
+  // hdl64e: an unmoved bin seen twice, ICP 0.022 m, planes 0.078 m at significance 20).
+  return !(m.shift_m >= p.min_object_shift_m && d >= p.min_object_shift_m &&
+           m.significance > p.shift_significance_chi2);
 }
 
 void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, PersistenceHistory& history) {

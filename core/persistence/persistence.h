@@ -317,6 +317,25 @@ SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, c
                                     const KdTree3f* fixed_tree = nullptr,  // over fixed, if built
                                     double registration_sigma_m = 0.0);
 
+/// What two views of a surface must share to be one surface: points within distance_m of the
+/// other's plane (fitted within plane_radius_m; 0: point-to-point), a share of at least
+/// min_share in one direction (SurfaceAgreement).
+struct AgreementTest {
+  float distance_m = 0.03f, plane_radius_m = 0.3f;
+  double min_share = 0.2;
+};
+
+/// The identity test of step 5: `other` is the same object as `mine` (tree over mine), unmoved.
+/// The surfaces agree (t); the point-to-point ICP moves neither by max_object_shift_m; and no
+/// dense plane motion (EstimateSurfaceMotion, registration_sigma_m = the sigma of the offset
+/// between the two views' frames) of at least min_object_shift_m is significant while the ICP
+/// also sees min_object_shift_m. overlap / shift (may be null) receive the agreement and the
+/// larger of the shifts computed.
+bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f& mine_tree,
+                       const std::vector<Eigen::Vector3f>& other, const AgreementTest& t,
+                       const PersistenceParams& p, double registration_sigma_m = 0.0,
+                       float* overlap = nullptr, float* shift = nullptr);
+
 /// Adds this session's evidence to `history`: every session cluster (present, at its centroid,
 /// with a <= 512-point sample of its surface) and every prior cluster that the session saw empty
 /// (absent). Time = the session's start. A remembered surface that overlaps a later cluster

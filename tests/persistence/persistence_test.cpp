@@ -800,6 +800,45 @@ TEST(SurfaceMotionTest, AnOffsetTheRegistrationExplainsIsNotSignificant) {
   EXPECT_GT(turned.significance, 16.27);
 }
 
+// A bin (a cylinder of 0.3 m radius, the plane fit's own scale) seen twice unmoved, from
+// directions 6 deg apart: the point-to-plane motion claims 5-6 cm, significant in both
+// directions, where the point-to-point ICP sees 3 mm. SameObjectUnmoved calls an object moved
+// only when both see it, so the bin is one object unmoved; moved by 0.25 m it is not; and the
+// car re-parked 7 cm and turned (SmallMotionsAreSignificantOnlyWhereTheViewsAreDense) is still
+// moved, which both estimates see.
+std::vector<Eigen::Vector3f> BinSurface(float view_deg, float dx, uint32_t seed) {
+  std::vector<Eigen::Vector3f> pts;
+  uint32_t h = seed;
+  auto u = [&](float lo, float hi) {
+    h = h * 1664525u + 1013904223u;
+    return lo + (hi - lo) * static_cast<float>(h >> 8) / 16777216.0f;
+  };
+  const float c = view_deg * static_cast<float>(M_PI) / 180.0f;
+  for (int i = 0; i < 200; ++i) {  // the side facing the sensor (+-69 deg), 2 cm noise
+    const float a = c + u(-1.2f, 1.2f), z = u(0.0f, 1.05f), r = 0.3f + u(-0.02f, 0.02f);
+    pts.emplace_back(dx + r * std::cos(a), r * std::sin(a), z);
+  }
+  return pts;
+}
+
+TEST(SameObjectTest, ACurvedSurfaceIsMovedOnlyWhenBothEstimatesSeeIt) {
+  const PersistenceParams p;
+  const AgreementTest t{p.overlap_distance_m, p.surface_plane_radius_m, p.same_object_overlap};
+  const auto a = BinSurface(0.0f, 0.0f, 101), b = BinSurface(6.0f, 0.0f, 201);
+  const KdTree3f ta(a);
+  const SurfaceMotion m1 = EstimateSurfaceMotion(b, a), m2 = EstimateSurfaceMotion(a, b);
+  ASSERT_GT(std::min(m1.shift_m, m2.shift_m), p.min_object_shift_m) << "the plane fit must claim a motion here";
+  ASSERT_GT(std::min(m1.significance, m2.significance), p.shift_significance_chi2);
+  ASSERT_LT(std::min(SurfaceDisplacement(b, a), SurfaceDisplacement(a, b)), p.min_object_shift_m);
+  float overlap = 0, shift = 0;
+  EXPECT_TRUE(SameObjectUnmoved(a, ta, b, t, p, 0.0, &overlap, &shift)) << "overlap " << overlap << " shift " << shift;
+  EXPECT_FALSE(SameObjectUnmoved(a, ta, BinSurface(6.0f, 0.25f, 301), t, p));
+  const auto car = CarBoxSurface(0, 0, 0, 11);
+  const KdTree3f tcar(car);
+  EXPECT_FALSE(SameObjectUnmoved(car, tcar, CarBoxSurface(0.02f, 0.07f, 0.025f, 12), t, p));
+  EXPECT_TRUE(SameObjectUnmoved(car, tcar, CarBoxSurface(0, 0, 0, 14), t, p));
+}
+
 TEST(PersistenceHistoryTest, SerialisationRoundTripsAndRejectsCorruption) {
   PersistenceHistory h(1.5f);
   for (int i = 0; i < 50; ++i) {
