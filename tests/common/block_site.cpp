@@ -8,15 +8,21 @@
 
 namespace mapkeep::testing {
 
-BlockSite MakeBlockSite(const std::string& dir) {
-  BlockSite site;
+std::optional<sim::World> MakeBlockWorld(uint64_t seed, int num_epochs) {
   sim::WorldParams wp;
   wp.preset = sim::SitePreset::kBlock;
-  wp.seed = 5;
-  wp.num_epochs = 2;
+  wp.seed = seed;
+  wp.num_epochs = num_epochs;
   auto w = sim::GenerateWorld(wp);
   EXPECT_TRUE(w.ok()) << w.status().ToString();
-  if (!w.ok()) return site;
+  if (!w.ok()) return std::nullopt;
+  return std::move(w).value();
+}
+
+BlockSite MakeBlockSite(const std::string& dir) {
+  BlockSite site;
+  const std::optional<sim::World> w = MakeBlockWorld(5);
+  if (!w) return site;
   sim::SessionParams sp;
   sp.num_scans = 8;
   sp.epoch = 0;

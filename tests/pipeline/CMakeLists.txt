@@ -1,6 +1,6 @@
 mapkeep_add_test(pipeline_test
   SOURCES process_test.cpp
-  DEPS mapkeep_pipeline mapkeep_sim mapkeep_eval)
+  DEPS mapkeep_pipeline mapkeep_sim mapkeep_eval mapkeep_test_block_site)
 mapkeep_add_test(pipeline_locate_test
   SOURCES locate_pipeline_test.cpp
   DEPS mapkeep_pipeline mapkeep_sim)
@@ -12,4 +12,4 @@ mapkeep_add_test(pipeline_real_session_test
   DEPS mapkeep_pipeline mapkeep_io)
 mapkeep_add_test(pipeline_stream_test
   SOURCES stream_test.cpp
-  DEPS mapkeep_pipeline mapkeep_sim)
+  DEPS mapkeep_pipeline mapkeep_sim mapkeep_test_block_site)

@@ -13,6 +13,7 @@
 #include "core/eval/metrics.h"
 #include "core/pipeline/process.h"
 #include "core/sim/simulator.h"
+#include "tests/common/block_site.h"
 #include "tests/common/test_support.h"
 
 namespace mapkeep::pipeline {
@@ -30,13 +31,9 @@ struct Fixture {
 
 Fixture* MakeFixture() {
   auto* f = new Fixture;
-  sim::WorldParams wp;
-  wp.preset = sim::SitePreset::kBlock;
-  wp.seed = 5;
-  wp.num_epochs = 2;
-  auto w = sim::GenerateWorld(wp);
-  EXPECT_TRUE(w.ok()) << w.status().ToString();
-  f->world = std::move(w).value();
+  auto w = testing::MakeBlockWorld(5);
+  if (!w) return f;
+  f->world = std::move(*w);
   sim::SessionParams sp;
   sp.num_scans = 16;
   sp.epoch = 0;

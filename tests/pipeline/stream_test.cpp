@@ -12,6 +12,7 @@
 #include "core/common/voxel_hash.h"
 #include "core/pipeline/process.h"
 #include "core/sim/simulator.h"
+#include "tests/common/block_site.h"
 #include "tests/common/test_support.h"
 
 namespace mapkeep::pipeline {
@@ -54,16 +55,13 @@ Result<sim::SimSession> Drive(const Site& s, int epoch, int loops) {
 
 Site* MakeSite() {
   auto* s = new Site;
-  sim::WorldParams wp;
-  wp.preset = sim::SitePreset::kBlock;
-  wp.seed = 3;
-  wp.num_epochs = 2;
-  auto w = sim::GenerateWorld(wp);
-  EXPECT_TRUE(w.ok()) << w.status().ToString();
-  s->world = std::move(w).value();
+  constexpr uint64_t kSeed = 3;
+  auto w = testing::MakeBlockWorld(kSeed);
+  if (!w) return s;
+  s->world = std::move(*w);
   const auto& r = s->world.route_xy_m;
   for (size_t k = 0; k < r.size(); ++k) s->route_m += (r[(k + 1) % r.size()] - r[k]).norm();
-  std::printf("block world seed %llu: route %.0f m\n", static_cast<unsigned long long>(wp.seed), s->route_m);
+  std::printf("block world seed %llu: route %.0f m\n", static_cast<unsigned long long>(kSeed), s->route_m);
   auto s0 = Drive(*s, 0, 1);
   EXPECT_TRUE(s0.ok()) << s0.status().ToString();
   PointCloud prior;
