@@ -1274,16 +1274,20 @@ SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, c
     if (eig.eigenvalues()(k) > 1e-3 * eig.eigenvalues()(2)) dirs.push_back(k);
   const int nd = static_cast<int>(dirs.size());
   if (nd > 0) {
-    Eigen::MatrixXd V(3, nd);
-    Eigen::VectorXd inv_l(nd);
+    // At most 3 x 3: stack storage (this runs for every pair of views compared).
+    using MatN = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 3, 3>;
+    using Mat3N = Eigen::Matrix<double, 3, Eigen::Dynamic, 0, 3, 3>;
+    using VecN = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, 3, 1>;
+    Mat3N V(3, nd);
+    VecN inv_l(nd);
     for (int j = 0; j < nd; ++j) {
       V.col(j) = eig.eigenvectors().col(dirs[static_cast<size_t>(j)]);
       inv_l(j) = 1.0 / eig.eigenvalues()(dirs[static_cast<size_t>(j)]);
     }
     const Eigen::Vector3d r_diag(0.0, registration_sigma_m * registration_sigma_m,
                                  registration_sigma_m * registration_sigma_m);
-    const Eigen::MatrixXd C = Eigen::MatrixXd((sigma2 * inv_l).asDiagonal()) + V.transpose() * r_diag.asDiagonal() * V;
-    const Eigen::VectorXd y = V.transpose() * x;
+    const MatN C = MatN((sigma2 * inv_l).asDiagonal()) + V.transpose() * r_diag.asDiagonal() * V;
+    const VecN y = V.transpose() * x;
     m.significance = y.dot(C.ldlt().solve(y));
   }
   return m;
