@@ -1,6 +1,7 @@
 #include "core/common/kdtree.h"
 
 #include <cmath>
+#include <mutex>
 #include <limits>
 
 #include <nanoflann.hpp>
@@ -59,7 +60,11 @@ struct AppendResultSet {
 struct KdTree3f::Impl {
   PointsAdaptor adaptor;
   std::unique_ptr<Tree> tree;
-  std::vector<Eigen::Vector3f> leaf_points;  // points[tree->vAcc[i]]
+  // points[tree->vAcc[i]], gathered on the first InBox (only the MME of core/eval asks for
+  // it; every other tree would pay 12 bytes a point for nothing). call_once: InBox is const and
+  // called from many threads.
+  std::vector<Eigen::Vector3f> leaf_points;
+  std::unique_ptr<std::once_flag> leaf_once = std::make_unique<std::once_flag>();
 };
 
 KdTree3f::KdTree3f() : impl_(std::make_unique<Impl>()) {}
@@ -79,14 +84,9 @@ void KdTree3f::Build(const std::vector<Eigen::Vector3f>& points, int leaf_size) 
       nanoflann::KDTreeSingleIndexAdaptorParams(
           static_cast<size_t>(leaf_size), nanoflann::KDTreeSingleIndexAdaptorFlags::SkipInitialBuildIndex));
   impl_->leaf_points.clear();
+  impl_->leaf_once = std::make_unique<std::once_flag>();
   if (points.empty()) return;
   impl_->tree->buildIndex();
-  // The leaf-ordered copy InBox scans: points[vAcc[i]], gathered after the build.
-  const auto& vacc = impl_->tree->vAcc;
-  impl_->leaf_points.resize(vacc.size());
-  ParallelFor(vacc.size(), [&](size_t b, size_t e) {
-    for (size_t i = b; i < e; ++i) impl_->leaf_points[i] = points[vacc[i]];
-  });
 }
 
 size_t KdTree3f::size() const { return impl_->adaptor.kdtree_get_point_count(); }
@@ -125,6 +125,12 @@ void LeafRangesLevel(const Tree::Node* node, std::vector<std::pair<uint32_t, uin
 
 size_t KdTree3f::InBox(const Eigen::Vector3f& lo, const Eigen::Vector3f& hi, std::vector<uint32_t>& out) const {
   if (size() == 0) return 0;
+  std::call_once(*impl_->leaf_once, [this] {
+    const auto& vacc = impl_->tree->vAcc;
+    const std::vector<Eigen::Vector3f>& points = *impl_->adaptor.pts;
+    impl_->leaf_points.resize(vacc.size());
+    for (size_t i = 0; i < vacc.size(); ++i) impl_->leaf_points[i] = points[vacc[i]];
+  });
   const size_t before = out.size();
   InBoxLevel(*impl_->tree, impl_->leaf_points, impl_->tree->root_node, lo, hi, out);
   return out.size() - before;

@@ -3,7 +3,7 @@
 // callers). The points must outlive the tree and must not change while it is in use.
 // Queries are const and thread-safe; build once, query from many threads. The tree is built by
 // nanoflann's buildIndex() (once) and Nearest/Knn/Radius/AnyWithin are nanoflann's searches.
-// The tree also keeps a leaf-ordered copy of the points (12 bytes a point) that InBox reads.
+// InBox reads a leaf-ordered copy of the points (12 bytes a point), made on its first call.
 
 #include <cstdint>
 #include <memory>
