@@ -1,7 +1,6 @@
 #include "core/common/voxel_hash.h"
 
 #include <algorithm>
-#include <thread>
 
 #include "core/common/parallel.h"
 
