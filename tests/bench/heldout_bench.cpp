@@ -4,7 +4,7 @@
 //
 //   heldout_bench [--quick] [--preset town] [--seeds 101,102,103,104,105]
 //                 [--sensors vlp32c,hdl64e] [--labels both|yes|no] [--scans N] [--spacing M]
-//                 [--azimuth DEG]
+//                 [--azimuth DEG] [--guess-sigma M,DEG]
 //
 // Per (seed, sensor, labels): 4 epochs months apart are simulated; epoch 0 is the prior (a session
 // of scans, as a session directory would be), epochs 1-3 are processed chained by
@@ -46,6 +46,7 @@ struct Options {
   int scans = 31;
   double spacing_m = 4.0;
   double azimuth_deg = 0.4;
+  double guess_sigma_m = 1.0, guess_sigma_deg = 3.0;  // noise of the initial guess (per axis)
 };
 
 // One simulated epoch and what the pipeline and the metrics need of it.
@@ -67,6 +68,8 @@ Epoch MakeEpoch(const sim::World& world, int e, uint64_t seed, const sim::LidarP
   sp.scan_spacing_m = o.spacing_m;
   sp.label_noise = 0.05;
   sp.object_confusion = 0.05;
+  sp.guess_translation_sigma_m = o.guess_sigma_m;
+  sp.guess_yaw_sigma_deg = o.guess_sigma_deg;
   if (e == 0) {
     // The prior's frame is the map frame: epoch 0's session frame is the world's.
     sp.session_frame_at_start = false;
@@ -538,15 +541,20 @@ int main(int argc, char** argv) {
       o.spacing_m = std::atof(next().c_str());
     } else if (a == "--azimuth") {
       o.azimuth_deg = std::atof(next().c_str());
+    } else if (a == "--guess-sigma") {
+      const std::string v = next();
+      const size_t comma = v.find(',');
+      o.guess_sigma_m = std::atof(v.substr(0, comma).c_str());
+      o.guess_sigma_deg = comma == std::string::npos ? 3.0 * o.guess_sigma_m : std::atof(v.substr(comma + 1).c_str());
     } else {
       std::fprintf(stderr,
                    "usage: heldout_bench [--quick] [--preset town] [--seeds 101,...] [--sensors vlp32c,hdl64e] "
-                   "[--labels both|yes|no] [--scans N] [--spacing M] [--azimuth DEG]\n");
+                   "[--labels both|yes|no] [--scans N] [--spacing M] [--azimuth DEG] [--guess-sigma M,DEG]\n");
       return 2;
     }
   }
-  if (o.scans < 2 || o.spacing_m <= 0 || o.azimuth_deg <= 0)
-    return std::fprintf(stderr, "--scans must be >= 2, --spacing and --azimuth > 0\n"), 2;
+  if (o.scans < 2 || o.spacing_m <= 0 || o.azimuth_deg <= 0 || o.guess_sigma_m < 0 || o.guess_sigma_deg < 0)
+    return std::fprintf(stderr, "--scans must be >= 2, --spacing and --azimuth > 0, --guess-sigma >= 0\n"), 2;
   std::printf("\n## Held-out worlds (issue 21)\n");
   int rc = 0;
   for (uint64_t seed : o.seeds)
