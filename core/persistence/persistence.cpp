@@ -578,7 +578,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   const double views_registration_sigma_m = std::sqrt(2.0) * in.registration_sigma_m;
   auto same_object = [&](const AgreementTest& t, const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
                          const std::vector<Eigen::Vector3f>& other, float* overlap, float* shift) {
-    return CompareObjects(mine, mine_tree, other, t, p, views_registration_sigma_m, overlap, shift);
+    return SameObjectUnmoved(mine, mine_tree, other, t, p, views_registration_sigma_m, overlap, shift);
   };
   // Session clusters whose surface the prior map holds (any prior point, not only clusters).
   std::vector<uint8_t> held_by_prior(nc, 0);
@@ -607,11 +607,11 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         near_cloud.points = std::move(local);
         const PointCloud down = VoxelDownsample(near_cloud, kShapeVoxel);
         const KdTree3f tc(surface[c]);
-        held_by_prior[c] = same_object(with_prior_points, tc, surface[c], down.points, nullptr, nullptr) == Identity::kSame;
+        held_by_prior[c] = same_object(with_prior_points, tc, surface[c], down.points, nullptr, nullptr);
       }
     }, p.num_threads, /*min_per_thread=*/1);
   }
-  std::vector<Identity> same_as_associated(nc, Identity::kDifferent);
+  std::vector<uint8_t> same_as_associated(nc, 0);
   for (size_t a = 0; a < num_prior_clusters; ++a) {
     const int b = r.clusters[a].associated;
     if (b < 0) continue;
@@ -766,13 +766,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
           if (is_near && !e.present) s.z = std::max(s.z, 0);
           if (!e.present) continue;
           if (e.shape_m.empty()) { s.shapeless |= is_near; continue; }
-          const Identity id = is_near ? same_object(between_views, tree, surface[c], e.shape_m, nullptr, nullptr)
-                                      : Identity::kDifferent;
-          // A remembered sighting is a <= 512-point sample of its view, too thin to judge its
-          // extent by: undetermined counts as the same surface there (unmoved unless shown
-          // moved). Measured on the block preset: skipping such sightings lost 16 of 72 kept
-          // persistent vehicles (their views are side-on in every session).
-          if (id != Identity::kDifferent) {
+          if (is_near && same_object(between_views, tree, surface[c], e.shape_m, nullptr, nullptr)) {
             s.z = 1;
             if (known.empty()) known = surface[c];
             known.insert(known.end(), e.shape_m.begin(), e.shape_m.end());
@@ -790,7 +784,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         for (Past& s : past)
           for (const HistoryEntry* e : s.unmatched)
             if (s.z != 1 && known_box.contains(e->centroid_m.head<2>()) &&
-                same_object(between_views, known_tree, known, e->shape_m, nullptr, nullptr) == Identity::kSame)
+                same_object(between_views, known_tree, known, e->shape_m, nullptr, nullptr))
               s.z = 1;
       }
       for (const Past& s : past) {
@@ -805,9 +799,8 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     if (rep.history_entries == 0) {
       // No history: what the prior map holds at the place (prior_time_s) is the only past.
       if (rep.in_prior) obs.push_back(session_level(in.prior_time_s, 1));
-      else if (other >= 0 && same_as_associated[c] != Identity::kUndetermined)
-        obs.push_back(sighting(in.prior_time_s, same_as_associated[c] == Identity::kSame));
-    } else if (!rep.in_prior && other >= 0 && same_as_associated[c] == Identity::kSame) {
+      else if (other >= 0) obs.push_back(sighting(in.prior_time_s, same_as_associated[c]));
+    } else if (!rep.in_prior && other >= 0 && same_as_associated[c]) {
       // The associated prior cluster is the same surface unmoved: the prior's session saw this
       // object. Its whole cluster is better evidence than the history's <= 512-point sample of it
       // (a 19-point partial view of a trailer can miss the sample and match the full cluster),
@@ -822,7 +815,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     }
     // A session cluster whose surface the prior map already holds (kept as static before, e.g.
     // structure whose labels are confused in this session) was there at prior_time_s.
-    if (!rep.in_prior && !(other >= 0 && same_as_associated[c] == Identity::kSame) && held_by_prior[c] &&
+    if (!rep.in_prior && !(other >= 0 && same_as_associated[c]) && held_by_prior[c] &&
         std::none_of(obs.begin(), obs.end(), [](const Observation& o) { return o.z == 1; }))
       obs.push_back(sighting(in.prior_time_s, true));
     // This session's scans: per-scan verdicts (hit / seen through / none).
@@ -846,12 +839,9 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     // took its place); otherwise the scans decide (hits in more scans than passes).
     std::stable_sort(obs.begin(), obs.end(), [](const Observation& a, const Observation& b) { return a.time_s < b.time_s; });
     const bool seen_before = std::any_of(obs.begin(), obs.end(), [](const Observation& o) { return o.z == 1; });
-    // An associated pair whose identity is undetermined leaves the verdict to the scans' hits and
-    // passes (the last branch): the session's view is too poor to compare surfaces with.
-    const bool undetermined_pair = rep.in_prior && other >= 0 && same_as_associated[c] == Identity::kUndetermined;
-    if (rep.in_prior && other >= 0 && !undetermined_pair) {
-      obs.push_back(sighting(in.session_start_s, same_as_associated[c] == Identity::kSame));
-    } else if (rep.in_prior && !undetermined_pair && has_scans && rep.scan_hits >= rep.scan_passes && rep.scan_hits > 0 &&
+    if (rep.in_prior && other >= 0) {
+      obs.push_back(sighting(in.session_start_s, same_as_associated[c]));
+    } else if (rep.in_prior && has_scans && rep.scan_hits >= rep.scan_passes && rep.scan_hits > 0 &&
                !overlapping[c].empty()) {
       // The scans hit its voxels, and what they hit there is a session object that no
       // association paired with it (a re-parked car's centroid moves with it; a row of cars
@@ -865,9 +855,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       for (int32_t b : overlapping[c])
         for (const Eigen::Vector3f& x : surface[static_cast<size_t>(b)])
           if (near_box.contains(x.head<2>())) there.push_back(x);
-      const Identity id = same_object(between_views, tree, surface[c], there, nullptr, nullptr);
-      if (id != Identity::kUndetermined) obs.push_back(sighting(in.session_start_s, id == Identity::kSame));
-      else obs.push_back(session_level(in.session_start_s, 1));  // scans hit it, hits >= passes
+      obs.push_back(sighting(in.session_start_s, same_object(between_views, tree, surface[c], there, nullptr, nullptr)));
     } else if (has_scans && rep.scan_hits + rep.scan_passes > 0) {
       Observation o = session_level(in.session_start_s, rep.scan_hits >= rep.scan_passes ? 1 : 0);
       if (o.z && seen_before) o.p_false = p.same_object_p_false;  // the surface matched earlier sightings
@@ -940,9 +928,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   }
   for (size_t c = 0; c < num_prior_clusters; ++c) {
     const int b = r.clusters[c].associated;
-    // An undetermined pair may be two objects (a car re-parked along its bay): no tie.
-    if (b >= 0 && same_as_associated[c] != Identity::kUndetermined)
-      MAPKEEP_RETURN_IF_ERROR(graph.AddFactor({static_cast<int>(c), b}, {p.beta, p.gamma, p.gamma, p.beta}).status());
+    if (b >= 0) MAPKEEP_RETURN_IF_ERROR(graph.AddFactor({static_cast<int>(c), b}, {p.beta, p.gamma, p.gamma, p.beta}).status());
   }
   MAPKEEP_ASSIGN_OR_RETURN(MaxProductResult mpe, RunMaxProduct(graph, p.inference));
   r.inference_exact = mpe.exact;
@@ -1282,9 +1268,6 @@ SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, c
   // registration offset R = diag(0, r^2, r^2): y^T (sigma^2 L^-1 + V^T R V)^-1 y, y = V^T x.
   const double sigma2 = std::max(noise_floor_m * noise_floor_m, sum_wr2 / std::max(1.0, sum_w - 3.0));
   const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(H);
-  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> trans(H.bottomRightCorner<2, 2>());
-  m.weakest_constraint = trans.eigenvalues()(0);
-  m.weakest_direction = trans.eigenvectors().col(0);
   const Eigen::Vector3d x(yaw, t.x(), t.y());
   std::vector<int> dirs;
   for (int k = 0; k < 3; ++k)
@@ -1310,50 +1293,12 @@ SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, c
   return m;
 }
 
-namespace {
-
-// Length of pts along the unit direction u (xy): between the 2nd and 98th percentiles of the
-// projections, so that a stray point does not make a patch look whole.
-float ExtentAlong(const std::vector<Eigen::Vector3f>& pts, const Eigen::Vector2f& u) {
-  if (pts.empty()) return 0.0f;
-  std::vector<float> s(pts.size());
-  for (size_t i = 0; i < pts.size(); ++i) s[i] = pts[i].head<2>().dot(u);
-  const size_t lo = s.size() / 50, hi = s.size() - 1 - s.size() / 50;
-  std::nth_element(s.begin(), s.begin() + static_cast<std::ptrdiff_t>(lo), s.end());
-  const float a = s[lo];
-  std::nth_element(s.begin(), s.begin() + static_cast<std::ptrdiff_t>(hi), s.end());
-  return s[hi] - a;
-}
-
-// The major axis (xy) of two point sets together.
-Eigen::Vector2f MajorAxis(const std::vector<Eigen::Vector3f>& a, const std::vector<Eigen::Vector3f>& b) {
-  Eigen::Vector2d mean = Eigen::Vector2d::Zero();
-  for (const auto* v : {&a, &b})
-    for (const Eigen::Vector3f& q : *v) mean += q.head<2>().cast<double>();
-  mean /= static_cast<double>(std::max<size_t>(1, a.size() + b.size()));
-  Eigen::Matrix2d cov = Eigen::Matrix2d::Zero();
-  for (const auto* v : {&a, &b})
-    for (const Eigen::Vector3f& q : *v) {
-      const Eigen::Vector2d d = q.head<2>().cast<double>() - mean;
-      cov += d * d.transpose();
-    }
-  return Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(cov).eigenvectors().col(1).cast<float>();
-}
-
-}  // namespace
-
 bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f& mine_tree,
                        const std::vector<Eigen::Vector3f>& other, const AgreementTest& t,
                        const PersistenceParams& p, double registration_sigma_m, float* overlap, float* shift) {
-  return CompareObjects(mine, mine_tree, other, t, p, registration_sigma_m, overlap, shift) == Identity::kSame;
-}
-
-Identity CompareObjects(const std::vector<Eigen::Vector3f>& mine, const KdTree3f& mine_tree,
-                        const std::vector<Eigen::Vector3f>& other, const AgreementTest& t,
-                        const PersistenceParams& p, double registration_sigma_m, float* overlap, float* shift) {
   if (mine.empty() || other.empty()) {
     if (overlap) *overlap = 0.0f;
-    return Identity::kDifferent;
+    return false;
   }
   const KdTree3f other_tree(other);
   // Surface agreement: the larger of the two one-sided shares of points on the other set's
@@ -1362,13 +1307,13 @@ Identity CompareObjects(const std::vector<Eigen::Vector3f>& mine, const KdTree3f
   const double a = std::max(SurfaceAgreement(other, mine, mine_tree, t.distance_m, t.plane_radius_m),
                             SurfaceAgreement(mine, other, other_tree, t.distance_m, t.plane_radius_m));
   if (overlap) *overlap = static_cast<float>(a);
-  if (a < t.min_share) return Identity::kDifferent;
+  if (a < t.min_share) return false;
   // Neither has to move to lie on the other (the smaller of the two ICP displacements: a
   // partial view can drag one direction).
   const double d = std::min(SurfaceDisplacement(other, mine, 0.5f, 20, &mine_tree),
                             SurfaceDisplacement(mine, other, 0.5f, 20, &other_tree));
   if (shift) *shift = static_cast<float>(d);
-  if (d >= p.max_object_shift_m) return Identity::kDifferent;
+  if (d >= p.max_object_shift_m) return false;
   // Moved a little (re-parked a few cm off, or another object of nearly the same shape in the
   // same spot): where one view has enough points on the other's vertical planes, the
   // point-to-plane motion tells it; of two such directions the one with the smaller shift (a
@@ -1382,34 +1327,15 @@ Identity CompareObjects(const std::vector<Eigen::Vector3f>& mine, const KdTree3f
   const size_t dense = static_cast<size_t>(p.min_shift_constraints);
   const bool dense1 = m1.constraints >= dense && mine.size() >= dense,
              dense2 = m2.constraints >= dense && other.size() >= dense;
-  if (!dense1 && !dense2) {
-    // Sparse: unmoved only where a motion would have shown. The planes must constrain every
-    // horizontal direction enough that a shift of max_object_shift_m along the weakest one
-    // reaches the significance at the noise floor (weakest >= chi2 sigma^2 / D^2: ~0.65 points'
-    // worth of constraint across). A car re-parked along its bay and seen in one view by a few
-    // points on a door moves along the only direction those points cannot see (town seed 5: 13
-    // prior points, ICP 0.05 m, for a re-park of 0.3-0.45 m). Dense views need no such test:
-    // each sees the face's ends, and the point-to-point ICP matches them (a trailer seen
-    // side-on in both sessions is the same trailer).
-    const double needed = p.shift_significance_chi2 * 0.02 * 0.02 / (p.max_object_shift_m * p.max_object_shift_m);
-    const SurfaceMotion& w = m1.weakest_constraint >= m2.weakest_constraint ? m1 : m2;
-    if (w.weakest_constraint >= needed) return Identity::kSame;
-    // ... or both views span the object's whole extent along that direction (the longer view's
-    // within max_object_shift_m): then its ends pin a motion along it, and the point-to-point
-    // ICP above saw none (a car seen side-on in full by two passes is the same car).
-    const Eigen::Vector2f u = w.constraints > 0 ? w.weakest_direction.cast<float>() : MajorAxis(mine, other);
-    const float la = ExtentAlong(mine, u), lb = ExtentAlong(other, u);
-    return std::min(la, lb) >= std::max(la, lb) - p.max_object_shift_m ? Identity::kSame : Identity::kUndetermined;
-  }
+  if (!dense1 && !dense2) return true;
   const SurfaceMotion& m = dense1 && (!dense2 || m1.shift_m <= m2.shift_m) ? m1 : m2;
   if (shift) *shift = static_cast<float>(std::max(d, m.shift_m));
   // Both estimates must see a motion: the plane fit refines a small one that the point-to-point
   // ICP sees short (campus s7: ICP 0.067 m for a 0.07 m re-park), but on curved surfaces (a
   // bin's cylinder, 0.3 m radius, the planes' own scale) it claims motions alone (town seed 11,
   // hdl64e: an unmoved bin seen twice, ICP 0.022 m, planes 0.078 m at significance 20).
-  const bool moved = m.shift_m >= p.min_object_shift_m && d >= p.min_object_shift_m &&
-                     m.significance > p.shift_significance_chi2;
-  return moved ? Identity::kDifferent : Identity::kSame;
+  return !(m.shift_m >= p.min_object_shift_m && d >= p.min_object_shift_m &&
+           m.significance > p.shift_significance_chi2);
 }
 
 void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, PersistenceHistory& history) {

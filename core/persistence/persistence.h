@@ -309,12 +309,6 @@ struct SurfaceMotion {
   double shift_m = 0.0;
   double significance = 0.0;
   size_t constraints = 0;  // point-to-plane correspondences of the last iteration
-  /// The weaker eigenvalue of the translation block of the last iteration's information
-  /// (sum of w n n^T over the correspondences' horizontal plane normals, w = Huber weight):
-  /// how many points' worth of constraint the least constrained horizontal direction has (0: one
-  /// face seen, a motion along it is invisible).
-  double weakest_constraint = 0.0;
-  Eigen::Vector2d weakest_direction = Eigen::Vector2d::UnitX();  // its direction (unit, xy)
   static constexpr size_t kMinConstraints = 6;  // fewer: no estimate (shift and significance 0)
 };
 SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
@@ -337,17 +331,6 @@ struct AgreementTest {
 /// between the two views' frames) of at least min_object_shift_m is significant while the ICP
 /// also sees min_object_shift_m. overlap / shift (may be null) receive the agreement and the
 /// larger of the shifts computed.
-/// What two views say about one object: the same surface unmoved, another object (or moved), or
-/// undetermined: the surfaces agree and no motion showed, but the views constrain some
-/// horizontal direction too weakly for a motion along it to show (one face of a car seen side-on
-/// in one of them: a re-park along its bay is invisible). Undetermined is no evidence either
-/// way: neither a second sighting nor another object.
-enum class Identity : uint8_t { kDifferent = 0, kSame = 1, kUndetermined = 2 };
-Identity CompareObjects(const std::vector<Eigen::Vector3f>& mine, const KdTree3f& mine_tree,
-                        const std::vector<Eigen::Vector3f>& other, const AgreementTest& t,
-                        const PersistenceParams& p, double registration_sigma_m = 0.0,
-                        float* overlap = nullptr, float* shift = nullptr);
-/// CompareObjects(...) == Identity::kSame.
 bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f& mine_tree,
                        const std::vector<Eigen::Vector3f>& other, const AgreementTest& t,
                        const PersistenceParams& p, double registration_sigma_m = 0.0,

@@ -690,35 +690,6 @@ TEST(PersistenceTest, HitsOnAPriorObjectCountOnlyWhenTheSurfaceThereIsTheSame) {
   }
 }
 
-// The prior saw a car from abreast, neither end in view, and holds a sixth of its side (a far or
-// fleeting view: its roof and ends unseen); the session sees it densely, re-parked 0.35 m along
-// its bay. The prior's view cannot tell that re-park from none (CompareObjects: undetermined),
-// so it is no second sighting and no tie between the two: the session's car is a car seen once
-// and goes. Called "the same car unmoved" (as before), it stayed as a car seen twice
-// (posterior 0.67).
-TEST(PersistenceTest, AViewThatCannotSeeAReParkIsNoSecondSighting) {
-  const Box car{{2, -1, 0}, {6.5f, 0.8f, 1.5f}, sem::kCar, 1};
-  const Box reparked{{2.35f, -1, 0}, {6.85f, 0.8f, 1.5f}, sem::kCar, 1};
-  const Scans abreast = Simulate({kWall, car}, 1, 4.25f, 4.25f);
-  Scans prior = abreast;
-  // The car's side only (no roof edge to anchor it), a sixth of it; the rest as simulated.
-  std::vector<uint8_t> keep(abreast.map.size(), 1);
-  for (size_t i = 0; i < keep.size(); ++i)
-    if (abreast.map.label[i] == sem::kCar) keep[i] = abreast.map.points[i].z() < 1.4f && i % 6 == 0;
-  prior.map = abreast.map.Filter(keep);
-  const Scans session = Simulate({kWall, reparked}, 12, -15, 15);
-  const PersistenceInput in = EpochInput(prior.map, session, 1, nullptr);
-  auto r = RunPersistence(in, PersistenceParams{});
-  ASSERT_TRUE(r.ok()) << r.status().ToString();
-  const ClusterReport* old_car = ClusterNear(*r, true, 4.25f);
-  const ClusterReport* new_car = ClusterNear(*r, false, 4.6f);
-  ASSERT_NE(old_car, nullptr);
-  ASSERT_NE(new_car, nullptr);
-  ASSERT_LT(old_car->num_points, 100u) << "the prior's view must be sparse";
-  EXPECT_EQ(new_car->mpe_state, 0) << "re-parked car kept: posterior " << new_car->posterior << ", associated "
-                                   << new_car->associated << ", overlap " << new_car->overlap;
-}
-
 // Two sessions' scan lines cross a car's side (the plane y = 0) at different heights: every
 // point of one lies on the other's surface, though none is near one of the other's points. The
 // plane test sees that; point-to-point agreement (radius 0) does not; the same lines 0.1 m off
@@ -866,48 +837,6 @@ TEST(SameObjectTest, ACurvedSurfaceIsMovedOnlyWhenBothEstimatesSeeIt) {
   const KdTree3f tcar(car);
   EXPECT_FALSE(SameObjectUnmoved(car, tcar, CarBoxSurface(0.02f, 0.07f, 0.025f, 12), t, p));
   EXPECT_TRUE(SameObjectUnmoved(car, tcar, CarBoxSurface(0, 0, 0, 14), t, p));
-}
-
-// A few points of a car seen side-on: n_door on its door (y = -0.9), n_front on its front end
-// (x = 2.2), the car shifted by dx along its length; 2 cm noise.
-std::vector<Eigen::Vector3f> SparseCarView(float dx, int n_door, int n_front, uint32_t seed) {
-  std::vector<Eigen::Vector3f> pts;
-  uint32_t h = seed;
-  auto u = [&](float lo, float hi) {
-    h = h * 1664525u + 1013904223u;
-    return lo + (hi - lo) * static_cast<float>(h >> 8) / 16777216.0f;
-  };
-  for (int i = 0; i < n_door; ++i) pts.emplace_back(dx + u(-1.0f, 1.0f), -0.9f + u(-0.02f, 0.02f), u(0.5f, 1.2f));
-  for (int i = 0; i < n_front; ++i) pts.emplace_back(dx + 2.2f + u(-0.02f, 0.02f), u(-0.8f, 0.8f), u(0.5f, 1.2f));
-  return pts;
-}
-
-// Town seed 5: a car re-parked 0.3-0.45 m along its bay, seen densely by the session and by 13
-// points on its door by the prior, was "the same car unmoved" (the door slides along itself:
-// agreement 0.85, ICP 0.05 m), so the session's 6 700 points of it stayed as a car seen twice.
-// Such a view cannot tell a re-park along the face from none: CompareObjects calls it
-// undetermined (no evidence either way), and SameObjectUnmoved is false. A sparse view that
-// also holds a few points on the front end constrains the motion along the car, and the car
-// unmoved is then the same car.
-TEST(SameObjectTest, ASparseViewOfOneFaceCannotConfirmTheObjectUnmoved) {
-  const PersistenceParams p;
-  const AgreementTest t{p.overlap_distance_m, p.surface_plane_radius_m, p.same_object_overlap};
-  const auto now = CarBoxSurface(0.35f, 0, 0, 31);
-  const KdTree3f tree(now);
-  const auto door_before = SparseCarView(0.0f, 15, 0, 32);
-  float overlap = 0, shift = 0;
-  EXPECT_EQ(CompareObjects(now, tree, door_before, t, p, 0.0, &overlap, &shift), Identity::kUndetermined)
-      << "overlap " << overlap << " shift " << shift;
-  EXPECT_FALSE(SameObjectUnmoved(now, tree, door_before, t, p));
-  // The same door view of the car where it is now is just as blind.
-  EXPECT_EQ(CompareObjects(now, tree, SparseCarView(0.35f, 15, 0, 33), t, p), Identity::kUndetermined);
-  // Door and front end, the car unmoved: the same car.
-  EXPECT_EQ(CompareObjects(now, tree, SparseCarView(0.35f, 15, 6, 34), t, p), Identity::kSame);
-  // A dense view is decided as before (the re-parked car of the motion tests is another object).
-  const auto car = CarBoxSurface(0, 0, 0, 11);
-  const KdTree3f tcar(car);
-  EXPECT_EQ(CompareObjects(car, tcar, CarBoxSurface(0.02f, 0.07f, 0.025f, 12), t, p), Identity::kDifferent);
-  EXPECT_EQ(CompareObjects(car, tcar, CarBoxSurface(0, 0, 0, 14), t, p), Identity::kSame);
 }
 
 TEST(PersistenceHistoryTest, SerialisationRoundTripsAndRejectsCorruption) {
