@@ -1269,10 +1269,10 @@ SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, c
   const double sigma2 = std::max(noise_floor_m * noise_floor_m, sum_wr2 / std::max(1.0, sum_w - 3.0));
   const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(H);
   const Eigen::Vector3d x(yaw, t.x(), t.y());
-  std::vector<int> dirs;
+  int dirs[3];  // the constrained directions (no heap: this runs for every pair of views)
+  int nd = 0;
   for (int k = 0; k < 3; ++k)
-    if (eig.eigenvalues()(k) > 1e-3 * eig.eigenvalues()(2)) dirs.push_back(k);
-  const int nd = static_cast<int>(dirs.size());
+    if (eig.eigenvalues()(k) > 1e-3 * eig.eigenvalues()(2)) dirs[nd++] = k;
   if (nd > 0) {
     // At most 3 x 3: stack storage (this runs for every pair of views compared).
     using MatN = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 3, 3>;
@@ -1281,8 +1281,8 @@ SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, c
     Mat3N V(3, nd);
     VecN inv_l(nd);
     for (int j = 0; j < nd; ++j) {
-      V.col(j) = eig.eigenvectors().col(dirs[static_cast<size_t>(j)]);
-      inv_l(j) = 1.0 / eig.eigenvalues()(dirs[static_cast<size_t>(j)]);
+      V.col(j) = eig.eigenvectors().col(dirs[j]);
+      inv_l(j) = 1.0 / eig.eigenvalues()(dirs[j]);
     }
     const Eigen::Vector3d r_diag(0.0, registration_sigma_m * registration_sigma_m,
                                  registration_sigma_m * registration_sigma_m);
