@@ -5,6 +5,8 @@
 #include <cmath>
 #include <limits>
 
+#include <Eigen/Eigenvalues>
+
 #include "core/common/kdtree.h"
 #include "core/common/parallel.h"
 #include "core/common/semantic.h"
@@ -207,10 +209,32 @@ std::vector<uint8_t> GroundLikeVoxels(const SemanticVoxelGrid& g, const std::vec
 
 // Connected sets (26-neighbourhood) of obsolete prior voxels and their xy extent: what a removal
 // exposes is the ground it stood on, inside that extent (a house's floor behind its front
-// wall), not the ground far behind a pole or a canopy voxel gone.
+// wall), not the ground far behind a pole or a canopy voxel gone. A set that rises above the
+// sensor (TallSets) may have been seen by one face only (a house from its street): its floor
+// then reaches behind that face further than the face's own extent, and FootprintCovers takes
+// it as deep as the seen face is long (the square is the one assumption needing no size of
+// its own; a deeper floor stays newly explored beyond it).
 struct ObsoleteSets {
   std::vector<int32_t> set_of;  // per prior voxel, -1 = not obsolete
   std::vector<Eigen::AlignedBox2f> box;
+  // Per set: highest voxel centroid, and the oriented extent of its voxels in xy (major axis,
+  // [min, max] along it and along the minor axis, relative to the centre).
+  std::vector<float> top_z;
+  std::vector<Eigen::Vector2f> centre, major;
+  std::vector<Eigen::Vector4f> extent;  // major min, major max, minor min, minor max
+  // Inside the set's footprint taken as deep as the seen face is long: within its major
+  // extent, and along the minor axis up to that length past the face on either side. The
+  // side the prior looked from holds ground the prior saw, never a candidate; choosing a
+  // side from the session's nearest scan instead cost recall on development seeds 1-10
+  // (session 2: 0.91 -> 0.83, BENCHMARK.md "Issue 21, thirteenth session").
+  bool FootprintCovers(size_t set, const Eigen::Vector3f& p, float grow_m) const {
+    const Eigen::Vector2f d = p.head<2>() - centre[set];
+    const Eigen::Vector2f minor(-major[set].y(), major[set].x());
+    const float a = d.dot(major[set]), b = d.dot(minor);
+    const Eigen::Vector4f& x = extent[set];
+    const float len = x[1] - x[0];
+    return a >= x[0] - grow_m && a <= x[1] + grow_m && b >= x[2] - len - grow_m && b <= x[3] + len + grow_m;
+  }
   bool Covers(size_t set, const Eigen::Vector3f& p, float grow_m) const {
     const Eigen::Vector2f c = p.head<2>();
     return (box[set].min().array() - grow_m <= c.array()).all() && (c.array() <= box[set].max().array() + grow_m).all();
@@ -227,17 +251,19 @@ ObsoleteSets FindObsoleteSets(const VoxelChangeResult& r) {
   const auto obsolete = static_cast<uint8_t>(ChangeClass::kObsolete);
   ObsoleteSets out;
   out.set_of.assign(pg.size(), -1);
-  std::vector<uint32_t> stack;
+  std::vector<uint32_t> stack, members;
   for (size_t v0 = 0; v0 < pg.size(); ++v0) {
     if (r.prior_class[v0] != obsolete || out.set_of[v0] >= 0) continue;
     const int32_t id = static_cast<int32_t>(out.box.size());
     out.box.emplace_back();
     out.set_of[v0] = id;
+    members.clear();
     stack.assign(1, static_cast<uint32_t>(v0));
     while (!stack.empty()) {
       const uint32_t u = stack.back();
       stack.pop_back();
       out.box[id].extend(pg.centroids[u].head<2>());
+      members.push_back(u);
       const VoxelKey k = pg.key(u);
       for (int dz = -1; dz <= 1; ++dz)
         for (int dy = -1; dy <= 1; ++dy)
@@ -248,24 +274,80 @@ ObsoleteSets FindObsoleteSets(const VoxelChangeResult& r) {
             stack.push_back(n);
           }
     }
+    Eigen::Vector2f c = Eigen::Vector2f::Zero();
+    float top = -std::numeric_limits<float>::infinity();
+    for (uint32_t u : members) {
+      c += pg.centroids[u].head<2>();
+      top = std::max(top, pg.centroids[u].z());
+    }
+    c /= static_cast<float>(members.size());
+    Eigen::Matrix2f cov = Eigen::Matrix2f::Zero();
+    for (uint32_t u : members) {
+      const Eigen::Vector2f d = pg.centroids[u].head<2>() - c;
+      cov += d * d.transpose();
+    }
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix2f> es(cov);
+    const Eigen::Vector2f ax = es.eigenvectors().col(1);
+    const Eigen::Vector2f mi(-ax.y(), ax.x());
+    const float h = 0.5f * pg.voxel_size_m;  // a voxel's own half width
+    Eigen::Vector4f ext(std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity(),
+                        std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity());
+    for (uint32_t u : members) {
+      const Eigen::Vector2f d = pg.centroids[u].head<2>() - c;
+      ext[0] = std::min(ext[0], d.dot(ax) - h);
+      ext[1] = std::max(ext[1], d.dot(ax) + h);
+      ext[2] = std::min(ext[2], d.dot(mi) - h);
+      ext[3] = std::max(ext[3], d.dot(mi) + h);
+    }
+    out.top_z.push_back(top);
+    out.centre.push_back(c);
+    out.major.push_back(ax);
+    out.extent.push_back(ext);
   }
   return out;
+}
+
+// Per obsolete set: does it rise above the sensor (its highest voxel above the origin of the
+// scan nearest to it)? Only such a thing hides everything behind it from a sensor; what stands
+// lower casts a shadow of finite length, and other sensor positions see the ground beyond it.
+std::vector<uint8_t> TallSets(const ObsoleteSets& sets, const std::vector<Eigen::Vector3f>& origins) {
+  std::vector<uint8_t> tall(sets.box.size(), 0);
+  if (origins.empty()) return tall;
+  const KdTree3f tree(origins);
+  for (size_t k = 0; k < tall.size(); ++k) {
+    uint32_t j = 0;
+    float d2 = 0;
+    const Eigen::Vector3f c(sets.centre[k].x(), sets.centre[k].y(), sets.top_z[k]);
+    tall[k] = tree.Nearest(c, &j, &d2) && sets.top_z[k] > origins[j].z();
+  }
+  return tall;
 }
 
 // Step 7: session voxels the comparison calls new become newly explored unless, for one voxel
 // of their 26-connected set, the prior holds surface just behind it along the sight line from
 // the nearest scan (VoxelChangeParams::emerging_behind_m). Returns the voxels moved.
 size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const VoxelChangeParams& p,
-                          VoxelChangeResult& r) {
+                          const std::vector<uint8_t>& A_all, VoxelChangeResult& r) {
   const SemanticVoxelGrid& g = r.session_grid;
   // New ground is emerging only where the prior saw something standing on it (a column of the
   // prior reaching more than kGroundBand above it: a demolished house, a container taken away);
   // otherwise it is ground the prior's rays never reached, and it does not link the things
   // standing on it.
+  // New ground outside the prior's footprint (A_all: the comparison's verdict everywhere) is
+  // emerging where it lies in a removal's footprint: the prior's map holds the removed walls,
+  // not the floor behind them.
   std::vector<uint8_t> new_voxel(g.size(), 0);
-  for (size_t v = 0; v < g.size(); ++v) new_voxel[v] = r.session_in_overlap[v] && r.A_session[v];
+  for (size_t v = 0; v < g.size(); ++v) new_voxel[v] = A_all[v];
   const std::vector<uint8_t> ground_like = GroundLikeVoxels(g, new_voxel);
   const ObsoleteSets sets = FindObsoleteSets(r);
+  const std::vector<Eigen::Vector3f> origins = views.Origins();
+  const std::vector<uint8_t> tall = TallSets(sets, origins);
+  auto exposed = [&](const Eigen::Vector3f& c) {
+    if (sets.AnyCovers(c, g.voxel_size_m)) return true;
+    for (size_t k = 0; k < tall.size(); ++k)
+      if (tall[k] && sets.FootprintCovers(k, c, g.voxel_size_m)) return true;
+    return false;
+  };
   const float inv_voxel = 1.0f / g.voxel_size_m;
   VoxelMap prior_column(prior.size() / 8 + 16);
   std::vector<float> prior_col_max_z;
@@ -279,6 +361,12 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
   std::vector<uint32_t> cand;
   VoxelMap cand_index(1024);
   for (size_t v = 0; v < g.size(); ++v) {
+    if (!r.session_in_overlap[v] && A_all[v] && ground_like[v] && exposed(g.centroids[v])) {
+      r.session_in_overlap[v] = 1;  // the floor of a removal, where the prior saw its walls
+      r.A_session[v] = 1;
+      ++r.emerging_exposed;
+      continue;
+    }
     if (!r.session_in_overlap[v] || !r.A_session[v]) continue;
     const VoxelKey k = g.key(v);
     const float z = g.centroids[v].z();
@@ -286,8 +374,7 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
       const uint32_t pc = prior_column.Find({k.x, k.y, 0});
       // ... or where it lies within a removal's extent (a demolished house's floor, whose
       // roof the prior never saw: its column held nothing).
-      if ((pc == VoxelMap::kEmpty || prior_col_max_z[pc] <= z + kGroundBand) &&
-          !sets.AnyCovers(g.centroids[v], g.voxel_size_m)) {
+      if ((pc == VoxelMap::kEmpty || prior_col_max_z[pc] <= z + kGroundBand) && !exposed(g.centroids[v])) {
         r.session_in_overlap[v] = 0;  // newly explored ground
         ++moved;
       }
@@ -301,7 +388,6 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
   const float inv = 1.0f / kCell;
   VoxelMap occupied(prior.size() / 4 + 16);
   for (const auto& q : prior.points) occupied.Insert(ToVoxelKey(q, inv), 0);
-  const std::vector<Eigen::Vector3f> origins = views.Origins();
   const KdTree3f origin_tree(origins);
   std::vector<uint8_t> behind(cand.size(), 0);
   ParallelFor(cand.size(), [&](size_t b, size_t e) {
@@ -370,21 +456,28 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
 // the prior's return in front of it lies in an obsolete prior voxel). Anything else is surface
 // the prior never reached: newly explored (issue 21). Returns the voxels moved.
 size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views, int num_threads,
-                         VoxelChangeResult& r) {
+                         const std::vector<uint8_t>& A_all, VoxelChangeResult& r) {
   const SemanticVoxelGrid& g = r.session_grid;
   const SemanticVoxelGrid& pg = r.prior_grid;
   const float inv_prior = pg.voxel_size_m > 0 ? 1.0f / pg.voxel_size_m : 0.0f;
   const auto obsolete = static_cast<uint8_t>(ChangeClass::kObsolete);
-  std::vector<uint8_t> want(g.size(), 0);
-  for (size_t v = 0; v < g.size(); ++v) want[v] = r.session_in_overlap[v] && r.A_session[v];
-  const std::vector<uint8_t> ground_like = GroundLikeVoxels(g, want);
+  // want: new voxels in the prior's footprint, to confirm; outside: new ground beyond it, which
+  // only a removal in front of it (exposed) makes emerging, as its floor.
+  std::vector<uint8_t> want(g.size(), 0), outside(g.size(), 0);
+  for (size_t v = 0; v < g.size(); ++v) {
+    want[v] = r.session_in_overlap[v] && r.A_session[v];
+    outside[v] = !r.session_in_overlap[v] && A_all[v];
+  }
+  const std::vector<uint8_t> ground_like = GroundLikeVoxels(g, A_all);
+  std::vector<uint8_t> exposed_outside(g.size(), 0);
   const ObsoleteSets sets = FindObsoleteSets(r);
   const float reach_m = pg.voxel_size_m;  // the extent grown by a voxel: the walls' own voxels
+  const std::vector<uint8_t> tall = TallSets(sets, prior_views.Origins());
   std::vector<uint8_t> first_reached(g.size(), 0), seen_free(g.size(), 0);
   ParallelFor(g.size(), [&](size_t b, size_t e) {
     std::vector<Eigen::Vector3f> occluders;
     for (size_t v = b; v < e; ++v) {
-      if (!want[v]) continue;
+      if (!want[v] && !(outside[v] && ground_like[v])) continue;
       occluders.clear();
       // Was the space free? Asked at each of the voxel's points: a beam must pass within
       // through_radius_m of the point asked, and beam rows leave most pixels of a range image
@@ -396,11 +489,11 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
       bool reached = false;
       for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1] && !reached; ++k) {
         const SightTally t = prior_views.Look(session.points[g.groups.order[k]], n, &occluders);
-        reached = t.through > 0;
+        reached = t.through > 0 && want[v];
       }
       if (reached) seen_free[v] = 1;
-      // Exposed: ground only, within the removed set's extent. The ground a removed house or
-      // container stood on is new surface; a facade behind boards taken off, or a wall behind
+      // Exposed: ground only, within the removed set's extent (or footprint, for a set above
+      // the sensor). The ground a removed house or container stood on is new surface; a facade behind boards taken off, or a wall behind
       // a container taken away, stood there before, hidden: surface first reached.
       // The occluding return is where the pixel's nearest return fell: within a voxel of it.
       for (size_t o = 0; o < occluders.size() && !reached && inv_prior > 0 && ground_like[v]; ++o) {
@@ -410,14 +503,26 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
             for (int dx = -1; dx <= 1 && !reached; ++dx) {
               const uint32_t id = pg.groups.index.Find({k.x + dx, k.y + dy, k.z + dz});
               if (id == VoxelMap::kEmpty || r.prior_class[id] != obsolete) continue;
-              reached = sets.Covers(static_cast<size_t>(sets.set_of[id]), g.centroids[v], reach_m);
+              const size_t set = static_cast<size_t>(sets.set_of[id]);
+              reached = sets.Covers(set, g.centroids[v], reach_m) ||
+                        (tall[set] && sets.FootprintCovers(set, g.centroids[v], reach_m));
             }
+      }
+      if (outside[v]) {
+        exposed_outside[v] = reached;
+        continue;
       }
       first_reached[v] = !reached;
     }
   }, num_threads, 64);
   size_t moved = 0;
   for (size_t v = 0; v < g.size(); ++v) {
+    if (exposed_outside[v]) {
+      r.session_in_overlap[v] = 1;  // the floor of a removal the prior saw the face of
+      r.A_session[v] = 1;
+      ++r.emerging_exposed;
+      continue;
+    }
     if (first_reached[v]) {
       r.session_in_overlap[v] = 0;  // newly explored
       ++moved;
@@ -471,7 +576,12 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
   // Two-way comparison (step 3) and classes (step 4).
   const bool sight = session_views != nullptr && !session_views->empty();
   CompareGrids(r.prior_grid, r.prior_in_overlap, r.session_grid, params, r.A_prior, sight);
-  CompareGrids(r.session_grid, r.session_in_overlap, r.prior_grid, params, r.A_session);
+  const bool prior_sight = prior_views != nullptr && !prior_views->empty();
+  // A outside the overlap too: step 7 looks there for the floor a removal exposed.
+  std::vector<uint8_t> A_all;
+  CompareGrids(r.session_grid, r.session_in_overlap, r.prior_grid, params, A_all, /*all_voxels=*/true);
+  r.A_session = A_all;
+  for (size_t v = 0; v < A_all.size(); ++v) r.A_session[v] &= r.session_in_overlap[v];
   if (sight) {
     // Step 5: changed prior voxels need sight lines through them.
     const SemanticVoxelGrid& g = r.prior_grid;
@@ -524,10 +634,10 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
     Classify(r.prior_in_overlap, r.A_prior, ChangeClass::kPreviouslyExplored, ChangeClass::kObsolete,
              r.prior_class, r.prior_voxel_counts);
   }
-  if (prior_views != nullptr && !prior_views->empty())
-    r.emerging_without_prior_behind = RequirePriorSight(session_static_map, *prior_views, params.num_threads, r);
+  if (prior_sight)
+    r.emerging_without_prior_behind = RequirePriorSight(session_static_map, *prior_views, params.num_threads, A_all, r);
   else if (sight && params.emerging_behind_m > 0)
-    r.emerging_without_prior_behind = RequirePriorBehind(prior_static_map, *session_views, params, r);
+    r.emerging_without_prior_behind = RequirePriorBehind(prior_static_map, *session_views, params, A_all, r);
   Classify(r.session_in_overlap, r.A_session, ChangeClass::kNewlyExplored, ChangeClass::kEmerging,
            r.session_class, r.session_voxel_counts);
   return r;

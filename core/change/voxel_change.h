@@ -119,7 +119,11 @@ struct VoxelChangeParams {
   /// prior's points stand more than 0.5 m above it in the same column (a container taken
   /// away), or where it lies within the xy extent of a connected set of obsolete prior voxels
   /// (a demolished house's floor, whose roof the prior never saw), and it does not link the
-  /// voxels standing on it.
+  /// voxels standing on it. A set rising above the session's sensor may have been seen by one
+  /// face only: its floor is taken as deep as that face is long, and new ground there is
+  /// emerging also outside the prior's footprint (which ends a few metres behind the face).
+  /// Development seeds 1-10, sessions 2-3: delta recall 0.53 / 0.48 -> 0.91 / 0.87, precision
+  /// 0.52 / 0.46 -> 0.50 / 0.45 (BENCHMARK.md "Issue 21, thirteenth session").
   /// ON by default since the tenth session: off, it had been kept because on the held-out town
   /// worlds it cut the recall of the added surface (seed 101, vlp32c: 0.64 -> 0.27, 0.98 ->
   /// 0.36, 0.80 -> 0.02; BENCHMARK.md "Issue 21, seventh session"), most of which is the floor a
@@ -154,8 +158,10 @@ struct VoxelChangeResult {
   /// Empty without views: every point of an obsolete voxel is removed.
   std::vector<uint8_t> prior_point_removed;
   size_t emerging_without_prior_behind = 0;  // step 7: new session voxels made newly explored
-  /// Step 7 with the prior's views: emerging voxels whose space a prior beam went through, and
-  /// those exposed by a removal (the prior's return in front of them is obsolete).
+  /// Step 7: emerging voxels whose space a prior beam went through (with the prior's views),
+  /// and ground exposed by a removal (the prior's return in front of it is obsolete, or, for a
+  /// map prior, it lies in the removal's footprint), counted also where the prior's footprint
+  /// did not reach.
   size_t emerging_seen_free = 0, emerging_exposed = 0;
   ClassCounts prior_voxel_counts{}, session_voxel_counts{};
   size_t candidates_without_sight = 0;  // changed prior voxels kept for want of line of sight
@@ -168,7 +174,9 @@ struct VoxelChangeResult {
 /// Steps 1-6 above (5 and 6 with session_views), and step 7: with `prior_views` (the prior's
 /// own scans, when the prior is a session of scans) a new session voxel is emerging only where
 /// the prior's beams went through or ended in its space, or where the prior's return in front
-/// of it is obsolete now (exposed by a removal); otherwise it is newly explored. Without them,
+/// of it is obsolete now (exposed by a removal: the floor of a removed house, taken as deep as
+/// its seen face is long when it rises above the sensor, also beyond the prior's footprint);
+/// otherwise it is newly explored. Without them,
 /// step 7 is emerging_behind_m's rule (off by default). Fails on invalid clouds or parameters.
 Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
                                              const PointCloud& session_static_map,

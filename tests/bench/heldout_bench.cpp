@@ -126,6 +126,8 @@ struct Truth {
   /// another surface within a change voxel of it): the contract of issue 21, "surface first
   /// reached where the prior's rays never reached is newly explored, not emerging".
   eval::ChangeTruth change_all;
+  std::vector<uint32_t> added_instance;     // object of each change_all.added_surface sample
+  std::vector<uint8_t> added_seen_place;    // ... and whether it is in change.added_surface
 };
 
 Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
@@ -163,8 +165,11 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
     if (t_prev.AnyWithin(p, 0.2f) && hit(p, 0, e - 1)) t.change.removed_surface.push_back(p);
   // Added: hit by the session; for the recall and the classes, also where the prior could see.
   std::vector<Eigen::Vector3f> added_hit;
-  for (const auto& p : ch.added.points)
-    if (hit(p, e, e)) added_hit.push_back(p);
+  for (size_t i = 0; i < ch.added.size(); ++i)
+    if (hit(ch.added.points[i], e, e)) {
+      added_hit.push_back(ch.added.points[i]);
+      t.added_instance.push_back(ch.added.instance.empty() ? 0 : ch.added.instance[i]);
+    }
   std::vector<const sim::SimSession*> earlier;
   for (int k = 0; k < e; ++k) earlier.push_back(&ep[static_cast<size_t>(k)].sim);
   sim::SurfaceParams vis = surf;
@@ -177,6 +182,7 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
   std::erase(removed_ids, 0u);
   const std::vector<uint8_t> seen_place = sim::VisibleFrom(world, e - 1, added_hit, vis, earlier, removed_ids);
   t.change_all.added_surface = added_hit;
+  t.added_seen_place = seen_place;
   for (size_t i = 0; i < added_hit.size(); ++i)
     if (seen_place[i]) t.change.added_surface.push_back(added_hit[i]);  // seen, or exposed by a removal
   // Prior surface (hit by earlier sessions) the session could not observe, not removed: stays.
@@ -358,6 +364,59 @@ void Diagnose(const sim::World& world, const std::vector<Epoch>& ep, int e, cons
   }
 }
 
+// HB_DIAG_ADDED=1 (development seeds only): per added object, its samples the session hit, how
+// many of them the truth counts for the recall (the prior could see the place), how many a delta
+// point reports (emerging, within 0.2 m) and the lifelong map's class near the rest.
+void DiagnoseAdded(const sim::World& world, const Truth& t, int e, const pipeline::ProcessOutput& out) {
+  const PointCloud& d = out.delta_map;
+  std::vector<Eigen::Vector3f> emg;
+  for (size_t i = 0; i < d.size(); ++i)
+    if (d.change.size() == d.size() && d.change[i] == static_cast<uint8_t>(ChangeClass::kEmerging)) emg.push_back(d.points[i]);
+  const KdTree3f te(emg), tl(out.lifelong_map.points);
+  std::map<uint32_t, std::array<size_t, 10>> per;  // hit, seen place, reported, seen&reported, life class x6
+  for (size_t i = 0; i < t.change_all.added_surface.size(); ++i) {
+    const Eigen::Vector3f& p = t.change_all.added_surface[i];
+    auto& n = per[t.added_instance[i]];
+    ++n[0];
+    const bool seen = t.added_seen_place[i], rep = te.AnyWithin(p, 0.2f);
+    n[1] += seen;
+    n[2] += rep;
+    n[3] += seen && rep;
+    uint32_t j = 0;
+    float d2 = 0;
+    if (seen && !rep && tl.size() && tl.Nearest(p, &j, &d2) && d2 <= 0.04f && out.lifelong_map.change.size() > j)
+      ++n[4 + std::min<size_t>(out.lifelong_map.change[j], 5)];
+    if (seen && std::getenv("HB_DIAG_PTS")) std::printf("DIAGPT s%d %u %.2f %.2f %.2f %d\n", e, t.added_instance[i], p.x(), p.y(), p.z(), int(rep));
+  }
+  {
+    std::vector<Eigen::Vector3f> truth = t.change_all.added_surface;
+    truth.insert(truth.end(), t.change_all.removed_surface.begin(), t.change_all.removed_surface.end());
+    const KdTree3f tt(truth);
+    std::map<std::pair<int, int>, std::array<size_t, 2>> bins;  // 5 m cells: emerging, false
+    for (const auto& q : emg) {
+      auto& b = bins[{static_cast<int>(std::floor(q.x() / 5)) * 5, static_cast<int>(std::floor(q.y() / 5)) * 5}];
+      ++b[0];
+      b[1] += !tt.AnyWithin(q, 0.2f);
+      if (std::getenv("HB_DIAG_PTS") && !tt.AnyWithin(q, 0.2f)) std::printf("DIAGFE s%d %.2f %.2f %.2f\n", e, q.x(), q.y(), q.z());
+    }
+    for (const auto& [k, b] : bins)
+      if (b[1] >= 50) std::printf("DIAG false emerging s%d cell (%d %d): %zu of %zu\n", e, k.first, k.second, b[1], b[0]);
+  }
+  for (const auto& c : world.changes)
+    if (c.epoch == e) {
+      const sim::Object* o = world.FindObject(c.object_id);
+      std::printf("DIAG change s%d %s object %u at (%.1f %.1f)\n", e, c.what.c_str(), c.object_id,
+                  o ? o->T_map_object[0].translation().x() : 0.0, o ? o->T_map_object[0].translation().y() : 0.0);
+    }
+  for (const auto& [id, n] : per) {
+    const sim::Object* o = world.FindObject(id);
+    if (o) std::printf("DIAG added object %u at (%.1f %.1f)\n", id, o->T_map_object[e].translation().x(), o->T_map_object[e].translation().y());
+    std::printf("DIAG added s%d object %u (%s): hit %zu, prior saw %zu, reported %zu (of seen %zu); seen, not "
+                "reported, lifelong class unk/prev/new/co/obs/emg %zu/%zu/%zu/%zu/%zu/%zu\n",
+                e, id, o ? o->note.c_str() : "ground/none", n[0], n[1], n[2], n[3], n[4], n[5], n[6], n[7], n[8], n[9]);
+  }
+}
+
 std::vector<std::string> Split(const std::string& s) {
   std::vector<std::string> out;
   std::stringstream ss(s);
@@ -441,6 +500,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
       if (auto d = eval::EvaluateDeltaMap(out->delta_map, truth.change_all, {.tau_m = 0.2f}); d.ok())
         r.recall_all_added = d->recall_added;
       if (std::getenv("HB_DIAG")) Diagnose(*world, ep, e, *out);
+      if (std::getenv("HB_DIAG_ADDED")) DiagnoseAdded(*world, truth, e, *out);
       prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");
       prior.start_time_s = x.input.start_time_s;
       history = std::move(next);

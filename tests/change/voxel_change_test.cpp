@@ -798,4 +798,42 @@ TEST(VoxelChangeTest, WithThePriorsViewsEmergingNeedsThePriorToHaveReachedTheSpa
 }
 
 }  // namespace
+// Step 7, the floor of a deep demolished house seen from the street by one face only: the prior
+// saw its front wall and nothing behind it, so its prior footprint ends a few metres behind the
+// wall. The floor beyond that is still the removal's (the prior's beams ended on a wall that now
+// is obsolete): emerging, with the prior's views and with a map prior. The footprint is taken as
+// deep as the seen face is wide; ground beyond the prior's reach further back stays newly
+// explored.
+TEST(VoxelChangeTest, TheWholeFloorOfAHouseSeenByOneFaceIsEmerging) {
+  // 14 m along the street, 10 m deep, 5 m tall (above the 1.8 m sensor); its west and east
+  // faces lie beyond the prior's drive (x -30..-20), so the prior sees the front face only.
+  const Box house{{-32.0f, -20.0f, 0.0f}, {-18.0f, -10.0f, 5.0f}, semantic::kBuilding, 3};
+  const Street st = ScanStreet({kWall, kFacade, house}, {kWall, kFacade});
+  size_t front = 0, other = 0;
+  for (const auto& p : st.prior.points)
+    if (InBox(p, house, 0.05f)) ++(p.y() > house.hi.y() - 0.1f ? front : other);
+  ASSERT_GT(front, 500u);
+  ASSERT_LT(other, front / 50) << "the prior must see the front face only";
+  // The floor more than 8 m behind the front wall: beyond the prior's footprint (6 m dilation).
+  auto deep_floor = [&](size_t i) {
+    const Eigen::Vector3f& p = st.session.points[i];
+    return p.z() < 0.2f && p.x() > house.lo.x() + 0.6f && p.x() < house.hi.x() - 0.6f && p.y() < -18.0f &&
+           p.y() > house.lo.y() + 0.6f;
+  };
+  // Ground well behind the house (more than the face's width behind the front wall).
+  auto far_ground = [&](size_t i) {
+    const Eigen::Vector3f& p = st.session.points[i];
+    return p.z() < 0.2f && p.x() > house.lo.x() && p.x() < house.hi.x() && p.y() < -26.0f;
+  };
+  const auto with_views =
+      DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, {}, &st.views, &st.prior_views);
+  // 0.7: beam rows leave most pixels of the prior's range images empty, so a few floor voxels get no
+  // sight line of the prior at all (newly explored).
+  EXPECT_GT(ShareOf(st, with_views, deep_floor, ChangeClass::kEmerging), 0.7);
+  EXPECT_GT(ShareOf(st, with_views, far_ground, ChangeClass::kNewlyExplored), 0.9);
+  const auto map_prior = DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, {}, &st.views);
+  EXPECT_GT(ShareOf(st, map_prior, deep_floor, ChangeClass::kEmerging), 0.8);
+  EXPECT_GT(ShareOf(st, map_prior, far_ground, ChangeClass::kNewlyExplored), 0.9);
+}
+
 }  // namespace mapkeep::change
