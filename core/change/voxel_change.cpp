@@ -223,18 +223,17 @@ struct ObsoleteSets {
   std::vector<Eigen::Vector2f> centre, major;
   std::vector<Eigen::Vector4f> extent;  // major min, major max, minor min, minor max
   // Inside the set's footprint taken as deep as the seen face is long: within its major
-  // extent, and along the minor axis up to that length past the face on either side. The
-  // side the prior looked from holds ground the prior saw, never a candidate; choosing a
-  // side from the session's nearest scan instead cost recall on development seeds 1-10
-  // (session 2: 0.91 -> 0.83, BENCHMARK.md "Issue 21, thirteenth session").
-  bool FootprintCovers(size_t set, const Eigen::Vector3f& p, float grow_m) const {
+  // extent, and along the minor axis up to that length past the face, on the side `side`
+  // (+1: towards +minor, -1: towards -minor, 0: either).
+  bool FootprintCovers(size_t set, const Eigen::Vector3f& p, float grow_m, int side) const {
     const Eigen::Vector2f d = p.head<2>() - centre[set];
-    const Eigen::Vector2f minor(-major[set].y(), major[set].x());
-    const float a = d.dot(major[set]), b = d.dot(minor);
+    const float a = d.dot(major[set]), b = d.dot(Minor(set));
     const Eigen::Vector4f& x = extent[set];
     const float len = x[1] - x[0];
-    return a >= x[0] - grow_m && a <= x[1] + grow_m && b >= x[2] - len - grow_m && b <= x[3] + len + grow_m;
+    const float lo = side > 0 ? x[2] : x[2] - len, hi = side < 0 ? x[3] : x[3] + len;
+    return a >= x[0] - grow_m && a <= x[1] + grow_m && b >= lo - grow_m && b <= hi + grow_m;
   }
+  Eigen::Vector2f Minor(size_t set) const { return {-major[set].y(), major[set].x()}; }
   bool Covers(size_t set, const Eigen::Vector3f& p, float grow_m) const {
     const Eigen::Vector2f c = p.head<2>();
     return (box[set].min().array() - grow_m <= c.array()).all() && (c.array() <= box[set].max().array() + grow_m).all();
@@ -342,10 +341,30 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
   const ObsoleteSets sets = FindObsoleteSets(r);
   const std::vector<Eigen::Vector3f> origins = views.Origins();
   const std::vector<uint8_t> tall = TallSets(sets, origins);
+  // Which side of a tall set its floor lies on: the side where the prior holds less surface
+  // within the footprint's depth (the prior saw the face from the other side, whose ground it
+  // holds). With both sides, the unseen ground in front of a face seen from afar became
+  // "emerging" too (development seed 3 hdl64e session 2: delta precision 0.41 -> 0.20); a side
+  // chosen by the session's nearest scan lost recall where the session passed behind.
+  std::vector<int> floor_side(tall.size(), 0);
+  for (size_t k = 0; k < tall.size(); ++k) {
+    if (!tall[k]) continue;
+    const Eigen::Vector4f& x = sets.extent[k];
+    const float len = x[1] - x[0];
+    size_t plus = 0, minus = 0;
+    for (const Eigen::Vector3f& q : r.prior_grid.centroids) {
+      const Eigen::Vector2f d = q.head<2>() - sets.centre[k];
+      const float a = d.dot(sets.major[k]), b = d.dot(sets.Minor(k));
+      if (a < x[0] || a > x[1]) continue;
+      plus += b > x[3] && b <= x[3] + len;
+      minus += b < x[2] && b >= x[2] - len;
+    }
+    floor_side[k] = plus < minus ? 1 : plus > minus ? -1 : 0;
+  }
   auto exposed = [&](const Eigen::Vector3f& c) {
     if (sets.AnyCovers(c, g.voxel_size_m)) return true;
     for (size_t k = 0; k < tall.size(); ++k)
-      if (tall[k] && sets.FootprintCovers(k, c, g.voxel_size_m)) return true;
+      if (tall[k] && sets.FootprintCovers(k, c, g.voxel_size_m, floor_side[k])) return true;
     return false;
   };
   const float inv_voxel = 1.0f / g.voxel_size_m;
@@ -505,7 +524,7 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
               if (id == VoxelMap::kEmpty || r.prior_class[id] != obsolete) continue;
               const size_t set = static_cast<size_t>(sets.set_of[id]);
               reached = sets.Covers(set, g.centroids[v], reach_m) ||
-                        (tall[set] && sets.FootprintCovers(set, g.centroids[v], reach_m));
+                        (tall[set] && sets.FootprintCovers(set, g.centroids[v], reach_m, 0));
             }
       }
       if (outside[v]) {
