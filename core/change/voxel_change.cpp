@@ -335,9 +335,7 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
   // New ground outside the prior's footprint (A_all: the comparison's verdict everywhere) is
   // emerging where it lies in a removal's footprint: the prior's map holds the removed walls,
   // not the floor behind them.
-  std::vector<uint8_t> new_voxel(g.size(), 0);
-  for (size_t v = 0; v < g.size(); ++v) new_voxel[v] = A_all[v];
-  const std::vector<uint8_t> ground_like = GroundLikeVoxels(g, new_voxel);
+  const std::vector<uint8_t> ground_like = GroundLikeVoxels(g, A_all);
   const ObsoleteSets sets = FindObsoleteSets(r);
   const std::vector<Eigen::Vector3f> origins = views.Origins();
   const std::vector<uint8_t> tall = TallSets(sets, origins);
