@@ -309,15 +309,16 @@ ObsoleteSets FindObsoleteSets(const VoxelChangeResult& r) {
 // Per obsolete set: does it rise above the sensor (its highest voxel above the origin of the
 // scan nearest to it)? Only such a thing hides everything behind it from a sensor; what stands
 // lower casts a shadow of finite length, and other sensor positions see the ground beyond it.
-std::vector<uint8_t> TallSets(const ObsoleteSets& sets, const std::vector<Eigen::Vector3f>& origins) {
+// `origin_tree` is over `origins`.
+std::vector<uint8_t> TallSets(const ObsoleteSets& sets, const std::vector<Eigen::Vector3f>& origins,
+                              const KdTree3f& origin_tree) {
   std::vector<uint8_t> tall(sets.box.size(), 0);
   if (origins.empty()) return tall;
-  const KdTree3f tree(origins);
   for (size_t k = 0; k < tall.size(); ++k) {
     uint32_t j = 0;
     float d2 = 0;
     const Eigen::Vector3f c(sets.centre[k].x(), sets.centre[k].y(), sets.top_z[k]);
-    tall[k] = tree.Nearest(c, &j, &d2) && sets.top_z[k] > origins[j].z();
+    tall[k] = origin_tree.Nearest(c, &j, &d2) && sets.top_z[k] > origins[j].z();
   }
   return tall;
 }
@@ -329,24 +330,26 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
                           const std::vector<uint8_t>& A_all, VoxelChangeResult& r) {
   const SemanticVoxelGrid& g = r.session_grid;
   // New ground is emerging only where the prior saw something standing on it (a column of the
-  // prior reaching more than kGroundBand above it: a demolished house, a container taken away);
-  // otherwise it is ground the prior's rays never reached, and it does not link the things
-  // standing on it.
-  // New ground outside the prior's footprint (A_all: the comparison's verdict everywhere) is
-  // emerging where it lies in a removal's footprint: the prior's map holds the removed walls,
-  // not the floor behind them.
+  // prior reaching more than kGroundBand above it: a demolished house, a container taken away)
+  // or where it lies in a removal's footprint, also outside the prior's footprint (A_all: the
+  // comparison's verdict everywhere; the prior's map holds the removed walls, not the floor
+  // behind them). Otherwise it is ground the prior's rays never reached, and it does not link
+  // the things standing on it.
   const std::vector<uint8_t> ground_like = GroundLikeVoxels(g, A_all);
   const ObsoleteSets sets = FindObsoleteSets(r);
   const std::vector<Eigen::Vector3f> origins = views.Origins();
-  const std::vector<uint8_t> tall = TallSets(sets, origins);
+  const KdTree3f origin_tree(origins);
+  const std::vector<uint8_t> tall = TallSets(sets, origins, origin_tree);
   // Which side of a tall set its floor lies on: the side where the prior holds less surface
   // within the footprint's depth (the prior saw the face from the other side, whose ground it
   // holds). With both sides, the unseen ground in front of a face seen from afar became
   // "emerging" too (development seed 3 hdl64e session 2: delta precision 0.41 -> 0.20); a side
   // chosen by the session's nearest scan lost recall where the session passed behind.
+  std::vector<uint32_t> tall_ids;  // usually a handful: exposed() below tries each
   std::vector<int> floor_side(tall.size(), 0);
   for (size_t k = 0; k < tall.size(); ++k) {
     if (!tall[k]) continue;
+    tall_ids.push_back(static_cast<uint32_t>(k));
     const Eigen::Vector4f& x = sets.extent[k];
     const float len = x[1] - x[0];
     size_t plus = 0, minus = 0;
@@ -361,8 +364,8 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
   }
   auto exposed = [&](const Eigen::Vector3f& c) {
     if (sets.AnyCovers(c, g.voxel_size_m)) return true;
-    for (size_t k = 0; k < tall.size(); ++k)
-      if (tall[k] && sets.FootprintCovers(k, c, g.voxel_size_m, floor_side[k])) return true;
+    for (uint32_t k : tall_ids)
+      if (sets.FootprintCovers(k, c, g.voxel_size_m, floor_side[k])) return true;
     return false;
   };
   const float inv_voxel = 1.0f / g.voxel_size_m;
@@ -405,7 +408,6 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
   const float inv = 1.0f / kCell;
   VoxelMap occupied(prior.size() / 4 + 16);
   for (const auto& q : prior.points) occupied.Insert(ToVoxelKey(q, inv), 0);
-  const KdTree3f origin_tree(origins);
   std::vector<uint8_t> behind(cand.size(), 0);
   ParallelFor(cand.size(), [&](size_t b, size_t e) {
     for (size_t k = b; k < e; ++k) {
@@ -489,7 +491,8 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
   std::vector<uint8_t> exposed_outside(g.size(), 0);
   const ObsoleteSets sets = FindObsoleteSets(r);
   const float reach_m = pg.voxel_size_m;  // the extent grown by a voxel: the walls' own voxels
-  const std::vector<uint8_t> tall = TallSets(sets, prior_views.Origins());
+  const std::vector<Eigen::Vector3f> prior_origins = prior_views.Origins();
+  const std::vector<uint8_t> tall = TallSets(sets, prior_origins, KdTree3f(prior_origins));
   std::vector<uint8_t> first_reached(g.size(), 0), seen_free(g.size(), 0);
   ParallelFor(g.size(), [&](size_t b, size_t e) {
     std::vector<Eigen::Vector3f> occluders;
@@ -510,8 +513,9 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
       }
       if (reached) seen_free[v] = 1;
       // Exposed: ground only, within the removed set's extent (or footprint, for a set above
-      // the sensor). The ground a removed house or container stood on is new surface; a facade behind boards taken off, or a wall behind
-      // a container taken away, stood there before, hidden: surface first reached.
+      // the sensor). The ground a removed house or container stood on is new surface; a facade
+      // behind boards taken off, or a wall behind a container taken away, stood there before,
+      // hidden: surface first reached.
       // The occluding return is where the pixel's nearest return fell: within a voxel of it.
       for (size_t o = 0; o < occluders.size() && !reached && inv_prior > 0 && ground_like[v]; ++o) {
         const VoxelKey k = ToVoxelKey(occluders[o], inv_prior);

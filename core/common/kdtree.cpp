@@ -1,8 +1,8 @@
 #include "core/common/kdtree.h"
 
 #include <cmath>
-#include <mutex>
 #include <limits>
+#include <mutex>
 
 #include <nanoflann.hpp>
 

@@ -1269,7 +1269,7 @@ SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, c
   const double sigma2 = std::max(noise_floor_m * noise_floor_m, sum_wr2 / std::max(1.0, sum_w - 3.0));
   const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(H);
   const Eigen::Vector3d x(yaw, t.x(), t.y());
-  int dirs[3];  // the constrained directions (no heap: this runs for every pair of views)
+  int dirs[3];  // the constrained directions
   int nd = 0;
   for (int k = 0; k < 3; ++k)
     if (eig.eigenvalues()(k) > 1e-3 * eig.eigenvalues()(2)) dirs[nd++] = k;

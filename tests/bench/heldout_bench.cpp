@@ -366,8 +366,11 @@ void Diagnose(const sim::World& world, const std::vector<Epoch>& ep, int e, cons
 
 // HB_DIAG_ADDED=1 (development seeds only): per added object, its samples the session hit, how
 // many of them the truth counts for the recall (the prior could see the place), how many a delta
-// point reports (emerging, within 0.2 m) and the lifelong map's class near the rest.
+// point reports (emerging, within 0.2 m) and the lifelong map's class near the rest; the delta's
+// emerging points far from any true change, per 5 m cell; the world's changes of the epoch.
+// HB_DIAG_PTS=1 also prints those samples (DIAGPT) and false emerging points (DIAGFE) one a line.
 void DiagnoseAdded(const sim::World& world, const Truth& t, int e, const pipeline::ProcessOutput& out) {
+  const bool points = std::getenv("HB_DIAG_PTS") != nullptr;
   const PointCloud& d = out.delta_map;
   std::vector<Eigen::Vector3f> emg;
   for (size_t i = 0; i < d.size(); ++i)
@@ -386,7 +389,7 @@ void DiagnoseAdded(const sim::World& world, const Truth& t, int e, const pipelin
     float d2 = 0;
     if (seen && !rep && tl.size() && tl.Nearest(p, &j, &d2) && d2 <= 0.04f && out.lifelong_map.change.size() > j)
       ++n[4 + std::min<size_t>(out.lifelong_map.change[j], 5)];
-    if (seen && std::getenv("HB_DIAG_PTS")) std::printf("DIAGPT s%d %u %.2f %.2f %.2f %d\n", e, t.added_instance[i], p.x(), p.y(), p.z(), int(rep));
+    if (seen && points) std::printf("DIAGPT s%d %u %.2f %.2f %.2f %d\n", e, t.added_instance[i], p.x(), p.y(), p.z(), int(rep));
   }
   {
     std::vector<Eigen::Vector3f> truth = t.change_all.added_surface;
@@ -395,9 +398,10 @@ void DiagnoseAdded(const sim::World& world, const Truth& t, int e, const pipelin
     std::map<std::pair<int, int>, std::array<size_t, 2>> bins;  // 5 m cells: emerging, false
     for (const auto& q : emg) {
       auto& b = bins[{static_cast<int>(std::floor(q.x() / 5)) * 5, static_cast<int>(std::floor(q.y() / 5)) * 5}];
+      const bool wrong = !tt.AnyWithin(q, 0.2f);
       ++b[0];
-      b[1] += !tt.AnyWithin(q, 0.2f);
-      if (std::getenv("HB_DIAG_PTS") && !tt.AnyWithin(q, 0.2f)) std::printf("DIAGFE s%d %.2f %.2f %.2f\n", e, q.x(), q.y(), q.z());
+      b[1] += wrong;
+      if (points && wrong) std::printf("DIAGFE s%d %.2f %.2f %.2f\n", e, q.x(), q.y(), q.z());
     }
     for (const auto& [k, b] : bins)
       if (b[1] >= 50) std::printf("DIAG false emerging s%d cell (%d %d): %zu of %zu\n", e, k.first, k.second, b[1], b[0]);
@@ -410,10 +414,11 @@ void DiagnoseAdded(const sim::World& world, const Truth& t, int e, const pipelin
     }
   for (const auto& [id, n] : per) {
     const sim::Object* o = world.FindObject(id);
-    if (o) std::printf("DIAG added object %u at (%.1f %.1f)\n", id, o->T_map_object[e].translation().x(), o->T_map_object[e].translation().y());
-    std::printf("DIAG added s%d object %u (%s): hit %zu, prior saw %zu, reported %zu (of seen %zu); seen, not "
-                "reported, lifelong class unk/prev/new/co/obs/emg %zu/%zu/%zu/%zu/%zu/%zu\n",
-                e, id, o ? o->note.c_str() : "ground/none", n[0], n[1], n[2], n[3], n[4], n[5], n[6], n[7], n[8], n[9]);
+    const Eigen::Vector3d at = o ? Eigen::Vector3d(o->T_map_object[e].translation()) : Eigen::Vector3d::Zero();
+    std::printf("DIAG added s%d object %u (%s, at %.1f %.1f): hit %zu, prior saw %zu, reported %zu (of seen %zu); "
+                "seen, not reported, lifelong class unk/prev/new/co/obs/emg %zu/%zu/%zu/%zu/%zu/%zu\n",
+                e, id, o ? o->note.c_str() : "ground/none", at.x(), at.y(), n[0], n[1], n[2], n[3], n[4], n[5], n[6],
+                n[7], n[8], n[9]);
   }
 }
 
