@@ -128,6 +128,7 @@ struct Truth {
   eval::ChangeTruth change_all;
   std::vector<uint32_t> added_instance;     // object of each change_all.added_surface sample
   std::vector<uint8_t> added_seen_place;    // ... and whether it is in change.added_surface
+  std::vector<uint32_t> removed_instance;   // object of each change.removed_surface sample
 };
 
 Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
@@ -158,11 +159,18 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
   const sim::SimSession* s = &ep[static_cast<size_t>(e)].sim;
   const sim::SurfaceSamples prev_by_s = sim::StaticSurface(world, e - 1, surf, {s});
   const sim::SurfaceChange ch = sim::ChangedSurface(world, e - 1, e, surf);
-  const PointCloud seen_prev = prev_by_s.cloud.Filter(prev_by_s.observable);
-  const KdTree3f t_prev(seen_prev.points), t_removed(ch.removed.points);
+  const KdTree3f t_removed(ch.removed.points);
   // Removed: in the prior (hit by an earlier session) and where the session could look.
-  for (const auto& p : ch.removed.points)
-    if (t_prev.AnyWithin(p, 0.2f) && hit(p, 0, e - 1)) t.change.removed_surface.push_back(p);
+  // Observable in epoch e's scene, the one the session's beams crossed: the place of a
+  // demolished house's back wall is open to them now, the ground a new shed stands on is not
+  // (inside the shed, no beam reaches it).
+  const std::vector<uint8_t> removed_visible = sim::VisibleFrom(world, e, ch.removed.points, surf, {s});
+  for (size_t i = 0; i < ch.removed.size(); ++i) {
+    const Eigen::Vector3f& p = ch.removed.points[i];
+    if (removed_visible[i] != 1 || !hit(p, 0, e - 1)) continue;
+    t.change.removed_surface.push_back(p);
+    t.removed_instance.push_back(ch.removed.instance.empty() ? 0 : ch.removed.instance[i]);
+  }
   // Added: hit by the session; for the recall and the classes, also where the prior could see.
   std::vector<Eigen::Vector3f> added_hit;
   for (size_t i = 0; i < ch.added.size(); ++i)
@@ -422,6 +430,50 @@ void DiagnoseAdded(const sim::World& world, const Truth& t, int e, const pipelin
   }
 }
 
+// HB_DIAG_REMOVED=1 (development seeds only): per removed object, its observable samples, those
+// the lifelong map still holds (a point within 0.2 m) by that point's change class, those whose
+// nearest map point lies on the epoch's true surface (within 0.1 m of a hit sample: a neighbour
+// that stays, not residue of the object), and the residue's height range.
+void DiagnoseRemoved(const sim::World& world, const Truth& t, int e, const pipeline::ProcessOutput& out,
+                     const pipeline::MapInput& session) {
+  const PointCloud& life = out.lifelong_map;
+  std::vector<Eigen::Vector3f> asked = t.change.removed_surface;
+  const pipeline::ProcessParams pp;
+  auto sm = pipeline::BuildSessionMap(session, out.report.T_map_session, pp, &asked);
+  const KdTree3f tl(life.points), tg(t.gt_hit.points);
+  std::map<uint32_t, std::array<double, 13>> per;  // n, kept, class x6, on truth, zmin, zmax, kept x, y sums
+  for (size_t i = 0; i < t.change.removed_surface.size(); ++i) {
+    const Eigen::Vector3f& p = t.change.removed_surface[i];
+    auto& n = per.try_emplace(t.removed_instance[i], std::array<double, 13>{0, 0, 0, 0, 0, 0, 0, 0, 0, 1e9, -1e9, 0, 0}).first->second;
+    ++n[0];
+    uint32_t j = 0;
+    float d2 = 0;
+    if (!tl.size() || !tl.Nearest(p, &j, &d2) || d2 > 0.04f) continue;
+    ++n[1];
+    if (life.change.size() == life.size()) ++n[2 + std::min<size_t>(life.change[j], 5)];
+    n[8] += tg.AnyWithin(life.points[j], 0.1f);
+    n[9] = std::min<double>(n[9], p.z());
+    n[10] = std::max<double>(n[10], p.z());
+    n[11] += p.x();
+    n[12] += p.y();
+    if (sm.ok() && std::getenv("HB_DIAG_PTS")) {
+      const change::SightTally st = sm->views.Look(p, Eigen::Vector3f::Zero());
+      std::printf("DIAGRM s%d %u %.2f %.2f %.2f observed %d through %d hit %d occluded %d class %d\n", e,
+                  t.removed_instance[i], p.x(), p.y(), p.z(), int(sm->observed.Contains(p)), st.through, st.hit,
+                  st.occluded, life.change.size() == life.size() ? int(life.change[j]) : -1);
+    }
+  }
+  for (const auto& [id, n] : per) {
+    const sim::Object* o = world.FindObject(id);
+    std::printf("DIAG removed s%d object %u (%s, class %u, at %.1f %.1f): observable %.0f, kept %.0f "
+                "(class unk/prev/new/co/obs/emg %.0f/%.0f/%.0f/%.0f/%.0f/%.0f, on true surface %.0f, z %.2f..%.2f, kept centred at %.1f %.1f)\n",
+                e, id, o ? o->note.c_str() : "?", o ? o->semantic_class : 0u,
+                o ? o->T_map_object[e - 1].translation().x() : 0.0, o ? o->T_map_object[e - 1].translation().y() : 0.0,
+                n[0], n[1], n[2], n[3], n[4], n[5], n[6], n[7], n[8], n[1] ? n[9] : 0.0, n[1] ? n[10] : 0.0,
+                n[1] ? n[11] / n[1] : 0.0, n[1] ? n[12] / n[1] : 0.0);
+  }
+}
+
 std::vector<std::string> Split(const std::string& s) {
   std::vector<std::string> out;
   std::stringstream ss(s);
@@ -506,6 +558,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
         r.recall_all_added = d->recall_added;
       if (std::getenv("HB_DIAG")) Diagnose(*world, ep, e, *out);
       if (std::getenv("HB_DIAG_ADDED")) DiagnoseAdded(*world, truth, e, *out);
+      if (std::getenv("HB_DIAG_REMOVED")) DiagnoseRemoved(*world, truth, e, *out, x.input);
       prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");
       prior.start_time_s = x.input.start_time_s;
       history = std::move(next);
