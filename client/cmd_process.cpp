@@ -259,6 +259,7 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
                  {"objects_completed", r.objects_completed},
                  {"voxels_completed", r.voxels_completed},
                  {"changed_without_sight", r.changed_without_sight},
+                 {"band_seen_through", r.band_seen_through},
                  {"emerging_without_prior_behind", r.emerging_without_prior_behind},
                  {"emerging_seen_free", r.emerging_seen_free},
                  {"emerging_exposed", r.emerging_exposed},

@@ -54,10 +54,13 @@ Status CheckParams(const VoxelChangeParams& p) {
 // One direction of VI.B: A[v] for the voxels of `query` that are in the overlap, against all
 // voxels of `reference`.
 // With all_voxels, A is computed for every voxel of `query` (the overlap only gates classes).
+// With `band`, the voxels left unchanged for want of evidence: a reference voxel between tau_d
+// and absent_distance_m, no normal or label change (another surface near, not this one).
 void CompareGrids(const SemanticVoxelGrid& query, const std::vector<uint8_t>& in_overlap,
                   const SemanticVoxelGrid& reference, const VoxelChangeParams& p,
-                  std::vector<uint8_t>& A, bool all_voxels = false) {
+                  std::vector<uint8_t>& A, bool all_voxels = false, std::vector<uint8_t>* band = nullptr) {
   A.assign(query.size(), 0);
+  if (band) band->assign(query.size(), 0);
   if (query.size() == 0) return;
   if (reference.size() == 0) {
     for (size_t v = 0; v < query.size(); ++v) A[v] = all_voxels ? 1 : in_overlap[v];
@@ -87,6 +90,7 @@ void CompareGrids(const SemanticVoxelGrid& query, const std::vector<uint8_t>& in
           const bool same_ground = p.ground_labels_equal && semantic::IsGroundClass(lq) && semantic::IsGroundClass(lr);
           const bool label_change = p.use_labels && lq != 0 && lr != 0 && lq != lr && !same_ground;
           if (normal_change || label_change) A[v] = 1;
+          else if (band) (*band)[v] = 1;
         }
       },
       p.num_threads);
@@ -596,7 +600,11 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
 
   // Two-way comparison (step 3) and classes (step 4).
   const bool sight = session_views != nullptr && !session_views->empty();
-  CompareGrids(r.prior_grid, r.prior_in_overlap, r.session_grid, params, r.A_prior, sight);
+  // Without labels a removed wall with a standing one parallel to it within absent_distance_m
+  // (a demolished house beside another) has nothing to tell it changed: `band` marks such
+  // voxels, and line of sight decides them below.
+  std::vector<uint8_t> band;
+  CompareGrids(r.prior_grid, r.prior_in_overlap, r.session_grid, params, r.A_prior, sight, sight ? &band : nullptr);
   const bool prior_sight = prior_views != nullptr && !prior_views->empty();
   // A outside the overlap too: step 7 looks there for the floor a removal exposed.
   std::vector<uint8_t> A_all;
@@ -611,7 +619,7 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
     ParallelFor(g.size(), [&](size_t b, size_t e) {
       std::vector<SightTally> tallies;
       for (size_t v = b; v < e; ++v) {
-        if (!r.A_prior[v]) continue;
+        if (!r.A_prior[v] && !band[v]) continue;
         const uint32_t k0 = g.groups.offsets[v], k1 = g.groups.offsets[v + 1];
         tallies.resize(k1 - k0);
         size_t through = 0, hit = 0;
@@ -620,7 +628,14 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
           through += tallies[k - k0].through;
           hit += tallies[k - k0].hit;
         }
-        if (through < static_cast<size_t>(params.min_through) || through < params.through_over_hit * hit) {
+        const bool seen_through =
+            through >= static_cast<size_t>(params.min_through) && through >= params.through_over_hit * hit;
+        if (band[v]) {
+          // Another surface near it: unchanged unless the session's beams went through it.
+          if (!seen_through) continue;
+          r.A_prior[v] = 1;
+          band[v] = 2;  // counted below (threads)
+        } else if (!seen_through) {
           r.A_prior[v] = 0;
           no_sight[v] = 1;
           continue;
@@ -635,6 +650,7 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
         }
       }
     }, params.num_threads);
+    for (uint8_t b : band) r.band_seen_through += b == 2;
     r.prior_sight.assign(g.size(), 0);
     for (size_t v = 0; v < g.size(); ++v) r.prior_sight[v] = no_sight[v] ? 1 : r.A_prior[v] ? 2 : 0;
     if (params.complete_objects) CompleteObjects(prior_static_map, *session_views, params, r);

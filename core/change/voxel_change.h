@@ -27,7 +27,10 @@
 //     (20); prior overlap voxels with A true are obsolete (21), session ones emerging (22).
 //  5. Line of sight (when the session's ScanViews are given, i.e. it has scans): "observed" is
 //     not enough to erase. A prior voxel whose comparison says changed (A computed for every
-//     prior voxel, not only V^o) is obsolete only when the session's beams saw through it: over
+//     prior voxel, not only V^o) — or that it calls unchanged only for want of evidence (a
+//     session voxel between tau_d and absent_distance_m, no normal or label change: another
+//     surface near, such as the standing wall 0.6 m behind a demolished shed, without labels to
+//     tell them apart) — is obsolete only when the session's beams saw through it: over
 //     its points and the session's scans, >= min_through sight lines went on past the point
 //     and they outnumber the sight lines that stopped at it by through_over_hit (ScanViews::Look,
 //     which ignores grazing lines, e.g. along the ground; a sight line is a beam passing within
@@ -38,7 +41,7 @@
 //     occluded (a closer return in the same pixel, a kerb or the ground, hides one point long
 //     before it hides the voxel: keeping them leaves a removed wall's foot; measured in
 //     BENCHMARK.md, "Sight lines that pass near the point"). A changed voxel without that
-//     evidence stays as previously explored.
+//     evidence stays as previously explored; an unchanged one stays co-existing.
 //     Without views (a session given as one map file) step 4's rule applies.
 //  6. Object completion (with views; complete_objects): the changed-but-not-seen-through prior
 //     voxels form 26-connected components (ground, vegetation and movable-class voxels left out:
@@ -165,6 +168,9 @@ struct VoxelChangeResult {
   size_t emerging_seen_free = 0, emerging_exposed = 0;
   ClassCounts prior_voxel_counts{}, session_voxel_counts{};
   size_t candidates_without_sight = 0;  // changed prior voxels kept for want of line of sight
+  /// Step 5: prior voxels with another session surface within absent_distance_m and no normal
+  /// or label change (unchanged for want of evidence) that the session's beams went through.
+  size_t band_seen_through = 0;
   /// Per prior voxel with line of sight: 0 unchanged, 1 changed but not seen through, 2 obsolete,
   /// 3 obsolete by object completion (step 6).
   std::vector<uint8_t> prior_sight;

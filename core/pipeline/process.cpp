@@ -436,6 +436,7 @@ Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
     out.objects_completed = ch.objects_completed;
     out.voxels_completed = ch.voxels_completed;
     out.changed_without_sight = ch.candidates_without_sight;
+    out.band_seen_through = ch.band_seen_through;
     out.emerging_without_prior_behind = ch.emerging_without_prior_behind;
     out.emerging_seen_free = ch.emerging_seen_free;
     out.emerging_exposed = ch.emerging_exposed;
@@ -660,6 +661,7 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   rep.objects_completed = ch.objects_completed;
   rep.voxels_completed = ch.voxels_completed;
   rep.changed_without_sight = ch.changed_without_sight;
+  rep.band_seen_through = ch.band_seen_through;
   rep.emerging_without_prior_behind = ch.emerging_without_prior_behind;
   rep.emerging_seen_free = ch.emerging_seen_free;
   rep.emerging_exposed = ch.emerging_exposed;
@@ -906,6 +908,7 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const StreamedSess
     rep.objects_completed += cr.objects_completed;
     rep.voxels_completed += cr.voxels_completed;
     rep.changed_without_sight += cr.changed_without_sight;
+    rep.band_seen_through += cr.band_seen_through;
     rep.emerging_without_prior_behind += cr.emerging_without_prior_behind;
     if (first_chunk) {  // its prior is the prior: its outputs have the fields an unchunked run's have
       fields = {r->lifelong_map.fields(), r->delta_map.fields(), r->static_prior.fields(), r->static_session.fields()};

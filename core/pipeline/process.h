@@ -205,6 +205,7 @@ struct ProcessReport {
   double change_area_ratio = 0.0;           // CAR (image detector; voxel: changed / overlap voxels)
   size_t objects_completed = 0, voxels_completed = 0;  // voxel detector, step 6 (object completion)
   size_t changed_without_sight = 0;         // changed prior voxels kept: no beam saw through them
+  size_t band_seen_through = 0;  // prior voxels beside another surface that beams went through (step 5)
   size_t emerging_without_prior_behind = 0;  // new session voxels called newly explored (step 7)
   /// With a session-directory prior (its sight lines): emerging voxels whose space a prior beam
   /// went through / that a removal exposed.
@@ -279,6 +280,7 @@ struct ChangeOutput {
   change::ClassCounts lifelong_point_counts{}, delta_point_counts{};
   double change_area_ratio = 0.0;
   size_t objects_completed = 0, voxels_completed = 0, changed_without_sight = 0;
+  size_t band_seen_through = 0;              // voxel detector, step 5
   size_t emerging_without_prior_behind = 0;  // voxel detector, step 7
   size_t emerging_seen_free = 0, emerging_exposed = 0;
 };

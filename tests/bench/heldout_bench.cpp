@@ -112,15 +112,26 @@ Epoch MakeEpoch(const sim::World& world, int e, uint64_t seed, const sim::LidarP
 // "Hit" = ray-sampled (docs/metrics.md §2): a sample with a static return of the session(s)
 // within kHit; "observable" = the simulator's continuous-beam flag.
 constexpr float kHit = 0.2f;
+// Coverage, unobserved kept and removed residue ask "does the map hold the surface a beam ended
+// on" (at tau 0.2 m): a sample counts as hit when a static return fell in its own cell, within
+// half the 0.25 m sample spacing. Within kHit (0.2 m, the
+// coverage tau itself) a sample 0.19 m from a return counted, and a registration error of 2-5 cm
+// then put the map's copy of that return beyond tau: development seed 2, hdl64e, labelled,
+// 1 658 of the 1 688 ground samples session 1 "lost" had the session's point 0.20-0.25 m away
+// (the baselines use the true poses). The old reading of coverage is printed beside, in
+// parentheses. The class flags and the added samples keep kHit.
+constexpr float kHitCoverage = 0.125f;
 
 struct Truth {
   PointCloud gt_observable;                 // epoch e static surface, continuous-beam observable
-  PointCloud gt_hit;                        // ... hit by sessions 0..e (coverage)
+  PointCloud gt_hit;                        // ... hit by sessions 0..e within kHitCoverage (coverage)
+  PointCloud gt_hit_wide;                   // ... within kHit (the coverage before, printed beside)
   std::vector<Eigen::Vector3f> transient;   // quasi-static + dynamic points of sessions 0..e
   std::vector<uint8_t> transient_states;
   std::vector<Eigen::Vector3f> persistent;  // points of static-by-persistence movable objects
   eval::ChangeTruth change;                 // removed/added, unobserved prior, 5-class flags
-  /// `change` with every added sample the session hit: precision is judged against it, and the
+  /// `change` with every added sample the session hit and every removed sample (observed or
+  /// not): precision is judged against it, and the
   /// recall against it is printed beside (in parentheses). `change` keeps only the added samples
   /// whose place the earlier sessions could see in the previous epoch's scene (free then, or
   /// another surface within a change voxel of it): the contract of issue 21, "surface first
@@ -134,14 +145,16 @@ struct Truth {
 Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
                 const std::vector<KdTree3f>& static_returns, const sim::SurfaceSamples& cur_all) {
   Truth t;
-  auto hit = [&](const Eigen::Vector3f& p, int from, int to) {
+  auto hit = [&](const Eigen::Vector3f& p, int from, int to, float radius = kHit) {
     for (int k = from; k <= to; ++k)
-      if (static_returns[static_cast<size_t>(k)].AnyWithin(p, kHit)) return true;
+      if (static_returns[static_cast<size_t>(k)].AnyWithin(p, radius)) return true;
     return false;
   };
   t.gt_observable = cur_all.cloud.Filter(cur_all.observable);
-  for (const auto& p : cur_all.cloud.points)
-    if (hit(p, 0, e)) t.gt_hit.points.push_back(p);
+  for (const auto& p : cur_all.cloud.points) {
+    if (hit(p, 0, e)) t.gt_hit_wide.points.push_back(p);
+    if (hit(p, 0, e, kHitCoverage)) t.gt_hit.points.push_back(p);
+  }
   for (int k = 0; k <= e; ++k) {
     const Epoch& x = ep[static_cast<size_t>(k)];
     for (size_t i = 0; i < x.cloud_map.size(); ++i) {
@@ -167,7 +180,7 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
   const std::vector<uint8_t> removed_visible = sim::VisibleFrom(world, e, ch.removed.points, surf, {s});
   for (size_t i = 0; i < ch.removed.size(); ++i) {
     const Eigen::Vector3f& p = ch.removed.points[i];
-    if (removed_visible[i] != 1 || !hit(p, 0, e - 1)) continue;
+    if (removed_visible[i] != 1 || !hit(p, 0, e - 1, kHitCoverage)) continue;
     t.change.removed_surface.push_back(p);
     t.removed_instance.push_back(ch.removed.instance.empty() ? 0 : ch.removed.instance[i]);
   }
@@ -196,7 +209,7 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
   // Prior surface (hit by earlier sessions) the session could not observe, not removed: stays.
   for (size_t i = 0; i < prev_by_s.cloud.size(); ++i) {
     const Eigen::Vector3f& p = prev_by_s.cloud.points[i];
-    if (!prev_by_s.observable[i] && hit(p, 0, e - 1) && !t_removed.AnyWithin(p, 0.05f))
+    if (!prev_by_s.observable[i] && hit(p, 0, e - 1, kHitCoverage) && !t_removed.AnyWithin(p, 0.05f))
       t.change.prior_unobserved.push_back(p);
   }
   // Five-class truth on the epoch's static samples: hit by this session / by the earlier ones.
@@ -207,7 +220,10 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
     t.change.observed_by_session[i] = hit(cur_all.cloud.points[i], e, e);
     t.change.observed_by_prior[i] = hit(cur_all.cloud.points[i], 0, e - 1);
   }
-  t.change_all.removed_surface = t.change.removed_surface;
+  // Precision judges claims: an obsolete point on any removed surface is right, whether or not
+  // the recall's truth counts that sample as observed (the removed samples of the prior's
+  // epoch, in the changed regions, as ChangedSurface gives them).
+  t.change_all.removed_surface = ch.removed.points;
   t.change_all.prior_unobserved = t.change.prior_unobserved;
   t.change_all.static_surface = t.change.static_surface;
   t.change_all.observed_by_session = t.change.observed_by_session;
@@ -217,8 +233,8 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
 
 struct Row {
   std::string method;
-  double parked = 0, moving = 0, residue = 0, ghost = 0, coverage = 0, removed = 0, unobserved = 0,
-         persistent = 0;
+  double parked = 0, moving = 0, residue = 0, ghost = 0, coverage = 0, coverage_wide = 0, removed = 0,
+         unobserved = 0, persistent = 0;
   std::optional<eval::DeltaResult> delta;
   double recall_all_added = 0;  // delta recall over every added sample the session hit
   std::optional<eval::ChangeResult> change;
@@ -238,6 +254,7 @@ Row Measure(const std::string& method, const PointCloud& map, const Truth& t) {
   mq.taus_m = {0.2f};
   if (auto q = eval::EvaluateMapQuality(map, t.gt_observable, mq); q.ok()) r.ghost = q->per_tau[0].ghost_ratio;
   if (auto q = eval::EvaluateMapQuality(map, t.gt_hit, mq); q.ok()) r.coverage = q->per_tau[0].coverage;
+  if (auto q = eval::EvaluateMapQuality(map, t.gt_hit_wide, mq); q.ok()) r.coverage_wide = q->per_tau[0].coverage;
   if (auto s = eval::EvaluateStates(t.transient, t.transient_states, map.points, {.r_keep_m = 0.1f}); s.ok()) {
     r.parked = 1.0 - s->qa;
     r.moving = 1.0 - s->da;
@@ -435,7 +452,8 @@ void DiagnoseAdded(const sim::World& world, const Truth& t, int e, const pipelin
 // nearest map point lies on the epoch's true surface (within 0.1 m of a hit sample: a neighbour
 // that stays, not residue of the object), and the residue's height range.
 void DiagnoseRemoved(const sim::World& world, const Truth& t, int e, const pipeline::ProcessOutput& out,
-                     const pipeline::MapInput& session) {
+                     const pipeline::MapInput& session, const Epoch& x) {
+  const KdTree3f tx(x.cloud_map.points);
   const PointCloud& life = out.lifelong_map;
   std::vector<Eigen::Vector3f> asked = t.change.removed_surface;
   const pipeline::ProcessParams pp;
@@ -458,9 +476,14 @@ void DiagnoseRemoved(const sim::World& world, const Truth& t, int e, const pipel
     n[12] += p.y();
     if (sm.ok() && std::getenv("HB_DIAG_PTS")) {
       const change::SightTally st = sm->views.Look(p, Eigen::Vector3f::Zero());
-      std::printf("DIAGRM s%d %u %.2f %.2f %.2f observed %d through %d hit %d occluded %d class %d\n", e,
+      uint32_t jx = 0;
+      float d2x = 0;
+      const bool any = tx.size() && tx.Nearest(p, &jx, &d2x);
+      std::printf("DIAGRM s%d %u %.2f %.2f %.2f observed %d through %d hit %d occluded %d class %d map point %.2f m "
+                  "away; nearest return %.2f m, object %u state %d\n", e,
                   t.removed_instance[i], p.x(), p.y(), p.z(), int(sm->observed.Contains(p)), st.through, st.hit,
-                  st.occluded, life.change.size() == life.size() ? int(life.change[j]) : -1);
+                  st.occluded, life.change.size() == life.size() ? int(life.change[j]) : -1, std::sqrt(d2),
+                  any ? std::sqrt(d2x) : -1.0f, any ? x.instance[jx] : 0u, any ? int(x.states[jx]) : -1);
     }
   }
   for (const auto& [id, n] : per) {
@@ -472,6 +495,56 @@ void DiagnoseRemoved(const sim::World& world, const Truth& t, int e, const pipel
                 n[0], n[1], n[2], n[3], n[4], n[5], n[6], n[7], n[8], n[1] ? n[9] : 0.0, n[1] ? n[10] : 0.0,
                 n[1] ? n[11] / n[1] : 0.0, n[1] ? n[12] / n[1] : 0.0);
   }
+}
+
+// HB_DIAG_UNOBS=1 (development seeds only): the prior surface session e could not observe that
+// the lifelong map lost, by where it went: not in the prior map given to the job (lost by an
+// earlier session, or never added), dropped by persistence (not in static_prior), or by the
+// change stage (in static_prior, not in the lifelong map), per 5 m cell with 30 or more; and the
+// session's own hit static surface the lifelong map does not hold, by the distance of the
+// nearest static_session point (0.2-0.25 m: the sample was hit at the edge of kHit and the
+// registration error moved the return beyond tau; farther: persistence dropped it) and by
+// whether the ground or an object was hit there.
+void DiagnoseUnobserved(const Epoch& x, const Truth& t, int e, const pipeline::ProcessOutput& out,
+                        const PointCloud& prior_map) {
+  const KdTree3f tl(out.lifelong_map.points), tp(prior_map.points), ts(out.static_prior.points);
+  std::map<std::pair<int, int>, std::array<size_t, 3>> cells;
+  std::array<size_t, 3> all{0, 0, 0};
+  size_t kept = 0;
+  for (const auto& p : t.change.prior_unobserved) {
+    if (tl.AnyWithin(p, 0.2f)) {
+      ++kept;
+      continue;
+    }
+    const int why = !tp.AnyWithin(p, 0.2f) ? 0 : !ts.AnyWithin(p, 0.2f) ? 1 : 2;
+    ++all[why];
+    ++cells[{static_cast<int>(std::floor(p.x() / 5)) * 5, static_cast<int>(std::floor(p.y() / 5)) * 5}][why];
+  }
+  std::printf("DIAG unobserved s%d: %zu samples, kept %zu; lost: not in the prior map %zu, by persistence %zu, "
+              "by the change stage %zu\n", e, t.change.prior_unobserved.size(), kept, all[0], all[1], all[2]);
+  for (const auto& [k, n] : cells)
+    if (n[0] + n[1] + n[2] >= 30)
+      std::printf("DIAG unobserved s%d cell (%d %d): prior map %zu, persistence %zu, change %zu\n", e, k.first,
+                  k.second, n[0], n[1], n[2]);
+  const KdTree3f tss(out.static_session.points), tx(x.cloud_map.points);
+  std::array<std::array<size_t, 4>, 2> lost{};  // [ground, object][nearest static_session <=0.2/0.25/0.3/more]
+  size_t hit = 0;
+  for (size_t i = 0; i < t.change.static_surface.size(); ++i) {
+    if (!t.change.observed_by_session[i]) continue;
+    ++hit;
+    const Eigen::Vector3f& p = t.change.static_surface[i];
+    if (tl.AnyWithin(p, 0.2f)) continue;
+    uint32_t j = 0, js = 0;
+    float d2 = 0, d2s = 1e9f;
+    const bool object = tx.size() && tx.Nearest(p, &j, &d2) && x.instance[j] != 0;
+    if (tss.size()) tss.Nearest(p, &js, &d2s);
+    const float d = std::sqrt(d2s);
+    ++lost[object][d <= 0.2f ? 0 : d <= 0.25f ? 1 : d <= 0.3f ? 2 : 3];
+  }
+  std::printf("DIAG own surface s%d: %zu hit samples not in the lifelong map, nearest static_session point "
+              "<=0.2/<=0.25/<=0.3/farther m: ground %zu/%zu/%zu/%zu, objects %zu/%zu/%zu/%zu (of %zu hit)\n", e,
+              lost[0][0] + lost[1][0] + lost[0][1] + lost[1][1] + lost[0][2] + lost[1][2] + lost[0][3] + lost[1][3],
+              lost[0][0], lost[0][1], lost[0][2], lost[0][3], lost[1][0], lost[1][1], lost[1][2], lost[1][3], hit);
 }
 
 std::vector<std::string> Split(const std::string& s) {
@@ -516,7 +589,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
               o.azimuth_deg);
   for (const Epoch& x : ep) std::printf(" %zu", x.input.cloud.size());
   std::printf("; simulation + truth %.0f s.\n\n", Since(t0));
-  std::printf("| session | method | parked+moving residue | parked / moving | ghost_ratio | coverage (hit) | "
+  std::printf("| session | method | parked+moving residue | parked / moving | ghost_ratio | coverage (hit in 0.125 m; in 0.2 m) | "
               "removed residue (obs.) | unobserved kept | persistent vehicles | delta P / R (R of all added) | alignment | points |\n"
               "|---|---|---|---|---|---|---|---|---|---|---|---|\n");
   // mapkeep, chained as mapkeepd does.
@@ -558,7 +631,8 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
         r.recall_all_added = d->recall_added;
       if (std::getenv("HB_DIAG")) Diagnose(*world, ep, e, *out);
       if (std::getenv("HB_DIAG_ADDED")) DiagnoseAdded(*world, truth, e, *out);
-      if (std::getenv("HB_DIAG_REMOVED")) DiagnoseRemoved(*world, truth, e, *out, x.input);
+      if (std::getenv("HB_DIAG_REMOVED")) DiagnoseRemoved(*world, truth, e, *out, x.input, x);
+      if (std::getenv("HB_DIAG_UNOBS")) DiagnoseUnobserved(x, truth, e, *out, prior.cloud);
       prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");
       prior.start_time_s = x.input.start_time_s;
       history = std::move(next);
@@ -576,7 +650,8 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
     auto print = [&](const Row& row) {
       std::printf("| %d | %s | %s | %s / %s | %s | %s | %s | %s | %s | %s | %s | %zu |\n", e, row.method.c_str(),
                   cell(row.residue).c_str(), cell(row.parked).c_str(), cell(row.moving).c_str(), cell(row.ghost).c_str(),
-                  cell(row.coverage).c_str(), cell(row.removed).c_str(), cell(row.unobserved).c_str(),
+                  (cell(row.coverage) + " (" + cell(row.coverage_wide) + ")").c_str(), cell(row.removed).c_str(),
+                  cell(row.unobserved).c_str(),
                   cell(row.persistent).c_str(),
                   row.delta ? (cell(row.delta->precision) + " / " + cell(row.delta->recall_added) + " (" +
                                cell(row.recall_all_added) + ")").c_str() : "",

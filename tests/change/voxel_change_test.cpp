@@ -837,3 +837,37 @@ TEST(VoxelChangeTest, TheWholeFloorOfAHouseSeenByOneFaceIsEmerging) {
 }
 
 }  // namespace mapkeep::change
+
+namespace mapkeep::change {
+namespace {
+
+// Step 5 without labels: a demolished shed whose back stood 0.6 m in front of a building that
+// stays. Its prior voxels near the building have a session surface within absent_distance_m,
+// with parallel normals and no labels to tell them apart: unchanged for want of evidence. The
+// session's beams went through them to the building behind, so they are obsolete, and the
+// lifelong map keeps the building.
+TEST(VoxelChangeTest, ASurfaceTheSessionSawThroughGoesAlsoBesideAStandingOne) {
+  const Box shed{{-28.0f, -6.0f, 0.0f}, {-22.0f, -4.0f, 2.5f}, semantic::kBuilding, 3};
+  const Box behind{{-34.0f, -12.0f, 0.0f}, {-16.0f, -6.6f, 5.0f}, semantic::kBuilding, 4};
+  Street st = ScanStreet({kWall, shed, behind}, {kWall, behind});
+  ASSERT_GT(PointsIn(st.prior, shed), 300u);
+  st.prior.label.clear();
+  st.session.label.clear();
+  VoxelChangeParams p;
+  p.use_labels = false;
+  const auto ch = DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, p, &st.views);
+  ASSERT_TRUE(ch.ok()) << ch.status().ToString();
+  EXPECT_GT(ch->band_seen_through, 0u);
+  const auto up = UpdateMap(st.prior, st.session, *ch, p);
+  ASSERT_TRUE(up.ok()) << up.status().ToString();
+  // The shed's prior points near the building (its last 1 m before y = -6) are gone too.
+  const Box shed_back{{-28.0f, -6.0f, 0.3f}, {-22.0f, -5.0f, 2.5f}, 0, 9};  // above the ground
+  const size_t before = PointsIn(st.prior, shed_back);
+  ASSERT_GT(before, 50u);
+  EXPECT_LT(PointsIn(up->lifelong_map, shed_back), before / 10) << "of " << before;  // without step 5 here: 20%
+  // The building stays: as many of its points as the prior had, or more.
+  EXPECT_GE(PointsIn(up->lifelong_map, behind), PointsIn(st.prior, behind) * 95 / 100);
+}
+
+}  // namespace
+}  // namespace mapkeep::change
