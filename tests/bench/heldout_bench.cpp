@@ -452,12 +452,15 @@ void DiagnoseAdded(const sim::World& world, const Truth& t, int e, const pipelin
 // nearest map point lies on the epoch's true surface (within 0.1 m of a hit sample: a neighbour
 // that stays, not residue of the object), and the residue's height range.
 void DiagnoseRemoved(const sim::World& world, const Truth& t, int e, const pipeline::ProcessOutput& out,
-                     const pipeline::MapInput& session, const Epoch& x) {
-  const KdTree3f tx(x.cloud_map.points);
+                     const Epoch& x) {
+  const bool points = std::getenv("HB_DIAG_PTS") != nullptr;
   const PointCloud& life = out.lifelong_map;
-  std::vector<Eigen::Vector3f> asked = t.change.removed_surface;
+  // Per sample (HB_DIAG_PTS only): the session's sight lines at it and the return nearest it.
   const pipeline::ProcessParams pp;
-  auto sm = pipeline::BuildSessionMap(session, out.report.T_map_session, pp, &asked);
+  Result<pipeline::SessionMap> sm = Status::InvalidArgument("not asked");
+  if (points) sm = pipeline::BuildSessionMap(x.input, out.report.T_map_session, pp, &t.change.removed_surface);
+  const std::vector<Eigen::Vector3f> none;
+  const KdTree3f tx(points ? x.cloud_map.points : none);  // both lvalues: the tree refers to the points
   const KdTree3f tl(life.points), tg(t.gt_hit.points);
   std::map<uint32_t, std::array<double, 13>> per;  // n, kept, class x6, on truth, zmin, zmax, kept x, y sums
   for (size_t i = 0; i < t.change.removed_surface.size(); ++i) {
@@ -474,7 +477,7 @@ void DiagnoseRemoved(const sim::World& world, const Truth& t, int e, const pipel
     n[10] = std::max<double>(n[10], p.z());
     n[11] += p.x();
     n[12] += p.y();
-    if (sm.ok() && std::getenv("HB_DIAG_PTS")) {
+    if (sm.ok()) {
       const change::SightTally st = sm->views.Look(p, Eigen::Vector3f::Zero());
       uint32_t jx = 0;
       float d2x = 0;
@@ -631,7 +634,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
         r.recall_all_added = d->recall_added;
       if (std::getenv("HB_DIAG")) Diagnose(*world, ep, e, *out);
       if (std::getenv("HB_DIAG_ADDED")) DiagnoseAdded(*world, truth, e, *out);
-      if (std::getenv("HB_DIAG_REMOVED")) DiagnoseRemoved(*world, truth, e, *out, x.input, x);
+      if (std::getenv("HB_DIAG_REMOVED")) DiagnoseRemoved(*world, truth, e, *out, x);
       if (std::getenv("HB_DIAG_UNOBS")) DiagnoseUnobserved(x, truth, e, *out, prior.cloud);
       prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");
       prior.start_time_s = x.input.start_time_s;
