@@ -566,8 +566,13 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
                                              const ObservedRegion& prior_observed,
                                              const VoxelChangeParams& params,
                                              const ScanViews* session_views,
-                                             const ScanViews* prior_views) {
+                                             const ScanViews* prior_views,
+                                             const std::vector<uint8_t>* prior_confirmed) {
   MAPKEEP_RETURN_IF_ERROR(CheckParams(params));
+  if (prior_confirmed && prior_confirmed->size() != prior_static_map.size())
+    return Status::InvalidArgument("change: " + std::to_string(prior_confirmed->size()) +
+                                   " confirmed flags for a prior map of " + std::to_string(prior_static_map.size()) +
+                                   " points");
   if (std::string err = prior_static_map.Validate(); !err.empty())
     return Status::InvalidArgument("change: prior map: " + err);
   if (std::string err = session_static_map.Validate(); !err.empty())
@@ -616,6 +621,18 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
     const SemanticVoxelGrid& g = r.prior_grid;
     r.prior_point_removed.assign(prior_static_map.size(), 0);
     std::vector<uint8_t> no_sight(g.size(), 0);
+    if (prior_confirmed) {
+      // An object persistence saw standing where it stood (the session's cluster took its
+      // place) is not carved by the band rule: a few beams that pass its outline, or its back
+      // the session did not see, say less than that match.
+      for (size_t v = 0; v < g.size(); ++v) {
+        if (!band[v]) continue;
+        uint32_t confirmed = 0;
+        for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1]; ++k)
+          confirmed += (*prior_confirmed)[g.groups.order[k]] != 0;
+        if (2 * confirmed >= g.count(v)) band[v] = 0;
+      }
+    }
     ParallelFor(g.size(), [&](size_t b, size_t e) {
       std::vector<SightTally> tallies;
       for (size_t v = b; v < e; ++v) {

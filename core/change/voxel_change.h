@@ -183,14 +183,20 @@ struct VoxelChangeResult {
 /// of it is obsolete now (exposed by a removal: the floor of a removed house, taken as deep as
 /// its seen face is long when it rises above the sensor, also beyond the prior's footprint);
 /// otherwise it is newly explored. Without them,
-/// step 7 is emerging_behind_m's rule (off by default). Fails on invalid clouds or parameters.
+/// step 7 is emerging_behind_m's rule (off by default).
+/// `prior_confirmed` (optional, one flag per prior_static_map point): 1 = the point belongs to
+/// an object persistence saw standing where it stood (a prior cluster kept static whose place a
+/// session cluster took). Step 5's band rule leaves a voxel whose points are at least half
+/// confirmed unchanged; the other rules do not look at it.
+/// Fails on invalid clouds or parameters, or a `prior_confirmed` of another size.
 Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
                                              const PointCloud& session_static_map,
                                              const ObservedRegion& session_observed,
                                              const ObservedRegion& prior_observed,
                                              const VoxelChangeParams& params = {},
                                              const ScanViews* session_views = nullptr,
-                                             const ScanViews* prior_views = nullptr);
+                                             const ScanViews* prior_views = nullptr,
+                                             const std::vector<uint8_t>* prior_confirmed = nullptr);
 
 struct MapUpdate {
   PointCloud lifelong_map;  // M_t, with `change`

@@ -411,10 +411,22 @@ Result<persistence::PersistenceResult> PersistenceStage(const PointCloud& prior_
   return result;
 }
 
+std::vector<uint8_t> ConfirmedPriorPoints(const persistence::PersistenceResult& result) {
+  std::vector<uint8_t> confirmed(result.prior_cluster.size(), 0);
+  for (size_t i = 0; i < confirmed.size(); ++i) {
+    const int32_t c = result.prior_cluster[i];
+    if (c < 0 || static_cast<size_t>(c) >= result.clusters.size()) continue;
+    const persistence::ClusterReport& cl = result.clusters[static_cast<size_t>(c)];
+    confirmed[i] = cl.in_prior && cl.mpe_state == 1 && cl.associated >= 0;
+  }
+  return confirmed;
+}
+
 Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
                                           const PointCloud& static_session,
                                           const SessionMap& session, const ProcessParams& params,
-                                          const change::ScanViews* prior_views) {
+                                          const change::ScanViews* prior_views,
+                                          const std::vector<uint8_t>* prior_confirmed) {
   const change::ObservedRegion prior_observed = change::ObservedRegion::FromFootprint(
       change::Footprint2D(static_prior.points, params.prior_footprint_cell_m, params.prior_footprint_dilate_cells));
   ChangeOutput out;
@@ -424,7 +436,8 @@ Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
     if (vp.num_threads == 0) vp.num_threads = params.num_threads;
     MAPKEEP_ASSIGN_OR_RETURN(change::VoxelChangeResult ch,
                              change::DetectVoxelChanges(static_prior, static_session, session.observed,
-                                                        prior_observed, vp, &session.views, prior_views));
+                                                        prior_observed, vp, &session.views, prior_views,
+                                                        prior_confirmed));
     out.prior_voxel_counts = ch.prior_voxel_counts;
     out.session_voxel_counts = ch.session_voxel_counts;
     // CAR for the voxel detector: changed voxels / overlap voxels.
@@ -616,8 +629,8 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   AddTiming(rep, "persistence", t, prior.cloud.size() + session.cloud.size());
   ReportPersistence(rep, pr);
   out.static_prior = std::move(pr.static_prior);
+  std::vector<uint8_t> keep = pr.prior_keep;  // which prior points static_prior holds
   if (params.keep_unobserved_prior && pr.prior_keep.size() == prior.cloud.size()) {
-    std::vector<uint8_t> keep = pr.prior_keep;
     // The unit of persistence evidence is the object: a prior cluster the session gave a
     // verdict on (a scan hit or saw through it, or a session cluster took its place) was seen,
     // also where the session's rays did not reach each of its points (its back, the part a
@@ -647,11 +660,20 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   out.static_session = std::move(pr.static_session);
   rep.static_prior_points = out.static_prior.size();
   rep.static_session_points = out.static_session.size();
+  std::vector<uint8_t> confirmed;  // per static_prior point
+  if (keep.size() == prior.cloud.size() && pr.prior_cluster.size() == prior.cloud.size()) {
+    const std::vector<uint8_t> all = ConfirmedPriorPoints(pr);
+    confirmed.reserve(out.static_prior.size());
+    for (size_t i = 0; i < keep.size(); ++i)
+      if (keep[i]) confirmed.push_back(all[i]);
+    if (confirmed.size() != out.static_prior.size()) confirmed.clear();
+  }
 
   tick(0.75, "change");
   t = Tick();
   MAPKEEP_ASSIGN_OR_RETURN(ChangeOutput ch, ChangeAndUpdateStage(out.static_prior, out.static_session, sm, params,
-                                                                        prior_views.empty() ? nullptr : &prior_views));
+                                                                        prior_views.empty() ? nullptr : &prior_views,
+                                                                        confirmed.empty() ? nullptr : &confirmed));
   AddTiming(rep, "change+update", t, out.static_prior.size() + out.static_session.size());
   rep.prior_voxel_counts = ch.prior_voxel_counts;
   rep.session_voxel_counts = ch.session_voxel_counts;

@@ -286,10 +286,16 @@ struct ChangeOutput {
 };
 /// `prior_views`: the prior's own sight lines when it is a session of scans (step 7 of the
 /// voxel detector: emerging needs the prior to have reached the space); null for a map prior.
+/// `prior_confirmed`: per static_prior point, 1 = an object persistence saw unmoved
+/// (ConfirmedPriorPoints; change::DetectVoxelChanges), or null.
 Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
                                           const PointCloud& static_session,
                                           const SessionMap& session, const ProcessParams& params,
-                                          const change::ScanViews* prior_views = nullptr);
+                                          const change::ScanViews* prior_views = nullptr,
+                                          const std::vector<uint8_t>* prior_confirmed = nullptr);
+/// Per prior point (result.prior_keep's indexing), 1 = its cluster is a prior cluster kept
+/// static and associated with a session cluster: the session saw the object where it stood.
+std::vector<uint8_t> ConfirmedPriorPoints(const persistence::PersistenceResult& result);
 
 /// The first session of a map (no prior): its frame becomes the map frame through
 /// T_map_session = the given one, else the session's initial_guess, else identity; the

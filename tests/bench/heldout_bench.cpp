@@ -16,12 +16,13 @@
 #include <algorithm>
 #include <array>
 #include <chrono>
-#include <map>
 #include <cstdio>
 #include <cstdlib>
+#include <map>
 #include <optional>
 #include <sstream>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include "core/common/kdtree.h"
@@ -469,7 +470,20 @@ void DiagnoseRemoved(const sim::World& world, const Truth& t, int e, const pipel
     ++n[0];
     uint32_t j = 0;
     float d2 = 0;
-    if (!tl.size() || !tl.Nearest(p, &j, &d2) || d2 > 0.04f) continue;
+    const bool kept = tl.size() && tl.Nearest(p, &j, &d2) && d2 <= 0.04f;
+    if (sm.ok()) {
+      const change::SightTally st = sm->views.Look(p, Eigen::Vector3f::Zero());
+      uint32_t jx = 0;
+      float d2x = 0;
+      const bool any = tx.size() && tx.Nearest(p, &jx, &d2x);
+      std::printf("DIAGRM s%d %u %.2f %.2f %.2f observed %d through %d hit %d occluded %d kept %d class %d map point "
+                  "%.2f m away; nearest return %.2f m, object %u state %d\n", e,
+                  t.removed_instance[i], p.x(), p.y(), p.z(), int(sm->observed.Contains(p)), st.through, st.hit,
+                  st.occluded, int(kept), kept && life.change.size() == life.size() ? int(life.change[j]) : -1,
+                  kept ? std::sqrt(d2) : -1.0f, any ? std::sqrt(d2x) : -1.0f, any ? x.instance[jx] : 0u,
+                  any ? int(x.states[jx]) : -1);
+    }
+    if (!kept) continue;
     ++n[1];
     if (life.change.size() == life.size()) ++n[2 + std::min<size_t>(life.change[j], 5)];
     n[8] += tg.AnyWithin(life.points[j], 0.1f);
@@ -477,17 +491,6 @@ void DiagnoseRemoved(const sim::World& world, const Truth& t, int e, const pipel
     n[10] = std::max<double>(n[10], p.z());
     n[11] += p.x();
     n[12] += p.y();
-    if (sm.ok()) {
-      const change::SightTally st = sm->views.Look(p, Eigen::Vector3f::Zero());
-      uint32_t jx = 0;
-      float d2x = 0;
-      const bool any = tx.size() && tx.Nearest(p, &jx, &d2x);
-      std::printf("DIAGRM s%d %u %.2f %.2f %.2f observed %d through %d hit %d occluded %d class %d map point %.2f m "
-                  "away; nearest return %.2f m, object %u state %d\n", e,
-                  t.removed_instance[i], p.x(), p.y(), p.z(), int(sm->observed.Contains(p)), st.through, st.hit,
-                  st.occluded, life.change.size() == life.size() ? int(life.change[j]) : -1, std::sqrt(d2),
-                  any ? std::sqrt(d2x) : -1.0f, any ? x.instance[jx] : 0u, any ? int(x.states[jx]) : -1);
-    }
   }
   for (const auto& [id, n] : per) {
     const sim::Object* o = world.FindObject(id);
@@ -498,6 +501,119 @@ void DiagnoseRemoved(const sim::World& world, const Truth& t, int e, const pipel
                 n[0], n[1], n[2], n[3], n[4], n[5], n[6], n[7], n[8], n[1] ? n[9] : 0.0, n[1] ? n[10] : 0.0,
                 n[1] ? n[11] / n[1] : 0.0, n[1] ? n[12] / n[1] : 0.0);
   }
+}
+
+// HB_DIAG_PERSIST=1 (development seeds only): per persistent vehicle (never moves) of sessions
+// 0..e, its returns the lifelong map lost (no point within 0.1 m), by the stage that lost them:
+// not in static_prior nor static_session (persistence), or in either but not in the lifelong map
+// (the change stage). For the change stage's losses, the session's sight lines at the static
+// prior's point (through / hit / occluded scans), the distance to the session's nearest return
+// and its height above the object's lowest return.
+void DiagnosePersistent(const sim::World& world, const std::vector<Epoch>& ep, int e,
+                        const pipeline::ProcessOutput& out) {
+  const pipeline::ProcessParams pp;
+  const Epoch& x = ep[static_cast<size_t>(e)];
+  auto sm = pipeline::BuildSessionMap(x.input, out.report.T_map_session, pp, &out.static_prior.points);
+  const KdTree3f tl(out.lifelong_map.points), tp(out.static_prior.points), ts(out.static_session.points);
+  const KdTree3f tx(x.cloud_map.points);
+  const bool points = std::getenv("HB_DIAG_PTS") != nullptr;
+  for (int k = 0; k <= e; ++k) {
+    const Epoch& y = ep[static_cast<size_t>(k)];
+    std::map<uint32_t, std::vector<Eigen::Vector3f>> objects;
+    for (size_t i = 0; i < y.cloud_map.size(); ++i) {
+      if (y.states[i] != 0 || y.instance[i] == 0) continue;
+      const sim::Object* o = world.FindObject(y.instance[i]);
+      if (o && semantic::IsMovableClass(o->semantic_class)) objects[y.instance[i]].push_back(y.cloud_map.points[i]);
+    }
+    for (const auto& [id, pts] : objects) {
+      size_t lost_p = 0, lost_c = 0, thr = 0, hitless = 0;
+      float zmin = 1e9f;
+      for (const auto& q : pts) zmin = std::min(zmin, q.z());
+      for (const auto& q : pts) {
+        if (tl.AnyWithin(q, 0.1f)) continue;
+        uint32_t j = 0;
+        float d2 = 0;
+        const bool in_p = tp.size() && tp.Nearest(q, &j, &d2) && d2 <= 0.01f;
+        if (!in_p && !ts.AnyWithin(q, 0.1f)) {
+          ++lost_p;
+          continue;
+        }
+        ++lost_c;
+        if (!in_p || !sm.ok()) continue;
+        const Eigen::Vector3f& sp = out.static_prior.points[j];
+        std::vector<Eigen::Vector3f> occ;
+        const change::SightTally st = sm->views.Look(sp, Eigen::Vector3f::Zero(), &occ);
+        std::string occ_d;
+        for (const auto& o : occ) {
+          char b[16];
+          std::snprintf(b, sizeof b, " %.2f", (o - sp).norm());
+          occ_d += b;
+        }
+        thr += st.through > 0;
+        hitless += st.hit == 0;
+        uint32_t jx = 0;
+        float d2x = 0;
+        const bool any = tx.size() && tx.Nearest(sp, &jx, &d2x);
+        if (points)
+          std::printf("DIAGPV s%d epoch %d object %u %.2f %.2f %.2f (h %.2f) through %d hit %d occluded %d; nearest "
+                      "return %.2f m, object %u; occluders at%s m\n", e, k, id, sp.x(), sp.y(), sp.z(), sp.z() - zmin, st.through,
+                      st.hit, st.occluded, any ? std::sqrt(d2x) : -1.0f, any ? x.instance[jx] : 0u, occ_d.c_str());
+      }
+      if (lost_p + lost_c == 0) continue;
+      Eigen::Vector3f c = Eigen::Vector3f::Zero();
+      for (const auto& q : pts) c += q;
+      c /= static_cast<float>(pts.size());
+      for (const auto& cl : out.report.clusters)
+        if ((cl.centroid_m.head<2>() - c.head<2>()).norm() <= 3.0f)
+          std::printf("DIAG persistent s%d   cluster %d %s pts %zu mpe %d assoc %d overlap %.2f shift %.2f\n", e, cl.id,
+                      cl.in_prior ? "prior" : "session", cl.num_points, cl.mpe_state, cl.associated, cl.overlap,
+                      cl.shift_m);
+      const sim::Object* o = world.FindObject(id);
+      std::printf("DIAG persistent s%d epoch %d object %u (%s) %zu pts: lost %zu by persistence, %zu by the change "
+                  "stage (%zu seen through, %zu never hit)\n", e, k, id, o ? o->note.c_str() : "?", pts.size(), lost_p,
+                  lost_c, thr, hitless);
+    }
+  }
+}
+
+// HB_DIAG_DELTA=1 (development seeds only): the delta map's points that no true change is
+// within 0.2 m of, by their class and by what the truth holds there (first match): a static
+// return of session e (a surface that stands and this session hit), of an earlier session only
+// (stands, hit before), a parked or moving return of any session (transient), none (off every
+// surface). Per 5 m cell with 50 or more.
+void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pipeline::ProcessOutput& out) {
+  std::vector<Eigen::Vector3f> truth = t.change_all.added_surface, now, before, transient;
+  truth.insert(truth.end(), t.change_all.removed_surface.begin(), t.change_all.removed_surface.end());
+  for (int k = 0; k <= e; ++k) {
+    const Epoch& y = ep[static_cast<size_t>(k)];
+    for (size_t i = 0; i < y.cloud_map.size(); ++i)
+      (y.states[i] != 0 ? transient : k == e ? now : before).push_back(y.cloud_map.points[i]);
+  }
+  const KdTree3f tt(truth), tn(now), tb(before), tr(transient);
+  const PointCloud& d = out.delta_map;
+  std::array<std::array<size_t, 5>, 2> n{};  // [obsolete, emerging][right, now, before, transient, none]
+  std::map<std::tuple<int, int, int>, std::array<size_t, 4>> cells;  // class, x, y -> wrong by kind
+  for (size_t i = 0; i < d.size(); ++i) {
+    const bool emg = d.change.size() == d.size() && d.change[i] == static_cast<uint8_t>(ChangeClass::kEmerging);
+    const Eigen::Vector3f& p = d.points[i];
+    const int kind = tt.AnyWithin(p, 0.2f)   ? 0
+                     : tn.AnyWithin(p, 0.2f) ? 1
+                     : tb.AnyWithin(p, 0.2f) ? 2
+                     : tr.AnyWithin(p, 0.2f) ? 3
+                                             : 4;
+    ++n[emg][static_cast<size_t>(kind)];
+    if (kind)
+      ++cells[{int(emg), static_cast<int>(std::floor(p.x() / 5)) * 5, static_cast<int>(std::floor(p.y() / 5)) * 5}]
+             [static_cast<size_t>(kind - 1)];
+  }
+  for (int c = 0; c < 2; ++c)
+    std::printf("DIAG delta s%d %s: %zu points, right %zu; wrong on a surface session %d hit %zu, hit before only %zu, "
+                "transient %zu, off every surface %zu\n", e, c ? "emerging" : "obsolete",
+                n[c][0] + n[c][1] + n[c][2] + n[c][3] + n[c][4], n[c][0], e, n[c][1], n[c][2], n[c][3], n[c][4]);
+  for (const auto& [k, m] : cells)
+    if (m[0] + m[1] + m[2] + m[3] >= 50)
+      std::printf("DIAG delta s%d %s cell (%d %d): now %zu, before %zu, transient %zu, none %zu\n", e,
+                  std::get<0>(k) ? "emerging" : "obsolete", std::get<1>(k), std::get<2>(k), m[0], m[1], m[2], m[3]);
 }
 
 // HB_DIAG_UNOBS=1 (development seeds only): the prior surface session e could not observe that
@@ -635,6 +751,8 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
       if (std::getenv("HB_DIAG")) Diagnose(*world, ep, e, *out);
       if (std::getenv("HB_DIAG_ADDED")) DiagnoseAdded(*world, truth, e, *out);
       if (std::getenv("HB_DIAG_REMOVED")) DiagnoseRemoved(*world, truth, e, *out, x);
+      if (std::getenv("HB_DIAG_DELTA")) DiagnoseDelta(ep, truth, e, *out);
+      if (std::getenv("HB_DIAG_PERSIST")) DiagnosePersistent(*world, ep, e, *out);
       if (std::getenv("HB_DIAG_UNOBS")) DiagnoseUnobserved(x, truth, e, *out, prior.cloud);
       prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");
       prior.start_time_s = x.input.start_time_s;

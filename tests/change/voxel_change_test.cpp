@@ -869,5 +869,34 @@ TEST(VoxelChangeTest, ASurfaceTheSessionSawThroughGoesAlsoBesideAStandingOne) {
   EXPECT_GE(PointsIn(up->lifelong_map, behind), PointsIn(st.prior, behind) * 95 / 100);
 }
 
+// The band rule leaves alone what persistence saw standing: the same shed, its points flagged
+// as an object the session's cluster matched in place, keeps its back; a flag per point is
+// required.
+TEST(VoxelChangeTest, TheBandRuleLeavesAnObjectPersistenceSawStanding) {
+  const Box shed{{-28.0f, -6.0f, 0.0f}, {-22.0f, -4.0f, 2.5f}, semantic::kBuilding, 3};
+  const Box behind{{-34.0f, -12.0f, 0.0f}, {-16.0f, -6.6f, 5.0f}, semantic::kBuilding, 4};
+  Street st = ScanStreet({kWall, shed, behind}, {kWall, behind});
+  st.prior.label.clear();
+  st.session.label.clear();
+  VoxelChangeParams p;
+  p.use_labels = false;
+  std::vector<uint8_t> confirmed(st.prior.size(), 0);
+  for (size_t i = 0; i < st.prior.size(); ++i) confirmed[i] = InBox(st.prior.points[i], shed, 0.05f);
+  const auto ch =
+      DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, p, &st.views, nullptr, &confirmed);
+  ASSERT_TRUE(ch.ok()) << ch.status().ToString();
+  const auto up = UpdateMap(st.prior, st.session, *ch, p);
+  ASSERT_TRUE(up.ok()) << up.status().ToString();
+  const Box shed_back{{-28.0f, -6.0f, 0.3f}, {-22.0f, -5.0f, 2.5f}, 0, 9};
+  const size_t before = PointsIn(st.prior, shed_back);
+  ASSERT_GT(before, 50u);
+  EXPECT_GE(PointsIn(up->lifelong_map, shed_back), before * 9 / 10) << "of " << before;  // unflagged: < 10%
+  confirmed.pop_back();
+  const auto bad =
+      DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, p, &st.views, nullptr, &confirmed);
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().message().find("confirmed flags"), std::string::npos) << bad.status().ToString();
+}
+
 }  // namespace
 }  // namespace mapkeep::change

@@ -300,6 +300,27 @@ TEST(ProcessTest, IsoTimesParseToUtcSeconds) {
     EXPECT_FALSE(pipeline::ParseIsoTimeS(bad).ok()) << bad;
 }
 
+// What the change stage's band rule leaves alone: the points of a prior cluster persistence
+// kept static and matched with a session cluster, and no other.
+TEST(ProcessTest, ConfirmedPriorPointsAreThoseOfObjectsSeenStanding) {
+  persistence::PersistenceResult r;
+  r.clusters.resize(4);
+  r.clusters[0].in_prior = true;  // kept, matched: confirmed
+  r.clusters[0].mpe_state = 1;
+  r.clusters[0].associated = 3;
+  r.clusters[1].in_prior = true;  // kept, not matched (history alone)
+  r.clusters[1].mpe_state = 1;
+  r.clusters[2].in_prior = true;  // matched but removed (it moved)
+  r.clusters[2].mpe_state = 0;
+  r.clusters[2].associated = 3;
+  r.clusters[3].in_prior = false;  // the session's cluster
+  r.clusters[3].mpe_state = 1;
+  r.clusters[3].associated = 0;
+  r.prior_cluster = {0, -1, 1, 2, 3, 0, 7};
+  const std::vector<uint8_t> c = ConfirmedPriorPoints(r);
+  EXPECT_EQ(c, (std::vector<uint8_t>{1, 0, 0, 0, 0, 1, 0}));
+}
+
 TEST(ProcessTest, BadInputsAreRejectedWithAReason) {
   const Fixture& f = Get();
   EXPECT_EQ(LoadMapInput(f.tmp.File("missing.pcd")).status().code(), StatusCode::kNotFound);
