@@ -869,9 +869,10 @@ TEST(VoxelChangeTest, ASurfaceTheSessionSawThroughGoesAlsoBesideAStandingOne) {
   EXPECT_GE(PointsIn(up->lifelong_map, behind), PointsIn(st.prior, behind) * 95 / 100);
 }
 
-// The band rule leaves alone what persistence saw standing: the same shed, its points flagged
-// as an object the session's cluster matched in place, keeps its back; a flag per point is
-// required.
+// The band rule yields to persistence: the same shed, its points flagged as an object the
+// session's cluster matched in place (wrongly here, to see the rule step back), is not decided
+// by the band rule; the voxels farther than absent_distance_m from any session surface still
+// go. A flag per point is required.
 TEST(VoxelChangeTest, TheBandRuleLeavesAnObjectPersistenceSawStanding) {
   const Box shed{{-28.0f, -6.0f, 0.0f}, {-22.0f, -4.0f, 2.5f}, semantic::kBuilding, 3};
   const Box behind{{-34.0f, -12.0f, 0.0f}, {-16.0f, -6.6f, 5.0f}, semantic::kBuilding, 4};
@@ -880,17 +881,26 @@ TEST(VoxelChangeTest, TheBandRuleLeavesAnObjectPersistenceSawStanding) {
   st.session.label.clear();
   VoxelChangeParams p;
   p.use_labels = false;
-  std::vector<uint8_t> confirmed(st.prior.size(), 0);
-  for (size_t i = 0; i < st.prior.size(); ++i) confirmed[i] = InBox(st.prior.points[i], shed, 0.05f);
-  const auto ch =
-      DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, p, &st.views, nullptr, &confirmed);
-  ASSERT_TRUE(ch.ok()) << ch.status().ToString();
-  const auto up = UpdateMap(st.prior, st.session, *ch, p);
-  ASSERT_TRUE(up.ok()) << up.status().ToString();
   const Box shed_back{{-28.0f, -6.0f, 0.3f}, {-22.0f, -5.0f, 2.5f}, 0, 9};
   const size_t before = PointsIn(st.prior, shed_back);
   ASSERT_GT(before, 50u);
-  EXPECT_GE(PointsIn(up->lifelong_map, shed_back), before * 9 / 10) << "of " << before;  // unflagged: < 10%
+  std::vector<uint8_t> confirmed(st.prior.size(), 0);
+  size_t kept[2] = {0, 0}, band[2] = {0, 0};
+  for (int flagged = 0; flagged < 2; ++flagged) {
+    for (size_t i = 0; i < st.prior.size(); ++i) confirmed[i] = flagged && InBox(st.prior.points[i], shed, 0.05f);
+    const auto ch = DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, p, &st.views,
+                                       nullptr, &confirmed);
+    ASSERT_TRUE(ch.ok()) << ch.status().ToString();
+    const auto up = UpdateMap(st.prior, st.session, *ch, p);
+    ASSERT_TRUE(up.ok()) << up.status().ToString();
+    kept[flagged] = PointsIn(up->lifelong_map, shed_back);
+    band[flagged] = ch->band_seen_through;
+  }
+  EXPECT_GT(band[0], 0u);
+  EXPECT_EQ(band[1], 0u);
+  EXPECT_LT(kept[0], before / 10) << "of " << before;
+  EXPECT_GT(kept[1], 3 * kept[0] + 10) << "of " << before;  // the band's voxels stay
+  EXPECT_LT(kept[1], before / 2) << "of " << before;        // the rest still goes
   confirmed.pop_back();
   const auto bad =
       DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, p, &st.views, nullptr, &confirmed);
