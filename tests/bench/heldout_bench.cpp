@@ -565,9 +565,14 @@ void DiagnosePersistent(const sim::World& world, const std::vector<Epoch>& ep, i
       c /= static_cast<float>(pts.size());
       for (const auto& cl : out.report.clusters)
         if ((cl.centroid_m.head<2>() - c.head<2>()).norm() <= 3.0f)
-          std::printf("DIAG persistent s%d   cluster %d %s pts %zu mpe %d assoc %d overlap %.2f shift %.2f\n", e, cl.id,
-                      cl.in_prior ? "prior" : "session", cl.num_points, cl.mpe_state, cl.associated, cl.overlap,
-                      cl.shift_m);
+        {
+          std::printf("DIAG persistent s%d   cluster %d %s pts %zu post %.3f mpe %d assoc %d overlap %.2f shift %.2f "
+                      "scans h/p/n %d/%d/%d obs", e, cl.id, cl.in_prior ? "prior" : "session", cl.num_points,
+                      cl.posterior, cl.mpe_state, cl.associated, cl.overlap, cl.shift_m, cl.scan_hits, cl.scan_passes,
+                      cl.scan_none);
+          for (const auto& ob : cl.observations) std::printf(" %.0fd:%d", ob.time_s / 86400.0, ob.z);
+          std::printf("\n");
+        }
       const sim::Object* o = world.FindObject(id);
       std::printf("DIAG persistent s%d epoch %d object %u (%s) %zu pts: lost %zu by persistence, %zu by the change "
                   "stage (%zu seen through, %zu never hit)\n", e, k, id, o ? o->note.c_str() : "?", pts.size(), lost_p,
