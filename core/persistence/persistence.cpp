@@ -1328,7 +1328,16 @@ bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f&
   const bool dense1 = m1.constraints >= dense && mine.size() >= dense,
              dense2 = m2.constraints >= dense && other.size() >= dense;
   if (!dense1 && !dense2) return true;
-  const SurfaceMotion& m = dense1 && (!dense2 || m1.shift_m <= m2.shift_m) ? m1 : m2;
+  // A motion must be seen both ways: of the two estimates the one with the smaller shift
+  // decides, the other one too when it has an estimate at all but fewer constraints (its
+  // significance is then lower). Either direction can claim a false motion on a partial view:
+  // moved onto the other's planes, a few scan lines slide along what constrains them badly
+  // (SurfaceMotionTest.AMotionMustBeSeenBothWays); and with "dense" alone a count crossing
+  // min_shift_constraints flips the verdict (held-out town 103, vlp32c, s3: a long-parked
+  // car's 2,169-point prior view against 179 session points, 98 constraints and 0.039 m one
+  // way, 101 and 0.150 m the other).
+  auto usable = [](const SurfaceMotion& e) { return e.constraints >= SurfaceMotion::kMinConstraints; };
+  const SurfaceMotion& m = !usable(m2) ? m1 : !usable(m1) ? m2 : m1.shift_m <= m2.shift_m ? m1 : m2;
   if (shift) *shift = static_cast<float>(std::max(d, m.shift_m));
   // Both estimates must see a motion: the plane fit refines a small one that the point-to-point
   // ICP sees short (campus s7: ICP 0.067 m for a 0.07 m re-park), but on curved surfaces (a

@@ -783,6 +783,34 @@ TEST(SurfaceMotionTest, SmallMotionsAreSignificantOnlyWhereTheViewsAreDense) {
                                   CarBoxSurface(0, 0, 0, 18, 2.2f, 0.9f, 150)).significance, 16.27);
 }
 
+
+// Four scan lines of a car's side, 120 points, against a dense view of the car: moved onto the
+// dense view's planes the lines slide along the side (0.27 m at significance 50, "moved"),
+// moved the other way the dense view stays put. A motion must be seen both ways: the same car
+// unmoved is the same object; the lines 6 cm off the side (the car re-parked across its bay) are
+// not.
+TEST(SurfaceMotionTest, AMotionMustBeSeenBothWays) {
+  const auto a = CarBoxSurface(0, 0, 0, 31);
+  auto side_lines = [](float dy) {
+    std::vector<Eigen::Vector3f> b;
+    uint32_t h = 7;
+    auto u = [&](float lo, float hi) {
+      h = h * 1664525u + 1013904223u;
+      return lo + (hi - lo) * static_cast<float>(h >> 8) / 16777216.0f;
+    };
+    for (float z = 0.45f; z < 1.5f; z += 0.3f)
+      for (int i = 0; i < 30; ++i) b.emplace_back(u(-2.2f, 2.2f) + u(-0.02f, 0.02f), -0.9f + dy + u(-0.02f, 0.02f), z + u(-0.01f, 0.01f));
+    return b;
+  };
+  const KdTree3f ta(a);
+  const std::vector<Eigen::Vector3f> same = side_lines(0.0f), moved = side_lines(-0.06f);
+  const SurfaceMotion onto_dense = EstimateSurfaceMotion(same, a, 0.4f, 20, 0.02, &ta);
+  ASSERT_GT(onto_dense.shift_m, 0.1) << "the scene must show the false motion it is about";
+  ASSERT_GT(onto_dense.significance, 16.27);
+  EXPECT_TRUE(SameObjectUnmoved(a, ta, same, AgreementTest{}, PersistenceParams{}));
+  EXPECT_FALSE(SameObjectUnmoved(a, ta, moved, AgreementTest{}, PersistenceParams{}));
+}
+
 // Two sessions, each registered to the map within ~2 cm, see one unmoved car 3 cm apart: with
 // dense views that offset is significant for the motion test alone (its covariance knows only
 // the surface noise), and not once the registration's sigma is added. A turn of 0.025 rad (the
