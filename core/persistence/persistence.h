@@ -205,7 +205,8 @@ struct PersistenceParams {
   /// ... and neither surface has to move more than this (SurfaceDisplacement, point-to-point,
   /// RMS xy) to lie on the other ...
   double max_object_shift_m = 0.1;
-  /// ... nor, where a view has >= min_shift_constraints points on the other's vertical planes,
+  /// ... nor, where a view has >= min_shift_constraints points on the other's vertical planes
+  /// (and the other way round, if that way has an estimate at all, sees as much),
   /// more than min_object_shift_m with a significance (EstimateSurfaceMotion: squared
   /// Mahalanobis norm of the estimated yaw and translation) above shift_significance_chi2
   /// (chi-square, 3 dof, 0.999; both views need that many points, the planes are fitted to
@@ -326,11 +327,13 @@ struct AgreementTest {
 };
 
 /// The identity test of step 5: `other` is the same object as `mine` (tree over mine), unmoved.
-/// The surfaces agree (t); the point-to-point ICP moves neither by max_object_shift_m; and no
-/// dense plane motion (EstimateSurfaceMotion, registration_sigma_m = the sigma of the offset
-/// between the two views' frames) of at least min_object_shift_m is significant while the ICP
-/// also sees min_object_shift_m. overlap / shift (may be null) receive the agreement and the
-/// larger of the shifts computed.
+/// The surfaces agree (t); the point-to-point ICP moves neither by max_object_shift_m; and, when
+/// one of the two plane motions (EstimateSurfaceMotion each way, registration_sigma_m = the
+/// sigma of the offset between the two views' frames) is dense (min_shift_constraints), the one
+/// of the two with an estimate that sees the smaller shift is not a significant motion of at
+/// least min_object_shift_m while the ICP also sees min_object_shift_m (a motion must be seen
+/// both ways). overlap / shift (may be null) receive the agreement and the larger of the shifts
+/// computed.
 bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f& mine_tree,
                        const std::vector<Eigen::Vector3f>& other, const AgreementTest& t,
                        const PersistenceParams& p, double registration_sigma_m = 0.0,
