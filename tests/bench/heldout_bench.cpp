@@ -583,9 +583,9 @@ void DiagnosePersistent(const sim::World& world, const std::vector<Epoch>& ep, i
 
 // HB_DIAG_DELTA=1 (development seeds only): the delta map's points that no true change is
 // within 0.2 m of, by their class and by what the truth holds there (first match): a static
-// return of session e (a surface that stands and this session hit), of an earlier session only
-// (stands, hit before), a parked or moving return of any session (transient), none (off every
-// surface). Per 5 m cell with 50 or more.
+// return of session e (a surface that stands and this session hit; split by whether an earlier
+// session hit it too), of an earlier session only (stands, hit before), a parked or moving
+// return of any session (transient), none (off every surface). Per 5 m cell with 50 or more.
 void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pipeline::ProcessOutput& out) {
   std::vector<Eigen::Vector3f> truth = t.change_all.added_surface, now, before, transient;
   truth.insert(truth.end(), t.change_all.removed_surface.begin(), t.change_all.removed_surface.end());
@@ -597,6 +597,7 @@ void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pi
   const KdTree3f tt(truth), tn(now), tb(before), tr(transient);
   const PointCloud& d = out.delta_map;
   std::array<std::array<size_t, 5>, 2> n{};  // [obsolete, emerging][right, now, before, transient, none]
+  std::array<std::array<size_t, 2>, 2> now_first{};  // "now": [class][an earlier session hit it too, or not]
   std::map<std::tuple<int, int, int>, std::array<size_t, 4>> cells;  // class, x, y -> wrong by kind
   for (size_t i = 0; i < d.size(); ++i) {
     const bool emg = d.change.size() == d.size() && d.change[i] == static_cast<uint8_t>(ChangeClass::kEmerging);
@@ -607,14 +608,16 @@ void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pi
                      : tr.AnyWithin(p, 0.2f) ? 3
                                              : 4;
     ++n[emg][static_cast<size_t>(kind)];
+    if (kind == 1) ++now_first[emg][tb.AnyWithin(p, 0.2f) ? 0 : 1];
     if (kind)
       ++cells[{int(emg), static_cast<int>(std::floor(p.x() / 5)) * 5, static_cast<int>(std::floor(p.y() / 5)) * 5}]
              [static_cast<size_t>(kind - 1)];
   }
   for (int c = 0; c < 2; ++c)
-    std::printf("DIAG delta s%d %s: %zu points, right %zu; wrong on a surface session %d hit %zu, hit before only %zu, "
-                "transient %zu, off every surface %zu\n", e, c ? "emerging" : "obsolete",
-                n[c][0] + n[c][1] + n[c][2] + n[c][3] + n[c][4], n[c][0], e, n[c][1], n[c][2], n[c][3], n[c][4]);
+    std::printf("DIAG delta s%d %s: %zu points, right %zu; wrong on a surface session %d hit %zu (an earlier session "
+                "too %zu, first hit now %zu), hit before only %zu, transient %zu, off every surface %zu\n", e,
+                c ? "emerging" : "obsolete", n[c][0] + n[c][1] + n[c][2] + n[c][3] + n[c][4], n[c][0], e, n[c][1],
+                now_first[c][0], now_first[c][1], n[c][2], n[c][3], n[c][4]);
   for (const auto& [k, m] : cells)
     if (m[0] + m[1] + m[2] + m[3] >= 50)
       std::printf("DIAG delta s%d %s cell (%d %d): now %zu, before %zu, transient %zu, none %zu\n", e,
