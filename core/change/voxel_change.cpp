@@ -621,23 +621,19 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
     const SemanticVoxelGrid& g = r.prior_grid;
     r.prior_point_removed.assign(prior_static_map.size(), 0);
     std::vector<uint8_t> no_sight(g.size(), 0);
-    if (prior_confirmed) {
-      // An object persistence saw standing where it stood (the session's cluster took its
-      // place) is not carved by the band rule: a few beams that pass its outline, or its back
-      // the session did not see, say less than that match.
-      for (size_t v = 0; v < g.size(); ++v) {
-        if (!band[v]) continue;
-        uint32_t confirmed = 0;
-        for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1]; ++k)
-          confirmed += (*prior_confirmed)[g.groups.order[k]] != 0;
-        if (2 * confirmed >= g.count(v)) band[v] = 0;
-      }
-    }
     ParallelFor(g.size(), [&](size_t b, size_t e) {
       std::vector<SightTally> tallies;
       for (size_t v = b; v < e; ++v) {
         if (!r.A_prior[v] && !band[v]) continue;
         const uint32_t k0 = g.groups.offsets[v], k1 = g.groups.offsets[v + 1];
+        if (band[v] && prior_confirmed) {
+          // An object persistence saw standing where it stood (the session's cluster took its
+          // place) is not carved by the band rule: a few beams that pass its outline, or its
+          // back the session did not see, say less than that match.
+          uint32_t confirmed = 0;
+          for (uint32_t k = k0; k < k1; ++k) confirmed += (*prior_confirmed)[g.groups.order[k]] != 0;
+          if (2 * confirmed >= k1 - k0) continue;
+        }
         tallies.resize(k1 - k0);
         size_t through = 0, hit = 0;
         for (uint32_t k = k0; k < k1; ++k) {

@@ -143,6 +143,28 @@ struct Truth {
   std::vector<uint32_t> removed_instance;   // object of each change.removed_surface sample
 };
 
+// A return of a vehicle that never moves (static by persistence, movable class): what the
+// "persistent vehicles" row scores.
+bool PersistentVehicleReturn(const sim::World& world, const Epoch& x, size_t i) {
+  if (x.states[i] != 0 || x.instance[i] == 0) return false;
+  const sim::Object* o = world.FindObject(x.instance[i]);
+  return o && semantic::IsMovableClass(o->semantic_class);
+}
+
+// One line per persistence cluster whose centroid lies within `radius` (xy) of c.
+void PrintClustersNear(const char* prefix, const pipeline::ProcessReport& rep, const Eigen::Vector3f& c, float radius) {
+  for (const auto& cl : rep.clusters) {
+    if ((cl.centroid_m.head<2>() - c.head<2>()).norm() > radius) continue;
+    std::printf("%s cluster %d %s class %u geo %d pts %zu at (%.1f %.1f) post %.3f mpe %d hist %d assoc %d "
+                "overlap %.2f shift %.2f scans h/p/n %d/%d/%d obs",
+                prefix, cl.id, cl.in_prior ? "prior" : "session", cl.semantic_class, cl.geometric, cl.num_points,
+                cl.centroid_m.x(), cl.centroid_m.y(), cl.posterior, cl.mpe_state, cl.history_entries, cl.associated,
+                cl.overlap, cl.shift_m, cl.scan_hits, cl.scan_passes, cl.scan_none);
+    for (const auto& ob : cl.observations) std::printf(" %.0fd:%d", ob.time_s / 86400.0, ob.z);
+    std::printf("\n");
+  }
+}
+
 Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
                 const std::vector<KdTree3f>& static_returns, const sim::SurfaceSamples& cur_all) {
   Truth t;
@@ -162,9 +184,8 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
       if (x.states[i] != 0) {
         t.transient.push_back(x.cloud_map.points[i]);
         t.transient_states.push_back(x.states[i]);
-      } else if (x.instance[i] != 0) {
-        const sim::Object* o = world.FindObject(x.instance[i]);
-        if (o && semantic::IsMovableClass(o->semantic_class)) t.persistent.push_back(x.cloud_map.points[i]);
+      } else if (PersistentVehicleReturn(world, x, i)) {
+        t.persistent.push_back(x.cloud_map.points[i]);
       }
     }
   }
@@ -353,11 +374,8 @@ void Diagnose(const sim::World& world, const std::vector<Epoch>& ep, int e, cons
     std::map<uint32_t, std::vector<Eigen::Vector3f>> objects;
     for (size_t i = 0; i < x.cloud_map.size(); ++i) {
       if (x.instance[i] == 0) continue;
-      if (parked && x.states[i] == 1) objects[x.instance[i]].push_back(x.cloud_map.points[i]);
-      if (!parked && x.states[i] == 0) {
-        const sim::Object* o = world.FindObject(x.instance[i]);
-        if (o && semantic::IsMovableClass(o->semantic_class)) objects[x.instance[i]].push_back(x.cloud_map.points[i]);
-      }
+      if (parked ? x.states[i] == 1 : PersistentVehicleReturn(world, x, i))
+        objects[x.instance[i]].push_back(x.cloud_map.points[i]);
     }
     for (const auto& [id, pts] : objects) {
       size_t kept = 0, kept_ss = 0, kept_sp = 0;
@@ -376,16 +394,7 @@ void Diagnose(const sim::World& world, const std::vector<Epoch>& ep, int e, cons
                   e, k, parked ? "parked" : "PERSISTENT", id, o ? o->note.c_str() : "?", o ? o->semantic_class : 0,
                   o ? (o->ExistsIn(e) ? "exists now" : "gone now") : "?", pts.size(), c.x(), c.y(),
                   double(kept) / pts.size(), double(kept_ss) / pts.size(), double(kept_sp) / pts.size());
-      for (const auto& cl : out.report.clusters) {
-        if ((cl.centroid_m.head<2>() - c.head<2>()).norm() > 2.5f) continue;
-        std::printf("DIAG      cluster %d %s class %u geo %d pts %zu at (%.1f %.1f) post %.3f mpe %d hist %d assoc %d "
-                    "overlap %.2f shift %.2f scans h/p/n %d/%d/%d obs",
-                    cl.id, cl.in_prior ? "prior" : "session", cl.semantic_class, cl.geometric, cl.num_points,
-                    cl.centroid_m.x(), cl.centroid_m.y(), cl.posterior, cl.mpe_state, cl.history_entries,
-                    cl.associated, cl.overlap, cl.shift_m, cl.scan_hits, cl.scan_passes, cl.scan_none);
-        for (const auto& ob : cl.observations) std::printf(" %.0fd:%d", ob.time_s / 86400.0, ob.z);
-        std::printf("\n");
-      }
+      PrintClustersNear("DIAG     ", out.report, c, 2.5f);
     }
   }
 }
@@ -520,11 +529,8 @@ void DiagnosePersistent(const sim::World& world, const std::vector<Epoch>& ep, i
   for (int k = 0; k <= e; ++k) {
     const Epoch& y = ep[static_cast<size_t>(k)];
     std::map<uint32_t, std::vector<Eigen::Vector3f>> objects;
-    for (size_t i = 0; i < y.cloud_map.size(); ++i) {
-      if (y.states[i] != 0 || y.instance[i] == 0) continue;
-      const sim::Object* o = world.FindObject(y.instance[i]);
-      if (o && semantic::IsMovableClass(o->semantic_class)) objects[y.instance[i]].push_back(y.cloud_map.points[i]);
-    }
+    for (size_t i = 0; i < y.cloud_map.size(); ++i)
+      if (PersistentVehicleReturn(world, y, i)) objects[y.instance[i]].push_back(y.cloud_map.points[i]);
     for (const auto& [id, pts] : objects) {
       size_t lost_p = 0, lost_c = 0, thr = 0, hitless = 0;
       float zmin = 1e9f;
@@ -542,37 +548,31 @@ void DiagnosePersistent(const sim::World& world, const std::vector<Epoch>& ep, i
         if (!in_p || !sm.ok()) continue;
         const Eigen::Vector3f& sp = out.static_prior.points[j];
         std::vector<Eigen::Vector3f> occ;
-        const change::SightTally st = sm->views.Look(sp, Eigen::Vector3f::Zero(), &occ);
+        const change::SightTally st = sm->views.Look(sp, Eigen::Vector3f::Zero(), points ? &occ : nullptr);
+        thr += st.through > 0;
+        hitless += st.hit == 0;
+        if (!points) continue;
         std::string occ_d;
         for (const auto& o : occ) {
           char b[16];
           std::snprintf(b, sizeof b, " %.2f", (o - sp).norm());
           occ_d += b;
         }
-        thr += st.through > 0;
-        hitless += st.hit == 0;
         uint32_t jx = 0;
         float d2x = 0;
         const bool any = tx.size() && tx.Nearest(sp, &jx, &d2x);
-        if (points)
-          std::printf("DIAGPV s%d epoch %d object %u %.2f %.2f %.2f (h %.2f) through %d hit %d occluded %d; nearest "
-                      "return %.2f m, object %u; occluders at%s m\n", e, k, id, sp.x(), sp.y(), sp.z(), sp.z() - zmin, st.through,
-                      st.hit, st.occluded, any ? std::sqrt(d2x) : -1.0f, any ? x.instance[jx] : 0u, occ_d.c_str());
+        std::printf("DIAGPV s%d epoch %d object %u %.2f %.2f %.2f (h %.2f) through %d hit %d occluded %d; nearest "
+                    "return %.2f m, object %u; occluders at%s m\n", e, k, id, sp.x(), sp.y(), sp.z(), sp.z() - zmin,
+                    st.through, st.hit, st.occluded, any ? std::sqrt(d2x) : -1.0f, any ? x.instance[jx] : 0u,
+                    occ_d.c_str());
       }
       if (lost_p + lost_c == 0) continue;
       Eigen::Vector3f c = Eigen::Vector3f::Zero();
       for (const auto& q : pts) c += q;
       c /= static_cast<float>(pts.size());
-      for (const auto& cl : out.report.clusters)
-        if ((cl.centroid_m.head<2>() - c.head<2>()).norm() <= 3.0f)
-        {
-          std::printf("DIAG persistent s%d   cluster %d %s pts %zu post %.3f mpe %d assoc %d overlap %.2f shift %.2f "
-                      "scans h/p/n %d/%d/%d obs", e, cl.id, cl.in_prior ? "prior" : "session", cl.num_points,
-                      cl.posterior, cl.mpe_state, cl.associated, cl.overlap, cl.shift_m, cl.scan_hits, cl.scan_passes,
-                      cl.scan_none);
-          for (const auto& ob : cl.observations) std::printf(" %.0fd:%d", ob.time_s / 86400.0, ob.z);
-          std::printf("\n");
-        }
+      char prefix[32];
+      std::snprintf(prefix, sizeof prefix, "DIAG persistent s%d  ", e);
+      PrintClustersNear(prefix, out.report, c, 3.0f);
       const sim::Object* o = world.FindObject(id);
       std::printf("DIAG persistent s%d epoch %d object %u (%s) %zu pts: lost %zu by persistence, %zu by the change "
                   "stage (%zu seen through, %zu never hit)\n", e, k, id, o ? o->note.c_str() : "?", pts.size(), lost_p,
