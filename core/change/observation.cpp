@@ -612,6 +612,20 @@ size_t ScanViews::memory_bytes() const {
   return b;
 }
 
+Status ScanViews::Append(ScanViews other) {
+  if (other.views_.empty()) return Status::Ok();
+  if (views_.empty()) {
+    *this = std::move(other);
+    return Status::Ok();
+  }
+  if (other.n_az_ != n_az_ || other.params_.pixel_deg != params_.pixel_deg)
+    return Status::InvalidArgument("scan views: cannot join views of " + std::to_string(other.params_.pixel_deg) +
+                                   " deg pixels to views of " + std::to_string(params_.pixel_deg) + " deg pixels");
+  views_.reserve(views_.size() + other.views_.size());
+  for (View& v : other.views_) views_.push_back(std::move(v));
+  return Status::Ok();
+}
+
 Footprint2D::Footprint2D(const std::vector<Eigen::Vector3f>& points, float cell_size_m,
                          int dilate_cells)
     : cell_size_m_(cell_size_m) {

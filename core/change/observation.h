@@ -18,6 +18,7 @@
 #include <vector>
 
 #include <Eigen/Core>
+#include <Eigen/Geometry>
 
 #include "core/common/status.h"
 #include "core/common/voxel_hash.h"
@@ -223,6 +224,39 @@ class ScanViews {
   SightTally Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n,
                   std::vector<Eigen::Vector3f>* occluders = nullptr) const;
   size_t memory_bytes() const;
+  /// Adds the views of `other` (more scans in the same map frame, e.g. another session's): Look
+  /// then tallies over both sets. An empty side takes the other's parameters; otherwise fails
+  /// when the pixel sizes differ (the range images would not share pixels).
+  Status Append(ScanViews other);
+  /// Append keeping one view per `spacing_m` of sensor travel (a store of what a map's sessions
+  /// saw must not grow with their scan rate): a view of `newer` within spacing_m of one already
+  /// taken from `newer` is skipped, and a view held before within spacing_m of a taken one is
+  /// dropped (the newer look from the same spot replaces it). spacing_m <= 0: Append.
+  Status AppendThinned(ScanViews newer, float spacing_m);
+  /// The views whose reach (origin +- longest return, xy) meets `box`: the ones that can say
+  /// anything about a point in it.
+  ScanViews Within(const Eigen::AlignedBox2d& box) const;
+  /// Binary form for a store attachment, little-endian:
+  ///   "MKSV" | u32 format=1 | f32 pixel_deg | u32 n_az | u8 has_sub | u64 num_views |
+  ///   per view: f32 origin x y z | i32 el_lo | u32 n_el | f32 max_range | f32 no_return_range |
+  ///             u32 num_pixels | per pixel with a return, in pixel order: varint gap to the
+  ///             previous one | u16 range in cm (0xFFFF = a no-return pixel) | has_sub: u8 az, el |
+  ///   u64 FNV-1a 64 of everything before it.
+  /// Ranges are kept to 1 cm (Look's margins are 0.25 m and more); ranges beyond 655 m are
+  /// clamped.
+  std::vector<uint8_t> Serialize() const;
+  /// Serialize's bytes back. The pixel size is the stored one; what Look decides with (margins,
+  /// incidence, through radius, range limits) comes from `params`. Corruption names what is
+  /// wrong (magic, checksum, a count beyond the data, a pixel outside its image).
+  /// With `within`, only the views that can see that region are decoded (Within's rule); the
+  /// others are checked, not held.
+  static Result<ScanViews> Deserialize(const uint8_t* data, size_t size, const ScanViewParams& params = {},
+                                       const Eigen::AlignedBox2d* within = nullptr);
+  /// Serialised `base` (empty = none yet) joined with `newer` as AppendThinned joins them, without
+  /// decoding the stored views: what a store does when it adds a session's views to its
+  /// attachment. Fails on damaged `base` or views that cannot be joined (pixel sizes differ).
+  static Result<std::vector<uint8_t>> AppendSerialized(const uint8_t* base, size_t size, ScanViews newer,
+                                                       float spacing_m);
   /// The sensor origin of each scan (map frame).
   std::vector<Eigen::Vector3f> Origins() const {
     std::vector<Eigen::Vector3f> out;
@@ -232,6 +266,8 @@ class ScanViews {
   }
 
  private:
+  bool HasSubPixels() const;
+  void SerializeViews(std::vector<uint8_t>& out, bool has_sub) const;
   friend Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>&, const std::vector<uint32_t>&,
                                           const std::vector<Eigen::Vector3f>&, const ScanViewParams&);
   struct View {

@@ -4,42 +4,13 @@
 #include <cmath>
 #include <cstring>
 
+#include "core/common/bytes.h"
+
 namespace mapkeep::persistence {
 namespace {
 
 constexpr char kMagic[4] = {'M', 'K', 'P', 'H'};
 constexpr uint32_t kVersion = 1;
-
-uint64_t Fnv1a(const uint8_t* d, size_t n) {
-  uint64_t h = 1469598103934665603ull;
-  for (size_t i = 0; i < n; ++i) h = (h ^ d[i]) * 1099511628211ull;
-  return h;
-}
-
-template <typename T>
-void Put(std::vector<uint8_t>& out, T v) {
-  const size_t at = out.size();
-  out.resize(at + sizeof(T));
-  std::memcpy(out.data() + at, &v, sizeof(T));  // the targets are little-endian (x86-64, aarch64)
-}
-
-class Reader {
- public:
-  Reader(const uint8_t* d, size_t n) : d_(d), n_(n) {}
-  template <typename T>
-  bool Get(T* v) {
-    if (n_ - pos_ < sizeof(T)) return false;
-    std::memcpy(v, d_ + pos_, sizeof(T));
-    pos_ += sizeof(T);
-    return true;
-  }
-  size_t remaining() const { return n_ - pos_; }
-  size_t pos() const { return pos_; }
-
- private:
-  const uint8_t* d_;
-  size_t n_, pos_ = 0;
-};
 
 }  // namespace
 
@@ -87,32 +58,32 @@ std::vector<HistoryEntry> PersistenceHistory::Lookup(const Eigen::Vector3f& p, f
 
 std::vector<uint8_t> PersistenceHistory::Serialize() const {
   std::vector<uint8_t> out;
-  for (char c : kMagic) Put(out, static_cast<uint8_t>(c));
-  Put(out, kVersion);
-  Put(out, cell_m_);
-  Put(out, static_cast<uint64_t>(cells_.size()));
+  for (char c : kMagic) PutBytes(out, static_cast<uint8_t>(c));
+  PutBytes(out, kVersion);
+  PutBytes(out, cell_m_);
+  PutBytes(out, static_cast<uint64_t>(cells_.size()));
   for (const auto& [key, entries] : cells_) {
-    Put(out, key.first);
-    Put(out, key.second);
-    Put(out, static_cast<uint32_t>(entries.size()));
+    PutBytes(out, key.first);
+    PutBytes(out, key.second);
+    PutBytes(out, static_cast<uint32_t>(entries.size()));
     for (const HistoryEntry& e : entries) {
-      Put(out, e.time_s);
-      Put(out, e.centroid_m.x());
-      Put(out, e.centroid_m.y());
-      Put(out, e.centroid_m.z());
-      Put(out, e.semantic_class);
-      Put(out, e.present);
-      Put(out, uint8_t{0});
+      PutBytes(out, e.time_s);
+      PutBytes(out, e.centroid_m.x());
+      PutBytes(out, e.centroid_m.y());
+      PutBytes(out, e.centroid_m.z());
+      PutBytes(out, e.semantic_class);
+      PutBytes(out, e.present);
+      PutBytes(out, uint8_t{0});
       const size_t ns = std::min(e.shape_m.size(), HistoryEntry::kMaxShapePoints);
-      Put(out, static_cast<uint16_t>(ns));
+      PutBytes(out, static_cast<uint16_t>(ns));
       for (size_t k = 0; k < ns; ++k) {
-        Put(out, e.shape_m[k].x());
-        Put(out, e.shape_m[k].y());
-        Put(out, e.shape_m[k].z());
+        PutBytes(out, e.shape_m[k].x());
+        PutBytes(out, e.shape_m[k].y());
+        PutBytes(out, e.shape_m[k].z());
       }
     }
   }
-  Put(out, Fnv1a(out.data(), out.size()));
+  PutBytes(out, Fnv1a64(out.data(), out.size()));
   return out;
 }
 
@@ -123,9 +94,9 @@ Result<PersistenceHistory> PersistenceHistory::Deserialize(const std::vector<uin
   if (std::memcmp(bytes.data(), kMagic, 4) != 0) return Status::Corruption(what + "bad magic");
   uint64_t stored;
   std::memcpy(&stored, bytes.data() + bytes.size() - 8, 8);
-  if (stored != Fnv1a(bytes.data(), bytes.size() - 8))
+  if (stored != Fnv1a64(bytes.data(), bytes.size() - 8))
     return Status::Corruption(what + "checksum mismatch");
-  Reader r(bytes.data() + 4, bytes.size() - 12);
+  ByteReader r(bytes.data() + 4, bytes.size() - 12);
   uint32_t version;
   float cell_m;
   uint64_t num_cells;

@@ -8,6 +8,8 @@
 #include <string>
 #include <utility>
 
+#include "core/common/bytes.h"
+
 namespace mapkeep::pipeline {
 namespace {
 
@@ -16,25 +18,6 @@ constexpr char kMagic[4] = {'M', 'K', 'P', 'H'};
 constexpr uint32_t kFormatVersion = 1;
 constexpr size_t kHeaderBytes = 4 + 4 + 4 + 8;
 constexpr size_t kEntryFixedBytes = 8 + 12 + 2 + 1 + 1 + 2;  // time, xyz, class, present, reserved, num_shape
-
-uint64_t Fnv1a(const uint8_t* d, size_t n, uint64_t h = 1469598103934665603ull) {
-  for (size_t i = 0; i < n; ++i) h = (h ^ d[i]) * 1099511628211ull;
-  return h;
-}
-
-template <typename T>
-T Load(const uint8_t* p) {
-  T v;
-  std::memcpy(&v, p, sizeof(T));  // little-endian targets, as history.cpp
-  return v;
-}
-
-template <typename T>
-void Put(std::vector<uint8_t>& out, T v) {
-  const size_t at = out.size();
-  out.resize(at + sizeof(T));
-  std::memcpy(out.data() + at, &v, sizeof(T));
-}
 
 struct CellSpan {
   int32_t cx = 0, cy = 0;
@@ -51,7 +34,7 @@ struct ParsedHistory {
 size_t SkipEntries(const uint8_t* d, size_t at, size_t limit, uint32_t count) {
   for (uint32_t i = 0; i < count; ++i) {
     if (limit - at < kEntryFixedBytes) return std::string::npos;
-    const uint16_t ns = Load<uint16_t>(d + at + kEntryFixedBytes - 2);
+    const uint16_t ns = LoadBytes<uint16_t>(d + at + kEntryFixedBytes - 2);
     if (ns > persistence::HistoryEntry::kMaxShapePoints) return std::string::npos;
     at += kEntryFixedBytes;
     if ((limit - at) / 12 < ns) return std::string::npos;
@@ -67,22 +50,22 @@ Result<ParsedHistory> Parse(std::span<const uint8_t> bytes) {
   const uint8_t* d = bytes.data();
   if (std::memcmp(d, kMagic, 4) != 0) return Status::Corruption(what + "bad magic");
   const size_t body_end = bytes.size() - 8;
-  if (Load<uint64_t>(d + body_end) != Fnv1a(d, body_end)) return Status::Corruption(what + "checksum mismatch");
-  const uint32_t version = Load<uint32_t>(d + 4);
+  if (LoadBytes<uint64_t>(d + body_end) != Fnv1a64(d, body_end)) return Status::Corruption(what + "checksum mismatch");
+  const uint32_t version = LoadBytes<uint32_t>(d + 4);
   if (version != kFormatVersion) return Status::Unsupported(what + "format version " + std::to_string(version));
   ParsedHistory p;
-  p.cell_m = Load<float>(d + 8);
+  p.cell_m = LoadBytes<float>(d + 8);
   if (!(p.cell_m > 0) || !std::isfinite(p.cell_m)) return Status::Corruption(what + "bad cell size");
-  const uint64_t num_cells = Load<uint64_t>(d + 12);
+  const uint64_t num_cells = LoadBytes<uint64_t>(d + 12);
   if (num_cells > (body_end - kHeaderBytes) / 12) return Status::Corruption(what + "cell count exceeds the data");
   p.cells.reserve(static_cast<size_t>(num_cells));
   size_t at = kHeaderBytes;
   for (uint64_t c = 0; c < num_cells; ++c) {
     if (body_end - at < 12) return Status::Corruption(what + "truncated cell " + std::to_string(c));
     CellSpan s;
-    s.cx = Load<int32_t>(d + at);
-    s.cy = Load<int32_t>(d + at + 4);
-    s.entries = Load<uint32_t>(d + at + 8);
+    s.cx = LoadBytes<int32_t>(d + at);
+    s.cy = LoadBytes<int32_t>(d + at + 4);
+    s.entries = LoadBytes<uint32_t>(d + at + 8);
     s.begin = at + 12;
     s.end = SkipEntries(d, s.begin, body_end, s.entries);
     if (s.end == std::string::npos) return Status::Corruption(what + "entries of cell " + std::to_string(c) + " exceed the data");
@@ -107,17 +90,17 @@ std::vector<uint8_t> Write(float cell_m, const std::map<std::pair<int32_t, int32
     for (const auto& ch : c.chunks) total += ch.second;
   }
   out.reserve(total);
-  for (char c : kMagic) Put(out, static_cast<uint8_t>(c));
-  Put(out, kFormatVersion);
-  Put(out, cell_m);
-  Put(out, static_cast<uint64_t>(cells.size()));
+  for (char c : kMagic) PutBytes(out, static_cast<uint8_t>(c));
+  PutBytes(out, kFormatVersion);
+  PutBytes(out, cell_m);
+  PutBytes(out, static_cast<uint64_t>(cells.size()));
   for (const auto& [k, c] : cells) {
-    Put(out, k.first);
-    Put(out, k.second);
-    Put(out, c.entries);
+    PutBytes(out, k.first);
+    PutBytes(out, k.second);
+    PutBytes(out, c.entries);
     for (const auto& [ptr, n] : c.chunks) out.insert(out.end(), ptr, ptr + n);
   }
-  Put(out, Fnv1a(out.data(), out.size()));
+  PutBytes(out, Fnv1a64(out.data(), out.size()));
   return out;
 }
 
