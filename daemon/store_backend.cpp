@@ -227,6 +227,21 @@ class StoreBackend final : public Backend {
 // Attachments the pipeline runner keeps with each version it commits.
 constexpr const char* kHistoryAttachment = "persistence_history";  // persistence::PersistenceHistory
 constexpr const char* kTimeAttachment = "session_time";            // JSON {"session_start_s": t}
+// What the map's sessions saw (change::ScanViews, serialised): step 7 of the change detection
+// asks it whether an earlier beam reached a new surface's space (emerging) or never did (newly
+// explored).
+constexpr const char* kSightAttachment = "sight_lines";
+
+// The newest sight lines at or below `head` (checked), as LoadHistoryBytes finds the history.
+std::optional<std::vector<uint8_t>> LoadSightBytes(storage::MapStore& store, const std::string& map, uint32_t head) {
+  for (uint32_t v = head; v >= 1 && v + 32 > head; --v) {
+    auto bytes = store.GetAttachment(map, v, kSightAttachment);
+    if (!bytes.ok()) continue;
+    const Eigen::AlignedBox2d none;  // decode nothing: check only
+    if (change::ScanViews::Deserialize(bytes->data(), bytes->size(), {}, &none).ok()) return std::move(*bytes);
+  }
+  return std::nullopt;
+}
 
 // The newest persistence history at or below `head`, serialised (a crash between a commit and
 // its attachment loses one session's evidence, not the history). Checked (checksum, layout),
@@ -293,6 +308,9 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
     params.history = nullptr;
     persistence::PersistenceHistory history_in, history_out;
     params.history_out = &history_out;
+    change::ScanViews sight_in;  // the region's stored sight lines
+    params.prior_sight_lines = nullptr;
+    params.output_sight_lines = true;
     pipeline::ProcessOutput out;
     storage::RegionRead region_read;
     if (head == 0) {
@@ -353,6 +371,11 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
         params.history = &history_in;
       }
       ctx.result["history_cells_read"] = history_in.num_cells();
+      if (auto bytes = LoadSightBytes(store, ctx.job.map, head)) {
+        MAPKEEP_ASSIGN_OR_RETURN(sight_in, change::ScanViews::Deserialize(bytes->data(), bytes->size(), params.views, &region));
+        params.prior_sight_lines = &sight_in;
+      }
+      ctx.result["sight_lines_read"] = sight_in.num_scans();
       MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::RunProcess(prior, streamed, params, progress));
       if (where && !pipeline::BoxContains(region, pipeline::SessionReach(session, out.report.T_map_session))) {
         // The alignment moved the session so far from where it was assumed that it can see
@@ -417,7 +440,18 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
     Status a2 = store.PutAttachment(ctx.job.map, ctx.version, kTimeAttachment,
                                     std::span<const uint8_t>(reinterpret_cast<const uint8_t*>(time_doc.data()),
                                                              time_doc.size()));
-    if (!a1.ok() || !a2.ok()) ctx.result["attachment_error"] = (!a1.ok() ? a1 : a2).ToString();
+    // The session's sight lines joined to the newest stored ones (without decoding them).
+    std::optional<std::vector<uint8_t>> sight_base;
+    if (ctx.version > 1) sight_base = LoadSightBytes(store, ctx.job.map, ctx.version - 1);
+    const size_t sight_views = out.sight_lines.num_scans();
+    auto sight_bytes = change::ScanViews::AppendSerialized(sight_base ? sight_base->data() : nullptr,
+                                                           sight_base ? sight_base->size() : 0,
+                                                           std::move(out.sight_lines), params.sight_line_spacing_m);
+    Status a3 = sight_bytes.ok() ? store.PutAttachment(ctx.job.map, ctx.version, kSightAttachment, *sight_bytes)
+                                 : sight_bytes.status();
+    if (sight_bytes.ok()) ctx.result["sight_line_bytes"] = sight_bytes->size();
+    ctx.result["sight_lines_added"] = sight_views;
+    if (!a1.ok() || !a2.ok() || !a3.ok()) ctx.result["attachment_error"] = (!a1.ok() ? a1 : !a2.ok() ? a2 : a3).ToString();
     ctx.result["version"] = ctx.version;
     if (head == 0) ctx.result["first_version"] = true;
     ctx.result["history_cells"] = history_out.num_cells();

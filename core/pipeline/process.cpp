@@ -383,10 +383,17 @@ Result<SessionMap> BuildSessionMap(const MapInput& session, const Isometry3d& T_
       observed_at ? change::CastRaysAt(sm.cloud_map.points, sm.cloud_map.scan_index, origins, *observed_at, rp)
                   : change::CastRays(sm.cloud_map.points, sm.cloud_map.scan_index, origins, rp));
   sm.observed = change::ObservedRegion::FromRays(std::move(grid));
+  MAPKEEP_ASSIGN_OR_RETURN(sm.views, ViewsOfScans(sm.cloud_map, sm.T_map_scan, params));
+  return sm;
+}
+
+Result<change::ScanViews> ViewsOfScans(const PointCloud& cloud_map, const std::vector<Isometry3d>& T_map_scan,
+                                       const ProcessParams& params) {
+  std::vector<Eigen::Vector3f> origins(T_map_scan.size());
+  for (size_t i = 0; i < origins.size(); ++i) origins[i] = T_map_scan[i].translation().cast<float>();
   change::ScanViewParams vp = params.views;
   if (vp.num_threads == 0) vp.num_threads = params.num_threads;
-  MAPKEEP_ASSIGN_OR_RETURN(sm.views, change::BuildScanViews(sm.cloud_map.points, sm.cloud_map.scan_index, origins, vp));
-  return sm;
+  return change::BuildScanViews(cloud_map.points, cloud_map.scan_index, origins, vp);
 }
 
 Result<persistence::PersistenceResult> PersistenceStage(const PointCloud& prior_map,
@@ -509,6 +516,12 @@ Result<ProcessOutput> FirstSession(const MapInput& session, const ProcessParams&
     AddTiming(rep, "persistence", t, session.cloud.size());
     ReportPersistence(rep, pr);
     out.static_session = std::move(pr.static_session);
+    if (params.output_sight_lines) {
+      t = Tick();
+      MAPKEEP_ASSIGN_OR_RETURN(change::ScanViews views, ViewsOfScans(sm.cloud_map, sm.T_map_scan, params));
+      MAPKEEP_RETURN_IF_ERROR(out.sight_lines.AppendThinned(std::move(views), params.sight_line_spacing_m));
+      AddTiming(rep, "sight lines", t, session.cloud.size());
+    }
   } else {
     out.static_session = std::move(sm.cloud_map);
   }
@@ -531,6 +544,7 @@ Result<MapInput> CleanPriorSession(const MapInput& prior, const ProcessParams& p
   p.T_map_session = Isometry3d::Identity();  // the prior's frame is the map frame
   p.history = nullptr;
   p.history_out = nullptr;
+  p.output_sight_lines = false;  // RunProcess builds the prior's views itself
   MAPKEEP_ASSIGN_OR_RETURN(ProcessOutput first, FirstSession(prior, p));
   MapInput out;
   out.source = prior.source;
@@ -588,12 +602,7 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   if (prior_is_session && params.detector == Detector::kVoxel) {
     const Tick tv;
     // The prior's frame is the map frame: its points and scan origins as given, no copy.
-    std::vector<Eigen::Vector3f> origins(prior_input.T_frame_scan.size());
-    for (size_t i = 0; i < origins.size(); ++i) origins[i] = prior_input.T_frame_scan[i].translation().cast<float>();
-    change::ScanViewParams vp = params.views;
-    if (vp.num_threads == 0) vp.num_threads = params.num_threads;
-    MAPKEEP_ASSIGN_OR_RETURN(prior_views, change::BuildScanViews(prior_input.cloud.points, prior_input.cloud.scan_index,
-                                                                 origins, vp));
+    MAPKEEP_ASSIGN_OR_RETURN(prior_views, ViewsOfScans(prior_input.cloud, prior_input.T_frame_scan, params));
     AddTiming(rep, "prior views", tv, prior_input.cloud.size());
   }
 
@@ -671,8 +680,12 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
 
   tick(0.75, "change");
   t = Tick();
+  const change::ScanViews* step7_views = !prior_views.empty() ? &prior_views
+                                         : params.prior_sight_lines && !params.prior_sight_lines->empty()
+                                             ? params.prior_sight_lines
+                                             : nullptr;
   MAPKEEP_ASSIGN_OR_RETURN(ChangeOutput ch, ChangeAndUpdateStage(out.static_prior, out.static_session, sm, params,
-                                                                        prior_views.empty() ? nullptr : &prior_views,
+                                                                        step7_views,
                                                                         confirmed.empty() ? nullptr : &confirmed));
   AddTiming(rep, "change+update", t, out.static_prior.size() + out.static_session.size());
   rep.prior_voxel_counts = ch.prior_voxel_counts;
@@ -689,6 +702,10 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   rep.emerging_exposed = ch.emerging_exposed;
   out.lifelong_map = std::move(ch.lifelong_map);
   out.delta_map = std::move(ch.delta_map);
+  if (params.output_sight_lines) {
+    MAPKEEP_RETURN_IF_ERROR(out.sight_lines.AppendThinned(std::move(prior_views), params.sight_line_spacing_m));
+    MAPKEEP_RETURN_IF_ERROR(out.sight_lines.AppendThinned(std::move(sm.views), params.sight_line_spacing_m));
+  }
   rep.lifelong_points = out.lifelong_map.size();
   rep.delta_points = out.delta_map.size();
 
@@ -914,6 +931,8 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const StreamedSess
     }
     Result<ProcessOutput> r = RunProcess(map, chunk, p);
     if (!r.ok()) return r.status().WithContext(chunk.source);
+    if (params.output_sight_lines)
+      MAPKEEP_RETURN_IF_ERROR(out.sight_lines.AppendThinned(std::move(r->sight_lines), params.sight_line_spacing_m));
     if (params.history_out) history = std::move(chunk_history);
     ProcessReport& cr = r->report;
     AddStageTimings(rep, cr.timings);

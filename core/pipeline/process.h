@@ -147,6 +147,22 @@ struct ProcessParams {
   change::RayCastParams rays;            // the session's observed region (finer voxels)
   change::ScanViewParams views;          // the session's line of sight (obsolete evidence)
   change::ImageChangeParams image;
+  /// The sight lines of the sessions a map prior was built from (map frame; e.g. the previous
+  /// run's ProcessOutput::sight_lines, or the store's "sight_lines" attachment). With them the
+  /// change detection's step 7 asks, as for a prior of scans, whether an earlier beam went
+  /// through a new surface's space (emerging) or never reached it (newly explored), instead
+  /// of guessing from the map's points behind it (issue 21: from the second session on, 83-96%
+  /// of the wrong emerging points were standing surface no earlier session had reached).
+  /// Ignored for a prior of scans (its own views are built).
+  const change::ScanViews* prior_sight_lines = nullptr;
+  /// Fill ProcessOutput::sight_lines for later sessions. Off by default: they hold a range
+  /// image per kept scan (~0.5 MB in memory, 0.1-0.2 MB serialised for 32-64 beams).
+  bool output_sight_lines = false;
+  /// One view kept per this much sensor travel (ScanViews::AppendThinned). 4 m: the scan
+  /// spacing at which step 7 with stored sight lines is measured (heldout_bench --spacing 4,
+  /// BENCHMARK.md "Issue 21, sixteenth session"); a 10 Hz sensor moves 0.5-1.5 m per scan, and
+  /// keeping every scan would make a 6,000-scan session's views alone ~3 GB.
+  float sight_line_spacing_m = 4.0f;
   float prior_footprint_cell_m = 2.0f;   // the prior's observed region when it has no scans
   int prior_footprint_dilate_cells = 1;
   int num_threads = 0;                   // 0 = hardware concurrency (passed to every stage)
@@ -235,6 +251,11 @@ struct ProcessOutput {
   PointCloud delta_map;
   PointCloud static_prior;
   PointCloud static_session;  // map frame
+  /// With ProcessParams::output_sight_lines: what this run's scans saw, for later sessions'
+  /// step 7 (ProcessParams::prior_sight_lines): the views of the prior's own scans (a prior of
+  /// scans) and of the session's, one per sight_line_spacing_m. Not the prior_sight_lines given:
+  /// join these to them with ScanViews::AppendThinned (the daemon joins them to the store's).
+  change::ScanViews sight_lines;
   ProcessReport report;
 };
 
@@ -264,6 +285,10 @@ struct SessionMap {
 Result<SessionMap> BuildSessionMap(const MapInput& session, const Isometry3d& T_map_session,
                                    const ProcessParams& params,
                                    const std::vector<Eigen::Vector3f>* observed_at = nullptr);
+/// The sight lines (per-scan range images, change::BuildScanViews with params.views) of scans
+/// given in the map frame: cloud_map with scan_index, one pose per scan.
+Result<change::ScanViews> ViewsOfScans(const PointCloud& cloud_map, const std::vector<Isometry3d>& T_map_scan,
+                                       const ProcessParams& params);
 /// The session in the map frame (cloud, scan poses, times) without its observed region or sight
 /// lines: what persistence needs on its own (a first session). Fails when scans lack indices.
 Result<SessionMap> SessionInMapFrame(const MapInput& session, const Isometry3d& T_map_session);

@@ -723,6 +723,10 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
   pipeline::MapInput prior = ep[0].input;
   persistence::PersistenceHistory history;
   bool have_history = false;
+  // What the lifelong map's sessions saw (step 7), carried as mapkeepd carries its
+  // "sight_lines" attachment. HB_NO_SIGHT=1: without (step 7 guesses from the map's points).
+  change::ScanViews sight_lines;
+  const bool use_sight = !std::getenv("HB_NO_SIGHT");
   PointCloud mapkeep_map = ep[0].input.cloud;  // the prior (map frame = epoch 0's frame)
   // Baselines, each on its own chain, on the session in the map frame (true poses).
   const char* names[4] = {"union", "replace", "set difference", "ray carving"};
@@ -740,6 +744,8 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
     persistence::PersistenceHistory next;
     pp.history = have_history ? &history : nullptr;
     pp.history_out = &next;
+    pp.prior_sight_lines = use_sight && !sight_lines.empty() ? &sight_lines : nullptr;
+    pp.output_sight_lines = use_sight;
     const auto tp = Clock::now();
     auto out = pipeline::RunProcess(prior, x.input, pp);
     const double process_s = Since(tp);
@@ -766,6 +772,8 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
       prior.start_time_s = x.input.start_time_s;
       history = std::move(next);
       have_history = true;
+      if (Status st = sight_lines.AppendThinned(std::move(out->sight_lines), pp.sight_line_spacing_m); !st.ok())
+        std::fprintf(stderr, "sight lines: %s\n", st.ToString().c_str());
     } else {
       // Rejected: the map stays as it was (mapkeepd commits nothing).
       r = Measure("mapkeep", mapkeep_map, truth);

@@ -236,7 +236,8 @@ TEST(RegionJob, TwoJobsOnDisjointRegionsBothCommitWithoutRedo) {
   if (!Ready()) GTEST_SKIP() << "mapkeepd built without the pipeline";
   Harness h(3, 1);  // jobs on copies 0 and 1; copy 2 is nobody's
   JobContext a = h.MakeJob(ShiftedSession(h.tmp.path(), 0, 0), "a");
-  JobContext b = h.MakeJob(ShiftedSession(h.tmp.path(), 1, 0), "b");
+  const std::string b_dir = ShiftedSession(h.tmp.path(), 1, 0);
+  JobContext b = h.MakeJob(b_dir, "b");
   // b runs to its commit while a is about to commit: a read version 1, the head is 2 then.
   bool ran_b = false;
   Status st_b;
@@ -308,6 +309,28 @@ TEST(RegionJob, TwoJobsOnDisjointRegionsBothCommitWithoutRedo) {
   // b committed first: its history holds its own evidence only, none on a's copy.
   EXPECT_TRUE(p2->Entries(Eigen::Vector3f(0, 0, 0), float(Get().pitch_m / 2), 1e300).empty());
   EXPECT_FALSE(p2->Entries(Eigen::Vector3f(float(Get().pitch_m), 0, 0), float(Get().pitch_m / 2), 1e300).empty());
+  // Sight lines (what the sessions saw, for step 7): b's views in version 2, a's joined to them
+  // in version 3, each on its own copy.
+  auto sl2 = h.store->GetAttachment("site", 2, "sight_lines");
+  auto sl3 = h.store->GetAttachment("site", 3, "sight_lines");
+  ASSERT_TRUE(sl2.ok() && sl3.ok()) << sl2.status().ToString() << " " << sl3.status().ToString();
+  auto views2 = change::ScanViews::Deserialize(sl2->data(), sl2->size());
+  auto views3 = change::ScanViews::Deserialize(sl3->data(), sl3->size());
+  ASSERT_TRUE(views2.ok() && views3.ok());
+  const size_t views_a = a.result["sight_lines_added"].get<size_t>(), views_b = b.result["sight_lines_added"].get<size_t>();
+  EXPECT_GT(views_a, 0u);
+  EXPECT_EQ(views2->num_scans(), views_b);
+  EXPECT_EQ(views3->num_scans(), views_a + views_b);
+  size_t on_a = 0;
+  for (const Eigen::Vector3f& o : views3->Origins()) on_a += o.x() < Get().pitch_m / 2;
+  EXPECT_EQ(on_a, views_a);
+  for (const Eigen::Vector3f& o : views2->Origins()) EXPECT_GT(o.x(), Get().pitch_m / 2);
+  EXPECT_EQ(a.result["sight_lines_read"].get<size_t>(), 0u) << "version 1 was committed without sight lines";
+  // A later job on b's copy reads b's views only: the region's, not the whole attachment.
+  JobContext c = h.MakeJob(b_dir, "c");
+  Status st_c = h.runner(c);
+  ASSERT_TRUE(st_c.ok()) << st_c.ToString();
+  EXPECT_EQ(c.result["sight_lines_read"].get<size_t>(), views_b) << c.result.dump();
   h.ExpectFsckClean();
 }
 

@@ -283,6 +283,53 @@ TEST(ProcessTest, FirstSessionRemovesInSessionDynamicPoints) {
   EXPECT_GT(double(stat_kept) / stat, 0.97) << stat_kept << " / " << stat << " static points kept";
 }
 
+// A map prior with the sight lines of the session it was built from is treated as that session
+// of scans: the same session classes (step 7 asks the same beams whether they reached a new
+// surface's space), where without them step 7 can only guess from the map's points.
+TEST(ProcessTest, AMapPriorWithItsSessionsSightLinesIsTreatedAsItsScans) {
+  const Fixture& f = Get();
+  const std::string dir0 = f.tmp.File("session0");
+  sim::WriteParams wr;
+  wr.write_static_map = false;
+  wr.write_changed_surfaces = false;
+  ASSERT_TRUE(sim::WriteSimulatedSession(dir0, f.world, f.s0, wr).ok());
+  auto scans0 = LoadMapInput(dir0);
+  auto session = LoadMapInput(f.session_dir);
+  ASSERT_TRUE(scans0.ok() && session.ok());
+  ProcessParams params;
+  params.T_map_session = f.s0.T_map_session.inverse() * f.s1.T_map_session;  // map frame = session 0's
+  params.output_sight_lines = true;
+  params.sight_line_spacing_m = 0.0f;  // every scan: the prior of scans uses them all
+  auto as_scans = RunProcess(*scans0, *session, params);
+  ASSERT_TRUE(as_scans.ok()) << as_scans.status().ToString();
+  // Version 1 of a store: session 0 alone, cleaned, with its sight lines.
+  ProcessParams first_params = params;
+  first_params.T_map_session = Isometry3d::Identity();
+  auto first = FirstSession(*scans0, first_params);
+  ASSERT_TRUE(first.ok()) << first.status().ToString();
+  ASSERT_EQ(first->sight_lines.num_scans(), f.s0.scans.size());
+  MapInput map = MapInputFromCloud(first->lifelong_map, "version 1");
+  map.cloud.RemoveFields(static_cast<FieldMask>(Field::kChange));
+  map.start_time_s = scans0->start_time_s;
+  ProcessParams with = params;
+  with.prior_sight_lines = &first->sight_lines;
+  auto as_map = RunProcess(map, *session, with);
+  ASSERT_TRUE(as_map.ok()) << as_map.status().ToString();
+  const auto& a = as_scans->report, &b = as_map->report;
+  EXPECT_EQ(a.static_prior_points, b.static_prior_points);
+  EXPECT_EQ(a.session_voxel_counts, b.session_voxel_counts);
+  EXPECT_EQ(a.delta_point_counts, b.delta_point_counts);
+  EXPECT_EQ(a.emerging_without_prior_behind, b.emerging_without_prior_behind);
+  EXPECT_GT(b.emerging_without_prior_behind, 0u) << "step 7 found surface the prior never reached";
+  // The run's own sight lines: session 1's scans (the prior's were given, not built).
+  EXPECT_EQ(as_map->sight_lines.num_scans(), f.s1.scans.size());
+  EXPECT_EQ(as_scans->sight_lines.num_scans(), f.s0.scans.size() + f.s1.scans.size());
+  // Without them the map prior's step 7 decides otherwise.
+  auto guessed = RunProcess(map, *session, params);
+  ASSERT_TRUE(guessed.ok()) << guessed.status().ToString();
+  EXPECT_NE(guessed->report.session_voxel_counts, b.session_voxel_counts);
+}
+
 TEST(ProcessTest, IsoTimesParseToUtcSeconds) {
   auto t = pipeline::ParseIsoTimeS("1970-01-02T00:00:00Z");
   ASSERT_TRUE(t.ok()) << t.status().ToString();
