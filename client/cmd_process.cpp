@@ -263,6 +263,7 @@ json ReportJson(const pipeline::ProcessReport& r, const pipeline::ProcessParams&
                  {"emerging_without_prior_behind", r.emerging_without_prior_behind},
                  {"emerging_seen_free", r.emerging_seen_free},
                  {"emerging_exposed", r.emerging_exposed},
+                 {"emerging_by_object", r.emerging_by_object},
                  {"voxel_size_m", p.voxel.voxel_size_m},
                  {"coexist_policy", change::CoexistPolicyName(p.voxel.coexist)}};
   j["points"] = {{"prior", r.prior_points}, {"session", r.session_points},

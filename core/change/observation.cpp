@@ -552,6 +552,7 @@ Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>& endpoints_m
 SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n,
                            std::vector<Eigen::Vector3f>* occluders) const {
   SightTally t;
+  const double radius = params_.through_radius_m;  // views read back may be asked without it
   const double pix_rad = 1.0 / inv_pixel_rad_;
   const double sin_min = std::sin(params_.min_incidence_deg * M_PI / 180.0);
   const bool has_n = !n.isZero();
@@ -593,7 +594,7 @@ SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n,
         const double b_el = ((ie + v.el_lo) + v.sub[cell][1] / 255.0) * pix_rad - M_PI / 2;
         const double b_az = (ia + v.sub[cell][0] / 255.0) * pix_rad - M_PI;
         const Eigen::Vector3d b(std::cos(b_el) * std::cos(b_az), std::cos(b_el) * std::sin(b_az), std::sin(b_el));
-        if (d.cross(b).squaredNorm() > double(params_.through_radius_m) * params_.through_radius_m) continue;
+        if (radius > 0 && d.cross(b).squaredNorm() > radius * radius) continue;
       }
       if (t.through < 65535) ++t.through;
     } else if (R >= r - margin) {

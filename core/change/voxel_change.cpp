@@ -497,7 +497,7 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
   const float reach_m = pg.voxel_size_m;  // the extent grown by a voxel: the walls' own voxels
   const std::vector<Eigen::Vector3f> prior_origins = prior_views.Origins();
   const std::vector<uint8_t> tall = TallSets(sets, prior_origins, KdTree3f(prior_origins));
-  std::vector<uint8_t> first_reached(g.size(), 0), seen_free(g.size(), 0);
+  std::vector<uint8_t> first_reached(g.size(), 0), seen_free(g.size(), 0), hidden(g.size(), 0), by_object(g.size(), 0);
   ParallelFor(g.size(), [&](size_t b, size_t e) {
     std::vector<Eigen::Vector3f> occluders;
     for (size_t v = b; v < e; ++v) {
@@ -511,11 +511,14 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
       // the ground a little further says nothing about this spot.
       const Eigen::Vector3f n = ground_like[v] ? g.normals[v] : Eigen::Vector3f::Zero();
       bool reached = false;
+      uint32_t occluded = 0;
       for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1] && !reached; ++k) {
         const SightTally t = prior_views.Look(session.points[g.groups.order[k]], n, &occluders);
         reached = t.through > 0 && want[v];
+        occluded += t.occluded;
       }
       if (reached) seen_free[v] = 1;
+      else if (occluded > 0) hidden[v] = 1;  // a prior beam toward it stopped in front of it
       // Exposed: ground only, within the removed set's extent (or footprint, for a set above
       // the sensor). The ground a removed house or container stood on is new surface; a facade
       // behind boards taken off, or a wall behind a container taken away, stood there before,
@@ -540,6 +543,53 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
       first_reached[v] = !reached;
     }
   }, num_threads, 64);
+  {
+    // The unit that appears is the object: a connected set of new voxels standing above the
+    // ground (26-connected; new ground does not link what stands on it) is emerging when a
+    // prior beam went through the space of one of them. Beam rows far apart pass within
+    // through_radius_m of few of a new shed's points, most of its voxels none. A voxel toward
+    // which a prior beam stopped in front of it (hidden) stays out: a facade first reached
+    // that touches something the prior's beams crossed (development seeds 1-5: with it taken
+    // too, delta F1 worse in 15 of 20 first sessions; without the set rule, dev seed 3's new
+    // shed was 30% reported, with it 59%).
+    VoxelMap index(1024);
+    std::vector<uint32_t> cand;
+    for (size_t v = 0; v < g.size(); ++v)
+      if (want[v] && !ground_like[v]) {
+        index.Insert(g.key(v), static_cast<uint32_t>(cand.size()));
+        cand.push_back(static_cast<uint32_t>(v));
+      }
+    std::vector<int32_t> set_of(cand.size(), -1);
+    std::vector<uint32_t> stack, members;
+    for (size_t s0 = 0; s0 < cand.size(); ++s0) {
+      if (set_of[s0] >= 0) continue;
+      set_of[s0] = static_cast<int32_t>(s0);
+      stack.assign(1, static_cast<uint32_t>(s0));
+      members.clear();
+      bool any_free = false;
+      while (!stack.empty()) {
+        const uint32_t k = stack.back();
+        stack.pop_back();
+        members.push_back(k);
+        any_free |= seen_free[cand[k]] != 0;
+        const VoxelKey key = g.key(cand[k]);
+        for (int dz = -1; dz <= 1; ++dz)
+          for (int dy = -1; dy <= 1; ++dy)
+            for (int dx = -1; dx <= 1; ++dx) {
+              const uint32_t n = index.Find({key.x + dx, key.y + dy, key.z + dz});
+              if (n == VoxelMap::kEmpty || set_of[n] >= 0) continue;
+              set_of[n] = static_cast<int32_t>(s0);
+              stack.push_back(n);
+            }
+      }
+      if (!any_free) continue;
+      for (uint32_t k : members)
+        if (!seen_free[cand[k]] && first_reached[cand[k]] && !hidden[cand[k]]) {
+          first_reached[cand[k]] = 0;
+          by_object[cand[k]] = 1;
+        }
+    }
+  }
   size_t moved = 0;
   for (size_t v = 0; v < g.size(); ++v) {
     if (exposed_outside[v]) {
@@ -552,7 +602,7 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
       r.session_in_overlap[v] = 0;  // newly explored
       ++moved;
     } else if (want[v]) {
-      ++(seen_free[v] ? r.emerging_seen_free : r.emerging_exposed);
+      ++(seen_free[v] ? r.emerging_seen_free : by_object[v] ? r.emerging_by_object : r.emerging_exposed);
     }
   }
   return moved;

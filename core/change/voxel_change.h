@@ -55,8 +55,9 @@
 //     wall's foot shares the wall's voxels). The unseen top of a standing wall touches the
 //     wall's seen, unchanged part and stays.
 //
-//  7. Emerging needs the prior to have reached its space (with the prior's own views), or
-//     the prior behind it (with session views; emerging_behind_m): see DetectVoxelChanges.
+//  7. Emerging needs the prior to have reached its space (with the prior's views: its own
+//     scans, or the stored sight lines of a map's sessions), or the prior behind it (with
+//     session views only; emerging_behind_m): see DetectVoxelChanges.
 //
 // Update (VI.D): lifelong map M_t = points of all voxels except obsolete ones; delta map =
 // points of obsolete voxels (and, with delta_includes_emerging, those of emerging voxels, so a
@@ -166,6 +167,9 @@ struct VoxelChangeResult {
   /// map prior, it lies in the removal's footprint), counted also where the prior's footprint
   /// did not reach.
   size_t emerging_seen_free = 0, emerging_exposed = 0;
+  /// Step 7 with the prior's views: voxels no prior beam passed that are emerging as part of a
+  /// new object (a connected set) one of whose voxels a prior beam went through.
+  size_t emerging_by_object = 0;
   ClassCounts prior_voxel_counts{}, session_voxel_counts{};
   size_t candidates_without_sight = 0;  // changed prior voxels kept for want of line of sight
   /// Step 5: prior voxels with another session surface within absent_distance_m and no normal
@@ -178,12 +182,14 @@ struct VoxelChangeResult {
 };
 
 /// Steps 1-6 above (5 and 6 with session_views), and step 7: with `prior_views` (the prior's
-/// own scans, when the prior is a session of scans) a new session voxel is emerging only where
-/// the prior's beams went through or ended in its space, or where the prior's return in front
-/// of it is obsolete now (exposed by a removal: the floor of a removed house, taken as deep as
-/// its seen face is long when it rises above the sensor, also beyond the prior's footprint);
-/// otherwise it is newly explored. Without them,
-/// step 7 is emerging_behind_m's rule (off by default).
+/// own scans when the prior is a session of scans, or the sight lines of the sessions a map
+/// prior was built from) a new session voxel is emerging only where the prior's beams went
+/// through its space; or where it belongs to a new object (a 26-connected set of new voxels
+/// above the ground) through one of whose voxels they went, unless a prior beam toward it
+/// stopped in front of it; or where the prior's return in front of it is obsolete now (exposed
+/// by a removal: the floor of a removed house, taken as deep as its seen face is long when it
+/// rises above the sensor, also beyond the prior's footprint); otherwise it is newly explored.
+/// Without them, step 7 is emerging_behind_m's rule.
 /// `prior_confirmed` (optional, one flag per prior_static_map point): 1 = the point belongs to
 /// an object persistence saw standing where it stood (a prior cluster kept static whose place a
 /// session cluster took). Step 5's band rule leaves a voxel whose points are at least half

@@ -460,6 +460,7 @@ Result<ChangeOutput> ChangeAndUpdateStage(const PointCloud& static_prior,
     out.emerging_without_prior_behind = ch.emerging_without_prior_behind;
     out.emerging_seen_free = ch.emerging_seen_free;
     out.emerging_exposed = ch.emerging_exposed;
+    out.emerging_by_object = ch.emerging_by_object;
     MAPKEEP_ASSIGN_OR_RETURN(update, change::UpdateMap(static_prior, static_session, ch, vp));
   } else {
     MAPKEEP_ASSIGN_OR_RETURN(change::ImageChangeResult ch,
@@ -700,6 +701,7 @@ Result<ProcessOutput> RunProcess(const MapInput& prior_input, const MapInput& se
   rep.emerging_without_prior_behind = ch.emerging_without_prior_behind;
   rep.emerging_seen_free = ch.emerging_seen_free;
   rep.emerging_exposed = ch.emerging_exposed;
+  rep.emerging_by_object = ch.emerging_by_object;
   out.lifelong_map = std::move(ch.lifelong_map);
   out.delta_map = std::move(ch.delta_map);
   if (params.output_sight_lines) {

@@ -223,9 +223,10 @@ struct ProcessReport {
   size_t changed_without_sight = 0;         // changed prior voxels kept: no beam saw through them
   size_t band_seen_through = 0;  // prior voxels beside another surface that beams went through (step 5)
   size_t emerging_without_prior_behind = 0;  // new session voxels called newly explored (step 7)
-  /// With a session-directory prior (its sight lines): emerging voxels whose space a prior beam
-  /// went through / that a removal exposed.
-  size_t emerging_seen_free = 0, emerging_exposed = 0;
+  /// With the prior's sight lines (a prior of scans, or ProcessParams::prior_sight_lines):
+  /// emerging voxels whose space a prior beam went through / that a removal exposed / that
+  /// belong to a new object a prior beam crossed (change::VoxelChangeResult).
+  size_t emerging_seen_free = 0, emerging_exposed = 0, emerging_by_object = 0;
   double prior_time_s = 0.0, session_start_s = 0.0;  // the timeline persistence used
   size_t prior_points = 0, session_points = 0;
   size_t static_prior_points = 0, static_session_points = 0;
@@ -307,7 +308,7 @@ struct ChangeOutput {
   size_t objects_completed = 0, voxels_completed = 0, changed_without_sight = 0;
   size_t band_seen_through = 0;              // voxel detector, step 5
   size_t emerging_without_prior_behind = 0;  // voxel detector, step 7
-  size_t emerging_seen_free = 0, emerging_exposed = 0;
+  size_t emerging_seen_free = 0, emerging_exposed = 0, emerging_by_object = 0;
 };
 /// `prior_views`: the prior's own sight lines when it is a session of scans (step 7 of the
 /// voxel detector: emerging needs the prior to have reached the space); null for a map prior.

@@ -746,6 +746,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
     pp.history_out = &next;
     pp.prior_sight_lines = use_sight && !sight_lines.empty() ? &sight_lines : nullptr;
     pp.output_sight_lines = use_sight;
+    if (const char* ev = std::getenv("HB_SIGHT_SPACING")) pp.sight_line_spacing_m = std::strtof(ev, nullptr);
     const auto tp = Clock::now();
     auto out = pipeline::RunProcess(prior, x.input, pp);
     const double process_s = Since(tp);

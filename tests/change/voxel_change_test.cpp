@@ -797,6 +797,38 @@ TEST(VoxelChangeTest, WithThePriorsViewsEmergingNeedsThePriorToHaveReachedTheSpa
   EXPECT_GT(ShareOf(st, map_prior, floor, ChangeClass::kEmerging), 0.5);
 }
 
+// Step 7 with the prior's own sight lines, beam rows far apart: the prior's few rows passed the
+// space of a container set since at some heights only, yet the whole container is emerging (the
+// unit that appears is the object: its voxels no beam passed are taken with the ones beams went
+// through). The facade the prior never reached stays newly explored.
+TEST(VoxelChangeTest, AnObjectWhoseSpaceThePriorsBeamsCrossedInPartIsEmergingWhole) {
+  World prior_world, session_world;
+  prior_world.ground_half_extent_m = session_world.ground_half_extent_m = 45.0f;
+  prior_world.boxes = {kWall, kFacade};
+  session_world.boxes = {kWall, kFacade, kContainer};
+  testworld::Lidar sparse;  // 5 rows 10 deg apart
+  sparse.max_range_m = 26.0f;
+  sparse.elevation_steps = 5;
+  const std::vector<Eigen::Vector3f> prior_origins = {{-25.0f, 0.0f, 1.8f}};
+  std::vector<Eigen::Vector3f> session_origins;
+  for (float x = -30.0f; x <= 5.0f; x += 2.5f) session_origins.emplace_back(x, 0.0f, 1.8f);
+  Street st;
+  st.prior = testworld::ScanAll(prior_world, prior_origins, sparse);
+  st.session = testworld::ScanAll(session_world, session_origins, testworld::Lidar{});
+  st.session_observed = ObservedRegion::FromRays(
+      CastRays(st.session.points, st.session.scan_index, session_origins, {.voxel_size_m = 0.25f}).value());
+  st.prior_observed = ObservedRegion::FromFootprint(Footprint2D(st.prior.points, 2.0f, 3));
+  st.views = BuildScanViews(st.session.points, st.session.scan_index, session_origins).value();
+  st.prior_views = BuildScanViews(st.prior.points, st.prior.scan_index, prior_origins).value();
+  const auto ch =
+      DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, {}, &st.views, &st.prior_views);
+  ASSERT_TRUE(ch.ok()) << ch.status().ToString();
+  EXPECT_GT(ch->emerging_seen_free, 0u);
+  EXPECT_GT(ch->emerging_by_object, ch->emerging_seen_free / 4) << "the rows must miss a good part of it";
+  EXPECT_GT(ShareOf(st, ch, OfBox(st, kContainer), ChangeClass::kEmerging), 0.9);
+  EXPECT_LT(ShareOf(st, ch, OfBox(st, kFacade), ChangeClass::kEmerging), 0.05);
+}
+
 }  // namespace
 // Step 7, the floor of a deep demolished house seen from the street by one face only: the prior
 // saw its front wall and nothing behind it, so its prior footprint ends a few metres behind the
