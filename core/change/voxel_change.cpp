@@ -536,6 +536,11 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
                         (tall[set] && sets.FootprintCovers(set, g.centroids[v], reach_m, 0));
             }
       }
+      // The floor of a removal also where what hid it from the prior was not the removed thing
+      // (a car parked in front then, gone from the static prior): new ground within a removed
+      // set's extent, as the map rule has it (RequirePriorBehind). Dev seeds 1-5: delta recall
+      // better in 37 of 60 sessions, worse in none; precision 0.005 lower on average.
+      if (!reached && ground_like[v]) reached = sets.AnyCovers(g.centroids[v], reach_m);
       if (outside[v]) {
         exposed_outside[v] = reached;
         continue;

@@ -747,6 +747,29 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
     pp.prior_sight_lines = use_sight && !sight_lines.empty() ? &sight_lines : nullptr;
     pp.output_sight_lines = use_sight;
     if (const char* ev = std::getenv("HB_SIGHT_SPACING")) pp.sight_line_spacing_m = std::strtof(ev, nullptr);
+    if (std::getenv("HB_DIAG_SIGHT") && !sight_lines.empty()) {
+      // What the carried sight lines say at each added object's samples whose place the prior
+      // could see: a beam through (emerging by step 7), else stopped in front, else hit, else
+      // nothing; and how far the nearest view was.
+      std::map<uint32_t, std::array<size_t, 5>> per;
+      const std::vector<Eigen::Vector3f> origins = sight_lines.Origins();
+      for (size_t i = 0; i < truth.change_all.added_surface.size(); ++i) {
+        if (!truth.added_seen_place[i]) continue;
+        const Eigen::Vector3f& p = truth.change_all.added_surface[i];
+        const change::SightTally t = sight_lines.Look(p, Eigen::Vector3f::Zero());
+        auto& c = per[truth.added_instance[i]];
+        ++c[t.through ? 0 : t.occluded ? 1 : t.hit ? 2 : 3];
+        float best = 1e9f;
+        for (const auto& q : origins) best = std::min(best, (q - p).norm());
+        c[4] += static_cast<size_t>(best);
+      }
+      for (const auto& [id, c] : per) {
+        const size_t n = c[0] + c[1] + c[2] + c[3];
+        std::printf("DIAG sight s%d object %u: %zu samples, through %zu, stopped in front %zu, hit %zu, nothing %zu; "
+                    "nearest view %.1f m (mean); %zu views\n", e, id, n, c[0], c[1], c[2], c[3],
+                    n ? double(c[4]) / n : 0.0, origins.size());
+      }
+    }
     const auto tp = Clock::now();
     auto out = pipeline::RunProcess(prior, x.input, pp);
     const double process_s = Since(tp);

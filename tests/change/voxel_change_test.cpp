@@ -829,6 +829,62 @@ TEST(VoxelChangeTest, AnObjectWhoseSpaceThePriorsBeamsCrossedInPartIsEmergingWho
   EXPECT_LT(ShareOf(st, ch, OfBox(st, kFacade), ChangeClass::kEmerging), 0.05);
 }
 
+// Step 7 with the prior's own sight lines: the floor of a demolished house is emerging also
+// where what hid it from the prior was a car parked in front then (gone from the static prior,
+// so no obsolete voxel names the removal along those lines): new ground within the removal's
+// extent is its floor.
+TEST(VoxelChangeTest, TheFloorOfARemovalIsEmergingAlsoWhereACarHidItFromThePrior) {
+  const Box house{{-14.0f, -11.0f, 0.0f}, {-8.0f, -5.0f, 3.0f}, semantic::kBuilding, 3};
+  const Box car{{-20.0f, -5.0f, 0.0f}, {-15.5f, -1.5f, 1.6f}, semantic::kCar, 4};
+  World prior_world, session_world;
+  prior_world.ground_half_extent_m = session_world.ground_half_extent_m = 45.0f;
+  prior_world.boxes = {kWall, kFacade, house, car};
+  session_world.boxes = {kWall, kFacade};
+  testworld::Lidar short_range;
+  short_range.max_range_m = 26.0f;
+  std::vector<Eigen::Vector3f> prior_origins, session_origins;
+  for (float x = -30.0f; x <= -20.0f; x += 2.0f) prior_origins.emplace_back(x, 0.0f, 1.8f);
+  for (float x = -30.0f; x <= 5.0f; x += 2.5f) session_origins.emplace_back(x, 0.0f, 1.8f);
+  const PointCloud prior_scans = testworld::ScanAll(prior_world, prior_origins, short_range);
+  Street st;
+  std::vector<uint8_t> not_car(prior_scans.size());
+  for (size_t i = 0; i < prior_scans.size(); ++i) not_car[i] = prior_scans.instance[i] != uint32_t(car.id + 1);
+  st.prior = prior_scans.Filter(not_car);  // the static prior: persistence took the car
+  st.session = testworld::ScanAll(session_world, session_origins, testworld::Lidar{});
+  st.session_observed = ObservedRegion::FromRays(
+      CastRays(st.session.points, st.session.scan_index, session_origins, {.voxel_size_m = 0.25f}).value());
+  st.prior_observed = ObservedRegion::FromFootprint(Footprint2D(st.prior.points, 2.0f, 3));
+  st.views = BuildScanViews(st.session.points, st.session.scan_index, session_origins).value();
+  st.prior_views = BuildScanViews(prior_scans.points, prior_scans.scan_index, prior_origins).value();  // raw scans
+  auto floor = [&](size_t i) {
+    const Eigen::Vector3f& p = st.session.points[i];
+    return p.z() < 0.2f && p.x() > house.lo.x() + 0.6f && p.x() < house.hi.x() - 0.6f &&
+           p.y() > house.lo.y() + 0.6f && p.y() < house.hi.y() - 0.6f;
+  };
+  // The car hides part of the floor from every prior scan that looks there.
+  size_t floor_points = 0, behind_car = 0;
+  std::vector<Eigen::Vector3f> occluders;
+  for (size_t i = 0; i < st.session.size(); ++i) {
+    if (!floor(i)) continue;
+    ++floor_points;
+    occluders.clear();
+    st.prior_views.Look(st.session.points[i], Eigen::Vector3f(0, 0, 1), &occluders);
+    bool any_car = false, all_car = !occluders.empty();
+    for (const auto& q : occluders) {
+      const bool on_car = InBox(q, car, 0.1f);
+      any_car |= on_car;
+      all_car &= on_car;
+    }
+    behind_car += any_car && all_car;
+  }
+  ASSERT_GT(floor_points, 100u);
+  ASSERT_GT(behind_car, floor_points / 10) << "the car must hide a good part of the floor";
+  const auto ch =
+      DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, {}, &st.views, &st.prior_views);
+  EXPECT_GT(ShareOf(st, ch, floor, ChangeClass::kEmerging), 0.95);
+  EXPECT_LT(ShareOf(st, ch, OfBox(st, kFacade), ChangeClass::kEmerging), 0.05);
+}
+
 }  // namespace
 // Step 7, the floor of a deep demolished house seen from the street by one face only: the prior
 // saw its front wall and nothing behind it, so its prior footprint ends a few metres behind the
