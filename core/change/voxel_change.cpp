@@ -327,6 +327,35 @@ std::vector<uint8_t> TallSets(const ObsoleteSets& sets, const std::vector<Eigen:
   return tall;
 }
 
+// 26-connected sets among the voxels `cand` of g (cand_index: key -> position in cand): the set
+// id of each, ids 0..*num_sets-1.
+std::vector<int32_t> ConnectedSets(const SemanticVoxelGrid& g, const std::vector<uint32_t>& cand,
+                                   const VoxelMap& cand_index, size_t* num_sets) {
+  std::vector<int32_t> set_of(cand.size(), -1);
+  std::vector<uint32_t> stack;
+  int32_t count = 0;
+  for (size_t s0 = 0; s0 < cand.size(); ++s0) {
+    if (set_of[s0] >= 0) continue;
+    const int32_t id = count++;
+    set_of[s0] = id;
+    stack.assign(1, static_cast<uint32_t>(s0));
+    while (!stack.empty()) {
+      const VoxelKey key = g.key(cand[stack.back()]);
+      stack.pop_back();
+      for (int dz = -1; dz <= 1; ++dz)
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dx = -1; dx <= 1; ++dx) {
+            const uint32_t n = cand_index.Find({key.x + dx, key.y + dy, key.z + dz});
+            if (n == VoxelMap::kEmpty || set_of[n] >= 0) continue;
+            set_of[n] = id;
+            stack.push_back(n);
+          }
+    }
+  }
+  *num_sets = static_cast<size_t>(count);
+  return set_of;
+}
+
 // Step 7: session voxels the comparison calls new become newly explored unless, for one voxel
 // of their 26-connected set, the prior holds surface just behind it along the sight line from
 // the nearest scan (VoxelChangeParams::emerging_behind_m). Returns the voxels moved.
@@ -440,30 +469,10 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
     }
   }, p.num_threads);
   // Connected sets: one voxel with the prior behind it makes the whole set emerging.
-  std::vector<int32_t> set_of(cand.size(), -1);
-  std::vector<uint8_t> set_behind;
-  std::vector<uint32_t> stack;
-  for (size_t s0 = 0; s0 < cand.size(); ++s0) {
-    if (set_of[s0] >= 0) continue;
-    const int32_t id = static_cast<int32_t>(set_behind.size());
-    set_behind.push_back(0);
-    set_of[s0] = id;
-    stack.assign(1, static_cast<uint32_t>(s0));
-    while (!stack.empty()) {
-      const uint32_t k = stack.back();
-      stack.pop_back();
-      set_behind[id] |= behind[k];
-      const VoxelKey key = g.key(cand[k]);
-      for (int dz = -1; dz <= 1; ++dz)
-        for (int dy = -1; dy <= 1; ++dy)
-          for (int dx = -1; dx <= 1; ++dx) {
-            const uint32_t n = cand_index.Find({key.x + dx, key.y + dy, key.z + dz});
-            if (n == VoxelMap::kEmpty || set_of[n] >= 0) continue;
-            set_of[n] = id;
-            stack.push_back(n);
-          }
-    }
-  }
+  size_t num_sets = 0;
+  const std::vector<int32_t> set_of = ConnectedSets(g, cand, cand_index, &num_sets);
+  std::vector<uint8_t> set_behind(num_sets, 0);
+  for (size_t k = 0; k < cand.size(); ++k) set_behind[set_of[k]] |= behind[k];
   for (size_t k = 0; k < cand.size(); ++k)
     if (!set_behind[set_of[k]]) {
       r.session_in_overlap[cand[k]] = 0;  // newly explored
@@ -564,35 +573,16 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
         index.Insert(g.key(v), static_cast<uint32_t>(cand.size()));
         cand.push_back(static_cast<uint32_t>(v));
       }
-    std::vector<int32_t> set_of(cand.size(), -1);
-    std::vector<uint32_t> stack, members;
-    for (size_t s0 = 0; s0 < cand.size(); ++s0) {
-      if (set_of[s0] >= 0) continue;
-      set_of[s0] = static_cast<int32_t>(s0);
-      stack.assign(1, static_cast<uint32_t>(s0));
-      members.clear();
-      bool any_free = false;
-      while (!stack.empty()) {
-        const uint32_t k = stack.back();
-        stack.pop_back();
-        members.push_back(k);
-        any_free |= seen_free[cand[k]] != 0;
-        const VoxelKey key = g.key(cand[k]);
-        for (int dz = -1; dz <= 1; ++dz)
-          for (int dy = -1; dy <= 1; ++dy)
-            for (int dx = -1; dx <= 1; ++dx) {
-              const uint32_t n = index.Find({key.x + dx, key.y + dy, key.z + dz});
-              if (n == VoxelMap::kEmpty || set_of[n] >= 0) continue;
-              set_of[n] = static_cast<int32_t>(s0);
-              stack.push_back(n);
-            }
+    size_t num_sets = 0;
+    const std::vector<int32_t> set_of = ConnectedSets(g, cand, index, &num_sets);
+    std::vector<uint8_t> any_free(num_sets, 0);
+    for (size_t k = 0; k < cand.size(); ++k) any_free[set_of[k]] |= seen_free[cand[k]];
+    for (size_t k = 0; k < cand.size(); ++k) {
+      const uint32_t v = cand[k];
+      if (any_free[set_of[k]] && !seen_free[v] && first_reached[v] && !hidden[v]) {
+        first_reached[v] = 0;
+        by_object[v] = 1;
       }
-      if (!any_free) continue;
-      for (uint32_t k : members)
-        if (!seen_free[cand[k]] && first_reached[cand[k]] && !hidden[cand[k]]) {
-          first_reached[cand[k]] = 0;
-          by_object[cand[k]] = 1;
-        }
     }
   }
   size_t moved = 0;

@@ -5,6 +5,8 @@
 #include <complex>
 #include <cstring>
 
+#include "core/common/bytes.h"
+
 namespace mapkeep::place {
 
 PlaceDescriptor ComputeDescriptor(const BevImage& image, const DescriptorParams& params) {
@@ -117,12 +119,6 @@ double RelativeYaw(const PlaceDescriptor& query, const PlaceDescriptor& referenc
 namespace {
 constexpr uint32_t kDescriptorMagic = 0x4450504Du;  // "MPPD"
 template <typename T>
-void Put(std::vector<uint8_t>& out, T v) {
-  const size_t o = out.size();
-  out.resize(o + sizeof(T));
-  std::memcpy(out.data() + o, &v, sizeof(T));
-}
-template <typename T>
 bool Get(const uint8_t* data, size_t size, size_t& off, T& v) {
   if (off > size || size - off < sizeof(T)) return false;
   std::memcpy(&v, data + off, sizeof(T));
@@ -132,11 +128,11 @@ bool Get(const uint8_t* data, size_t size, size_t& off, T& v) {
 }  // namespace
 
 void AppendDescriptorBytes(const PlaceDescriptor& d, std::vector<uint8_t>& out) {
-  Put(out, kDescriptorMagic);
-  Put(out, static_cast<uint16_t>(d.rings));
-  Put(out, static_cast<uint16_t>(d.sectors));
-  Put(out, static_cast<uint16_t>(d.harmonics));
-  for (float v : d.spectrum) Put(out, v);
+  PutBytes(out, kDescriptorMagic);
+  PutBytes(out, static_cast<uint16_t>(d.rings));
+  PutBytes(out, static_cast<uint16_t>(d.sectors));
+  PutBytes(out, static_cast<uint16_t>(d.harmonics));
+  for (float v : d.spectrum) PutBytes(out, v);
   out.insert(out.end(), d.polar.begin(), d.polar.end());
 }
 

@@ -7,6 +7,7 @@
 #include <atomic>
 #include <numeric>
 
+#include "core/common/bytes.h"
 #include "core/common/parallel.h"
 #include "core/common/voxel_hash.h"
 
@@ -17,12 +18,6 @@ namespace {
 constexpr uint32_t kDbMagic = 0x42445050u;  // "PPDB"
 constexpr uint32_t kDbVersion = 1;
 
-template <typename T>
-void Put(std::vector<uint8_t>& out, T v) {
-  const size_t o = out.size();
-  out.resize(o + sizeof(T));
-  std::memcpy(out.data() + o, &v, sizeof(T));
-}
 template <typename T>
 bool Get(const std::vector<uint8_t>& in, size_t& off, T& v) {
   if (off > in.size() || in.size() - off < sizeof(T)) return false;
@@ -204,21 +199,21 @@ int PlaceDatabase::Nearest(double x, double y, double max_distance_m) const {
 
 std::vector<uint8_t> PlaceDatabase::Serialize() const {
   std::vector<uint8_t> out;
-  Put(out, kDbMagic);
-  Put(out, kDbVersion);
-  Put(out, params_.grid_spacing_m);
-  Put(out, params_.sensor_height_m);
-  Put(out, params_.dom.leaf_size_m);
-  Put(out, params_.dom.half_extent_m);
-  Put(out, params_.dom.z_min_m);
-  Put(out, params_.dom.z_max_m);
-  Put(out, static_cast<int32_t>(params_.dom.image_size_px));
-  Put(out, static_cast<uint64_t>(places_.size()));
+  PutBytes(out, kDbMagic);
+  PutBytes(out, kDbVersion);
+  PutBytes(out, params_.grid_spacing_m);
+  PutBytes(out, params_.sensor_height_m);
+  PutBytes(out, params_.dom.leaf_size_m);
+  PutBytes(out, params_.dom.half_extent_m);
+  PutBytes(out, params_.dom.z_min_m);
+  PutBytes(out, params_.dom.z_max_m);
+  PutBytes(out, static_cast<int32_t>(params_.dom.image_size_px));
+  PutBytes(out, static_cast<uint64_t>(places_.size()));
   for (const auto& p : places_) {
-    Put(out, p.position_map.x());
-    Put(out, p.position_map.y());
-    Put(out, p.position_map.z());
-    Put(out, p.ground_z);
+    PutBytes(out, p.position_map.x());
+    PutBytes(out, p.position_map.y());
+    PutBytes(out, p.position_map.z());
+    PutBytes(out, p.ground_z);
     AppendDescriptorBytes(p.descriptor, out);
   }
   return out;

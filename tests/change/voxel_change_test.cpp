@@ -698,18 +698,29 @@ struct Street {
   ScanViews views, prior_views;
 };
 
-Street ScanStreet(const std::vector<Box>& prior_boxes, const std::vector<Box>& session_boxes) {
+// The street scanned: the prior from `prior_origins` with `prior_lidar` (default: x = -30..-20
+// every 2 m, a 26 m lidar), the session along x = -30..5. `leave_out` (an instance id + 1, 0 =
+// none): returns of that object stay in the prior's sight lines but not in its static map (a
+// car persistence took).
+Street ScanStreet(const std::vector<Box>& prior_boxes, const std::vector<Box>& session_boxes,
+                  std::vector<Eigen::Vector3f> prior_origins = {}, testworld::Lidar prior_lidar = {},
+                  uint32_t leave_out = 0) {
   World prior_world, session_world;
   prior_world.ground_half_extent_m = session_world.ground_half_extent_m = 45.0f;
   prior_world.boxes = prior_boxes;
   session_world.boxes = session_boxes;
-  testworld::Lidar short_range;
-  short_range.max_range_m = 26.0f;
-  std::vector<Eigen::Vector3f> prior_origins, session_origins;
-  for (float x = -30.0f; x <= -20.0f; x += 2.0f) prior_origins.emplace_back(x, 0.0f, 1.8f);
+  if (prior_origins.empty()) {
+    prior_lidar = testworld::Lidar{};
+    for (float x = -30.0f; x <= -20.0f; x += 2.0f) prior_origins.emplace_back(x, 0.0f, 1.8f);
+  }
+  prior_lidar.max_range_m = 26.0f;
+  std::vector<Eigen::Vector3f> session_origins;
   for (float x = -30.0f; x <= 5.0f; x += 2.5f) session_origins.emplace_back(x, 0.0f, 1.8f);
   Street st;
-  st.prior = testworld::ScanAll(prior_world, prior_origins, short_range);
+  const PointCloud prior_scans = testworld::ScanAll(prior_world, prior_origins, prior_lidar);
+  std::vector<uint8_t> keep(prior_scans.size());
+  for (size_t i = 0; i < keep.size(); ++i) keep[i] = leave_out == 0 || prior_scans.instance[i] != leave_out;
+  st.prior = prior_scans.Filter(keep);
   st.session = testworld::ScanAll(session_world, session_origins, testworld::Lidar{});
   st.session_observed = ObservedRegion::FromRays(
       CastRays(st.session.points, st.session.scan_index, session_origins, {.voxel_size_m = 0.25f}).value());
@@ -717,7 +728,7 @@ Street ScanStreet(const std::vector<Box>& prior_boxes, const std::vector<Box>& s
   // more), as sparse far ground does on a real prior.
   st.prior_observed = ObservedRegion::FromFootprint(Footprint2D(st.prior.points, 2.0f, 3));
   st.views = BuildScanViews(st.session.points, st.session.scan_index, session_origins).value();
-  st.prior_views = BuildScanViews(st.prior.points, st.prior.scan_index, prior_origins).value();
+  st.prior_views = BuildScanViews(prior_scans.points, prior_scans.scan_index, prior_origins).value();
   return st;
 }
 
@@ -802,24 +813,9 @@ TEST(VoxelChangeTest, WithThePriorsViewsEmergingNeedsThePriorToHaveReachedTheSpa
 // unit that appears is the object: its voxels no beam passed are taken with the ones beams went
 // through). The facade the prior never reached stays newly explored.
 TEST(VoxelChangeTest, AnObjectWhoseSpaceThePriorsBeamsCrossedInPartIsEmergingWhole) {
-  World prior_world, session_world;
-  prior_world.ground_half_extent_m = session_world.ground_half_extent_m = 45.0f;
-  prior_world.boxes = {kWall, kFacade};
-  session_world.boxes = {kWall, kFacade, kContainer};
   testworld::Lidar sparse;  // 5 rows 10 deg apart
-  sparse.max_range_m = 26.0f;
   sparse.elevation_steps = 5;
-  const std::vector<Eigen::Vector3f> prior_origins = {{-25.0f, 0.0f, 1.8f}};
-  std::vector<Eigen::Vector3f> session_origins;
-  for (float x = -30.0f; x <= 5.0f; x += 2.5f) session_origins.emplace_back(x, 0.0f, 1.8f);
-  Street st;
-  st.prior = testworld::ScanAll(prior_world, prior_origins, sparse);
-  st.session = testworld::ScanAll(session_world, session_origins, testworld::Lidar{});
-  st.session_observed = ObservedRegion::FromRays(
-      CastRays(st.session.points, st.session.scan_index, session_origins, {.voxel_size_m = 0.25f}).value());
-  st.prior_observed = ObservedRegion::FromFootprint(Footprint2D(st.prior.points, 2.0f, 3));
-  st.views = BuildScanViews(st.session.points, st.session.scan_index, session_origins).value();
-  st.prior_views = BuildScanViews(st.prior.points, st.prior.scan_index, prior_origins).value();
+  const Street st = ScanStreet({kWall, kFacade}, {kWall, kFacade, kContainer}, {{-25.0f, 0.0f, 1.8f}}, sparse);
   const auto ch =
       DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, {}, &st.views, &st.prior_views);
   ASSERT_TRUE(ch.ok()) << ch.status().ToString();
@@ -836,26 +832,8 @@ TEST(VoxelChangeTest, AnObjectWhoseSpaceThePriorsBeamsCrossedInPartIsEmergingWho
 TEST(VoxelChangeTest, TheFloorOfARemovalIsEmergingAlsoWhereACarHidItFromThePrior) {
   const Box house{{-14.0f, -11.0f, 0.0f}, {-8.0f, -5.0f, 3.0f}, semantic::kBuilding, 3};
   const Box car{{-20.0f, -5.0f, 0.0f}, {-15.5f, -1.5f, 1.6f}, semantic::kCar, 4};
-  World prior_world, session_world;
-  prior_world.ground_half_extent_m = session_world.ground_half_extent_m = 45.0f;
-  prior_world.boxes = {kWall, kFacade, house, car};
-  session_world.boxes = {kWall, kFacade};
-  testworld::Lidar short_range;
-  short_range.max_range_m = 26.0f;
-  std::vector<Eigen::Vector3f> prior_origins, session_origins;
-  for (float x = -30.0f; x <= -20.0f; x += 2.0f) prior_origins.emplace_back(x, 0.0f, 1.8f);
-  for (float x = -30.0f; x <= 5.0f; x += 2.5f) session_origins.emplace_back(x, 0.0f, 1.8f);
-  const PointCloud prior_scans = testworld::ScanAll(prior_world, prior_origins, short_range);
-  Street st;
-  std::vector<uint8_t> not_car(prior_scans.size());
-  for (size_t i = 0; i < prior_scans.size(); ++i) not_car[i] = prior_scans.instance[i] != uint32_t(car.id + 1);
-  st.prior = prior_scans.Filter(not_car);  // the static prior: persistence took the car
-  st.session = testworld::ScanAll(session_world, session_origins, testworld::Lidar{});
-  st.session_observed = ObservedRegion::FromRays(
-      CastRays(st.session.points, st.session.scan_index, session_origins, {.voxel_size_m = 0.25f}).value());
-  st.prior_observed = ObservedRegion::FromFootprint(Footprint2D(st.prior.points, 2.0f, 3));
-  st.views = BuildScanViews(st.session.points, st.session.scan_index, session_origins).value();
-  st.prior_views = BuildScanViews(prior_scans.points, prior_scans.scan_index, prior_origins).value();  // raw scans
+  // The static prior without the car (persistence took it); its sight lines, the raw scans, with.
+  const Street st = ScanStreet({kWall, kFacade, house, car}, {kWall, kFacade}, {}, {}, static_cast<uint32_t>(car.id + 1));
   auto floor = [&](size_t i) {
     const Eigen::Vector3f& p = st.session.points[i];
     return p.z() < 0.2f && p.x() > house.lo.x() + 0.6f && p.x() < house.hi.x() - 0.6f &&
