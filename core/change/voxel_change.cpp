@@ -514,11 +514,15 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
       occluders.clear();
       // Was the space free? Asked at each of the voxel's points: a beam must pass within
       // through_radius_m of the point asked, and beam rows leave most pixels of a range image
-      // empty, so the centroid alone misses the beams that crossed a container's face. A beam
-      // passing a thing's top or side counts whatever the angle (no normal: the margin of a
-      // line without one); only for ground the normal stays, as a grazing beam that ends on
-      // the ground a little further says nothing about this spot.
-      const Eigen::Vector3f n = ground_like[v] ? g.normals[v] : Eigen::Vector3f::Zero();
+      // empty, so the centroid alone misses the beams that crossed a container's face. Grazing
+      // beams (below ScanViewParams::min_incidence_deg to the voxel's surface) say nothing, for
+      // every surface: a beam running along a facade the prior never reached passes within
+      // through_radius_m of its new face (development seeds 1-5, sessions 2 / 3: delta
+      // precision 0.637 -> 0.669 / 0.662 -> 0.706, recall unchanged; session 1 0.674 -> 0.667,
+      // F1 better in 10 of 20, worse in 9). The beams that skim a new
+      // container's top no longer count; the ones through its faces do, and the object rule
+      // below takes the top with them.
+      const Eigen::Vector3f& n = g.normals[v];
       bool reached = false;
       uint32_t occluded = 0;
       for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1] && !reached; ++k) {
