@@ -232,27 +232,28 @@ constexpr const char* kTimeAttachment = "session_time";            // JSON {"ses
 // explored).
 constexpr const char* kSightAttachment = "sight_lines";
 
-// The newest sight lines at or below `head` (checked), as LoadHistoryBytes finds the history.
-std::optional<std::vector<uint8_t>> LoadSightBytes(storage::MapStore& store, const std::string& map, uint32_t head) {
+// The newest attachment `name` at or below `head` (within 32 versions) that `accept` takes: a
+// crash between a commit and its attachments loses one session's evidence, not all of it.
+template <typename Accept>
+bool NewestAttachment(storage::MapStore& store, const std::string& map, uint32_t head, const char* name,
+                      Accept&& accept) {
   for (uint32_t v = head; v >= 1 && v + 32 > head; --v) {
-    auto bytes = store.GetAttachment(map, v, kSightAttachment);
-    if (!bytes.ok()) continue;
-    const Eigen::AlignedBox2d none;  // decode nothing: check only
-    if (change::ScanViews::Deserialize(bytes->data(), bytes->size(), {}, &none).ok()) return std::move(*bytes);
+    auto bytes = store.GetAttachment(map, v, name);
+    if (bytes.ok() && accept(std::move(*bytes))) return true;
   }
-  return std::nullopt;
+  return false;
 }
 
-// The newest persistence history at or below `head`, serialised (a crash between a commit and
-// its attachment loses one session's evidence, not the history). Checked (checksum, layout),
-// not decoded: a region-scoped job decodes only its region's cells (pipeline::HistoryInRegion).
+// The newest persistence history at or below `head`, serialised. Checked (checksum, layout), not
+// decoded: a region-scoped job decodes only its region's cells (pipeline::HistoryInRegion).
 std::optional<std::vector<uint8_t>> LoadHistoryBytes(storage::MapStore& store, const std::string& map, uint32_t head) {
-  for (uint32_t v = head; v >= 1 && v + 32 > head; --v) {
-    auto bytes = store.GetAttachment(map, v, kHistoryAttachment);
-    if (!bytes.ok()) continue;
-    if (pipeline::HistoryInRegion(*bytes, Eigen::AlignedBox2d()).ok()) return std::move(*bytes);  // empty box: check only
-  }
-  return std::nullopt;
+  std::optional<std::vector<uint8_t>> out;
+  NewestAttachment(store, map, head, kHistoryAttachment, [&](std::vector<uint8_t> bytes) {
+    if (!pipeline::HistoryInRegion(bytes, Eigen::AlignedBox2d()).ok()) return false;  // empty box: check only
+    out = std::move(bytes);
+    return true;
+  });
+  return out;
 }
 
 // When the map's head was observed: its session's start (attachment), else its commit time.
@@ -371,10 +372,13 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
         params.history = &history_in;
       }
       ctx.result["history_cells_read"] = history_in.num_cells();
-      if (auto bytes = LoadSightBytes(store, ctx.job.map, head)) {
-        MAPKEEP_ASSIGN_OR_RETURN(sight_in, change::ScanViews::Deserialize(bytes->data(), bytes->size(), params.views, &region));
+      // The region's views only, decoded as the newest stored sight lines are checked.
+      if (NewestAttachment(store, ctx.job.map, head, kSightAttachment, [&](const std::vector<uint8_t>& bytes) {
+            auto views = change::ScanViews::Deserialize(bytes.data(), bytes.size(), params.views, &region);
+            if (views.ok()) sight_in = std::move(*views);
+            return views.ok();
+          }))
         params.prior_sight_lines = &sight_in;
-      }
       ctx.result["sight_lines_read"] = sight_in.num_scans();
       MAPKEEP_ASSIGN_OR_RETURN(out, pipeline::RunProcess(prior, streamed, params, progress));
       if (where && !pipeline::BoxContains(region, pipeline::SessionReach(session, out.report.T_map_session))) {
@@ -440,13 +444,19 @@ Status RunPipelineJob(JobContext& ctx, StoreBackend& b, const pipeline::ProcessP
     Status a2 = store.PutAttachment(ctx.job.map, ctx.version, kTimeAttachment,
                                     std::span<const uint8_t>(reinterpret_cast<const uint8_t*>(time_doc.data()),
                                                              time_doc.size()));
-    // The session's sight lines joined to the newest stored ones (without decoding them).
-    std::optional<std::vector<uint8_t>> sight_base;
-    if (ctx.version > 1) sight_base = LoadSightBytes(store, ctx.job.map, ctx.version - 1);
+    // The session's sight lines joined to the newest stored ones that take them (the join checks
+    // them; the stored views are not decoded).
     const size_t sight_views = out.sight_lines.num_scans();
-    auto sight_bytes = change::ScanViews::AppendSerialized(sight_base ? sight_base->data() : nullptr,
-                                                           sight_base ? sight_base->size() : 0,
-                                                           std::move(out.sight_lines), params.sight_line_spacing_m);
+    Result<std::vector<uint8_t>> sight_bytes = Status::Internal("sight lines not joined");
+    const bool joined = ctx.version > 1 &&
+                        NewestAttachment(store, ctx.job.map, ctx.version - 1, kSightAttachment,
+                                         [&](const std::vector<uint8_t>& stored) {
+                                           sight_bytes = change::ScanViews::AppendSerialized(
+                                               stored.data(), stored.size(), out.sight_lines, params.sight_line_spacing_m);
+                                           return sight_bytes.ok();
+                                         });
+    if (!joined)
+      sight_bytes = change::ScanViews::AppendSerialized(nullptr, 0, std::move(out.sight_lines), params.sight_line_spacing_m);
     Status a3 = sight_bytes.ok() ? store.PutAttachment(ctx.job.map, ctx.version, kSightAttachment, *sight_bytes)
                                  : sight_bytes.status();
     if (sight_bytes.ok()) ctx.result["sight_line_bytes"] = sight_bytes->size();

@@ -66,11 +66,7 @@ Status ScanViews::AppendThinned(ScanViews newer, float spacing_m) {
       for (const View& t : newer.views_) replaced = replaced || (t.origin - v.origin).squaredNorm() < s2;
       if (!replaced) kept.push_back(std::move(v));
     }
-    if (kept.empty()) {  // every old view replaced: the newer set alone (its parameters)
-      views_.clear();
-    } else {
-      views_ = std::move(kept);
-    }
+    views_ = std::move(kept);  // all replaced: Append takes the newer set with its parameters
   }
   return Append(std::move(newer));
 }
