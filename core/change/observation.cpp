@@ -550,7 +550,7 @@ Result<ScanViews> BuildScanViews(const std::vector<Eigen::Vector3f>& endpoints_m
 }
 
 SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n,
-                           std::vector<Eigen::Vector3f>* occluders) const {
+                           std::vector<Eigen::Vector3f>* occluders, std::vector<SightBeam>* through_beams) const {
   SightTally t;
   const double radius = params_.through_radius_m;  // views read back may be asked without it
   const double pix_rad = 1.0 / inv_pixel_rad_;
@@ -585,18 +585,23 @@ SightTally ScanViews::Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n,
     }
     const double margin = params_.range_margin_m + r * spread;
     if (no_return) {
-      if (R > r + margin && t.through < 65535) ++t.through;
+      if (R > r + margin) {
+        if (t.through < 65535) ++t.through;
+        if (through_beams) through_beams->push_back({v.origin, (d / r).cast<float>()});
+      }
       continue;
     }
     if (R > r + margin) {
+      Eigen::Vector3d b = d / r;
       if (!v.sub.empty()) {
         // The beam of this pixel's nearest return, and how far from p it passes.
         const double b_el = ((ie + v.el_lo) + v.sub[cell][1] / 255.0) * pix_rad - M_PI / 2;
         const double b_az = (ia + v.sub[cell][0] / 255.0) * pix_rad - M_PI;
-        const Eigen::Vector3d b(std::cos(b_el) * std::cos(b_az), std::cos(b_el) * std::sin(b_az), std::sin(b_el));
+        b = Eigen::Vector3d(std::cos(b_el) * std::cos(b_az), std::cos(b_el) * std::sin(b_az), std::sin(b_el));
         if (radius > 0 && d.cross(b).squaredNorm() > radius * radius) continue;
       }
       if (t.through < 65535) ++t.through;
+      if (through_beams) through_beams->push_back({v.origin, b.cast<float>()});
     } else if (R >= r - margin) {
       if (t.hit < 65535) ++t.hit;
     } else {

@@ -213,16 +213,26 @@ struct SightTally {
   uint16_t through = 0, hit = 0, occluded = 0;  // scans
 };
 
+/// A beam Look counted `through`: its scan's origin and unit direction (map frame). The
+/// direction is the one of the pixel's nearest return, or the line to the point asked where the
+/// pixel keeps none (no-return pixels, views without sub-pixel positions).
+struct SightBeam {
+  Eigen::Vector3f origin, dir;
+};
+
 class ScanViews {
  public:
   ScanViews() = default;
   size_t num_scans() const { return views_.size(); }
   bool empty() const { return views_.empty(); }
+  const ScanViewParams& params() const { return params_; }
   /// Tally over all scans for point p with surface normal n (zero = unknown). With
   /// `occluders`, the return in front of p of every scan that counted `occluded` is appended
-  /// (map frame: the scan's origin plus that pixel's range along the line to p).
+  /// (map frame: the scan's origin plus that pixel's range along the line to p). With
+  /// `through_beams`, every beam counted `through` is appended.
   SightTally Look(const Eigen::Vector3f& p, const Eigen::Vector3f& n,
-                  std::vector<Eigen::Vector3f>* occluders = nullptr) const;
+                  std::vector<Eigen::Vector3f>* occluders = nullptr,
+                  std::vector<SightBeam>* through_beams = nullptr) const;
   size_t memory_bytes() const;
   /// Adds the views of `other` (more scans in the same map frame, e.g. another session's): Look
   /// then tallies over both sets. An empty side takes the other's parameters; otherwise fails

@@ -481,6 +481,46 @@ size_t RequirePriorBehind(const PointCloud& prior, const ScanViews& views, const
   return moved;
 }
 
+// A prior beam that passed within through_radius_m of a session point p says p's space was free
+// only where the session's surface at p also spans the point c where the beam crossed p's plane:
+// a beam passing a thing's edge (a facade's corner, a wall's top) comes that close to the points
+// along the edge without meeting the surface there. The surface spans c when a session point of
+// p's plane (within 2 x through_radius_m of it: range noise and the voxel normal's fit) lies
+// beyond c seen from p, at least half a through radius on and within 60 deg of the direction
+// p -> c, in the voxels around c. A beam that crossed the plane within half a through radius of
+// p went through p itself. No normal: no plane to cross, the beam counts.
+bool SurfaceSpansCrossing(const SemanticVoxelGrid& g, const PointCloud& session, const Eigen::Vector3f& p,
+                          const Eigen::Vector3f& n, const SightBeam& beam, float through_radius_m) {
+  if (n.isZero() || through_radius_m <= 0 || g.voxel_size_m <= 0) return true;
+  const float dn = beam.dir.dot(n);
+  if (std::abs(dn) < 1e-3f) return false;  // along the plane: crosses it nowhere near p
+  const Eigen::Vector3f c = beam.origin + (n.dot(p - beam.origin) / dn) * beam.dir;
+  Eigen::Vector3f u = c - p;
+  u -= n * n.dot(u);
+  const float length = u.norm();
+  const float near_m = 0.5f * through_radius_m, plane_m = 2.0f * through_radius_m;
+  if (length < near_m) return true;
+  u /= length;
+  const float tan60 = 1.7320508f;
+  const VoxelKey k = ToVoxelKey(c, 1.0f / g.voxel_size_m);
+  for (int dz = -1; dz <= 1; ++dz)
+    for (int dy = -1; dy <= 1; ++dy)
+      for (int dx = -1; dx <= 1; ++dx) {
+        const uint32_t id = g.groups.index.Find({k.x + dx, k.y + dy, k.z + dz});
+        if (id == VoxelMap::kEmpty) continue;
+        for (uint32_t j = g.groups.offsets[id]; j < g.groups.offsets[id + 1]; ++j) {
+          const Eigen::Vector3f& q = session.points[g.groups.order[j]];
+          if (std::abs(n.dot(q - p)) > plane_m) continue;
+          Eigen::Vector3f w = q - c;
+          w -= n * n.dot(w);
+          const float along = w.dot(u);
+          if (along < near_m) continue;
+          if ((w - along * u).norm() <= tan60 * along) return true;
+        }
+      }
+  return false;
+}
+
 // Step 7 with the prior's own sight lines (a prior that is a session of scans): a session voxel
 // the comparison calls new is emerging only where the prior's beams reached its space — one went
 // through it (free space then) or ended in it (another surface then) — or where what hid it from
@@ -507,8 +547,10 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
   const std::vector<Eigen::Vector3f> prior_origins = prior_views.Origins();
   const std::vector<uint8_t> tall = TallSets(sets, prior_origins, KdTree3f(prior_origins));
   std::vector<uint8_t> first_reached(g.size(), 0), seen_free(g.size(), 0), hidden(g.size(), 0), by_object(g.size(), 0);
+  const float through_radius_m = prior_views.params().through_radius_m;
   ParallelFor(g.size(), [&](size_t b, size_t e) {
     std::vector<Eigen::Vector3f> occluders;
+    std::vector<SightBeam> beams;
     for (size_t v = b; v < e; ++v) {
       if (!want[v] && !(outside[v] && ground_like[v])) continue;
       occluders.clear();
@@ -526,8 +568,11 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
       bool reached = false;
       uint32_t occluded = 0;
       for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1] && !reached; ++k) {
-        const SightTally t = prior_views.Look(session.points[g.groups.order[k]], n, &occluders);
-        reached = t.through > 0 && want[v];
+        const Eigen::Vector3f& p = session.points[g.groups.order[k]];
+        beams.clear();
+        const SightTally t = prior_views.Look(p, n, &occluders, want[v] ? &beams : nullptr);
+        for (size_t j = 0; j < beams.size() && !reached; ++j)
+          reached = SurfaceSpansCrossing(g, session, p, n, beams[j], through_radius_m);
         occluded += t.occluded;
       }
       if (reached) seen_free[v] = 1;

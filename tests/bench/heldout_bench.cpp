@@ -586,14 +586,23 @@ void DiagnosePersistent(const sim::World& world, const std::vector<Epoch>& ep, i
 // return of session e (a surface that stands and this session hit; split by whether an earlier
 // session hit it too), of an earlier session only (stands, hit before), a parked or moving
 // return of any session (transient), none (off every surface). Per 5 m cell with 50 or more.
-void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pipeline::ProcessOutput& out) {
+void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pipeline::ProcessOutput& out,
+                   const change::ScanViews* prior_views) {
   std::vector<Eigen::Vector3f> truth = t.change_all.added_surface, now, before, transient;
+  std::vector<uint8_t> now_ground;  // per "now" return: a ground class (truth label)
   truth.insert(truth.end(), t.change_all.removed_surface.begin(), t.change_all.removed_surface.end());
   for (int k = 0; k <= e; ++k) {
     const Epoch& y = ep[static_cast<size_t>(k)];
     for (size_t i = 0; i < y.cloud_map.size(); ++i)
+    {
       (y.states[i] != 0 ? transient : k == e ? now : before).push_back(y.cloud_map.points[i]);
+      if (y.states[i] == 0 && k == e)
+        now_ground.push_back(i < y.cloud_map.label.size() && semantic::IsGroundClass(y.cloud_map.label[i]));
+    }
   }
+  // Wrong emerging on surface first hit now, by what the prior's carried sight lines say there
+  // (session 2 on; zero normal): [ground, above] x [a beam through, stopped in front, nothing].
+  std::array<std::array<size_t, 3>, 2> first{};
   const KdTree3f tt(truth), tn(now), tb(before), tr(transient);
   const PointCloud& d = out.delta_map;
   std::array<std::array<size_t, 5>, 2> n{};  // [obsolete, emerging][right, now, before, transient, none]
@@ -608,7 +617,17 @@ void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pi
                      : tr.AnyWithin(p, 0.2f) ? 3
                                              : 4;
     ++n[emg][static_cast<size_t>(kind)];
-    if (kind == 1) ++now_first[emg][tb.AnyWithin(p, 0.2f) ? 0 : 1];
+    if (kind == 1) {
+      const bool earlier = tb.AnyWithin(p, 0.2f);
+      ++now_first[emg][earlier ? 0 : 1];
+      if (emg && !earlier && prior_views) {
+        uint32_t nn = 0;
+        float d2 = 0.0f;
+        const int ground = tn.Nearest(p, &nn, &d2) && nn < now_ground.size() && now_ground[nn] ? 0 : 1;
+        const change::SightTally st = prior_views->Look(p, Eigen::Vector3f::Zero());
+        ++first[static_cast<size_t>(ground)][st.through ? 0 : st.occluded ? 1 : 2];
+      }
+    }
     if (kind)
       ++cells[{int(emg), static_cast<int>(std::floor(p.x() / 5)) * 5, static_cast<int>(std::floor(p.y() / 5)) * 5}]
              [static_cast<size_t>(kind - 1)];
@@ -618,6 +637,10 @@ void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pi
                 "too %zu, first hit now %zu), hit before only %zu, transient %zu, off every surface %zu\n", e,
                 c ? "emerging" : "obsolete", n[c][0] + n[c][1] + n[c][2] + n[c][3] + n[c][4], n[c][0], e, n[c][1],
                 now_first[c][0], now_first[c][1], n[c][2], n[c][3], n[c][4]);
+  if (prior_views)
+    std::printf("DIAG delta s%d emerging first hit now, by the prior's sight lines: ground through %zu, stopped in "
+                "front %zu, nothing %zu; above ground through %zu, stopped in front %zu, nothing %zu\n", e,
+                first[0][0], first[0][1], first[0][2], first[1][0], first[1][1], first[1][2]);
   for (const auto& [k, m] : cells)
     if (m[0] + m[1] + m[2] + m[3] >= 50)
       std::printf("DIAG delta s%d %s cell (%d %d): now %zu, before %zu, transient %zu, none %zu\n", e,
@@ -789,7 +812,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
       if (std::getenv("HB_DIAG")) Diagnose(*world, ep, e, *out);
       if (std::getenv("HB_DIAG_ADDED")) DiagnoseAdded(*world, truth, e, *out);
       if (std::getenv("HB_DIAG_REMOVED")) DiagnoseRemoved(*world, truth, e, *out, x);
-      if (std::getenv("HB_DIAG_DELTA")) DiagnoseDelta(ep, truth, e, *out);
+      if (std::getenv("HB_DIAG_DELTA")) DiagnoseDelta(ep, truth, e, *out, pp.prior_sight_lines);
       if (std::getenv("HB_DIAG_PERSIST")) DiagnosePersistent(*world, ep, e, *out);
       if (std::getenv("HB_DIAG_UNOBS")) DiagnoseUnobserved(x, truth, e, *out, prior.cloud);
       prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");

@@ -436,6 +436,17 @@ TEST(ScanViewsTest, ThroughRadiusLimitsEvidenceToBeamsPassingNearThePoint) {
   EXPECT_EQ(t.through + t.hit + t.occluded, 0);
   EXPECT_EQ(any->Look(near_beam, Eigen::Vector3f::Zero()).through, 1);
   EXPECT_EQ(near->Look(near_beam, Eigen::Vector3f::Zero()).through, 1);
+  // The beam counted is reported: its scan's origin and the direction of its return (sub-pixel
+  // position, 1/255 of a pixel), not the line to the point asked.
+  std::vector<SightBeam> beams;
+  near->Look(near_beam, Eigen::Vector3f::Zero(), nullptr, &beams);
+  ASSERT_EQ(beams.size(), 1u);
+  EXPECT_LT((beams[0].origin - o).norm(), 1e-6f);
+  EXPECT_LT(beams[0].dir.cross(beam).norm(), 0.02f * float(pix));
+  EXPECT_GT(beams[0].dir.cross(near_beam.normalized()).norm(), 0.1f * float(pix));
+  beams.clear();
+  near->Look(80.0f * beam, Eigen::Vector3f::Zero(), nullptr, &beams);
+  EXPECT_TRUE(beams.empty()) << "a hit is not a beam through";
   // A hit is not limited: the beam's own return 80 m out is a surface for both.
   EXPECT_EQ(near->Look(80.0f * beam, Eigen::Vector3f::Zero()).hit, 1);
   EXPECT_GT(near->memory_bytes(), any->memory_bytes());
@@ -861,6 +872,29 @@ TEST(VoxelChangeTest, TheFloorOfARemovalIsEmergingAlsoWhereACarHidItFromThePrior
       DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, {}, &st.views, &st.prior_views);
   EXPECT_GT(ShareOf(st, ch, floor, ChangeClass::kEmerging), 0.95);
   EXPECT_LT(ShareOf(st, ch, OfBox(st, kFacade), ChangeClass::kEmerging), 0.05);
+}
+
+// Step 7 with the prior's own sight lines: the prior drove 1.5 m from a facade's plane, so its
+// beams met the facade at grazing angles only (a few sparse hits) and passed its far corner
+// within through_radius_m of the end face, going on to a wall beyond. Neither says the
+// facade's space was free: the beams along it are grazing (no evidence for any surface), and
+// the beams past the corner never crossed the end face where it stands (the surface does not
+// span where they cross its plane). The session, driving past, reaches the rest of it first:
+// newly explored, not emerging (without either rule: 13% emerging, by the object rule).
+TEST(VoxelChangeTest, PriorBeamsAlongAFacadeOrPastItsCornerSayNothingAboutItsFirstReachedParts) {
+  const Box along{{-12.0f, 8.0f, 0.0f}, {-2.0f, 10.0f, 6.0f}, semantic::kBuilding, 5};
+  const Box beyond{{3.0f, 8.0f, 0.0f}, {5.0f, 20.0f, 6.0f}, semantic::kBuilding, 6};
+  testworld::Lidar coarse;
+  coarse.azimuth_steps = 360;
+  coarse.elevation_steps = 16;
+  const Street st = ScanStreet({along, beyond}, {along, beyond}, {{-22.0f, 6.5f, 1.8f}, {-20.0f, 6.5f, 1.8f}}, coarse);
+  ASSERT_GT(PointsIn(st.prior, along), 100u) << "the prior must have hit the facade at places";
+  const auto ch =
+      DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, {}, &st.views, &st.prior_views);
+  EXPECT_GT(ShareOf(st, ch, OfBox(st, along), ChangeClass::kNewlyExplored), 0.1) << "the session must reach parts first";
+  EXPECT_LT(ShareOf(st, ch, OfBox(st, along), ChangeClass::kEmerging), 0.02);
+  auto end_face = [&](size_t i) { return st.session.instance[i] == 6u && st.session.points[i].x() > -2.1f; };
+  EXPECT_LT(ShareOf(st, ch, end_face, ChangeClass::kEmerging), 0.02);
 }
 
 }  // namespace
