@@ -211,7 +211,7 @@ std::vector<uint8_t> GroundLikeVoxels(const SemanticVoxelGrid& g, const std::vec
   return out;
 }
 
-// Connected sets (26-neighbourhood) of obsolete prior voxels and their xy extent: what a removal
+// Connected sets (within two voxels) of obsolete prior voxels and their xy extent: what a removal
 // exposes is the ground it stood on, inside that extent (a house's floor behind its front
 // wall), not the ground far behind a pole or a canopy voxel gone. A set that rises above the
 // sensor (TallSets) may have been seen by one face only (a house from its street): its floor
@@ -227,20 +227,27 @@ struct ObsoleteSets {
   std::vector<Eigen::Vector2f> centre, major;
   std::vector<Eigen::Vector4f> extent;  // major min, major max, minor min, minor max
   // Inside the set's footprint taken as deep as the seen face is long: within its major
-  // extent, and along the minor axis up to that length past the face, on the side `side`
-  // (+1: towards +minor, -1: towards -minor, 0: either).
+  // extent, and along the minor axis until the footprint is that deep, past what was seen of it
+  // (a set seen at a corner shows its depth), on the side `side` (+1: towards +minor, -1:
+  // towards -minor, 0: either).
   bool FootprintCovers(size_t set, const Eigen::Vector3f& p, float grow_m, int side) const {
     const Eigen::Vector2f d = p.head<2>() - centre[set];
     const float a = d.dot(major[set]), b = d.dot(Minor(set));
     const Eigen::Vector4f& x = extent[set];
-    const float len = x[1] - x[0];
-    const float lo = side > 0 ? x[2] : x[2] - len, hi = side < 0 ? x[3] : x[3] + len;
+    const float more = std::max(0.0f, (x[1] - x[0]) - (x[3] - x[2]));
+    const float lo = side > 0 ? x[2] : x[2] - more, hi = side < 0 ? x[3] : x[3] + more;
     return a >= x[0] - grow_m && a <= x[1] + grow_m && b >= lo - grow_m && b <= hi + grow_m;
   }
   Eigen::Vector2f Minor(size_t set) const { return {-major[set].y(), major[set].x()}; }
+  // Within the set's extent along its axes (the walls' where they agree), grown by grow_m.
   bool Covers(size_t set, const Eigen::Vector3f& p, float grow_m) const {
     const Eigen::Vector2f c = p.head<2>();
-    return (box[set].min().array() - grow_m <= c.array()).all() && (c.array() <= box[set].max().array() + grow_m).all();
+    if (!((box[set].min().array() - grow_m <= c.array()).all() && (c.array() <= box[set].max().array() + grow_m).all()))
+      return false;
+    const Eigen::Vector2f d = c - centre[set];
+    const float a = d.dot(major[set]), b = d.dot(Minor(set));
+    const Eigen::Vector4f& x = extent[set];
+    return a >= x[0] - grow_m && a <= x[1] + grow_m && b >= x[2] - grow_m && b <= x[3] + grow_m;
   }
   bool AnyCovers(const Eigen::Vector3f& p, float grow_m) const {
     for (size_t k = 0; k < box.size(); ++k)
@@ -268,9 +275,14 @@ ObsoleteSets FindObsoleteSets(const VoxelChangeResult& r) {
       out.box[id].extend(pg.centroids[u].head<2>());
       members.push_back(u);
       const VoxelKey k = pg.key(u);
-      for (int dz = -1; dz <= 1; ++dz)
-        for (int dy = -1; dy <= 1; ++dy)
-          for (int dx = -1; dx <= 1; ++dx) {
+      // Two voxels: across a one-voxel gap. The faces of one house often meet at a corner
+      // whose voxels the comparison keeps (a neighbour's wall, a tree, the ground share them);
+      // as two sets each face's footprint is a guess, as one the corner spans its floor
+      // (development seed 1, session 2: delta recall 0.69 -> 0.95).
+      constexpr int kReach = 2;
+      for (int dz = -kReach; dz <= kReach; ++dz)
+        for (int dy = -kReach; dy <= kReach; ++dy)
+          for (int dx = -kReach; dx <= kReach; ++dx) {
             const uint32_t n = pg.groups.index.Find({k.x + dx, k.y + dy, k.z + dz});
             if (n == VoxelMap::kEmpty || out.set_of[n] >= 0 || r.prior_class[n] != obsolete) continue;
             out.set_of[n] = id;
@@ -290,7 +302,31 @@ ObsoleteSets FindObsoleteSets(const VoxelChangeResult& r) {
       cov += d * d.transpose();
     }
     const Eigen::SelfAdjointEigenSolver<Eigen::Matrix2f> es(cov);
-    const Eigen::Vector2f ax = es.eigenvectors().col(1);
+    Eigen::Vector2f ax = es.eigenvectors().col(1);
+    // Walls meet at right angles: where the set's wall voxels agree on one direction modulo
+    // 90 deg (their normals' azimuth x 4, averaged), its axes are the walls'. The centroids' major
+    // axis runs along the diagonal of a corner seen from both streets, and an extent taken
+    // along it spans ground the thing never stood on.
+    double c4 = 0.0, s4 = 0.0, w4 = 0.0;
+    for (uint32_t u : members) {
+      const Eigen::Vector3f& n = pg.normals[u];
+      if (n.isZero() || std::abs(n.z()) > 0.5f) continue;  // a wall: normal within 30 deg of level
+      const double phi = 4.0 * std::atan2(n.y(), n.x()), w = pg.count(u);
+      c4 += w * std::cos(phi);
+      s4 += w * std::sin(phi);
+      w4 += w;
+    }
+    if (w4 > 0 && std::hypot(c4, s4) > 0.5 * w4) {  // agreeing walls (random: ~0)
+      const double theta = 0.25 * std::atan2(s4, c4);
+      Eigen::Vector2f a(static_cast<float>(std::cos(theta)), static_cast<float>(std::sin(theta)));
+      float spread_a = 0.0f, spread_b = 0.0f;  // the longer side is the major axis
+      for (uint32_t u : members) {
+        const Eigen::Vector2f d = pg.centroids[u].head<2>() - c;
+        spread_a += d.dot(a) * d.dot(a);
+        spread_b += (d.x() * -a.y() + d.y() * a.x()) * (d.x() * -a.y() + d.y() * a.x());
+      }
+      ax = spread_a >= spread_b ? a : Eigen::Vector2f(-a.y(), a.x());
+    }
     const Eigen::Vector2f mi(-ax.y(), ax.x());
     const float h = 0.5f * pg.voxel_size_m;  // a voxel's own half width
     Eigen::Vector4f ext(std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity(),

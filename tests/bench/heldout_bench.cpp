@@ -601,7 +601,8 @@ void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pi
     }
   }
   // Wrong emerging on surface first hit now, by what the prior's carried sight lines say there
-  // (session 2 on; zero normal): [ground, above] x [a beam through, stopped in front, nothing].
+  // (session 1: the prior session's own; zero normal): [ground, above] x [a beam through, stopped in
+  // front, nothing].
   std::array<std::array<size_t, 3>, 2> first{};
   const KdTree3f tt(truth), tn(now), tb(before), tr(transient);
   const PointCloud& d = out.delta_map;
@@ -812,7 +813,12 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
       if (std::getenv("HB_DIAG")) Diagnose(*world, ep, e, *out);
       if (std::getenv("HB_DIAG_ADDED")) DiagnoseAdded(*world, truth, e, *out);
       if (std::getenv("HB_DIAG_REMOVED")) DiagnoseRemoved(*world, truth, e, *out, x);
-      if (std::getenv("HB_DIAG_DELTA")) DiagnoseDelta(ep, truth, e, *out, pp.prior_sight_lines);
+      if (std::getenv("HB_DIAG_DELTA")) {
+        // Session 1's prior is epoch 0's session of scans: its own sight lines, as the job built them.
+        Result<change::ScanViews> own = e == 1 ? pipeline::ViewsOfScans(prior.cloud, prior.T_frame_scan, pp)
+                                               : Result<change::ScanViews>(change::ScanViews{});
+        DiagnoseDelta(ep, truth, e, *out, e == 1 ? (own.ok() ? &*own : nullptr) : pp.prior_sight_lines);
+      }
       if (std::getenv("HB_DIAG_PERSIST")) DiagnosePersistent(*world, ep, e, *out);
       if (std::getenv("HB_DIAG_UNOBS")) DiagnoseUnobserved(x, truth, e, *out, prior.cloud);
       prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");

@@ -897,6 +897,42 @@ TEST(VoxelChangeTest, PriorBeamsAlongAFacadeOrPastItsCornerSayNothingAboutItsFir
   EXPECT_LT(ShareOf(st, ch, end_face, ChangeClass::kEmerging), 0.02);
 }
 
+// Step 7, the floor of a demolished house the prior saw at a corner (its front and its west
+// face, from a drive past it): its extent is taken along its walls, so the floor is the
+// rectangle the two faces span, and the ground behind the house, which the house hid from the
+// prior and the session now reaches through the empty lot, stays newly explored. Taken along
+// the seen voxels' major axis (the corner's diagonal) and as deep again as that, 12% of it
+// (with the prior's views) and 33% (a map prior) was emerging.
+TEST(VoxelChangeTest, AHouseSeenAtACornerExposesItsFloorNotTheGroundBehindIt) {
+  const Box house{{-16.0f, -14.0f, 0.0f}, {-6.0f, -4.0f, 5.0f}, semantic::kBuilding, 3};
+  const Street st = ScanStreet({kWall, kFacade, house}, {kWall, kFacade});
+  size_t north = 0, west = 0;
+  for (const auto& p : st.prior.points) {
+    if (!InBox(p, house, 0.05f)) continue;
+    north += p.y() > house.hi.y() - 0.1f;
+    west += p.x() < house.lo.x() + 0.1f;
+  }
+  ASSERT_GT(north, 300u);
+  ASSERT_GT(west, 300u) << "the prior must see the house at its corner";
+  auto floor = [&](size_t i) {
+    const Eigen::Vector3f& p = st.session.points[i];
+    return p.z() < 0.2f && p.x() > house.lo.x() + 0.6f && p.x() < house.hi.x() - 0.6f &&
+           p.y() > house.lo.y() + 0.6f && p.y() < house.hi.y() - 0.6f;
+  };
+  // Ground behind the house, more than a voxel beyond its south wall.
+  auto behind = [&](size_t i) {
+    const Eigen::Vector3f& p = st.session.points[i];
+    return p.z() < 0.2f && p.x() > house.lo.x() && p.x() < house.hi.x() && p.y() < house.lo.y() - 1.0f;
+  };
+  for (const bool own_views : {true, false}) {
+    SCOPED_TRACE(own_views ? "the prior's views" : "a map prior");
+    const auto ch = DetectVoxelChanges(st.prior, st.session, st.session_observed, st.prior_observed, {}, &st.views,
+                                       own_views ? &st.prior_views : nullptr);
+    EXPECT_GT(ShareOf(st, ch, floor, ChangeClass::kEmerging), 0.7);
+    EXPECT_LT(ShareOf(st, ch, behind, ChangeClass::kEmerging), 0.05);
+  }
+}
+
 }  // namespace
 // Step 7, the floor of a deep demolished house seen from the street by one face only: the prior
 // saw its front wall and nothing behind it, so its prior footprint ends a few metres behind the
