@@ -589,21 +589,15 @@ void DiagnosePersistent(const sim::World& world, const std::vector<Epoch>& ep, i
 void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pipeline::ProcessOutput& out,
                    const change::ScanViews* prior_views) {
   std::vector<Eigen::Vector3f> truth = t.change_all.added_surface, now, before, transient;
-  std::vector<uint8_t> now_ground;  // per "now" return: a ground class (truth label)
   truth.insert(truth.end(), t.change_all.removed_surface.begin(), t.change_all.removed_surface.end());
   for (int k = 0; k <= e; ++k) {
     const Epoch& y = ep[static_cast<size_t>(k)];
     for (size_t i = 0; i < y.cloud_map.size(); ++i)
-    {
       (y.states[i] != 0 ? transient : k == e ? now : before).push_back(y.cloud_map.points[i]);
-      if (y.states[i] == 0 && k == e)
-        now_ground.push_back(i < y.cloud_map.label.size() && semantic::IsGroundClass(y.cloud_map.label[i]));
-    }
   }
   // Wrong emerging on surface first hit now, by what the prior's carried sight lines say there
-  // (session 1: the prior session's own; zero normal): [ground, above] x [a beam through, stopped in
-  // front, nothing].
-  std::array<std::array<size_t, 3>, 2> first{};
+  // (session 1: the prior session's own; zero normal): a beam through, stopped in front, nothing.
+  std::array<size_t, 3> first{};
   const KdTree3f tt(truth), tn(now), tb(before), tr(transient);
   const PointCloud& d = out.delta_map;
   std::array<std::array<size_t, 5>, 2> n{};  // [obsolete, emerging][right, now, before, transient, none]
@@ -622,11 +616,8 @@ void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pi
       const bool earlier = tb.AnyWithin(p, 0.2f);
       ++now_first[emg][earlier ? 0 : 1];
       if (emg && !earlier && prior_views) {
-        uint32_t nn = 0;
-        float d2 = 0.0f;
-        const int ground = tn.Nearest(p, &nn, &d2) && nn < now_ground.size() && now_ground[nn] ? 0 : 1;
         const change::SightTally st = prior_views->Look(p, Eigen::Vector3f::Zero());
-        ++first[static_cast<size_t>(ground)][st.through ? 0 : st.occluded ? 1 : 2];
+        ++first[st.through ? 0 : st.occluded ? 1 : 2];
       }
     }
     if (kind)
@@ -639,9 +630,8 @@ void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pi
                 c ? "emerging" : "obsolete", n[c][0] + n[c][1] + n[c][2] + n[c][3] + n[c][4], n[c][0], e, n[c][1],
                 now_first[c][0], now_first[c][1], n[c][2], n[c][3], n[c][4]);
   if (prior_views)
-    std::printf("DIAG delta s%d emerging first hit now, by the prior's sight lines: ground through %zu, stopped in "
-                "front %zu, nothing %zu; above ground through %zu, stopped in front %zu, nothing %zu\n", e,
-                first[0][0], first[0][1], first[0][2], first[1][0], first[1][1], first[1][2]);
+    std::printf("DIAG delta s%d emerging first hit now, by the prior's sight lines: through %zu, stopped in front "
+                "%zu, nothing %zu\n", e, first[0], first[1], first[2]);
   for (const auto& [k, m] : cells)
     if (m[0] + m[1] + m[2] + m[3] >= 50)
       std::printf("DIAG delta s%d %s cell (%d %d): now %zu, before %zu, transient %zu, none %zu\n", e,
