@@ -211,6 +211,36 @@ std::vector<uint8_t> GroundLikeVoxels(const SemanticVoxelGrid& g, const std::vec
   return out;
 }
 
+// Connected sets among the voxels `cand` of g (cand_index: key -> position in cand), voxels
+// within `reach` voxels of each other linked (1: 26-connected): the set id of each, ids
+// 0..*num_sets-1 in the order of their first voxel in cand.
+std::vector<int32_t> ConnectedSets(const SemanticVoxelGrid& g, const std::vector<uint32_t>& cand,
+                                   const VoxelMap& cand_index, size_t* num_sets, int reach = 1) {
+  std::vector<int32_t> set_of(cand.size(), -1);
+  std::vector<uint32_t> stack;
+  int32_t count = 0;
+  for (size_t s0 = 0; s0 < cand.size(); ++s0) {
+    if (set_of[s0] >= 0) continue;
+    const int32_t id = count++;
+    set_of[s0] = id;
+    stack.assign(1, static_cast<uint32_t>(s0));
+    while (!stack.empty()) {
+      const VoxelKey key = g.key(cand[stack.back()]);
+      stack.pop_back();
+      for (int dz = -reach; dz <= reach; ++dz)
+        for (int dy = -reach; dy <= reach; ++dy)
+          for (int dx = -reach; dx <= reach; ++dx) {
+            const uint32_t n = cand_index.Find({key.x + dx, key.y + dy, key.z + dz});
+            if (n == VoxelMap::kEmpty || set_of[n] >= 0) continue;
+            set_of[n] = id;
+            stack.push_back(n);
+          }
+    }
+  }
+  *num_sets = static_cast<size_t>(count);
+  return set_of;
+}
+
 // Connected sets (within two voxels) of obsolete prior voxels and their xy extent: what a removal
 // exposes is the ground it stood on, inside that extent (a house's floor behind its front
 // wall), not the ground far behind a pole or a canopy voxel gone. A set that rises above the
@@ -261,34 +291,29 @@ ObsoleteSets FindObsoleteSets(const VoxelChangeResult& r) {
   const auto obsolete = static_cast<uint8_t>(ChangeClass::kObsolete);
   ObsoleteSets out;
   out.set_of.assign(pg.size(), -1);
-  std::vector<uint32_t> stack, members;
-  for (size_t v0 = 0; v0 < pg.size(); ++v0) {
-    if (r.prior_class[v0] != obsolete || out.set_of[v0] >= 0) continue;
-    const int32_t id = static_cast<int32_t>(out.box.size());
-    out.box.emplace_back();
-    out.set_of[v0] = id;
-    members.clear();
-    stack.assign(1, static_cast<uint32_t>(v0));
-    while (!stack.empty()) {
-      const uint32_t u = stack.back();
-      stack.pop_back();
-      out.box[id].extend(pg.centroids[u].head<2>());
-      members.push_back(u);
-      const VoxelKey k = pg.key(u);
-      // Two voxels: across a one-voxel gap. The faces of one house often meet at a corner
-      // whose voxels the comparison keeps (a neighbour's wall, a tree, the ground share them);
-      // as two sets each face's footprint is a guess, as one the corner spans its floor
-      // (development seed 1, session 2: delta recall 0.69 -> 0.95).
-      constexpr int kReach = 2;
-      for (int dz = -kReach; dz <= kReach; ++dz)
-        for (int dy = -kReach; dy <= kReach; ++dy)
-          for (int dx = -kReach; dx <= kReach; ++dx) {
-            const uint32_t n = pg.groups.index.Find({k.x + dx, k.y + dy, k.z + dz});
-            if (n == VoxelMap::kEmpty || out.set_of[n] >= 0 || r.prior_class[n] != obsolete) continue;
-            out.set_of[n] = id;
-            stack.push_back(n);
-          }
+  std::vector<uint32_t> cand;
+  VoxelMap cand_index(1024);
+  for (size_t v = 0; v < pg.size(); ++v)
+    if (r.prior_class[v] == obsolete) {
+      cand_index.Insert(pg.key(v), static_cast<uint32_t>(cand.size()));
+      cand.push_back(static_cast<uint32_t>(v));
     }
+  // Two voxels: across a one-voxel gap. The faces of one house often meet at a corner whose
+  // voxels the comparison keeps (a neighbour's wall, a tree, the ground share them); as two
+  // sets each face's footprint is a guess, as one the corner spans its floor (development seed
+  // 1, session 2: delta recall 0.69 -> 0.95).
+  constexpr int kReach = 2;
+  size_t num_sets = 0;
+  const std::vector<int32_t> set_of_cand = ConnectedSets(pg, cand, cand_index, &num_sets, kReach);
+  std::vector<std::vector<uint32_t>> members_of(num_sets);
+  for (size_t k = 0; k < cand.size(); ++k) {
+    out.set_of[cand[k]] = set_of_cand[k];
+    members_of[static_cast<size_t>(set_of_cand[k])].push_back(cand[k]);
+  }
+  out.box.resize(num_sets);
+  for (size_t id = 0; id < num_sets; ++id) {
+    const std::vector<uint32_t>& members = members_of[id];
+    for (uint32_t u : members) out.box[id].extend(pg.centroids[u].head<2>());
     Eigen::Vector2f c = Eigen::Vector2f::Zero();
     float top = -std::numeric_limits<float>::infinity();
     for (uint32_t u : members) {
@@ -318,14 +343,15 @@ ObsoleteSets FindObsoleteSets(const VoxelChangeResult& r) {
     }
     if (w4 > 0 && std::hypot(c4, s4) > 0.5 * w4) {  // agreeing walls (random: ~0)
       const double theta = 0.25 * std::atan2(s4, c4);
-      Eigen::Vector2f a(static_cast<float>(std::cos(theta)), static_cast<float>(std::sin(theta)));
+      const Eigen::Vector2f a(static_cast<float>(std::cos(theta)), static_cast<float>(std::sin(theta)));
+      const Eigen::Vector2f b(-a.y(), a.x());
       float spread_a = 0.0f, spread_b = 0.0f;  // the longer side is the major axis
       for (uint32_t u : members) {
         const Eigen::Vector2f d = pg.centroids[u].head<2>() - c;
         spread_a += d.dot(a) * d.dot(a);
-        spread_b += (d.x() * -a.y() + d.y() * a.x()) * (d.x() * -a.y() + d.y() * a.x());
+        spread_b += d.dot(b) * d.dot(b);
       }
-      ax = spread_a >= spread_b ? a : Eigen::Vector2f(-a.y(), a.x());
+      ax = spread_a >= spread_b ? a : b;
     }
     const Eigen::Vector2f mi(-ax.y(), ax.x());
     const float h = 0.5f * pg.voxel_size_m;  // a voxel's own half width
@@ -361,35 +387,6 @@ std::vector<uint8_t> TallSets(const ObsoleteSets& sets, const std::vector<Eigen:
     tall[k] = origin_tree.Nearest(c, &j, &d2) && sets.top_z[k] > origins[j].z();
   }
   return tall;
-}
-
-// 26-connected sets among the voxels `cand` of g (cand_index: key -> position in cand): the set
-// id of each, ids 0..*num_sets-1.
-std::vector<int32_t> ConnectedSets(const SemanticVoxelGrid& g, const std::vector<uint32_t>& cand,
-                                   const VoxelMap& cand_index, size_t* num_sets) {
-  std::vector<int32_t> set_of(cand.size(), -1);
-  std::vector<uint32_t> stack;
-  int32_t count = 0;
-  for (size_t s0 = 0; s0 < cand.size(); ++s0) {
-    if (set_of[s0] >= 0) continue;
-    const int32_t id = count++;
-    set_of[s0] = id;
-    stack.assign(1, static_cast<uint32_t>(s0));
-    while (!stack.empty()) {
-      const VoxelKey key = g.key(cand[stack.back()]);
-      stack.pop_back();
-      for (int dz = -1; dz <= 1; ++dz)
-        for (int dy = -1; dy <= 1; ++dy)
-          for (int dx = -1; dx <= 1; ++dx) {
-            const uint32_t n = cand_index.Find({key.x + dx, key.y + dy, key.z + dz});
-            if (n == VoxelMap::kEmpty || set_of[n] >= 0) continue;
-            set_of[n] = id;
-            stack.push_back(n);
-          }
-    }
-  }
-  *num_sets = static_cast<size_t>(count);
-  return set_of;
 }
 
 // Step 7: session voxels the comparison calls new become newly explored unless, for one voxel
