@@ -313,6 +313,10 @@ Result<std::vector<int32_t>> ClusterCandidates(const PointCloud& cloud, const st
   return per_point;
 }
 
+// Defined below, with the other surface comparisons.
+Eigen::Vector3f RegistrationOffset(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
+                                   const KdTree3f& fixed_tree, float plane_radius_m, float max_offset_m);
+
 }  // namespace
 
 const char* RemovalReasonName(RemovalReason r) {
@@ -611,13 +615,102 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       }
     }, p.num_threads, /*min_per_thread=*/1);
   }
+  // Per prior cluster: the offset between the session's and the prior's views of the static
+  // surroundings (a ring around the cluster's box), undone before the session's surface there is
+  // compared with the cluster's. The two views of an unmoved surface are offset by the
+  // registration error, which a rotation error makes vary over the map (0.02 deg at 100 m is
+  // 3.5 cm); overlap_distance_m sits at the sensor's noise, below it. heldout_bench's town,
+  // development seed 5, hdl64e, no labels: a session aligned 0.045 m off put a building wing's
+  // face 0.05 m from the prior's, agreement 0.12, and the wing went with the parts the session
+  // never saw. Measured on the
+  // surroundings, not on the object itself: fitted on the object, the offset would also absorb
+  // another car parked in the same bay a few centimetres off. At most three sigmas of the views'
+  // registration offset; the ring reaches kRing_m beyond the box (the nearest ground and
+  // facades; the rotation error's lever arm changes by millimetres over it).
+  constexpr float kRing_m = 4.0f, kRingCell_m = 1.0f, kInner_m = 0.5f;
+  const float max_offset = static_cast<float>(3.0 * views_registration_sigma_m);
+  std::vector<Eigen::Vector3f> offset(nc, Eigen::Vector3f::Zero());
+  std::vector<uint8_t> offset_known(nc, 0);
+  // The static surroundings: points of no cluster (a neighbouring car re-parked in the next bay
+  // would drag the offset with it), grouped in kRingCell_m cells. Gathered once, when first needed.
+  PointCloud prior_static, session_static;
+  std::optional<VoxelGrouping> prior_cells, session_cells;
+  const bool offsets_apply = max_offset > 0 && !prior.empty() && !session.empty();
+  auto gather_static = [&] {
+    if (prior_cells) return;
+    for (size_t i = 0; i < prior.size(); ++i)
+      if (r.prior_cluster[i] < 0 && r.prior_keep[i]) prior_static.points.push_back(prior.points[i]);
+    for (size_t i = 0; i < session.size(); ++i)
+      if (r.session_cluster[i] < 0 && r.session_keep[i]) session_static.points.push_back(session.points[i]);
+    prior_cells = GroupByVoxel(prior_static.points, kRingCell_m);
+    session_cells = GroupByVoxel(session_static.points, kRingCell_m);
+  };
+  auto ring_points = [&](const VoxelGrouping& g, const PointCloud& cloud, const Eigen::AlignedBox3f& inner) {
+    const Eigen::AlignedBox3f outer(inner.min() - Eigen::Vector3f(kRing_m, kRing_m, 1.0f),
+                                    inner.max() + Eigen::Vector3f(kRing_m, kRing_m, 1.0f));
+    const VoxelKey lo = ToVoxelKey(outer.min(), 1.0f / kRingCell_m), hi = ToVoxelKey(outer.max(), 1.0f / kRingCell_m);
+    PointCloud out;
+    for (int32_t x = lo.x; x <= hi.x; ++x)
+      for (int32_t y = lo.y; y <= hi.y; ++y)
+        for (int32_t z = lo.z; z <= hi.z; ++z) {
+          const uint32_t v = g.index.Find({x, y, z});
+          if (v == VoxelMap::kEmpty) continue;
+          for (uint32_t k = g.offsets[v]; k < g.offsets[v + 1]; ++k) {
+            const Eigen::Vector3f& q = cloud.points[g.order[k]];
+            if (outer.contains(q) && !inner.contains(q)) out.points.push_back(q);
+          }
+        }
+    return out;
+  };
+  // The offset to add to the session's points at prior cluster c's place, to put them in the
+  // prior's view of it (0 where the ring holds too little of either view). Reads only.
+  auto estimate_offset = [&](size_t c) -> Eigen::Vector3f {
+    if (surface[c].empty()) return Eigen::Vector3f::Zero();
+    Eigen::AlignedBox3f inner;
+    for (const Eigen::Vector3f& x : surface[c]) inner.extend(x);
+    inner.min() -= Eigen::Vector3f::Constant(kInner_m);
+    inner.max() += Eigen::Vector3f::Constant(kInner_m);
+    const PointCloud pr = ring_points(*prior_cells, prior_static, inner);
+    const PointCloud se = ring_points(*session_cells, session_static, inner);
+    if (pr.size() < 30 || se.size() < 30) return Eigen::Vector3f::Zero();
+    const std::vector<Eigen::Vector3f> pr_down = VoxelDownsample(pr, kShapeVoxel).points;
+    const KdTree3f pr_tree(pr_down);
+    return RegistrationOffset(VoxelDownsample(se, kShapeVoxel).points, pr_down, pr_tree, p.surface_plane_radius_m,
+                              max_offset);
+  };
+  auto offset_at = [&](size_t c) -> Eigen::Vector3f {
+    if (!offset_known[c] && offsets_apply) {
+      gather_static();
+      offset[c] = estimate_offset(c);
+    }
+    offset_known[c] = 1;
+    return offset[c];
+  };
+  // The associated prior clusters' offsets, on every core (the rest, few, when first asked).
+  if (offsets_apply) {
+    std::vector<uint32_t> associated;
+    for (size_t a = 0; a < num_prior_clusters; ++a)
+      if (r.clusters[a].associated >= 0) associated.push_back(static_cast<uint32_t>(a));
+    if (!associated.empty()) {
+      gather_static();
+      ParallelFor(associated.size(), [&](size_t b, size_t e) {
+        for (size_t k = b; k < e; ++k) offset[associated[k]] = estimate_offset(associated[k]);
+      }, p.num_threads, /*min_per_thread=*/1);
+      for (uint32_t a : associated) offset_known[a] = 1;
+    }
+  }
+  auto shifted = [](std::vector<Eigen::Vector3f> pts, const Eigen::Vector3f& d) {
+    for (auto& x : pts) x += d;
+    return pts;
+  };
   std::vector<uint8_t> same_as_associated(nc, 0);
   for (size_t a = 0; a < num_prior_clusters; ++a) {
     const int b = r.clusters[a].associated;
     if (b < 0) continue;
     const KdTree3f ta(surface[a]);
     float overlap = 0, shift = -1;
-    same_as_associated[a] = same_as_associated[b] = same_object(between_views, ta, surface[a], surface[b], &overlap, &shift);
+    same_as_associated[a] = same_as_associated[b] =
+        same_object(between_views, ta, surface[a], shifted(surface[b], offset_at(a)), &overlap, &shift);
     r.clusters[a].overlap = r.clusters[b].overlap = overlap;
     r.clusters[a].shift_m = r.clusters[b].shift_m = shift;
   }
@@ -855,7 +948,8 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       for (int32_t b : overlapping[c])
         for (const Eigen::Vector3f& x : surface[static_cast<size_t>(b)])
           if (near_box.contains(x.head<2>())) there.push_back(x);
-      obs.push_back(sighting(in.session_start_s, same_object(between_views, tree, surface[c], there, nullptr, nullptr)));
+      obs.push_back(sighting(in.session_start_s,
+                             same_object(between_views, tree, surface[c], shifted(std::move(there), offset_at(c)), nullptr, nullptr)));
     } else if (has_scans && rep.scan_hits + rep.scan_passes > 0) {
       Observation o = session_level(in.session_start_s, rep.scan_hits >= rep.scan_passes ? 1 : 0);
       if (o.z && seen_before) o.p_false = p.same_object_p_false;  // the surface matched earlier sightings
@@ -1130,6 +1224,52 @@ double SurfaceAgreement(const std::vector<Eigen::Vector3f>& a, const std::vector
   }
   return static_cast<double>(on) / static_cast<double>(a.size());
 }
+
+namespace {
+
+// The translation (each axis within +-max_offset_m) that best puts `moved` on the planes of
+// `fixed` (PCA within plane_radius_m, as SurfaceAgreement fits them): Gauss-Newton on the
+// point-to-plane residuals, directions no plane constrains left at 0.
+Eigen::Vector3f RegistrationOffset(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
+                                   const KdTree3f& fixed_tree, float plane_radius_m, float max_offset_m) {
+  const std::vector<Eigen::Vector3f> pts = EvenlyThinned(moved, 1024);
+  // A direction is moved only when at least kMinPlanes points constrain it (H's eigenvalue is
+  // their count, the normals being unit): its offset is then a mean of that many residuals, the
+  // range noise (0.02 m) averaged to a few millimetres; a facade's three points among a
+  // thousand on the ground would otherwise set the horizontal offset alone.
+  constexpr double kMinPlanes = 10.0;
+  Eigen::Vector3d t = Eigen::Vector3d::Zero();
+  std::vector<std::pair<uint32_t, float>> near;
+  for (int it = 0; it < 5; ++it) {
+    Eigen::Matrix3d H = Eigen::Matrix3d::Zero();
+    Eigen::Vector3d g = Eigen::Vector3d::Zero();
+    for (const Eigen::Vector3f& q0 : pts) {
+      const Eigen::Vector3f q = q0 + t.cast<float>();
+      near.clear();
+      fixed_tree.Radius(q, plane_radius_m, near);
+      if (near.size() < 3) continue;
+      Eigen::Vector3d mean;
+      const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig = NeighbourhoodPca(fixed, near, &mean);
+      if (eig.eigenvalues()(1) <= 0.05 * eig.eigenvalues()(2)) continue;
+      const Eigen::Vector3d n = eig.eigenvectors().col(0);
+      const double r = n.dot(q.cast<double>() - mean);
+      if (std::abs(r) > 2.0 * max_offset_m) continue;  // another surface, not this one offset
+      H += n * n.transpose();
+      g += n * r;
+    }
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(H);
+    Eigen::Vector3d delta = Eigen::Vector3d::Zero();
+    for (int k = 0; k < 3; ++k) {
+      const double l = eig.eigenvalues()(k);
+      if (l >= kMinPlanes) delta -= eig.eigenvectors().col(k) * (eig.eigenvectors().col(k).dot(g) / l);
+    }
+    t = (t + delta).cwiseMax(-max_offset_m).cwiseMin(max_offset_m);
+    if (delta.norm() < 1e-4) break;
+  }
+  return t.cast<float>();
+}
+
+}  // namespace
 
 double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
                            float max_correspondence_m, int iterations, const KdTree3f* fixed_tree) {

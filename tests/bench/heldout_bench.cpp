@@ -646,12 +646,15 @@ void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pi
 // nearest static_session point (0.2-0.25 m: the sample was hit at the edge of kHit and the
 // registration error moved the return beyond tau; farther: persistence dropped it) and by
 // whether the ground or an object was hit there.
-void DiagnoseUnobserved(const Epoch& x, const Truth& t, int e, const pipeline::ProcessOutput& out,
-                        const PointCloud& prior_map) {
+void DiagnoseUnobserved(const sim::World& world, const std::vector<Epoch>& ep, const Epoch& x, const Truth& t, int e,
+                        const pipeline::ProcessOutput& out, const PointCloud& prior_map) {
   const KdTree3f tl(out.lifelong_map.points), tp(prior_map.points), ts(out.static_prior.points);
   std::map<std::pair<int, int>, std::array<size_t, 3>> cells;
   std::array<size_t, 3> all{0, 0, 0};
   size_t kept = 0;
+  std::map<uint32_t, size_t> by_object;
+  const Epoch& pe = ep[static_cast<size_t>(e - 1)];
+  const KdTree3f tpe(pe.cloud_map.points);
   for (const auto& p : t.change.prior_unobserved) {
     if (tl.AnyWithin(p, 0.2f)) {
       ++kept;
@@ -659,14 +662,32 @@ void DiagnoseUnobserved(const Epoch& x, const Truth& t, int e, const pipeline::P
     }
     const int why = !tp.AnyWithin(p, 0.2f) ? 0 : !ts.AnyWithin(p, 0.2f) ? 1 : 2;
     ++all[why];
+    if (why == 1) {  // the truth object the sample lies on (the prior epoch's nearest return)
+      uint32_t j = 0;
+      float d2 = 0;
+      uint32_t id = 0;
+      if (pe.cloud_map.size() && tpe.Nearest(p, &j, &d2) && d2 < 0.09f) id = pe.instance[j];
+      ++by_object[id];
+    }
     ++cells[{static_cast<int>(std::floor(p.x() / 5)) * 5, static_cast<int>(std::floor(p.y() / 5)) * 5}][why];
   }
   std::printf("DIAG unobserved s%d: %zu samples, kept %zu; lost: not in the prior map %zu, by persistence %zu, "
               "by the change stage %zu\n", e, t.change.prior_unobserved.size(), kept, all[0], all[1], all[2]);
+  for (const auto& [id, n] : by_object) {
+    const sim::Object* o = id ? world.FindObject(id) : nullptr;
+    std::printf("DIAG unobserved s%d by persistence on object %u (kind %d %s, class %u): %zu\n", e, id,
+                o ? static_cast<int>(o->kind) : -1, o ? o->note.c_str() : "ground/none", o ? o->semantic_class : 0u, n);
+  }
   for (const auto& [k, n] : cells)
-    if (n[0] + n[1] + n[2] >= 30)
+    if (n[0] + n[1] + n[2] >= 30) {
       std::printf("DIAG unobserved s%d cell (%d %d): prior map %zu, persistence %zu, change %zu\n", e, k.first,
                   k.second, n[0], n[1], n[2]);
+      if (n[1] >= 30) {
+        char prefix[48];
+        std::snprintf(prefix, sizeof prefix, "DIAG unobserved s%d  ", e);
+        PrintClustersNear(prefix, out.report, Eigen::Vector3f(k.first + 2.5f, k.second + 2.5f, 0.0f), 4.0f);
+      }
+    }
   const KdTree3f tss(out.static_session.points), tx(x.cloud_map.points);
   std::array<std::array<size_t, 4>, 2> lost{};  // [ground, object][nearest static_session <=0.2/0.25/0.3/more]
   size_t hit = 0;
@@ -810,7 +831,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
         DiagnoseDelta(ep, truth, e, *out, e == 1 ? (own.ok() ? &*own : nullptr) : pp.prior_sight_lines);
       }
       if (std::getenv("HB_DIAG_PERSIST")) DiagnosePersistent(*world, ep, e, *out);
-      if (std::getenv("HB_DIAG_UNOBS")) DiagnoseUnobserved(x, truth, e, *out, prior.cloud);
+      if (std::getenv("HB_DIAG_UNOBS")) DiagnoseUnobserved(*world, ep, x, truth, e, *out, prior.cloud);
       prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");
       prior.start_time_s = x.input.start_time_s;
       history = std::move(next);

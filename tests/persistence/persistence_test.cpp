@@ -690,6 +690,50 @@ TEST(PersistenceTest, HitsOnAPriorObjectCountOnlyWhenTheSurfaceThereIsTheSame) {
   }
 }
 
+// A session registered a few centimetres off (a rotation error of 0.02 deg is 3.5 cm 100 m away)
+// shifts every surface it saw by that much, the standing car's side and ends beyond
+// overlap_distance_m of the prior's view of them (agreement 0.17 with no offset undone, below
+// same_object_overlap). The offset is measured on the surroundings (the walls and the ground
+// around the car) and undone before the two views are compared: the car, unmoved, is the same
+// object and stays. Both for the associated session cluster and for a prior object whose place
+// the session hit where the session's cluster is beyond the association gate (the car's +x end
+// hidden by a new wall). That a car moved while its surroundings stayed still goes is
+// ACarReParkedCentimetresOffIsNotTheSameObjectUnmoved.
+TEST(PersistenceTest, AnUnmovedObjectIsTheSameThroughTheSessionsRegistrationOffset) {
+  const Box car{{2, -1, 0}, {6.5f, 0.8f, 1.5f}, sem::kCar, 1};
+  const Box hide_plus_x{{3.6f, -1.4f, 0}, {20.0f, -1.2f, 2.5f}, sem::kBuilding, 0};
+  // A cross wall beyond the car's +x end: with the long wall behind it, vertical planes of both
+  // horizontal directions around the car.
+  const Box cross{{9.0f, -3.0f, 0}, {9.3f, 3.0f, 4}, sem::kBuilding, 0};
+  // Off across both the car's side and its ends (only its top, one scan line, stays on the prior's
+  // surface): 1.6 sigmas a direction of the views' offset (0.02 m x sqrt(2)).
+  const Eigen::Vector3f off(0.045f, 0.045f, 0.0f);
+  const Scans prior = Simulate({kWall, cross, car}, 10, -15, 15);
+  for (bool hidden_end : {false, true}) {
+    Scans session = hidden_end ? Simulate({kWall, cross, car, hide_plus_x}, 12, -15, 15)
+                               : Simulate({kWall, cross, car}, 12, -15, 15);
+    for (auto& p : session.map.points) p += off;
+    for (auto& T : session.T_map_scan) T.translation() += off.cast<double>();
+    PersistenceInput in = EpochInput(prior.map, session, 1, nullptr);
+    in.registration_sigma_m = 0.02;
+    auto r = RunPersistence(in, PersistenceParams{});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    const ClusterReport* old_car = ClusterNear(*r, true, 4.25f);
+    ASSERT_NE(old_car, nullptr);
+    if (hidden_end) {
+      ASSERT_LT(old_car->associated, 0) << "the session's cluster must be outside the association gate";
+      ASSERT_GE(old_car->scan_hits, old_car->scan_passes);
+    } else {
+      ASSERT_GE(old_car->associated, 0);
+    }
+    std::ostringstream obs;
+    for (const Observation& o : old_car->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+    EXPECT_EQ(old_car->mpe_state, 1) << (hidden_end ? "+x end hidden" : "whole") << ": posterior "
+                                     << old_car->posterior << " overlap " << old_car->overlap << " observations"
+                                     << obs.str();
+  }
+}
+
 // Two sessions' scan lines cross a car's side (the plane y = 0) at different heights: every
 // point of one lies on the other's surface, though none is near one of the other's points. The
 // plane test sees that; point-to-point agreement (radius 0) does not; the same lines 0.1 m off
