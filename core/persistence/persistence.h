@@ -25,8 +25,9 @@
 //     Every past session at the place (history entries whose centroid lies in the cluster's
 //     footprint or whose footprint holds the cluster's centroid, the associated prior cluster,
 //     the prior map's points) is one more observation: the same surface unmoved (surface
-//     agreement + SurfaceDisplacement + EstimateSurfaceMotion, see PersistenceParams; a
-//     sighting that matches none is compared again with the cluster plus the sightings that
+//     agreement + SurfaceDisplacement + EstimateSurfaceMotion, see PersistenceParams; the
+//     session's view of a prior cluster that disagrees as registered is compared again with the
+//     registration offset of the static points around it undone; a sighting that matches none is compared again with the cluster plus the sightings that
 //     matched it) -> Z = 1 with the small same-object P_F; another surface (another car in the
 //     slot, this one moved) -> Z = 0 for this feature; space seen empty -> Z = 0. Leading
 //     zeros are dropped (the feature appears at its first sighting), so an object seen once has
