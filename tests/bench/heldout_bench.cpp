@@ -19,6 +19,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <map>
+#include <set>
 #include <optional>
 #include <sstream>
 #include <string>
@@ -130,6 +131,9 @@ struct Truth {
   std::vector<Eigen::Vector3f> transient;   // quasi-static + dynamic points of sessions 0..e
   std::vector<uint8_t> transient_states;
   std::vector<Eigen::Vector3f> persistent;  // points of static-by-persistence movable objects
+  /// ... of those returned by two or more of sessions 0..e: the ones a lifelong map can know are
+  /// persistent (one seen once comes and goes, as far as any map can tell, like a parked car).
+  std::vector<Eigen::Vector3f> persistent_seen_twice;
   eval::ChangeTruth change;                 // removed/added, unobserved prior, 5-class flags
   /// `change` with every added sample the session hit and every removed sample (observed or
   /// not): precision is judged against it, and the
@@ -178,6 +182,8 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
     if (hit(p, 0, e)) t.gt_hit_wide.points.push_back(p);
     if (hit(p, 0, e, kHitCoverage)) t.gt_hit.points.push_back(p);
   }
+  std::map<uint32_t, std::set<int>> persistent_sessions;  // object -> sessions returning it
+  std::vector<uint32_t> persistent_object;
   for (int k = 0; k <= e; ++k) {
     const Epoch& x = ep[static_cast<size_t>(k)];
     for (size_t i = 0; i < x.cloud_map.size(); ++i) {
@@ -186,9 +192,13 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
         t.transient_states.push_back(x.states[i]);
       } else if (PersistentVehicleReturn(world, x, i)) {
         t.persistent.push_back(x.cloud_map.points[i]);
+        persistent_object.push_back(x.instance[i]);
+        persistent_sessions[x.instance[i]].insert(k);
       }
     }
   }
+  for (size_t j = 0; j < t.persistent.size(); ++j)
+    if (persistent_sessions[persistent_object[j]].size() >= 2) t.persistent_seen_twice.push_back(t.persistent[j]);
   sim::SurfaceParams surf;
   surf.spacing_m = 0.25;
   const sim::SimSession* s = &ep[static_cast<size_t>(e)].sim;
@@ -256,7 +266,7 @@ Truth MakeTruth(const sim::World& world, const std::vector<Epoch>& ep, int e,
 struct Row {
   std::string method;
   double parked = 0, moving = 0, residue = 0, ghost = 0, coverage = 0, coverage_wide = 0, removed = 0,
-         unobserved = 0, persistent = 0;
+         unobserved = 0, persistent = 0, persistent_seen_twice = -1;  // -1: no such vehicle
   std::optional<eval::DeltaResult> delta;
   double recall_all_added = 0;  // delta recall over every added sample the session hit
   std::optional<eval::ChangeResult> change;
@@ -286,6 +296,11 @@ Row Measure(const std::string& method, const PointCloud& map, const Truth& t) {
                                     {.r_keep_m = 0.1f});
       s.ok())
     r.persistent = s->sa;
+  if (!t.persistent_seen_twice.empty()) {
+    const std::vector<uint8_t> static_state(t.persistent_seen_twice.size(), 0);
+    if (auto s = eval::EvaluateStates(t.persistent_seen_twice, static_state, map.points, {.r_keep_m = 0.1f}); s.ok())
+      r.persistent_seen_twice = s->sa;
+  }
   if (auto c = eval::EvaluateChanges(map, t.change, {.tau_m = 0.2f, .truth_radius_m = 0.2f}); c.ok()) {
     r.removed = c->removed_residue;
     r.unobserved = c->unobserved_kept;
@@ -752,7 +767,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
   for (const Epoch& x : ep) std::printf(" %zu", x.input.cloud.size());
   std::printf("; simulation + truth %.0f s.\n\n", Since(t0));
   std::printf("| session | method | parked+moving residue | parked / moving | ghost_ratio | coverage (hit in 0.125 m; in 0.2 m) | "
-              "removed residue (obs.) | unobserved kept | persistent vehicles | delta P / R (R of all added) | alignment | points |\n"
+              "removed residue (obs.) | unobserved kept | persistent vehicles (of those seen in 2+ sessions) | delta P / R (R of all added) | alignment | points |\n"
               "|---|---|---|---|---|---|---|---|---|---|---|---|\n");
   // mapkeep, chained as mapkeepd does.
   pipeline::MapInput prior = ep[0].input;
@@ -853,7 +868,8 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
                   cell(row.residue).c_str(), cell(row.parked).c_str(), cell(row.moving).c_str(), cell(row.ghost).c_str(),
                   (cell(row.coverage) + " (" + cell(row.coverage_wide) + ")").c_str(), cell(row.removed).c_str(),
                   cell(row.unobserved).c_str(),
-                  cell(row.persistent).c_str(),
+                  (cell(row.persistent) + " (" +
+                   (row.persistent_seen_twice < 0 ? std::string("none") : cell(row.persistent_seen_twice)) + ")").c_str(),
                   row.delta ? (cell(row.delta->precision) + " / " + cell(row.delta->recall_added) + " (" +
                                cell(row.recall_all_added) + ")").c_str() : "",
                   row.align.c_str(), row.points);
