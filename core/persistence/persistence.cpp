@@ -632,6 +632,9 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   // bay a few centimetres off. At most three sigmas of the views' registration offset; the ring
   // reaches kRing_m beyond the box (the nearest ground and facades; the rotation error's lever
   // arm changes by millimetres over it).
+  // kInner_m keeps the object's own edge out of its ring (a cluster's surface box misses the
+  // returns at its border that DBSCAN left out); kRingCell_m only groups the points for lookup
+  // (the ring is cut exactly from the cells' points, so it sets speed, not results).
   constexpr float kRing_m = 4.0f, kRingCell_m = 1.0f, kInner_m = 0.5f;
   const float max_offset = static_cast<float>(3.0 * views_registration_sigma_m);
   std::vector<Eigen::Vector3f> offset(nc, Eigen::Vector3f::Zero());
@@ -682,6 +685,8 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     inner.max() += Eigen::Vector3f::Constant(kInner_m);
     const PointCloud pr = ring_points(*prior_cells, prior_static, inner);
     const PointCloud se = ring_points(*session_cells, session_static, inner);
+    // Fewer than 30 points a side: a scrap of a ring (a few returns at the range limit), the
+    // offset left at 0 without a fit; above it kMinPlanes decides which directions move.
     if (pr.size() < 30 || se.size() < 30) return Eigen::Vector3f::Zero();
     const std::vector<Eigen::Vector3f> pr_down = VoxelDownsample(pr, kShapeVoxel).points;
     const KdTree3f pr_tree(pr_down);
