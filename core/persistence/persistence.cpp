@@ -584,11 +584,29 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
                          const std::vector<Eigen::Vector3f>& other, float* overlap, float* shift) {
     return SameObjectUnmoved(mine, mine_tree, other, t, p, views_registration_sigma_m, overlap, shift);
   };
+  // The prior's and the session's points on 1 m cells, for the points near a cluster (the
+  // prior's around session clusters below; both views' static surroundings of prior clusters,
+  // further down). Grouped once, when first needed.
+  constexpr float kCell_m = 1.0f;
+  std::optional<VoxelGrouping> prior_cells, session_cells;
+  auto cells_of = [&](std::optional<VoxelGrouping>& g, const PointCloud& cloud) -> const VoxelGrouping& {
+    if (!g) g = GroupByVoxel(cloud.points, kCell_m);
+    return *g;
+  };
+  // f(point index) for every point of g's cells from lo to hi (whole cells).
+  auto for_each_in_cells = [](const VoxelGrouping& g, const VoxelKey& lo, const VoxelKey& hi, auto&& f) {
+    for (int32_t x = lo.x; x <= hi.x; ++x)
+      for (int32_t y = lo.y; y <= hi.y; ++y)
+        for (int32_t z = lo.z; z <= hi.z; ++z) {
+          const uint32_t v = g.index.Find({x, y, z});
+          if (v == VoxelMap::kEmpty) continue;
+          for (uint32_t k = g.offsets[v]; k < g.offsets[v + 1]; ++k) f(g.order[k]);
+        }
+  };
   // Session clusters whose surface the prior map holds (any prior point, not only clusters).
   std::vector<uint8_t> held_by_prior(nc, 0);
   if (!prior.empty() && nc > num_prior_clusters) {
-    constexpr float kCell = 1.0f;
-    const VoxelGrouping pg = GroupByVoxel(prior.points, kCell);
+    const VoxelGrouping& pg = cells_of(prior_cells, prior);
     ParallelFor(nc - num_prior_clusters, [&](size_t b, size_t e) {
       for (size_t c = num_prior_clusters + b; c < num_prior_clusters + e; ++c) {
         Eigen::Vector3f lo = surface[c].front(), hi = lo;
@@ -596,19 +614,11 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
           lo = lo.cwiseMin(x);
           hi = hi.cwiseMax(x);
         }
-        const VoxelKey klo = ToVoxelKey(lo - Eigen::Vector3f::Constant(0.5f), 1.0f / kCell);
-        const VoxelKey khi = ToVoxelKey(hi + Eigen::Vector3f::Constant(0.5f), 1.0f / kCell);
-        std::vector<Eigen::Vector3f> local;
-        for (int32_t x = klo.x; x <= khi.x; ++x)
-          for (int32_t y = klo.y; y <= khi.y; ++y)
-            for (int32_t z = klo.z; z <= khi.z; ++z) {
-              const uint32_t v = pg.index.Find({x, y, z});
-              if (v == VoxelMap::kEmpty) continue;
-              for (uint32_t k = pg.offsets[v]; k < pg.offsets[v + 1]; ++k) local.push_back(prior.points[pg.order[k]]);
-            }
-        if (local.empty()) continue;
         PointCloud near_cloud;
-        near_cloud.points = std::move(local);
+        for_each_in_cells(pg, ToVoxelKey(lo - Eigen::Vector3f::Constant(0.5f), 1.0f / kCell_m),
+                          ToVoxelKey(hi + Eigen::Vector3f::Constant(0.5f), 1.0f / kCell_m),
+                          [&](uint32_t i) { near_cloud.points.push_back(prior.points[i]); });
+        if (near_cloud.empty()) continue;
         const PointCloud down = VoxelDownsample(near_cloud, kShapeVoxel);
         const KdTree3f tc(surface[c]);
         held_by_prior[c] = same_object(with_prior_points, tc, surface[c], down.points, nullptr, nullptr);
@@ -633,46 +643,25 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   // reaches kRing_m beyond the box (the nearest ground and facades; the rotation error's lever
   // arm changes by millimetres over it).
   // kInner_m keeps the object's own edge out of its ring (a cluster's surface box misses the
-  // returns at its border that DBSCAN left out); kRingCell_m only groups the points for lookup
-  // (the ring is cut exactly from the cells' points, so it sets speed, not results).
-  constexpr float kRing_m = 4.0f, kRingCell_m = 1.0f, kInner_m = 0.5f;
+  // returns at its border that DBSCAN left out).
+  constexpr float kRing_m = 4.0f, kInner_m = 0.5f;
   const float max_offset = static_cast<float>(3.0 * views_registration_sigma_m);
   std::vector<Eigen::Vector3f> offset(nc, Eigen::Vector3f::Zero());
   std::vector<uint8_t> offset_known(nc, 0);
-  // The static surroundings: points of no cluster (a neighbouring car re-parked in the next bay
-  // would drag the offset with it), grouped in kRingCell_m cells. Gathered once, when first needed.
-  PointCloud prior_static, session_static;
-  std::optional<VoxelGrouping> prior_cells, session_cells;
   const bool offsets_apply = max_offset > 0 && !prior.empty() && !session.empty();
-  auto gather_static = [&] {
-    if (prior_cells) return;
-    ParallelFor(2, [&](size_t b, size_t e) {  // the two views side by side
-      for (size_t side = b; side < e; ++side) {
-        const PointCloud& cloud = side == 0 ? prior : session;
-        const std::vector<int32_t>& cluster = side == 0 ? r.prior_cluster : r.session_cluster;
-        const std::vector<uint8_t>& keep = side == 0 ? r.prior_keep : r.session_keep;
-        PointCloud& out = side == 0 ? prior_static : session_static;
-        for (size_t i = 0; i < cloud.size(); ++i)
-          if (cluster[i] < 0 && keep[i]) out.points.push_back(cloud.points[i]);
-        (side == 0 ? prior_cells : session_cells) = GroupByVoxel(out.points, kRingCell_m);
-      }
-    }, p.num_threads, /*min_per_thread=*/1);
-  };
-  auto ring_points = [&](const VoxelGrouping& g, const PointCloud& cloud, const Eigen::AlignedBox3f& inner) {
+  // The static points of one view (of no cluster: a neighbouring car re-parked in the next bay
+  // would drag the offset with it) in the ring between `inner` and kRing_m beyond it, cut exactly
+  // from its cells' points (so the cell size sets speed, not the ring).
+  auto ring_points = [&](const VoxelGrouping& g, const PointCloud& cloud, const std::vector<int32_t>& cluster,
+                         const std::vector<uint8_t>& keep, const Eigen::AlignedBox3f& inner) {
     const Eigen::AlignedBox3f outer(inner.min() - Eigen::Vector3f(kRing_m, kRing_m, 1.0f),
                                     inner.max() + Eigen::Vector3f(kRing_m, kRing_m, 1.0f));
-    const VoxelKey lo = ToVoxelKey(outer.min(), 1.0f / kRingCell_m), hi = ToVoxelKey(outer.max(), 1.0f / kRingCell_m);
     PointCloud out;
-    for (int32_t x = lo.x; x <= hi.x; ++x)
-      for (int32_t y = lo.y; y <= hi.y; ++y)
-        for (int32_t z = lo.z; z <= hi.z; ++z) {
-          const uint32_t v = g.index.Find({x, y, z});
-          if (v == VoxelMap::kEmpty) continue;
-          for (uint32_t k = g.offsets[v]; k < g.offsets[v + 1]; ++k) {
-            const Eigen::Vector3f& q = cloud.points[g.order[k]];
-            if (outer.contains(q) && !inner.contains(q)) out.points.push_back(q);
-          }
-        }
+    for_each_in_cells(g, ToVoxelKey(outer.min(), 1.0f / kCell_m), ToVoxelKey(outer.max(), 1.0f / kCell_m),
+                      [&](uint32_t i) {
+                        const Eigen::Vector3f& q = cloud.points[i];
+                        if (cluster[i] < 0 && keep[i] && outer.contains(q) && !inner.contains(q)) out.points.push_back(q);
+                      });
     return out;
   };
   // The offset to add to the session's points at prior cluster c's place, to put them in the
@@ -683,8 +672,8 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     for (const Eigen::Vector3f& x : surface[c]) inner.extend(x);
     inner.min() -= Eigen::Vector3f::Constant(kInner_m);
     inner.max() += Eigen::Vector3f::Constant(kInner_m);
-    const PointCloud pr = ring_points(*prior_cells, prior_static, inner);
-    const PointCloud se = ring_points(*session_cells, session_static, inner);
+    const PointCloud pr = ring_points(*prior_cells, prior, r.prior_cluster, r.prior_keep, inner);
+    const PointCloud se = ring_points(*session_cells, session, r.session_cluster, r.session_keep, inner);
     // Fewer than 30 points a side: a scrap of a ring (a few returns at the range limit), the
     // offset left at 0 without a fit; above it kMinPlanes decides which directions move.
     if (pr.size() < 30 || se.size() < 30) return Eigen::Vector3f::Zero();
@@ -702,9 +691,14 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     const double after = SurfaceAgreement(probe, pr_down, pr_tree, p.overlap_distance_m, p.surface_plane_radius_m);
     return after > before ? t : Eigen::Vector3f::Zero();
   };
+  // Both views on cells before estimate_offset reads them from several threads.
+  auto group_views = [&] {
+    cells_of(prior_cells, prior);
+    cells_of(session_cells, session);
+  };
   auto offset_at = [&](size_t c) -> Eigen::Vector3f {
     if (!offset_known[c] && offsets_apply) {
-      gather_static();
+      group_views();
       offset[c] = estimate_offset(c);
     }
     offset_known[c] = 1;
@@ -738,7 +732,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   for (uint32_t a : pairs)
     if (!same_as_associated[a]) disagree.push_back(a);
   if (offsets_apply && !disagree.empty()) {
-    gather_static();
+    group_views();
     ParallelFor(disagree.size(), [&](size_t lo, size_t hi) {
       for (size_t k = lo; k < hi; ++k) {
         const uint32_t a = disagree[k];
@@ -1235,36 +1229,23 @@ Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> NeighbourhoodPca(const std::vecto
   return Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(cov);
 }
 
-}  // namespace
-
-double SurfaceAgreement(const std::vector<Eigen::Vector3f>& a, const std::vector<Eigen::Vector3f>& b,
-                        const KdTree3f& b_tree, float distance_m, float plane_radius_m) {
-  if (a.empty() || b.empty()) return 0.0;
-  std::vector<std::pair<uint32_t, float>> near;
-  size_t on = 0;
-  for (const Eigen::Vector3f& q : a) {
-    near.clear();
-    if (plane_radius_m > 0) b_tree.Radius(q, plane_radius_m, near);
-    if (near.size() >= 3) {
-      Eigen::Vector3d mean;
-      const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig = NeighbourhoodPca(b, near, &mean);
-      // A plane needs two spread directions; neighbours on one scan line define none.
-      if (eig.eigenvalues()(1) > 0.05 * eig.eigenvalues()(2)) {
-        on += std::abs(eig.eigenvectors().col(0).dot(q.cast<double>() - mean)) <= distance_m;
-        continue;
-      }
-    }
-    uint32_t j;
-    float d2;
-    on += b_tree.Nearest(q, &j, &d2) && d2 <= distance_m * distance_m;
-  }
-  return static_cast<double>(on) / static_cast<double>(a.size());
+// The plane through pts' points within radius_m of q (tree over pts; `near` is scratch): its
+// unit normal and a point on it. False where there is none: fewer than 3 neighbours, or
+// neighbours on one scan line (a plane needs two spread directions).
+bool LocalPlane(const std::vector<Eigen::Vector3f>& pts, const KdTree3f& tree, const Eigen::Vector3f& q,
+                float radius_m, std::vector<std::pair<uint32_t, float>>& near, Eigen::Vector3d* normal,
+                Eigen::Vector3d* point) {
+  near.clear();
+  tree.Radius(q, radius_m, near);
+  if (near.size() < 3) return false;
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig = NeighbourhoodPca(pts, near, point);
+  if (eig.eigenvalues()(1) <= 0.05 * eig.eigenvalues()(2)) return false;
+  *normal = eig.eigenvectors().col(0);
+  return true;
 }
 
-namespace {
-
 // The translation (each axis within +-max_offset_m) that best puts `moved` on the planes of
-// `fixed` (PCA within plane_radius_m, as SurfaceAgreement fits them): Gauss-Newton on the
+// `fixed` (LocalPlane within plane_radius_m, as SurfaceAgreement fits them): Gauss-Newton on the
 // point-to-plane residuals, directions no plane constrains left at 0.
 Eigen::Vector3f RegistrationOffset(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
                                    const KdTree3f& fixed_tree, float plane_radius_m, float max_offset_m) {
@@ -1279,15 +1260,10 @@ Eigen::Vector3f RegistrationOffset(const std::vector<Eigen::Vector3f>& moved, co
   for (int it = 0; it < 5; ++it) {
     Eigen::Matrix3d H = Eigen::Matrix3d::Zero();
     Eigen::Vector3d g = Eigen::Vector3d::Zero();
+    Eigen::Vector3d n, mean;
     for (const Eigen::Vector3f& q0 : pts) {
       const Eigen::Vector3f q = q0 + t.cast<float>();
-      near.clear();
-      fixed_tree.Radius(q, plane_radius_m, near);
-      if (near.size() < 3) continue;
-      Eigen::Vector3d mean;
-      const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig = NeighbourhoodPca(fixed, near, &mean);
-      if (eig.eigenvalues()(1) <= 0.05 * eig.eigenvalues()(2)) continue;
-      const Eigen::Vector3d n = eig.eigenvectors().col(0);
+      if (!LocalPlane(fixed, fixed_tree, q, plane_radius_m, near, &n, &mean)) continue;
       const double r = n.dot(q.cast<double>() - mean);
       if (std::abs(r) > 2.0 * max_offset_m) continue;  // another surface, not this one offset
       H += n * n.transpose();
@@ -1306,6 +1282,24 @@ Eigen::Vector3f RegistrationOffset(const std::vector<Eigen::Vector3f>& moved, co
 }
 
 }  // namespace
+
+double SurfaceAgreement(const std::vector<Eigen::Vector3f>& a, const std::vector<Eigen::Vector3f>& b,
+                        const KdTree3f& b_tree, float distance_m, float plane_radius_m) {
+  if (a.empty() || b.empty()) return 0.0;
+  std::vector<std::pair<uint32_t, float>> near;
+  size_t on = 0;
+  Eigen::Vector3d n, mean;
+  for (const Eigen::Vector3f& q : a) {
+    if (plane_radius_m > 0 && LocalPlane(b, b_tree, q, plane_radius_m, near, &n, &mean)) {
+      on += std::abs(n.dot(q.cast<double>() - mean)) <= distance_m;
+      continue;
+    }
+    uint32_t j;
+    float d2;
+    on += b_tree.Nearest(q, &j, &d2) && d2 <= distance_m * distance_m;
+  }
+  return static_cast<double>(on) / static_cast<double>(a.size());
+}
 
 double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std::vector<Eigen::Vector3f>& fixed,
                            float max_correspondence_m, int iterations, const KdTree3f* fixed_tree) {
