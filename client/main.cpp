@@ -3,6 +3,7 @@
 
 #include <iostream>
 
+#include "core/common/allocator.h"
 #include "client/cli.h"
 
 namespace mapkeep::cli {
@@ -10,6 +11,7 @@ void SetupAllCommands(CLI::App& app, Globals& g);
 }
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   CLI::App app{
       "mapkeep - lifelong LiDAR map server and tools.\n"
       "Aligns robot sessions to a site's map, removes what is not permanent, detects real\n"

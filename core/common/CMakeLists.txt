@@ -1,3 +1,3 @@
 mapkeep_add_library(mapkeep_common
-  SOURCES status.cpp cloud.cpp transform.cpp semantic.cpp voxel_hash.cpp kdtree.cpp
+  SOURCES allocator.cpp status.cpp cloud.cpp transform.cpp semantic.cpp voxel_hash.cpp kdtree.cpp
   DEPS Eigen3::Eigen Threads::Threads)

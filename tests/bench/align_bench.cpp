@@ -19,6 +19,7 @@
 #include <pcl/point_types.h>
 #include <pcl/registration/sample_consensus_prerejective.h>
 
+#include "core/common/allocator.h"
 #include "core/align/aligner.h"
 #include "core/common/voxel_hash.h"
 #include "core/sim/simulator.h"
@@ -164,6 +165,7 @@ Isometry3d FpfhPrerejective(const PointCloud& map, const PointCloud& session, bo
 }  // namespace
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   bool quick = false, skip_speed = false;
   int seeds = 50;
   float prefilter_m = align::AlignParams{}.prefilter_voxel_m;

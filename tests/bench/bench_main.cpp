@@ -17,6 +17,7 @@
 #include <string>
 #include <vector>
 
+#include "core/common/allocator.h"
 #include "core/common/cloud.h"
 #include "tests/bench/baselines.h"
 
@@ -31,6 +32,7 @@ void BenchScaleSweep(const std::string& preset, const PointCloud& prior, const P
 }  // namespace mapkeep::bench
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   bool quick = false;
   std::string section = "all";
   std::vector<std::string> presets;

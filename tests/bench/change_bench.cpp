@@ -17,6 +17,7 @@
 #include <set>
 #include <string>
 
+#include "core/common/allocator.h"
 #include "core/change/image_change.h"
 #include "core/change/voxel_change.h"
 #include "core/common/kdtree.h"
@@ -811,6 +812,7 @@ int Speed(size_t n) {
 }  // namespace mapkeep
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   std::setvbuf(stdout, nullptr, _IOLBF, 0);  // partial sections survive a crash or a timeout
   bool quick = false, speed = true, quality = true, diagnose = false, image = true, ray_truth = true;
   std::vector<uint64_t> seeds;

@@ -20,6 +20,7 @@
 #include <spdlog/sinks/null_sink.h>
 #include <spdlog/spdlog.h>
 
+#include "core/common/allocator.h"
 #include "daemon/backend_factory.h"
 #include "daemon/server.h"
 #include "proto/checksum.h"
@@ -53,6 +54,7 @@ std::string MakeArchive(const std::string& tmp, size_t bytes) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   bool quick = argc > 1 && std::string(argv[1]) == "--quick";
   const int kClients = 50;
   const int rounds = quick ? 60 : 300;

@@ -26,6 +26,7 @@
 #include <tuple>
 #include <vector>
 
+#include "core/common/allocator.h"
 #include "core/common/kdtree.h"
 #include "core/common/semantic.h"
 #include "core/common/transform.h"
@@ -914,6 +915,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
 }  // namespace mapkeep
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   using namespace mapkeep;
   Options o;
   for (int i = 1; i < argc; ++i) {

@@ -19,6 +19,7 @@
 #include <random>
 #include <string>
 
+#include "core/common/allocator.h"
 #include "core/io/cloud_io.h"
 
 namespace {
@@ -52,6 +53,7 @@ double BestSeconds(const std::function<bool()>& fn, int reps, double* cpu) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   size_t n = 10'000'000;
   for (int i = 1; i < argc; ++i) {
     if (std::strcmp(argv[i], "--quick") == 0) n = 1'000'000;

@@ -28,6 +28,7 @@
 #include <mutex>
 #include <thread>
 
+#include "core/common/allocator.h"
 #include "proto/client.h"
 #include "proto/session_archive.h"
 #include "storage/metadata.h"
@@ -252,6 +253,7 @@ ClaimResult RunClaims(testing::PgTestServer& pg, bool quick) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   const bool quick = argc > 1 && std::string(argv[1]) == "--quick";
   std::string why;
   testing::PgTestOptions po;

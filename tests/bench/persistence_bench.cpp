@@ -35,6 +35,7 @@
 #include <string>
 #include <vector>
 
+#include "core/common/allocator.h"
 #include "core/common/kdtree.h"
 #include "core/common/semantic.h"
 #include "core/common/voxel_hash.h"
@@ -108,6 +109,7 @@ struct Config {
 }  // namespace
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   sim::SitePreset preset = sim::SitePreset::kCampus;
   int epochs = 4, scans = -1;
   uint64_t seed = 1;

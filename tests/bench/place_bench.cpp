@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "core/common/allocator.h"
 #include "core/common/transform.h"
 #include "core/common/voxel_hash.h"
 #include "core/place/locate.h"
@@ -74,6 +75,7 @@ double PrAuc(std::vector<Query> q, double* recall_at_1) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   std::setvbuf(stdout, nullptr, _IOLBF, 0);
   std::string preset_name = "campus";
   uint64_t seed = 1;

@@ -17,6 +17,7 @@
 #include <functional>
 #include <string>
 
+#include "core/common/allocator.h"
 #include "core/sim/sim_internal.h"
 #include "core/sim/simulator.h"
 
@@ -179,6 +180,7 @@ void GridVsBrute() {
 }  // namespace
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   bool quick = false;
   for (int i = 1; i < argc; ++i)
     if (std::strcmp(argv[i], "--quick") == 0) quick = true;

@@ -33,6 +33,7 @@
 #include <random>
 #include <string>
 
+#include "core/common/allocator.h"
 #include "core/common/transform.h"
 #include "core/io/cloud_io.h"
 #include "core/io/session.h"
@@ -134,6 +135,7 @@ int MakeRegionMaps(const std::string& session_dir, const std::string& out_dir, i
 }  // namespace
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   if (argc >= 4 && !std::strcmp(argv[1], "--region-maps")) {
     int copies = 16;
     double tile = 25.0;

@@ -50,6 +50,7 @@
 #include <thread>
 #include <vector>
 
+#include "core/common/allocator.h"
 #include "core/common/transform.h"
 #include "core/common/voxel_hash.h"
 #include "core/io/cloud_io.h"
@@ -569,6 +570,7 @@ int Run(const Options& o) {
 }  // namespace mapkeep
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   using namespace mapkeep;
   Options o;
   auto ints = [](const std::string& s) {

@@ -23,6 +23,7 @@
 #include <random>
 #include <string>
 
+#include "core/common/allocator.h"
 #include "daemon/http_tiles.h"
 #include "storage/map_store.h"
 
@@ -69,6 +70,7 @@ Timing Time(F&& f) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  mapkeep::KeepFreedMemoryForReuse();
   uint64_t points = 40'000'000;
   std::string dir;
   for (int i = 1; i < argc; ++i) {

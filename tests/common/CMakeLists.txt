@@ -1,3 +1,3 @@
 mapkeep_add_test(common_test
-  SOURCES cloud_test.cpp transform_test.cpp voxel_hash_test.cpp kdtree_test.cpp
+  SOURCES allocator_test.cpp cloud_test.cpp transform_test.cpp voxel_hash_test.cpp kdtree_test.cpp
   DEPS mapkeep_common)

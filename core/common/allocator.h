@@ -1,0 +1,21 @@
+#pragma once
+// Process-wide allocator settings for the executables (mapkeep, mapkeepd, benches). Call once at
+// the start of main(), before any thread starts. Libraries never call it.
+
+namespace mapkeep {
+
+/// Keeps memory that a job freed in the heap for the next allocation instead of returning it to
+/// the kernel (glibc: M_MMAP_THRESHOLD 256 MiB, M_TRIM_THRESHOLD 512 MiB; no-op elsewhere).
+///
+/// Why: every stage allocates and frees arrays of a few to a few tens of MB (a cloud's fields,
+/// voxel groupings, KD-trees). With glibc's defaults each such array is a fresh mmap, and every
+/// page of it faults in when first written: on the 32-beam throughput bench (60 scans) page
+/// faults were ~6% of all CPU samples, most on the one thread that runs the serial parts.
+/// Measured on that bench (2 vCPU, throughput_bench --beams 32 --scans 60 --guess yes): wall
+/// 6.2-6.3 s -> 5.7-5.9 s, 64 beams 12.1 -> 11.1 s, peak RSS unchanged (0.51 / 1.03 GB).
+/// Arrays above 256 MiB are still mapped on their own (returned at once when freed); at most
+/// 512 MiB of free heap is kept at the top of an arena.
+/// Returns false if the C library refused a setting.
+bool KeepFreedMemoryForReuse();
+
+}  // namespace mapkeep
