@@ -368,8 +368,15 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
     const int k = std::max(5, params.k_correspondences);
     // One KD-tree per cloud and stage: the target's serves the covariances and every
     // correspondence search.
-    tgt_tree = std::make_unique<KdTree3f>(tgt_stage);
-    const KdTree3f src_tree(src_stage);
+    // The two trees are built at once (nanoflann builds one on one thread).
+    KdTree3f src_tree;
+    {
+      std::thread src_build;
+      if (params.num_threads != 1) src_build = std::thread([&] { src_tree.Build(src_stage); });
+      tgt_tree = std::make_unique<KdTree3f>(tgt_stage);
+      if (src_build.joinable()) src_build.join();
+      else src_tree.Build(src_stage);
+    }
     LazyCovariances src_cov(src_stage, src_tree, k, params.num_threads);
     LazyCovariances tgt_cov(tgt_stage, *tgt_tree, k, params.num_threads);
     const StageResult st = Optimise(src_stage, src_cov, tgt_stage, *tgt_tree, tgt_cov, max_corr, params, T);

@@ -898,13 +898,21 @@ Result<MapUpdate> UpdateMap(const PointCloud& prior_static_map,
       ++dropped;
     }
   }
-  auto with_change = [](PointCloud c, const std::vector<uint8_t>& cls, const std::vector<uint8_t>& keep) {
-    c.change = cls;
-    return c.Filter(keep);
+  // The kept points of c with their change classes (c itself is not copied: it is a whole map).
+  auto with_change = [](const PointCloud& c, const std::vector<uint8_t>& cls, const std::vector<uint8_t>& keep) {
+    PointCloud kept = c.Filter(keep);
+    kept.change.resize(kept.size());
+    for (size_t i = 0, k = 0; i < keep.size(); ++i)
+      if (keep[i]) kept.change[k++] = cls[i];
+    return kept;
   };
   // Lifelong map: prior (minus obsolete and ceded co-existing points) + session (minus ceded).
   out.lifelong_map = with_change(prior_static_map, prior_pt_class, prior_keep);
-  out.lifelong_map.Append(with_change(session_static_map, session_pt_class, session_keep));
+  {
+    PointCloud session_part = with_change(session_static_map, session_pt_class, session_keep);
+    out.lifelong_map.Reserve(out.lifelong_map.size() + session_part.size());
+    out.lifelong_map.Append(session_part);
+  }
   // Delta map: removed obsolete prior points (+ emerging session points).
   std::vector<uint8_t> session_delta(session_static_map.size(), 0);
   if (params.delta_includes_emerging)

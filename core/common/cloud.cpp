@@ -4,6 +4,8 @@
 #include <cmath>
 #include <sstream>
 
+#include "core/common/parallel.h"
+
 namespace mapkeep {
 
 const char* ChangeClassName(ChangeClass c) {
@@ -80,12 +82,18 @@ template <typename Index>
 PointCloud SelectImpl(const PointCloud& src, std::span<const Index> indices) {
   PointCloud out;
   out.points.resize(indices.size());
-  for (size_t k = 0; k < indices.size(); ++k) out.points[k] = src.points[indices[k]];
   ForEachFieldPair(out, src, [&](Field, auto& dst, const auto& from) {
-    if (from.empty()) return;
-    dst.resize(indices.size());
-    for (size_t k = 0; k < indices.size(); ++k) dst[k] = from[indices[k]];
+    if (!from.empty()) dst.resize(indices.size());
   });
+  // A gather of every field, on all cores in contiguous chunks: the static and delta clouds of
+  // a session (millions of points, nine fields) were ~5% of its processing, all on one thread.
+  ParallelFor(indices.size(), [&](size_t b, size_t e) {
+    for (size_t k = b; k < e; ++k) out.points[k] = src.points[indices[k]];
+    ForEachFieldPair(out, src, [&](Field, auto& dst, const auto& from) {
+      if (from.empty()) return;
+      for (size_t k = b; k < e; ++k) dst[k] = from[indices[k]];
+    });
+  }, 0, /*min_per_thread=*/65536);
   return out;
 }
 

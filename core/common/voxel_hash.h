@@ -78,6 +78,11 @@ class VoxelMap {
     }
   }
 
+  /// Makes this the map keys[v] -> v for every v (keys distinct; the previous content is
+  /// dropped), filled on `num_threads` threads (0 = hardware concurrency). Find answers as after
+  /// inserting them one by one; the slots (ForEach's order) may differ.
+  void AssignIndices(const std::vector<VoxelKey>& keys, int num_threads = 0);
+
   /// Calls fn(key, value) for every entry (unspecified order).
   template <typename Fn>
   void ForEach(Fn&& fn) const {

@@ -1077,8 +1077,23 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       if (r.session_cluster[i] < 0 && r.session_keep[i] && session.confidence[i] >= p.low_confidence &&
           IsCandidateClass(session_smooth[i], p))
         isolated.push_back(i);
-    const std::vector<Eigen::Vector3f> none;  // (the tree keeps a reference: no temporary)
-    const KdTree3f prior_tree(isolated.empty() ? none : prior.points);
+    // Any prior point within kHeld of q, read from the prior's 1 m cells (held_by_prior's): a
+    // KD-tree of the whole prior for these few queries took longer than all of them.
+    const VoxelGrouping* pg = isolated.empty() || prior.empty() ? nullptr : &cells_of(prior_cells, prior);
+    auto held_by_prior_point = [&](const Eigen::Vector3f& q) {
+      if (pg == nullptr) return false;
+      const VoxelKey lo = ToVoxelKey(q - Eigen::Vector3f::Constant(kHeld), 1.0f / kCell_m);
+      const VoxelKey hi = ToVoxelKey(q + Eigen::Vector3f::Constant(kHeld), 1.0f / kCell_m);
+      for (int32_t x = lo.x; x <= hi.x; ++x)
+        for (int32_t y = lo.y; y <= hi.y; ++y)
+          for (int32_t z = lo.z; z <= hi.z; ++z) {
+            const uint32_t v = pg->index.Find({x, y, z});
+            if (v == VoxelMap::kEmpty) continue;
+            for (uint32_t k = pg->offsets[v]; k < pg->offsets[v + 1]; ++k)
+              if ((prior.points[pg->order[k]] - q).squaredNorm() < kHeld * kHeld) return true;  // (as AnyWithin)
+          }
+      return false;
+    };
     auto on_remembered_surface = [&](const Eigen::Vector3f& q) {
       if (!p.use_history || in.history == nullptr) return false;
       for (const HistoryEntry& e : in.history->Entries(q, kShapeReach, in.session_start_s - 1.0)) {
@@ -1129,7 +1144,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       std::vector<std::pair<uint32_t, float>> near;
       for (size_t k = b; k < e; ++k) {
         const Eigen::Vector3f& q = session.points[isolated[k]];
-        remove[k] = !prior_tree.AnyWithin(q, kHeld) && !on_remembered_surface(q) &&
+        remove[k] = !held_by_prior_point(q) && !on_remembered_surface(q) &&
                     !kept_tree.AnyWithin(q, kKeptReach) && !hit_by_another_scan(isolated[k], near);
       }
     }, p.num_threads);

@@ -268,8 +268,9 @@ RunResult RunMapkeep(const pipeline::MapInput& prior, const pipeline::MapInput& 
       if (!st.ok()) r.error = "write: " + st.ToString();
       r.ok = st.ok();
       r.lifelong_points = out->lifelong_map.size();
+      // The aligner's own path (guess, coarse, ...), after place recognition when it was tried.
       r.align_path = out->report.locate.tried ? (out->report.locate.accepted ? "located" : "coarse search")
-                                              : "guess";
+                                              : out->report.alignment.path;
     }
   } catch (const std::bad_alloc&) {
     r.error = "out of memory (std::bad_alloc)";

@@ -27,6 +27,33 @@ TEST(VoxelMap, MatchesStdMapOnRandomKeys) {
   EXPECT_EQ(vm.Find({1000, 1000, 1000}), VoxelMap::kEmpty);
 }
 
+// The threaded fill finds every key at its index and nothing else, for any thread count (with
+// 300 k keys in 128 ranges, some runs of occupied slots reach a range's end and are set aside).
+TEST(VoxelMap, AssignIndicesFindsEveryKey) {
+  std::mt19937 rng(5);
+  std::uniform_int_distribution<int> d(-2000, 2000);
+  std::map<std::tuple<int, int, int>, uint32_t> ref;
+  std::vector<VoxelKey> keys;
+  while (keys.size() < 300000) {
+    const VoxelKey k{d(rng), d(rng), d(rng) / 100};
+    if (ref.emplace(std::make_tuple(k.x, k.y, k.z), static_cast<uint32_t>(keys.size())).second) keys.push_back(k);
+  }
+  for (int threads : {1, 2, 3, 8}) {
+    VoxelMap vm;
+    vm.Insert({1, 2, 3}, 99);  // dropped by the fill
+    vm.AssignIndices(keys, threads);
+    ASSERT_EQ(vm.size(), keys.size());
+    for (uint32_t v = 0; v < keys.size(); ++v) ASSERT_EQ(vm.Find(keys[v]), v) << threads << " threads";
+    size_t entries = 0;
+    vm.ForEach([&](const VoxelKey&, uint32_t) { ++entries; });
+    EXPECT_EQ(entries, keys.size());
+    for (int i = 0; i < 1000; ++i) {
+      const VoxelKey k{d(rng) + 5000, d(rng), d(rng)};
+      EXPECT_EQ(vm.Find(k), VoxelMap::kEmpty);
+    }
+  }
+}
+
 TEST(VoxelGrouping, EveryPointInItsVoxelOnce) {
   std::mt19937 rng(3);
   std::uniform_real_distribution<float> u(-5.f, 5.f);
@@ -43,6 +70,44 @@ TEST(VoxelGrouping, EveryPointInItsVoxelOnce) {
       EXPECT_EQ(ToVoxelKey(pts[i], 1.0f / vs), g.keys[v]);
     }
   for (int s : seen) EXPECT_EQ(s, 1);
+}
+
+// Above 2^17 points the grouping runs on all cores: its result must be the one-thread
+// definition exactly (voxels numbered by first point, each voxel's points in point order, the
+// index finding every key), for fine and coarse voxels and for points in scan order (runs of
+// points in one voxel) as well as scattered ones.
+TEST(VoxelGrouping, LargeInputsGroupedInFirstPointOrder) {
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(-40.f, 40.f), z(-2.f, 6.f);
+  std::vector<Eigen::Vector3f> pts;
+  for (int i = 0; i < 150000; ++i) pts.emplace_back(u(rng), u(rng), z(rng));
+  for (int i = 0; i < 150000; ++i) pts.emplace_back(0.001f * i, 0.0005f * i, 1.0f);  // a line
+  for (float vs : {0.05f, 0.3f, 3.0f}) {
+    const float inv = 1.0f / vs;
+    std::map<std::tuple<int, int, int>, uint32_t> id;
+    std::vector<VoxelKey> keys;
+    std::vector<std::vector<uint32_t>> members;
+    for (uint32_t i = 0; i < pts.size(); ++i) {
+      const VoxelKey k = ToVoxelKey(pts[i], inv);
+      auto [it, fresh] = id.emplace(std::make_tuple(k.x, k.y, k.z), static_cast<uint32_t>(keys.size()));
+      if (fresh) {
+        keys.push_back(k);
+        members.emplace_back();
+      }
+      members[it->second].push_back(i);
+    }
+    const VoxelGrouping g = GroupByVoxel(pts, vs);
+    ASSERT_EQ(g.num_voxels(), keys.size()) << vs;
+    ASSERT_EQ(g.offsets.size(), keys.size() + 1);
+    ASSERT_EQ(g.order.size(), pts.size());
+    for (size_t v = 0; v < keys.size(); ++v) {
+      ASSERT_EQ(g.keys[v], keys[v]) << "voxel " << v << " at " << vs << " m";
+      ASSERT_EQ(g.offsets[v + 1] - g.offsets[v], members[v].size());
+      for (size_t k = 0; k < members[v].size(); ++k) ASSERT_EQ(g.order[g.offsets[v] + k], members[v][k]);
+      ASSERT_EQ(g.index.Find(keys[v]), v);
+    }
+    EXPECT_EQ(g.index.size(), keys.size());
+  }
 }
 
 TEST(VoxelDownsample, CentroidPerVoxel) {
