@@ -242,7 +242,7 @@ StageResult Optimise(const std::vector<Eigen::Vector3f>& src, LazyCovariances& s
       for (size_t i = b; i < e; ++i) {
         uint32_t j;
         float d2;
-        corr[i] = tgt_tree.Nearest(Tf * src[i], &j, &d2) && d2 <= max_sq ? j : kNone;
+        corr[i] = tgt_tree.NearestWithin(Tf * src[i], max_sq, &j, &d2) ? j : kNone;
       }
     }, params.num_threads);
     std::vector<uint32_t> matched_src, matched_tgt;
@@ -287,7 +287,7 @@ StageResult Optimise(const std::vector<Eigen::Vector3f>& src, LazyCovariances& s
       for (size_t i = blk * kBlock; i < std::min(n, (blk + 1) * kBlock); ++i) {
         uint32_t j;
         float d2;
-        if (tgt_tree.Nearest(Tf * src[i], &j, &d2) && d2 <= max_sq) {
+        if (tgt_tree.NearestWithin(Tf * src[i], max_sq, &j, &d2)) {
           sq[blk] += d2;
           ++cnt[blk];
         }

@@ -76,7 +76,9 @@ void CompareGrids(const SemanticVoxelGrid& query, const std::vector<uint8_t>& in
           if (!all_voxels && !in_overlap[v]) continue;
           uint32_t r = 0;
           float d2 = 0;
-          tree.Nearest(query.centroids[v], &r, &d2);
+          // Nothing within the larger of the two distances: farther than both (below).
+          if (!tree.NearestWithin(query.centroids[v], std::max(tau_d2, absent2), &r, &d2))
+            d2 = std::numeric_limits<float>::infinity();
           if (d2 <= tau_d2) continue;
           if (d2 > absent2) {
             A[v] = 1;

@@ -55,6 +55,30 @@ struct AppendResultSet {
   float worstDist() const { return radius; }
 };
 
+// The nearest point closer than an initial bound. nanoflann offers a leaf's points with a
+// distance below worstDist() (read once per leaf); replacing only on a strictly smaller distance
+// keeps the first of equal ones, as its KNNResultSet with k = 1 does. Its traversal order does
+// not depend on the bound, and a node holding the nearest point is never pruned (its distance
+// bound is <= the nearest distance <= worstDist()), so the answer is Nearest's whenever that
+// lies within the bound.
+struct NearestResultSet {
+  float worst;
+  uint32_t index = 0;
+  bool found = false;
+  void init() {}
+  size_t size() const { return found ? 1 : 0; }
+  bool full() const { return true; }
+  bool addPoint(float dist, uint32_t i) {
+    if (dist < worst) {
+      worst = dist;
+      index = i;
+      found = true;
+    }
+    return true;
+  }
+  float worstDist() const { return worst; }
+};
+
 }  // namespace
 
 struct KdTree3f::Impl {
@@ -153,6 +177,18 @@ bool KdTree3f::Nearest(const Eigen::Vector3f& q, uint32_t* index, float* dist_sq
   return Knn(q, 1, index, dist_sq) == 1;
 }
 
+bool KdTree3f::NearestWithin(const Eigen::Vector3f& q, float max_dist_sq, uint32_t* index, float* dist_sq) const {
+  if (size() == 0 || !(max_dist_sq >= 0)) return false;
+  // Strictly below the next float up: a point at exactly max_dist_sq is found, as in
+  // `Nearest(...) && d2 <= max_dist_sq`.
+  NearestResultSet rs{std::nextafter(max_dist_sq, std::numeric_limits<float>::infinity())};
+  impl_->tree->findNeighbors(rs, q.data(), nanoflann::SearchParams());
+  if (!rs.found) return false;
+  *index = rs.index;
+  *dist_sq = rs.worst;
+  return true;
+}
+
 size_t KdTree3f::Knn(const Eigen::Vector3f& q, size_t k, uint32_t* indices, float* dists_sq) const {
   if (size() == 0 || k == 0) return 0;
   nanoflann::KNNResultSet<float, uint32_t> rs(k);
@@ -181,13 +217,19 @@ std::vector<float> NearestDistances(const std::vector<Eigen::Vector3f>& query,
                                     int num_threads) {
   std::vector<float> d(query.size(), std::numeric_limits<float>::infinity());
   if (reference.size() == 0) return d;
+  const float bound_sq = max_distance_m * 1.001f * (max_distance_m * 1.001f);
   ParallelFor(
       query.size(),
       [&](size_t b, size_t e) {
         for (size_t i = b; i < e; ++i) {
           uint32_t idx;
           float dsq;
-          if (reference.Nearest(query[i], &idx, &dsq)) {
+          // Bounded a little above max_distance_m: the check below (on the square root, as
+          // always) decides, so the answers are those of an unbounded search.
+          const bool found = max_distance_m > 0
+                                 ? reference.NearestWithin(query[i], bound_sq, &idx, &dsq)
+                                 : reference.Nearest(query[i], &idx, &dsq);
+          if (found) {
             const float dist = std::sqrt(dsq);
             d[i] = (max_distance_m > 0 && dist > max_distance_m)
                        ? std::numeric_limits<float>::infinity()

@@ -32,6 +32,10 @@ class KdTree3f {
 
   /// Nearest neighbour: returns false when the tree is empty. dist_sq is squared metres.
   bool Nearest(const Eigen::Vector3f& q, uint32_t* index, float* dist_sq) const;
+  /// The nearest neighbour if its squared distance is <= max_dist_sq, else false: the same
+  /// point as Nearest (ties too), found faster because the search starts from that bound (a
+  /// correspondence search that drops pairs beyond a distance anyway).
+  bool NearestWithin(const Eigen::Vector3f& q, float max_dist_sq, uint32_t* index, float* dist_sq) const;
   /// k nearest, ascending distance; returns how many were found (<= k).
   size_t Knn(const Eigen::Vector3f& q, size_t k, uint32_t* indices, float* dists_sq) const;
   /// All points within `radius_m`, appended as (index, squared distance), unsorted.

@@ -273,7 +273,7 @@ Result<std::vector<int32_t>> ClusterCandidates(const PointCloud& cloud, const st
         if (db.labels[i] >= 0 && members[db.labels[i]].size() >= p.min_cluster_points) continue;
         uint32_t j;
         float d2;
-        if (tree.Nearest(pts[i], &j, &d2) && d2 <= r2) members[core_cluster[j]].push_back(cand[i]);
+        if (tree.NearestWithin(pts[i], r2, &j, &d2)) members[core_cluster[j]].push_back(cand[i]);
       }
     }
   }
@@ -387,7 +387,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       for (size_t i = b; i < e; ++i) {
         uint32_t j;
         float d2;
-        if (tree.Nearest(prior.points[i], &j, &d2) && d2 <= r2) r.prior_labels[i] = session.label[j];
+        if (tree.NearestWithin(prior.points[i], r2, &j, &d2)) r.prior_labels[i] = session.label[j];
       }
     }, p.num_threads);
   }
@@ -1311,7 +1311,7 @@ double SurfaceAgreement(const std::vector<Eigen::Vector3f>& a, const std::vector
     }
     uint32_t j;
     float d2;
-    on += b_tree.Nearest(q, &j, &d2) && d2 <= distance_m * distance_m;
+    on += b_tree.NearestWithin(q, distance_m * distance_m, &j, &d2);
   }
   return static_cast<double>(on) / static_cast<double>(a.size());
 }
@@ -1333,7 +1333,7 @@ double SurfaceDisplacement(const std::vector<Eigen::Vector3f>& moved, const std:
       const Eigen::Vector3f cur(static_cast<float>(xy.x()), static_cast<float>(xy.y()), q.z());
       uint32_t j;
       float d2;
-      if (tree.Nearest(cur, &j, &d2) && d2 <= max_sq) pairs.emplace_back(q.head<2>().cast<double>(), fixed[j].head<2>().cast<double>());
+      if (tree.NearestWithin(cur, max_sq, &j, &d2)) pairs.emplace_back(q.head<2>().cast<double>(), fixed[j].head<2>().cast<double>());
     }
     if (pairs.size() < 3) break;
     Eigen::Vector2d ma = Eigen::Vector2d::Zero(), mb = Eigen::Vector2d::Zero();
@@ -1412,7 +1412,7 @@ SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, c
       const Eigen::Vector2d xy = apply(q, yaw, t);
       uint32_t j;
       float d2;
-      if (!tree.Nearest(Eigen::Vector3f(static_cast<float>(xy.x()), static_cast<float>(xy.y()), q.z()), &j, &d2) || d2 > max_sq) continue;
+      if (!tree.NearestWithin(Eigen::Vector3f(static_cast<float>(xy.x()), static_cast<float>(xy.y()), q.z()), max_sq, &j, &d2)) continue;
       const Eigen::Vector2d n = normal_of(j);
       if (n.isZero()) continue;
       const double r = n.dot(xy - fixed[j].head<2>().cast<double>());
