@@ -129,6 +129,47 @@ TEST(KdTree3f, NearestDistanceIsBruteForceBitForBit) {
 
 // InBox returns exactly the points inside the box (bounds inclusive), duplicates and points on
 // the box faces included; LeafRanges tile LeafOrder.
+// NearestWithin answers as `Nearest(...) && d2 <= bound`: the same index (also among duplicate
+// points and equal distances on a grid), the same distance, nothing beyond the bound, and a
+// point at exactly the bound found.
+TEST(KdTree3f, NearestWithinIsNearestUnderTheBound) {
+  std::vector<Eigen::Vector3f> pts = RandomPoints(20000, 9);
+  for (int i = 0; i < 2000; ++i) pts.push_back(pts[i * 7]);  // duplicates
+  for (int x = 0; x < 20; ++x)
+    for (int y = 0; y < 20; ++y) pts.emplace_back(20.0f + 0.5f * x, 0.5f * y, 0.0f);  // a grid: ties
+  const KdTree3f tree(pts);
+  std::vector<Eigen::Vector3f> queries = RandomPoints(5000, 10);
+  for (int x = 0; x < 40; ++x) queries.emplace_back(20.25f + 0.25f * x, 0.25f * x, 0.0f);  // between grid points
+  for (int i = 0; i < 500; ++i) queries.push_back(pts[i * 3] + Eigen::Vector3f(0.01f, 0.0f, 0.0f));
+  for (float bound : {0.0f, 0.01f, 0.05f, 0.3f, 2.0f}) {
+    const float bound_sq = bound * bound;
+    size_t found = 0;
+    for (const Eigen::Vector3f& q : queries) {
+      uint32_t j = 0, k = 0;
+      float d2 = 0, e2 = 0;
+      ASSERT_TRUE(tree.Nearest(q, &j, &d2));
+      const bool within = tree.NearestWithin(q, bound_sq, &k, &e2);
+      ASSERT_EQ(within, d2 <= bound_sq) << "bound " << bound;
+      if (!within) continue;
+      ++found;
+      EXPECT_EQ(k, j);
+      EXPECT_EQ(e2, d2);
+    }
+    if (bound >= 0.05f) {
+      EXPECT_GT(found, 500u) << "bound " << bound;  // the test saw hits
+    }
+  }
+  // A point at exactly the bound is within it.
+  uint32_t j = 0;
+  float d2 = 0;
+  ASSERT_TRUE(tree.Nearest(queries[0], &j, &d2));
+  uint32_t k = 0;
+  float e2 = 0;
+  EXPECT_TRUE(tree.NearestWithin(queries[0], d2, &k, &e2));
+  EXPECT_EQ(k, j);
+  EXPECT_FALSE(tree.NearestWithin(queries[0], std::nextafter(d2, 0.0f), &k, &e2) && e2 == d2);
+}
+
 TEST(KdTree3f, InBoxAndLeafRangesMatchBruteForce) {
   std::mt19937 rng(51);
   std::uniform_int_distribution<int> grid(-20, 20);
