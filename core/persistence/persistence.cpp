@@ -411,12 +411,6 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     // pass_scans[v]: distinct scans whose rays pass through v. Scans are processed by one
     // thread each, so a per-voxel "last scan" mark per thread chunk suffices; counts are atomic
     // free because each chunk writes its own array.
-    // Coarse occupancy (4 voxels a side): rays skip the fine DDA through empty air.
-    const float inv_coarse = inv_voxel / 4;
-    VoxelMap coarse(nv / 8 + 16);
-    for (size_t v = 0; v < nv; ++v)
-      coarse.Insert({g.keys[v].x >= 0 ? g.keys[v].x / 4 : (g.keys[v].x - 3) / 4, g.keys[v].y >= 0 ? g.keys[v].y / 4 : (g.keys[v].y - 3) / 4,
-                     g.keys[v].z >= 0 ? g.keys[v].z / 4 : (g.keys[v].z - 3) / 4}, 1);
     // Lowest occupied z layer per xy column; voxels within ground_layers of it are never called
     // dynamic (below), so rays do not count passes through them (most grazing checks are there).
     std::unordered_map<uint64_t, int32_t> column_min;
@@ -431,6 +425,14 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     std::vector<uint8_t> above_ground(nv);
     for (size_t v = 0; v < nv; ++v)
       above_ground[v] = g.keys[v].z - column_min.at(column(g.keys[v])) > p.ground_layers;
+    // Coarse occupancy (4 voxels a side) of the voxels above the ground, the only ones a pass
+    // is counted in: rays skip the fine DDA through empty air and over open ground.
+    const float inv_coarse = inv_voxel / 4;
+    VoxelMap coarse(nv / 8 + 16);
+    for (size_t v = 0; v < nv; ++v)
+      if (above_ground[v])
+        coarse.Insert({g.keys[v].x >= 0 ? g.keys[v].x / 4 : (g.keys[v].x - 3) / 4, g.keys[v].y >= 0 ? g.keys[v].y / 4 : (g.keys[v].y - 3) / 4,
+                       g.keys[v].z >= 0 ? g.keys[v].z / 4 : (g.keys[v].z - 3) / 4}, 1);
     std::vector<std::vector<uint32_t>> pass_parts;
     std::mutex mu;
     const float clear_sq = p.ray_clearance_m * p.ray_clearance_m;
