@@ -131,6 +131,17 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
   if (conf_pts.empty()) return labels;
   const VoxelGrouping g = GroupByVoxel(conf_pts, radius_m);
   const float inv = 1.0f / radius_m, r2 = radius_m * radius_m;
+  // The confident points and labels in voxel order (slot q holds point g.order[q]): a query
+  // reads its neighbour voxels' points contiguously instead of gathering them (the gather was
+  // most of this function's time on 64-beam sessions).
+  std::vector<Eigen::Vector3f> by_voxel_pts(conf_pts.size());
+  std::vector<uint16_t> by_voxel_labels(conf_pts.size());
+  ParallelFor(conf_pts.size(), [&](size_t b, size_t e) {
+    for (size_t q = b; q < e; ++q) {
+      by_voxel_pts[q] = conf_pts[g.order[q]];
+      by_voxel_labels[q] = conf_labels[g.order[q]];
+    }
+  }, p.num_threads);
   // Voxels next to (or holding) a confident candidate-class point: a confident non-candidate
   // point outside them has nothing to be outvoted by (most of a map: structure and ground).
   VoxelMap near_candidate;
@@ -164,20 +175,21 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
             const uint32_t v = g.index.Find({k.x + dx, k.y + dy, k.z + dz});
             if (v == VoxelMap::kEmpty) continue;
             for (uint32_t q = g.offsets[v]; q < g.offsets[v + 1] && total < kMaxVotes; ++q) {
-              const uint32_t j = g.order[q];
-              if ((conf_pts[j] - cloud.points[i]).squaredNorm() > r2) continue;
+              const Eigen::Vector3f& x = by_voxel_pts[q];
+              const uint16_t label = by_voxel_labels[q];
+              if ((x - cloud.points[i]).squaredNorm() > r2) continue;
               // Ground below a confident candidate point is not a vote against it: a walker's
               // feet stand on the ground (label noise on the ground lies in its surface).
-              if (confident && own_candidate && semantic::IsGroundClass(conf_labels[j]) &&
-                  conf_pts[j].z() < cloud.points[i].z() - kAboveGround_m)
+              if (confident && own_candidate && semantic::IsGroundClass(label) &&
+                  x.z() < cloud.points[i].z() - kAboveGround_m)
                 continue;
               // The mirror: an object above a ground point is no vote against the ground (the
               // ground around a car's wheels; a car's point labelled road lies in its surface).
-              if (confident && own_ground && IsCandidateClass(conf_labels[j], p) &&
-                  conf_pts[j].z() > cloud.points[i].z() + kAboveGround_m)
+              if (confident && own_ground && IsCandidateClass(label, p) &&
+                  x.z() > cloud.points[i].z() + kAboveGround_m)
                 continue;
-              auto it = std::find_if(votes.begin(), votes.end(), [&](const auto& x) { return x.first == conf_labels[j]; });
-              if (it == votes.end()) votes.emplace_back(conf_labels[j], 1);
+              auto it = std::find_if(votes.begin(), votes.end(), [&](const auto& y) { return y.first == label; });
+              if (it == votes.end()) votes.emplace_back(label, 1);
               else ++it->second;
               ++total;
             }
@@ -433,6 +445,11 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       if (above_ground[v])
         coarse.Insert({g.keys[v].x >= 0 ? g.keys[v].x / 4 : (g.keys[v].x - 3) / 4, g.keys[v].y >= 0 ? g.keys[v].y / 4 : (g.keys[v].y - 3) / 4,
                        g.keys[v].z >= 0 ? g.keys[v].z / 4 : (g.keys[v].z - 3) / 4}, 1);
+    // The session's points in voxel order, read contiguously by the rays' point checks.
+    std::vector<Eigen::Vector3f> by_voxel(session.size());
+    ParallelFor(session.size(), [&](size_t b, size_t e) {
+      for (size_t k = b; k < e; ++k) by_voxel[k] = session.points[g.order[k]];
+    }, p.num_threads);
     std::vector<std::vector<uint32_t>> pass_parts;
     std::mutex mu;
     const float clear_sq = p.ray_clearance_m * p.ray_clearance_m;
@@ -448,7 +465,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
             if (v == VoxelMap::kEmpty || !above_ground[v] || mark[v] == s) return;
             // The ray must pass where a point of the voxel was, not merely through its cube.
             for (uint32_t k2 = g.offsets[v]; k2 < g.offsets[v + 1]; ++k2) {
-              const Eigen::Vector3f w = session.points[g.order[k2]] - o;
+              const Eigen::Vector3f w = by_voxel[k2] - o;
               const float t = w.dot(u);
               if (t < t_end && (w - t * u).squaredNorm() <= clear_sq) {
                 mark[v] = static_cast<uint32_t>(s);
