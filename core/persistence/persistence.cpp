@@ -169,9 +169,19 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
       const bool own_ground = semantic::IsGroundClass(labels[i]);
       votes.clear();
       int total = 0;
+      // The point's place in its voxel (voxel units): a neighbour voxel whose nearest face,
+      // edge or corner lies beyond the radius holds no vote (a quarter of the 26, on average)
+      // and is not read. kSkipMargin keeps voxels whose points a float's rounding could still
+      // put within the radius (1e-3 voxels is 0.3 mm at 0.3 m; coordinates 100 m from the origin
+      // round at 8 um).
+      constexpr float kSkipMargin = 1.002f;  // (1 + 1e-3)^2
+      const Eigen::Vector3f f = cloud.points[i] * inv - Eigen::Vector3f(static_cast<float>(k.x), static_cast<float>(k.y), static_cast<float>(k.z));
+      auto gap = [](int d, float fr) { return d < 0 ? fr : d > 0 ? 1.0f - fr : 0.0f; };
       for (int dx = -1; dx <= 1 && total < kMaxVotes; ++dx)
         for (int dy = -1; dy <= 1 && total < kMaxVotes; ++dy)
           for (int dz = -1; dz <= 1 && total < kMaxVotes; ++dz) {
+            const float gx = gap(dx, f.x()), gy = gap(dy, f.y()), gz = gap(dz, f.z());
+            if (gx * gx + gy * gy + gz * gz > kSkipMargin) continue;
             const uint32_t v = g.index.Find({k.x + dx, k.y + dy, k.z + dz});
             if (v == VoxelMap::kEmpty) continue;
             for (uint32_t q = g.offsets[v]; q < g.offsets[v + 1] && total < kMaxVotes; ++q) {
