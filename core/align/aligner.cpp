@@ -41,10 +41,11 @@ int64_t CellKey(float x, float y, float inv) {
   return (ix << 32) ^ (iy & 0xffffffffLL);
 }
 
-PointCloud Prefilter(const PointCloud& in, float voxel_m) {
+// The points of `in` voxel-filtered: VoxelDownsample's points bit for bit, on all cores and
+// without copying the cloud first.
+PointCloud Prefilter(const PointCloud& in, float voxel_m, int num_threads) {
   PointCloud c;
-  c.points = in.points;
-  if (voxel_m > 0) c = VoxelDownsample(c, voxel_m);
+  c.points = voxel_m > 0 ? VoxelDownsamplePoints(in.points, voxel_m, num_threads) : in.points;
   return c;
 }
 
@@ -509,8 +510,8 @@ Result<AlignResult> AlignSession(const PointCloud& map_region, const PointCloud&
   if (auto e = CheckCloud(session_map, "session map"); !e.empty()) return Status::InvalidArgument(e);
   if (guess && !guess->matrix().allFinite())
     return Status::InvalidArgument("initial guess is not finite");
-  const PointCloud map = Prefilter(map_region, params.prefilter_voxel_m);
-  const PointCloud ses = Prefilter(session_map, params.prefilter_voxel_m);
+  const PointCloud map = Prefilter(map_region, params.prefilter_voxel_m, params.num_threads);
+  const PointCloud ses = Prefilter(session_map, params.prefilter_voxel_m, params.num_threads);
   const OverlapIndex overlap(map.points, params.overlap_cell_m);
   const Occupancy3d occupancy(map.points, overlap.cell_m());
   const Evaluator eval{map.points, ses.points, map_region.points, session_map.points,

@@ -6,7 +6,6 @@
 #include <limits>
 #include <map>
 #include <mutex>
-#include <unordered_map>
 #include <tuple>
 #include <numeric>
 #include <optional>
@@ -424,29 +423,34 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     const VoxelGrouping g = GroupByVoxel(session.points, p.voxel_m);
     const size_t nv = g.num_voxels();
     std::vector<uint32_t> hit_scans(nv, 0);
-    for (size_t v = 0; v < nv; ++v) {
+    ParallelFor(nv, [&](size_t b, size_t e) {
       std::vector<uint32_t> s;
-      for (uint32_t k = g.offsets[v]; k < g.offsets[v + 1]; ++k) s.push_back(session.scan_index[g.order[k]]);
-      std::sort(s.begin(), s.end());
-      hit_scans[v] = static_cast<uint32_t>(std::unique(s.begin(), s.end()) - s.begin());
-    }
+      for (size_t v = b; v < e; ++v) {
+        s.clear();
+        for (uint32_t k = g.offsets[v]; k < g.offsets[v + 1]; ++k) s.push_back(session.scan_index[g.order[k]]);
+        std::sort(s.begin(), s.end());
+        hit_scans[v] = static_cast<uint32_t>(std::unique(s.begin(), s.end()) - s.begin());
+      }
+    }, p.num_threads);
     // pass_scans[v]: distinct scans whose rays pass through v. Scans are processed by one
     // thread each, so a per-voxel "last scan" mark per thread chunk suffices; counts are atomic
     // free because each chunk writes its own array.
     // Lowest occupied z layer per xy column; voxels within ground_layers of it are never called
     // dynamic (below), so rays do not count passes through them (most grazing checks are there).
-    std::unordered_map<uint64_t, int32_t> column_min;
-    auto column = [](const VoxelKey& k) {
-      return (static_cast<uint64_t>(static_cast<uint32_t>(k.x)) << 32) | static_cast<uint32_t>(k.y);
-    };
-    column_min.reserve(nv / 4 + 16);
-    for (size_t v = 0; v < nv; ++v) {
-      auto [it, fresh] = column_min.emplace(column(g.keys[v]), g.keys[v].z);
-      if (!fresh) it->second = std::min(it->second, g.keys[v].z);
+    std::vector<uint32_t> column_of(nv);
+    std::vector<int32_t> column_min;
+    {
+      VoxelMap columns(nv / 4 + 16);
+      for (size_t v = 0; v < nv; ++v) {
+        const uint32_t next = static_cast<uint32_t>(column_min.size());
+        const uint32_t c = columns.Insert({g.keys[v].x, g.keys[v].y, 0}, next);
+        if (c == next) column_min.push_back(g.keys[v].z);
+        else column_min[c] = std::min(column_min[c], g.keys[v].z);
+        column_of[v] = c;
+      }
     }
     std::vector<uint8_t> above_ground(nv);
-    for (size_t v = 0; v < nv; ++v)
-      above_ground[v] = g.keys[v].z - column_min.at(column(g.keys[v])) > p.ground_layers;
+    for (size_t v = 0; v < nv; ++v) above_ground[v] = g.keys[v].z - column_min[column_of[v]] > p.ground_layers;
     // Coarse occupancy (4 voxels a side) of the voxels above the ground, the only ones a pass
     // is counted in: rays skip the fine DDA through empty air and over open ground.
     const float inv_coarse = inv_voxel / 4;
