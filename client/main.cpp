@@ -11,7 +11,7 @@ void SetupAllCommands(CLI::App& app, Globals& g);
 }
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   CLI::App app{
       "mapkeep - lifelong LiDAR map server and tools.\n"
       "Aligns robot sessions to a site's map, removes what is not permanent, detects real\n"

@@ -3,6 +3,6 @@
 #include "daemon/daemon_main.h"
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   return mapkeep::daemon::DaemonMain(argc, argv);
 }

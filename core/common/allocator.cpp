@@ -1,9 +1,13 @@
 #include "core/common/allocator.h"
 
 #include <cstdlib>  // defines __GLIBC__ on glibc
+#include <cstring>
+#include <fstream>
+#include <string>
 
 #if defined(__GLIBC__)
 #include <malloc.h>
+#include <unistd.h>
 #endif
 
 namespace mapkeep {
@@ -20,6 +24,33 @@ bool KeepFreedMemoryForReuse() {
 #else
   return true;
 #endif
+}
+
+void UseTransparentHugePages(char** argv) {
+#if defined(__GLIBC__) && (__GLIBC__ > 2 || (__GLIBC__ == 2 && __GLIBC_MINOR__ >= 35))
+  constexpr const char* kTunable = "glibc.malloc.hugetlb";
+  if (argv == nullptr || argv[0] == nullptr || std::getenv("MAPKEEP_NO_HUGEPAGES") != nullptr) return;
+  const char* tunables = std::getenv("GLIBC_TUNABLES");
+  if (tunables != nullptr && std::strstr(tunables, kTunable) != nullptr) return;  // set (by us or the user)
+  std::ifstream mode_file("/sys/kernel/mm/transparent_hugepage/enabled");
+  std::string mode;
+  std::getline(mode_file, mode);
+  if (mode.find("[madvise]") == std::string::npos) return;  // "always" has them, "never" refuses
+  std::string value = tunables != nullptr && *tunables != '\0' ? std::string(tunables) + ":" : std::string();
+  value += std::string(kTunable) + "=1";
+  if (setenv("GLIBC_TUNABLES", value.c_str(), 1) != 0) return;
+  execv("/proc/self/exe", argv);
+  // Only on failure: go on without huge pages, and do not leave the variable for children.
+  if (tunables != nullptr) setenv("GLIBC_TUNABLES", tunables, 1);
+  else unsetenv("GLIBC_TUNABLES");
+#else
+  (void)argv;
+#endif
+}
+
+void TuneAllocator(char** argv) {
+  UseTransparentHugePages(argv);
+  KeepFreedMemoryForReuse();
 }
 
 }  // namespace mapkeep

@@ -18,4 +18,20 @@ namespace mapkeep {
 /// Returns false if the C library refused a setting.
 bool KeepFreedMemoryForReuse();
 
+/// Asks for transparent huge pages for the heap: when the kernel gives them only to memory that
+/// asks (/sys/kernel/mm/transparent_hugepage/enabled is "madvise", Debian's default) and glibc's
+/// glibc.malloc.hugetlb tunable is not set yet, re-executes this program (/proc/self/exe, same
+/// argv and environment, same pid) once with glibc.malloc.hugetlb=1 added to GLIBC_TUNABLES; glibc
+/// reads tunables only at start-up, so there is no other way to set it from inside. Returns (and
+/// the program goes on as it is) when there is nothing to do, when MAPKEEP_NO_HUGEPAGES is set,
+/// or when the exec fails.
+///
+/// Why: KD-tree searches over maps of millions of points are TLB-bound; with 4 KiB pages
+/// `mapkeep evaluate` of 10 M vs 10 M points spent 6.5 s in its nearest-distance step, with huge
+/// pages 4.7 s (whole command 11.5 -> 9.1-9.3 s on the 2-vCPU machine of BENCHMARK.md).
+void UseTransparentHugePages(char** argv);
+
+/// Both of the above, huge pages first: the call for main().
+void TuneAllocator(char** argv);
+
 }  // namespace mapkeep

@@ -165,7 +165,7 @@ Isometry3d FpfhPrerejective(const PointCloud& map, const PointCloud& session, bo
 }  // namespace
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   bool quick = false, skip_speed = false;
   int seeds = 50;
   float prefilter_m = align::AlignParams{}.prefilter_voxel_m;

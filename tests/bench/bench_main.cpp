@@ -32,7 +32,7 @@ void BenchScaleSweep(const std::string& preset, const PointCloud& prior, const P
 }  // namespace mapkeep::bench
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   bool quick = false;
   std::string section = "all";
   std::vector<std::string> presets;

@@ -812,7 +812,7 @@ int Speed(size_t n) {
 }  // namespace mapkeep
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   std::setvbuf(stdout, nullptr, _IOLBF, 0);  // partial sections survive a crash or a timeout
   bool quick = false, speed = true, quality = true, diagnose = false, image = true, ray_truth = true;
   std::vector<uint64_t> seeds;

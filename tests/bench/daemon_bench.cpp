@@ -54,7 +54,7 @@ std::string MakeArchive(const std::string& tmp, size_t bytes) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   bool quick = argc > 1 && std::string(argv[1]) == "--quick";
   const int kClients = 50;
   const int rounds = quick ? 60 : 300;

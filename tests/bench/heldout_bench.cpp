@@ -915,7 +915,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
 }  // namespace mapkeep
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   using namespace mapkeep;
   Options o;
   for (int i = 1; i < argc; ++i) {

@@ -53,7 +53,7 @@ double BestSeconds(const std::function<bool()>& fn, int reps, double* cpu) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   size_t n = 10'000'000;
   for (int i = 1; i < argc; ++i) {
     if (std::strcmp(argv[i], "--quick") == 0) n = 1'000'000;

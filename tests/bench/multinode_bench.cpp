@@ -253,7 +253,7 @@ ClaimResult RunClaims(testing::PgTestServer& pg, bool quick) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   const bool quick = argc > 1 && std::string(argv[1]) == "--quick";
   std::string why;
   testing::PgTestOptions po;

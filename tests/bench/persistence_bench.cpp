@@ -109,7 +109,7 @@ struct Config {
 }  // namespace
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   sim::SitePreset preset = sim::SitePreset::kCampus;
   int epochs = 4, scans = -1;
   uint64_t seed = 1;

@@ -75,7 +75,7 @@ double PrAuc(std::vector<Query> q, double* recall_at_1) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   std::setvbuf(stdout, nullptr, _IOLBF, 0);
   std::string preset_name = "campus";
   uint64_t seed = 1;

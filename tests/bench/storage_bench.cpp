@@ -135,7 +135,7 @@ int MakeRegionMaps(const std::string& session_dir, const std::string& out_dir, i
 }  // namespace
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   if (argc >= 4 && !std::strcmp(argv[1], "--region-maps")) {
     int copies = 16;
     double tile = 25.0;

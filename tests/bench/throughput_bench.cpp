@@ -571,7 +571,7 @@ int Run(const Options& o) {
 }  // namespace mapkeep
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   using namespace mapkeep;
   Options o;
   auto ints = [](const std::string& s) {

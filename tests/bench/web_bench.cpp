@@ -70,7 +70,7 @@ Timing Time(F&& f) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  mapkeep::KeepFreedMemoryForReuse();
+  mapkeep::TuneAllocator(argv);
   uint64_t points = 40'000'000;
   std::string dir;
   for (int i = 1; i < argc; ++i) {
