@@ -38,8 +38,14 @@ void UseTransparentHugePages(char** argv) {
   if (mode.find("[madvise]") == std::string::npos) return;  // "always" has them, "never" refuses
   std::string value = tunables != nullptr && *tunables != '\0' ? std::string(tunables) + ":" : std::string();
   value += std::string(kTunable) + "=1";
+  // The resolved path, not /proc/self/exe itself: the kernel names a process after the file it
+  // executes, and "exe" would replace "mapkeepd" in ps, pgrep and the logs.
+  char path[4096];
+  const ssize_t len = readlink("/proc/self/exe", path, sizeof path - 1);
+  if (len <= 0 || static_cast<size_t>(len) >= sizeof path - 1) return;
+  path[len] = '\0';
   if (setenv("GLIBC_TUNABLES", value.c_str(), 1) != 0) return;
-  execv("/proc/self/exe", argv);
+  execv(path, argv);
   // Only on failure: go on without huge pages, and do not leave the variable for children.
   if (tunables != nullptr) setenv("GLIBC_TUNABLES", tunables, 1);
   else unsetenv("GLIBC_TUNABLES");

@@ -58,14 +58,15 @@ long HugeKb(const std::string& line) {
 }
 
 // A process that tunes its allocator re-executes itself once with glibc.malloc.hugetlb=1 where the
-// kernel gives huge pages only on request, keeps the user's own tunables, and its heap then holds
-// huge pages; MAPKEEP_NO_HUGEPAGES leaves it as it was started.
+// kernel gives huge pages only on request, keeps its name and the user's own tunables, and its
+// heap then holds huge pages; MAPKEEP_NO_HUGEPAGES leaves it as it was started.
 TEST(AllocatorTest, TheHeapAsksForTransparentHugePages) {
   const std::string mode = ThpMode();
   if (mode != "madvise") GTEST_SKIP() << "THP mode '" << mode << "': nothing to ask for";
   const std::string plain = RunProbe("-u GLIBC_TUNABLES -u MAPKEEP_NO_HUGEPAGES");
   EXPECT_NE(plain.find("tunables=glibc.malloc.hugetlb=1 "), std::string::npos) << plain;
   EXPECT_GT(HugeKb(plain), 0) << plain;
+  EXPECT_NE(plain.find("comm=hugepages_probe"), std::string::npos) << "the re-exec renamed the process: " << plain;
   const std::string kept = RunProbe("-u MAPKEEP_NO_HUGEPAGES GLIBC_TUNABLES=glibc.malloc.perturb=0");
   EXPECT_NE(kept.find("tunables=glibc.malloc.perturb=0:glibc.malloc.hugetlb=1 "), std::string::npos) << kept;
   const std::string off = RunProbe("-u GLIBC_TUNABLES MAPKEEP_NO_HUGEPAGES=1");
