@@ -583,6 +583,23 @@ void DiagnosePersistent(const sim::World& world, const std::vector<Epoch>& ep, i
                     occ_d.c_str());
       }
       if (lost_p + lost_c == 0) continue;
+      if (std::getenv("HB_DIAG_TRUEICP") && k == e) {
+        // The object's true-pose views of every earlier epoch against this one's: what the views
+        // differ by without any registration error.
+        PointCloud mine;
+        mine.points = pts;
+        const std::vector<Eigen::Vector3f> md = VoxelDownsample(mine, 0.1f).points;
+        for (int k2 = 0; k2 < e; ++k2) {
+          const Epoch& y2 = ep[static_cast<size_t>(k2)];
+          PointCloud other;
+          for (size_t i = 0; i < y2.cloud_map.size(); ++i)
+            if (y2.instance[i] == id) other.points.push_back(y2.cloud_map.points[i]);
+          if (other.empty()) continue;
+          const std::vector<Eigen::Vector3f> od = VoxelDownsample(other, 0.1f).points;
+          std::printf("DIAG trueicp s%d object %u epoch %d (%zu) vs %d (%zu): %.3f / %.3f\n", e, id, k2, od.size(), e, md.size(),
+                      persistence::SurfaceDisplacement(od, md), persistence::SurfaceDisplacement(md, od));
+        }
+      }
       Eigen::Vector3f c = Eigen::Vector3f::Zero();
       for (const auto& q : pts) c += q;
       c /= static_cast<float>(pts.size());
@@ -833,6 +850,26 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
       std::snprintf(buf, sizeof buf, "accepted, %.3f m / %.3f deg, %.0f s", a.translation_error_m,
                     a.rotation_error_deg, process_s);
       r.align = buf;
+      // HB_DIAG_ERRAT=x,y,z: where the session's registration puts a map point off its true place.
+      if (const char* ea = std::getenv("HB_DIAG_ERRAT")) {
+        Eigen::Vector3d q = Eigen::Vector3d::Zero();
+        std::sscanf(ea, "%lf,%lf,%lf", &q.x(), &q.y(), &q.z());
+        const Eigen::Vector3d d = out->report.T_map_session * (x.sim.T_map_session.inverse() * q) - q;
+        std::printf("DIAG errat s%d (%.1f %.1f %.1f): %.3f %.3f %.3f\n", e, q.x(), q.y(), q.z(), d.x(), d.y(), d.z());
+        const Isometry3d E = out->report.T_map_session * x.sim.T_map_session.inverse();
+        const Eigen::Matrix2d A = E.linear().topLeftCorner<2, 2>() - Eigen::Matrix2d::Identity();
+        const Eigen::Vector2d piv = -A.fullPivLu().solve(E.translation().head<2>());
+        const Eigen::AngleAxisd aa(E.linear());
+        Eigen::Vector3d traj = Eigen::Vector3d::Zero();
+        for (const auto& T : x.input.T_frame_scan) traj += (out->report.T_map_session * T).translation();
+        if (!x.input.T_frame_scan.empty()) traj /= static_cast<double>(x.input.T_frame_scan.size());
+        const Eigen::Vector3d so = out->report.T_map_session.translation();
+        std::printf("DIAG errat s%d yaw %.4f deg axis (%.2f %.2f %.2f) angle %.4f deg; t (%.3f %.3f %.3f) pivot (%.1f %.1f); "
+                    "session origin (%.1f %.1f) trajectory mean (%.1f %.1f); error at the trajectory mean %.3f\n", e,
+                    std::atan2(E.linear()(1, 0), E.linear()(0, 0)) * 180 / M_PI, aa.axis().x(), aa.axis().y(), aa.axis().z(),
+                    aa.angle() * 180 / M_PI, E.translation().x(), E.translation().y(), E.translation().z(), piv.x(), piv.y(),
+                    so.x(), so.y(), traj.x(), traj.y(), ((E * traj) - traj).head<2>().norm());
+      }
       if (auto d = eval::EvaluateDeltaMap(out->delta_map, truth.change, truth.change_all, {.tau_m = 0.2f}); d.ok())
         r.delta = *d;
       if (auto d = eval::EvaluateDeltaMap(out->delta_map, truth.change_all, {.tau_m = 0.2f}); d.ok())
