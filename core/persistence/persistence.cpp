@@ -1483,7 +1483,18 @@ bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f&
   const double d = std::min(SurfaceDisplacement(other, mine, 0.5f, 20, &mine_tree),
                             SurfaceDisplacement(mine, other, 0.5f, 20, &other_tree));
   if (shift) *shift = static_cast<float>(d);
-  if (d >= p.max_object_shift_m) return false;
+  // The ICP also sees the offset between the two views' frames: each session is registered with
+  // its own error, and an unmoved object's views are that error apart (as the plane motion
+  // below counts it). The offset's norm, its axes N(0, sigma^2), is Rayleigh: it exceeds
+  // sqrt(-2 ln 0.001) = 3.72 sigma with probability 0.001, the 0.999 of shift_significance_chi2.
+  // That allowance and the ICP's own tolerance (max_object_shift_m, measured with exact frames)
+  // are independent, so they add in quadrature; with exact frames (sigma 0) the test is as
+  // before. Development seed 1, hdl64e, labelled, session 3 (registered 0.050 m / 0.088 deg
+  // off): a long-parked van (truth object 188) seen from far in sessions 1 and 2 and from close
+  // in 3 lay 0.11 m from both earlier views (true poses: 0.002 m), ICP 0.086 / 0.108 m against
+  // max_object_shift_m 0.1, and its close view, 5,839 points, went as "another object".
+  const double registration_allowance_m = 3.72 * registration_sigma_m;
+  if (d >= std::hypot(p.max_object_shift_m, registration_allowance_m)) return false;
   // Moved a little (re-parked a few cm off, or another object of nearly the same shape in the
   // same spot): where one view has enough points on the other's vertical planes, the
   // point-to-plane motion tells it; of two such directions the one with the smaller shift (a

@@ -204,7 +204,9 @@ struct PersistenceParams {
   float prior_overlap_distance_m = 0.05f;
   double prior_same_object_overlap = 0.12;
   /// ... and neither surface has to move more than this (SurfaceDisplacement, point-to-point,
-  /// RMS xy) to lie on the other ...
+  /// RMS xy) to lie on the other, in quadrature with 3.72 sigmas of the views' registration
+  /// offset (SameObjectUnmoved's registration_sigma_m: an unmoved object's views are that
+  /// offset apart) ...
   double max_object_shift_m = 0.1;
   /// ... nor, where a view has >= min_shift_constraints points on the other's vertical planes
   /// (and the other way round, if that way has an estimate at all, sees as much),
@@ -328,7 +330,8 @@ struct AgreementTest {
 };
 
 /// The identity test of step 5: `other` is the same object as `mine` (tree over mine), unmoved.
-/// The surfaces agree (t); the point-to-point ICP moves neither by max_object_shift_m; and, when
+/// The surfaces agree (t); the point-to-point ICP moves neither by max_object_shift_m (in
+/// quadrature with 3.72 registration_sigma_m, the 0.999 quantile of the frames' offset); and, when
 /// one of the two plane motions (EstimateSurfaceMotion each way, registration_sigma_m = the
 /// sigma of the offset between the two views' frames) is dense (min_shift_constraints), the one
 /// of the two with an estimate that sees the smaller shift is not a significant motion of at

@@ -911,6 +911,33 @@ TEST(SameObjectTest, ACurvedSurfaceIsMovedOnlyWhenBothEstimatesSeeIt) {
   EXPECT_TRUE(SameObjectUnmoved(car, tcar, CarBoxSurface(0, 0, 0, 14), t, p));
 }
 
+// Two sessions' views of an unmoved car, each session registered with its own error: the views
+// are the offset between the two frames apart, here 0.113 m (0.085 m and 0.075 m, 2.0 and 1.8
+// sigmas an axis of the views' offset for sessions registered to 0.03 m an axis: 0.03 m x
+// sqrt(2)), beyond max_object_shift_m (0.1 m).
+// The point-to-point ICP measures that offset; a frame offset the registration explains is not
+// a motion, for the ICP as for the plane motion: the same object unmoved. With exact frames
+// (sigma 0) the same 0.113 m is a motion, and a re-park by 0.25 m is one whatever the
+// registration. Development seed 1, hdl64e, labelled, session 3: a long-parked van's close
+// view lay 0.11 m from its earlier far views through the session's registration (0.002 m with
+// the true poses), and went as another object.
+TEST(SameObjectTest, AnOffsetTheRegistrationExplainsIsNotAMotion) {
+  const PersistenceParams p;
+  const AgreementTest t{p.overlap_distance_m, p.surface_plane_radius_m, p.same_object_overlap};
+  const double views_sigma = std::sqrt(2.0) * 0.03;
+  const auto car = CarBoxSurface(0, 0, 0, 31);
+  const KdTree3f tcar(car);
+  const auto offset = CarBoxSurface(0.085f, 0.075f, 0, 32);
+  ASSERT_GT(std::min(SurfaceDisplacement(offset, car), SurfaceDisplacement(car, offset)), p.max_object_shift_m)
+      << "the ICP must see the frames' offset";
+  float overlap = 0, shift = 0;
+  EXPECT_TRUE(SameObjectUnmoved(car, tcar, offset, t, p, views_sigma, &overlap, &shift))
+      << "overlap " << overlap << " shift " << shift;
+  EXPECT_FALSE(SameObjectUnmoved(car, tcar, offset, t, p, 0.0)) << "with exact frames it moved";
+  EXPECT_FALSE(SameObjectUnmoved(car, tcar, CarBoxSurface(0.25f, 0.0f, 0, 33), t, p, views_sigma));
+  EXPECT_TRUE(SameObjectUnmoved(car, tcar, CarBoxSurface(0, 0, 0, 34), t, p, views_sigma));
+}
+
 TEST(PersistenceHistoryTest, SerialisationRoundTripsAndRejectsCorruption) {
   PersistenceHistory h(1.5f);
   for (int i = 0; i < 50; ++i) {
