@@ -1489,7 +1489,8 @@ bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f&
   // sqrt(-2 ln 0.001) = 3.72 sigma with probability 0.001, the 0.999 of shift_significance_chi2.
   // That allowance and the ICP's own tolerance (max_object_shift_m, measured with exact frames)
   // are independent, so they add in quadrature; with exact frames (sigma 0) the test is as
-  // before. Development seed 1, hdl64e, labelled, session 3 (registered 0.050 m / 0.088 deg
+  // before. Only where the plane motion below, which counts the registration, has the density
+  // to see a motion: it then decides. Development seed 1, hdl64e, labelled, session 3 (registered 0.050 m / 0.088 deg
   // off): a long-parked van (truth object 188) seen from far in sessions 1 and 2 and from close
   // in 3 lay 0.11 m from both earlier views (true poses: 0.002 m), ICP 0.086 / 0.108 m against
   // max_object_shift_m 0.1, and its close view, 5,839 points, went as "another object".
@@ -1508,7 +1509,11 @@ bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f&
   const size_t dense = static_cast<size_t>(p.min_shift_constraints);
   const bool dense1 = m1.constraints >= dense && mine.size() >= dense,
              dense2 = m2.constraints >= dense && other.size() >= dense;
-  if (!dense1 && !dense2) return true;
+  // Sparse on both sides: no plane motion to tell registration from motion, and the ICP's
+  // shift stands alone, held to max_object_shift_m (development seed 1, vlp32c, unlabelled:
+  // with the allowance for sparse views as well, the parked residue of sessions 2 and 3 rose
+  // 0.135 -> 0.142 and 0.364 -> 0.368, nothing else changed).
+  if (!dense1 && !dense2) return d < p.max_object_shift_m;
   // A motion must be seen both ways: of the two estimates the one with the smaller shift
   // decides, the other one too when it has an estimate at all but fewer constraints (its
   // significance is then lower). Either direction can claim a false motion on a partial view:
