@@ -1538,11 +1538,13 @@ bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f&
   // That allowance and the ICP's own tolerance (max_object_shift_m, measured with exact frames)
   // are independent, so they add in quadrature; with exact frames (sigma 0) the test is as
   // before. Only where the plane motion below, which counts the registration, has the density
-  // to see a motion: it then decides. Development seed 1, hdl64e, labelled, session 3 (registered 0.050 m / 0.088 deg
-  // off): a long-parked van (truth object 188) seen from far in sessions 1 and 2 and from close
-  // in 3 lay 0.11 m from both earlier views (true poses: 0.002 m), ICP 0.086 / 0.108 m against
-  // max_object_shift_m 0.1, and its close view, 5,839 points, went as "another object".
-  const double registration_allowance_m = 3.72 * registration_sigma_m;
+  // to see a motion: it then decides. Development seed 1, hdl64e, labelled, session 3
+  // (registered 0.050 m / 0.088 deg off): a long-parked van (truth object 188) seen from far in
+  // sessions 1 and 2 and from close in 3 lay 0.11 m from both earlier views (true poses:
+  // 0.002 m), ICP 0.086 / 0.108 m against max_object_shift_m 0.1, and its close view, 5,839
+  // points, went as "another object".
+  constexpr double kRayleigh999 = 3.72;  // sqrt(-2 ln 0.001), rounded as measured
+  const double registration_allowance_m = kRayleigh999 * registration_sigma_m;
   if (d >= std::hypot(p.max_object_shift_m, registration_allowance_m)) return false;
   // Moved a little (re-parked a few cm off, or another object of nearly the same shape in the
   // same spot): where one view has enough points on the other's vertical planes, the
