@@ -19,6 +19,20 @@ int PartitionBits(size_t n) {
   return bits;
 }
 
+// Items 0..n-1 ordered by bucket, stable (within a bucket in item order): a counting sort.
+// offsets (num_buckets + 1) delimit each bucket's run of the returned order.
+template <typename Bucket>
+std::vector<uint32_t> StableBucketOrder(const std::vector<Bucket>& bucket, size_t num_buckets,
+                                        std::vector<uint32_t>* offsets) {
+  offsets->assign(num_buckets + 1, 0);
+  for (const Bucket b : bucket) ++(*offsets)[static_cast<size_t>(b) + 1];
+  for (size_t b = 0; b < num_buckets; ++b) (*offsets)[b + 1] += (*offsets)[b];
+  std::vector<uint32_t> order(bucket.size());
+  std::vector<uint32_t> cursor(offsets->begin(), offsets->end() - 1);
+  for (size_t i = 0; i < bucket.size(); ++i) order[cursor[bucket[i]]++] = static_cast<uint32_t>(i);
+  return order;
+}
+
 // Below this many points the serial pass is faster than starting threads.
 constexpr size_t kParallelGroupingMin = size_t{1} << 17;
 
@@ -42,14 +56,8 @@ VoxelGrouping GroupByVoxelParallel(const std::vector<Eigen::Vector3f>& points, f
       part[i] = bits == 0 ? 0 : static_cast<uint16_t>(HashVoxelKey(key[i]) >> shift);
     }
   }, 0, 65536);
-  std::vector<uint32_t> poff(parts + 1, 0);
-  for (size_t i = 0; i < n; ++i) ++poff[part[i] + 1];
-  for (size_t p = 0; p < parts; ++p) poff[p + 1] += poff[p];
-  std::vector<uint32_t> sorted(n);
-  {
-    std::vector<uint32_t> cursor(poff.begin(), poff.end() - 1);
-    for (size_t i = 0; i < n; ++i) sorted[cursor[part[i]]++] = static_cast<uint32_t>(i);
-  }
+  std::vector<uint32_t> poff;
+  const std::vector<uint32_t> sorted = StableBucketOrder(part, parts, &poff);
   // Per partition p, its local voxels l live at slot poff[p] + l of first/count/global.
   std::vector<uint32_t> local(n), first(n), count(n), num_local(parts, 0);
   std::vector<uint8_t> is_first(n, 0);
@@ -130,14 +138,10 @@ void VoxelMap::AssignIndices(const std::vector<VoxelKey>& keys, int num_threads)
   ParallelFor(n, [&](size_t b, size_t e) {
     for (size_t v = b; v < e; ++v) home[v] = static_cast<uint32_t>(HashVoxelKey(keys[v]) & mask_);
   }, num_threads, 65536);
-  std::vector<uint32_t> roff(ranges + 1, 0);
-  for (size_t v = 0; v < n; ++v) ++roff[(home[v] >> shift) + 1];
-  for (size_t r = 0; r < ranges; ++r) roff[r + 1] += roff[r];
-  std::vector<uint32_t> by_range(n);
-  {
-    std::vector<uint32_t> cursor(roff.begin(), roff.end() - 1);
-    for (size_t v = 0; v < n; ++v) by_range[cursor[home[v] >> shift]++] = static_cast<uint32_t>(v);
-  }
+  std::vector<uint32_t> range_of(n);
+  for (size_t v = 0; v < n; ++v) range_of[v] = home[v] >> shift;
+  std::vector<uint32_t> roff;
+  const std::vector<uint32_t> by_range = StableBucketOrder(range_of, ranges, &roff);
   std::vector<uint32_t> deferred;
   std::mutex mu;
   ParallelFor(ranges, [&](size_t rb, size_t re) {
@@ -239,18 +243,16 @@ std::vector<Eigen::Vector3f> VoxelDownsamplePoints(const std::vector<Eigen::Vect
         for (size_t i = b; i < e; ++i) part[i] = static_cast<uint16_t>(part_of(ToVoxelKey(points[i], inv)));
       },
       num_threads, 65536);
-  std::vector<uint32_t> offsets(parts + 1, 0);
-  for (size_t i = 0; i < n; ++i) ++offsets[part[i] + 1];
-  for (size_t p = 0; p < parts; ++p) offsets[p + 1] += offsets[p];
+  std::vector<uint32_t> offsets;
+  const std::vector<uint32_t> order = StableBucketOrder(part, parts, &offsets);
   struct Entry {
     uint32_t index;
     Eigen::Vector3f point;
   };
   std::vector<Entry> sorted(n);
-  {
-    std::vector<uint32_t> cursor(offsets.begin(), offsets.end() - 1);
-    for (size_t i = 0; i < n; ++i) sorted[cursor[part[i]]++] = {static_cast<uint32_t>(i), points[i]};
-  }
+  ParallelFor(n, [&](size_t b, size_t e) {
+    for (size_t k = b; k < e; ++k) sorted[k] = {order[k], points[order[k]]};
+  }, num_threads, 65536);
   // 3. Per partition: voxels by first point, centroids summed in double in point order; each
   // centroid is stored at its voxel's first point. 4. Those, in point order, are the output.
   std::vector<Eigen::Vector3f> at_first(n);

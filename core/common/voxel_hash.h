@@ -11,6 +11,7 @@
 #include <Eigen/Core>
 
 #include "core/common/cloud.h"
+#include "core/common/parallel.h"
 
 namespace mapkeep {
 
@@ -137,6 +138,17 @@ struct VoxelGrouping {
   VoxelMap index;                 // key -> voxel id
   size_t num_voxels() const { return keys.size(); }
 };
+/// values[g.order[q]] at slot q: per-point data laid out voxel by voxel, so that a pass over a
+/// voxel's points reads them contiguously instead of gathering them by index.
+template <typename T>
+std::vector<T> InVoxelOrder(const VoxelGrouping& g, const std::vector<T>& values, int num_threads = 0) {
+  std::vector<T> out(g.order.size());
+  ParallelFor(out.size(), [&](size_t b, size_t e) {
+    for (size_t q = b; q < e; ++q) out[q] = values[g.order[q]];
+  }, num_threads);
+  return out;
+}
+
 /// `reserve_voxels`: the index's initial size (0 = a quarter of the points, for fine voxels).
 /// Coarse voxels are few: a small index that grows as voxels appear stays in cache and fills
 /// several times faster than a sparse one of n/4 slots (core/eval's 3 m AWD voxels).

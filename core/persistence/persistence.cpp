@@ -7,6 +7,7 @@
 #include <map>
 #include <mutex>
 #include <tuple>
+#include <type_traits>
 #include <numeric>
 #include <optional>
 #include <string>
@@ -133,14 +134,8 @@ std::vector<uint16_t> SmoothLabels(const PointCloud& cloud, const std::vector<ui
   // The confident points and labels in voxel order (slot q holds point g.order[q]): a query
   // reads its neighbour voxels' points contiguously instead of gathering them (the gather was
   // most of this function's time on 64-beam sessions).
-  std::vector<Eigen::Vector3f> by_voxel_pts(conf_pts.size());
-  std::vector<uint16_t> by_voxel_labels(conf_pts.size());
-  ParallelFor(conf_pts.size(), [&](size_t b, size_t e) {
-    for (size_t q = b; q < e; ++q) {
-      by_voxel_pts[q] = conf_pts[g.order[q]];
-      by_voxel_labels[q] = conf_labels[g.order[q]];
-    }
-  }, p.num_threads);
+  const std::vector<Eigen::Vector3f> by_voxel_pts = InVoxelOrder(g, conf_pts, p.num_threads);
+  const std::vector<uint16_t> by_voxel_labels = InVoxelOrder(g, conf_labels, p.num_threads);
   // Voxels next to (or holding) a confident candidate-class point: a confident non-candidate
   // point outside them has nothing to be outvoted by (most of a map: structure and ground).
   VoxelMap near_candidate;
@@ -460,10 +455,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         coarse.Insert({g.keys[v].x >= 0 ? g.keys[v].x / 4 : (g.keys[v].x - 3) / 4, g.keys[v].y >= 0 ? g.keys[v].y / 4 : (g.keys[v].y - 3) / 4,
                        g.keys[v].z >= 0 ? g.keys[v].z / 4 : (g.keys[v].z - 3) / 4}, 1);
     // The session's points in voxel order, read contiguously by the rays' point checks.
-    std::vector<Eigen::Vector3f> by_voxel(session.size());
-    ParallelFor(session.size(), [&](size_t b, size_t e) {
-      for (size_t k = b; k < e; ++k) by_voxel[k] = session.points[g.order[k]];
-    }, p.num_threads);
+    const std::vector<Eigen::Vector3f> by_voxel = InVoxelOrder(g, session.points, p.num_threads);
     std::vector<std::vector<uint32_t>> pass_parts;
     std::mutex mu;
     const float clear_sq = p.ray_clearance_m * p.ray_clearance_m;
@@ -626,15 +618,23 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     if (!g) g = GroupByVoxel(cloud.points, kCell_m);
     return *g;
   };
-  // f(point index) for every point of g's cells from lo to hi (whole cells).
+  // f(point index) for every point of g's cells from lo to hi (whole cells). An f that returns
+  // bool stops the walk by returning true; the walk then returns true.
   auto for_each_in_cells = [](const VoxelGrouping& g, const VoxelKey& lo, const VoxelKey& hi, auto&& f) {
     for (int32_t x = lo.x; x <= hi.x; ++x)
       for (int32_t y = lo.y; y <= hi.y; ++y)
         for (int32_t z = lo.z; z <= hi.z; ++z) {
           const uint32_t v = g.index.Find({x, y, z});
           if (v == VoxelMap::kEmpty) continue;
-          for (uint32_t k = g.offsets[v]; k < g.offsets[v + 1]; ++k) f(g.order[k]);
+          for (uint32_t k = g.offsets[v]; k < g.offsets[v + 1]; ++k) {
+            if constexpr (std::is_same_v<decltype(f(g.order[k])), bool>) {
+              if (f(g.order[k])) return true;
+            } else {
+              f(g.order[k]);
+            }
+          }
         }
+    return false;
   };
   // Session clusters whose surface the prior map holds (any prior point, not only clusters).
   std::vector<uint8_t> held_by_prior(nc, 0);
@@ -1114,18 +1114,11 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     // KD-tree of the whole prior for these few queries took longer than all of them.
     const VoxelGrouping* pg = isolated.empty() || prior.empty() ? nullptr : &cells_of(prior_cells, prior);
     auto held_by_prior_point = [&](const Eigen::Vector3f& q) {
-      if (pg == nullptr) return false;
-      const VoxelKey lo = ToVoxelKey(q - Eigen::Vector3f::Constant(kHeld), 1.0f / kCell_m);
-      const VoxelKey hi = ToVoxelKey(q + Eigen::Vector3f::Constant(kHeld), 1.0f / kCell_m);
-      for (int32_t x = lo.x; x <= hi.x; ++x)
-        for (int32_t y = lo.y; y <= hi.y; ++y)
-          for (int32_t z = lo.z; z <= hi.z; ++z) {
-            const uint32_t v = pg->index.Find({x, y, z});
-            if (v == VoxelMap::kEmpty) continue;
-            for (uint32_t k = pg->offsets[v]; k < pg->offsets[v + 1]; ++k)
-              if ((prior.points[pg->order[k]] - q).squaredNorm() < kHeld * kHeld) return true;  // (as AnyWithin)
-          }
-      return false;
+      return pg != nullptr &&
+             for_each_in_cells(*pg, ToVoxelKey(q - Eigen::Vector3f::Constant(kHeld), 1.0f / kCell_m),
+                               ToVoxelKey(q + Eigen::Vector3f::Constant(kHeld), 1.0f / kCell_m), [&](uint32_t i) {
+                                 return (prior.points[i] - q).squaredNorm() < kHeld * kHeld;  // (as AnyWithin)
+                               });
     };
     auto on_remembered_surface = [&](const Eigen::Vector3f& q) {
       if (!p.use_history || in.history == nullptr) return false;
