@@ -562,8 +562,9 @@ bool SurfaceSpansCrossing(const SemanticVoxelGrid& g, const PointCloud& session,
 // the prior is obsolete now (ground that a demolished house or a container taken away exposes:
 // the prior's return in front of it lies in an obsolete prior voxel). Anything else is surface
 // the prior never reached: newly explored (issue 21). Returns the voxels moved.
-size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views, int num_threads,
+size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views, const VoxelChangeParams& params,
                          const std::vector<uint8_t>& A_all, VoxelChangeResult& r) {
+  const int num_threads = params.num_threads;
   const SemanticVoxelGrid& g = r.session_grid;
   const SemanticVoxelGrid& pg = r.prior_grid;
   const float inv_prior = pg.voxel_size_m > 0 ? 1.0f / pg.voxel_size_m : 0.0f;
@@ -582,6 +583,7 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
   const std::vector<Eigen::Vector3f> prior_origins = prior_views.Origins();
   const std::vector<uint8_t> tall = TallSets(sets, prior_origins, KdTree3f(prior_origins));
   std::vector<uint8_t> first_reached(g.size(), 0), seen_free(g.size(), 0), hidden(g.size(), 0), by_object(g.size(), 0);
+  const std::vector<Eigen::Vector3f> sight_n = SightNormals(g, session, params.min_points_for_normal, num_threads);
   const float through_radius_m = prior_views.params().through_radius_m;
   ParallelFor(g.size(), [&](size_t b, size_t e) {
     std::vector<Eigen::Vector3f> occluders;
@@ -598,8 +600,10 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
       // precision 0.637 -> 0.669 / 0.662 -> 0.706, recall unchanged; session 1 0.674 -> 0.667,
       // F1 better in 10 of 20, worse in 9). The beams that skim a new
       // container's top no longer count; the ones through its faces do, and the object rule
-      // below takes the top with them.
-      const Eigen::Vector3f& n = g.normals[v];
+      // below takes the top with them. The surface's normal is its neighbourhood's where the
+      // voxel holds too few points for its own (SightNormals: a far facade's voxels hold one or
+      // two returns, and without a normal no beam is grazing).
+      const Eigen::Vector3f& n = sight_n[v];
       bool reached = false;
       uint32_t occluded = 0;
       for (uint32_t k = g.groups.offsets[v]; k < g.groups.offsets[v + 1] && !reached; ++k) {
@@ -814,7 +818,7 @@ Result<VoxelChangeResult> DetectVoxelChanges(const PointCloud& prior_static_map,
              r.prior_class, r.prior_voxel_counts);
   }
   if (prior_sight)
-    r.emerging_without_prior_behind = RequirePriorSight(session_static_map, *prior_views, params.num_threads, A_all, r);
+    r.emerging_without_prior_behind = RequirePriorSight(session_static_map, *prior_views, params, A_all, r);
   else if (sight && params.emerging_behind_m > 0)
     r.emerging_without_prior_behind = RequirePriorBehind(prior_static_map, *session_views, params, A_all, r);
   Classify(r.session_in_overlap, r.A_session, ChangeClass::kNewlyExplored, ChangeClass::kEmerging,

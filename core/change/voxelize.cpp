@@ -67,4 +67,43 @@ SemanticVoxelGrid Voxelize(const PointCloud& cloud, const VoxelizeParams& params
   return grid;
 }
 
+std::vector<Eigen::Vector3f> SightNormals(const SemanticVoxelGrid& grid, const PointCloud& cloud, int min_points,
+                                          int num_threads) {
+  std::vector<Eigen::Vector3f> out = grid.normals;
+  const auto& off = grid.groups.offsets;
+  const auto& order = grid.groups.order;
+  ParallelFor(
+      grid.size(),
+      [&](size_t b, size_t e) {
+        for (size_t v = b; v < e; ++v) {
+          if (!out[v].isZero()) continue;
+          const VoxelKey k = grid.key(v);
+          const Eigen::Vector3d p0 = grid.centroids[v].cast<double>();
+          Eigen::Vector3d s = Eigen::Vector3d::Zero();
+          Eigen::Matrix3d ss = Eigen::Matrix3d::Zero();
+          size_t n = 0;
+          for (int dz = -1; dz <= 1; ++dz)
+            for (int dy = -1; dy <= 1; ++dy)
+              for (int dx = -1; dx <= 1; ++dx) {
+                const uint32_t id = grid.groups.index.Find({k.x + dx, k.y + dy, k.z + dz});
+                if (id == VoxelMap::kEmpty) continue;
+                for (uint32_t j = off[id]; j < off[id + 1]; ++j) {
+                  const Eigen::Vector3d d = cloud.points[order[j]].cast<double>() - p0;
+                  s += d;
+                  ss.noalias() += d * d.transpose();
+                  ++n;
+                }
+              }
+          if (static_cast<int>(n) < std::max(min_points, 3)) continue;
+          const Eigen::Vector3d mean = s / static_cast<double>(n);
+          Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es;
+          es.computeDirect(ss / static_cast<double>(n) - mean * mean.transpose());
+          const Eigen::Vector3d ev = es.eigenvalues();
+          if (ev(1) > 1e-10 && 16.0 * ev(0) <= ev(1)) out[v] = es.eigenvectors().col(0).cast<float>().normalized();
+        }
+      },
+      num_threads);
+  return out;
+}
+
 }  // namespace mapkeep::change

@@ -39,4 +39,16 @@ struct SemanticVoxelGrid {
 /// Voxelizes `cloud` (positions and, when present, label). Empty cloud -> empty grid.
 SemanticVoxelGrid Voxelize(const PointCloud& cloud, const VoxelizeParams& params = {});
 
+/// The surface normal of each voxel for line-of-sight tests: its own (grid.normals) or, for a
+/// voxel with too few points for one, the normal of the points of it and its 26 neighbours
+/// where those (min_points or more) lie on a plane: spread across the normal at most a quarter
+/// of the spread along the plane's shorter axis (a wall's range noise against the metre of wall
+/// around it; a bush's or a corner's points are no plane). Zero where neither is defined.
+/// At range a facade's voxel holds one or two returns, and without a normal no sight line to it
+/// is grazing: a beam that runs along the facade passes within a through radius of its points
+/// and "sees through" them (development seed 4, vlp32c, session 1: one such facade's 1,300 points
+/// reported emerging). `cloud` is the grid's.
+std::vector<Eigen::Vector3f> SightNormals(const SemanticVoxelGrid& grid, const PointCloud& cloud, int min_points,
+                                          int num_threads = 0);
+
 }  // namespace mapkeep::change

@@ -619,6 +619,8 @@ void DiagnosePersistent(const sim::World& world, const std::vector<Epoch>& ep, i
 // return of session e (a surface that stands and this session hit; split by whether an earlier
 // session hit it too), of an earlier session only (stands, hit before), a parked or moving
 // return of any session (transient), none (off every surface). Per 5 m cell with 50 or more.
+// HB_DIAG_PTS=1 also prints each wrong point (DIAGDE: session, class, kind 1-4 in that order,
+// 1 when an earlier session hit it too, x y z, distance to the nearest true change).
 void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pipeline::ProcessOutput& out,
                    const change::ScanViews* prior_views) {
   std::vector<Eigen::Vector3f> truth = t.change_all.added_surface, now, before, transient;
@@ -633,6 +635,7 @@ void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pi
   std::array<size_t, 3> first{};
   const KdTree3f tt(truth), tn(now), tb(before), tr(transient);
   const PointCloud& d = out.delta_map;
+  const bool points = std::getenv("HB_DIAG_PTS") != nullptr;
   std::array<std::array<size_t, 5>, 2> n{};  // [obsolete, emerging][right, now, before, transient, none]
   std::array<std::array<size_t, 2>, 2> now_first{};  // "now": [class][an earlier session hit it too, or not]
   std::map<std::tuple<int, int, int>, std::array<size_t, 4>> cells;  // class, x, y -> wrong by kind
@@ -645,6 +648,13 @@ void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pi
                      : tr.AnyWithin(p, 0.2f) ? 3
                                              : 4;
     ++n[emg][static_cast<size_t>(kind)];
+    if (points && kind) {
+      uint32_t j = 0;
+      float d2 = -1;
+      tt.Nearest(p, &j, &d2);
+      std::printf("DIAGDE s%d %s %d %d %.3f %.3f %.3f %.2f\n", e, emg ? "emerging" : "obsolete", kind,
+                  kind == 1 && tb.AnyWithin(p, 0.2f) ? 1 : 0, p.x(), p.y(), p.z(), d2 >= 0 ? std::sqrt(d2) : -1.0f);
+    }
     if (kind == 1) {
       const bool earlier = tb.AnyWithin(p, 0.2f);
       ++now_first[emg][earlier ? 0 : 1];
@@ -662,6 +672,29 @@ void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pi
                 "too %zu, first hit now %zu), hit before only %zu, transient %zu, off every surface %zu\n", e,
                 c ? "emerging" : "obsolete", n[c][0] + n[c][1] + n[c][2] + n[c][3] + n[c][4], n[c][0], e, n[c][1],
                 now_first[c][0], now_first[c][1], n[c][2], n[c][3], n[c][4]);
+  // HB_DIAG_LOOKAT=x,y,z,r: the prior's beams counted through at the wrong emerging points near
+  // there (angle between the beam and the line to the point: 0 = a no-return pixel's).
+  if (const char* la = std::getenv("HB_DIAG_LOOKAT"); la && prior_views) {
+    float x = 0, y = 0, z = 0, rr = 0;
+    if (std::sscanf(la, "%f,%f,%f,%f", &x, &y, &z, &rr) == 4) {
+      int shown = 0;
+      for (size_t i = 0; i < d.size() && shown < 40; ++i) {
+        const Eigen::Vector3f& p = d.points[i];
+        if ((p - Eigen::Vector3f(x, y, z)).norm() > rr || tt.AnyWithin(p, 0.2f)) continue;
+        std::vector<change::SightBeam> beams;
+        const change::SightTally st = prior_views->Look(p, Eigen::Vector3f::Zero(), nullptr, &beams);
+        ++shown;
+        std::printf("DIAGLOOK s%d %.2f %.2f %.2f: through %u hit %u occluded %u\n", e, p.x(), p.y(), p.z(), st.through,
+                    st.hit, st.occluded);
+        for (const auto& b : beams) {
+          const Eigen::Vector3f u = p - b.origin;
+          const float ang = std::acos(std::clamp(u.normalized().dot(b.dir), -1.0f, 1.0f)) * 180.0f / 3.14159265f;
+          std::printf("DIAGLOOK   beam from %.1f %.1f %.1f, range to point %.1f m, %.3f deg off\n", b.origin.x(),
+                      b.origin.y(), b.origin.z(), u.norm(), ang);
+        }
+      }
+    }
+  }
   if (prior_views)
     std::printf("DIAG delta s%d emerging first hit now, by the prior's sight lines: through %zu, stopped in front "
                 "%zu, nothing %zu\n", e, first[0], first[1], first[2]);

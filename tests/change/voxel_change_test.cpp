@@ -1,5 +1,6 @@
 // Voxel change detection on ray-cast synthetic worlds: a box removed, a box added, a box that
 // stays, and a region behind a wall that the session never saw.
+#include <array>
 #include <random>
 #include <set>
 
@@ -931,6 +932,63 @@ TEST(VoxelChangeTest, AHouseSeenAtACornerExposesItsFloorNotTheGroundBehindIt) {
     EXPECT_GT(ShareOf(st, ch, floor, ChangeClass::kEmerging), 0.7);
     EXPECT_LT(ShareOf(st, ch, behind, ChangeClass::kEmerging), 0.05);
   }
+}
+
+// Step 7 at range, where a facade's voxels hold one or two returns each and so no normal of
+// their own: a prior beam that ran along a standing facade a few centimetres off its face (it
+// ended on a far wall) says nothing about the facade the session reaches first; a prior beam
+// that crossed a new wall head-on still says its space was free. Without the neighbourhood's
+// normal (SightNormals) the grazing beams "saw through" the facade: development seed 4, vlp32c,
+// session 1 reported 1,300 points of one facade emerging.
+TEST(VoxelChangeTest, APriorBeamAlongASparseFacadeSaysNothingAboutIt) {
+  const Eigen::Vector3f prior_origin(-0.05f, 0.0f, 1.8f);  // 5 cm off the facade's plane x = 0
+  // The session's returns, 0.6 m apart: one or two per 0.5 m voxel. The facade: x = 0,
+  // y 40..56, z 0.3..7; the new wall: y = 30, x -12..-4, z 0.3..5.
+  PointCloud session;
+  session.AddFields(static_cast<FieldMask>(Field::kLabel) | static_cast<FieldMask>(Field::kInstance));
+  auto add = [&](const Eigen::Vector3f& p, uint32_t inst) {
+    session.points.push_back(p);
+    session.label.push_back(semantic::kBuilding);
+    session.instance.push_back(inst);
+  };
+  for (float y = 40.0f; y <= 56.0f; y += 0.6f)
+    for (float z = 0.3f; z <= 7.0f; z += 0.6f) add({0.0f, y, z}, 1);
+  for (float x = -12.0f; x <= -4.0f; x += 0.6f)
+    for (float z = 0.3f; z <= 5.0f; z += 0.6f) add({x, 30.0f, z}, 2);
+  // The prior's scan: for each facade return, a beam parallel to the facade through the point 5
+  // cm off it, ending on a far wall twice as far; for each new-wall return, a beam through it
+  // ending on a wall 40 m behind it. Its map: those far walls.
+  std::vector<Eigen::Vector3f> prior_pts;
+  for (size_t i = 0; i < session.size(); ++i) {
+    const Eigen::Vector3f& p = session.points[i];
+    const Eigen::Vector3f aim = session.instance[i] == 1 ? Eigen::Vector3f(p.x() - 0.05f, p.y(), p.z()) : p;
+    prior_pts.push_back(prior_origin + 2.0f * (aim - prior_origin));
+  }
+  PointCloud prior;
+  prior.AddFields(static_cast<FieldMask>(Field::kLabel));
+  prior.points = prior_pts;
+  prior.label.assign(prior_pts.size(), semantic::kBuilding);
+  const std::vector<uint32_t> prior_scan(prior_pts.size(), 0);
+  const auto prior_views = BuildScanViews(prior_pts, prior_scan, {prior_origin});
+  ASSERT_TRUE(prior_views.ok()) << prior_views.status().ToString();
+  // The session sees both from the west, squarely.
+  const Eigen::Vector3f session_origin(-30.0f, 44.0f, 1.8f);
+  const auto views = BuildScanViews(session.points, std::vector<uint32_t>(session.size(), 0), {session_origin});
+  ASSERT_TRUE(views.ok());
+  const auto ch = DetectVoxelChanges(prior, session, ObservedRegion::Everywhere(), ObservedRegion::Everywhere(), {},
+                                     &*views, &*prior_views);
+  ASSERT_TRUE(ch.ok()) << ch.status().ToString();
+  const auto cls = PointClasses(ch->session_grid, ch->session_class, session.size());
+  std::array<size_t, 3> n{}, emerging{};
+  for (size_t i = 0; i < session.size(); ++i) {
+    ++n[session.instance[i]];
+    emerging[session.instance[i]] += cls[i] == static_cast<uint8_t>(ChangeClass::kEmerging);
+  }
+  size_t without_normal = 0;
+  for (size_t v = 0; v < ch->session_grid.size(); ++v) without_normal += ch->session_grid.normals[v].isZero();
+  ASSERT_GT(without_normal, ch->session_grid.size() / 2) << "the facade's voxels must be too sparse for a normal";
+  EXPECT_LT(static_cast<double>(emerging[1]) / n[1], 0.05) << "the facade stands: first reached";
+  EXPECT_GT(static_cast<double>(emerging[2]) / n[2], 0.9) << "the prior's beams crossed the new wall";
 }
 
 }  // namespace
