@@ -156,8 +156,10 @@ bool PersistentVehicleReturn(const sim::World& world, const Epoch& x, size_t i) 
   return o && semantic::IsMovableClass(o->semantic_class);
 }
 
-// One line per persistence cluster whose centroid lies within `radius` (xy) of c.
+// One line per persistence cluster whose centroid lies within `radius` (xy) of c; HB_NEAR_M=r
+// overrides the radius (a large object's clusters lie metres from its points' centroid).
 void PrintClustersNear(const char* prefix, const pipeline::ProcessReport& rep, const Eigen::Vector3f& c, float radius) {
+  if (const char* r = std::getenv("HB_NEAR_M")) radius = std::strtof(r, nullptr);
   for (const auto& cl : rep.clusters) {
     if ((cl.centroid_m.head<2>() - c.head<2>()).norm() > radius) continue;
     std::printf("%s cluster %d %s class %u geo %d pts %zu at (%.1f %.1f) post %.3f mpe %d hist %d assoc %d "
