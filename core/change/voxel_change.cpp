@@ -583,13 +583,16 @@ size_t RequirePriorSight(const PointCloud& session, const ScanViews& prior_views
   const std::vector<Eigen::Vector3f> prior_origins = prior_views.Origins();
   const std::vector<uint8_t> tall = TallSets(sets, prior_origins, KdTree3f(prior_origins));
   std::vector<uint8_t> first_reached(g.size(), 0), seen_free(g.size(), 0), hidden(g.size(), 0), by_object(g.size(), 0);
-  const std::vector<Eigen::Vector3f> sight_n = SightNormals(g, session, params.min_points_for_normal, num_threads);
+  std::vector<uint8_t> asked(g.size(), 0);  // the voxels the loop below looks at
+  for (size_t v = 0; v < g.size(); ++v) asked[v] = want[v] || (outside[v] && ground_like[v]);
+  const std::vector<Eigen::Vector3f> sight_n =
+      SightNormals(g, session, params.min_points_for_normal, num_threads, &asked);
   const float through_radius_m = prior_views.params().through_radius_m;
   ParallelFor(g.size(), [&](size_t b, size_t e) {
     std::vector<Eigen::Vector3f> occluders;
     std::vector<SightBeam> beams;
     for (size_t v = b; v < e; ++v) {
-      if (!want[v] && !(outside[v] && ground_like[v])) continue;
+      if (!asked[v]) continue;
       occluders.clear();
       // Was the space free? Asked at each of the voxel's points: a beam must pass within
       // through_radius_m of the point asked, and beam rows leave most pixels of a range image

@@ -68,7 +68,7 @@ SemanticVoxelGrid Voxelize(const PointCloud& cloud, const VoxelizeParams& params
 }
 
 std::vector<Eigen::Vector3f> SightNormals(const SemanticVoxelGrid& grid, const PointCloud& cloud, int min_points,
-                                          int num_threads) {
+                                          int num_threads, const std::vector<uint8_t>* only) {
   std::vector<Eigen::Vector3f> out = grid.normals;
   const auto& off = grid.groups.offsets;
   const auto& order = grid.groups.order;
@@ -76,7 +76,7 @@ std::vector<Eigen::Vector3f> SightNormals(const SemanticVoxelGrid& grid, const P
       grid.size(),
       [&](size_t b, size_t e) {
         for (size_t v = b; v < e; ++v) {
-          if (!out[v].isZero()) continue;
+          if (!out[v].isZero() || (only && !(*only)[v])) continue;
           const VoxelKey k = grid.key(v);
           const Eigen::Vector3d p0 = grid.centroids[v].cast<double>();
           Eigen::Vector3d s = Eigen::Vector3d::Zero();

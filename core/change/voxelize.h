@@ -47,8 +47,10 @@ SemanticVoxelGrid Voxelize(const PointCloud& cloud, const VoxelizeParams& params
 /// At range a facade's voxel holds one or two returns, and without a normal no sight line to it
 /// is grazing: a beam that runs along the facade passes within a through radius of its points
 /// and "sees through" them (development seed 4, vlp32c, session 1: one such facade's 1,300 points
-/// reported emerging). `cloud` is the grid's.
+/// reported emerging). `cloud` is the grid's. With `only` (one flag per voxel), voxels without a
+/// flag keep their own normal (zero or not): a neighbourhood fit costs about as much as the grid
+/// itself where most voxels lack a normal, and callers ask few voxels.
 std::vector<Eigen::Vector3f> SightNormals(const SemanticVoxelGrid& grid, const PointCloud& cloud, int min_points,
-                                          int num_threads = 0);
+                                          int num_threads = 0, const std::vector<uint8_t>* only = nullptr);
 
 }  // namespace mapkeep::change
