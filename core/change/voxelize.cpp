@@ -7,6 +7,23 @@
 #include "core/common/parallel.h"
 
 namespace mapkeep::change {
+namespace {
+
+// The unit normal of points given by their moments about some origin (sum s, sum of outer
+// products ss, count n): the smallest principal axis. Zero when undefined, i.e. when the points
+// are (nearly) one point or a line (two small eigenvalues), or, with `plane_only`, when they
+// spread across that axis more than a quarter of their spread along the plane's shorter axis
+// (SightNormals: a bush's or a corner's points are no plane).
+Eigen::Vector3f SmallestAxis(const Eigen::Vector3d& s, const Eigen::Matrix3d& ss, double n, bool plane_only) {
+  const Eigen::Vector3d mean = s / n;
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es;
+  es.computeDirect(ss / n - mean * mean.transpose());
+  const Eigen::Vector3d ev = es.eigenvalues();
+  if (!(ev(1) > 1e-10) || (plane_only && 16.0 * ev(0) > ev(1))) return Eigen::Vector3f::Zero();
+  return es.eigenvectors().col(0).cast<float>().normalized();
+}
+
+}  // namespace
 
 SemanticVoxelGrid Voxelize(const PointCloud& cloud, const VoxelizeParams& params) {
   SemanticVoxelGrid grid;
@@ -38,14 +55,8 @@ SemanticVoxelGrid Voxelize(const PointCloud& cloud, const VoxelizeParams& params
           }
           const Eigen::Vector3d mean = s / cnt;
           grid.centroids[v] = (p0 + mean).cast<float>();
-          if (static_cast<int>(end - begin) >= params.min_points_for_normal) {
-            const Eigen::Matrix3d cov = ss / cnt - mean * mean.transpose();
-            Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es;
-            es.computeDirect(cov);
-            // Smallest eigenvalue's eigenvector; undefined when the points are (nearly) one
-            // point or a line (two small eigenvalues).
-            if (es.eigenvalues()(1) > 1e-10) grid.normals[v] = es.eigenvectors().col(0).cast<float>().normalized();
-          }
+          if (static_cast<int>(end - begin) >= params.min_points_for_normal)
+            grid.normals[v] = SmallestAxis(s, ss, cnt, /*plane_only=*/false);
           if (labelled) {
             votes.clear();
             for (uint32_t k = begin; k < end; ++k) {
@@ -94,12 +105,8 @@ std::vector<Eigen::Vector3f> SightNormals(const SemanticVoxelGrid& grid, const P
                   ++n;
                 }
               }
-          if (static_cast<int>(n) < std::max(min_points, 3)) continue;
-          const Eigen::Vector3d mean = s / static_cast<double>(n);
-          Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es;
-          es.computeDirect(ss / static_cast<double>(n) - mean * mean.transpose());
-          const Eigen::Vector3d ev = es.eigenvalues();
-          if (ev(1) > 1e-10 && 16.0 * ev(0) <= ev(1)) out[v] = es.eigenvectors().col(0).cast<float>().normalized();
+          if (static_cast<int>(n) >= std::max(min_points, 3))
+            out[v] = SmallestAxis(s, ss, static_cast<double>(n), /*plane_only=*/true);
         }
       },
       num_threads);

@@ -21,8 +21,9 @@ bool KeepFreedMemoryForReuse();
 /// Asks for transparent huge pages for the heap: when the kernel gives them only to memory that
 /// asks (/sys/kernel/mm/transparent_hugepage/enabled is "madvise", Debian's default) and glibc's
 /// glibc.malloc.hugetlb tunable is not set yet, re-executes this program (the file /proc/self/exe
-/// points to, so that the process keeps its name; same argv and environment, same pid) once with glibc.malloc.hugetlb=1 added to GLIBC_TUNABLES; glibc
-/// reads tunables only at start-up, so there is no other way to set it from inside. Returns (and
+/// points to, so that the process keeps its name; same argv and environment, same pid) once with
+/// glibc.malloc.hugetlb=1 added to GLIBC_TUNABLES; glibc reads tunables only at start-up, so
+/// there is no other way to set it from inside. Returns (and
 /// the program goes on as it is) when there is nothing to do, when MAPKEEP_NO_HUGEPAGES is set,
 /// or when the exec fails.
 ///
