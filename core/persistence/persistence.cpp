@@ -605,9 +605,25 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
   // Two sessions' views, each registered with its own error: their offset's sigma is sqrt(2)
   // times one session's.
   const double views_registration_sigma_m = std::sqrt(2.0) * in.registration_sigma_m;
-  auto same_object = [&](const AgreementTest& t, const KdTree3f& mine_tree, const std::vector<Eigen::Vector3f>& mine,
-                         const std::vector<Eigen::Vector3f>& other, float* overlap, float* shift) {
-    return SameObjectUnmoved(mine, mine_tree, other, t, p, views_registration_sigma_m, overlap, shift);
+  // Between the session's view and an older one at cluster c's place, the session's heading
+  // error adds its lever arm from where the session's scans were (HeadingLeverSigma;
+  // development seed 9, hdl64e, labelled, session 2: a long-parked truck 78 m from the scans'
+  // mean position, seen with 31 points, lay 0.105 m off the prior's view of it, the session
+  // registered 0.030 m / 0.062 deg off there). SameObjectUnmoved allows it only where neither
+  // view is dense: where one is, the plane motion tells registration from motion, and with the
+  // lever's sigma in its covariance re-parks of 0.1-0.2 m far from the scans passed as unmoved
+  // (development seeds 6 and 15, unlabelled, session 1: residue 0.151 -> 0.217 (vlp32c),
+  // 0.166 -> 0.212 and 0.125 -> 0.205 (hdl64e)). Between two older views (a prior cluster and
+  // a remembered sighting) there is no lever (0).
+  Eigen::Vector2f pivot = Eigen::Vector2f::Zero();
+  for (const Isometry3d& T : in.T_map_scan) pivot += T.translation().head<2>().cast<float>();
+  if (!in.T_map_scan.empty()) pivot /= static_cast<float>(in.T_map_scan.size());
+  std::vector<double> lever(nc, 0.0);
+  for (size_t c = 0; c < nc; ++c) lever[c] = HeadingLeverSigma(in, pivot, clusters[c].centroid);
+  auto same_object = [&](double lever_m, const AgreementTest& t, const KdTree3f& mine_tree,
+                         const std::vector<Eigen::Vector3f>& mine, const std::vector<Eigen::Vector3f>& other,
+                         float* overlap, float* shift) {
+    return SameObjectUnmoved(mine, mine_tree, other, t, p, views_registration_sigma_m, overlap, shift, lever_m);
   };
   // The prior's and the session's points on 1 m cells, for the points near a cluster (the
   // prior's around session clusters below; both views' static surroundings of prior clusters,
@@ -637,6 +653,10 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     return false;
   };
   // Session clusters whose surface the prior map holds (any prior point, not only clusters).
+  // Without the session's lever arm: the prior's points around a cluster are whatever stands
+  // there (ground, kerbs, what the cleaning left of a car parked there before), and with the
+  // lever's allowance their sparse remnants held a car re-parked under a metre (development
+  // seed 5, vlp32c, unlabelled, session 1: 1,601 points kept, residue 0.139 -> 0.153).
   std::vector<uint8_t> held_by_prior(nc, 0);
   if (!prior.empty() && nc > num_prior_clusters) {
     const VoxelGrouping& pg = cells_of(prior_cells, prior);
@@ -654,7 +674,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         if (near_cloud.empty()) continue;
         const PointCloud down = VoxelDownsample(near_cloud, kShapeVoxel);
         const KdTree3f tc(surface[c]);
-        held_by_prior[c] = same_object(with_prior_points, tc, surface[c], down.points, nullptr, nullptr);
+        held_by_prior[c] = same_object(0.0, with_prior_points, tc, surface[c], down.points, nullptr, nullptr);
       }
     }, p.num_threads, /*min_per_thread=*/1);
   }
@@ -752,7 +772,8 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     const size_t b = static_cast<size_t>(r.clusters[a].associated);
     const KdTree3f ta(surface[a]);
     float overlap = 0, shift = -1;
-    const bool same = same_object(between_views, ta, surface[a], undo_offset ? shifted(surface[b], offset[a]) : surface[b],
+    const bool same = same_object(lever[a], between_views, ta, surface[a],
+                                  undo_offset ? shifted(surface[b], offset[a]) : surface[b],
                                   &overlap, &shift);
     if (undo_offset && !same) return;  // the report keeps the comparison as registered
     same_as_associated[a] = same_as_associated[b] = same;
@@ -887,7 +908,9 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     if (p.use_history && in.history != nullptr) {
       // Earlier sightings of this object: their centroid inside this cluster's footprint, this
       // cluster's centroid inside theirs (a partial view's centroid is off the object's, either
-      // way round), or the two centroids within history_radius_m.
+      // way round), or the two centroids within history_radius_m. A session cluster is this
+      // session's view; a prior cluster's view and a remembered one are both older.
+      const double lever_m = rep.in_prior ? 0.0 : lever[c];
       const Eigen::AlignedBox2f box = BoxOf(surface[c]);
       const float reach = std::max({p.history_radius_m, 0.5f * box.diagonal().norm(),
                                     0.5f * p.max_object_length_m});
@@ -920,7 +943,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
           if (is_near && !e.present) s.z = std::max(s.z, 0);
           if (!e.present) continue;
           if (e.shape_m.empty()) { s.shapeless |= is_near; continue; }
-          if (is_near && same_object(between_views, tree, surface[c], e.shape_m, nullptr, nullptr)) {
+          if (is_near && same_object(lever_m, between_views, tree, surface[c], e.shape_m, nullptr, nullptr)) {
             s.z = 1;
             if (known.empty()) known = surface[c];
             known.insert(known.end(), e.shape_m.begin(), e.shape_m.end());
@@ -938,7 +961,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         for (Past& s : past)
           for (const HistoryEntry* e : s.unmatched)
             if (s.z != 1 && known_box.contains(e->centroid_m.head<2>()) &&
-                same_object(between_views, known_tree, known, e->shape_m, nullptr, nullptr))
+                same_object(lever_m, between_views, known_tree, known, e->shape_m, nullptr, nullptr))
               s.z = 1;
       }
       for (const Past& s : past) {
@@ -1009,9 +1032,10 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       for (int32_t b : overlapping[c])
         for (const Eigen::Vector3f& x : surface[static_cast<size_t>(b)])
           if (near_box.contains(x.head<2>())) there.push_back(x);
-      bool same = same_object(between_views, tree, surface[c], there, nullptr, nullptr);
+      bool same = same_object(lever[c], between_views, tree, surface[c], there, nullptr, nullptr);
       if (!same && !offset_at(c).isZero())
-        same = same_object(between_views, tree, surface[c], shifted(std::move(there), offset_at(c)), nullptr, nullptr);
+        same = same_object(lever[c], between_views, tree, surface[c], shifted(std::move(there), offset_at(c)),
+                           nullptr, nullptr);
       obs.push_back(sighting(in.session_start_s, same));
     } else if (has_scans && rep.scan_hits + rep.scan_passes > 0) {
       Observation o = session_level(in.session_start_s, rep.scan_hits >= rep.scan_passes ? 1 : 0);
@@ -1504,9 +1528,15 @@ SurfaceMotion EstimateSurfaceMotion(const std::vector<Eigen::Vector3f>& moved, c
   return m;
 }
 
+double HeadingLeverSigma(const PersistenceInput& in, const Eigen::Vector2f& pivot_xy, const Eigen::Vector3f& where) {
+  if (in.T_map_scan.empty()) return 0.0;
+  return static_cast<double>((where.head<2>() - pivot_xy).norm()) * in.registration_sigma_deg * M_PI / 180.0;
+}
+
 bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f& mine_tree,
                        const std::vector<Eigen::Vector3f>& other, const AgreementTest& t,
-                       const PersistenceParams& p, double registration_sigma_m, float* overlap, float* shift) {
+                       const PersistenceParams& p, double registration_sigma_m, float* overlap, float* shift,
+                       double lever_sigma_m) {
   if (mine.empty() || other.empty()) {
     if (overlap) *overlap = 0.0f;
     return false;
@@ -1555,8 +1585,13 @@ bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f&
   // Sparse on both sides: no plane motion to tell registration from motion, and the ICP's
   // shift stands alone, held to max_object_shift_m (development seed 1, vlp32c, unlabelled:
   // with the allowance for sparse views as well, the parked residue of sessions 2 and 3 rose
-  // 0.135 -> 0.142 and 0.364 -> 0.368, nothing else changed).
-  if (!dense1 && !dense2) return d < p.max_object_shift_m;
+  // 0.135 -> 0.142 and 0.364 -> 0.368, nothing else changed), in quadrature with the heading
+  // error's lever arm alone (and within the limit above): where the session was, its
+  // registration is as good as the limit was set with; far from it, where sparse views come
+  // from, the views drift apart (development seed
+  // 9, hdl64e, labelled, session 2: a long-parked truck 78 m from the scans, 31 points, offset
+  // 0.105 m by the registration, ICP 0.117 m, went as "another object").
+  if (!dense1 && !dense2) return d < std::hypot(p.max_object_shift_m, kRayleigh999 * lever_sigma_m);
   // A motion must be seen both ways: of the two estimates the one with the smaller shift
   // decides, the other one too when it has an estimate at all but fewer constraints (its
   // significance is then lower). Either direction can claim a false motion on a partial view:

@@ -89,6 +89,11 @@ struct PersistenceInput {
   /// object are then offset by up to ~2 sigma; the surface-motion test (EstimateSurfaceMotion)
   /// counts that offset as registration, not motion. 0 = exact poses (simulated truth).
   double registration_sigma_m = 0.0;
+  /// ... and the standard deviation of its heading error (deg). The alignment fits the session
+  /// best where its scans were; its heading error turns the rest about there, so the offset at a
+  /// place grows with the lever arm r from the scans' mean position by r * sigma_heading per
+  /// axis (HeadingLeverSigma). 0 = none.
+  double registration_sigma_deg = 0.0;
 };
 
 struct PersistenceParams {
@@ -338,10 +343,19 @@ struct AgreementTest {
 /// least min_object_shift_m while the ICP also sees min_object_shift_m (a motion must be seen
 /// both ways). overlap / shift (may be null) receive the agreement and the larger of the shifts
 /// computed.
+/// lever_sigma_m: the offset's sigma that the session's heading error adds at the object's place
+/// (HeadingLeverSigma); where neither view is dense, the ICP's limit is max_object_shift_m in
+/// quadrature with 3.72 of it alone.
 bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f& mine_tree,
                        const std::vector<Eigen::Vector3f>& other, const AgreementTest& t,
                        const PersistenceParams& p, double registration_sigma_m = 0.0,
-                       float* overlap = nullptr, float* shift = nullptr);
+                       float* overlap = nullptr, float* shift = nullptr, double lever_sigma_m = 0.0);
+
+/// The sigma per horizontal axis that the session's heading error (in.registration_sigma_deg)
+/// adds to its registration offset at `where`: the heading sigma (rad) times the distance in xy
+/// from `pivot_xy` (the mean position of the session's scans, in.T_map_scan) to `where`; 0
+/// without scans.
+double HeadingLeverSigma(const PersistenceInput& in, const Eigen::Vector2f& pivot_xy, const Eigen::Vector3f& where);
 
 /// Adds this session's evidence to `history`: every session cluster (present, at its centroid,
 /// with a <= 512-point sample of its surface) and every prior cluster that the session saw empty

@@ -408,6 +408,7 @@ Result<persistence::PersistenceResult> PersistenceStage(const PointCloud& prior_
   in.session_start_s = params.session_start_s;
   in.history = params.history;
   in.registration_sigma_m = params.registration_sigma_m;
+  in.registration_sigma_deg = params.registration_sigma_deg;
   persistence::PersistenceParams pp = params.persistence;
   if (pp.num_threads == 0) pp.num_threads = params.num_threads;
   MAPKEEP_ASSIGN_OR_RETURN(persistence::PersistenceResult result, persistence::RunPersistence(in, pp));

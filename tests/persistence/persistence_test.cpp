@@ -872,6 +872,52 @@ TEST(SurfaceMotionTest, AnOffsetTheRegistrationExplainsIsNotSignificant) {
   EXPECT_GT(turned.significance, 16.27);
 }
 
+// A long-parked van seen densely before, and now from far off: 30 points of its side and end,
+// and the session's heading error (0.03 deg sigma) turns a place 80 m from its scans by up to
+// ~0.15 m. Offset 0.13 m by that, the sparse view is the same van unmoved once the lever arm's
+// sigma is allowed (no plane motion can tell registration from motion on 30 points, the ICP's
+// shift alone decides), and not without it. The same view re-parked 0.4 m is still another
+// object. HeadingLeverSigma grows with the distance from the scans' mean position.
+TEST(SameObjectUnmovedTest, AFarSparseViewIsAllowedTheHeadingErrorsLeverArm) {
+  const auto dense = CarBoxSurface(0, 0, 0, 41);
+  const KdTree3f td(dense);
+  PersistenceInput in;
+  in.registration_sigma_m = 0.02;
+  in.registration_sigma_deg = 0.03;
+  in.T_map_scan = {MakeTransform(-85, 0, 1.8, 0), MakeTransform(-75, 0, 1.8, 0)};  // mean 80 m away
+  const double lever = HeadingLeverSigma(in, {-80.0f, 0.0f}, {0, 0, 1});
+  EXPECT_NEAR(lever, 80.0 * 0.03 * M_PI / 180.0, 1e-6);
+  EXPECT_LT(HeadingLeverSigma(in, {-80.0f, 0.0f}, {-79, 0, 1}), 0.001) << "beside the scans it moves nothing";
+  in.T_map_scan.clear();
+  EXPECT_EQ(HeadingLeverSigma(in, {-80.0f, 0.0f}, {0, 0, 1}), 0.0) << "no scans: no place to turn about";
+  const double views_sigma = std::sqrt(2.0) * in.registration_sigma_m;
+  // The far view: three scan lines across the side (y = -0.9) and the end (x = 2.2), offset
+  // along the van by `off`, as a re-park along its bay would move them.
+  auto far_view = [](float off) {
+    std::vector<Eigen::Vector3f> v;
+    for (float z : {0.6f, 0.9f, 1.2f}) {
+      for (int i = 0; i < 6; ++i) v.emplace_back(-2.0f + 0.8f * i + off, -0.9f, z);
+      for (int i = 0; i < 4; ++i) v.emplace_back(2.2f + off, -0.75f + 0.5f * i, z);
+    }
+    return v;
+  };
+  const PersistenceParams p;
+  for (float off : {0.13f, 0.4f}) {
+    const auto sparse = far_view(off);
+    ASSERT_LT(sparse.size(), static_cast<size_t>(p.min_shift_constraints)) << "the view must be sparse";
+    float shift = 0;
+    const bool without = SameObjectUnmoved(dense, td, sparse, AgreementTest{}, p, views_sigma, nullptr, &shift);
+    const bool with = SameObjectUnmoved(dense, td, sparse, AgreementTest{}, p, views_sigma, nullptr, nullptr, lever);
+    if (off < 0.2f) {
+      ASSERT_GT(shift, p.max_object_shift_m) << "the scene must show the offset it is about";
+      EXPECT_FALSE(without);
+      EXPECT_TRUE(with) << "ICP shift " << shift << " m, lever sigma " << lever << " m";
+    } else {
+      EXPECT_FALSE(with) << "re-parked 0.4 m: ICP shift " << shift << " m";
+    }
+  }
+}
+
 // A bin (a cylinder of 0.3 m radius, the plane fit's own scale) seen twice unmoved, from
 // directions 6 deg apart: the point-to-plane motion claims 5-6 cm, significant in both
 // directions, where the point-to-point ICP sees 3 mm. SameObjectUnmoved calls an object moved
