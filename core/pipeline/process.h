@@ -121,9 +121,9 @@ struct ProcessParams {
   /// looks moved by ~3 cm; re-parks of 0.3 m and more stay far above it.
   double registration_sigma_m = 0.02;
   /// ... and its heading error (deg; PersistenceInput::registration_sigma_deg): the rotation
-  /// errors of the accepted development sessions of heldout_bench (seeds 1-15, vlp32c and hdl64e,
-  /// labelled and not, 120 sessions) have an RMS of 0.031 deg, nearly all of it about the
-  /// vertical, so 0.03 deg: 4 cm at 80 m.
+  /// errors of heldout_bench's development sessions (seeds 1-15, vlp32c and hdl64e, labelled
+  /// and not, 180 sessions, all accepted) have an RMS of 0.030 deg (median 0.023, max 0.095),
+  /// nearly all of it about the vertical: 4 cm per axis at 80 m from the session's scans.
   double registration_sigma_deg = 0.03;
   /// The map's timeline for persistence (survival over the prior's age). When both are 0 and
   /// times_from_inputs, the inputs' start_time_s are used (a session's started_at; a prior map
