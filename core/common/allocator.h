@@ -23,9 +23,8 @@ bool KeepFreedMemoryForReuse();
 /// glibc.malloc.hugetlb tunable is not set yet, re-executes this program (the file /proc/self/exe
 /// points to, so that the process keeps its name; same argv and environment, same pid) once with
 /// glibc.malloc.hugetlb=1 added to GLIBC_TUNABLES; glibc reads tunables only at start-up, so
-/// there is no other way to set it from inside. Returns (and
-/// the program goes on as it is) when there is nothing to do, when MAPKEEP_NO_HUGEPAGES is set,
-/// or when the exec fails.
+/// there is no other way to set it from inside. Returns (and the program goes on as it is) when
+/// there is nothing to do, when MAPKEEP_NO_HUGEPAGES is set, or when the exec fails.
 ///
 /// Why: KD-tree searches over maps of millions of points are TLB-bound; with 4 KiB pages
 /// `mapkeep evaluate` of 10 M vs 10 M points spent 6.5 s in its nearest-distance step, with huge

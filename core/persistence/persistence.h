@@ -345,7 +345,7 @@ struct AgreementTest {
 /// computed.
 /// lever_sigma_m: the offset's sigma that the session's heading error adds at the object's place
 /// (HeadingLeverSigma); where neither view is dense, the ICP's limit is max_object_shift_m in
-/// quadrature with 3.72 of it alone.
+/// quadrature with 3.72 of it alone, never more than the limit above.
 bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f& mine_tree,
                        const std::vector<Eigen::Vector3f>& other, const AgreementTest& t,
                        const PersistenceParams& p, double registration_sigma_m = 0.0,
