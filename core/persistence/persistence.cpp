@@ -847,7 +847,28 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     }
     // A ray passes a cluster when it goes within ray_clearance_m of one of its points before
     // its own end (per ray and cluster once): grazing rays through a surface voxel do not count.
+    // Nor does a ray that ends on the cluster itself, its return within ray_clearance_m of one of
+    // its points (the same tolerance that makes it pass a point): such a ray ran along the
+    // object's surface and hit it further on. A long truck seen end-on from 25 m has its flank
+    // skimmed by the rays that hit it half a metre further along (development seed 8, hdl64e,
+    // session 1: 8,335 prior points, 2 hit scans and then 5 "passed" ones, removed as "left"
+    // while parked throughout). Within voxel_m instead, the rays through the place of a car
+    // re-parked along its bay that end on its new flank counted as ending on it (seed 11, vlp32c,
+    // labelled, session 1: residue 0.017 -> 0.026).
+    // The return is looked for in its voxel and the 26 around it: ray_clearance_m < voxel_m.
     const float clear_sq = p.ray_clearance_m * p.ray_clearance_m;
+    auto ends_on = [&](const Eigen::Vector3f& q, int side, int32_t c) {
+      const VoxelKey k = ToVoxelKey(q, inv_voxel);
+      for (int dz = -1; dz <= 1; ++dz)
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dx = -1; dx <= 1; ++dx) {
+            const uint32_t id = cell_index.Find({k.x + dx, k.y + dy, k.z + dz});
+            if (id == VoxelMap::kEmpty || cells[id].cluster[side] != c) continue;
+            for (const Eigen::Vector3f& y : cells[id].pts[side])
+              if ((y - q).squaredNorm() <= clear_sq) return true;
+          }
+      return false;
+    };
     ParallelFor(num_scans, [&](size_t b, size_t e) {
       std::vector<uint32_t> mark(nc, std::numeric_limits<uint32_t>::max());
       for (size_t s = b; s < e; ++s) {
@@ -866,7 +887,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
                 const float t = w.dot(u);
                 if (t < t_end && (w - t * u).squaredNorm() <= clear_sq) {
                   mark[c] = ray;
-                  ++passes[c][s];
+                  if (!ends_on(session.points[ray], side, c)) ++passes[c][s];
                   break;
                 }
               }
@@ -1037,7 +1058,12 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         same = same_object(lever[c], between_views, tree, surface[c], shifted(std::move(there), offset_at(c)),
                            nullptr, nullptr);
       obs.push_back(sighting(in.session_start_s, same));
-    } else if (has_scans && rep.scan_hits + rep.scan_passes > 0) {
+    } else if (has_scans && rep.scan_hits + rep.scan_passes > 0 &&
+               (rep.scan_hits > 0 || rep.scan_passes >= p.dynamic_min_pass_scans)) {
+      // "Seen empty" takes passes in dynamic_min_pass_scans scans, as the in-session free space
+      // does: one scan's few rays past a far object's edge are no verdict on it (development
+      // seed 8, hdl64e, session 2: a truck seen unmoved twice, glimpsed from 60-78 m by one scan,
+      // 2 hits and 3 passes, was removed as "not there").
       Observation o = session_level(in.session_start_s, rep.scan_hits >= rep.scan_passes ? 1 : 0);
       if (o.z && seen_before) o.p_false = p.same_object_p_false;  // the surface matched earlier sightings
       obs.push_back(o);

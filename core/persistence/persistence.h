@@ -18,10 +18,12 @@
 //     scan: Z = 1 when the scan's points land in the cluster's voxels (for a prior cluster whose
 //     voxels hold an unassociated session cluster, that cluster's surface there must be the
 //     same, as for an associated pair: another car re-parked into its voxels is not it), 0 when
-//     its rays pass within
-//     ray_clearance_m of the cluster's points before they end (grazing a surface voxel is not
-//     seeing through it), none when out of range/occluded; the scans collapse into ONE verdict
-//     of this session (plus scan-level zeros after the last hit: the object left in-session).
+//     its rays pass within ray_clearance_m of the cluster's points before they end (grazing a
+//     surface voxel is not seeing through it) and do not end on the cluster itself (a ray along
+//     its flank that hits it further on), none when out of range/occluded; the scans collapse
+//     into ONE verdict of this session, "seen empty" only with passes in
+//     dynamic_min_pass_scans scans or more (plus scan-level zeros after the last hit: the object
+//     left in-session).
 //     Every past session at the place (history entries whose centroid lies in the cluster's
 //     footprint or whose footprint holds the cluster's centroid, the associated prior cluster,
 //     the prior map's points) is one more observation: the same surface unmoved (surface

@@ -1,5 +1,6 @@
 #include "core/persistence/persistence.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <optional>
@@ -50,14 +51,14 @@ struct Scans {
   std::vector<double> times_s;
 };
 
-// A 16-beam LiDAR at `height` (one beam horizontal) driving along x, a scan a second from t0_s.
+// A 16-beam LiDAR at `height` (one beam horizontal) driving along x at y, a scan a second from t0_s.
 Scans Simulate(const std::vector<Box>& boxes, int num_scans, float x0, float x1, float height = 1.8f,
-               float t0_s = 0.0f) {
+               float t0_s = 0.0f, float y = -4.0f) {
   Scans out;
   out.map.AddFields(Field::kLabel | Field::kScanIndex);
   for (int s = 0; s < num_scans; ++s) {
     const float x = x0 + (x1 - x0) * s / std::max(1, num_scans - 1);
-    const Eigen::Vector3f o(x, -4.0f, height);
+    const Eigen::Vector3f o(x, y, height);
     const float t = t0_s + static_cast<float>(s);
     out.T_map_scan.push_back(MakeTransform(o.x(), o.y(), o.z(), 0.0));
     out.times_s.push_back(t);
@@ -669,6 +670,114 @@ TEST(PersistenceHistoryTest, ACarReParkedCentimetresOffIsNotTheSameObjectUnmoved
 // object, the prior car goes (with the voxel hits alone it was "seen again" and stayed). The same
 // car unmoved, of which a new wall leaves the session only its -x end (a partial view whose
 // centroid is 1.3 m off): the same surface, seen twice, it stays.
+// A ray that runs along an object's flank and hits it further on did not see through it. A
+// parked truck's flank (8 m x 2.2 m, sampled every 5 cm, +-2 cm noise) is seen from 20-30 m behind its end,
+// 0.25 m outside its flank line: each scan's rays meet the flank at under a degree, so before
+// they hit it they pass within ray_clearance_m of its points for metres; a dozen more skim its
+// far corner 2-3.5 cm outside and go on to a wall 22 m beyond (passes, as before). Counted as
+// passes too, the rays that hit the flank made every scan "seen through" and the truck went;
+// now each scan hits it and it stays. With the truck gone the same rays go on through its place
+// to the wall, and it goes.
+TEST(PersistenceTest, ARayAlongAFlankThatHitsItFurtherOnDoesNotPassThroughIt) {
+  PointCloud prior;
+  prior.AddFields(static_cast<FieldMask>(Field::kLabel));
+  for (int i = 0; i <= 160; ++i)
+    for (int j = 0; j <= 44; ++j) {
+      // Range noise: +-2 cm across the flank (its points then fill the voxels on both sides).
+      prior.points.emplace_back(0.05f * i, -1.0f + 0.02f * std::sin(1.7f * i + 2.3f * j), 0.3f + 0.05f * j);
+      prior.label.push_back(sem::kTruck);
+    }
+  constexpr float kWallX = 30.0f;
+  for (bool gone : {false, true}) {
+    Scans s;
+    s.map.AddFields(Field::kLabel | Field::kScanIndex);
+    auto add = [&](uint32_t scan, const Eigen::Vector3f& q, uint16_t label) {
+      s.map.points.push_back(q);
+      s.map.label.push_back(label);
+      s.map.scan_index.push_back(scan);
+    };
+    for (uint32_t k = 0; k < 6; ++k) {
+      const Eigen::Vector3f o(-20.0f - 2.0f * k, -1.25f, 1.5f);
+      s.T_map_scan.push_back(MakeTransform(o.x(), o.y(), o.z(), 0.0));
+      s.times_s.push_back(k);
+      auto to_wall = [&](const Eigen::Vector3f& via) { return Eigen::Vector3f(o + (via - o) * ((kWallX - o.x()) / (via.x() - o.x()))); };
+      for (int xi = 0; xi < 14; ++xi)
+        for (int zi = 0; zi < 6; ++zi) {
+          const Eigen::Vector3f on_flank(1.0f + 0.5f * xi, -1.0f, 0.6f + 0.3f * zi);
+          if (gone) add(k, to_wall(on_flank), sem::kBuilding);
+          else add(k, on_flank, sem::kTruck);
+        }
+      for (int zi = 0; zi < 6; ++zi)
+        for (float off : {0.02f, 0.035f}) add(k, to_wall(Eigen::Vector3f(8.0f, -1.0f - off, 0.6f + 0.3f * zi)), sem::kBuilding);
+    }
+    const PersistenceInput in = EpochInput(prior, s, 1, nullptr);
+    auto r = RunPersistence(in, PersistenceParams{});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    const ClusterReport* c = ClusterNear(*r, true, 4.0f);
+    ASSERT_NE(c, nullptr);
+    std::ostringstream obs;
+    for (const Observation& o : c->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+    if (gone) {
+      EXPECT_EQ(c->scan_passes, 6) << "the rays through its place must pass it";
+      EXPECT_EQ(c->mpe_state, 0) << "observations" << obs.str();
+    } else {
+      EXPECT_EQ(c->scan_hits, 6) << "hits " << c->scan_hits << ", scans seeing through it " << c->scan_passes;
+      EXPECT_EQ(c->mpe_state, 1) << "posterior " << c->posterior << " observations" << obs.str();
+    }
+  }
+}
+
+// One scan's rays past an object are no verdict of "seen empty": that takes passes in
+// dynamic_min_pass_scans scans, as in-session free space does. A prior car that the session
+// sees through in one scan only gets no session observation; seen through in two, it gets
+// "not there".
+TEST(PersistenceTest, OneScanSeeingThroughAnObjectIsNoVerdictTwoAre) {
+  const Box car{{2, -1, 0}, {6.5f, 0.8f, 1.5f}, sem::kCar, 1};
+  const Scans prior = Simulate({kWall, car}, 10, -15, 15);
+  const Scans all = Simulate({kWall}, 12, -15, 15);
+  const PersistenceParams params;
+  for (int seeing : {1, 2}) {
+    // The session's scans, those that saw through the car's place but `seeing` of them dropped
+    // (the rest keep only their returns far from it: a scan looking elsewhere).
+    PersistenceInput in = EpochInput(prior.map, all, 1, nullptr);
+    auto full = RunPersistence(in, params);
+    ASSERT_TRUE(full.ok()) << full.status().ToString();
+    const ClusterReport* c0 = ClusterNear(*full, true, 4.25f);
+    ASSERT_NE(c0, nullptr);
+    ASSERT_GE(c0->scan_passes, 3) << "the full session must see through the car's place in several scans";
+    // Keep `seeing` scans whole; of every other scan the returns whose rays stay 4 m from it.
+    auto ray_misses_car = [&](size_t i) {
+      const Eigen::Vector2f o = all.T_map_scan[all.map.scan_index[i]].translation().head<2>().cast<float>();
+      const Eigen::Vector2f d = all.map.points[i].head<2>() - o, c = Eigen::Vector2f(4.25f, 0) - o;
+      const float t = std::clamp(c.dot(d) / std::max(d.squaredNorm(), 1e-6f), 0.0f, 1.0f);
+      return (c - t * d).norm() > 4.0f;
+    };
+    Scans s;
+    s.map.AddFields(Field::kLabel | Field::kScanIndex);
+    s.T_map_scan = all.T_map_scan;
+    s.times_s = all.times_s;
+    const int mid = 6;  // the scans nearest the car (x = 1.4 .. 4.1) see through it
+    for (size_t i = 0; i < all.map.size(); ++i) {
+      const int scan = static_cast<int>(all.map.scan_index[i]);
+      const bool whole = scan >= mid && scan < mid + seeing;
+      if (!whole && !ray_misses_car(i)) continue;
+      s.map.points.push_back(all.map.points[i]);
+      s.map.label.push_back(all.map.label[i]);
+      s.map.scan_index.push_back(all.map.scan_index[i]);
+    }
+    in = EpochInput(prior.map, s, 1, nullptr);
+    auto r = RunPersistence(in, params);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    const ClusterReport* c = ClusterNear(*r, true, 4.25f);
+    ASSERT_NE(c, nullptr);
+    ASSERT_EQ(c->scan_hits, 0);
+    ASSERT_EQ(c->scan_passes, seeing) << "scans seeing through the car's place";
+    const bool seen_empty = std::any_of(c->observations.begin(), c->observations.end(),
+                                        [&](const Observation& o) { return o.time_s == in.session_start_s && o.z == 0; });
+    EXPECT_EQ(seen_empty, seeing >= params.dynamic_min_pass_scans) << seeing << " scan(s) seeing through it";
+  }
+}
+
 TEST(PersistenceTest, HitsOnAPriorObjectCountOnlyWhenTheSurfaceThereIsTheSame) {
   const Box car{{2, -1, 0}, {6.5f, 0.8f, 1.5f}, sem::kCar, 1};
   const Box moved{{3.2f, -1, 0}, {7.7f, 0.8f, 1.5f}, sem::kCar, 1};
