@@ -109,7 +109,9 @@ struct PersistenceParams {
   float min_range_m = 0.5f;               // start traversal this far from the sensor
   int ray_stride = 1;                     // use every n-th ray of a scan (speed)
   float ray_clearance_m = 0.05f;          // a ray passes a voxel's point when this close to it
-  int dynamic_min_pass_scans = 2;         // dynamic when pass scans >= this ...
+  /// A cluster is "seen empty" by a session only with passes in this many scans (one scan's rays
+  /// past a far object's edge are no verdict), and a voxel is dynamic when its pass scans >= this
+  int dynamic_min_pass_scans = 2;
   /// ... and pass scans > ratio * hit scans. A moving object's voxel is hit in one or two scans
   /// and seen through in many; a static surface's is "seen through" only by rays grazing its
   /// edges and faces (campus s5, 5%, points of flagged voxels by pass/hit: static 5.8 k in
