@@ -51,14 +51,14 @@ struct Scans {
   std::vector<double> times_s;
 };
 
-// A 16-beam LiDAR at `height` (one beam horizontal) driving along x at y, a scan a second from t0_s.
+// A 16-beam LiDAR at `height` (one beam horizontal) driving along x, a scan a second from t0_s.
 Scans Simulate(const std::vector<Box>& boxes, int num_scans, float x0, float x1, float height = 1.8f,
-               float t0_s = 0.0f, float y = -4.0f) {
+               float t0_s = 0.0f) {
   Scans out;
   out.map.AddFields(Field::kLabel | Field::kScanIndex);
   for (int s = 0; s < num_scans; ++s) {
     const float x = x0 + (x1 - x0) * s / std::max(1, num_scans - 1);
-    const Eigen::Vector3f o(x, y, height);
+    const Eigen::Vector3f o(x, -4.0f, height);
     const float t = t0_s + static_cast<float>(s);
     out.T_map_scan.push_back(MakeTransform(o.x(), o.y(), o.z(), 0.0));
     out.times_s.push_back(t);
@@ -736,22 +736,22 @@ TEST(PersistenceTest, OneScanSeeingThroughAnObjectIsNoVerdictTwoAre) {
   const Scans prior = Simulate({kWall, car}, 10, -15, 15);
   const Scans all = Simulate({kWall}, 12, -15, 15);
   const PersistenceParams params;
-  for (int seeing : {1, 2}) {
-    // The session's scans, those that saw through the car's place but `seeing` of them dropped
-    // (the rest keep only their returns far from it: a scan looking elsewhere).
-    PersistenceInput in = EpochInput(prior.map, all, 1, nullptr);
-    auto full = RunPersistence(in, params);
+  {
+    auto full = RunPersistence(EpochInput(prior.map, all, 1, nullptr), params);
     ASSERT_TRUE(full.ok()) << full.status().ToString();
     const ClusterReport* c0 = ClusterNear(*full, true, 4.25f);
     ASSERT_NE(c0, nullptr);
     ASSERT_GE(c0->scan_passes, 3) << "the full session must see through the car's place in several scans";
-    // Keep `seeing` scans whole; of every other scan the returns whose rays stay 4 m from it.
-    auto ray_misses_car = [&](size_t i) {
-      const Eigen::Vector2f o = all.T_map_scan[all.map.scan_index[i]].translation().head<2>().cast<float>();
-      const Eigen::Vector2f d = all.map.points[i].head<2>() - o, c = Eigen::Vector2f(4.25f, 0) - o;
-      const float t = std::clamp(c.dot(d) / std::max(d.squaredNorm(), 1e-6f), 0.0f, 1.0f);
-      return (c - t * d).norm() > 4.0f;
-    };
+  }
+  // The returns whose rays stay 4 m from the car (a scan looking elsewhere).
+  auto ray_misses_car = [&](size_t i) {
+    const Eigen::Vector2f o = all.T_map_scan[all.map.scan_index[i]].translation().head<2>().cast<float>();
+    const Eigen::Vector2f d = all.map.points[i].head<2>() - o, c = Eigen::Vector2f(4.25f, 0) - o;
+    const float t = std::clamp(c.dot(d) / std::max(d.squaredNorm(), 1e-6f), 0.0f, 1.0f);
+    return (c - t * d).norm() > 4.0f;
+  };
+  for (int seeing : {1, 2}) {
+    // Keep `seeing` scans whole; of every other scan only the returns whose rays miss the car.
     Scans s;
     s.map.AddFields(Field::kLabel | Field::kScanIndex);
     s.T_map_scan = all.T_map_scan;
@@ -765,7 +765,7 @@ TEST(PersistenceTest, OneScanSeeingThroughAnObjectIsNoVerdictTwoAre) {
       s.map.label.push_back(all.map.label[i]);
       s.map.scan_index.push_back(all.map.scan_index[i]);
     }
-    in = EpochInput(prior.map, s, 1, nullptr);
+    const PersistenceInput in = EpochInput(prior.map, s, 1, nullptr);
     auto r = RunPersistence(in, params);
     ASSERT_TRUE(r.ok()) << r.status().ToString();
     const ClusterReport* c = ClusterNear(*r, true, 4.25f);
