@@ -925,6 +925,18 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
       return o;
     };
     std::vector<Observation> obs;
+    // The latest past session that saw this feature's place hold its surface moved: a sighting
+    // sharing surface with this view (agreement >= same_object_overlap) that the motion tests
+    // put off it. The feature seen now cannot have lived through it (a survival model has no
+    // return), so it appeared after it, and sightings before it are of an earlier stay: an
+    // object that comes and goes goes. Needed where a re-parked car comes back to within
+    // centimetres of an earlier spot, or a partial view of an earlier stay cannot tell a shift
+    // along its flank (development seed 14, vlp32c, labelled, session 3, with the prior's
+    // sightings recorded (UpdateHistory): a car re-parked by 0.3-0.45 m each epoch matched
+    // epochs 0 and 1, its epoch 2 view lay 0.7 m off, and it was kept at posterior 0.79; the
+    // session's residue 0.079 without this rule, 0.042 with it). A sighting sharing no surface
+    // with this view is no such evidence (views of one object from two sides).
+    double moved_before_s = -std::numeric_limits<double>::infinity();
     KdTree3f tree(surface[c]);
     if (p.use_history && in.history != nullptr) {
       // Earlier sightings of this object: their centroid inside this cluster's footprint, this
@@ -950,6 +962,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
         double time_s = 0.0;
         int z = -1;
         bool shapeless = false;
+        bool moved = false;  // a sighting shared enough surface with this view and lay off it
         std::vector<const HistoryEntry*> unmatched;  // present, with a surface, not matching
       };
       std::vector<Past> past;
@@ -964,13 +977,15 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
           if (is_near && !e.present) s.z = std::max(s.z, 0);
           if (!e.present) continue;
           if (e.shape_m.empty()) { s.shapeless |= is_near; continue; }
-          if (is_near && same_object(lever_m, between_views, tree, surface[c], e.shape_m, nullptr, nullptr)) {
+          float share = 0.0f;
+          if (is_near && same_object(lever_m, between_views, tree, surface[c], e.shape_m, &share, nullptr)) {
             s.z = 1;
             if (known.empty()) known = surface[c];
             known.insert(known.end(), e.shape_m.begin(), e.shape_m.end());
             continue;
           }
           if (is_near) s.z = std::max(s.z, 0);
+          if (is_near && share >= between_views.min_share) s.moved = true;
           s.unmatched.push_back(&e);
         }
         past.push_back(std::move(s));
@@ -986,6 +1001,7 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
               s.z = 1;
       }
       for (const Past& s : past) {
+        if (s.z == 0 && s.moved) moved_before_s = std::max(moved_before_s, s.time_s);
         // Without a remembered surface a sighting says only "an object was here".
         if (s.z == 1) obs.push_back(sighting(s.time_s, true));
         else if (s.shapeless) obs.push_back(session_level(s.time_s, 1));
@@ -1036,6 +1052,9 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     // whose place holds a session cluster is there when the surfaces agree (else another object
     // took its place); otherwise the scans decide (hits in more scans than passes).
     std::stable_sort(obs.begin(), obs.end(), [](const Observation& a, const Observation& b) { return a.time_s < b.time_s; });
+    obs.erase(obs.begin(), std::find_if(obs.begin(), obs.end(), [&](const Observation& o) {
+                return o.time_s >= moved_before_s + 1.0;  // history and prior times agree to 1 s
+              }));
     const bool seen_before = std::any_of(obs.begin(), obs.end(), [](const Observation& o) { return o.z == 1; });
     if (rep.in_prior && other >= 0) {
       obs.push_back(sighting(in.session_start_s, same_as_associated[c]));
@@ -1127,17 +1146,18 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
 
   // ---- 6. factor graph (eq. 15-17) and MPE ----
   t0 = Clock::now();
-  FactorGraph graph;
+  std::vector<double> posterior(nc);
+  std::vector<int32_t> partner(nc, -1);
   for (size_t c = 0; c < nc; ++c) {
-    graph.AddVariable(2);
-    const double q = std::clamp(r.clusters[c].posterior, 1e-9, 1.0 - 1e-9);
-    MAPKEEP_RETURN_IF_ERROR(graph.AddFactor({static_cast<int>(c)}, {1.0 - q, q}).status());
+    posterior[c] = r.clusters[c].posterior;
+    // Coupled only where the identity test found the same object (DecodeClusterStates).
+    // Development seed 3, vlp32c, unlabelled, session 2: a prior cluster holding two cars that
+    // stood in one bay in epochs 0 and 1 (posterior 0.31, epoch 2 showing another object there)
+    // was kept through its association with that other object (posterior 0.80); parked + moving
+    // residue 0.127 coupled, 0.052 not.
+    if (c < num_prior_clusters && same_as_associated[c]) partner[c] = r.clusters[c].associated;
   }
-  for (size_t c = 0; c < num_prior_clusters; ++c) {
-    const int b = r.clusters[c].associated;
-    if (b >= 0) MAPKEEP_RETURN_IF_ERROR(graph.AddFactor({static_cast<int>(c), b}, {p.beta, p.gamma, p.gamma, p.beta}).status());
-  }
-  MAPKEEP_ASSIGN_OR_RETURN(MaxProductResult mpe, RunMaxProduct(graph, p.inference));
+  MAPKEEP_ASSIGN_OR_RETURN(MaxProductResult mpe, DecodeClusterStates(posterior, partner, p));
   r.inference_exact = mpe.exact;
   for (size_t c = 0; c < nc; ++c) {
     r.clusters[c].mpe_state = mpe.assignment[c];
@@ -1637,10 +1657,50 @@ bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f&
            m.significance > p.shift_significance_chi2);
 }
 
+Result<MaxProductResult> DecodeClusterStates(const std::vector<double>& posterior, const std::vector<int32_t>& same_as,
+                                             const PersistenceParams& p) {
+  if (same_as.size() != posterior.size())
+    return Status::InvalidArgument("DecodeClusterStates: " + std::to_string(posterior.size()) + " posteriors but " +
+                                   std::to_string(same_as.size()) + " partner entries");
+  FactorGraph graph;
+  for (size_t c = 0; c < posterior.size(); ++c) {
+    graph.AddVariable(2);
+    const double q = std::clamp(posterior[c], 1e-9, 1.0 - 1e-9);
+    MAPKEEP_RETURN_IF_ERROR(graph.AddFactor({static_cast<int>(c)}, {1.0 - q, q}).status());
+  }
+  for (size_t c = 0; c < same_as.size(); ++c) {
+    const int32_t b = same_as[c];
+    if (b < 0) continue;
+    if (static_cast<size_t>(b) >= posterior.size() || static_cast<size_t>(b) == c)
+      return Status::InvalidArgument("DecodeClusterStates: cluster " + std::to_string(c) + " paired with " +
+                                     std::to_string(b) + " of " + std::to_string(posterior.size()));
+    if (static_cast<size_t>(b) < c && same_as[static_cast<size_t>(b)] == static_cast<int32_t>(c)) continue;  // once a pair
+    MAPKEEP_RETURN_IF_ERROR(
+        graph.AddFactor({static_cast<int>(c), static_cast<int>(b)}, {p.beta, p.gamma, p.gamma, p.beta}).status());
+  }
+  return RunMaxProduct(graph, p.inference);
+}
+
 void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, PersistenceHistory& history) {
   std::vector<std::vector<Eigen::Vector3f>> members(r.clusters.size());
   for (size_t i = 0; i < r.session_cluster.size(); ++i)
     if (r.session_cluster[i] >= 0) members[r.session_cluster[i]].push_back(in.session_map->points[i]);
+  // Without an input history (or an empty one) nothing has recorded the prior's own sightings (a
+  // prior given as a session directory or a map file): its objects were there at prior_time_s.
+  // Without them an object seen unmoved in the prior and in this session enters the next session
+  // seen once (development seed 7, hdl64e, unlabelled, sessions 2 and 3: a persistent vehicle
+  // kept 0.95).
+  const bool record_prior = (in.history == nullptr || in.history->num_entries() == 0) && in.prior_map != nullptr &&
+                            in.prior_time_s < in.session_start_s;
+  if (record_prior)
+    for (size_t i = 0; i < r.prior_cluster.size(); ++i)
+      if (r.prior_cluster[i] >= 0) members[r.prior_cluster[i]].push_back(in.prior_map->points[i]);
+  auto shape_of = [](std::vector<Eigen::Vector3f>&& points) {
+    // The cluster's points on 0.1 m voxels, evenly thinned to the cap.
+    PointCloud cloud;
+    cloud.points = std::move(points);
+    return EvenlyThinned(VoxelDownsample(cloud, kShapeVoxel).points, HistoryEntry::kMaxShapePoints);
+  };
   for (const ClusterReport& c : r.clusters) {
     HistoryEntry e;
     e.centroid_m = c.centroid_m;
@@ -1648,13 +1708,18 @@ void UpdateHistory(const PersistenceInput& in, const PersistenceResult& r, Persi
     if (!c.in_prior) {
       e.time_s = in.session_start_s;
       e.present = 1;
-      // Shape: the cluster's points on 0.1 m voxels, evenly thinned to the cap.
-      PointCloud cloud;
-      cloud.points = std::move(members[c.id]);
-      const PointCloud down = VoxelDownsample(cloud, kShapeVoxel);
-      e.shape_m = EvenlyThinned(down.points, HistoryEntry::kMaxShapePoints);
+      e.shape_m = shape_of(std::move(members[c.id]));
       history.Add(e);
-    } else if (c.associated < 0 && c.scan_passes > c.scan_hits) {
+      continue;
+    }
+    if (record_prior) {
+      HistoryEntry seen = e;
+      seen.time_s = in.prior_time_s;
+      seen.present = 1;
+      seen.shape_m = shape_of(std::move(members[c.id]));
+      history.Add(seen);
+    }
+    if (c.associated < 0 && c.scan_passes > c.scan_hits) {
       e.time_s = in.session_start_s;  // the session saw its space empty
       e.present = 0;
       history.Add(e);

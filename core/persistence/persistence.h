@@ -31,15 +31,19 @@
 //     session's view of a prior cluster that disagrees as registered is compared again with the
 //     registration offset of the static points around it undone; a sighting that matches none is compared again with the cluster plus the sightings that
 //     matched it) -> Z = 1 with the small same-object P_F; another surface (another car in the
-//     slot, this one moved) -> Z = 0 for this feature; space seen empty -> Z = 0. Leading
-//     zeros are dropped (the feature appears at its first sighting), so an object seen once has
-//     only the survival prior (pi < 0.5: not static) and one seen unmoved in two sessions
+//     slot, this one moved) -> Z = 0 for this feature; space seen empty -> Z = 0. A past
+//     session whose view shared surface with this one and lay off it (moved) ends an earlier
+//     stay: it and everything before it are dropped (an object that comes and goes goes).
+//     Leading zeros are dropped (the feature appears at its first sighting), so an object seen
+//     once has only the survival prior (pi < 0.5: not static) and one seen unmoved in two sessions
 //     months apart is static;
 //  6. computes survival posteriors (survival.h, eq. 1-10) at the query time, builds the factor
 //     graph of eq. 15-17 (unary factors from the posteriors, eta(beta, gamma) between associated
-//     clusters) and decodes the MPE with max-product (factor_graph.h); points that step 2 flagged
-//     on the surface of a session cluster decoded static (connected to it, inside its footprint,
-//     not labelled another candidate class) are given back: rays grazing a staying object;
+//     clusters whose surfaces agree: another object in a cluster's place has its own state) and
+//     decodes the MPE with max-product (factor_graph.h, DecodeClusterStates); points that step 2
+//     flagged on the surface of a session cluster decoded static (connected to it, inside its
+//     footprint, not labelled another candidate class) are given back: rays grazing a staying
+//     object;
 //  7. returns the static prior map, the static session map, per-point removal reasons and a
 //     per-cluster report.
 // State convention: 1 = static (kept), 0 = quasi-static (removed).
@@ -361,10 +365,22 @@ bool SameObjectUnmoved(const std::vector<Eigen::Vector3f>& mine, const KdTree3f&
 /// without scans.
 double HeadingLeverSigma(const PersistenceInput& in, const Eigen::Vector2f& pivot_xy, const Eigen::Vector3f& where);
 
+/// Step 6: the MPE of the clusters' states (1 static) under the factor graph of eq. 15-17: a
+/// unary factor per cluster from its survival posterior and eta(beta, gamma) between each pair
+/// the identity test found to be the same object unmoved (same_as[c] = its partner's index, or
+/// -1; a pair may be given from one side or both). An associated pair whose surfaces disagree is
+/// not coupled: another object in a cluster's place (another car in its bay) has its own state.
+/// InvalidArgument when same_as does not match posterior in size or names a cluster not there.
+Result<MaxProductResult> DecodeClusterStates(const std::vector<double>& posterior, const std::vector<int32_t>& same_as,
+                                             const PersistenceParams& params);
+
 /// Adds this session's evidence to `history`: every session cluster (present, at its centroid,
 /// with a <= 512-point sample of its surface) and every prior cluster that the session saw empty
-/// (absent). Time = the session's start. A remembered surface that overlaps a later cluster
-/// (same_object_overlap) makes that sighting count as the same object (see PersistenceParams).
+/// (absent). Time = the session's start. Without an input history (null or empty) nothing
+/// has recorded the prior's own sightings yet, so every prior cluster is added too, present at
+/// prior_time_s with its shape (when the prior is older than the session). A remembered surface
+/// that overlaps a later cluster (same_object_overlap) makes that sighting count as the same
+/// object (see PersistenceParams).
 void UpdateHistory(const PersistenceInput& input, const PersistenceResult& result,
                    PersistenceHistory& history);
 

@@ -663,13 +663,119 @@ TEST(PersistenceHistoryTest, ACarReParkedCentimetresOffIsNotTheSameObjectUnmoved
   }
 }
 
-// A prior car whose place the session's scans hit, where the session object there is no
-// association's partner (its centroid is beyond the 1 m gate). Re-parked 1.2 m along its bay, the
-// car's flanks still fall into the prior car's voxels: the hits say only that a surface is
-// there, and the session object's surface there decides, as for an associated pair: not the same
-// object, the prior car goes (with the voxel hits alone it was "seen again" and stayed). The same
-// car unmoved, of which a new wall leaves the session only its -x end (a partial view whose
-// centroid is 1.3 m off): the same surface, seen twice, it stays.
+// Step 6 couples a prior cluster and its associated session cluster only when they are the same
+// object. A prior cluster of posterior 0.31 beside a session cluster of 0.80 (another object in
+// its place, development seed 3's two-car bay): uncoupled, each keeps its own state (0 and 1);
+// coupled as the same object, the pair decodes to one state (1). Bad partner lists are refused.
+TEST(PersistenceTest, OnlyTheSameObjectSharesItsStateInTheFactorGraph) {
+  const PersistenceParams p;
+  auto apart = DecodeClusterStates({0.31, 0.80}, {-1, -1}, p);
+  ASSERT_TRUE(apart.ok()) << apart.status().ToString();
+  EXPECT_EQ(apart->assignment, (std::vector<int>{0, 1}));
+  auto same = DecodeClusterStates({0.31, 0.80}, {1, -1}, p);
+  ASSERT_TRUE(same.ok()) << same.status().ToString();
+  EXPECT_EQ(same->assignment, (std::vector<int>{1, 1}));
+  auto both_sides = DecodeClusterStates({0.31, 0.80}, {1, 0}, p);
+  ASSERT_TRUE(both_sides.ok());
+  EXPECT_EQ(both_sides->assignment, same->assignment);
+  const auto short_list = DecodeClusterStates({0.31, 0.80}, {1}, p);
+  ASSERT_FALSE(short_list.ok());
+  EXPECT_NE(short_list.status().message().find("2 posteriors but 1"), std::string::npos) << short_list.status().ToString();
+  EXPECT_FALSE(DecodeClusterStates({0.31, 0.80}, {2, -1}, p).ok());
+  EXPECT_FALSE(DecodeClusterStates({0.31, 0.80}, {0, -1}, p).ok());
+}
+
+// An object that comes and goes goes. A car parked at one spot in epoch 0, 0.6 m along its bay
+// in epoch 1 and back at the first spot in epoch 2: epoch 2's view matches epoch 0's, but epoch
+// 1's view shares its flank and lies off it (moved), so the car of epoch 2 has not stood there
+// since epoch 0. That stay ended; seen once since, the car is removed (before: epoch 0's sighting
+// made it "seen twice" and it stayed). The same whether epoch 1's view of it is remembered only
+// in the history (the prior is epoch 1's static map, which no longer holds it) or is also the
+// prior cluster associated with it (the prior is epoch 1's whole map). The permanent car beside
+// it, unmoved in every epoch, stays.
+TEST(PersistenceHistoryTest, ACarBackAtAnEarlierSpotAfterStandingElsewhereIsANewStay) {
+  const float along[3] = {0.0f, 0.6f, 0.0f};
+  for (bool prior_holds_it : {false, true}) {
+    PersistenceHistory history;
+    PointCloud prior;
+    prior.AddFields(static_cast<FieldMask>(Field::kLabel));
+    for (int e = 0; e < 3; ++e) {
+      const Box car{{2 + along[e], -1, 0}, {6.5f + along[e], 0.8f, 1.5f}, sem::kCar, 1};
+      Scans s = Simulate({kWall, kPermanentCar, car}, 8, -15, 15);
+      const PersistenceInput in = EpochInput(prior, s, e, &history);
+      auto r = RunPersistence(in, PersistenceParams{});
+      ASSERT_TRUE(r.ok()) << r.status().ToString();
+      const ClusterReport* perm = ClusterNear(*r, false, -3.75f);
+      const ClusterReport* c = ClusterNear(*r, false, 4.25f + along[e]);
+      ASSERT_TRUE(perm && c) << "epoch " << e;
+      std::ostringstream obs;
+      for (const Observation& o : c->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+      const std::string where = std::string(prior_holds_it ? "prior = whole map" : "prior = static map") +
+                                ", epoch " + std::to_string(e);
+      if (e == 2) {
+        if (prior_holds_it) {
+          ASSERT_GE(c->associated, 0) << where << ": the prior's view of the car must be associated with it";
+        }
+        for (const Observation& o : c->observations)
+          EXPECT_GT(o.time_s, 1.5 * 30 * kDay) << where << ": a sighting of the earlier stay counted:" << obs.str();
+        EXPECT_EQ(c->mpe_state, 0) << where << ": posterior " << c->posterior << " observations" << obs.str();
+      }
+      if (e >= 1) {
+        EXPECT_EQ(perm->mpe_state, 1) << where << ": posterior " << perm->posterior;
+      }
+      UpdateHistory(in, *r, history);
+      prior = prior_holds_it ? s.map : r->static_session;
+      prior.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
+    }
+  }
+}
+
+// With no history yet (the prior given as a session directory) the history that the first
+// session starts also records the prior's own objects, present at prior_time_s with their
+// surface: a car seen in the prior and unmoved in the two sessions after it has three sightings
+// in the second one (before: two, the prior's lost). The car gone since the prior is recorded
+// as there at the prior's time and seen empty at the session's.
+TEST(PersistenceHistoryTest, AFirstHistoryRecordsThePriorsOwnObjects) {
+  const Scans epoch0 = Simulate({kWall, kPermanentCar, kGoneCar}, 10, -15, 15);
+  PointCloud prior = epoch0.map;
+  prior.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
+  PersistenceHistory history;
+  for (int e = 1; e <= 2; ++e) {
+    const Scans s = Simulate({kWall, kPermanentCar}, 12, -15, 15);
+    const PersistenceInput in = EpochInput(prior, s, e, e == 1 ? nullptr : &history);
+    auto r = RunPersistence(in, PersistenceParams{});
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    if (e == 2) {
+      const ClusterReport* perm = ClusterNear(*r, false, -3.75f);
+      ASSERT_NE(perm, nullptr);
+      std::ostringstream obs;
+      for (const Observation& o : perm->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+      ASSERT_EQ(perm->observations.size(), 3u) << obs.str();
+      for (int k = 0; k < 3; ++k) {
+        EXPECT_EQ(perm->observations[k].time_s, k * 30 * kDay) << obs.str();
+        EXPECT_EQ(perm->observations[k].z, 1) << obs.str();
+      }
+      EXPECT_EQ(perm->mpe_state, 1);
+      break;
+    }
+    UpdateHistory(in, *r, history);
+    auto entries_at = [&](float x) { return history.Entries(Eigen::Vector3f(x, 0, 0.7f), 2.0f, 1e12); };
+    for (float x : {-3.75f, 4.25f}) {
+      const std::vector<HistoryEntry> at = entries_at(x);
+      const bool seen_at_prior = std::any_of(at.begin(), at.end(), [&](const HistoryEntry& h) {
+        return h.time_s == in.prior_time_s && h.present == 1 && !h.shape_m.empty();
+      });
+      EXPECT_TRUE(seen_at_prior) << "the prior's object at x = " << x << " is not recorded at the prior's time";
+    }
+    const std::vector<HistoryEntry> gone = entries_at(4.25f);
+    EXPECT_TRUE(std::any_of(gone.begin(), gone.end(), [&](const HistoryEntry& h) {
+      return h.time_s == in.session_start_s && h.present == 0;
+    })) << "the car gone since the prior must be recorded as seen empty";
+    prior = r->static_session;
+    prior.RemoveFields(static_cast<FieldMask>(Field::kScanIndex));
+  }
+}
+
 // A ray that runs along an object's flank and hits it further on did not see through it. A
 // parked truck's flank (8 m x 2.2 m, sampled every 5 cm, +-2 cm noise) is seen from 20-30 m behind its end,
 // 0.25 m outside its flank line: each scan's rays meet the flank at under a degree, so before
@@ -778,6 +884,13 @@ TEST(PersistenceTest, OneScanSeeingThroughAnObjectIsNoVerdictTwoAre) {
   }
 }
 
+// A prior car whose place the session's scans hit, where the session object there is no
+// association's partner (its centroid is beyond the 1 m gate). Re-parked 1.2 m along its bay, the
+// car's flanks still fall into the prior car's voxels: the hits say only that a surface is
+// there, and the session object's surface there decides, as for an associated pair: not the same
+// object, the prior car goes (with the voxel hits alone it was "seen again" and stayed). The same
+// car unmoved, of which a new wall leaves the session only its -x end (a partial view whose
+// centroid is 1.3 m off): the same surface, seen twice, it stays.
 TEST(PersistenceTest, HitsOnAPriorObjectCountOnlyWhenTheSurfaceThereIsTheSame) {
   const Box car{{2, -1, 0}, {6.5f, 0.8f, 1.5f}, sem::kCar, 1};
   const Box moved{{3.2f, -1, 0}, {7.7f, 0.8f, 1.5f}, sem::kCar, 1};
