@@ -855,13 +855,15 @@ Result<PersistenceResult> RunPersistence(const PersistenceInput& in, const Persi
     // while parked throughout). Within voxel_m instead, the rays through the place of a car
     // re-parked along its bay that end on its new flank counted as ending on it (seed 11, vlp32c,
     // labelled, session 1: residue 0.017 -> 0.026).
-    // The return is looked for in its voxel and the 26 around it: ray_clearance_m < voxel_m.
+    // The return is looked for in the voxels within ray_clearance_m of its own (the 27 around it
+    // while ray_clearance_m <= voxel_m).
     const float clear_sq = p.ray_clearance_m * p.ray_clearance_m;
+    const int reach = std::max(1, static_cast<int>(std::ceil(p.ray_clearance_m * inv_voxel)));
     auto ends_on = [&](const Eigen::Vector3f& q, int side, int32_t c) {
       const VoxelKey k = ToVoxelKey(q, inv_voxel);
-      for (int dz = -1; dz <= 1; ++dz)
-        for (int dy = -1; dy <= 1; ++dy)
-          for (int dx = -1; dx <= 1; ++dx) {
+      for (int dz = -reach; dz <= reach; ++dz)
+        for (int dy = -reach; dy <= reach; ++dy)
+          for (int dx = -reach; dx <= reach; ++dx) {
             const uint32_t id = cell_index.Find({k.x + dx, k.y + dy, k.z + dz});
             if (id == VoxelMap::kEmpty || cells[id].cluster[side] != c) continue;
             for (const Eigen::Vector3f& y : cells[id].pts[side])

@@ -5,6 +5,7 @@
 #include <limits>
 #include <optional>
 #include <sstream>
+#include <string>
 
 #include <gtest/gtest.h>
 
@@ -130,6 +131,13 @@ const ClusterReport* ClusterNear(const PersistenceResult& r, bool in_prior, floa
   for (const ClusterReport& c : r.clusters)
     if (c.in_prior == in_prior && std::abs(c.centroid_m.x() - x) < 1.5f) return &c;
   return nullptr;
+}
+
+// " day:z" per observation of c, for failure messages.
+std::string ObsString(const ClusterReport& c) {
+  std::ostringstream obs;
+  for (const Observation& o : c.observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+  return obs.str();
 }
 
 TEST_F(PersistenceWorld, SeparatesStaticQuasiStaticAndDynamic) {
@@ -610,20 +618,19 @@ TEST(PersistenceHistoryTest, PartialViewsMatchTheFullViewTheyBelongTo) {
           (!car || c.num_points > car->num_points))
         car = &c;
     ASSERT_NE(car, nullptr) << "epoch " << e;
-    std::ostringstream obs;
-    for (const Observation& o : car->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+    const std::string obs = ObsString(*car);
     if (e == 0) {
       EXPECT_EQ(car->mpe_state, 0) << "seen once: not static";
       EXPECT_NEAR(car->centroid_m.x(), -3.75f, 0.5f);
     } else if (e == 1) {
       ASSERT_LT(car->centroid_m.x(), -4.75f) << "the wall should leave only the -x end";
       EXPECT_EQ(car->history_entries, 1);
-      EXPECT_EQ(car->mpe_state, 1) << "posterior " << car->posterior << " observations" << obs.str();
+      EXPECT_EQ(car->mpe_state, 1) << "posterior " << car->posterior << " observations" << obs;
     } else {
       ASSERT_GT(car->centroid_m.x(), -2.75f) << "the wall should leave only the +x end";
       EXPECT_EQ(car->history_entries, 2);
-      ASSERT_EQ(car->observations.size(), 3u) << obs.str();
-      for (const Observation& o : car->observations) EXPECT_EQ(o.z, 1) << obs.str();
+      ASSERT_EQ(car->observations.size(), 3u) << obs;
+      for (const Observation& o : car->observations) EXPECT_EQ(o.z, 1) << obs;
       EXPECT_EQ(car->mpe_state, 1) << "posterior " << car->posterior;
     }
     UpdateHistory(in, *r, history);
@@ -651,9 +658,8 @@ TEST(PersistenceHistoryTest, ACarReParkedCentimetresOffIsNotTheSameObjectUnmoved
     const ClusterReport* perm = ClusterNear(*r, false, -3.75f);
     const ClusterReport* car = ClusterNear(*r, false, 4.25f);
     ASSERT_TRUE(perm && car) << "epoch " << e;
-    std::ostringstream obs;
-    for (const Observation& o : car->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
-    EXPECT_EQ(car->mpe_state, 0) << "epoch " << e << ": posterior " << car->posterior << " observations" << obs.str();
+    const std::string obs = ObsString(*car);
+    EXPECT_EQ(car->mpe_state, 0) << "epoch " << e << ": posterior " << car->posterior << " observations" << obs;
     if (e >= 1) {
       EXPECT_EQ(perm->mpe_state, 1) << "epoch " << e << ": posterior " << perm->posterior;
     }
@@ -708,8 +714,7 @@ TEST(PersistenceHistoryTest, ACarBackAtAnEarlierSpotAfterStandingElsewhereIsANew
       const ClusterReport* perm = ClusterNear(*r, false, -3.75f);
       const ClusterReport* c = ClusterNear(*r, false, 4.25f + along[e]);
       ASSERT_TRUE(perm && c) << "epoch " << e;
-      std::ostringstream obs;
-      for (const Observation& o : c->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+      const std::string obs = ObsString(*c);
       const std::string where = std::string(prior_holds_it ? "prior = whole map" : "prior = static map") +
                                 ", epoch " + std::to_string(e);
       if (e == 2) {
@@ -717,8 +722,8 @@ TEST(PersistenceHistoryTest, ACarBackAtAnEarlierSpotAfterStandingElsewhereIsANew
           ASSERT_GE(c->associated, 0) << where << ": the prior's view of the car must be associated with it";
         }
         for (const Observation& o : c->observations)
-          EXPECT_GT(o.time_s, 1.5 * 30 * kDay) << where << ": a sighting of the earlier stay counted:" << obs.str();
-        EXPECT_EQ(c->mpe_state, 0) << where << ": posterior " << c->posterior << " observations" << obs.str();
+          EXPECT_GT(o.time_s, 1.5 * 30 * kDay) << where << ": a sighting of the earlier stay counted:" << obs;
+        EXPECT_EQ(c->mpe_state, 0) << where << ": posterior " << c->posterior << " observations" << obs;
       }
       if (e >= 1) {
         EXPECT_EQ(perm->mpe_state, 1) << where << ": posterior " << perm->posterior;
@@ -748,12 +753,11 @@ TEST(PersistenceHistoryTest, AFirstHistoryRecordsThePriorsOwnObjects) {
     if (e == 2) {
       const ClusterReport* perm = ClusterNear(*r, false, -3.75f);
       ASSERT_NE(perm, nullptr);
-      std::ostringstream obs;
-      for (const Observation& o : perm->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
-      ASSERT_EQ(perm->observations.size(), 3u) << obs.str();
+      const std::string obs = ObsString(*perm);
+      ASSERT_EQ(perm->observations.size(), 3u) << obs;
       for (int k = 0; k < 3; ++k) {
-        EXPECT_EQ(perm->observations[k].time_s, k * 30 * kDay) << obs.str();
-        EXPECT_EQ(perm->observations[k].z, 1) << obs.str();
+        EXPECT_EQ(perm->observations[k].time_s, k * 30 * kDay) << obs;
+        EXPECT_EQ(perm->observations[k].z, 1) << obs;
       }
       EXPECT_EQ(perm->mpe_state, 1);
       break;
@@ -821,14 +825,13 @@ TEST(PersistenceTest, ARayAlongAFlankThatHitsItFurtherOnDoesNotPassThroughIt) {
     ASSERT_TRUE(r.ok()) << r.status().ToString();
     const ClusterReport* c = ClusterNear(*r, true, 4.0f);
     ASSERT_NE(c, nullptr);
-    std::ostringstream obs;
-    for (const Observation& o : c->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+    const std::string obs = ObsString(*c);
     if (gone) {
       EXPECT_EQ(c->scan_passes, 6) << "the rays through its place must pass it";
-      EXPECT_EQ(c->mpe_state, 0) << "observations" << obs.str();
+      EXPECT_EQ(c->mpe_state, 0) << "observations" << obs;
     } else {
       EXPECT_EQ(c->scan_hits, 6) << "hits " << c->scan_hits << ", scans seeing through it " << c->scan_passes;
-      EXPECT_EQ(c->mpe_state, 1) << "posterior " << c->posterior << " observations" << obs.str();
+      EXPECT_EQ(c->mpe_state, 1) << "posterior " << c->posterior << " observations" << obs;
     }
   }
 }
@@ -905,10 +908,9 @@ TEST(PersistenceTest, HitsOnAPriorObjectCountOnlyWhenTheSurfaceThereIsTheSame) {
     ASSERT_NE(old_car, nullptr);
     ASSERT_LT(old_car->associated, 0) << "the session's cluster must be outside the association gate";
     ASSERT_GE(old_car->scan_hits, old_car->scan_passes) << "the session's scans must hit its voxels (as often as they pass it)";
-    std::ostringstream obs;
-    for (const Observation& o : old_car->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+    const std::string obs = ObsString(*old_car);
     EXPECT_EQ(old_car->mpe_state, reparked ? 0 : 1)
-        << (reparked ? "re-parked" : "unmoved") << ": posterior " << old_car->posterior << " observations" << obs.str();
+        << (reparked ? "re-parked" : "unmoved") << ": posterior " << old_car->posterior << " observations" << obs;
   }
 }
 
@@ -948,11 +950,10 @@ TEST(PersistenceTest, AnUnmovedObjectIsTheSameThroughTheSessionsRegistrationOffs
     } else {
       ASSERT_GE(old_car->associated, 0);
     }
-    std::ostringstream obs;
-    for (const Observation& o : old_car->observations) obs << " " << o.time_s / kDay << ":" << int{o.z};
+    const std::string obs = ObsString(*old_car);
     EXPECT_EQ(old_car->mpe_state, 1) << (hidden_end ? "+x end hidden" : "whole") << ": posterior "
                                      << old_car->posterior << " overlap " << old_car->overlap << " observations"
-                                     << obs.str();
+                                     << obs;
   }
 }
 
