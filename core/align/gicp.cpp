@@ -102,9 +102,10 @@ using Covariances = std::vector<Eigen::Matrix3d>;
 /// caller's KD-tree of `pts` (the target's also serves the correspondence search).
 /// Fills out[i] for every i of `which` (covariances are computed where a pair needs them: at
 /// the 0.1 m stage a third of the target's points are ever matched).
+constexpr double kGicpEpsilon = 0.001;  // PCL's gicp_epsilon_ default
+
 void ComputeCovariances(const std::vector<Eigen::Vector3f>& pts, const KdTree3f& tree, int k,
                         const std::vector<uint32_t>& which, int num_threads, Covariances& out) {
-  constexpr double kGicpEpsilon = 0.001;  // PCL's gicp_epsilon_ default
   ParallelFor(which.size(), [&](size_t begin, size_t end) {
     std::vector<uint32_t> idx(static_cast<size_t>(k));
     std::vector<float> d2(static_cast<size_t>(k));
@@ -181,15 +182,16 @@ constexpr size_t kBlock = 4096;
 /// One resolution stage of GICP (Segal et al. 2009) by Gauss-Newton, as small_gicp and
 /// fast_gicp solve it: each iteration finds the nearest target point of every source point
 /// within max_corr_m, fixes the combined covariances C_t + R C_s R^T of the pairs, and takes
-/// Gauss-Newton steps on sum r^T (C_t + R C_s R^T)^-1 r (r = q - T p, perturbation T exp(d),
-/// d = (rotation, translation)) until the step is below the convergence thresholds or
+/// Gauss-Newton steps on sum w r^T (C_t + R C_s R^T)^-1 r (r = q - T p, perturbation T exp(d),
+/// d = (rotation, translation); w the robust kernel's weight of the pair at the current pose,
+/// iteratively reweighted) until the step is below the convergence thresholds or
 /// kInnerSteps were taken. Every pass over the points runs in parallel. Convergence as PCL's:
 /// no rotation-matrix entry moved by rotation_epsilon and no translation by
 /// transformation_epsilon in one iteration.
 StageResult Optimise(const std::vector<Eigen::Vector3f>& src, LazyCovariances& src_cov,
                      const std::vector<Eigen::Vector3f>& tgt, const KdTree3f& tgt_tree,
-                     LazyCovariances& tgt_cov, double max_corr_m, const GicpParams& params,
-                     const Eigen::Isometry3d& T0) {
+                     LazyCovariances& tgt_cov, double max_corr_m, double kernel_scale_m,
+                     const GicpParams& params, const Eigen::Isometry3d& T0) {
   // Steps per correspondence set: the cost is nearly quadratic once the pairs are fixed, so a
   // second step already moves little; a third is a guard for large rotations at coarse stages.
   constexpr int kInnerSteps = 3;
@@ -198,6 +200,11 @@ StageResult Optimise(const std::vector<Eigen::Vector3f>& src, LazyCovariances& s
   const size_t n = src.size();
   const size_t blocks = (n + kBlock - 1) / kBlock;
   const float max_sq = static_cast<float>(max_corr_m * max_corr_m);
+  // Geman-McClure on the pair's Mahalanobis distance m = r^T (C_t + R C_s R^T)^-1 r: weight
+  // (c2 / (c2 + m))^2. Two planes of PCL's covariances (normal variance kGicpEpsilon each) a
+  // distance e apart along their common normal have m = e^2 / (2 kGicpEpsilon), so a pair
+  // kernel_scale_m off the other's plane has m = c2 and weight 1/4.
+  const double c2 = kernel_scale_m > 0 ? kernel_scale_m * kernel_scale_m / (2.0 * kGicpEpsilon) : 0.0;
   std::vector<uint32_t> corr(n);
   std::vector<Eigen::Matrix3d> info(n);  // (C_t + R C_s R^T)^-1 of the pair
   std::vector<Linearisation> parts(blocks);
@@ -214,10 +221,12 @@ StageResult Optimise(const std::vector<Eigen::Vector3f>& src, LazyCovariances& s
           Eigen::Matrix<double, 3, 6> J;
           J.leftCols<3>() = R * Skew(p);
           J.rightCols<3>() = -R;
-          const Eigen::Matrix<double, 6, 3> JtM = J.transpose() * info[i];
+          const double m = r.dot(info[i] * r);
+          const double w = c2 > 0 ? (c2 / (c2 + m)) * (c2 / (c2 + m)) : 1.0;
+          const Eigen::Matrix<double, 6, 3> JtM = w * (J.transpose() * info[i]);
           L.H.noalias() += JtM * J;
           L.g.noalias() += JtM * r;
-          L.cost += r.dot(info[i] * r);
+          L.cost += w * m;
         }
         parts[blk] = L;
       }
@@ -379,7 +388,15 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
     }
     LazyCovariances src_cov(src_stage, src_tree, k, params.num_threads);
     LazyCovariances tgt_cov(tgt_stage, *tgt_tree, k, params.num_threads);
-    const StageResult st = Optimise(src_stage, src_cov, tgt_stage, *tgt_tree, tgt_cov, max_corr, params, T);
+    // The kernel's scale is the stage's resolution: one voxel (a stage without a voxel filter:
+    // a third of its correspondence distance, which is 3 voxels at the coarse stages). Stages
+    // coarser than robust_kernel_max_voxel_m run plain least squares.
+    const double kernel_scale =
+        voxel > params.robust_kernel_max_voxel_m
+            ? 0.0
+            : params.robust_kernel_voxels * (voxel > 0 ? static_cast<double>(voxel) : max_corr / 3.0);
+    const StageResult st =
+        Optimise(src_stage, src_cov, tgt_stage, *tgt_tree, tgt_cov, max_corr, kernel_scale, params, T);
     T = st.T;
     result.iterations += st.iterations;
     result.converged = st.converged;

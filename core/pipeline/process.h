@@ -116,9 +116,13 @@ struct ProcessParams {
   persistence::PersistenceParams persistence;
   /// The alignment's accuracy, for persistence's surface-motion test (PersistenceInput::
   /// registration_sigma_m): a session's map-frame translation error per horizontal axis. The
-  /// fine alignment (GICP on 0.1-0.2 m voxels) lands 0.015-0.021 m from the true pose on the
+  /// fine alignment (GICP on 0.1-0.2 m voxels) landed 0.015-0.021 m from the true pose on the
   /// simulated worlds (heldout_bench, align_bench), so an object seen unmoved by two sessions
-  /// looks moved by ~3 cm; re-parks of 0.3 m and more stay far above it.
+  /// looks moved by ~3 cm; re-parks of 0.3 m and more stay far above it. With GICP's robust
+  /// kernel the median error fell to ~0.005 m, but 0.005 here made unmoved persistent vehicles
+  /// "moved" (development seed 1, hdl64e, labelled, s2: kept 0.910 -> 0.770) for at most 0.007
+  /// less residue (17 sessions, kernel on every stage then): the views' own ICP scatter, not the
+  /// registration, sets this scale now. Kept.
   double registration_sigma_m = 0.02;
   /// ... and its heading error (deg; PersistenceInput::registration_sigma_deg): the rotation
   /// errors of heldout_bench's development sessions (seeds 1-15, vlp32c and hdl64e, labelled

@@ -135,8 +135,8 @@ TEST(AlignSession, ScanSessionComposesPoses) {
 // GICP stages finer than the prefilter run on the clouds as given: on the real Velodyne pair,
 // prefiltered at 0.3 m, the 0.1 m stage then lands where an unprefiltered alignment does
 // (measured 0.016 deg / 2 mm apart; 0.159 deg from the pair's reference pose, unprefiltered
-// 0.156), while on the 0.3 m clouds it stays 0.255 deg off. The gate's measures stay on the
-// prefiltered clouds.
+// 0.156), while on the 0.3 m clouds it stays 0.255 deg off (before GICP's robust kernel; with
+// it 0.116 and 0.228). The gate's measures stay on the prefiltered clouds.
 TEST(AlignSession, StagesBelowPrefilterRunAtFullResolution) {
   const auto pair = testing::LoadVelodynePair();
   const Isometry3d guess = pair.T_target_source * testing::Perturbation(0.5, 30.0, 2.0);
@@ -173,9 +173,11 @@ TEST(AlignSession, StagesBelowPrefilterRunAtFullResolution) {
   // 2 mm; a third: 0.042 deg / 8 mm).
   EXPECT_LT(RotationErrorDeg(capped.T_map_session, on.T_map_session), 0.05);
   EXPECT_LT(TranslationError(capped.T_map_session, on.T_map_session), 0.02);
-  // Gate measures on the 0.3 m clouds either way (the pose moved by a tenth of a degree).
+  // Gate measures on the 0.3 m clouds either way (the pose moved by a tenth of a degree; with
+  // GICP's robust kernel the structure ratios are 0.854 / 0.874, without it 0.86 / 0.87). On the
+  // full-resolution clouds the ratio is 0.96 (reference).
   EXPECT_NEAR(on.inlier_ratio, off.inlier_ratio, 0.02);
-  EXPECT_NEAR(on.structure_inlier_ratio, off.structure_inlier_ratio, 0.02);
+  EXPECT_NEAR(on.structure_inlier_ratio, off.structure_inlier_ratio, 0.03);
   EXPECT_NEAR(on.rmse_m, off.rmse_m, 0.005);
   // Not the full-resolution clouds' (whole-session ratio: the overlap ratio also moves with the
   // overlap selection, which differs between the two).

@@ -1,6 +1,7 @@
 #include <gtest/gtest.h>
 
 #include <cstdio>
+#include <random>
 
 #include "core/align/gicp.h"
 #include "tests/align/align_test_util.h"
@@ -74,6 +75,65 @@ TEST(Gicp, FarFromTheOriginGivesTheSamePose) {
   EXPECT_LT(TranslationError(far_back, near->T_target_source), 0.01);
   EXPECT_LT(RotationErrorDeg(far_back, near->T_target_source), 0.02);
   EXPECT_NEAR(far->inlier_ratio, near->inlier_ratio, 0.01);
+}
+
+// A street (ground, two facades, four walls across it) whose row of seven parked cars was
+// re-parked 0.3 m further along (+x) between the two clouds: within the correspondence
+// distance, the cars' end faces pull a least-squares pose along the row (measured 0.040 m /
+// 0.042 deg). The robust kernel (GicpParams::robust_kernel_voxels) weighs those pairs down and
+// the static surface alone fixes the pose (0.001 m / 0.001 deg).
+TEST(Gicp, RobustKernelIsNotPulledByAReParkedRow) {
+  std::mt19937 rng(7);
+  std::normal_distribution<float> noise(0.0f, 0.01f);
+  auto box = [&](std::vector<Eigen::Vector3f>& out, Eigen::Vector3f lo, Eigen::Vector3f hi, float step) {
+    // The box's faces but the bottom.
+    for (float a = lo.x(); a <= hi.x(); a += step)
+      for (float b = lo.y(); b <= hi.y(); b += step) out.emplace_back(a, b, hi.z());
+    for (float a = lo.x(); a <= hi.x(); a += step)
+      for (float z = lo.z(); z <= hi.z(); z += step) {
+        out.emplace_back(a, lo.y(), z);
+        out.emplace_back(a, hi.y(), z);
+      }
+    for (float b = lo.y(); b <= hi.y(); b += step)
+      for (float z = lo.z(); z <= hi.z(); z += step) {
+        out.emplace_back(lo.x(), b, z);
+        out.emplace_back(hi.x(), b, z);
+      }
+  };
+  auto scene = [&](float cars_dx) {
+    std::vector<Eigen::Vector3f> pts;
+    for (float x = -20; x <= 20; x += 0.2f)
+      for (float y = -12; y <= 12; y += 0.2f) pts.emplace_back(x, y, 0.0f);
+    box(pts, {-20, 10, 0}, {20, 10.3f, 4}, 0.1f);    // facades along the street
+    box(pts, {-20, -10.3f, 0}, {20, -10, 4}, 0.1f);
+    for (float x : {-18.0f, -6.0f, 6.0f, 18.0f})  // walls across it (house ends, a side street's corners)
+      box(pts, {x, -9, 0}, {x + 0.3f, -3, 4}, 0.1f);
+    for (int k = 0; k < 7; ++k)  // the row of cars, 4.2 x 1.8 x 1.5 m, 5.5 m apart
+      box(pts, {-16.0f + 5.5f * k + cars_dx, 3.5f, 0}, {-11.8f + 5.5f * k + cars_dx, 5.3f, 1.5f}, 0.1f);
+    for (auto& p : pts) p += Eigen::Vector3f(noise(rng), noise(rng), noise(rng));
+    return pts;
+  };
+  const std::vector<Eigen::Vector3f> target = scene(0.0f), source_map = scene(0.3f);
+  const Isometry3d T_true = testing::Perturbation(1.5, 30.0, 3.0);  // target <- source
+  std::vector<Eigen::Vector3f> source = source_map;
+  const Eigen::Isometry3f to_source = T_true.inverse().cast<float>();
+  for (auto& p : source) p = to_source * p;
+  const Isometry3d guess = T_true * testing::Perturbation(0.3, 100.0, 1.0);
+  auto run = [&](double kernel) {
+    GicpParams p;
+    p.robust_kernel_voxels = kernel;
+    auto r = RunGicp(source, target, guess, p);
+    EXPECT_TRUE(r.ok()) << r.status().ToString();
+    return r.ok() ? r->T_target_source : Isometry3d::Identity();
+  };
+  const Isometry3d plain = run(0.0), robust = run(1.0);
+  const double te_plain = TranslationError(plain, T_true), te_robust = TranslationError(robust, T_true);
+  std::printf("re-parked row: least squares %.4f m %.4f deg, robust kernel %.4f m %.4f deg\n", te_plain,
+              RotationErrorDeg(plain, T_true), te_robust, RotationErrorDeg(robust, T_true));
+  EXPECT_GT(te_plain, 0.01);  // the scene does pull a least-squares pose
+  EXPECT_LT(te_robust, 0.005);
+  EXPECT_LT(te_robust, 0.25 * te_plain);
+  EXPECT_LT(RotationErrorDeg(robust, T_true), 0.02);
 }
 
 TEST(Gicp, RejectsTinyAndNonFiniteClouds) {

@@ -706,6 +706,51 @@ void DiagnoseDelta(const std::vector<Epoch>& ep, const Truth& t, int e, const pi
                   std::get<0>(k) ? "emerging" : "obsolete", std::get<1>(k), std::get<2>(k), m[0], m[1], m[2], m[3]);
 }
 
+// HB_DIAG_GHOST=1: the lifelong map's ghost points (0.05 m voxels farther than 0.2 m from the
+// epoch's observable static surface), by the map's change class and by what the truth holds
+// there (first match): a transient return of any session, a static return of an earlier
+// session only, a static return of this session, nothing.
+void DiagnoseGhost(const sim::World& world, const std::vector<Epoch>& ep, const Truth& t, int e, const pipeline::ProcessOutput& out) {
+  std::vector<Eigen::Vector3f> now, before;
+  std::vector<uint32_t> before_id;
+  for (int k = 0; k <= e; ++k) {
+    const Epoch& y = ep[static_cast<size_t>(k)];
+    for (size_t i = 0; i < y.cloud_map.size(); ++i)
+      if (y.states[i] == 0) {
+        (k == e ? now : before).push_back(y.cloud_map.points[i]);
+        if (k != e) before_id.push_back(y.instance[i]);
+      }
+  }
+  const KdTree3f tg(t.gt_observable.points), tt(t.transient), tn(now), tb(before);
+  const PointCloud m = VoxelDownsample(out.lifelong_map, 0.05f);
+  const bool points = std::getenv("HB_DIAG_PTS") != nullptr;
+  std::array<std::array<size_t, 4>, kNumChangeClasses> n{};
+  size_t ghosts = 0;
+  for (size_t i = 0; i < m.size(); ++i) {
+    const Eigen::Vector3f& p = m.points[i];
+    if (tg.AnyWithin(p, 0.2f)) continue;
+    ++ghosts;
+    const int kind = tt.AnyWithin(p, 0.2f) ? 0 : tb.AnyWithin(p, 0.2f) ? 1 : tn.AnyWithin(p, 0.2f) ? 2 : 3;
+    const int c = m.change.size() == m.size() ? m.change[i] : 0;
+    ++n[static_cast<size_t>(c)][static_cast<size_t>(kind)];
+    if (points) {
+      uint32_t j = 0;
+      float d2 = 0;
+      const uint32_t id = kind == 1 && tb.Nearest(p, &j, &d2) ? before_id[j] : 0u;
+      const sim::Object* o = id ? world.FindObject(id) : nullptr;
+      std::printf("DIAGGH s%d %d %d %.2f %.2f %.2f object %u %s\n", e, c, kind, p.x(), p.y(), p.z(), id,
+                  o ? o->note.c_str() : "");
+    }
+  }
+  std::printf("DIAG ghost s%d: %zu of %zu points\n", e, ghosts, m.size());
+  for (int c = 0; c < kNumChangeClasses; ++c) {
+    const auto& a = n[static_cast<size_t>(c)];
+    if (a[0] + a[1] + a[2] + a[3] == 0) continue;
+    std::printf("DIAG ghost s%d %s: transient %zu, earlier static only %zu, static now %zu, nothing %zu\n", e,
+                ChangeClassName(static_cast<ChangeClass>(c)), a[0], a[1], a[2], a[3]);
+  }
+}
+
 // HB_DIAG_UNOBS=1 (development seeds only): the prior surface session e could not observe that
 // the lifelong map lost, by where it went: not in the prior map given to the job (lost by an
 // earlier session, or never added), dropped by persistence (not in static_prior), or by the
@@ -919,6 +964,7 @@ int Run(const Options& o, uint64_t seed, const std::string& sensor, bool labels)
         DiagnoseDelta(ep, truth, e, *out, e == 1 ? (own.ok() ? &*own : nullptr) : pp.prior_sight_lines);
       }
       if (std::getenv("HB_DIAG_PERSIST")) DiagnosePersistent(*world, ep, e, *out);
+      if (std::getenv("HB_DIAG_GHOST")) DiagnoseGhost(*world, ep, truth, e, *out);
       if (std::getenv("HB_DIAG_UNOBS")) DiagnoseUnobserved(*world, ep, x, truth, e, *out, prior.cloud);
       prior = pipeline::MapInputFromCloud(out->lifelong_map, "lifelong");
       prior.start_time_s = x.input.start_time_s;
