@@ -94,6 +94,8 @@ RegistrationQuality Measure(const std::vector<Eigen::Vector3f>& src,
 
 using Covariances = std::vector<Eigen::Matrix3d>;
 
+constexpr double kGicpEpsilon = 0.001;  // PCL's gicp_epsilon_ default
+
 /// GICP's per-point covariances as PCL computes them (k nearest neighbours, the point itself
 /// included; eigenvalues replaced by 1, 1, kGicpEpsilon), but in parallel on our KD-tree and
 /// with coordinates relative to the query point (PCL 1.13 sums float products of absolute
@@ -102,8 +104,6 @@ using Covariances = std::vector<Eigen::Matrix3d>;
 /// caller's KD-tree of `pts` (the target's also serves the correspondence search).
 /// Fills out[i] for every i of `which` (covariances are computed where a pair needs them: at
 /// the 0.1 m stage a third of the target's points are ever matched).
-constexpr double kGicpEpsilon = 0.001;  // PCL's gicp_epsilon_ default
-
 void ComputeCovariances(const std::vector<Eigen::Vector3f>& pts, const KdTree3f& tree, int k,
                         const std::vector<uint32_t>& which, int num_threads, Covariances& out) {
   ParallelFor(which.size(), [&](size_t begin, size_t end) {
@@ -345,6 +345,9 @@ Result<GicpResult> RunGicp(const std::vector<Eigen::Vector3f>& source,
     return Status::InvalidArgument("GICP: initial guess is not finite");
   if (params.max_correspondence_m <= 0 || params.max_iterations <= 0)
     return Status::InvalidArgument("GICP: max_correspondence_m and max_iterations must be > 0");
+  if (!(params.robust_kernel_voxels >= 0) || !std::isfinite(params.robust_kernel_voxels))
+    return Status::InvalidArgument("GICP: robust_kernel_voxels must be a finite number >= 0 (0 = off), got " +
+                                   std::to_string(params.robust_kernel_voxels));
 
   std::vector<float> schedule = params.voxel_schedule_m;
   if (schedule.empty()) schedule.push_back(0.0f);

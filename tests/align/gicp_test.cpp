@@ -151,6 +151,11 @@ TEST(Gicp, RejectsTinyAndNonFiniteClouds) {
   auto c = RunGicp(bad, ok, Isometry3d::Identity());
   ASSERT_FALSE(c.ok());
   EXPECT_NE(c.status().message().find("NaN"), std::string::npos);
+  GicpParams p;
+  p.robust_kernel_voxels = -1.0;
+  auto d = RunGicp(ok, ok, Isometry3d::Identity(), p);
+  ASSERT_FALSE(d.ok());
+  EXPECT_NE(d.status().message().find("robust_kernel_voxels"), std::string::npos);
 }
 
 }  // namespace
