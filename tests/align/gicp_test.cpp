@@ -5,6 +5,7 @@
 
 #include "core/align/gicp.h"
 #include "tests/align/align_test_util.h"
+#include "tests/common/test_support.h"
 
 namespace mapkeep::align {
 namespace {
@@ -79,37 +80,22 @@ TEST(Gicp, FarFromTheOriginGivesTheSamePose) {
 
 // A street (ground, two facades, four walls across it) whose row of seven parked cars was
 // re-parked 0.3 m further along (+x) between the two clouds: within the correspondence
-// distance, the cars' end faces pull a least-squares pose along the row (measured 0.040 m /
-// 0.042 deg). The robust kernel (GicpParams::robust_kernel_voxels) weighs those pairs down and
+// distance, the cars' end faces pull a least-squares pose along the row (measured 0.039 m /
+// 0.041 deg). The robust kernel (GicpParams::robust_kernel_voxels) weighs those pairs down and
 // the static surface alone fixes the pose (0.001 m / 0.001 deg).
 TEST(Gicp, RobustKernelIsNotPulledByAReParkedRow) {
   std::mt19937 rng(7);
   std::normal_distribution<float> noise(0.0f, 0.01f);
-  auto box = [&](std::vector<Eigen::Vector3f>& out, Eigen::Vector3f lo, Eigen::Vector3f hi, float step) {
-    // The box's faces but the bottom.
-    for (float a = lo.x(); a <= hi.x(); a += step)
-      for (float b = lo.y(); b <= hi.y(); b += step) out.emplace_back(a, b, hi.z());
-    for (float a = lo.x(); a <= hi.x(); a += step)
-      for (float z = lo.z(); z <= hi.z(); z += step) {
-        out.emplace_back(a, lo.y(), z);
-        out.emplace_back(a, hi.y(), z);
-      }
-    for (float b = lo.y(); b <= hi.y(); b += step)
-      for (float z = lo.z(); z <= hi.z(); z += step) {
-        out.emplace_back(lo.x(), b, z);
-        out.emplace_back(hi.x(), b, z);
-      }
-  };
   auto scene = [&](float cars_dx) {
     std::vector<Eigen::Vector3f> pts;
     for (float x = -20; x <= 20; x += 0.2f)
       for (float y = -12; y <= 12; y += 0.2f) pts.emplace_back(x, y, 0.0f);
-    box(pts, {-20, 10, 0}, {20, 10.3f, 4}, 0.1f);    // facades along the street
-    box(pts, {-20, -10.3f, 0}, {20, -10, 4}, 0.1f);
+    mapkeep::testing::AddBox(pts, {-20, 10, 0}, {20, 10.3f, 4}, 0.1f);    // facades along the street
+    mapkeep::testing::AddBox(pts, {-20, -10.3f, 0}, {20, -10, 4}, 0.1f);
     for (float x : {-18.0f, -6.0f, 6.0f, 18.0f})  // walls across it (house ends, a side street's corners)
-      box(pts, {x, -9, 0}, {x + 0.3f, -3, 4}, 0.1f);
+      mapkeep::testing::AddBox(pts, {x, -9, 0}, {x + 0.3f, -3, 4}, 0.1f);
     for (int k = 0; k < 7; ++k)  // the row of cars, 4.2 x 1.8 x 1.5 m, 5.5 m apart
-      box(pts, {-16.0f + 5.5f * k + cars_dx, 3.5f, 0}, {-11.8f + 5.5f * k + cars_dx, 5.3f, 1.5f}, 0.1f);
+      mapkeep::testing::AddBox(pts, {-16.0f + 5.5f * k + cars_dx, 3.5f, 0}, {-11.8f + 5.5f * k + cars_dx, 5.3f, 1.5f}, 0.1f);
     for (auto& p : pts) p += Eigen::Vector3f(noise(rng), noise(rng), noise(rng));
     return pts;
   };

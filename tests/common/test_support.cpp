@@ -73,4 +73,19 @@ Spawned SpawnWithConfig(const std::string& binary, const std::string& config_pat
   return sp;
 }
 
+void AddBox(std::vector<Eigen::Vector3f>& pts, Eigen::Vector3f lo, Eigen::Vector3f hi, float step) {
+  for (float x = lo.x(); x <= hi.x(); x += step)
+    for (float z = lo.z(); z <= hi.z(); z += step) {
+      pts.emplace_back(x, lo.y(), z);
+      pts.emplace_back(x, hi.y(), z);
+    }
+  for (float y = lo.y(); y <= hi.y(); y += step)
+    for (float z = lo.z(); z <= hi.z(); z += step) {
+      pts.emplace_back(lo.x(), y, z);
+      pts.emplace_back(hi.x(), y, z);
+    }
+  for (float x = lo.x(); x <= hi.x(); x += step)
+    for (float y = lo.y(); y <= hi.y(); y += step) pts.emplace_back(x, y, hi.z());
+}
+
 }  // namespace mapkeep::testing

@@ -1,8 +1,11 @@
 #pragma once
-// Test helpers: a self-deleting temporary directory and paths into tests/data.
+// Test helpers: a self-deleting temporary directory, paths into tests/data, box surfaces.
 
 #include <cstdio>
 #include <string>
+#include <vector>
+
+#include <Eigen/Core>
 
 namespace mapkeep::testing {
 
@@ -22,6 +25,10 @@ class TempDir {
  private:
   std::string path_;
 };
+
+/// Appends surface samples of the axis-aligned box [lo, hi] (its four sides and top, no bottom),
+/// `step` apart.
+void AddBox(std::vector<Eigen::Vector3f>& pts, Eigen::Vector3f lo, Eigen::Vector3f hi, float step);
 
 /// The build directory (to find built executables such as bin `mapkeep`).
 std::string BinaryDir();

@@ -1,6 +1,7 @@
 // Label-free objects (core/persistence/objects.h): what looks movable by size and shape is found
 // whole and alone; structure is not.
 #include "core/persistence/objects.h"
+#include "tests/common/test_support.h"
 
 #include <cmath>
 #include <random>
@@ -11,21 +12,7 @@
 namespace mapkeep::persistence {
 namespace {
 
-// Surface samples of an axis-aligned box (its four sides and top), `step` apart.
-void AddBox(std::vector<Eigen::Vector3f>& pts, Eigen::Vector3f lo, Eigen::Vector3f hi, float step) {
-  for (float x = lo.x(); x <= hi.x(); x += step)
-    for (float z = lo.z(); z <= hi.z(); z += step) {
-      pts.emplace_back(x, lo.y(), z);
-      pts.emplace_back(x, hi.y(), z);
-    }
-  for (float y = lo.y(); y <= hi.y(); y += step)
-    for (float z = lo.z(); z <= hi.z(); z += step) {
-      pts.emplace_back(lo.x(), y, z);
-      pts.emplace_back(hi.x(), y, z);
-    }
-  for (float x = lo.x(); x <= hi.x(); x += step)
-    for (float y = lo.y(); y <= hi.y(); y += step) pts.emplace_back(x, y, hi.z());
-}
+using testing::AddBox;
 
 struct Scene {
   std::vector<Eigen::Vector3f> pts;
